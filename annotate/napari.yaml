@@ -1,0 +1,4 @@
+name: facedisk
+display_name: facedisk
+contributions:
+  commands: []
