@@ -1,5 +1,112 @@
-"""Subcommands of this module are registered by ``register``; filled in by its owner."""
+"""``facedisk demo``: the README's main job, on the shipped sample actor.
+
+It runs the same stable command chain a user runs by hand::
+
+    facedisk import sample_videos/sample_actor.mp4 OUT/session.h5
+    facedisk landmarks import OUT/session.h5 --pts sample_videos/bootstrap
+    facedisk track OUT/session.h5
+    facedisk landmarks export OUT/session.h5 --npy OUT/tracked.npy
+    facedisk build OUT/session.h5 --out OUT/bundle.h5 --report OUT/report
+    facedisk inspect OUT/bundle.h5 --json
+    facedisk synth OUT/bundle.h5 --at X,Y --out OUT/face.png
+    facedisk animate OUT/bundle.h5 --path ... --out OUT/clip.mp4
+
+and scores the tracked landmarks against the sample's exact ground truth.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+SAMPLE = Path(__file__).resolve().parents[1] / "sample_videos"
 
 
 def register(subparsers):
-    """Add this module's subcommands to ``subparsers`` (none yet)."""
+    """Add ``demo`` to ``subparsers``."""
+    p = subparsers.add_parser(
+        "demo",
+        help="run the whole pipeline on the shipped sample actor",
+        description=(
+            "Import the sample actor, bootstrap from its 20 annotated frames, track the "
+            "video, build the control disk and its report, synthesize a still and an "
+            "animation. Everything is written under --out."
+        ),
+    )
+    p.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default: demo_out)")
+    p.add_argument("--sample", type=Path, default=SAMPLE, help="sample actor folder (default: the shipped one)")
+    p.add_argument("--workers", type=int, default=None, help="tracking processes (default: all cores)")
+    p.add_argument("--force", action="store_true", help="replace an existing session in --out")
+    p.set_defaults(func=_run)
+
+
+def _step(title: str, argv: list[str]) -> None:
+    from ._cli import main
+
+    print(f"\n== {title}\n$ facedisk {' '.join(argv)}", flush=True)
+    t0 = time.perf_counter()
+    rc = main(argv)
+    if rc:
+        raise RuntimeError(f"step {title!r} failed (exit {rc}): facedisk {' '.join(argv)}")
+    print(f"   ({time.perf_counter() - t0:.1f} s)", flush=True)
+
+
+def _score(tracked_npy: Path, truth_npz: Path, out_json: Path) -> dict:
+    import numpy as np
+
+    tracked = np.load(tracked_npy, allow_pickle=False)
+    truth = np.load(truth_npz, allow_pickle=False)["landmarks"]
+    if tracked.shape != truth.shape:
+        raise ValueError(f"{tracked_npy}: shape {tracked.shape} does not match the truth {truth.shape}")
+    # iBUG 68: eye centres from the 6 points of each eye (36-41, 42-47).
+    iod = np.linalg.norm(truth[:, 36:42].mean(1) - truth[:, 42:48].mean(1), axis=1)
+    have = np.isfinite(tracked).all(axis=(1, 2))
+    nme = np.linalg.norm(tracked - truth, axis=2).mean(1) / iod
+    scored = nme[have]
+    figures = {
+        "frames": int(len(truth)),
+        "frames_with_landmarks": int(have.sum()),
+        "nme_mean_percent": float(100 * scored.mean()) if scored.size else None,
+        "nme_median_percent": float(100 * np.median(scored)) if scored.size else None,
+        "failure_rate_percent": float(100 * (scored > 0.08).mean()) if scored.size else None,
+        "normaliser": "inter-ocular distance (eye centres, iBUG 36-41 and 42-47)",
+    }
+    out_json.write_text(json.dumps(figures, indent=2))
+    return figures
+
+
+def _run(args) -> int:
+    sample: Path = args.sample
+    video = sample / "sample_actor.mp4"
+    truth = sample / "sample_actor_truth.npz"
+    boot = sample / "bootstrap"
+    for need in (video, truth, boot):
+        if not need.exists():
+            raise FileNotFoundError(f"{need}: the sample actor is incomplete (regenerate with 'facedisk sample-actor')")
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    session = out / "session.h5"
+    if session.exists():
+        if not args.force:
+            raise FileExistsError(f"{session} exists: pass --force to replace it, or choose another --out")
+        session.unlink()
+    t0 = time.perf_counter()
+    _step("import the video", ["import", str(video), str(session)])
+    _step("bootstrap annotations", ["landmarks", "import", str(session), "--pts", str(boot), "--scheme", "ibug68"])
+    track = ["track", str(session)]
+    if args.workers:
+        track += ["--workers", str(args.workers)]
+    _step("track the video from the annotated frames", track)
+    tracked = out / "tracked.npy"
+    _step("export the tracked landmarks", ["landmarks", "export", str(session), "--npy", str(tracked)])
+    score = _score(tracked, truth, out / "tracking_score.json")
+    print("   tracking against the exact ground truth:", json.dumps(score))
+    bundle = out / "bundle.h5"
+    _step("build the control disk", ["build", str(session), "--out", str(bundle), "--report", str(out / "report")])
+    _step("inspect the bundle", ["inspect", str(bundle), "--json"])
+    _step("synthesize a still", ["synth", str(bundle), "--at", "0.6,0.2", "--out", str(out / "face.png")])
+    path = "0,0:0.9,0:0,0.9:-0.9,0:0,-0.9:0,0"
+    _step("animate a path across the disk", ["animate", str(bundle), "--path", path, "--out", str(out / "clip.mp4")])
+    print(f"\ndemo finished in {time.perf_counter() - t0:.0f} s; open {out / 'report' / 'index.html'}")
+    return 0
