@@ -1,0 +1,465 @@
+"""Active Appearance Model fitting: inverse-compositional Lucas-Kanade, project-out, multi-resolution.
+
+The fitter is person-specific and built for tracking speed:
+
+* shape model ``s = A(q) (s0 + S p) + t(q)``: a global similarity ``q = (a, b, tx, ty)``
+  (``A = [[1 + a, -b], [b, 1 + a]]``) over a PCA shape model orthogonal to the similarity
+  directions of the mean, so that the pose and the deformation separate exactly;
+* appearance: mean texture ``A0`` and a few PCA modes, plus the constant texture (brightness) and
+  ``A0`` itself (contrast), all *projected out*: the error image is measured orthogonally to that
+  subspace, so the fit is invariant to lighting gain and bias and to the modelled appearance
+  changes;
+* inverse-compositional updates: the steepest-descent images ``grad(A0) dW/d(q, p)``, projected out,
+  and the inverse of their Hessian are precomputed once per level, so that an iteration costs one
+  sparse ``(M, P)`` product (the image positions of the M reference pixels), one ``cv2.remap`` of
+  the M pixels and one ``(n, M)`` matrix-vector product;
+* the composition ``W(q, p) o W(dq, dp)^-1`` is made on the mesh vertices (Matthews & Baker 2004:
+  each vertex moved by the mean affine map of its triangles), then projected back onto the model;
+* a pyramid of levels (coarse to fine), each with its own reference frame sized to the face at
+  that image scale, and an optional ring of pixels just outside the face outline so that the
+  contrast of the face against the background pins the outline points;
+* an optional robust (Huber) reweighting at the finest level and an optional simultaneous
+  (appearance-aware) refinement.
+
+References: Matthews & Baker, "Active Appearance Models Revisited", IJCV 60(2), 2004;
+Tzimiropoulos & Pantic, "Optimization problems for fast AAM fitting in-the-wild", ICCV 2013.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import scipy.sparse
+
+from ._procrustes import generalized_procrustes, similarity_align
+from ._warp import ReferenceFrame, triangulate
+
+__all__ = ["AAMFitter", "FitResult"]
+
+SCHEMA_VERSION = 1
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """The result of one :class:`AAMFitter` call.
+
+    Attributes
+    ----------
+    shape : (P, 2) ndarray
+        Fitted landmarks in image pixels ``(x, y)``.
+    params : (k,) ndarray
+        Shape parameters of the finest level, in units of their standard deviation.
+    pose : (2, 3) ndarray
+        Similarity from the model's (unit-norm, centred) mean shape to the image.
+    residual : float
+        Fraction of the warped texture's variance (after removing its mean) that the appearance
+        subspace does not explain, at the finest level: 0 is a perfect fit, ~1 no face.
+    n_iter : int
+        Iterations made over all levels.
+    converged : bool
+        The last level's update fell below the tolerance before its iteration cap.
+    shape_distance : float
+        Mahalanobis norm of the shape parameters (``sqrt(sum((p / sigma)**2))``); large values mean a
+        shape outside the model's bounds.
+    """
+
+    shape: np.ndarray
+    params: np.ndarray
+    pose: np.ndarray
+    residual: float
+    n_iter: int
+    converged: bool
+    shape_distance: float
+
+
+def _to_grey_float(image, name="image") -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    elif img.ndim == 3 and img.shape[2] == 1:
+        img = img[..., 0]
+    elif img.ndim != 2:
+        raise ValueError(f"{name}: expected a (H, W) grey or (H, W, 3) BGR image, got shape {img.shape}")
+    return img.astype(np.float32, copy=False)
+
+
+def _pyramid(img: np.ndarray, n: int, blur: float) -> list[np.ndarray]:
+    if blur > 0:
+        img = cv2.GaussianBlur(img, (0, 0), blur)
+    out = [img]
+    for _ in range(n - 1):
+        out.append(cv2.pyrDown(out[-1]))
+    return out
+
+
+def _similarity_basis(s0: np.ndarray) -> np.ndarray:
+    """Orthonormal (2P, 4) basis of the similarity motions of ``s0`` (centred)."""
+    P = s0.shape[0]
+    rot = np.stack([-s0[:, 1], s0[:, 0]], axis=1)
+    tx = np.tile([1.0, 0.0], (P, 1))
+    ty = np.tile([0.0, 1.0], (P, 1))
+    B = np.stack([s0.ravel(), rot.ravel(), tx.ravel(), ty.ravel()], axis=1)
+    q, _ = np.linalg.qr(B)
+    return q
+
+
+def _extrapolated_barycentric(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray):
+    """Triangle (the one the point is least outside of) and barycentric weights (may be < 0)."""
+    p = vertices[triangles]  # (T, 3, 2)
+    e1 = p[:, 1] - p[:, 0]
+    e2 = p[:, 2] - p[:, 0]
+    det = e1[:, 0] * e2[:, 1] - e2[:, 0] * e1[:, 1]
+    d = points[:, None, :] - p[None, :, 0]  # (N, T, 2)
+    l1 = (d[..., 0] * e2[:, 1] - d[..., 1] * e2[:, 0]) / det
+    l2 = (e1[:, 0] * d[..., 1] - e1[:, 1] * d[..., 0]) / det
+    lam = np.stack([1 - l1 - l2, l1, l2], axis=-1)  # (N, T, 3)
+    t = np.argmax(lam.min(axis=-1), axis=1)
+    return t, lam[np.arange(len(points)), t]
+
+
+class _Level:
+    """One pyramid level: reference frame, shape and appearance models, precomputed IC update."""
+
+    def __init__(self, images, shapes, *, octave, detail, s0_unit, triangles, n_shape, n_appearance,
+                 ring, gradient_sigma):
+        self.octave = int(octave)
+        f = 2.0 ** -self.octave
+        shapes = shapes * f  # image coordinates at this pyramid octave
+        # face scale: the norm of the centred shapes (Procrustes mean has unit norm)
+        cen = shapes - shapes.mean(axis=1, keepdims=True)
+        face_norm = float(np.sqrt((cen ** 2).sum(axis=(1, 2))).mean())
+        scale = face_norm * float(detail)
+        unit = s0_unit * scale
+        extent = float((unit.max(0) - unit.min(0)).max())
+        margin = int(ring) + 3
+        frame = ReferenceFrame.from_shape(unit, size=int(round(extent)) + 2 * margin + 1, triangles=triangles,
+                                          margin=margin)
+        self.frame = frame
+        c0 = frame.shape.mean(axis=0)
+        s0 = frame.shape - c0  # centred reference shape, frame pixels
+        self.s0 = s0
+        self.scale = float(np.linalg.norm(s0))
+        P = s0.shape[0]
+        self.n_points = P
+        # pixels: the frame's interior pixels plus a ring outside the hull (extrapolated warp)
+        H, W = frame.height, frame.width
+        inner = frame.mask
+        k = 2 * int(ring) + 1
+        fit_mask = cv2.dilate(inner.astype(np.uint8), np.ones((k, k), np.uint8)) > 0 if ring > 0 else inner
+        ext_mask = cv2.dilate(fit_mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        ys, xs = np.nonzero(ext_mask)
+        grid = np.stack([xs, ys], axis=1).astype(np.float64)
+        tri_idx = np.full(len(xs), -1, np.int64)
+        bary = np.zeros((len(xs), 3))
+        lin = np.full((H, W), -1, np.int64)
+        lin[frame.pixels[:, 1], frame.pixels[:, 0]] = np.arange(frame.n_pixels)
+        pos = lin[ys, xs]
+        inside = pos >= 0
+        tri_idx[inside] = frame.triangle_index[pos[inside]]
+        bary[inside] = frame.barycentric[pos[inside]]
+        out = ~inside
+        if out.any():
+            t, lam = _extrapolated_barycentric(grid[out], frame.shape, frame.triangles)
+            tri_idx[out] = t
+            bary[out] = lam
+        rows = np.repeat(np.arange(len(xs)), 3)
+        cols = frame.triangles[tri_idx].ravel()
+        B_ext = scipy.sparse.csr_matrix((bary.ravel(), (rows, cols)), shape=(len(xs), P))
+        B_ext.sum_duplicates()
+        is_fit = fit_mask[ys, xs]
+        B = B_ext[np.flatnonzero(is_fit)].tocsr()
+        self.B = B
+        self.B_ext = B_ext
+        self.n_pixels = B.shape[0]
+        u = grid[is_fit] - c0  # centred reference coordinates of the fitted pixels
+        self.u = u
+
+        # ---- shape model at this level (orthogonal to the similarity of s0)
+        aligned = np.empty_like(shapes)
+        for i, s in enumerate(shapes):
+            T = similarity_align(s, s0)
+            aligned[i] = s @ T[:, :2].T + T[:, 2]
+        Q = _similarity_basis(s0)
+        D = (aligned - s0).reshape(len(shapes), -1)
+        D = D - (D @ Q) @ Q.T
+        _, sv, Vt = np.linalg.svd(D, full_matrices=False)
+        var = sv ** 2 / max(len(shapes) - 1, 1)
+        keep = var > 1e-9 * max(var.max(initial=0), 1e-30)
+        n_s = int(min(n_shape, keep.sum()))
+        if n_s < 1:
+            raise ValueError("landmarks: the training shapes do not vary beyond a similarity")
+        S = Vt[:n_s].T
+        S = S - Q @ (Q.T @ S)
+        S, _ = np.linalg.qr(S)
+        self.S = S  # (2P, k)
+        self.sigma = np.sqrt(var[:n_s])
+        self.n_shape = n_s
+
+        # ---- training textures (exact warps of the training shapes)
+        tex = np.empty((len(images), B_ext.shape[0]), np.float32)
+        for i, (img, s) in enumerate(zip(images, shapes)):
+            pts = np.asarray(B_ext @ s, np.float32)
+            tex[i] = cv2.remap(img, pts[:, 0:1], pts[:, 1:2], cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REPLICATE)[:, 0]
+        a0_ext = tex.mean(axis=0)
+        T_fit = tex[:, is_fit].astype(np.float64)
+        A0 = T_fit.mean(axis=0)
+        self.A0 = A0
+        M = self.n_pixels
+        base = np.stack([np.ones(M), A0], axis=1)
+        R = T_fit - A0
+        R = R - (base @ np.linalg.lstsq(base, R.T, rcond=None)[0]).T
+        _, asv, aVt = np.linalg.svd(R, full_matrices=False)
+        n_a = int(min(n_appearance, int((asv > 1e-6 * max(asv.max(initial=0), 1e-30)).sum())))
+        U, _ = np.linalg.qr(np.concatenate([base, aVt[:n_a].T], axis=1))
+        self.U = U  # (M, 2 + n_a) orthonormal
+        self.n_appearance = n_a
+
+        # ---- template gradient in the reference frame
+        img = np.zeros((H, W), np.float32)
+        img[ys, xs] = a0_ext
+        if gradient_sigma > 0:
+            wts = cv2.GaussianBlur(ext_mask.astype(np.float32), (0, 0), gradient_sigma)
+            img = cv2.GaussianBlur(img, (0, 0), gradient_sigma) / np.maximum(wts, 1e-6)
+            img[~ext_mask] = 0
+        gy, gx = np.gradient(img.astype(np.float64))
+        fy, fx = ys[is_fit], xs[is_fit]
+        grad = np.stack([gx[fy, fx], gy[fy, fx]], axis=1)  # (M, 2)
+
+        # ---- steepest-descent images: dW/dq at u, dW/dp = B S
+        JS = (B @ S.reshape(P, 2, n_s).reshape(P, 2 * n_s)).reshape(M, 2, n_s)
+        Jq = np.zeros((M, 2, 4))
+        Jq[:, 0, 0], Jq[:, 0, 1], Jq[:, 0, 2] = u[:, 0], -u[:, 1], 1
+        Jq[:, 1, 0], Jq[:, 1, 1], Jq[:, 1, 3] = u[:, 1], u[:, 0], 1
+        J = np.concatenate([Jq, JS], axis=2)  # (M, 2, 4 + k)
+        SD = np.einsum("mc,mcn->mn", grad, J)
+        SD = SD - U @ (U.T @ SD)
+        self.SD = SD
+        Hm = SD.T @ SD
+        self.H = Hm
+        self.R = np.linalg.solve(Hm, SD.T)  # (4 + k, M)
+        self.R32 = self.R.astype(np.float32)
+
+        # ---- composition data: per-triangle inverse edge matrices, vertex <- triangle averaging
+        tri = frame.triangles
+        self.tri = tri
+        E0 = np.stack([s0[tri[:, 1]] - s0[tri[:, 0]], s0[tri[:, 2]] - s0[tri[:, 0]]], axis=-1)  # (T, 2, 2)
+        self.E0inv = np.linalg.inv(E0)
+        Tn = tri.shape[0]
+        inc = np.zeros((P, Tn))
+        inc[tri[:, 0], np.arange(Tn)] = 1
+        inc[tri[:, 1], np.arange(Tn)] = 1
+        inc[tri[:, 2], np.arange(Tn)] = 1
+        self.vavg = inc / inc.sum(axis=1, keepdims=True)
+        Jqv = np.zeros((P, 2, 4))
+        Jqv[:, 0, 0], Jqv[:, 0, 1], Jqv[:, 0, 2] = s0[:, 0], -s0[:, 1], 1
+        Jqv[:, 1, 0], Jqv[:, 1, 1], Jqv[:, 1, 3] = s0[:, 1], s0[:, 0], 1
+        self.Jv = np.concatenate([Jqv, S.reshape(P, 2, n_s)], axis=2).reshape(2 * P, 4 + n_s)
+        self._s0n2 = float((s0 ** 2).sum())
+
+    # ------------------------------------------------------------------ pose/params <-> shape
+    def project(self, shape):
+        """(A (2, 2), t (2,), p (k,)) of an image shape at this level's octave."""
+        mu = shape.mean(axis=0)
+        d = shape - mu
+        s0 = self.s0
+        a = float((s0 * d).sum()) / self._s0n2
+        b = float((s0[:, 0] * d[:, 1] - s0[:, 1] * d[:, 0]).sum()) / self._s0n2
+        A = np.array([[a, -b], [b, a]])
+        Ainv = np.array([[a, b], [-b, a]]) / (a * a + b * b)
+        ref = d @ Ainv.T
+        p = self.S.T @ (ref - s0).ravel()
+        return A, mu, p
+
+    def shape_ref(self, p):
+        return self.s0 + (self.S @ p).reshape(-1, 2)
+
+    def sample(self, img, A, t, p):
+        v = self.shape_ref(p) @ A.T + t
+        pts = self.B @ v
+        pts = pts.astype(np.float32)
+        return cv2.remap(img, pts[:, 0:1], pts[:, 1:2], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
+
+    def residual(self, tex):
+        t = tex.astype(np.float64)
+        r = t - self.U @ (self.U.T @ t)
+        c = t - t.mean()
+        return float((r @ r) / max(c @ c, 1e-12))
+
+    def fit(self, img, shape, *, max_iter, tol, clamp, robust):
+        A, t, p = self.project(shape)
+        n = 0
+        converged = False
+        k = self.n_shape
+        lim = clamp * self.sigma
+        for n in range(1, max_iter + 1):
+            tex = self.sample(img, A, t, p)
+            if robust:
+                e = tex.astype(np.float64)
+                e = e - self.U @ (self.U.T @ e)
+                sd = 1.4826 * np.median(np.abs(e)) + 1e-6
+                w = np.minimum(1.0, 1.5 * sd / np.maximum(np.abs(e), 1e-12))
+                SDw = self.SD * w[:, None]
+                dpq = np.linalg.solve(self.SD.T @ SDw, SDw.T @ e)
+            else:
+                dpq = self.R32 @ tex
+            # compose W(q, p) o W(dq, dp)^-1 on the vertices
+            delta = -(self.Jv @ dpq).reshape(-1, 2)  # W(dq,dp)^-1(s0) - s0
+            cur = self.shape_ref(p)
+            tri = self.tri
+            Ec = np.stack([cur[tri[:, 1]] - cur[tri[:, 0]], cur[tri[:, 2]] - cur[tri[:, 0]]], axis=-1)
+            L = Ec @ self.E0inv  # (T, 2, 2)
+            Lv = (self.vavg @ L.reshape(-1, 4)).reshape(-1, 2, 2)
+            new_ref = cur + np.einsum("pij,pj->pi", Lv, delta)
+            new_img = new_ref @ A.T + t
+            A, t, p = self.project(new_img)
+            np.clip(p, -lim, lim, out=p)
+            step = float(np.abs(delta).max()) * float(np.sqrt(abs(np.linalg.det(A))))
+            if step < tol:
+                converged = True
+                break
+        return self.shape_ref(p) @ A.T + t, A, t, p, n, converged
+
+
+class AAMFitter:
+    """Person-specific AAM fitter (inverse compositional, project-out, multi-resolution).
+
+    Build with :meth:`from_estimate` from a few annotated images; call it on an image with an
+    initial shape (for tracking: the previous frame's result).
+    """
+
+    def __init__(self, levels, *, mean_shape, triangles, options):
+        self.levels = levels
+        self.mean_shape = mean_shape
+        self.triangles = triangles
+        self.options = dict(options)
+        self.n_points = int(mean_shape.shape[0])
+
+    @classmethod
+    def from_estimate(cls, images, landmarks, *, levels=((2, 1.0), (1, 1.0), (0, 0.6)), n_shape=12,
+                      n_appearance=8, ring=2, blur=0.7, gradient_sigma=0.0, max_iter=(8, 6, 5), tol=0.02,
+                      clamp=3.0, robust=False, triangles=None) -> "AAMFitter":
+        """Train the fitter from annotated images.
+
+        Parameters
+        ----------
+        images : sequence of (H, W) or (H, W, 3) uint8 arrays
+            Training images (grey, or BGR).
+        landmarks : (N, P, 2) array_like
+            Their landmarks, ``(x, y)`` pixels; all finite.
+        levels : sequence of (octave, detail)
+            Pyramid levels, coarse to fine: the image is downsampled by ``2**octave`` and the
+            reference frame is ``detail`` times the face's size at that octave.
+        n_shape, n_appearance : int
+            Maximum number of shape and appearance PCA modes (at most ``N - 1``).
+        ring : int
+            Width in reference pixels of the band outside the face outline that is fitted too.
+        blur : float
+            Gaussian sigma (pixels) applied to each image before its pyramid is built.
+        gradient_sigma : float
+            Gaussian sigma smoothing the template before its gradient (0: none).
+        max_iter : int or sequence of int
+            Iteration caps, per level.
+        tol : float
+            Stop a level when no vertex moves more than this (image pixels of its octave).
+        clamp : float
+            Shape parameters are clipped to ``+- clamp`` standard deviations.
+        robust : bool
+            Huber reweighting of the residual at the finest level (slower).
+        triangles : (T, 3) array_like of int, optional
+            Triangulation of the mean shape (default: Delaunay without slivers).
+
+        Returns
+        -------
+        AAMFitter
+        """
+        L = np.asarray(landmarks, dtype=np.float64)
+        if L.ndim != 3 or L.shape[2] != 2:
+            raise ValueError(f"landmarks: expected an (N, P, 2) array, got shape {L.shape}")
+        if not np.all(np.isfinite(L)):
+            raise ValueError("landmarks: contains NaN or infinite coordinates")
+        imgs = list(images)
+        if len(imgs) != L.shape[0]:
+            raise ValueError(f"images: expected {L.shape[0]} images (one per shape), got {len(imgs)}")
+        if L.shape[0] < 2:
+            raise ValueError(f"landmarks: expected at least 2 annotated images, got {L.shape[0]}")
+        levels = [(int(o), float(d)) for o, d in levels]
+        if not levels or any(o < 0 or d <= 0 for o, d in levels):
+            raise ValueError(f"levels: expected (octave >= 0, detail > 0) pairs, got {levels}")
+        if np.isscalar(max_iter):
+            max_iter = [int(max_iter)] * len(levels)
+        max_iter = [int(m) for m in max_iter]
+        if len(max_iter) != len(levels) or min(max_iter) < 1:
+            raise ValueError(f"max_iter: expected {len(levels)} positive caps (one per level), got {max_iter}")
+        gpa = generalized_procrustes(L)
+        s0_unit = gpa.mean
+        tris = triangulate(s0_unit) if triangles is None else np.asarray(triangles, np.int32)
+        n_oct = max(o for o, _ in levels) + 1
+        pyrs = [_pyramid(_to_grey_float(im, "images"), n_oct, blur) for im in imgs]
+        built = [
+            _Level([p[o] for p in pyrs], L, octave=o, detail=d, s0_unit=s0_unit, triangles=tris, n_shape=n_shape,
+                   n_appearance=n_appearance, ring=ring, gradient_sigma=gradient_sigma)
+            for o, d in levels
+        ]
+        opts = dict(levels=levels, n_shape=n_shape, n_appearance=n_appearance, ring=ring, blur=blur,
+                    gradient_sigma=gradient_sigma, max_iter=max_iter, tol=tol, clamp=clamp, robust=robust)
+        return cls(built, mean_shape=s0_unit, triangles=tris, options=opts)
+
+    # ------------------------------------------------------------------
+    @property
+    def n_octaves(self) -> int:
+        return max(lv.octave for lv in self.levels) + 1
+
+    def prepare(self, image):
+        """The image pyramid a fit samples (grey float32), reusable for several starts."""
+        return _pyramid(_to_grey_float(image), self.n_octaves, self.options["blur"])
+
+    def __call__(self, image, initial_shape, *, max_iter=None, start_level=0, pyramid=None) -> FitResult:
+        """Fit the model to ``image`` starting from ``initial_shape``.
+
+        Parameters
+        ----------
+        image : (H, W) or (H, W, 3) uint8 array
+            Grey or BGR image (ignored when ``pyramid`` is given).
+        initial_shape : (P, 2) array_like
+            Starting landmarks, image pixels.
+        max_iter : sequence of int, optional
+            Iteration caps per level (default: the trained ones).
+        start_level : int
+            Skip the first (coarsest) levels, e.g. when tracking from a close start.
+        pyramid : list of arrays, optional
+            The result of :meth:`prepare` for this image.
+
+        Returns
+        -------
+        FitResult
+        """
+        s = np.asarray(initial_shape, dtype=np.float64)
+        if s.shape != (self.n_points, 2):
+            raise ValueError(f"initial_shape: expected ({self.n_points}, 2), got shape {s.shape}")
+        if not np.all(np.isfinite(s)):
+            raise ValueError("initial_shape: contains NaN or infinite coordinates")
+        pyr = self.prepare(image) if pyramid is None else pyramid
+        caps = self.options["max_iter"] if max_iter is None else list(max_iter)
+        n_total = 0
+        converged = False
+        last = len(self.levels) - 1
+        A = t = p = None
+        for li in range(int(start_level), len(self.levels)):
+            lv = self.levels[li]
+            f = 2.0 ** lv.octave
+            robust = self.options["robust"] and li == last
+            shape_l, A, t, p, n, converged = lv.fit(pyr[lv.octave], s / f, max_iter=caps[li], tol=self.options["tol"],
+                                                    clamp=self.options["clamp"], robust=robust)
+            s = shape_l * f
+            n_total += n
+        lv = self.levels[last]
+        f = 2.0 ** lv.octave
+        tex = lv.sample(pyr[lv.octave], A, t, p)
+        res = lv.residual(tex)
+        pose = np.concatenate([A * (lv.scale * f), (t * f)[:, None]], axis=1)
+        sp = p / lv.sigma
+        return FitResult(shape=s, params=sp, pose=pose, residual=res, n_iter=n_total, converged=bool(converged),
+                         shape_distance=float(np.sqrt(sp @ sp)))
