@@ -1,0 +1,232 @@
+"""Mean shift on the unit hypersphere: the dominant directions among the hull samples.
+
+Section 3.3.2 of the paper: the convex hull meets the sample cloud at groups of
+neighbouring points that stand for one dominant direction each; a mean-shift
+over the hull samples' directions (seen from the neutral face) merges each group
+into one mode while isolated hull samples stay their own.
+
+The kernel is the von Mises-Fisher kernel on angles,
+``k(theta) = exp((cos theta - 1) / h^2)``, which is ``exp(-theta^2 / (2 h^2))`` for small
+angles, i.e. a Gaussian of standard deviation ``h`` radians along the sphere. The
+mean-shift step of this kernel is ``m <- normalise(sum_i w_i k(x_i . m) x_i)`` [1]_,
+run from every sample at once; converged points closer than ``merge * h`` join one
+mode.
+
+References
+----------
+.. [1] T. Kobayashi and N. Otsu, "Von Mises-Fisher mean shift for clustering on a
+   hypersphere", ICPR 2010.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["MeanShiftResult", "spherical_mean_shift", "default_bandwidth"]
+
+_MAX_DEFAULT = math.pi / 8
+
+
+@dataclass(frozen=True)
+class MeanShiftResult:
+    """Modes of a spherical mean shift.
+
+    Attributes
+    ----------
+    modes : (K, D) ndarray
+        Unit vectors, ordered by decreasing total weight of their members.
+    labels : (N,) ndarray of int
+        The mode of each input direction.
+    bandwidth : float
+        The kernel bandwidth used, radians.
+    representatives : (K,) ndarray of int
+        For each mode, the index of the member direction closest to it (the paper's
+        representative hull sample).
+    counts : (K,) ndarray of int
+        Members of each mode.
+    n_iter : int
+        Mean-shift iterations run.
+    converged : bool
+        Whether every trajectory moved less than ``tol`` at the last iteration.
+    """
+
+    modes: np.ndarray
+    labels: np.ndarray
+    bandwidth: float
+    representatives: np.ndarray
+    counts: np.ndarray
+    n_iter: int = 0
+    converged: bool = True
+
+
+def _validate_directions(directions) -> np.ndarray:
+    try:
+        X = np.asarray(directions, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"directions: expected an (N, D) array of numbers, got {type(directions).__name__}") from exc
+    if X.ndim != 2 or X.shape[0] < 1 or X.shape[1] < 2:
+        raise ValueError(f"directions: expected an (N, D) array with N >= 1 and D >= 2, got shape {X.shape}")
+    if not np.all(np.isfinite(X)):
+        raise ValueError("directions: expected finite values, got NaN or infinity")
+    norms = np.linalg.norm(X, axis=1)
+    bad = np.flatnonzero(norms <= 1e-300)
+    if bad.size:
+        raise ValueError(f"directions: expected non-zero vectors, got zero rows at indices {bad[:5].tolist()}")
+    return X / norms[:, None]
+
+
+def _angles(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    return np.arccos(np.clip(A @ B.T, -1.0, 1.0))
+
+
+def default_bandwidth(directions, *, k=None) -> float:
+    """The data-driven bandwidth rule: the median angle from each direction to its ``k``-th nearest.
+
+    ``k = ceil(sqrt(N))`` (at most ``N - 1``) by default: large enough that a group of
+    neighbouring samples is covered by the kernel (the kernel density of a group is then
+    unimodal), small enough that groups ``k`` or more apart stay separate. Exact duplicates
+    are counted once, and the result is capped at ``pi / 8`` (22.5 degrees) so that
+    directions 45 degrees or more apart -- different expressions -- are never merged by the
+    default, whatever the sampling (with very few directions the median neighbour angle is
+    the gap between them).
+
+    Parameters
+    ----------
+    directions : (N, D) array_like
+        Non-zero vectors (normalised here).
+    k : int, optional
+        The neighbour rank.
+
+    Returns
+    -------
+    float
+        Radians, in ``[1e-6, pi / 8]``; ``pi / 8`` when ``N == 1``.
+    """
+    X = _validate_directions(directions)
+    X = np.unique(X, axis=0)
+    N = X.shape[0]
+    if N < 2:
+        return _MAX_DEFAULT
+    if k is None:
+        k = math.ceil(math.sqrt(N))
+    k = int(min(max(k, 1), N - 1))
+    A = _angles(X, X)
+    np.fill_diagonal(A, np.inf)
+    kth = np.partition(A, k - 1, axis=1)[:, k - 1]
+    return float(min(max(np.median(kth), 1e-6), _MAX_DEFAULT))
+
+
+def spherical_mean_shift(directions, *, bandwidth=None, weights=None, max_iter=300, tol=1e-7,
+                         merge=0.5):
+    """Modes of the directions' kernel density on the unit hypersphere.
+
+    Parameters
+    ----------
+    directions : (N, D) array_like
+        Non-zero vectors (normalised here), e.g. hull samples minus the neutral face.
+    bandwidth : float, optional
+        Kernel standard deviation in radians. Default: :func:`default_bandwidth`, the
+        median angle from each direction to its ``ceil(sqrt(N))``-th nearest neighbour,
+        at most ``pi / 8``.
+    weights : (N,) array_like, optional
+        Non-negative weights of the directions (default all 1).
+    max_iter : int, optional
+        Iterations of the mean-shift update.
+    tol : float, optional
+        Convergence: every trajectory moves less than ``tol`` radians in one iteration.
+    merge : float, optional
+        Converged points closer than ``merge * bandwidth`` radians share a mode.
+
+    Returns
+    -------
+    MeanShiftResult
+        ``modes (K, D)``, ``labels (N,)``, ``bandwidth``, ``representatives (K,)``.
+
+    Raises
+    ------
+    ValueError
+        On bad input (zero vectors, NaN, negative weights, non-positive bandwidth).
+    """
+    X = _validate_directions(directions)
+    N, D = X.shape
+    if weights is None:
+        w = np.ones(N)
+    else:
+        w = np.asarray(weights, dtype=np.float64)
+        if w.shape != (N,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+            raise ValueError(f"weights: expected ({N},) finite non-negative values with a positive sum, "
+                             f"got shape {w.shape}")
+    if bandwidth is None:
+        h = default_bandwidth(X)
+    else:
+        h = float(bandwidth)
+        if not (np.isfinite(h) and h > 0):
+            raise ValueError(f"bandwidth: expected a positive number of radians, got {bandwidth!r}")
+    if not (int(max_iter) >= 1):
+        raise ValueError(f"max_iter: expected a positive integer, got {max_iter!r}")
+    if not (np.isfinite(merge) and merge > 0):
+        raise ValueError(f"merge: expected a positive fraction of the bandwidth, got {merge!r}")
+    inv_h2 = 1.0 / (h * h)
+    M = X.copy()
+    active = np.ones(N, dtype=bool)
+    n_iter = 0
+    chunk = max(1, int(2_000_000 // N))
+    for n_iter in range(1, int(max_iter) + 1):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            n_iter -= 1
+            break
+        for s in range(0, idx.size, chunk):
+            rows = idx[s:s + chunk]
+            K = np.exp((M[rows] @ X.T - 1.0) * inv_h2) * w
+            new = K @ X
+            norm = np.linalg.norm(new, axis=1)
+            ok = norm > 1e-300
+            new[ok] /= norm[ok, None]
+            new[~ok] = M[rows][~ok]
+            moved = np.arccos(np.clip(np.einsum("ij,ij->i", new, M[rows]), -1.0, 1.0))
+            M[rows] = new
+            active[rows] = moved >= tol
+    converged = not active.any()
+    # density at each converged point, to merge into the densest modes first
+    dens = np.concatenate([(np.exp((M[s:s + chunk] @ X.T - 1.0) * inv_h2) * w).sum(axis=1)
+                           for s in range(0, N, chunk)])
+    order = np.argsort(-dens, kind="stable")
+    radius = merge * h
+    labels = np.full(N, -1, dtype=np.intp)
+    centres = []
+    for i in order:
+        if centres:
+            C = np.asarray(centres)
+            ang = np.arccos(np.clip(C @ M[i], -1.0, 1.0))
+            j = int(ang.argmin())
+            if ang[j] < radius:
+                labels[i] = j
+                continue
+        centres.append(M[i])
+        labels[i] = len(centres) - 1
+    K_modes = len(centres)
+    modes = np.zeros((K_modes, D))
+    for j in range(K_modes):
+        members = labels == j
+        m = (w[members, None] * M[members]).sum(axis=0)
+        nm = np.linalg.norm(m)
+        modes[j] = m / nm if nm > 1e-300 else centres[j]
+    # order modes by decreasing support (total weight), then relabel
+    support = np.bincount(labels, weights=w, minlength=K_modes)
+    counts = np.bincount(labels, minlength=K_modes)
+    perm = np.lexsort((-counts, -support))
+    modes = modes[perm]
+    relabel = np.empty(K_modes, dtype=np.intp)
+    relabel[perm] = np.arange(K_modes)
+    labels = relabel[labels]
+    counts = counts[perm]
+    reps = np.empty(K_modes, dtype=np.intp)
+    for j in range(K_modes):
+        members = np.flatnonzero(labels == j)
+        reps[j] = members[int(np.argmax(X[members] @ modes[j]))]
+    return MeanShiftResult(modes=modes, labels=labels, bandwidth=h, representatives=reps, counts=counts,
+                           n_iter=n_iter, converged=bool(converged))

@@ -1,0 +1,453 @@
+"""The travelling-salesman ordering of the dominant directions, solved to proven optimality.
+
+Section 3.3.3 of the paper orders the dominant directions around the control
+disk by the shortest closed tour through them, the distance being the angle
+between two directions (equation 5), and places them on the circle with gaps
+proportional to the tour's angles (equation 4). The paper used simulated
+annealing (a good tour, no proof, "less than 2 minutes for 30 directions");
+here the tour is exact:
+
+- ``n <= 3``: every tour has the same cost;
+- ``n <= 13``: Held-Karp dynamic programming, vectorised over subsets;
+- larger ``n``: an integer program on ``scipy.optimize.milp`` (HiGHS) over the
+  edges of the symmetric problem, with the degree constraints and lazily added
+  subtour-elimination cuts: solve, find the subtours as connected components,
+  cut each, repeat until the solution is one tour. Every intermediate optimum
+  is a lower bound; a 2-opt/Or-opt tour gives the upper bound used when a time
+  limit stops the search.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["TSPResult", "solve_tsp", "angle_matrix", "embed_tour", "tour_cost"]
+
+_METHODS = ("auto", "held-karp", "milp", "brute-force", "heuristic")
+_HELD_KARP_MAX = 13
+_BRUTE_FORCE_MAX = 11
+
+
+@dataclass(frozen=True)
+class TSPResult:
+    """A closed tour and what is proven about it.
+
+    Attributes
+    ----------
+    tour : (n,) ndarray of int
+        The order of the cities, starting at 0 (the tour closes back to 0).
+    cost : float
+        Length of the closed tour.
+    lower_bound : float
+        A proven lower bound on the optimal length (``cost`` when optimal).
+    gap : float
+        ``(cost - lower_bound) / cost`` (0 when proven optimal or when ``cost`` is 0).
+    method : str
+        The method that produced the tour.
+    proven_optimal : bool
+        Whether the tour is proven optimal (within floating-point tolerance).
+    time_s : float
+        Wall time of the solve.
+    n_cuts : int
+        Subtour-elimination cuts added (``milp`` only).
+    n_solves : int
+        Integer programs solved (``milp`` only).
+    """
+
+    tour: np.ndarray
+    cost: float
+    lower_bound: float
+    gap: float
+    method: str
+    proven_optimal: bool
+    time_s: float = 0.0
+    n_cuts: int = 0
+    n_solves: int = 0
+
+
+def _validate_distances(distances, name="distances") -> np.ndarray:
+    try:
+        D = np.asarray(distances, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: expected an (n, n) array of numbers, got {type(distances).__name__}") from exc
+    if D.ndim != 2 or D.shape[0] != D.shape[1] or D.shape[0] < 1:
+        raise ValueError(f"{name}: expected a square (n, n) array with n >= 1, got shape {D.shape}")
+    if not np.all(np.isfinite(D)):
+        raise ValueError(f"{name}: expected finite values, got NaN or infinity")
+    if np.any(D < 0):
+        raise ValueError(f"{name}: expected non-negative distances, got a minimum of {D.min():g}")
+    scale = max(1.0, float(np.abs(D).max()))
+    asym = float(np.abs(D - D.T).max())
+    if asym > 1e-9 * scale:
+        raise ValueError(f"{name}: expected a symmetric matrix, got max |d_ij - d_ji| = {asym:g}")
+    D = 0.5 * (D + D.T)
+    np.fill_diagonal(D, 0.0)
+    return D
+
+
+def tour_cost(distances, tour) -> float:
+    """Length of the closed tour ``tour`` under ``distances : (n, n)``."""
+    D = np.asarray(distances, dtype=np.float64)
+    t = np.asarray(tour, dtype=np.intp)
+    return float(D[t, np.roll(t, -1)].sum()) if t.size > 1 else 0.0
+
+
+def _canonical(tour) -> np.ndarray:
+    """Rotate to start at 0 and orient so that the second city is the smaller neighbour of 0."""
+    t = np.asarray(tour, dtype=np.intp)
+    t = np.roll(t, -int(np.flatnonzero(t == 0)[0]))
+    if t.size > 2 and t[-1] < t[1]:
+        t = np.r_[t[:1], t[1:][::-1]]
+    return t
+
+
+def _brute_force(D: np.ndarray) -> np.ndarray:
+    n = D.shape[0]
+    best, best_t = math.inf, None
+    for perm in itertools.permutations(range(1, n)):
+        if n > 2 and perm[0] > perm[-1]:
+            continue  # each cycle once, not in both orientations
+        t = (0, *perm)
+        c = sum(D[t[k], t[(k + 1) % n]] for k in range(n))
+        if c < best - 1e-12:
+            best, best_t = c, t
+    return np.asarray(best_t, dtype=np.intp)
+
+
+def _held_karp(D: np.ndarray) -> np.ndarray:
+    """Exact DP over subsets of {1..n-1}; dp[S, j] = shortest path 0 -> ... -> j visiting S."""
+    n = D.shape[0]
+    m = n - 1
+    full = 1 << m
+    dp = np.full((full, m), np.inf)
+    parent = np.full((full, m), -1, dtype=np.int8)
+    W = D[1:, 1:]
+    for k in range(m):
+        dp[1 << k, k] = D[0, k + 1]
+    masks = np.arange(full)
+    popcount = np.zeros(full, dtype=np.int64)
+    for k in range(m):
+        popcount += (masks >> k) & 1
+    for size in range(2, m + 1):
+        layer = masks[popcount == size]
+        for k in range(m):
+            sub = layer[(layer >> k) & 1 == 1]
+            prev = sub ^ (1 << k)
+            cand = dp[prev] + W[:, k]  # (len, m): arrive at k from j
+            j = cand.argmin(axis=1)
+            dp[sub, k] = cand[np.arange(sub.size), j]
+            parent[sub, k] = j
+    closing = dp[full - 1] + D[1:, 0]
+    last = int(closing.argmin())
+    tour = []
+    mask = full - 1
+    while last >= 0:
+        tour.append(last + 1)
+        nxt = int(parent[mask, last])
+        mask ^= 1 << last
+        last = nxt
+    return np.asarray([0, *tour[::-1]], dtype=np.intp)
+
+
+def _two_opt(D: np.ndarray, tour: np.ndarray) -> np.ndarray:
+    """2-opt and Or-opt (segment moves of 1-3) to a local optimum."""
+    t = list(tour)
+    n = len(t)
+    if n < 4:
+        return np.asarray(t, dtype=np.intp)
+    improved = True
+    while improved:
+        improved = False
+        arr = np.asarray(t)
+        for i in range(n - 1):
+            a, b = arr[i], arr[i + 1]
+            c = arr[i + 2:]
+            d = np.roll(arr, -1)[i + 2:]
+            delta = D[a, c] + D[b, d] - D[a, b] - D[c, d]
+            if i == 0:
+                delta = delta[:-1] if delta.size else delta  # the edge (last, first) shares a
+            if delta.size and delta.min() < -1e-12:
+                j = i + 2 + int(delta.argmin())
+                arr[i + 1:j + 1] = arr[i + 1:j + 1][::-1]
+                t = list(arr)
+                improved = True
+                break
+        if improved:
+            continue
+        for seg in (1, 2, 3):
+            for i in range(n):
+                idx = [(i + k) % n for k in range(seg)]
+                prev, nxt = t[(i - 1) % n], t[(i + seg) % n]
+                s0, s1 = t[idx[0]], t[idx[-1]]
+                gain = D[prev, s0] + D[s1, nxt] - D[prev, nxt]
+                rest = [t[(i + seg + k) % n] for k in range(n - seg)]
+                best, where, rev = 1e-12, None, False
+                for p in range(len(rest) - 1):
+                    u, v = rest[p], rest[p + 1]
+                    for r in (False, True):
+                        x0, x1 = (s1, s0) if r else (s0, s1)
+                        add = D[u, x0] + D[x1, v] - D[u, v]
+                        if gain - add > best:
+                            best, where, rev = gain - add, p, r
+                if where is not None:
+                    segment = [t[j] for j in idx]
+                    if rev:
+                        segment = segment[::-1]
+                    t = rest[:where + 1] + segment + rest[where + 1:]
+                    improved = True
+                    break
+            if improved:
+                break
+    return np.asarray(t, dtype=np.intp)
+
+
+def _heuristic(D: np.ndarray) -> np.ndarray:
+    """Best 2-opt/Or-opt local optimum from a few nearest-neighbour starts."""
+    n = D.shape[0]
+    best, best_c = None, math.inf
+    for start in range(min(n, 5)):
+        seen = np.zeros(n, dtype=bool)
+        t = [start]
+        seen[start] = True
+        for _ in range(n - 1):
+            d = np.where(seen, np.inf, D[t[-1]])
+            k = int(d.argmin())
+            t.append(k)
+            seen[k] = True
+        t = _two_opt(D, np.asarray(t))
+        c = tour_cost(D, t)
+        if c < best_c - 1e-12:
+            best, best_c = t, c
+    return best
+
+
+def _components(n: int, edges: np.ndarray) -> list[np.ndarray]:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    g = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    k, lab = connected_components(g, directed=False)
+    return [np.flatnonzero(lab == c) for c in range(k)]
+
+
+def _tour_from_edges(n: int, edges: np.ndarray) -> np.ndarray:
+    nbr = [[] for _ in range(n)]
+    for a, b in edges:
+        nbr[a].append(b)
+        nbr[b].append(a)
+    tour, prev, cur = [0], -1, 0
+    for _ in range(n - 1):
+        nxt = nbr[cur][0] if nbr[cur][0] != prev else nbr[cur][1]
+        tour.append(nxt)
+        prev, cur = cur, nxt
+    return np.asarray(tour, dtype=np.intp)
+
+
+def _milp(D: np.ndarray, time_limit, t0):
+    from scipy.optimize import Bounds, LinearConstraint, milp
+    from scipy.sparse import coo_matrix, csr_matrix, vstack
+
+    n = D.shape[0]
+    iu, ju = np.triu_indices(n, 1)
+    n_e = iu.size
+    cost = D[iu, ju]
+    e_ids = np.arange(n_e)
+    deg = csr_matrix(coo_matrix((np.ones(2 * n_e), (np.r_[iu, ju], np.r_[e_ids, e_ids])), shape=(n, n_e)))
+    rows = [deg]
+    lo, hi = [np.full(n, 2.0)], [np.full(n, 2.0)]
+    ub_tour = _heuristic(D)
+    ub = tour_cost(D, ub_tour)
+    lb = 0.0
+    n_cuts = n_solves = 0
+    edge_of = np.full((n, n), -1, dtype=np.int64)
+    edge_of[iu, ju] = e_ids
+    edge_of[ju, iu] = e_ids
+
+    def cut_row(S: np.ndarray):
+        inside = np.zeros(n, dtype=bool)
+        inside[S] = True
+        cross = inside[iu] != inside[ju]  # edges leaving S: at least 2 of them
+        return csr_matrix((np.ones(cross.sum()), (np.zeros(cross.sum(), dtype=np.int64), np.flatnonzero(cross))),
+                          shape=(1, n_e))
+
+    while True:
+        opts = {"disp": False}
+        if time_limit is not None:
+            left = time_limit - (time.perf_counter() - t0)
+            if left <= 0:
+                break
+            opts["time_limit"] = left
+        A = vstack(rows, format="csr")
+        res = milp(cost, integrality=np.ones(n_e), bounds=Bounds(0, 1),
+                   constraints=LinearConstraint(A, np.concatenate(lo), np.concatenate(hi)), options=opts)
+        n_solves += 1
+        # the optimum of a relaxation (fewer subtour cuts) bounds the tour from below
+        dual = getattr(res, "mip_dual_bound", None)
+        if res.status == 0 and res.fun is not None:
+            lb = max(lb, float(res.fun))
+        elif dual is not None and np.isfinite(dual):
+            lb = max(lb, float(dual))
+        if res.x is None:
+            break
+        x = res.x > 0.5
+        edges = np.c_[iu[x], ju[x]]
+        comps = _components(n, edges)
+        if len(comps) == 1:
+            tour = _tour_from_edges(n, edges)
+            c = tour_cost(D, tour)
+            if res.status == 0:
+                return tour, c, c, True, n_cuts, n_solves
+            if c < ub:
+                ub_tour, ub = tour, c
+            break
+        for S in comps:
+            rows.append(cut_row(S))
+            lo.append(np.array([2.0]))
+            hi.append(np.array([np.inf]))
+            n_cuts += 1
+        if res.status != 0:
+            break
+    return ub_tour, ub, min(lb, ub), False, n_cuts, n_solves
+
+
+def solve_tsp(distances, *, method="auto", time_limit=None):
+    """Shortest closed tour through all cities, with a proof of optimality.
+
+    Parameters
+    ----------
+    distances : (n, n) array_like
+        Symmetric, non-negative, finite distances (the diagonal is ignored).
+    method : {"auto", "held-karp", "milp", "brute-force", "heuristic"}, optional
+        ``"auto"``: the trivial answer for ``n <= 3``, Held-Karp dynamic programming for
+        ``n <= 13``, the integer program with lazy subtour cuts above. ``"brute-force"``
+        enumerates every tour (``n <= 11``, for tests). ``"heuristic"``: 2-opt/Or-opt only
+        (not proven; the lower bound is then the trivial one of the minimum degree-2
+        edges, see ``lower_bound``).
+    time_limit : float, optional
+        Seconds for the ``milp`` search; when it runs out, the best tour known is
+        returned with ``proven_optimal=False`` and the best proven ``lower_bound``.
+
+    Returns
+    -------
+    TSPResult
+        ``tour (n,)`` starting at 0, ``cost``, ``lower_bound``, ``gap``, ``method``,
+        ``proven_optimal``.
+
+    Raises
+    ------
+    ValueError
+        When ``distances`` is not a square, symmetric, non-negative finite matrix, or
+        the method is unknown or too small for ``n``.
+    """
+    t0 = time.perf_counter()
+    D = _validate_distances(distances)
+    if method not in _METHODS:
+        raise ValueError(f"method: expected one of {_METHODS}, got {method!r}")
+    if time_limit is not None and not (np.isfinite(time_limit) and time_limit > 0):
+        raise ValueError(f"time_limit: expected a positive number of seconds or None, got {time_limit!r}")
+    n = D.shape[0]
+    n_cuts = n_solves = 0
+    if n <= 3 and method != "heuristic":
+        tour, used = np.arange(n, dtype=np.intp), "trivial"
+        cost = tour_cost(D, tour)
+        lb, proven = cost, True
+    elif method == "brute-force":
+        if n > _BRUTE_FORCE_MAX:
+            raise ValueError(f"method: 'brute-force' is limited to n <= {_BRUTE_FORCE_MAX}, got n = {n}")
+        tour, used = _brute_force(D), "brute-force"
+        cost = tour_cost(D, tour)
+        lb, proven = cost, True
+    elif method == "held-karp" or (method == "auto" and n <= _HELD_KARP_MAX):
+        if n > 20:
+            raise ValueError(f"method: 'held-karp' needs 2^n memory, limited to n <= 20, got n = {n}")
+        tour, used = _held_karp(D), "held-karp"
+        cost = tour_cost(D, tour)
+        lb, proven = cost, True
+    elif method == "heuristic":
+        tour, used = _heuristic(D) if n > 3 else np.arange(n), "heuristic"
+        cost = tour_cost(D, tour)
+        # every tour uses two edges at each city: half the sum of each city's two cheapest
+        two = np.sort(D + np.diag(np.full(n, np.inf)), axis=1)[:, :2] if n > 2 else D
+        lb, proven = min(cost, 0.5 * float(two.sum())), False
+    else:
+        tour, cost, lb, proven, n_cuts, n_solves = _milp(D, time_limit, t0)
+        used = "milp"
+    tour = _canonical(tour)
+    cost = tour_cost(D, tour)
+    if proven:
+        lb = cost
+    gap = 0.0 if (proven or cost <= 0) else max(0.0, (cost - lb) / cost)
+    return TSPResult(tour=tour, cost=cost, lower_bound=float(lb), gap=float(gap), method=used,
+                     proven_optimal=bool(proven), time_s=time.perf_counter() - t0,
+                     n_cuts=n_cuts, n_solves=n_solves)
+
+
+def angle_matrix(directions) -> np.ndarray:
+    """Angles between directions: ``arccos`` of the clipped dot products of the normalised rows.
+
+    Parameters
+    ----------
+    directions : (n, D) array_like
+        Non-zero direction vectors (normalised here).
+
+    Returns
+    -------
+    (n, n) ndarray
+        Symmetric, zero diagonal, values in ``[0, pi]``.
+    """
+    try:
+        U = np.asarray(directions, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"directions: expected an (n, D) array of numbers, got {type(directions).__name__}") from exc
+    if U.ndim != 2 or U.shape[0] < 1 or U.shape[1] < 1:
+        raise ValueError(f"directions: expected an (n, D) array with n >= 1, got shape {U.shape}")
+    if not np.all(np.isfinite(U)):
+        raise ValueError("directions: expected finite values, got NaN or infinity")
+    norms = np.linalg.norm(U, axis=1)
+    if np.any(norms <= 0):
+        raise ValueError(f"directions: expected non-zero vectors, got a zero row at {np.flatnonzero(norms <= 0)[:5]}")
+    U = U / norms[:, None]
+    A = np.arccos(np.clip(U @ U.T, -1.0, 1.0))
+    A = 0.5 * (A + A.T)
+    np.fill_diagonal(A, 0.0)
+    return A
+
+
+def embed_tour(distances, tour) -> np.ndarray:
+    """Place the tour's cities on the circle, gaps proportional to the tour's edges (eq. 4).
+
+    Parameters
+    ----------
+    distances : (n, n) array_like
+        The distances the tour was solved on (angles between directions).
+    tour : (n,) array_like of int
+        A permutation of ``0..n-1``; ``tour[0]`` is placed at angle 0 and the tour runs
+        counter-clockwise.
+
+    Returns
+    -------
+    (n,) ndarray
+        ``angles[i]`` in ``[0, 2 pi)`` is the position of city ``i`` (indexed by city, not by
+        tour position). Consecutive gaps are ``2 pi d / cost`` and sum to ``2 pi``. When the
+        tour's length is 0 (all cities coincide) the cities are spread evenly.
+    """
+    D = _validate_distances(distances)
+    n = D.shape[0]
+    t = np.asarray(tour)
+    if t.shape != (n,) or not np.issubdtype(t.dtype, np.integer) or not np.array_equal(np.sort(t), np.arange(n)):
+        raise ValueError(f"tour: expected a permutation of 0..{n - 1} of shape ({n},), got {t!r}")
+    edges = D[t, np.roll(t, -1)] if n > 1 else np.zeros(1)
+    total = float(edges.sum())
+    if total > 0:
+        gaps = 2 * np.pi * edges / total
+    else:
+        gaps = np.full(n, 2 * np.pi / n)
+    pos = np.concatenate([[0.0], np.cumsum(gaps[:-1])])
+    angles = np.empty(n)
+    angles[t] = np.mod(pos, 2 * np.pi)
+    return angles
