@@ -1,0 +1,1217 @@
+"""The control disk: section 3.3 of Stoiber, Seguier & Breton (IUI 2009).
+
+From the appearance parameters ``c`` of every database sample (one row per
+frame) this module builds the 2-D control disk of the paper:
+
+1. **Neutral** (3.3.2): the sample given by the user, or, when none is given,
+   the *densest* sample: the maximum of a Gaussian kernel density estimate in
+   the first ``k`` appearance dimensions (Scott's bandwidth). Neutral faces
+   are the most frequent ones in a capture session and sit at the centre of
+   the cloud (figure 3), so the mode of the density is the documented rule.
+2. **Hull** (3.2.2, 3.3.2): the exact convex-hull vertices of the samples in
+   the first ``k`` dimensions (``k = 8`` as in the paper), by
+   :func:`model._hull.extreme_points`. When the samples span fewer than ``k``
+   dimensions (a *degenerate* hull), the hull is computed in the subspace
+   they span (its rank ``r``, found by SVD) and a note is recorded; ``r < 2``
+   is an error.
+3. **Dominant directions** (3.3.2): the unit directions from neutral to the
+   hull samples, clustered on the hypersphere by
+   :func:`model._meanshift.spherical_mean_shift`. Each mode is represented by
+   its most extreme hull sample (largest projection on the mode): the segment
+   neutral -> representative is the direction, and the representative is its
+   extreme (intensity 1). Modes closer than ``min_angle`` are duplicates and
+   are merged; modes whose cone holds fewer than ``min_support`` database
+   samples are dropped as outliers; at most ``max_directions`` are kept (the
+   most populated). Fewer than 3 directions: the mean-shift is rerun with half
+   the bandwidth (twice at most), then a ``ValueError``.
+4. **Key expressions** (the A-database, 3.2.2): neutral, every direction's
+   extreme, then hull samples chosen greedily by maximum volume (each step
+   takes the hull sample farthest from the linear span of those already
+   chosen) up to ``n_key`` expressions (27 by default, the paper's 25-30).
+5. **Embedding** (3.3.3): the angle matrix between the directions, a
+   travelling-salesman tour over it solved exactly
+   (:func:`model._tsp.solve_tsp`), and the directions placed on the circle in
+   tour order with gaps proportional to the tour's angles (equation 4).
+   Radius = intensity: 0 at neutral, 1 at the direction's extreme.
+6. **Control mapping CM2** (3.3.4): a thin-plate spline
+   (:class:`scipy.interpolate.RBFInterpolator`) from the disk to the human
+   appearance space, fitted on anchors (the centre = neutral, every direction
+   at the radii ``radii``) and on the database samples placed in the disk
+   (each sample is explained as a non-negative mix of the two directions of
+   one sector; samples that no sector explains are left out), averaged in
+   polar cells. The smoothing is chosen by k-fold cross-validation over the
+   placed cells. **CM1** (disk -> an avatar's appearance space) is built by
+   :meth:`ControlDisk.avatar_mapping` from the avatar's versions of the key
+   expressions, with the same anchors.
+
+Points outside the unit disk are projected onto its rim.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "ControlDisk",
+    "AvatarMapping",
+    "estimate_neutral",
+    "select_key_expressions",
+    "key_expression_reconstruction",
+    "disk_path",
+    "write_animation",
+]
+
+#: Fewest samples a control disk is built from.
+MIN_SAMPLES = 12
+#: Smoothing candidates of the cross-validation (the TPS kernel on the unit disk is O(1)).
+SMOOTHING_GRID = tuple(float(s) for s in np.logspace(-6, 1, 8))
+
+
+# --------------------------------------------------------------------------- validation
+def _as_params(params, name="params") -> np.ndarray:
+    arr = np.asarray(params, dtype=np.float64)
+    if arr.ndim != 2:
+        raise ValueError(f"{name}: expected a (N, n_c) array, got shape {arr.shape}")
+    if arr.shape[1] < 2:
+        raise ValueError(f"{name}: expected at least 2 appearance dimensions, got {arr.shape[1]}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name}: expected finite values, got {int((~np.isfinite(arr)).sum())} NaN/inf entries")
+    return arr
+
+
+def _as_xy(xy, name="xy") -> tuple[np.ndarray, bool]:
+    arr = np.asarray(xy, dtype=np.float64)
+    single = arr.ndim == 1
+    if single:
+        arr = arr[None]
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise ValueError(f"{name}: expected a (M, 2) array of disk points, got shape {np.shape(xy)}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name}: expected finite disk coordinates")
+    return arr, single
+
+
+def _clip_to_disk(xy: np.ndarray) -> np.ndarray:
+    r = np.linalg.norm(xy, axis=1, keepdims=True)
+    return np.where(r > 1.0, xy / np.maximum(r, 1e-300), xy)
+
+
+# --------------------------------------------------------------------------- neutral
+def estimate_neutral(params, *, k: int = 8, max_reference: int = 4000, seed: int = 0) -> int:
+    """Index of the densest sample: the mode of a Gaussian KDE in the first ``k`` dimensions.
+
+    Parameters
+    ----------
+    params : (N, n_c) array_like
+        Appearance parameters of the database samples.
+    k : int, optional
+        Number of leading appearance dimensions used (all when fewer).
+    max_reference : int, optional
+        The density is evaluated against at most this many samples (a random
+        subset, fixed by ``seed``), which keeps the cost O(N * max_reference).
+    seed : int, optional
+        Seed of that subset.
+
+    Returns
+    -------
+    index : int
+        Row of ``params`` with the highest estimated density. The bandwidth is
+        Scott's rule ``h = sigma * N ** (-1 / (d + 4))`` with ``sigma`` the root
+        mean variance of the ``d`` dimensions used.
+    """
+    X = _as_params(params)
+    if k < 1:
+        raise ValueError(f"k: expected a positive number of dimensions, got {k}")
+    X = X[:, : min(k, X.shape[1])]
+    n, d = X.shape
+    sigma = float(np.sqrt(X.var(axis=0).mean()))
+    if sigma == 0.0:
+        return 0
+    h = sigma * n ** (-1.0 / (d + 4))
+    rng = np.random.default_rng(seed)
+    ref = X if n <= max_reference else X[rng.choice(n, max_reference, replace=False)]
+    dens = np.empty(n)
+    sq_ref = (ref**2).sum(1)
+    for lo in range(0, n, 1024):
+        block = X[lo : lo + 1024]
+        d2 = (block**2).sum(1)[:, None] + sq_ref[None] - 2 * block @ ref.T
+        dens[lo : lo + 1024] = np.exp(-np.maximum(d2, 0) / (2 * h * h)).sum(1)
+    return int(np.argmax(dens))
+
+
+# --------------------------------------------------------------------------- key expressions
+def select_key_expressions(params, neutral_index: int, candidates, *, required=(), n_key: int = 27) -> np.ndarray:
+    """The A-database: neutral, the ``required`` samples, then max-volume picks among ``candidates``.
+
+    Parameters
+    ----------
+    params : (N, n_c) array_like
+        Appearance parameters.
+    neutral_index : int
+        Row of the neutral sample; always the first key expression.
+    candidates : (H,) array_like of int
+        Rows to choose from (the hull samples).
+    required : (R,) array_like of int, optional
+        Rows always included after neutral (the directions' extremes), in order.
+    n_key : int, optional
+        Total number of key expressions, neutral included.
+
+    Returns
+    -------
+    key : (n_key,) ndarray of int
+        Distinct rows of ``params`` (fewer when there are not enough candidates).
+        Each greedy step takes the candidate whose offset from neutral is farthest
+        from the span of the offsets already chosen: a greedy maximisation of the
+        volume of the simplex of key expressions (column-pivoted Gram-Schmidt).
+    """
+    X = _as_params(params)
+    if n_key < 2:
+        raise ValueError(f"n_key: expected at least 2 key expressions, got {n_key}")
+    cand = np.unique(np.asarray(candidates, dtype=np.int64))
+    chosen = [int(neutral_index)]
+    for r in np.asarray(required, dtype=np.int64).ravel():
+        if int(r) not in chosen and len(chosen) < n_key:
+            chosen.append(int(r))
+    V = X - X[neutral_index]
+    basis = np.zeros((0, X.shape[1]))
+    for idx in chosen[1:]:
+        basis = _gram_add(basis, V[idx])
+    pool = np.array([c for c in cand if c not in set(chosen)], dtype=np.int64)
+    R = V[pool].copy()
+    if len(basis):
+        R -= (R @ basis.T) @ basis
+    while len(chosen) < n_key and len(pool):
+        norms = np.einsum("ij,ij->i", R, R)
+        j = int(np.argmax(norms))
+        if norms[j] <= 1e-24:
+            break
+        chosen.append(int(pool[j]))
+        q = R[j] / np.sqrt(norms[j])
+        R -= np.outer(R @ q, q)
+        keep = np.arange(len(pool)) != j
+        pool, R = pool[keep], R[keep]
+    return np.asarray(chosen, dtype=np.int64)
+
+
+def _gram_add(basis: np.ndarray, v: np.ndarray) -> np.ndarray:
+    r = v - basis.T @ (basis @ v) if len(basis) else v.copy()
+    n = np.linalg.norm(r)
+    if n <= 1e-12 * max(np.linalg.norm(v), 1e-300):
+        return basis
+    return np.vstack([basis, r / n])
+
+
+def key_expression_reconstruction(params, key_indices, *, neutral_index: int, model_unexplained: float | None = None,
+                                  n_random: int = 5, seed: int = 0) -> dict:
+    """Measure the paper's claim: a model of the key expressions alone reconstructs the database.
+
+    The "key model" is the linear (affine) model trained on the key expressions
+    only: neutral plus the span of the key expressions' offsets from neutral
+    (what an appearance model trained on those samples can represent). Every
+    database sample is projected on it; the error is the share of the
+    database's variance (in the appearance space) it loses.
+
+    Parameters
+    ----------
+    params : (N, n_c) array_like
+        Appearance parameters of the whole database.
+    key_indices : (n_key,) array_like of int
+        Rows of the key expressions (neutral included).
+    neutral_index : int
+        Row of the neutral sample.
+    model_unexplained : float, optional
+        The full model's own unexplained variance share (``1 - sum(variance_ratio)``)
+        so that both errors are put on the scale of the raw data.
+    n_random : int, optional
+        Number of random selections of the same size, the baseline.
+    seed : int, optional
+        Seed of the random baseline.
+
+    Returns
+    -------
+    figures : dict
+        ``key_unexplained`` (share of the modelled variance the key model misses),
+        ``pca_unexplained`` (the best linear model of the same dimension: the
+        lower bound), ``random_unexplained`` (mean over random selections of the
+        same size), ``key_rms_error``, ``n_key``, ``rank``, and, with
+        ``model_unexplained``, ``full_model_unexplained_of_data`` and
+        ``key_model_unexplained_of_data`` (both relative to the raw data).
+    """
+    X = _as_params(params)
+    key = np.asarray(key_indices, dtype=np.int64)
+    total = float(((X - X.mean(0)) ** 2).sum())
+    if total == 0:
+        raise ValueError("params: the database has no variance")
+
+    def lost(rows):
+        E = X[rows] - X[neutral_index]
+        u, s, vt = np.linalg.svd(E, full_matrices=False)
+        B = vt[s > 1e-10 * max(s.max(initial=0), 1e-300)]
+        V = X - X[neutral_index]
+        res = V - (V @ B.T) @ B
+        return float((res**2).sum()), len(B)
+
+    key_lost, rank = lost(key)
+    rng = np.random.default_rng(seed)
+    rand = []
+    others = np.setdiff1d(np.arange(len(X)), [neutral_index])
+    for _ in range(n_random):
+        rows = np.concatenate([[neutral_index], rng.choice(others, min(len(key) - 1, len(others)), replace=False)])
+        rand.append(lost(rows)[0] / total)
+    s = np.linalg.svd(X - X.mean(0), compute_uv=False) ** 2
+    pca_lost = float(s[rank:].sum()) / total
+    out = {
+        "n_key": int(len(key)),
+        "rank": int(rank),
+        "key_unexplained": key_lost / total,
+        "key_rms_error": math.sqrt(key_lost / len(X)),
+        "pca_unexplained": pca_lost,
+        "random_unexplained": float(np.mean(rand)) if rand else None,
+        "database_rms": math.sqrt(total / len(X)),
+    }
+    if model_unexplained is not None:
+        m = float(model_unexplained)
+        out["full_model_unexplained_of_data"] = m
+        out["key_model_unexplained_of_data"] = m + (1 - m) * out["key_unexplained"]
+    return out
+
+
+# --------------------------------------------------------------------------- paths and files
+def disk_path(waypoints, *, frames_per_segment: int = 25) -> np.ndarray:
+    """Points along straight segments between ``waypoints``, clipped into the unit disk.
+
+    Parameters
+    ----------
+    waypoints : (P, 2) array_like
+        Disk points, ``P >= 2``.
+    frames_per_segment : int, optional
+        Frames per segment; the last waypoint is included once.
+
+    Returns
+    -------
+    xy : ((P - 1) * frames_per_segment + 1, 2) ndarray
+    """
+    wp, _ = _as_xy(waypoints, "waypoints")
+    if len(wp) < 2:
+        raise ValueError(f"waypoints: expected at least 2 points, got {len(wp)}")
+    if int(frames_per_segment) < 1:
+        raise ValueError(f"frames_per_segment: expected a positive integer, got {frames_per_segment}")
+    n = int(frames_per_segment)
+    t = np.arange(n) / n
+    pts = [a + t[:, None] * (b - a) for a, b in zip(wp[:-1], wp[1:])]
+    pts.append(wp[-1:])
+    return _clip_to_disk(np.concatenate(pts))
+
+
+def write_animation(frames, path, *, fps: float = 25.0) -> Path:
+    """Write frames to ``path``: ``.mp4``/``.avi`` (OpenCV, 'mp4v') or ``.gif`` (Pillow).
+
+    Parameters
+    ----------
+    frames : sequence of (H, W, 3) uint8 BGR or (H, W) uint8 images
+        All of one size.
+    path : str or Path
+        Output file; its suffix picks the format.
+    fps : float, optional
+        Frames per second.
+    """
+    path = Path(path)
+    frames = [np.asarray(f) for f in frames]
+    if not frames:
+        raise ValueError("frames: expected at least one frame")
+    shape = frames[0].shape
+    for f in frames:
+        if f.dtype != np.uint8 or f.shape != shape:
+            raise ValueError(f"frames: expected uint8 images all of shape {shape}, got {f.dtype} {f.shape}")
+    if not fps > 0:
+        raise ValueError(f"fps: expected a positive frame rate, got {fps}")
+    suffix = path.suffix.lower()
+    if suffix in (".mp4", ".avi", ".mov"):
+        import cv2
+
+        h, w = shape[:2]
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
+        if not writer.isOpened():
+            raise OSError(f"{path}: OpenCV cannot open a video writer for this file")
+        try:
+            for f in frames:
+                writer.write(f if f.ndim == 3 else np.repeat(f[..., None], 3, axis=2))
+        finally:
+            writer.release()
+    elif suffix == ".gif":
+        from PIL import Image
+
+        imgs = [Image.fromarray(f[..., ::-1].copy() if f.ndim == 3 else f) for f in frames]
+        imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=max(int(round(1000 / fps)), 10), loop=0)
+    else:
+        raise ValueError(f"{path}: expected a .mp4, .avi, .mov or .gif file name, got suffix {path.suffix!r}")
+    if not path.is_file() or path.stat().st_size == 0:
+        raise OSError(f"{path}: nothing was written")
+    return path
+
+
+# --------------------------------------------------------------------------- TPS helper
+@dataclass
+class _TPS:
+    """A thin-plate spline from disk points to a vector space, kept as its training data."""
+
+    points: np.ndarray  # (P, 2)
+    values: np.ndarray  # (P, n)
+    smoothing: np.ndarray  # (P,)
+    _rbf: object = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self):
+        from scipy.interpolate import RBFInterpolator
+
+        self.points = np.asarray(self.points, np.float64)
+        self.values = np.asarray(self.values, np.float64)
+        self.smoothing = np.broadcast_to(np.asarray(self.smoothing, np.float64), (len(self.points),)).copy()
+        self._rbf = RBFInterpolator(self.points, self.values, kernel="thin_plate_spline", smoothing=self.smoothing)
+
+    def __call__(self, xy: np.ndarray) -> np.ndarray:
+        return self._rbf(xy)
+
+
+def _fit_tps(anchor_xy, anchor_c, data_xy, data_c, s, anchor_factor):
+    pts = np.concatenate([anchor_xy, data_xy])
+    vals = np.concatenate([anchor_c, data_c])
+    sm = np.concatenate([np.full(len(anchor_xy), s * anchor_factor), np.full(len(data_xy), s)])
+    return _TPS(pts, vals, sm)
+
+
+# --------------------------------------------------------------------------- the disk
+class ControlDisk:
+    """The 2-D control disk and its mapping CM2 to the human appearance space.
+
+    Build it with :meth:`from_estimate`; apply it with ``disk(xy)`` (or call it).
+    All attributes are plain arrays so that :mod:`model._bundle` stores them.
+
+    Attributes
+    ----------
+    params : (N, n_c) ndarray
+        The database the disk was built from.
+    neutral : (n_c,) ndarray
+        The neutral appearance (the disk's centre).
+    neutral_index : int
+        Its row in ``params`` (-1 when given as a vector).
+    hull_indices : (H,) ndarray of int
+        Rows on the convex hull of the first ``k`` dimensions.
+    hull_labels : (H,) ndarray of int
+        Direction of each hull sample (its nearest direction).
+    modes : (K, n_c) ndarray
+        Mean-shift modes (unit vectors) of the hull directions.
+    extreme_indices : (K,) ndarray of int
+        The representative (extreme) hull sample of each direction.
+    directions : (K, n_c) ndarray
+        Unit vectors from neutral to each extreme.
+    extents : (K,) ndarray
+        Distance from neutral to each extreme (radius 1 on the disk).
+    support : (K,) ndarray of int
+        Database samples whose nearest direction is this one.
+    angle_matrix : (K, K) ndarray
+        Angles (radians) between the directions.
+    tour : (K,) ndarray of int
+        Optimal TSP tour over the directions (the order around the circle).
+    angles : (K,) ndarray
+        Angle (radians, counter-clockwise from +x) of each direction on the disk.
+    key_indices : (n_key,) ndarray of int
+        The key expressions (A-database), neutral first.
+    """
+
+    def __init__(self, **arrays):
+        self._set(arrays)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_estimate(cls, params, *, neutral=None, k: int = 8, bandwidth=None, n_key: int = 27,
+                      radii=(0.25, 0.5, 0.75, 1.0), place_samples: bool = True, smoothing=None,
+                      anchor_smoothing: float = 0.1, max_directions: int = 30, min_support: int | None = None,
+                      min_angle: float = 0.1, min_extent: float = 0.2, mixture_tol: float = 0.25,
+                      max_residual: float = 0.6, n_rings: int = 10,
+                      cv_folds: int = 5, hull_tol: float = 1e-9, tsp_method: str = "auto", seed: int = 0):
+        """Build the control disk from the appearance parameters of a database.
+
+        Parameters
+        ----------
+        params : (N, n_c) array_like
+            Appearance parameters, one row per sample, dimensions ordered by
+            decreasing variance (the appearance model's ``params``).
+        neutral : int or (n_c,) array_like, optional
+            Row of the neutral sample, or the neutral appearance itself; by
+            default :func:`estimate_neutral` (the densest sample).
+        k : int, optional
+            Leading dimensions used for the hull (8, as in the paper).
+        bandwidth : float, optional
+            Mean-shift bandwidth; by default the mean-shift's own data rule.
+        n_key : int, optional
+            Number of key expressions (A-database), neutral included.
+        radii : sequence of float, optional
+            Radii at which every direction anchors the TPS.
+        place_samples : bool, optional
+            Also fit CM2 on the database samples placed in the disk.
+        smoothing : float, optional
+            TPS smoothing of the placed samples; by default chosen by
+            ``cv_folds``-fold cross-validation over :data:`SMOOTHING_GRID`.
+        anchor_smoothing : float, optional
+            The anchors' smoothing, as a fraction of the samples'.
+        max_directions, min_support, min_angle, min_extent : optional
+            At most this many directions (the most populated); fewer
+            supporting samples than ``min_support`` (default: 2% of the
+            samples, at least 3) drops a direction; modes
+            closer than ``min_angle`` radians are merged; a direction whose
+            extreme is closer to neutral than ``min_extent`` times the median
+            extreme distance is noise around neutral and is dropped.
+        mixture_tol : float, optional
+            A direction whose extreme is, to this relative residual, a
+            non-negative mix ``alpha V_a + beta V_b`` of two other extremes with
+            ``alpha + beta <= 1.1`` (inside the triangle neutral-a-b: not extreme)
+            and that is less populated than both is *transitional*: it is dropped,
+            the disk reaches it between ``a`` and ``b``. 0 keeps every direction.
+        max_residual : float, optional
+            A sample is placed only when its sector explains it to this
+            relative residual.
+        n_rings : int, optional
+            Rings of the polar cells in which placed samples are averaged.
+        cv_folds : int, optional
+            Folds of the smoothing cross-validation.
+        hull_tol : float, optional
+            Tolerance of :func:`model._hull.extreme_points`.
+        tsp_method : str, optional
+            Passed to :func:`model._tsp.solve_tsp`.
+        seed : int, optional
+            Seed of the random parts (density subset, CV folds).
+
+        Returns
+        -------
+        disk : ControlDisk
+        """
+        from ._hull import extreme_points
+        from ._meanshift import spherical_mean_shift
+        from ._tsp import embed_tour, solve_tsp
+
+        timings: dict[str, float] = {}
+        notes: list[str] = []
+        X = _as_params(params)
+        n, n_c = X.shape
+        if n < MIN_SAMPLES:
+            raise ValueError(f"params: expected at least {MIN_SAMPLES} samples to build a control disk, got {n}")
+        if int(k) < 2:
+            raise ValueError(f"k: expected at least 2 hull dimensions, got {k}")
+        k = min(int(k), n_c)
+        if int(n_key) < 2:
+            raise ValueError(f"n_key: expected at least 2 key expressions, got {n_key}")
+        radii = np.asarray(radii, dtype=np.float64)
+        if radii.ndim != 1 or len(radii) == 0 or (radii <= 0).any() or (radii > 1).any():
+            raise ValueError(f"radii: expected radii in (0, 1], got {radii}")
+
+        # 1. neutral
+        t0 = time.perf_counter()
+        if neutral is None:
+            neutral_index = estimate_neutral(X, k=k, seed=seed)
+            c0 = X[neutral_index].copy()
+            notes.append(f"neutral estimated: sample {neutral_index}, the mode of a Gaussian KDE in the first {k} dims")
+        elif np.ndim(neutral) == 0:
+            neutral_index = int(neutral)
+            if not 0 <= neutral_index < n:
+                raise ValueError(f"neutral: expected a sample index in [0, {n}), got {neutral}")
+            c0 = X[neutral_index].copy()
+            notes.append(f"neutral given: sample {neutral_index}")
+        else:
+            c0 = np.asarray(neutral, dtype=np.float64)
+            if c0.shape != (n_c,) or not np.isfinite(c0).all():
+                raise ValueError(f"neutral: expected an index or a finite ({n_c},) vector, got shape {c0.shape}")
+            neutral_index = -1
+            notes.append("neutral given as a vector")
+        timings["neutral_s"] = time.perf_counter() - t0
+
+        # 2. hull in the first k dims (in the spanned subspace when degenerate)
+        t0 = time.perf_counter()
+        Y = X[:, :k] - X[:, :k].mean(0)
+        sv = np.linalg.svd(Y, compute_uv=False)
+        rank = int((sv > 1e-9 * max(sv[0], 1e-300)).sum())
+        if rank < 2:
+            raise ValueError(f"params: the samples span {rank} dimension(s) of the first {k}; "
+                             "a control disk needs a cloud of at least 2 dimensions")
+        if rank < k:
+            _, _, vt = np.linalg.svd(Y, full_matrices=False)
+            Y = Y @ vt[:rank].T
+            notes.append(f"degenerate hull: the samples span {rank} of the first {k} dimensions; "
+                         f"hull computed in that {rank}-D subspace")
+        hull = np.asarray(extreme_points(Y, tol=hull_tol), dtype=np.int64)
+        hull = hull[hull != neutral_index]
+        timings["hull_s"] = time.perf_counter() - t0
+
+        # 3. dominant directions
+        t0 = time.perf_counter()
+        V = X - c0
+        norms = np.linalg.norm(V, axis=1)
+        scale = float(np.median(norms[hull])) if len(hull) else 0.0
+        hull = hull[norms[hull] > 1e-9 * max(scale, 1e-300)]
+        if len(hull) < 3:
+            raise ValueError(f"params: only {len(hull)} hull samples away from neutral; need at least 3")
+        U = V[hull] / norms[hull, None]
+        if min_support is None:
+            min_support = max(3, int(math.ceil(0.02 * n)))
+        bw = bandwidth
+        for attempt in range(3):
+            ms = spherical_mean_shift(U, bandwidth=bw)
+            modes = _unit(np.asarray(ms.modes, dtype=np.float64))
+            modes, extreme_idx = _select_directions(modes, V, norms, hull, U, scale=scale, min_angle=min_angle,
+                                                    min_support=min_support, max_directions=max_directions,
+                                                    min_extent=min_extent, mixture_tol=mixture_tol, notes=notes)
+            if len(modes) >= 3:
+                break
+            bw = 0.5 * float(ms.bandwidth)
+            notes.append(f"mean-shift gave {len(modes)} usable directions; retried with bandwidth {bw:.4g}")
+        else:
+            raise ValueError(f"params: found only {len(modes)} dominant direction(s); a control disk needs at least 3 "
+                             "(the expressions vary too little, or pass a smaller bandwidth)")
+        used_bandwidth = float(ms.bandwidth)
+        ext_vec = V[extreme_idx]
+        extents = np.linalg.norm(ext_vec, axis=1)
+        dirs = ext_vec / extents[:, None]
+        hull_labels = np.argmax(U @ dirs.T, axis=1)
+        support = _population(dirs, V, norms, scale)
+        timings["directions_s"] = time.perf_counter() - t0
+
+        # 4. embedding
+        t0 = time.perf_counter()
+        A = np.arccos(np.clip(dirs @ dirs.T, -1.0, 1.0))
+        np.fill_diagonal(A, 0.0)
+        tsp = solve_tsp(A, method=tsp_method)
+        tour = np.asarray(tsp.tour, dtype=np.int64)
+        angles = np.asarray(embed_tour(A, tour), dtype=np.float64)
+        angles = _normalise_angles(angles, tour)
+        timings["tsp_s"] = time.perf_counter() - t0
+
+        # 5. key expressions
+        t0 = time.perf_counter()
+        key_neutral = neutral_index if neutral_index >= 0 else int(np.argmin(norms))
+        key = select_key_expressions(X, key_neutral, hull, required=extreme_idx[np.argsort(-support)], n_key=n_key)
+        timings["key_expressions_s"] = time.perf_counter() - t0
+
+        disk = cls(params=X, neutral=c0, neutral_index=neutral_index, k=k, hull_rank=rank, hull_indices=hull,
+                   hull_labels=hull_labels, modes=modes, extreme_indices=extreme_idx, directions=dirs,
+                   extents=extents, support=support, angle_matrix=A, tour=tour, tour_cost=float(tsp.cost),
+                   tour_lower_bound=float(tsp.lower_bound), tour_gap=float(tsp.gap), tour_method=str(tsp.method),
+                   tour_proven_optimal=bool(tsp.proven_optimal), angles=angles, key_indices=key,
+                   bandwidth=used_bandwidth, radii=radii, anchor_smoothing=float(anchor_smoothing),
+                   cm2_points=np.zeros((0, 2)), cm2_values=np.zeros((0, n_c)), cm2_smoothing=np.zeros(0),
+                   cm2_n_anchors=0, cv_smoothing=np.zeros(0), cv_error=np.zeros(0), smoothing=np.nan,
+                   placed_fraction=0.0, notes=notes, timings=timings)
+
+        # 6. CM2
+        t0 = time.perf_counter()
+        anchor_xy, anchor_c = disk._anchors(c0, ext_vec)
+        if place_samples:
+            data_xy, data_c, placed = disk._placed_cells(X, max_residual=max_residual, n_rings=n_rings)
+        else:
+            data_xy, data_c, placed = np.zeros((0, 2)), np.zeros((0, n_c)), 0.0
+        if smoothing is None:
+            if len(data_xy) >= 2 * cv_folds:
+                grid = np.asarray(SMOOTHING_GRID)
+                err = _cv_smoothing(anchor_xy, anchor_c, data_xy, data_c, grid, anchor_smoothing, cv_folds, seed)
+                s = float(grid[int(np.argmin(err))])
+            else:
+                grid, err, s = np.zeros(0), np.zeros(0), 1e-3
+                notes.append(f"only {len(data_xy)} placed cells: smoothing not cross-validated, set to {s:g}")
+        else:
+            s = float(smoothing)
+            if not s >= 0:
+                raise ValueError(f"smoothing: expected a non-negative number, got {smoothing}")
+            grid, err = np.zeros(0), np.zeros(0)
+        tps = _fit_tps(anchor_xy, anchor_c, data_xy, data_c, s, anchor_smoothing)
+        disk._set(dict(cm2_points=tps.points, cm2_values=tps.values, cm2_smoothing=tps.smoothing,
+                       cm2_n_anchors=len(anchor_xy), cv_smoothing=grid, cv_error=err, smoothing=s,
+                       placed_fraction=float(placed)))
+        disk._cm2 = tps
+        timings["cm2_s"] = time.perf_counter() - t0
+        return disk
+
+    # ------------------------------------------------------------------ state
+    _ARRAYS = {
+        # name: (dtype kind, ndim)
+        "params": ("f", 2), "neutral": ("f", 1), "hull_indices": ("i", 1), "hull_labels": ("i", 1),
+        "modes": ("f", 2), "extreme_indices": ("i", 1), "directions": ("f", 2), "extents": ("f", 1),
+        "support": ("i", 1), "angle_matrix": ("f", 2), "tour": ("i", 1), "angles": ("f", 1),
+        "key_indices": ("i", 1), "radii": ("f", 1), "cm2_points": ("f", 2), "cm2_values": ("f", 2),
+        "cm2_smoothing": ("f", 1), "cv_smoothing": ("f", 1), "cv_error": ("f", 1),
+    }
+    _SCALARS = ("neutral_index", "k", "hull_rank", "tour_cost", "tour_lower_bound", "tour_gap", "tour_method",
+                "tour_proven_optimal", "bandwidth", "anchor_smoothing", "cm2_n_anchors", "smoothing",
+                "placed_fraction")
+
+    def _set(self, d):
+        for key, v in d.items():
+            setattr(self, key, v)
+        self._cm2 = None
+
+    def to_arrays(self) -> tuple[dict, dict]:
+        """The disk as ``(arrays, attributes)``: numeric arrays and JSON-able scalars/lists."""
+        arrays = {k: np.asarray(getattr(self, k)) for k in self._ARRAYS}
+        attrs = {k: getattr(self, k) for k in self._SCALARS}
+        attrs = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in attrs.items()}
+        attrs["notes"] = list(self.notes)
+        attrs["timings"] = {k: float(v) for k, v in self.timings.items()}
+        return arrays, attrs
+
+    @classmethod
+    def from_arrays(cls, arrays: dict, attrs: dict, *, source: str = "disk") -> "ControlDisk":
+        """Rebuild a disk from :meth:`to_arrays` output, validating every array (``ValueError`` naming it)."""
+        d = {}
+        for name, (kind, ndim) in cls._ARRAYS.items():
+            if name not in arrays:
+                raise ValueError(f"{source}: missing array {name!r}")
+            a = np.asarray(arrays[name])
+            kind_ok = a.dtype.kind in ("i", "u") if kind == "i" else a.dtype.kind == "f"
+            if a.ndim != ndim or not (kind_ok or a.size == 0):
+                raise ValueError(f"{source}: array {name!r} has dtype {a.dtype} and {a.ndim} dims, "
+                                 f"expected {'integer' if kind == 'i' else 'float'} with {ndim}")
+            if kind == "f" and not np.isfinite(a).all() and name != "cv_error":
+                raise ValueError(f"{source}: array {name!r} has non-finite values")
+            d[name] = a.astype(np.int64) if kind == "i" else a.astype(np.float64)
+        for name in cls._SCALARS:
+            if name not in attrs:
+                raise ValueError(f"{source}: missing attribute {name!r}")
+            d[name] = attrs[name]
+        n, n_c = d["params"].shape
+        K = len(d["directions"])
+        checks = {
+            "neutral": d["neutral"].shape == (n_c,),
+            "directions": d["directions"].shape == (K, n_c) and K >= 3,
+            "modes": d["modes"].shape == (K, n_c),
+            "extents": d["extents"].shape == (K,) and (d["extents"] > 0).all(),
+            "extreme_indices": d["extreme_indices"].shape == (K,) and _in_range(d["extreme_indices"], n),
+            "support": d["support"].shape == (K,),
+            "angle_matrix": d["angle_matrix"].shape == (K, K),
+            "angles": d["angles"].shape == (K,),
+            "tour": np.array_equal(np.sort(d["tour"]), np.arange(K)),
+            "hull_indices": _in_range(d["hull_indices"], n),
+            "hull_labels": d["hull_labels"].shape == d["hull_indices"].shape and _in_range(d["hull_labels"], K),
+            "key_indices": _in_range(d["key_indices"], n),
+            "cm2_points": d["cm2_points"].shape[1:] == (2,) and len(d["cm2_points"]) >= 3,
+            "cm2_values": d["cm2_values"].shape == (len(d["cm2_points"]), n_c),
+            "cm2_smoothing": d["cm2_smoothing"].shape == (len(d["cm2_points"]),),
+            "cv_error": d["cv_error"].shape == d["cv_smoothing"].shape,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ValueError(f"{source}: array {name!r} is inconsistent (shape {d[name].shape}, "
+                                 f"{n} samples, {n_c} dims, {K} directions)")
+        d["neutral_index"] = int(d["neutral_index"])
+        d["k"] = int(d["k"])
+        d["hull_rank"] = int(d["hull_rank"])
+        d["cm2_n_anchors"] = int(d["cm2_n_anchors"])
+        d["tour_proven_optimal"] = bool(d["tour_proven_optimal"])
+        d["notes"] = list(attrs.get("notes", []))
+        d["timings"] = dict(attrs.get("timings", {}))
+        return cls(**d)
+
+    # ------------------------------------------------------------------ figures
+    @property
+    def n_directions(self) -> int:
+        """Number of dominant directions."""
+        return len(self.tour)
+
+    @property
+    def n_params(self) -> int:
+        """Dimension of the appearance space."""
+        return self.params.shape[1]
+
+    @property
+    def extremes(self) -> np.ndarray:
+        """(K, n_c) appearance at each direction's extreme (radius 1)."""
+        return self.neutral + self.extents[:, None] * self.directions
+
+    @property
+    def direction_xy(self) -> np.ndarray:
+        """(K, 2) unit disk points of the directions."""
+        return np.stack([np.cos(self.angles), np.sin(self.angles)], axis=1)
+
+    # ------------------------------------------------------------------ mappings
+    @property
+    def cm2(self) -> _TPS:
+        if self._cm2 is None:
+            self._cm2 = _TPS(self.cm2_points, self.cm2_values, self.cm2_smoothing)
+        return self._cm2
+
+    def disk(self, xy) -> np.ndarray:
+        """CM2: disk points to human appearance parameters.
+
+        Parameters
+        ----------
+        xy : (M, 2) or (2,) array_like
+            Points of the unit disk (outside points are projected on the rim).
+
+        Returns
+        -------
+        c : (M, n_c) or (n_c,) ndarray
+        """
+        pts, single = _as_xy(xy)
+        c = self.cm2(_clip_to_disk(pts))
+        return c[0] if single else c
+
+    __call__ = disk
+
+    def piecewise_linear(self, xy) -> np.ndarray:
+        """The baseline mapping: linear in polar coordinates between the two directions of a sector.
+
+        ``c = neutral + r * ((1 - t) * V_a + t * V_b)`` with ``V`` the extremes'
+        offsets, ``r`` the radius and ``t`` the angular position inside the
+        sector ``(a, b)``. It passes exactly through the anchors.
+
+        Parameters
+        ----------
+        xy : (M, 2) or (2,) array_like
+
+        Returns
+        -------
+        c : (M, n_c) or (n_c,) ndarray
+        """
+        pts, single = _as_xy(xy)
+        pts = _clip_to_disk(pts)
+        r = np.linalg.norm(pts, axis=1)
+        phi = np.mod(np.arctan2(pts[:, 1], pts[:, 0]), 2 * np.pi)
+        order, starts, widths = self._sectors()
+        rel = np.mod(phi[:, None] - starts[None], 2 * np.pi)
+        s = np.argmin(np.where(rel < widths[None] + 1e-12, rel, np.inf), axis=1)
+        t = np.clip(rel[np.arange(len(pts)), s] / widths[s], 0, 1)
+        Vx = self.extents[:, None] * self.directions
+        a, b = order[s], order[(s + 1) % len(order)]
+        c = self.neutral + r[:, None] * ((1 - t)[:, None] * Vx[a] + t[:, None] * Vx[b])
+        return c[0] if single else c
+
+    def locate(self, params) -> tuple[np.ndarray, np.ndarray]:
+        """Place appearance vectors in the disk (the inverse of :meth:`piecewise_linear`).
+
+        Each vector's offset from neutral is written as ``alpha * V_a + beta * V_b``
+        (``alpha, beta >= 0``) for the two directions ``a, b`` of each sector; the
+        sector with the least residual wins; radius ``alpha + beta`` (clipped to
+        1), angle ``phi_a + beta / (alpha + beta) * width``.
+
+        Parameters
+        ----------
+        params : (M, n_c) array_like
+
+        Returns
+        -------
+        xy : (M, 2) ndarray
+        relative_residual : (M,) ndarray
+            Residual norm over the offset's norm (0 when exactly in a sector).
+        """
+        C = _as_params(params)
+        if C.shape[1] != self.n_params:
+            raise ValueError(f"params: expected {self.n_params} appearance dimensions, got {C.shape[1]}")
+        V = C - self.neutral
+        xy, res, _ = self._locate(V)
+        return xy, res
+
+    def _sectors(self):
+        order = np.argsort(np.mod(self.angles, 2 * np.pi))
+        starts = np.mod(self.angles[order], 2 * np.pi)
+        widths = np.mod(np.roll(starts, -1) - starts, 2 * np.pi)
+        widths[widths == 0] = 2 * np.pi if len(order) == 1 else 1e-12
+        return order, starts, widths
+
+    def _locate(self, V):
+        order, starts, widths = self._sectors()
+        Vx = self.extents[:, None] * self.directions
+        K = len(order)
+        M = len(V)
+        norms = np.linalg.norm(V, axis=1)
+        best = np.full(M, np.inf)
+        alpha = np.zeros(M)
+        beta = np.zeros(M)
+        sec = np.zeros(M, dtype=np.int64)
+        for s in range(K):
+            a, b = Vx[order[s]], Vx[order[(s + 1) % K]]
+            al, be, rr = _nnls2(V, a, b)
+            better = rr < best
+            best[better], alpha[better], beta[better], sec[better] = rr[better], al[better], be[better], s
+        tot = alpha + beta
+        t = np.where(tot > 0, beta / np.maximum(tot, 1e-300), 0.0)
+        phi = starts[sec] + t * widths[sec]
+        r = np.minimum(tot, 1.0)
+        xy = np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
+        rel = np.sqrt(np.maximum(best, 0)) / np.maximum(norms, 1e-300)
+        rel[norms == 0] = 0.0
+        return xy, rel, tot
+
+    def _anchors(self, c0, ext_vec):
+        xy = [np.zeros((1, 2))]
+        vals = [c0[None]]
+        for ang, v in zip(self.angles, ext_vec):
+            u = np.array([np.cos(ang), np.sin(ang)])
+            xy.append(self.radii[:, None] * u[None])
+            vals.append(c0[None] + self.radii[:, None] * v[None])
+        return np.concatenate(xy), np.concatenate(vals)
+
+    def _placed_cells(self, X, *, max_residual, n_rings):
+        V = X - self.neutral
+        xy, rel, tot = self._locate(V)
+        ok = (rel <= max_residual) & (tot <= 1.25)
+        placed = float(ok.mean())
+        if not ok.any():
+            return np.zeros((0, 2)), np.zeros((0, X.shape[1])), placed
+        p, c = xy[ok], X[ok]
+        r = np.linalg.norm(p, axis=1)
+        ring = np.minimum((r * n_rings).astype(np.int64), n_rings - 1)
+        nseg = np.maximum(6, np.round(2 * np.pi * (ring + 0.5)).astype(np.int64) * 2)
+        nseg[ring == 0] = 1
+        phi = np.mod(np.arctan2(p[:, 1], p[:, 0]), 2 * np.pi)
+        seg = np.minimum((phi / (2 * np.pi) * nseg).astype(np.int64), nseg - 1)
+        cell = ring * 10_000 + seg
+        _, inv, counts = np.unique(cell, return_inverse=True, return_counts=True)
+        min_count = 2 if len(p) >= 500 else 1
+        sums_xy = np.zeros((len(counts), 2))
+        sums_c = np.zeros((len(counts), X.shape[1]))
+        np.add.at(sums_xy, inv, p)
+        np.add.at(sums_c, inv, c)
+        good = counts >= min_count
+        return sums_xy[good] / counts[good, None], sums_c[good] / counts[good, None], placed
+
+    def residuals(self) -> dict:
+        """Residuals of CM2 at its training points, relative to the mean extent.
+
+        Returns
+        -------
+        figures : dict
+            ``anchors_median``, ``anchors_max``, ``samples_median``, ``samples_max``
+            (norm of ``disk(xy_i) - c_i`` over the mean extent), ``rms_anchor``.
+        """
+        pred = self.cm2(self.cm2_points)
+        err = np.linalg.norm(pred - self.cm2_values, axis=1) / float(self.extents.mean())
+        na = self.cm2_n_anchors
+        out = {"anchors_median": float(np.median(err[:na])), "anchors_max": float(err[:na].max()),
+               "n_anchors": int(na), "n_sample_cells": int(len(err) - na)}
+        if len(err) > na:
+            out["samples_median"] = float(np.median(err[na:]))
+            out["samples_max"] = float(err[na:].max())
+        # the database samples through locate -> disk
+        return out
+
+    def continuity(self, *, n: int = 720, radii=(0.25, 0.5, 0.75, 1.0), n_rays: int = 0) -> dict:
+        """Frame-to-frame change of CM2 and of :meth:`piecewise_linear` along circles and radii.
+
+        Parameters
+        ----------
+        n : int, optional
+            Steps per circle (and per radius, n // 4).
+        radii : sequence of float, optional
+            Circles walked.
+        n_rays : int, optional
+            Radii walked: one through every direction and one through every
+            sector's middle when 0.
+
+        Returns
+        -------
+        figures : dict
+            For ``"tps"`` and ``"piecewise_linear"``: ``circle_max_step`` and
+            ``radius_max_step`` (largest step over the mean extent, scaled by
+            the number of steps per unit length, so 1 is the step of a uniform
+            sweep of one extent per unit), ``circle_step_ratio`` (largest over
+            median step: 1 for an even sweep) and ``circle_kink`` (largest
+            second difference over the median step: large where the mapping
+            bends sharply).
+        """
+        ext = float(self.extents.mean())
+        theta = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        circles = [np.stack([r * np.cos(theta), r * np.sin(theta)], 1) for r in radii]
+        if n_rays:
+            ray_angles = np.linspace(0, 2 * np.pi, n_rays, endpoint=False)
+        else:
+            order, starts, widths = self._sectors()
+            ray_angles = np.concatenate([starts, starts + widths / 2])
+        m = max(n // 4, 8)
+        s = np.linspace(0, 1, m + 1)
+        rays = [np.stack([s * np.cos(a), s * np.sin(a)], 1) for a in ray_angles]
+        out = {}
+        for name, f in (("tps", self.disk), ("piecewise_linear", self.piecewise_linear)):
+            cmax = cratio = ckink = 0.0
+            for pts, r in zip(circles, radii):
+                c = f(pts)
+                d = np.diff(np.concatenate([c, c[:1]]), axis=0)
+                step = np.linalg.norm(d, axis=1)
+                d2 = np.linalg.norm(np.diff(np.concatenate([d, d[:1]]), axis=0), axis=1)
+                med = max(float(np.median(step)), 1e-300)
+                cmax = max(cmax, float(step.max()) * n / (2 * np.pi * r) / ext)
+                cratio = max(cratio, float(step.max()) / med)
+                ckink = max(ckink, float(d2.max()) / med)
+            rmax = 0.0
+            rkink = 0.0
+            for pts in rays:
+                c = f(pts)
+                step = np.linalg.norm(np.diff(c, axis=0), axis=1)
+                rmax = max(rmax, float(step.max()) * m / ext)
+                d2 = np.linalg.norm(np.diff(c, 2, axis=0), axis=1)
+                rkink = max(rkink, float(d2.max()) / max(float(np.median(step)), 1e-300))
+            out[name] = {"circle_max_step": cmax, "circle_step_ratio": cratio, "circle_kink": ckink,
+                         "radius_max_step": rmax, "radius_kink": rkink}
+        return out
+
+    # ------------------------------------------------------------------ CM1
+    def avatar_mapping(self, avatar_key_params, *, smoothing=None) -> "AvatarMapping":
+        """CM1: a mapping from the disk to an avatar's appearance space.
+
+        Parameters
+        ----------
+        avatar_key_params : (n_key, n_a) array_like
+            The avatar's appearance parameters of the key expressions, in the
+            order of :attr:`key_indices` (neutral first, then the directions'
+            extremes, then the other key expressions).
+        smoothing : float, optional
+            TPS smoothing of the key expressions placed in the disk; by default
+            the CM2 smoothing.
+
+        Returns
+        -------
+        mapping : AvatarMapping
+            Anchored like CM2: the centre maps to the avatar's neutral, each
+            direction at every radius to the avatar's neutral plus that radius
+            times the avatar's version of the extreme; the other key
+            expressions are placed in the disk where the human ones lie.
+        """
+        A = _as_params(avatar_key_params, "avatar_key_params")
+        if len(A) != len(self.key_indices):
+            raise ValueError(f"avatar_key_params: expected one row per key expression ({len(self.key_indices)}), "
+                             f"got {len(A)}")
+        key = list(self.key_indices)
+        missing = [int(e) for e in self.extreme_indices if int(e) not in key]
+        if missing:
+            raise ValueError(f"avatar_key_params: the key expressions miss the extremes {missing}; "
+                             "CM1 needs every direction's extreme in the A-database")
+        a0 = A[0]
+        ext_vec = np.stack([A[key.index(int(e))] - a0 for e in self.extreme_indices])
+        anchor_xy, anchor_a = self._anchors(a0, ext_vec)
+        others = [i for i, idx in enumerate(key) if i > 0 and int(idx) not in set(int(e) for e in self.extreme_indices)]
+        if others:
+            xy, rel = self.locate(self.params[self.key_indices[others]])
+            data_xy, data_a = xy, A[others]
+        else:
+            data_xy, data_a = np.zeros((0, 2)), np.zeros((0, A.shape[1]))
+        s = float(self.smoothing) if smoothing is None else float(smoothing)
+        tps = _fit_tps(anchor_xy, anchor_a, data_xy, data_a, s, self.anchor_smoothing)
+        return AvatarMapping(tps.points, tps.values, tps.smoothing)
+
+    # ------------------------------------------------------------------ synthesis
+    def synthesize(self, model, xy, *, size=None) -> list[np.ndarray]:
+        """Faces at disk points: ``model.render(disk(xy_i))``.
+
+        Parameters
+        ----------
+        model : AppearanceModel
+            The appearance model whose parameters the disk maps to.
+        xy : (M, 2) or (2,) array_like
+        size : (h, w), optional
+            Output size passed to ``model.render``.
+
+        Returns
+        -------
+        images : list of uint8 ndarray
+        """
+        pts, _ = _as_xy(xy)
+        C = self.disk(pts)
+        kw = {} if size is None else {"size": tuple(size)}
+        return [np.asarray(model.render(c, **kw)) for c in C]
+
+    def animate(self, model, waypoints, path, *, fps: float = 25.0, frames_per_segment: int = 25,
+                size=None) -> Path:
+        """Render the path through ``waypoints`` and write it to ``path`` (mp4 or gif).
+
+        Parameters
+        ----------
+        model : AppearanceModel
+        waypoints : (P, 2) array_like
+        path : str or Path
+        fps : float, optional
+        frames_per_segment : int, optional
+        size : (h, w), optional
+
+        Returns
+        -------
+        path : Path
+        """
+        xy = disk_path(waypoints, frames_per_segment=frames_per_segment)
+        return write_animation(self.synthesize(model, xy, size=size), path, fps=fps)
+
+
+class AvatarMapping:
+    """CM1: the disk -> an avatar's appearance space (a thin-plate spline kept as its training data)."""
+
+    def __init__(self, points, values, smoothing):
+        self._tps = _TPS(points, values, smoothing)
+
+    @property
+    def points(self):
+        return self._tps.points
+
+    @property
+    def values(self):
+        return self._tps.values
+
+    @property
+    def smoothing(self):
+        return self._tps.smoothing
+
+    def __call__(self, xy) -> np.ndarray:
+        """Avatar appearance parameters at disk points ``xy`` ((M, 2) or (2,))."""
+        pts, single = _as_xy(xy)
+        c = self._tps(_clip_to_disk(pts))
+        return c[0] if single else c
+
+
+# --------------------------------------------------------------------------- helpers
+def _unit(v):
+    return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-300)
+
+
+def _in_range(idx, n):
+    return idx.size == 0 or (idx.min() >= 0 and idx.max() < n)
+
+
+def _population(dirs, V, norms, scale):
+    """Samples (farther than 0.15 * scale from neutral) whose nearest direction is each of ``dirs``."""
+    moving = norms > 0.15 * scale
+    if len(dirs) == 0 or not moving.any():
+        return np.zeros(len(dirs), dtype=np.int64)
+    a = np.argmax((V[moving] / norms[moving, None]) @ dirs.T, axis=1)
+    return np.bincount(a, minlength=len(dirs)).astype(np.int64)
+
+
+def _select_directions(modes, V, norms, hull, U, *, scale, min_angle, min_support, max_directions, min_extent,
+                       mixture_tol, notes):
+    """Merge near-duplicate modes, pick each mode's extreme, drop weak ones; returns (modes, extreme rows)."""
+    pop = _population(modes, V, norms, scale)
+    kept = []
+    for i in np.argsort(-pop, kind="stable"):
+        if all(math.acos(min(1.0, float(modes[i] @ modes[j]))) >= min_angle for j in kept):
+            kept.append(i)
+    if len(kept) < len(modes):
+        notes.append(f"{len(modes) - len(kept)} near-duplicate mode(s) merged (closer than {min_angle} rad)")
+    modes = modes[np.sort(kept)]
+    # extreme of each mode: its hull member with the largest projection on it
+    labels = np.argmax(U @ modes.T, axis=1)
+    ext = np.empty(len(modes), dtype=np.int64)
+    for j, m in enumerate(modes):
+        members = np.flatnonzero(labels == j)
+        if len(members) == 0:
+            members = np.arange(len(hull))
+        ext[j] = hull[members[int(np.argmax(V[hull[members]] @ m))]]
+    _, first = np.unique(ext, return_index=True)
+    keep = np.sort(first)
+    if len(keep) < len(ext):
+        notes.append(f"{len(ext) - len(keep)} mode(s) shared an extreme with another; merged")
+    modes, ext = modes[keep], ext[keep]
+    extents = norms[ext]
+    strong = extents >= min_extent * float(np.median(extents)) if len(ext) else np.zeros(0, bool)
+    if (~strong).any():
+        notes.append(f"{int((~strong).sum())} direction(s) shorter than {min_extent} x the median extent dropped "
+                     "(noise around neutral)")
+    modes, ext = modes[strong], ext[strong]
+    pop = _population(V[ext] / norms[ext, None], V, norms, scale)
+    D = V[ext] / norms[ext, None]
+    kept = []
+    for i in np.argsort(-pop, kind="stable"):
+        if all(math.acos(min(1.0, float(D[i] @ D[j]))) >= min_angle for j in kept):
+            kept.append(i)
+    if len(kept) < len(ext):
+        notes.append(f"{len(ext) - len(kept)} duplicate direction(s) merged (extremes closer than {min_angle} rad)")
+    modes, ext, pop = modes[np.sort(kept)], ext[np.sort(kept)], pop[np.sort(kept)]
+    weak = pop < min_support
+    if weak.any():
+        notes.append(f"{int(weak.sum())} direction(s) with fewer than {min_support} supporting samples dropped")
+    modes, ext = modes[~weak], ext[~weak]
+    if mixture_tol > 0 and len(ext) > 3:
+        keep = _drop_transitional(V[ext], _population(V[ext] / norms[ext, None], V, norms, scale), mixture_tol)
+        if len(keep) < len(ext):
+            notes.append(f"{len(ext) - len(keep)} transitional direction(s) dropped (their extreme lies inside the "
+                         "triangle of neutral and two other extremes: a mix reached between them)")
+        modes, ext = modes[keep], ext[keep]
+    pop = _population(V[ext] / norms[ext, None], V, norms, scale)
+    order = np.argsort(-pop, kind="stable")
+    if len(order) > max_directions:
+        notes.append(f"{len(order) - max_directions} least-populated direction(s) dropped (max_directions)")
+    keep = np.sort(order[:max_directions])
+    return modes[keep], ext[keep]
+
+
+def _drop_transitional(E, pop, tol):
+    """Indices of the extremes ``E`` (K, n) to keep: drop, least populated first, mixes of two others."""
+    alive = list(range(len(E)))
+    for j in sorted(range(len(E)), key=lambda i: pop[i]):
+        if len(alive) <= 3:
+            break
+        others = [i for i in alive if i != j]
+        v = E[j][None]
+        nv = float(np.linalg.norm(E[j]))
+        for ia, a in enumerate(others):
+            hit = False
+            for b in others[ia + 1:]:
+                al, be, rr = _nnls2(v, E[a], E[b])
+                if (np.sqrt(rr[0]) <= tol * nv and al[0] + be[0] <= 1.1 and pop[j] < min(pop[a], pop[b])):
+                    hit = True
+                    break
+            if hit:
+                alive.remove(j)
+                break
+    return np.array(sorted(alive), dtype=np.int64)
+
+
+def _normalise_angles(angles, tour):
+    """Rotate so that the tour's first direction sits at angle 0 and the tour runs counter-clockwise."""
+    a = np.mod(angles - angles[tour[0]], 2 * np.pi)
+    if len(tour) >= 3 and not (np.diff(a[tour]) > -1e-12).all():
+        a = np.mod(-a, 2 * np.pi)
+    return a
+
+
+def _nnls2(V, a, b):
+    """min ||v - alpha a - beta b|| with alpha, beta >= 0, for every row v of V."""
+    aa, bb, ab = a @ a, b @ b, a @ b
+    va, vb = V @ a, V @ b
+    vv = np.einsum("ij,ij->i", V, V)
+    det = aa * bb - ab * ab
+    out_a = np.zeros(len(V))
+    out_b = np.zeros(len(V))
+    res = vv.copy()
+    if det > 1e-12 * aa * bb:
+        al = (bb * va - ab * vb) / det
+        be = (aa * vb - ab * va) / det
+        ok = (al >= 0) & (be >= 0)
+        r = vv - 2 * al * va - 2 * be * vb + al * al * aa + be * be * bb + 2 * al * be * ab
+        out_a[ok], out_b[ok], res[ok] = al[ok], be[ok], r[ok]
+    else:
+        ok = np.zeros(len(V), dtype=bool)
+    # on the boundary: one direction only
+    al1 = np.maximum(va / aa, 0)
+    r1 = vv - al1 * al1 * aa
+    be1 = np.maximum(vb / bb, 0)
+    r2 = vv - be1 * be1 * bb
+    use1 = ~ok & (r1 <= r2)
+    use2 = ~ok & ~use1
+    out_a[use1], res[use1] = al1[use1], r1[use1]
+    out_b[use2], res[use2] = be1[use2], r2[use2]
+    return out_a, out_b, np.maximum(res, 0)
+
+
+def _cv_smoothing(anchor_xy, anchor_c, data_xy, data_c, grid, anchor_factor, folds, seed):
+    rng = np.random.default_rng(seed)
+    fold = rng.permutation(len(data_xy)) % folds
+    err = np.zeros(len(grid))
+    for gi, s in enumerate(grid):
+        tot = 0.0
+        for f in range(folds):
+            tr, te = fold != f, fold == f
+            try:
+                tps = _fit_tps(anchor_xy, anchor_c, data_xy[tr], data_c[tr], s, anchor_factor)
+            except np.linalg.LinAlgError:
+                tot = np.inf
+                break
+            tot += float(((tps(data_xy[te]) - data_c[te]) ** 2).sum())
+        err[gi] = tot / len(data_xy)
+    return err
