@@ -416,7 +416,8 @@ class AAMFitter:
         """The image pyramid a fit samples (grey float32), reusable for several starts."""
         return _pyramid(_to_grey_float(image), self.n_octaves, self.options["blur"])
 
-    def __call__(self, image, initial_shape, *, max_iter=None, start_level=0, pyramid=None) -> FitResult:
+    def __call__(self, image, initial_shape, *, max_iter=None, start_level=0, pyramid=None,
+                 robust=None) -> FitResult:
         """Fit the model to ``image`` starting from ``initial_shape``.
 
         Parameters
@@ -431,6 +432,8 @@ class AAMFitter:
             Skip the first (coarsest) levels, e.g. when tracking from a close start.
         pyramid : list of arrays, optional
             The result of :meth:`prepare` for this image.
+        robust : bool, optional
+            Huber-reweighted residual at the finest level (default: the trained option).
 
         Returns
         -------
@@ -442,6 +445,7 @@ class AAMFitter:
         if not np.all(np.isfinite(s)):
             raise ValueError("initial_shape: contains NaN or infinite coordinates")
         pyr = self.prepare(image) if pyramid is None else pyramid
+        robust_fine = robust
         caps = self.options["max_iter"] if max_iter is None else list(max_iter)
         n_total = 0
         converged = False
@@ -450,7 +454,7 @@ class AAMFitter:
         for li in range(int(start_level), len(self.levels)):
             lv = self.levels[li]
             f = 2.0 ** lv.octave
-            robust = self.options["robust"] and li == last
+            robust = (self.options["robust"] if robust_fine is None else bool(robust_fine)) and li == last
             shape_l, A, t, p, n, converged = lv.fit(pyr[lv.octave], s / f, max_iter=caps[li], tol=self.options["tol"],
                                                     clamp=self.options["clamp"], robust=robust)
             s = shape_l * f

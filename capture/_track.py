@@ -1,0 +1,529 @@
+"""Tracking a video from a few annotated frames with a person-specific AAM.
+
+The tracker's orchestration (the fitting math is :class:`model.AAMFitter`):
+
+* **bootstrap**: an :class:`~model.AAMFitter` trained on the annotated frames only (manual and
+  corrected ones), plus a confidence calibration learnt from them by leave-some-out fits and a
+  face-detector placement learnt from them;
+* **runs**: every annotated frame starts a forward run (to the next annotated frame) and a backward
+  run (to the previous one); each frame starts from the previous frame's result. In a gap between
+  two annotated frames the forward run covers the whole gap and the backward run goes on until it
+  agrees with the forward one for a few frames; where both exist, the more confident wins;
+* **confidence** per frame: a predicted error (in units of the face's RMS radius) from the fit
+  residual and the shape's distance to the model, calibrated on held-out annotated frames, mapped
+  to ``[0, 1]``;
+* **failure detection**: a residual jump over the run's recent median, a shape outside the model's
+  bounds, or a jump in scale; **re-initialisation**: fits from a grid of positions around the last
+  good shape and from the Haar face detector's boxes (``cv2.data.haarcascades``), the best residual
+  wins;
+* **parallel**: the gaps are independent units of work, shared among ``workers`` processes, each
+  opening its own frame source.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+__all__ = ["Tracker", "TrackResult", "track_frames", "track_session"]
+
+#: Default fitter options for tracking (see model.AAMFitter.from_estimate).
+FITTER_OPTIONS = dict(levels=((2, 1.0), (1, 1.0), (0, 0.6)), n_shape=12, n_appearance=8, ring=2, blur=0.7,
+                      max_iter=(8, 4, 3), tol=0.05, clamp=3.0)
+
+
+@dataclass
+class TrackResult:
+    """Landmarks and per-frame quality of a tracked video.
+
+    Attributes
+    ----------
+    landmarks : (n_frames, P, 2) float32
+        NaN where a frame was not tracked. Annotated frames hold their annotation.
+    confidence : (n_frames,) float32
+        In ``[0, 1]`` (1 for annotated frames); NaN where not tracked.
+    predicted_error : (n_frames,) float32
+        The calibrated error prediction, in units of the face's RMS radius.
+    residual : (n_frames,) float32
+        The fit residual (fraction of texture variance unexplained).
+    failed : (n_frames,) bool
+        A failure was detected and no re-initialisation recovered it.
+    reinitialised : (n_frames,) bool
+        A failure was detected and the frame re-initialised.
+    direction : (n_frames,) int8
+        +1 forward, -1 backward, 0 annotated, -2 not tracked.
+    seconds : float
+        Wall time of the tracking (after training).
+    train_seconds : float
+    n_fitted : int
+        Frames fitted (both directions counted).
+    """
+
+    landmarks: np.ndarray
+    confidence: np.ndarray
+    predicted_error: np.ndarray
+    residual: np.ndarray
+    failed: np.ndarray
+    reinitialised: np.ndarray
+    direction: np.ndarray
+    seconds: float = 0.0
+    train_seconds: float = 0.0
+    n_fitted: int = 0
+    info: dict = field(default_factory=dict)
+
+    @property
+    def frames_per_second(self) -> float:
+        n = int(np.sum(self.direction != -2) - np.sum(self.direction == 0))
+        return n / self.seconds if self.seconds > 0 else float("nan")
+
+
+def _grey(img) -> np.ndarray:
+    img = np.asarray(img)
+    if img.ndim == 3:
+        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    return img
+
+
+def _rms_radius(shape) -> float:
+    c = shape - shape.mean(axis=0)
+    return float(np.sqrt((c ** 2).sum(axis=1).mean()))
+
+
+class _Detector:
+    """Haar face detector with a box -> shape placement learnt from the annotated frames."""
+
+    def __init__(self, images, shapes, mean_shape):
+        path = os.path.join(cv2.data.haarcascades, "haarcascade_frontalface_default.xml")
+        self.cascade = cv2.CascadeClassifier(path)
+        if self.cascade.empty():  # pragma: no cover - broken OpenCV install
+            raise OSError(f"{path}: cannot load the Haar cascade")
+        rel = []
+        for img, s in zip(images, shapes):
+            box = self._best_box(img, s)
+            if box is not None:
+                x, y, w, h = box
+                rel.append((s - (x, y)) / (w, h))
+        if rel:
+            self.template = np.mean(rel, axis=0)
+        else:  # no detection on the annotated frames: mean shape spanning the box
+            m = mean_shape - mean_shape.min(axis=0)
+            self.template = 0.1 + 0.8 * m / m.max(axis=0)
+        self.n_learnt = len(rel)
+
+    def detect(self, grey):
+        g = _grey(grey)
+        side = min(g.shape[:2])
+        faces = self.cascade.detectMultiScale(g, scaleFactor=1.15, minNeighbors=4,
+                                              minSize=(side // 8, side // 8))
+        return [tuple(int(v) for v in f) for f in faces] if len(faces) else []
+
+    def _best_box(self, img, shape):
+        lo, hi = shape.min(axis=0), shape.max(axis=0)
+        best, best_iou = None, 0.3
+        for (x, y, w, h) in self.detect(img):
+            ix = max(0.0, min(hi[0], x + w) - max(lo[0], x))
+            iy = max(0.0, min(hi[1], y + h) - max(lo[1], y))
+            inter = ix * iy
+            union = (hi - lo).prod() + w * h - inter
+            iou = inter / union
+            if iou > best_iou:
+                best, best_iou = (x, y, w, h), iou
+        return best
+
+    def shapes(self, grey):
+        return [self.template * (w, h) + (x, y) for (x, y, w, h) in self.detect(grey)]
+
+
+class Tracker:
+    """A person-specific tracker: fitter, confidence calibration and re-initialisation.
+
+    Build with :meth:`from_estimate`; :meth:`run` tracks a sequence of frames from a start shape.
+    """
+
+    def __init__(self, fitter, detector, calibration, *, n_train, options):
+        self.fitter = fitter
+        self.detector = detector
+        self.calibration = np.asarray(calibration, float)  # log err = c0 + c1 log res + c2 dist
+        self.n_train = int(n_train)
+        self.options = dict(options)
+
+    @classmethod
+    def from_estimate(cls, images, landmarks, *, fitter_options=None, calibrate=True, seed=0,
+                      residual_jump=4.0, residual_floor=0.08, bounds=2.5, scale_jump=0.15) -> "Tracker":
+        """Train the fitter on annotated frames and calibrate the confidence on them.
+
+        Parameters
+        ----------
+        images : sequence of (H, W) or (H, W, 3) uint8
+            The annotated frames.
+        landmarks : (N, P, 2) array_like
+            Their landmarks (all finite), N >= 3.
+        fitter_options : dict, optional
+            Passed to :meth:`model.AAMFitter.from_estimate` (default :data:`FITTER_OPTIONS`).
+        calibrate : bool
+            Learn the residual -> error mapping from held-out annotated frames (about a second);
+            otherwise use a generic mapping.
+        seed : int
+            Seed of the calibration's perturbations.
+        residual_jump, residual_floor : float
+            A fit fails when its residual exceeds ``max(residual_floor, residual_jump * median)`` of the
+            run's recent residuals.
+        bounds : float
+            A fit fails when its shape's Mahalanobis distance exceeds ``bounds * sqrt(k)``.
+        scale_jump : float
+            A fit fails when its scale changes by more than this fraction from the previous frame.
+        """
+        from model import AAMFitter
+
+        L = np.asarray(landmarks, dtype=np.float64)
+        imgs = [_grey(im) for im in images]
+        if L.ndim != 3 or L.shape[0] != len(imgs) or L.shape[2] != 2:
+            raise ValueError(f"landmarks: expected ({len(imgs)}, P, 2) (one shape per image), got {L.shape}")
+        if L.shape[0] < 3:
+            raise ValueError(f"landmarks: expected at least 3 annotated frames, got {L.shape[0]}")
+        if not np.all(np.isfinite(L)):
+            raise ValueError("landmarks: the annotated frames must have all their points placed")
+        opts = dict(FITTER_OPTIONS, **(fitter_options or {}))
+        fitter = AAMFitter.from_estimate(imgs, L, **opts)
+        detector = _Detector(imgs, L, fitter.mean_shape)
+        calib = np.array([np.log(0.02) - 0.5 * np.log(0.01), 0.5, 0.0])
+        if calibrate and L.shape[0] >= 6:
+            calib = _calibrate(imgs, L, opts, seed=seed)
+        return cls(fitter, detector, calib, n_train=L.shape[0],
+                   options=dict(residual_jump=residual_jump, residual_floor=residual_floor, bounds=bounds,
+                                scale_jump=scale_jump))
+
+    # ------------------------------------------------------------------ quality
+    def predicted_error(self, residual, distance):
+        """Predicted error in units of the face's RMS radius."""
+        c = self.calibration
+        return np.exp(c[0] + c[1] * np.log(np.maximum(residual, 1e-6)) + c[2] * distance)
+
+    def confidence(self, residual, distance):
+        """Confidence in [0, 1]: ``1 / (1 + (predicted_error / 0.05)**2)`` (0.5 at 5% of the radius)."""
+        e = self.predicted_error(residual, distance)
+        return 1.0 / (1.0 + (e / 0.05) ** 2)
+
+    def _failed(self, r, recent, prev_scale):
+        o = self.options
+        med = float(np.median(recent)) if recent else r.residual
+        if r.residual > max(o["residual_floor"], o["residual_jump"] * med):
+            return True
+        k = len(r.params)
+        if r.shape_distance > o["bounds"] * np.sqrt(k):
+            return True
+        if prev_scale is not None:
+            scale = float(np.sqrt(abs(np.linalg.det(r.pose[:, :2]))))
+            if abs(scale / prev_scale - 1.0) > o["scale_jump"]:
+                return True
+        return False
+
+    def reinitialise(self, grey, last_good, *, pyramid=None, previous=None):
+        """Best fit (lowest residual) from positions around ``last_good`` and from face detections.
+
+        With ``previous`` (the shape the failed fit started from), a robust (Huber) fit from it is
+        tried too, for partial occlusions.
+        """
+        fit = self.fitter
+        pyr = fit.prepare(grey) if pyramid is None else pyramid
+        best = None
+        if previous is not None:
+            best = fit(None, previous, pyramid=pyr, start_level=1, robust=True)
+        starts = []
+        if last_good is not None:
+            rad = _rms_radius(last_good)
+            for dx in (-0.3, 0.0, 0.3):
+                for dy in (-0.3, 0.0, 0.3):
+                    starts.append(last_good + (dx * rad, dy * rad))
+        starts.extend(self.detector.shapes(grey))
+        for s in starts:
+            r = fit(None, s, pyramid=pyr)
+            if best is None or r.residual < best.residual:
+                best = r
+        return best
+
+    # ------------------------------------------------------------------ one run
+    def run(self, frames, start_shape, *, stop=None):
+        """Track ``frames`` in order, the first one starting from ``start_shape``.
+
+        Parameters
+        ----------
+        frames : iterable of (H, W) or (H, W, 3) uint8
+        start_shape : (P, 2) array_like
+            The annotated shape of the frame just before the first one (in run order).
+        stop : callable, optional
+            ``stop(i, shape, confidence) -> bool``, checked after each frame: end the run early.
+
+        Returns
+        -------
+        shapes (n, P, 2), residual (n,), distance (n,), failed (n,), reinit (n,) arrays
+        """
+        fit = self.fitter
+        prev = np.asarray(start_shape, dtype=np.float64)
+        good = prev
+        prev_scale = None
+        recent = deque(maxlen=25)
+        out_s, out_r, out_d, out_f, out_i = [], [], [], [], []
+        for i, img in enumerate(frames):
+            g = _grey(img)
+            pyr = fit.prepare(g)
+            r = fit(None, prev, pyramid=pyr, start_level=1)
+            failed = self._failed(r, recent, prev_scale)
+            reinit = False
+            if failed:
+                reinit = True
+                warm = r
+                r2 = self.reinitialise(g, good, pyramid=pyr, previous=prev)
+                if r2 is not None and r2.residual < r.residual:
+                    r = r2
+                failed = self._failed(r, recent, None)
+                if failed:
+                    # every start converges to the same place: an unusual appearance (occlusion,
+                    # closed eyes), not a lost face; keep it (its confidence says how unusual)
+                    rad = _rms_radius(r.shape)
+                    failed = np.linalg.norm(r.shape - warm.shape, axis=1).mean() > 0.05 * rad
+            scale = float(np.sqrt(abs(np.linalg.det(r.pose[:, :2]))))
+            if not failed:
+                recent.append(r.residual)
+                good = r.shape
+                prev_scale = scale
+                prev = r.shape
+            else:
+                prev = good
+            out_s.append(r.shape)
+            out_r.append(r.residual)
+            out_d.append(r.shape_distance)
+            out_f.append(failed)
+            out_i.append(reinit)
+            if stop is not None and stop(i, r.shape, float(self.confidence(r.residual, r.shape_distance))):
+                break
+        n = len(out_s)
+        P = prev.shape[0]
+        return (np.asarray(out_s, np.float64).reshape(n, P, 2), np.asarray(out_r), np.asarray(out_d),
+                np.asarray(out_f, bool), np.asarray(out_i, bool))
+
+
+def _calibrate(imgs, L, opts, *, seed=0, n_folds=4, n_starts=4):
+    """Fit ``log err = c0 + c1 log residual`` on held-out annotated frames (perturbed starts)."""
+    from model import AAMFitter
+
+    rng = np.random.default_rng(seed)
+    N = L.shape[0]
+    order = rng.permutation(N)
+    folds = np.array_split(order, n_folds)
+    rows, errs = [], []
+    for held in folds:
+        keep = np.setdiff1d(np.arange(N), held)
+        if len(keep) < 3:
+            continue
+        f = AAMFitter.from_estimate([imgs[i] for i in keep], L[keep], **opts)
+        for i in held:
+            pyr = f.prepare(imgs[i])
+            rad = _rms_radius(L[i])
+            for j in range(n_starts):
+                amp = (0.03, 0.1, 0.25, 0.45)[j % 4]
+                start = L[i] + rng.normal(0, amp * rad / np.sqrt(2), 2)
+                r = f(None, start, pyramid=pyr)
+                err = np.linalg.norm(r.shape - L[i], axis=1).mean() / rad
+                rows.append((1.0, np.log(max(r.residual, 1e-6))))
+                errs.append(np.log(max(err, 1e-4)))
+    X = np.asarray(rows)
+    y = np.asarray(errs)
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    return np.array([coef[0], coef[1], 0.0])
+
+
+# ---------------------------------------------------------------------------- whole videos
+class _Frames:
+    """Grey frames by index, from an array or a frame source (sequential reads, a small cache)."""
+
+    def __init__(self, frames):
+        self.frames = frames
+        self.is_array = isinstance(frames, np.ndarray)
+
+    def __len__(self):
+        return len(self.frames)
+
+    def get(self, lo, hi):
+        """Grey frames ``lo .. hi - 1`` (in order)."""
+        if self.is_array:
+            return [self.frames[k] for k in range(lo, hi)]
+        return [_grey(self.frames.read(k)) for k in range(lo, hi)]
+
+
+def _units(n_frames, anchors):
+    """Work units: (kind, a, b) with a, b anchors (or -1 / n for the ends)."""
+    a = sorted(anchors)
+    units = []
+    if a[0] > 0:
+        units.append(("back", -1, a[0]))
+    for lo, hi in zip(a[:-1], a[1:]):
+        if hi - lo > 1:
+            units.append(("gap", lo, hi))
+    if a[-1] < n_frames - 1:
+        units.append(("fwd", a[-1], n_frames))
+    return units
+
+
+def _run_unit(tracker, frames, anchors, unit, *, agree_frames=3, agree_tol=0.02):
+    """Track one unit; returns (frames idx, shapes, residual, distance, failed, reinit, direction)."""
+    kind, a, b = unit
+    if kind == "fwd":
+        idx = np.arange(a + 1, b)
+        S, R, D, F, I = tracker.run(frames.get(a + 1, b), anchors[a])
+        return idx, S, R, D, F, I, np.ones(len(idx), np.int8)
+    if kind == "back":
+        idx = np.arange(b - 1, -1, -1)
+        imgs = frames.get(0, b)[::-1]
+        S, R, D, F, I = tracker.run(imgs, anchors[b])
+        return idx, S, R, D, F, I, -np.ones(len(idx), np.int8)
+    # gap: forward over it all, backward until it agrees with the forward run
+    imgs = frames.get(a + 1, b)
+    idx = np.arange(a + 1, b)
+    S, R, D, F, I = tracker.run(imgs, anchors[a])
+    conf_f = tracker.confidence(R, D)
+    conf_f[F] = 0.0
+    n = len(idx)
+    agree = [0]
+
+    def stop(i, shape, conf):
+        j = n - 1 - i
+        d = np.linalg.norm(shape - S[j], axis=1).mean() / _rms_radius(shape)
+        agree[0] = agree[0] + 1 if d < agree_tol else 0
+        return agree[0] >= agree_frames
+
+    Sb, Rb, Db, Fb, Ib = tracker.run(imgs[::-1], anchors[b], stop=stop)
+    direction = np.ones(n, np.int8)
+    m = len(Sb)
+    if m:
+        j = n - 1 - np.arange(m)  # positions covered by the backward run
+        conf_b = tracker.confidence(Rb, Db)
+        conf_b[Fb] = 0.0
+        take = conf_b >= conf_f[j]
+        jj = j[take]
+        S[jj], R[jj], D[jj], F[jj], I[jj] = Sb[take], Rb[take], Db[take], Fb[take], Ib[take] | I[jj]
+        direction[jj] = -1
+    return idx, S, R, D, F, I, direction
+
+
+_WORKER = {}
+
+
+def _worker_unit(unit):
+    w = _WORKER
+    if "frames" not in w:
+        w["frames"] = _Frames(w["open"]())
+    return unit, _run_unit(w["tracker"], w["frames"], w["anchors"], unit)
+
+
+def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fitter_options=None,
+                 open_frames=None) -> TrackResult:
+    """Track a sequence from its annotated frames.
+
+    Parameters
+    ----------
+    frames : (n, H, W) or (n, H, W, 3) uint8 ndarray, or a FrameSource
+        The video (grey or BGR). A source must support ``len`` and frame-exact ``read(k)``.
+    anchors : dict {frame: (P, 2) array_like}
+        The annotated frames (at least 3 for a new tracker; all points finite).
+    tracker : Tracker, optional
+        A trained tracker (default: one trained on ``anchors``).
+    workers : int
+        Processes tracking gaps in parallel (1: in this process). With more than one and a source,
+        ``open_frames`` must open a new source in each worker.
+    progress : bool or None
+        tqdm bar over frames (None: only on a terminal).
+    fitter_options : dict, optional
+        Passed to the fitter when training.
+    open_frames : callable, optional
+        ``open_frames() -> FrameSource``, for workers (default: use ``frames``, an array or re-openable).
+
+    Returns
+    -------
+    TrackResult
+    """
+    from tqdm import tqdm
+
+    n = len(frames)
+    if not isinstance(anchors, dict) or not anchors:
+        raise ValueError(f"anchors: expected a non-empty dict {{frame: (P, 2) shape}}, got {type(anchors).__name__}")
+    anchors = {int(k): np.asarray(v, dtype=np.float64) for k, v in anchors.items()}
+    bad = [k for k in anchors if not 0 <= k < n]
+    if bad:
+        raise ValueError(f"anchors: frames must lie in [0, {n}), got {sorted(bad)[:10]}")
+    if int(workers) < 1:
+        raise ValueError(f"workers: expected a positive number of processes, got {workers}")
+    src = _Frames(frames)
+    t0 = time.perf_counter()
+    if tracker is None:
+        keys = sorted(anchors)
+        tracker = Tracker.from_estimate([src.get(k, k + 1)[0] for k in keys],
+                                        np.stack([anchors[k] for k in keys]), fitter_options=fitter_options)
+    t_train = time.perf_counter() - t0
+    P = next(iter(anchors.values())).shape[0]
+    L = np.full((n, P, 2), np.nan, np.float32)
+    res = np.full(n, np.nan, np.float32)
+    dist = np.full(n, np.nan, np.float32)
+    failed = np.zeros(n, bool)
+    reinit = np.zeros(n, bool)
+    direction = np.full(n, -2, np.int8)
+    for k, v in anchors.items():
+        L[k] = v
+        direction[k] = 0
+    units = _units(n, anchors)
+    n_fitted = 0
+    t1 = time.perf_counter()
+    bar = tqdm(total=n - len(anchors), desc="tracking", unit="frame", disable=None if progress is None else not progress)
+
+    def store(out):
+        nonlocal n_fitted
+        idx, S, R, D, F, I, Dir = out
+        L[idx], res[idx], dist[idx], failed[idx], reinit[idx], direction[idx] = S, R, D, F, I, Dir
+        n_fitted += len(idx)
+        bar.update(len(idx))
+
+    try:
+        if int(workers) == 1 or len(units) < 2:
+            for u in units:
+                store(_run_unit(tracker, src, anchors, u))
+        else:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+            if ctx is None:  # pragma: no cover - non-POSIX
+                for u in units:
+                    store(_run_unit(tracker, src, anchors, u))
+            else:
+                _WORKER.clear()
+                _WORKER.update(tracker=tracker, anchors=anchors,
+                               open=(lambda: frames) if open_frames is None else open_frames)
+                if src.is_array:
+                    _WORKER["frames"] = src
+                # longest units first, for balance
+                order = sorted(units, key=lambda u: -(u[2] - u[1]))
+                try:
+                    with ctx.Pool(int(workers)) as pool:
+                        for _, out in pool.imap_unordered(_worker_unit, order):
+                            store(out)
+                finally:
+                    _WORKER.clear()
+    finally:
+        bar.close()
+    seconds = time.perf_counter() - t1
+    tracked = direction != -2
+    pred = np.full(n, np.nan, np.float32)
+    conf = np.full(n, np.nan, np.float32)
+    fitted = tracked & (direction != 0)
+    pred[fitted] = tracker.predicted_error(res[fitted], dist[fitted])
+    conf[fitted] = tracker.confidence(res[fitted], dist[fitted])
+    conf[failed] = 0.0
+    conf[direction == 0] = 1.0
+    return TrackResult(landmarks=L, confidence=conf, predicted_error=pred, residual=res, failed=failed,
+                       reinitialised=reinit, direction=direction, seconds=seconds, train_seconds=t_train,
+                       n_fitted=n_fitted, info={"units": len(units), "workers": int(workers),
+                                                "calibration": [float(c) for c in tracker.calibration]})
