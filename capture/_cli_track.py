@@ -1,5 +1,71 @@
-"""Subcommands of this module are registered by ``register``; filled in by its owner."""
+"""Tracking commands: ``suggest`` (frames to annotate first) and ``track`` (the AAM tracker).
+
+Heavy imports happen inside the handlers.
+"""
+
+from __future__ import annotations
 
 
 def register(subparsers):
-    """Add this module's subcommands to ``subparsers`` (none yet)."""
+    """Add ``suggest`` and ``track`` to ``subparsers``."""
+    p = subparsers.add_parser(
+        "suggest", help="pick the frames to annotate first (diverse, by k-means)",
+        description="Decode the session's video once, cluster downsampled frames by k-means and "
+                    "print the frame nearest each cluster centre (largest clusters first, clusters "
+                    "already holding a manual/corrected frame skipped). The frames are also marked "
+                    "'to review' in the session (reason 'suggest: annotate') unless --no-mark.")
+    p.add_argument("session", help="the session file (.h5)")
+    p.add_argument("--n", type=int, default=20, help="number of frames (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="k-means seed (default 0)")
+    p.add_argument("--no-mark", action="store_true", help="only print, do not mark them in the session")
+    p.set_defaults(func=_suggest)
+
+    p = subparsers.add_parser(
+        "track", help="retrain the AAM from the annotated frames and track the video",
+        description="Train a person-specific AAM on the session's manual and corrected frames, "
+                    "track every other frame forward and backward from each of them (the more "
+                    "confident result wins where runs meet), detect and re-initialise failures, "
+                    "store the landmarks (status tracked, or rejected where a failure was not "
+                    "recovered) with a per-frame confidence, mark the least reliable frames 'to "
+                    "review' and record the iteration. Manual and corrected landmarks are never "
+                    "overwritten. Run it again after correcting frames: it retrains with them.")
+    p.add_argument("session", help="the session file (.h5)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes tracking the gaps between annotated frames in parallel (default 1)")
+    p.add_argument("--review", type=int, default=20, help="frames to mark 'to review' (default 20)")
+    p.set_defaults(func=_track)
+
+
+def _suggest(args):
+    from ._session import Session
+    from ._suggest import suggest_frames
+
+    if args.n < 1:
+        raise ValueError(f"--n: expected a positive number of frames, got {args.n}")
+    mode = "r" if args.no_mark else "r+"
+    with Session.open(args.session, mode=mode) as s:
+        frames = suggest_frames(s, n=args.n, seed=args.seed)
+        if not args.no_mark and len(frames):
+            s.set_review(frames, "suggest: annotate", source="suggest")
+    print(" ".join(str(int(f)) for f in frames))
+    return 0
+
+
+def _track(args):
+    import numpy as np
+
+    from ._track import track_session
+
+    if args.workers < 1:
+        raise ValueError(f"--workers: expected a positive number of processes, got {args.workers}")
+    if args.review < 0:
+        raise ValueError(f"--review: expected a non-negative number of frames, got {args.review}")
+    res = track_session(args.session, workers=args.workers, n_review=args.review)
+    fitted = (res.direction != 0) & (res.direction != -2)
+    n = int(fitted.sum())
+    print(f"tracked {n} frames from {int((res.direction == 0).sum())} annotated ones in {res.seconds:.2f} s: "
+          f"{res.frames_per_second:.1f} frames/s (training {res.train_seconds:.2f} s, "
+          f"{args.workers} worker{'s' if args.workers != 1 else ''}); "
+          f"{int(res.reinitialised[fitted].sum())} re-initialised, {int(res.failed[fitted].sum())} rejected, "
+          f"median confidence {float(np.nanmedian(res.confidence[fitted])) if n else float('nan'):.2f}")
+    return 0

@@ -339,8 +339,43 @@ def _calibrate(imgs, L, opts, *, seed=0, n_folds=4, n_starts=4):
 
 
 # ---------------------------------------------------------------------------- whole videos
+class _Range:
+    """Grey frames ``lo .. hi - 1`` of a source, read sequentially; reversible by blocks."""
+
+    def __init__(self, frames, lo, hi, *, block=256):
+        self.frames, self.lo, self.hi, self.block = frames, int(lo), int(hi), int(block)
+        self.is_array = isinstance(frames, np.ndarray)
+        self.tail = deque(maxlen=self.block)  # the last frames read forward: (k, grey)
+
+    def __len__(self):
+        return self.hi - self.lo
+
+    def _read(self, k):
+        return _grey(self.frames[k] if self.is_array else self.frames.read(k))
+
+    def __iter__(self):
+        for k in range(self.lo, self.hi):
+            g = self._read(k)
+            if not self.is_array:
+                self.tail.append((k, g))
+            yield g
+
+    def __reversed__(self):
+        k = self.hi - 1
+        cached = {i: g for i, g in self.tail}
+        while k >= self.lo and k in cached:
+            yield cached[k]
+            k -= 1
+        cached = None
+        while k >= self.lo:
+            start = max(self.lo, k - self.block + 1)
+            chunk = [self._read(i) for i in range(start, k + 1)]
+            yield from reversed(chunk)
+            k = start - 1
+
+
 class _Frames:
-    """Grey frames by index, from an array or a frame source (sequential reads, a small cache)."""
+    """Frames by index, from an array or a frame source."""
 
     def __init__(self, frames):
         self.frames = frames
@@ -349,11 +384,11 @@ class _Frames:
     def __len__(self):
         return len(self.frames)
 
-    def get(self, lo, hi):
-        """Grey frames ``lo .. hi - 1`` (in order)."""
-        if self.is_array:
-            return [self.frames[k] for k in range(lo, hi)]
-        return [_grey(self.frames.read(k)) for k in range(lo, hi)]
+    def one(self, k):
+        return _grey(self.frames[k] if self.is_array else self.frames.read(k))
+
+    def range(self, lo, hi):
+        return _Range(self.frames, lo, hi)
 
 
 def _units(n_frames, anchors):
@@ -375,15 +410,14 @@ def _run_unit(tracker, frames, anchors, unit, *, agree_frames=3, agree_tol=0.02)
     kind, a, b = unit
     if kind == "fwd":
         idx = np.arange(a + 1, b)
-        S, R, D, F, I = tracker.run(frames.get(a + 1, b), anchors[a])
+        S, R, D, F, I = tracker.run(frames.range(a + 1, b), anchors[a])
         return idx, S, R, D, F, I, np.ones(len(idx), np.int8)
     if kind == "back":
         idx = np.arange(b - 1, -1, -1)
-        imgs = frames.get(0, b)[::-1]
-        S, R, D, F, I = tracker.run(imgs, anchors[b])
+        S, R, D, F, I = tracker.run(reversed(frames.range(0, b)), anchors[b])
         return idx, S, R, D, F, I, -np.ones(len(idx), np.int8)
     # gap: forward over it all, backward until it agrees with the forward run
-    imgs = frames.get(a + 1, b)
+    imgs = frames.range(a + 1, b)
     idx = np.arange(a + 1, b)
     S, R, D, F, I = tracker.run(imgs, anchors[a])
     conf_f = tracker.confidence(R, D)
@@ -397,7 +431,7 @@ def _run_unit(tracker, frames, anchors, unit, *, agree_frames=3, agree_tol=0.02)
         agree[0] = agree[0] + 1 if d < agree_tol else 0
         return agree[0] >= agree_frames
 
-    Sb, Rb, Db, Fb, Ib = tracker.run(imgs[::-1], anchors[b], stop=stop)
+    Sb, Rb, Db, Fb, Ib = tracker.run(reversed(imgs), anchors[b], stop=stop)
     direction = np.ones(n, np.int8)
     m = len(Sb)
     if m:
@@ -462,7 +496,7 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
     t0 = time.perf_counter()
     if tracker is None:
         keys = sorted(anchors)
-        tracker = Tracker.from_estimate([src.get(k, k + 1)[0] for k in keys],
+        tracker = Tracker.from_estimate([src.one(k) for k in keys],
                                         np.stack([anchors[k] for k in keys]), fitter_options=fitter_options)
     t_train = time.perf_counter() - t0
     P = next(iter(anchors.values())).shape[0]
@@ -527,3 +561,99 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
                        reinitialised=reinit, direction=direction, seconds=seconds, train_seconds=t_train,
                        n_fitted=n_fitted, info={"units": len(units), "workers": int(workers),
                                                 "calibration": [float(c) for c in tracker.calibration]})
+
+
+# ---------------------------------------------------------------------------- sessions
+def track_session(session, *, workers=1, progress=None, fitter_options=None, n_review=20,
+                  source="tracker:aam") -> TrackResult:
+    """Retrain from a session's manual and corrected frames and track every other frame.
+
+    Manual and corrected landmarks are never overwritten. Tracked frames get status ``TRACKED``
+    with their confidence; frames whose failure was not recovered get ``REJECTED`` (landmarks
+    kept, confidence 0). The lowest-confidence frames and the largest jumps, spread over the
+    video, are marked "to review" (replacing the tracker's earlier marks, keeping anyone else's),
+    and the iteration is recorded in the session.
+
+    Parameters
+    ----------
+    session : Session or str or Path
+        An open writable session, or the path of one (opened and closed here).
+    workers : int
+        Processes tracking gaps between annotated frames in parallel.
+    progress : bool or None
+        tqdm bar (None: only on a terminal).
+    fitter_options : dict, optional
+        Passed to :meth:`model.AAMFitter.from_estimate`.
+    n_review : int
+        Frames to mark "to review".
+    source : str
+        Recorded as the landmarks' source.
+
+    Returns
+    -------
+    TrackResult
+    """
+    from ._session import Session, Status
+    from ._suggest import review_candidates
+
+    if not isinstance(session, Session):
+        with Session.open(session, mode="r+") as s:
+            return track_session(s, workers=workers, progress=progress, fitter_options=fitter_options,
+                                 n_review=n_review, source=source)
+    if session.mode != "r+":
+        raise ValueError(f"session: {session.path} is open read-only; open it with mode='r+'")
+    status = session.status
+    lm = session.landmarks
+    protected = np.isin(status, [int(Status.MANUAL), int(Status.CORRECTED)])
+    complete = np.isfinite(lm).all(axis=(1, 2))
+    keys = np.flatnonzero(protected & complete)
+    if len(keys) < 3:
+        raise ValueError(f"{session.path}: tracking needs at least 3 frames with all their landmarks "
+                         f"manual or corrected, found {len(keys)} (import some with "
+                         "'facedisk landmarks import SESSION.h5 --pts DIR')")
+    anchors = {int(k): lm[k].astype(np.float64) for k in keys}
+    src = session.source()
+    try:
+        result = track_frames(src, anchors, workers=workers, progress=progress, fitter_options=fitter_options,
+                              open_frames=session.source)
+    finally:
+        src.close()
+    fitted = (result.direction != -2) & (result.direction != 0) & ~protected
+    ok = fitted & ~result.failed
+    bad = fitted & result.failed
+    review, reasons = review_candidates(result, n=n_review, exclude=protected)
+    old = [f for f, why in session.review_reasons.items() if str(why).startswith("tracker")]
+    with session.batch():
+        if ok.any():
+            f = np.flatnonzero(ok)
+            session.set_landmarks(f, result.landmarks[f], status=Status.TRACKED, source=source,
+                                  confidence=result.confidence[f])
+        if bad.any():
+            f = np.flatnonzero(bad)
+            session.set_landmarks(f, result.landmarks[f], status=Status.REJECTED, source=source,
+                                  confidence=np.zeros(len(f), np.float32))
+        if old:
+            session.clear_review(np.asarray(sorted(old)), source=source)
+        if len(review):
+            session.set_review(review, reasons, source=source)
+        e = result.predicted_error[fitted]
+        session.append_iteration({
+            "iteration": len(session.iterations) + 1,
+            "time": time.time(),
+            "n_annotated": int(len(keys)),
+            "annotated_frames": [int(k) for k in keys],
+            "n_tracked": int(ok.sum()),
+            "n_rejected": int(bad.sum()),
+            "n_reinitialised": int(result.reinitialised[fitted].sum()),
+            "frames_per_second": float(result.frames_per_second),
+            "seconds": float(result.seconds),
+            "train_seconds": float(result.train_seconds),
+            "workers": int(workers),
+            "mean_confidence": float(np.nanmean(result.confidence[fitted])) if fitted.any() else None,
+            "median_predicted_error": float(np.median(e)) if e.size else None,
+            "review": [int(k) for k in review],
+            "calibration": result.info.get("calibration"),
+            "fitter_options": {k: (list(v) if isinstance(v, tuple) else v)
+                               for k, v in dict(FITTER_OPTIONS, **(fitter_options or {})).items()},
+        }, source=source)
+    return result
