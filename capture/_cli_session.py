@@ -1,5 +1,268 @@
-"""Subcommands of this module are registered by ``register``; filled in by its owner."""
+"""Session commands: ``devices``, ``record``, ``import``, ``landmarks import|export``.
+
+Heavy imports (numpy, cv2, h5py) happen inside the handlers.
+"""
+
+from __future__ import annotations
+
+import sys
 
 
 def register(subparsers):
-    """Add this module's subcommands to ``subparsers`` (none yet)."""
+    """Add ``devices``, ``record``, ``import`` and ``landmarks`` to ``subparsers``."""
+    p = subparsers.add_parser("devices", help="list V4L2 capture devices and their formats",
+                              description="List the V4L2 capture devices (/dev/video*) and the "
+                                          "pixel formats, sizes and rates they offer.")
+    p.set_defaults(func=_devices)
+
+    p = subparsers.add_parser(
+        "record", help="record a V4L2 device into a new session",
+        description="Record a V4L2 device to a lossless FFV1 .mkv (else MJPG .avi) beside the "
+                    "session, with per-frame timestamps, the asked and granted settings and the "
+                    "dropped-frame count. Ctrl-C or SIGTERM stops cleanly.")
+    p.add_argument("--device", default="/dev/video0", help="device (default /dev/video0)")
+    p.add_argument("--size", default=None, help="WxH to ask for, e.g. 640x480")
+    p.add_argument("--fps", type=float, default=None, help="rate to ask for")
+    p.add_argument("--fourcc", default=None, help="pixel format to ask for: MJPG, YUYV, ...")
+    p.add_argument("--codec", choices=("auto", "ffv1", "mjpg"), default="auto",
+                   help="video file codec (auto: FFV1 .mkv, else MJPG .avi)")
+    p.add_argument("--frames", type=int, default=None, help="stop after this many frames")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--scheme", default="ibug68", help="landmark scheme (default ibug68)")
+    p.add_argument("--force", action="store_true", help="replace an existing session")
+    p.add_argument("--out", required=True, help="the session file to write (SESSION.h5)")
+    p.set_defaults(func=_record)
+
+    p = subparsers.add_parser(
+        "import", help="make a session from a video file or an image folder",
+        description="Make a session (SESSION.h5) referencing a video file or a folder of "
+                    "images ordered by the trailing number of their names; the frames are "
+                    "counted by decoding and the video is referenced with its sha256.")
+    p.add_argument("video", help="video file (mp4, avi, mkv, webm, mov) or image folder")
+    p.add_argument("session", help="the session file to write (.h5)")
+    p.add_argument("--scheme", default="ibug68",
+                   help="landmark scheme: ibug68, fgnet68, imm58 or a .toml/.json file")
+    p.add_argument("--fps", type=float, default=None, help="rate of an image folder (default 25)")
+    p.add_argument("--force", action="store_true", help="replace an existing session")
+    p.set_defaults(func=_import)
+
+    p = subparsers.add_parser("landmarks", help="import or export a session's landmarks",
+                              description="Import landmarks into a session or export them.")
+    lsub = p.add_subparsers(dest="landmarks_command", metavar="ACTION")
+    p.set_defaults(func=lambda args: p.print_help() or 2)
+    pi = lsub.add_parser(
+        "import", help="import landmark files (status manual)",
+        description="Import one landmark file per frame; the frame is the trailing integer of "
+                    "each file name. Imported frames get status manual. Frames that already "
+                    "hold different manual/corrected landmarks are refused unless --force.")
+    pi.add_argument("session", help="the session file (.h5)")
+    src = pi.add_mutually_exclusive_group(required=True)
+    src.add_argument("--pts", metavar="DIR", help="folder of iBUG .pts files")
+    src.add_argument("--ljson", metavar="DIR", help="folder of menpo .ljson files")
+    src.add_argument("--csv", metavar="FILE", help="a landmark CSV (frame,x0,y0,...)")
+    pi.add_argument("--scheme", default=None,
+                    help="scheme of the files (sets the session's while it has no landmarks)")
+    pi.add_argument("--pts-origin", type=float, default=1.0,
+                    help="coordinate of the top-left pixel centre in the .pts files (default 1)")
+    pi.add_argument("--source", default=None, help="who made them (default import:DIR)")
+    pi.add_argument("--force", action="store_true", help="overwrite manual/corrected frames")
+    pi.set_defaults(func=_landmarks_import)
+    pe = lsub.add_parser(
+        "export", help="export landmarks to .pts files or a .npy array",
+        description="Export landmarks: --pts writes frame_NNNNN.pts for each frame with "
+                    "landmarks; --npy writes a float32 [n_frames, n_points, 2] array, NaN where none.")
+    pe.add_argument("session", help="the session file (.h5)")
+    dst = pe.add_mutually_exclusive_group(required=True)
+    dst.add_argument("--pts", metavar="DIR", help="folder to write .pts files into")
+    dst.add_argument("--npy", metavar="FILE", help=".npy file to write")
+    dst.add_argument("--csv", metavar="FILE", help="CSV file to write")
+    pe.add_argument("--status", default=None,
+                    help="only frames with these statuses, comma separated (e.g. manual,corrected)")
+    pe.add_argument("--pts-origin", type=float, default=1.0,
+                    help="coordinate of the top-left pixel centre in the .pts files (default 1)")
+    pe.set_defaults(func=_landmarks_export)
+
+
+# --------------------------------------------------------------------------- handlers
+
+
+def _devices(args):
+    from ._sources import list_devices
+
+    devs = list_devices()
+    if not devs:
+        print("no V4L2 devices found (no /dev/video*)")
+        return 0
+    for d in devs:
+        head = f"{d['path']}: {d['card'] or '?'} ({d['driver'] or '?'})"
+        if d.get("error"):
+            print(f"{head}: {d['error']}")
+            continue
+        if not d["capture"]:
+            print(f"{head}: not a capture device")
+            continue
+        print(head)
+        for f in d["formats"]:
+            print(f"  {f['fourcc']}  {f['description']}")
+            for w, h, rates in f["sizes"]:
+                r = ", ".join(f"{x:g}" for x in rates) if rates else "?"
+                print(f"    {w}x{h} @ {r} fps")
+    return 0
+
+
+def _parse_size(text):
+    if text is None:
+        return None
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--size: expected WIDTHxHEIGHT such as 640x480, got {text!r}") from None
+    if w <= 0 or h <= 0:
+        raise ValueError(f"--size: expected positive sizes, got {text!r}")
+    return w, h
+
+
+def _record(args):
+    from ._record import record_device
+
+    info = record_device(args.device, args.out, size=_parse_size(args.size), fps=args.fps,
+                         fourcc=args.fourcc, codec=args.codec, max_frames=args.frames,
+                         duration=args.duration, scheme=args.scheme, overwrite=args.force)
+    print(f"recorded {info['n_frames']} frames to {info['video']} "
+          f"({info['dropped']} dropped), session {args.out}")
+    return 0
+
+
+def _import(args):
+    from ._session import Session
+
+    s = Session.create(args.session, video=args.video, scheme=args.scheme, fps=args.fps,
+                       overwrite=args.force, progress=None)
+    with s:
+        print(f"{args.session}: {s.n_frames} frames, {s.frame_size[0]}x{s.frame_size[1]}, "
+              f"{s.fps:g} fps, scheme {s.scheme.name}, video sha256 {s.video_sha256[:12]}...")
+    return 0
+
+
+def _collect(folder, suffix):
+    from pathlib import Path
+
+    from ._sources import trailing_number
+
+    d = Path(folder)
+    if not d.is_dir():
+        raise FileNotFoundError(f"{d}: no such folder")
+    files = sorted(p for p in d.iterdir() if p.suffix.lower() == suffix and p.is_file())
+    if not files:
+        raise ValueError(f"{d}: no {suffix} files in the folder")
+    out = {}
+    for p in files:
+        n = trailing_number(p.name)
+        if n is None:
+            raise ValueError(f"{p}: the file name has no trailing frame number")
+        if n in out:
+            raise ValueError(f"{p}: frame {n} also given by {out[n].name}")
+        out[n] = p
+    return out
+
+
+def _landmarks_import(args):
+    import numpy as np
+
+    from ._landmark_io import read_csv, read_ljson, read_pts
+    from ._schemes import get_scheme
+    from ._session import PROTECTED, Session, Status
+
+    with Session.open(args.session, mode="r+") as s:
+        scheme = get_scheme(args.scheme) if args.scheme else s.scheme
+        n_p = scheme.n_points
+        numbers = {int(v): k for k, v in enumerate(s.frame_numbers)}
+        if args.csv:
+            nums, pts = read_csv(args.csv, n_points=n_p)
+            where = args.csv
+            names = [f"{args.csv} (frame {n})" for n in nums]
+        else:
+            folder, suffix = (args.pts, ".pts") if args.pts else (args.ljson, ".ljson")
+            where = folder
+            files = _collect(folder, suffix)
+            nums = np.array(sorted(files), dtype=np.int64)
+            if args.pts:
+                pts = [read_pts(files[n], n_points=n_p, origin=args.pts_origin) for n in nums]
+            else:
+                pts = [read_ljson(files[n], n_points=n_p) for n in nums]
+            pts = np.asarray(pts)
+            names = [str(files[n]) for n in nums]
+        frames = []
+        for n, name in zip(nums.tolist(), names):
+            if n not in numbers:
+                raise ValueError(f"{name}: frame {n} is outside the session's frames "
+                                 f"(0..{s.n_frames - 1})" if s._s.frame_numbers is None else
+                                 f"{name}: no frame numbered {n} in the session's image folder")
+            frames.append(numbers[n])
+        frames = np.asarray(frames, dtype=np.int64)
+        if scheme != s.scheme:
+            s.set_scheme(scheme, source="cli:landmarks-import")
+        # Refuse to replace different manual work silently.
+        cur = s.status[frames]
+        prot = np.isin(cur, [int(x) for x in PROTECTED])
+        old = s.landmarks[frames].astype(np.float64)
+        same = np.all(np.isclose(old, pts, atol=1e-3) | (np.isnan(old) & np.isnan(pts)), axis=(1, 2))
+        clash = frames[prot & ~same]
+        if clash.size and not args.force:
+            raise ValueError(f"{args.session}: frames {clash[:20].tolist()} already hold different "
+                             "manual/corrected landmarks (use --force to replace them)")
+        source = args.source or f"import:{where}"
+        with s.batch():
+            s.set_landmarks(frames, pts, status=Status.MANUAL, source=source, force=args.force)
+        print(f"{args.session}: imported {len(frames)} frames of landmarks ({scheme.name}) "
+              f"from {where}")
+    return 0
+
+
+def _landmarks_export(args):
+    from pathlib import Path
+
+    import numpy as np
+
+    from ._landmark_io import write_csv, write_pts
+    from ._session import Session, Status
+
+    with Session.open(args.session, mode="r") as s:
+        lm = np.array(s.landmarks, dtype=np.float32)
+        st = np.array(s.status)
+        numbers = np.array(s.frame_numbers)
+    if args.status:
+        try:
+            wanted = [Status[x.strip().upper()] for x in args.status.split(",") if x.strip()]
+        except KeyError as exc:
+            raise ValueError(f"--status: unknown status {exc.args[0]!r}; expected some of "
+                             f"{', '.join(x.name.lower() for x in Status)}") from None
+        keep = np.isin(st, [int(w) for w in wanted])
+    else:
+        keep = st != Status.NONE
+    keep &= ~np.all(np.isnan(lm), axis=(1, 2))
+    if args.npy:
+        out = np.full_like(lm, np.nan)
+        out[keep] = lm[keep]
+        path = Path(args.npy)
+        tmp = path.with_name(f".{path.name}.tmp.npy")
+        np.save(tmp, out, allow_pickle=False)
+        tmp.replace(path)
+        print(f"{path}: {out.shape} float32, {int(keep.sum())} frames with landmarks")
+        return 0
+    frames = np.flatnonzero(keep)
+    if args.csv:
+        write_csv(args.csv, lm[frames], frames=numbers[frames])
+        print(f"{args.csv}: {len(frames)} frames")
+        return 0
+    d = Path(args.pts)
+    d.mkdir(parents=True, exist_ok=True)
+    width = max(5, len(str(int(numbers.max()) if len(numbers) else 0)))
+    partial = [int(k) for k in frames if np.isnan(lm[k]).any()]
+    if partial:
+        raise ValueError(f"{args.session}: frames {partial[:20]} have some missing points, which "
+                         ".pts cannot store (export them with --npy or --csv)")
+    for k in frames:
+        write_pts(d / f"frame_{int(numbers[k]):0{width}d}.pts", lm[k], origin=args.pts_origin)
+    print(f"{d}: wrote {len(frames)} .pts files", file=sys.stdout)
+    return 0

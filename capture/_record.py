@@ -1,0 +1,223 @@
+"""Recording a live source into a video file beside a new session.
+
+The video is FFV1 in ``.mkv`` (lossless) when OpenCV can write it, else MJPG in
+``.avi``. Per-frame timestamps (buffer clock, else monotonic), the monotonic
+clock, the asked and granted settings and the dropped-frame count (from the
+gaps between timestamps, see :func:`count_dropped`) go into the session.
+Ctrl-C (SIGINT) and SIGTERM stop the recording cleanly: the frames already
+captured are flushed to the video and the session is written.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["record_session", "record_device", "open_writer"]
+
+_CODECS = {"ffv1": ("FFV1", ".mkv"), "mjpg": ("MJPG", ".avi")}
+
+
+def open_writer(base, size, fps, *, codec="auto"):
+    """Open a ``cv2.VideoWriter`` beside ``base`` (its suffix replaced).
+
+    Parameters
+    ----------
+    base : str or Path
+        The session path; the video is ``base`` with ``.mkv`` or ``.avi``.
+    size : (int, int)
+        ``(width, height)``.
+    fps : float
+    codec : {"auto", "ffv1", "mjpg"}
+        ``"auto"``: FFV1 .mkv, else MJPG .avi.
+
+    Returns
+    -------
+    writer : cv2.VideoWriter
+    path : Path
+    codec : str
+        The codec used (``"ffv1"`` or ``"mjpg"``).
+    """
+    import cv2
+
+    if codec not in ("auto", "ffv1", "mjpg"):
+        raise ValueError(f"codec: expected 'auto', 'ffv1' or 'mjpg', got {codec!r}")
+    w, h = (int(v) for v in size)
+    if w <= 0 or h <= 0:
+        raise ValueError(f"size: expected a positive (width, height), got {size}")
+    fps = float(fps)
+    if not fps > 0:
+        raise ValueError(f"fps: expected a positive rate, got {fps}")
+    tried = []
+    for name in (("ffv1", "mjpg") if codec == "auto" else (codec,)):
+        fourcc, suffix = _CODECS[name]
+        path = Path(base).with_suffix(suffix)
+        writer = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*fourcc),
+                                 fps, (w, h))
+        if writer.isOpened():
+            return writer, path, name
+        writer.release()
+        with contextlib.suppress(OSError):
+            path.unlink()
+        tried.append(f"{fourcc} {suffix}")
+    raise OSError(f"{base}: cannot open a video writer ({', '.join(tried)}) for {w}x{h} @ {fps:g}")
+
+
+class _Stopper:
+    """SIGTERM sets a flag (main thread only); SIGINT raises KeyboardInterrupt as usual."""
+
+    def __init__(self):
+        self.stopped = False
+        self._old = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGTERM, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.stopped = True
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGTERM, self._old)
+
+
+def record_session(source, out, *, codec="auto", max_frames=None, duration=None,
+                   scheme="ibug68", overwrite=False, progress=None, stop=None) -> dict:
+    """Record ``source`` into a video beside ``out`` and make the session ``out``.
+
+    Parameters
+    ----------
+    source : object
+        A live source: :class:`V4L2Source` or anything with ``read_next() ->
+        (timestamp_s, monotonic_s, image) | None``, ``fps``, ``size`` and
+        optionally ``asked`` / ``granted`` dicts and ``name``.
+    out : str or Path
+        The session file (``.h5``) to write; the video goes beside it.
+    codec : {"auto", "ffv1", "mjpg"}
+    max_frames : int, optional
+        Stop after this many frames.
+    duration : float, optional
+        Stop after this many seconds (monotonic clock).
+    scheme : str, optional
+        Landmark scheme of the new session.
+    overwrite : bool, optional
+        Replace an existing session and video.
+    progress : bool or None, optional
+        tqdm counter (``None``: only on a terminal).
+    stop : callable, optional
+        Polled after each frame; recording stops when it returns true.
+
+    Returns
+    -------
+    dict
+        ``session``, ``video``, ``codec``, ``n_frames``, ``dropped``, ``period``,
+        ``stopped_by`` (``"end"``, ``"frames"``, ``"duration"``, ``"signal"``, ``"stop"``).
+    """
+    from tqdm import tqdm
+
+    from ._session import Session
+    from ._sources import count_dropped, estimate_period
+
+    out = Path(out)
+    if out.suffix.lower() not in (".h5", ".hdf5"):
+        raise ValueError(f"out: expected a session file name ending in .h5, got {out}")
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out}: the session file exists (use --force)")
+    if max_frames is not None and int(max_frames) <= 0:
+        raise ValueError(f"max_frames: expected a positive count, got {max_frames}")
+    fps = float(getattr(source, "fps", 0) or 0) or 30.0
+    writer, video, used = open_writer(out, source.size, fps, codec=codec)
+    ts, mono = [], []
+    stopped_by = "end"
+    t_start = time.monotonic()
+    bar = tqdm(desc=f"recording {getattr(source, 'name', '')}", unit="frame",
+               disable=None if progress is None else not progress)
+    try:
+        with _Stopper() as stopper:
+            try:
+                while True:
+                    r = source.read_next()
+                    if r is None:
+                        break
+                    t, m, img = r
+                    if img.shape[:2] != (source.size[1], source.size[0]):
+                        raise OSError(f"{getattr(source, 'name', 'source')}: frame {len(ts)} is "
+                                      f"{img.shape[1]}x{img.shape[0]}, expected "
+                                      f"{source.size[0]}x{source.size[1]}")
+                    writer.write(img)
+                    ts.append(float(t))
+                    mono.append(float(m))
+                    bar.update(1)
+                    if stopper.stopped:
+                        stopped_by = "signal"
+                        break
+                    if max_frames is not None and len(ts) >= max_frames:
+                        stopped_by = "frames"
+                        break
+                    if duration is not None and time.monotonic() - t_start >= duration:
+                        stopped_by = "duration"
+                        break
+                    if stop is not None and stop():
+                        stopped_by = "stop"
+                        break
+            except KeyboardInterrupt:
+                stopped_by = "signal"
+    finally:
+        bar.close()
+        writer.release()
+    if not ts:
+        with contextlib.suppress(OSError):
+            video.unlink()
+        raise OSError(f"{getattr(source, 'name', 'source')}: no frames captured")
+    t = np.asarray(ts)
+    claimed = 1.0 / fps
+    period = claimed
+    note = ""
+    if len(t) >= 3:
+        est = estimate_period(t)
+        if not 0.67 < est / claimed < 1.5:
+            period, note = est, (f"granted rate {fps:g} fps disagrees with the timestamps "
+                                 f"({1 / est:.3g} fps): drops counted against the measured period")
+    dropped, drops = count_dropped(t, period)
+    rec = {
+        "source": str(getattr(source, "name", "")),
+        "asked": dict(getattr(source, "asked", {}) or {}),
+        "granted": dict(getattr(source, "granted", {}) or {}),
+        "codec": used,
+        "video_file": video.name,
+        "n_frames": len(t),
+        "t0": float(t[0]),
+        "period_s": period,
+        "dropped": dropped,
+        "drops_after_frames": np.flatnonzero(drops).tolist(),
+        "drops_count": drops[drops > 0].tolist(),
+        "stopped_by": stopped_by,
+        "note": note,
+    }
+    session = Session.create(out, video=video, scheme=scheme, fps=1.0 / period,
+                             timestamps=t - t[0], monotonic=np.asarray(mono),
+                             metadata={"recording": rec}, overwrite=overwrite)
+    session.close()
+    return {"session": out, "video": video, "codec": used, "n_frames": len(t),
+            "dropped": dropped, "period": period, "stopped_by": stopped_by}
+
+
+def record_device(device, out, *, size=None, fps=None, fourcc=None, codec="auto",
+                  max_frames=None, duration=None, scheme="ibug68", overwrite=False,
+                  progress=None) -> dict:
+    """Record a V4L2 device into a new session (see :func:`record_session`)."""
+    from ._sources import V4L2Source
+
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out}: the session file exists (use --force)")
+    with V4L2Source(device, fourcc=fourcc, size=size, fps=fps) as src:
+        return record_session(src, out, codec=codec, max_frames=max_frames, duration=duration,
+                              scheme=scheme, overwrite=overwrite, progress=progress)

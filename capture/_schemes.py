@@ -1,0 +1,349 @@
+"""Landmark schemes: point names, groups, edges and colours.
+
+Built in: ``ibug68`` (iBUG 300-W 68), ``fgnet68`` (the FGNet/XM2VTS 68 layout of the
+talking-face sequence, which is *not* iBUG's), ``imm58`` (IMM face database).
+Custom schemes come from a small TOML or JSON file::
+
+    name = "eyes4"
+    point_names = ["l_out", "l_in", "r_in", "r_out"]   # or n_points = 4
+    edges = [[0, 1], [2, 3]]
+    [groups]
+    left_eye = [0, 1]
+    right_eye = [2, 3]
+    [colours]
+    left_eye = "#ff0000"
+    right_eye = "#00ff00"
+
+Groups may also be given as chains: ``[chains] left_eye = {points = [0, 1], closed = false}``
+adds the group and the edges of the chain.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["LandmarkScheme", "get_scheme", "available_schemes"]
+
+
+@dataclass(frozen=True)
+class LandmarkScheme:
+    """A landmark layout.
+
+    Parameters
+    ----------
+    name : str
+        Identifier (``"ibug68"``).
+    point_names : tuple of str
+        One name per point; its length is the number of points.
+    groups : dict of str to tuple of int
+        Named subsets of point indices (0-based), in drawing order.
+    edges : (E, 2) int array
+        Pairs of point indices joined when drawing.
+    colours : dict of str to str
+        ``"#rrggbb"`` per group.
+    description : str
+        Free text.
+    """
+
+    name: str
+    point_names: tuple
+    groups: dict = field(default_factory=dict)
+    edges: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    colours: dict = field(default_factory=dict)
+    description: str = ""
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"name: expected a non-empty string, got {self.name!r}")
+        names = tuple(str(s) for s in self.point_names)
+        if not names:
+            raise ValueError(f"point_names: expected at least one point for scheme {self.name!r}")
+        if len(set(names)) != len(names):
+            dup = sorted({s for s in names if names.count(s) > 1})
+            raise ValueError(f"point_names: duplicate names {dup} in scheme {self.name!r}")
+        n = len(names)
+        object.__setattr__(self, "point_names", names)
+        groups = {}
+        for g, idx in dict(self.groups).items():
+            idx = tuple(int(i) for i in idx)
+            bad = [i for i in idx if not 0 <= i < n]
+            if bad:
+                raise ValueError(f"groups: group {g!r} of scheme {self.name!r} has indices "
+                                 f"{bad} outside 0..{n - 1}")
+            groups[str(g)] = idx
+        object.__setattr__(self, "groups", groups)
+        e = np.asarray(self.edges, dtype=np.int64).reshape(-1, 2) if len(self.edges) else \
+            np.zeros((0, 2), np.int64)
+        if e.size and (e.min() < 0 or e.max() >= n):
+            raise ValueError(f"edges: expected indices in 0..{n - 1} for scheme {self.name!r}, "
+                             f"got {e.min()}..{e.max()}")
+        e.setflags(write=False)
+        object.__setattr__(self, "edges", e)
+        colours = {}
+        for g, c in dict(self.colours).items():
+            c = str(c)
+            if len(c) != 7 or c[0] != "#" or any(ch not in "0123456789abcdefABCDEF" for ch in c[1:]):
+                raise ValueError(f"colours: expected '#rrggbb' for {g!r} in scheme {self.name!r}, got {c!r}")
+            colours[str(g)] = c.lower()
+        object.__setattr__(self, "colours", colours)
+
+    @property
+    def n_points(self) -> int:
+        """Number of points."""
+        return len(self.point_names)
+
+    def point_colours(self, *, default="#ffff00") -> list:
+        """``"#rrggbb"`` of each point (the colour of its first group)."""
+        out = [default] * self.n_points
+        for g, idx in reversed(list(self.groups.items())):
+            c = self.colours.get(g)
+            if c:
+                for i in idx:
+                    out[i] = c
+        return out
+
+    def group_of(self) -> list:
+        """Name of the first group of each point (``""`` when none)."""
+        out = [""] * self.n_points
+        for g, idx in reversed(list(self.groups.items())):
+            for i in idx:
+                out[i] = g
+        return out
+
+    def to_dict(self) -> dict:
+        """A JSON-able description (what :meth:`from_dict` reads)."""
+        return {
+            "name": self.name,
+            "description": self.description,
+            "point_names": list(self.point_names),
+            "groups": {g: list(v) for g, v in self.groups.items()},
+            "edges": self.edges.tolist(),
+            "colours": dict(self.colours),
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=False)
+
+    @classmethod
+    def from_dict(cls, d: dict, *, source: str = "scheme") -> "LandmarkScheme":
+        """Build from a mapping (the keys of the module docstring)."""
+        if not isinstance(d, dict):
+            raise ValueError(f"{source}: expected a table/object, got {type(d).__name__}")
+        known = {"name", "description", "point_names", "n_points", "groups", "edges",
+                 "colours", "colors", "chains"}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"{source}: unknown keys {unknown} (expected some of {sorted(known)})")
+        try:
+            name = d.get("name") or Path(source).stem
+            names = d.get("point_names")
+            if names is None:
+                if "n_points" not in d:
+                    raise ValueError("needs 'point_names' or 'n_points'")
+                names = [f"p{i}" for i in range(int(d["n_points"]))]
+            elif "n_points" in d and int(d["n_points"]) != len(names):
+                raise ValueError(f"n_points = {d['n_points']} but {len(names)} point_names")
+            groups = dict(d.get("groups", {}))
+            edges = [list(e) for e in d.get("edges", [])]
+            for g, ch in dict(d.get("chains", {})).items():
+                pts = list(ch["points"]) if isinstance(ch, dict) else list(ch)
+                closed = bool(ch.get("closed", False)) if isinstance(ch, dict) else False
+                groups.setdefault(g, pts)
+                edges += _chain(pts, closed=closed)
+            for e in edges:
+                if len(e) != 2:
+                    raise ValueError(f"edges: expected pairs, got {e}")
+            return cls(name=str(name), point_names=tuple(names), groups=groups,
+                       edges=np.asarray(edges, dtype=np.int64).reshape(-1, 2),
+                       colours=dict(d.get("colours", d.get("colors", {}))),
+                       description=str(d.get("description", "")))
+        except (TypeError, KeyError, ValueError) as exc:
+            raise ValueError(f"{source}: bad landmark scheme: {exc}") from None
+
+    @classmethod
+    def from_file(cls, path) -> "LandmarkScheme":
+        """Read a custom scheme from a ``.toml`` or ``.json`` file."""
+        path = Path(path)
+        try:
+            raw = path.read_bytes()
+        except OSError as exc:
+            raise OSError(f"{path}: cannot read the scheme file: {exc.strerror}") from None
+        try:
+            if path.suffix.lower() == ".toml":
+                import tomllib
+
+                d = tomllib.loads(raw.decode("utf-8"))
+            elif path.suffix.lower() == ".json":
+                d = json.loads(raw.decode("utf-8"))
+            else:
+                raise ValueError(f"expected a .toml or .json file, got {path.suffix!r}")
+        except (UnicodeDecodeError, ValueError) as exc:  # tomllib/json errors are ValueErrors
+            raise ValueError(f"{path}: cannot parse the scheme file: {exc}") from None
+        return cls.from_dict(d, source=str(path))
+
+    def save(self, path) -> None:
+        """Write as JSON (``.json``) or TOML (``.toml``)."""
+        path = Path(path)
+        if path.suffix.lower() == ".json":
+            path.write_text(json.dumps(self.to_dict(), indent=1) + "\n", encoding="utf-8")
+        elif path.suffix.lower() == ".toml":
+            path.write_text(_to_toml(self.to_dict()), encoding="utf-8")
+        else:
+            raise ValueError(f"path: expected a .json or .toml file name, got {path}")
+
+    def __eq__(self, other):
+        if not isinstance(other, LandmarkScheme):
+            return NotImplemented
+        return self.to_dict() == other.to_dict()
+
+    def __hash__(self):
+        return hash((self.name, self.point_names))
+
+
+def _to_toml(d: dict) -> str:
+    q = json.dumps  # TOML basic strings are JSON-compatible for plain text
+    lines = [f"name = {q(d['name'])}", f"description = {q(d['description'])}",
+             "point_names = [" + ", ".join(q(s) for s in d["point_names"]) + "]",
+             "edges = [" + ", ".join(f"[{a}, {b}]" for a, b in d["edges"]) + "]", "", "[groups]"]
+    lines += [f"{q(g)} = {v}" for g, v in d["groups"].items()]
+    lines += ["", "[colours]"] + [f"{q(g)} = {q(c)}" for g, c in d["colours"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def _chain(idx, *, closed=False):
+    idx = list(idx)
+    e = [[a, b] for a, b in zip(idx[:-1], idx[1:])]
+    if closed and len(idx) > 2:
+        e.append([idx[-1], idx[0]])
+    return e
+
+
+def _build(name, description, parts, colours, names=None):
+    """parts: list of (group, indices, closed or None for no edges)."""
+    n = 1 + max(max(ix) for _, ix, _ in parts)
+    groups, edges = {}, []
+    for g, ix, closed in parts:
+        groups[g] = tuple(ix)
+        if closed is not None:
+            edges += _chain(ix, closed=closed)
+    if names is None:
+        names = [""] * n
+        for g, ix, _ in parts:
+            for k, i in enumerate(ix):
+                if not names[i]:
+                    names[i] = f"{g}_{k}"
+    return LandmarkScheme(name=name, point_names=tuple(names), groups=groups,
+                          edges=np.asarray(edges, np.int64), colours=colours,
+                          description=description)
+
+
+_R = range
+
+_COLOURS = {
+    "jaw": "#ffd400", "outline": "#ffd400",
+    "left_eyebrow": "#ff7f0e", "right_eyebrow": "#ff7f0e", "eyebrows": "#ff7f0e",
+    "nose": "#2ca02c", "nose_bridge": "#2ca02c", "nose_base": "#2ca02c", "nostrils": "#2ca02c",
+    "left_eye": "#1f77b4", "right_eye": "#1f77b4", "pupils": "#17becf",
+    "outer_lip": "#d62728", "inner_lip": "#e377c2", "mouth": "#d62728",
+}
+
+
+def _ibug68():
+    # Group names follow menpo's labels (image left/right: "left_eye" is 36-41).
+    parts = [
+        ("jaw", _R(0, 17), False),
+        ("left_eyebrow", _R(17, 22), False),
+        ("right_eyebrow", _R(22, 27), False),
+        ("nose_bridge", _R(27, 31), False),
+        ("nose_base", _R(31, 36), False),
+        ("left_eye", _R(36, 42), True),
+        ("right_eye", _R(42, 48), True),
+        ("outer_lip", _R(48, 60), True),
+        ("inner_lip", _R(60, 68), True),
+    ]
+    s = _build("ibug68", "iBUG 300-W 68 points (menpo's 'face_ibug_68'); 0-based indices; "
+               "'left' is the image left (the subject's right).", parts,
+               {g: _COLOURS[g] for g, _, _ in parts})
+    # menpo also joins the bridge to the base (30-33).
+    return LandmarkScheme(name=s.name, point_names=s.point_names, groups=s.groups,
+                          edges=np.vstack([s.edges, [[30, 33]]]), colours=s.colours,
+                          description=s.description)
+
+
+def _fgnet68():
+    parts = [
+        ("outline", _R(0, 15), False),
+        ("right_eyebrow", _R(15, 21), True),  # image right
+        ("left_eyebrow", _R(21, 27), True),  # image left
+        ("left_eye", _R(27, 31), True),
+        ("right_eye", _R(32, 36), True),
+        ("pupils", (31, 36), None),
+        ("nose", _R(37, 46), False),
+        ("nostrils", (46, 47, 67), None),
+        ("outer_lip", _R(48, 60), True),
+        ("inner_lip", _R(60, 67), True),
+    ]
+    names = [""] * 68
+    for g, ix, _ in parts:
+        for k, i in enumerate(ix):
+            names[i] = f"{g}_{k}"
+    names[31], names[36] = "left_pupil", "right_pupil"
+    names[46], names[47], names[67] = "left_nostril", "right_nostril", "nose_tip"
+    return _build("fgnet68", "FGNet/XM2VTS 68 points of the talking-face sequence (NOT iBUG 68); "
+                  "0-based indices; 'left' is the image left. Pupils 31 and 36.", parts,
+                  {g: _COLOURS[g] for g, _, _ in parts}, names=names)
+
+
+def _imm58():
+    # IMM face database paths (from the .asf connectivity): jaw open, eyes/mouth closed.
+    parts = [
+        ("jaw", _R(0, 13), False),
+        ("right_eye", _R(13, 21), True),  # image right
+        ("left_eye", _R(21, 29), True),
+        ("right_eyebrow", _R(29, 34), False),
+        ("left_eyebrow", _R(34, 39), False),
+        ("mouth", _R(39, 47), True),
+        ("nose", _R(47, 58), False),
+    ]
+    return _build("imm58", "IMM face database, 58 points in 7 paths (Stegmann et al. 2003); "
+                  "0-based indices; 'left' is the image left.", parts,
+                  {g: _COLOURS[g] for g, _, _ in parts})
+
+
+_BUILTIN = {"ibug68": _ibug68, "fgnet68": _fgnet68, "imm58": _imm58}
+_ALIASES = {"ibug": "ibug68", "ibug_68": "ibug68", "300w": "ibug68", "face_ibug_68": "ibug68",
+            "fgnet": "fgnet68", "xm2vts68": "fgnet68", "imm": "imm58"}
+_CACHE: dict = {}
+
+
+def available_schemes() -> list:
+    """Names of the built-in schemes."""
+    return sorted(_BUILTIN)
+
+
+def get_scheme(scheme) -> LandmarkScheme:
+    """A built-in scheme by name, a custom one from a ``.toml``/``.json`` path, or pass-through.
+
+    Parameters
+    ----------
+    scheme : str, Path or LandmarkScheme
+        ``"ibug68"``, ``"fgnet68"``, ``"imm58"``, a file path, or a scheme.
+    """
+    if isinstance(scheme, LandmarkScheme):
+        return scheme
+    if isinstance(scheme, Path) or (isinstance(scheme, str) and scheme.lower().endswith((".toml", ".json"))):
+        return LandmarkScheme.from_file(scheme)
+    if not isinstance(scheme, str):
+        raise ValueError(f"scheme: expected a name, a .toml/.json path or a LandmarkScheme, "
+                         f"got {type(scheme).__name__}")
+    key = _ALIASES.get(scheme.lower(), scheme.lower())
+    if key not in _BUILTIN:
+        raise ValueError(f"scheme: unknown landmark scheme {scheme!r}; expected one of "
+                         f"{available_schemes()} or a .toml/.json file")
+    if key not in _CACHE:
+        _CACHE[key] = _BUILTIN[key]()
+    return _CACHE[key]

@@ -1,0 +1,1053 @@
+"""The session store: one crash-safe HDF5 file per recorded or imported video.
+
+A session keeps everything known about the frames of one video: the video
+reference (path, sha256, frame count, rate, size), per-frame timestamps, the
+landmarks ``(n_frames, n_points, 2)`` float32 (NaN for none), a per-frame
+status (:class:`Status`), confidence and who/what set it when, the landmark
+scheme, an append-only history of edits, a "to review" set, free-form JSON
+metadata and the tracker's iterations. The layout is in ``docs/session_format.md``.
+
+Crash safety
+------------
+HDF5 files are not crash-safe, so the ``.h5`` file is only ever written whole
+(to a temporary file, fsynced, then renamed over the old one). Edits go to an
+append-only journal beside it (``SESSION.h5.journal``): each edit is one
+checksummed record, fsynced before the mutating call returns. Opening replays
+the journal over the ``.h5`` file (a torn last record, from a crash in the
+middle of a write, is ignored: it was never acknowledged); closing compacts the
+journal into a new ``.h5`` file. A SIGKILL at any moment therefore leaves the
+session readable with every edit whose call returned. ``with session.batch():``
+groups edits into one journal write (acknowledged when the block exits).
+
+One process at a time may open a session for writing (``mode="r+"``); readers
+(``mode="r"``) see the state as of their opening.
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import enum
+import errno
+import hashlib
+import json
+import os
+import struct
+import time
+import uuid
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Session", "Status", "SCHEMA_VERSION", "sha256_of"]
+
+SCHEMA_VERSION = 1
+_JOURNAL_MAGIC = b"FDJ1"
+_JOURNAL_HEADER = struct.Struct("<4s16sQ")  # magic, session uuid, generation
+_RECORD = struct.Struct("<II")  # payload length, crc32
+#: Compact automatically when the journal grows past this many bytes.
+COMPACT_BYTES = 32 * 1024 * 1024
+
+
+class Status(enum.IntEnum):
+    """Per-frame landmark status, stored as uint8."""
+
+    NONE = 0
+    MANUAL = 1
+    TRACKED = 2
+    CORRECTED = 3
+    REJECTED = 4
+
+
+#: Statuses a person set: automatic writers may not overwrite them unless forced.
+PROTECTED = (Status.MANUAL, Status.CORRECTED)
+#: Statuses automatic writers set.
+AUTOMATIC = (Status.TRACKED, Status.REJECTED)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def sha256_of(path, *, progress=None) -> str:
+    """SHA-256 hex digest of a file, or of a folder's images (names and contents)."""
+    from ._sources import list_image_files
+
+    path = Path(path)
+    h = hashlib.sha256()
+    if path.is_dir():
+        for p in list_image_files(path):
+            h.update(p.name.encode() + b"\0")
+            h.update(bytes.fromhex(sha256_of(p)))
+        return h.hexdigest()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(str(path), os.O_RDONLY)
+    except OSError:  # pragma: no cover - platforms without directory fds
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _b64(a: np.ndarray) -> str:
+    return base64.b64encode(np.ascontiguousarray(a).tobytes()).decode("ascii")
+
+
+def _unb64(s: str, dtype, shape) -> np.ndarray:
+    return np.frombuffer(base64.b64decode(s), dtype=dtype).reshape(shape).copy()
+
+
+def _ranges(frames: np.ndarray) -> list:
+    """Sorted unique frames as half-open runs ``[[start, stop], ...]``."""
+    f = np.unique(frames)
+    if f.size == 0:
+        return []
+    breaks = np.flatnonzero(np.diff(f) != 1)
+    starts = np.r_[f[0], f[breaks + 1]]
+    stops = np.r_[f[breaks], f[-1]] + 1
+    return [[int(a), int(b)] for a, b in zip(starts, stops)]
+
+
+def _unranges(r) -> np.ndarray:
+    if not r:
+        return np.zeros(0, np.int64)
+    return np.concatenate([np.arange(a, b, dtype=np.int64) for a, b in r])
+
+
+def _frames_list(frames, limit=20) -> str:
+    f = [int(v) for v in frames]
+    s = ", ".join(map(str, f[:limit]))
+    return s + (f", ... ({len(f)} frames)" if len(f) > limit else "")
+
+
+def _json_ok(obj, name):
+    try:
+        return json.loads(json.dumps(obj, allow_nan=True))
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: expected JSON-serialisable data, got {exc}") from None
+
+
+# --------------------------------------------------------------------------- state
+
+
+class _State:
+    """In-memory content of a session (what the .h5 file plus journal describe)."""
+
+    def __init__(self):
+        self.uuid = b""
+        self.generation = 0
+        self.video = {}
+        self.timestamps = np.zeros(0)
+        self.frame_numbers = None
+        self.pts = None
+        self.monotonic = None
+        self.scheme_json = ""
+        self.landmarks = np.zeros((0, 0, 2), np.float32)
+        self.status = np.zeros(0, np.uint8)
+        self.confidence = np.zeros(0, np.float32)
+        self.set_by = []
+        self.set_at = np.zeros(0)
+        self.history = []
+        self.review = {}
+        self.metadata = {}
+        self.iterations = []
+        self.created = 0.0
+
+    # -- records (one per edit; replayed from the journal)
+    def apply(self, rec: dict) -> None:
+        op = rec["op"]
+        t = rec["time"]
+        frames = _unranges(rec["frames"]) if "frames" in rec else None
+        if op == "landmarks":
+            n_p = self.landmarks.shape[1]
+            self.landmarks[frames] = _unb64(rec["points"], "<f4", (len(frames), n_p, 2))
+            self.status[frames] = rec["status"]
+            if rec.get("confidence") is not None:
+                self.confidence[frames] = _unb64(rec["confidence"], "<f4", (len(frames),))
+            else:
+                self.confidence[frames] = np.nan
+        elif op == "status":
+            self.status[frames] = rec["status"]
+        elif op == "clear":
+            self.landmarks[frames] = np.nan
+            self.status[frames] = Status.NONE
+            self.confidence[frames] = np.nan
+        elif op == "review":
+            for f, r in zip(frames.tolist(), rec["reasons"]):
+                self.review[f] = r
+        elif op == "unreview":
+            for f in frames.tolist():
+                self.review.pop(f, None)
+        elif op == "metadata":
+            self.metadata.update(rec["update"])
+            for k in rec.get("remove", []):
+                self.metadata.pop(k, None)
+        elif op == "iteration":
+            self.iterations.append(rec["data"])
+        elif op == "scheme":
+            self.scheme_json = rec["scheme"]
+            n_p = len(json.loads(rec["scheme"])["point_names"])
+            if n_p != self.landmarks.shape[1]:
+                n = self.landmarks.shape[0]
+                self.landmarks = np.full((n, n_p, 2), np.nan, np.float32)
+        else:
+            raise ValueError(f"unknown journal record {op!r}")
+        if frames is not None and op in ("landmarks", "status", "clear"):
+            for f in frames.tolist():
+                self.set_by[f] = rec["source"]
+            self.set_at[frames] = t
+        entry = {"time": t, "op": op, "source": rec.get("source", "")}
+        if frames is not None:
+            entry["frames"] = rec["frames"]
+        for k in ("status", "forced", "note"):
+            if k in rec:
+                entry[k] = rec[k]
+        if op == "status" or op == "landmarks":
+            entry["status_name"] = Status(rec["status"]).name
+        self.history.append(entry)
+
+    # -- HDF5
+    def write_h5(self, path: Path) -> None:
+        import h5py
+
+        str_t = h5py.string_dtype("utf-8")
+        with h5py.File(path, "w", libver="earliest") as f:
+            f.attrs["schema_version"] = SCHEMA_VERSION
+            f.attrs["format"] = "facedisk-session"
+            f.attrs["uuid"] = self.uuid.hex()
+            f.attrs["generation"] = self.generation
+            f.attrs["created"] = self.created
+            f.attrs["modified"] = time.time()
+            v = f.create_group("video")
+            v.attrs["schema_version"] = SCHEMA_VERSION
+            for k, val in self.video.items():
+                v.attrs[k] = val
+            v.create_dataset("timestamps", data=self.timestamps.astype(np.float64))
+            if self.monotonic is not None:
+                v.create_dataset("monotonic", data=self.monotonic.astype(np.float64))
+            if self.pts is not None:
+                v.create_dataset("pts", data=self.pts.astype(np.float64))
+            if self.frame_numbers is not None:
+                v.create_dataset("frame_numbers", data=self.frame_numbers.astype(np.int64))
+            g = f.create_group("frames")
+            g.attrs["schema_version"] = SCHEMA_VERSION
+            g.attrs["scheme"] = self.scheme_json
+            g.attrs["scheme_name"] = json.loads(self.scheme_json)["name"]
+            chunks = (min(256, max(1, len(self.status))),) + self.landmarks.shape[1:]
+            g.create_dataset("landmarks", data=self.landmarks, chunks=chunks,
+                             compression="gzip", compression_opts=1)
+            g.create_dataset("status", data=self.status)
+            g.create_dataset("confidence", data=self.confidence)
+            g.create_dataset("set_by", data=np.array(self.set_by, dtype=object), dtype=str_t)
+            g.create_dataset("set_at", data=self.set_at)
+            h = f.create_group("history")
+            h.attrs["schema_version"] = SCHEMA_VERSION
+            h.create_dataset("entries", data=np.array([json.dumps(e) for e in self.history],
+                                                      dtype=object), dtype=str_t)
+            r = f.create_group("review")
+            r.attrs["schema_version"] = SCHEMA_VERSION
+            keys = sorted(self.review)
+            r.create_dataset("frames", data=np.array(keys, dtype=np.int64))
+            r.create_dataset("reasons", data=np.array([self.review[k] for k in keys], dtype=object),
+                             dtype=str_t)
+            m = f.create_group("metadata")
+            m.attrs["schema_version"] = SCHEMA_VERSION
+            m.create_dataset("json", data=json.dumps(self.metadata), dtype=str_t)
+            it = f.create_group("iterations")
+            it.attrs["schema_version"] = SCHEMA_VERSION
+            it.create_dataset("entries", data=np.array([json.dumps(e) for e in self.iterations],
+                                                       dtype=object), dtype=str_t)
+
+    @classmethod
+    def read_h5(cls, path: Path) -> "_State":
+        import h5py
+
+        s = cls()
+        try:
+            f = h5py.File(path, "r")
+        except OSError as exc:
+            raise ValueError(f"{path}: not a readable HDF5 session file ({exc})") from None
+        with f:
+            try:
+                if f.attrs.get("format") != "facedisk-session":
+                    raise ValueError(f"{path}: not a facedisk session (no 'format' attribute)")
+                ver = int(f.attrs["schema_version"])
+                if ver > SCHEMA_VERSION:
+                    raise ValueError(f"{path}: session schema_version {ver} is newer than this "
+                                     f"facedisk understands ({SCHEMA_VERSION})")
+                s.uuid = bytes.fromhex(str(f.attrs["uuid"]))
+                s.generation = int(f.attrs["generation"])
+                s.created = float(f.attrs["created"])
+                v = f["video"]
+                s.video = {k: (val.item() if hasattr(val, "item") else val)
+                           for k, val in v.attrs.items() if k != "schema_version"}
+                s.video = {k: (val.decode() if isinstance(val, bytes) else val)
+                           for k, val in s.video.items()}
+                s.timestamps = v["timestamps"][()]
+                s.frame_numbers = v["frame_numbers"][()] if "frame_numbers" in v else None
+                s.pts = v["pts"][()] if "pts" in v else None
+                s.monotonic = v["monotonic"][()] if "monotonic" in v else None
+                g = f["frames"]
+                s.scheme_json = str(g.attrs["scheme"])
+                s.landmarks = g["landmarks"][()].astype(np.float32)
+                s.status = g["status"][()].astype(np.uint8)
+                s.confidence = g["confidence"][()].astype(np.float32)
+                s.set_by = [b.decode() if isinstance(b, bytes) else str(b) for b in g["set_by"][()]]
+                s.set_at = g["set_at"][()].astype(np.float64)
+                s.history = [json.loads(e) for e in f["history/entries"].asstr()[()]]
+                keys = f["review/frames"][()].tolist()
+                reasons = f["review/reasons"].asstr()[()].tolist()
+                s.review = dict(zip(keys, reasons))
+                s.metadata = json.loads(f["metadata/json"].asstr()[()])
+                s.iterations = [json.loads(e) for e in f["iterations/entries"].asstr()[()]]
+            except (KeyError, TypeError) as exc:
+                raise ValueError(f"{path}: damaged or incomplete session file ({exc})") from None
+        n = len(s.status)
+        if s.landmarks.shape[0] != n or s.timestamps.shape != (n,) or len(s.set_by) != n:
+            raise ValueError(f"{path}: damaged session file: per-frame arrays disagree in length")
+        return s
+
+
+def _read_journal(path: Path):
+    """``(uuid, generation, records, valid_length)`` or None when absent/unreadable."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return None
+    if len(data) < _JOURNAL_HEADER.size:
+        return None
+    magic, uid, gen = _JOURNAL_HEADER.unpack_from(data)
+    if magic != _JOURNAL_MAGIC:
+        return None
+    records = []
+    pos = _JOURNAL_HEADER.size
+    while pos + _RECORD.size <= len(data):
+        length, crc = _RECORD.unpack_from(data, pos)
+        start = pos + _RECORD.size
+        payload = data[start:start + length]
+        if len(payload) != length or zlib.crc32(payload) != crc:
+            break  # torn tail: never acknowledged
+        try:
+            records.append(json.loads(payload.decode("utf-8")))
+        except ValueError:
+            break
+        pos = start + length
+    return uid, gen, records, pos
+
+
+# --------------------------------------------------------------------------- Session
+
+
+class Session:
+    """One session file (``.h5``) with its journal. Use :meth:`create` or :meth:`open`.
+
+    Attributes
+    ----------
+    path : Path
+        The ``.h5`` file.
+    mode : str
+        ``"r"`` or ``"r+"``.
+
+    Examples
+    --------
+    >>> with Session.open("actor.h5", mode="r+") as s:          # doctest: +SKIP
+    ...     s.set_landmarks([10], pts[None], status=Status.MANUAL, source="user:anna")
+    """
+
+    def __init__(self, path, state: _State, mode: str, lock_fd=None):
+        self.path = Path(path)
+        self.mode = mode
+        self._s = state
+        self._lock_fd = lock_fd
+        self._journal_fd = None
+        self._batch = None
+        self._closed = False
+        self._scheme = None
+        if mode == "r+":
+            self._open_journal_for_append()
+
+    # ------------------------------------------------------------ opening / creating
+    @staticmethod
+    def _journal_path(path: Path) -> Path:
+        return path.with_name(path.name + ".journal")
+
+    @staticmethod
+    def _lock_path(path: Path) -> Path:
+        return path.with_name(path.name + ".lock")
+
+    @classmethod
+    def _lock(cls, path: Path):
+        import fcntl
+
+        fd = os.open(str(cls._lock_path(path)), os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            os.close(fd)
+            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise OSError(f"{path}: the session is open for writing in another process") from None
+            raise
+        return fd
+
+    @classmethod
+    def _load(cls, path: Path):
+        """State from the .h5 file plus its journal; retries over a concurrent compaction."""
+        for _ in range(20):
+            state = _State.read_h5(path)
+            j = _read_journal(cls._journal_path(path))
+            if j is None:
+                return state, None
+            uid, gen, records, length = j
+            if uid != state.uuid or gen < state.generation:
+                return state, None  # stale journal (compacted, or of an older file)
+            if gen > state.generation:
+                time.sleep(0.01)  # a writer compacted between our two reads
+                continue
+            for rec in records:
+                state.apply(rec)
+            return state, length
+        raise OSError(f"{path}: the session keeps changing under the reader; try again")
+
+    @classmethod
+    def open(cls, path, mode="r") -> "Session":
+        """Open an existing session.
+
+        Parameters
+        ----------
+        path : str or Path
+            The ``.h5`` session file.
+        mode : {"r", "r+"}
+            Read only, or read and write (one writer at a time).
+        """
+        if mode not in ("r", "r+"):
+            raise ValueError(f"mode: expected 'r' or 'r+', got {mode!r}")
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such session file")
+        lock = cls._lock(path) if mode == "r+" else None
+        try:
+            state, valid = cls._load(path)
+            if mode == "r+":
+                cls._cleanup_tmp(path)
+                jp = cls._journal_path(path)
+                if valid is None:
+                    cls._write_journal_header(jp, state.uuid, state.generation)
+                elif valid < jp.stat().st_size:
+                    with open(jp, "r+b") as f:  # drop the torn tail
+                        f.truncate(valid)
+                        f.flush()
+                        os.fsync(f.fileno())
+            return cls(path, state, mode, lock)
+        except BaseException:
+            if lock is not None:
+                os.close(lock)
+            raise
+
+    @classmethod
+    def create(cls, path, *, video, scheme="ibug68", fps=None, timestamps=None, metadata=None,
+               overwrite=False, progress=None, allow_truncated=False,
+               monotonic=None) -> "Session":
+        """Make a new session for a video file or an image folder, opened ``"r+"``.
+
+        Parameters
+        ----------
+        path : str or Path
+            The ``.h5`` file to write.
+        video : str or Path
+            A video file or a folder of numbered images. It is decoded once to
+            count its frames and take their timestamps, and hashed (sha256).
+        scheme : str, Path or LandmarkScheme, optional
+            The landmark scheme (see :func:`get_scheme`); default ``"ibug68"``.
+        fps : float, optional
+            Image folders: the rate (default 25). Video files: overrides the container's.
+        timestamps : (n_frames,) array_like, optional
+            Per-frame times in seconds (e.g. from a capture); must match the frame count.
+        monotonic : (n_frames,) array_like, optional
+            Per-frame monotonic clock of a capture (seconds), kept beside the timestamps.
+        metadata : dict, optional
+            Free-form JSON metadata.
+        overwrite : bool, optional
+            Replace an existing session file (its journal is discarded).
+        progress : bool or None, optional
+            tqdm bar while counting frames.
+        allow_truncated : bool, optional
+            See :class:`VideoFileSource`.
+
+        Raises
+        ------
+        FileExistsError
+            When ``path`` exists and ``overwrite`` is false.
+        ValueError
+            When the video cannot be read (the message names it). Nothing is
+            written in that case.
+        """
+        from ._schemes import get_scheme
+        from ._sources import ImageFolderSource, open_source
+
+        path = Path(path)
+        if path.exists() and not overwrite:
+            raise FileExistsError(f"{path}: the session file exists (use overwrite=True / --force)")
+        if path.suffix.lower() not in (".h5", ".hdf5"):
+            raise ValueError(f"path: expected a session file name ending in .h5, got {path}")
+        sch = get_scheme(scheme)
+        meta = {} if metadata is None else _json_ok(dict(metadata), "metadata")
+        video = Path(video)
+        if not video.exists():
+            raise FileNotFoundError(f"{video}: no such video file or image folder")
+        if str(video).startswith("/dev/"):
+            raise ValueError(f"video: expected a recorded file or folder, got the device {video}")
+        with open_source(video, fps=fps, progress=progress, allow_truncated=allow_truncated) as src:
+            n = len(src)
+            w, h = src.size
+            rate = float(fps) if fps is not None else float(src.fps)
+            ts = src.timestamps.astype(np.float64)
+            pts = None if isinstance(src, ImageFolderSource) else ts.copy()
+            if fps is not None and not isinstance(src, ImageFolderSource):
+                ts = np.arange(n, dtype=np.float64) / rate
+            numbers = getattr(src, "numbers", None)
+            meta_count = getattr(src, "metadata_frame_count", n)
+        if timestamps is not None:
+            ts = np.asarray(timestamps, dtype=np.float64)
+            if ts.shape != (n,):
+                raise ValueError(f"timestamps: expected ({n},) times for the {n} frames of "
+                                 f"{video}, got shape {ts.shape}")
+        mono = None
+        if monotonic is not None:
+            mono = np.asarray(monotonic, dtype=np.float64)
+            if mono.shape != (n,):
+                raise ValueError(f"monotonic: expected ({n},) times, got shape {mono.shape}")
+        if not rate > 0:
+            raise ValueError(f"fps: expected a positive rate, got {rate}")
+        s = _State()
+        s.uuid = uuid.uuid4().bytes
+        s.created = time.time()
+        vabs = video.resolve()
+        try:
+            rel = os.path.relpath(vabs, path.resolve().parent)
+        except ValueError:  # pragma: no cover - other drive on Windows
+            rel = str(vabs)
+        s.video = {"path": str(vabs), "relpath": rel, "sha256": sha256_of(video),
+                   "kind": "folder" if video.is_dir() else "file",
+                   "size_bytes": 0 if video.is_dir() else video.stat().st_size,
+                   "n_frames": n, "fps": rate, "width": int(w), "height": int(h),
+                   "metadata_frame_count": int(meta_count)}
+        s.timestamps = ts
+        s.pts = pts
+        s.monotonic = mono
+        if numbers is not None and not np.array_equal(numbers, np.arange(n)):
+            s.frame_numbers = np.asarray(numbers, np.int64)
+        s.scheme_json = sch.to_json()
+        s.landmarks = np.full((n, sch.n_points, 2), np.nan, np.float32)
+        s.status = np.zeros(n, np.uint8)
+        s.confidence = np.full(n, np.nan, np.float32)
+        s.set_by = [""] * n
+        s.set_at = np.full(n, np.nan)
+        s.metadata = meta
+        s.history = [{"time": s.created, "op": "create", "source": "facedisk",
+                      "video": str(vabs), "n_frames": n}]
+        path.parent.mkdir(parents=True, exist_ok=True)
+        lock = cls._lock(path)
+        try:
+            jp = cls._journal_path(path)
+            if jp.exists():
+                jp.unlink()
+            cls._atomic_h5(path, s)
+            return cls.open_locked(path, lock)
+        except BaseException:
+            os.close(lock)
+            raise
+
+    @classmethod
+    def open_locked(cls, path, lock):
+        state, valid = cls._load(path)
+        if valid is None:
+            cls._write_journal_header(cls._journal_path(path), state.uuid, state.generation)
+        return cls(path, state, "r+", lock)
+
+    # ------------------------------------------------------------ file plumbing
+    @staticmethod
+    def _tmp_name(path: Path) -> Path:
+        return path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+
+    @classmethod
+    def _cleanup_tmp(cls, path: Path) -> None:
+        for p in path.parent.glob(f".{path.name}.tmp-*"):
+            with contextlib.suppress(OSError):
+                p.unlink()
+
+    @classmethod
+    def _atomic_h5(cls, path: Path, state: _State) -> None:
+        tmp = cls._tmp_name(path)
+        try:
+            state.write_h5(tmp)
+            fd = os.open(str(tmp), os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+            os.replace(tmp, path)
+            _fsync_dir(path.parent)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+
+    @classmethod
+    def _write_journal_header(cls, jp: Path, uid: bytes, gen: int) -> None:
+        tmp = cls._tmp_name(jp)
+        try:
+            with open(tmp, "wb") as f:
+                f.write(_JOURNAL_HEADER.pack(_JOURNAL_MAGIC, uid, gen))
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, jp)
+            _fsync_dir(jp.parent)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+
+    def _open_journal_for_append(self):
+        if self._journal_fd is not None:
+            os.close(self._journal_fd)
+        self._journal_fd = os.open(str(self._journal_path(self.path)),
+                                   os.O_WRONLY | os.O_APPEND)
+
+    def _commit(self, rec: dict) -> None:
+        """Apply one edit in memory and make it durable (or queue it in a batch)."""
+        self._s.apply(rec)
+        payload = json.dumps(rec, allow_nan=True).encode("utf-8")
+        blob = _RECORD.pack(len(payload), zlib.crc32(payload)) + payload
+        if self._batch is not None:
+            self._batch.append(blob)
+            return
+        self._write_blobs([blob])
+
+    def _write_blobs(self, blobs):
+        data = b"".join(blobs)
+        view = memoryview(data)
+        while view:
+            k = os.write(self._journal_fd, view)
+            view = view[k:]
+        os.fsync(self._journal_fd)
+        if os.fstat(self._journal_fd).st_size > COMPACT_BYTES:
+            self.compact()
+
+    def _writable(self):
+        if self._closed:
+            raise ValueError(f"{self.path}: the session is closed")
+        if self.mode != "r+":
+            raise ValueError(f"{self.path}: the session is open read-only (use mode='r+')")
+
+    # ------------------------------------------------------------ durability API
+    @contextlib.contextmanager
+    def batch(self):
+        """Group edits into one journal write, fsynced once when the block exits.
+
+        Edits inside the block are applied at once in memory; they are durable
+        (acknowledged) only when the block exits, even when it exits by an exception.
+        """
+        self._writable()
+        if self._batch is not None:  # nested: the outer block writes
+            yield self
+            return
+        self._batch = []
+        try:
+            yield self
+        finally:
+            blobs, self._batch = self._batch, None
+            if blobs:
+                self._write_blobs(blobs)
+
+    def flush(self) -> None:
+        """Nothing to do outside a batch: every edit is already on disk."""
+
+    def compact(self) -> None:
+        """Fold the journal into a new ``.h5`` file (atomically) and empty the journal."""
+        self._writable()
+        if self._batch:
+            blobs, self._batch = self._batch, []
+            self._write_blobs(blobs)
+        s = self._s
+        s.generation += 1
+        try:
+            self._atomic_h5(self.path, s)
+        except BaseException:
+            s.generation -= 1
+            raise
+        # Crash here: the new .h5 has generation g+1, the old journal g: it is ignored.
+        self._write_journal_header(self._journal_path(self.path), s.uuid, s.generation)
+        self._open_journal_for_append()
+
+    def close(self) -> None:
+        """Compact (when writable) and release the session."""
+        if self._closed:
+            return
+        try:
+            if self.mode == "r+":
+                self.compact()
+        finally:
+            self._closed = True
+            if self._journal_fd is not None:
+                os.close(self._journal_fd)
+                self._journal_fd = None
+            if self._lock_fd is not None:
+                os.close(self._lock_fd)
+                self._lock_fd = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):  # pragma: no cover - without close(): journal kept, nothing lost
+        try:
+            if self._journal_fd is not None:
+                os.close(self._journal_fd)
+            if self._lock_fd is not None:
+                os.close(self._lock_fd)
+        except Exception:
+            pass
+
+    def __repr__(self):
+        return (f"<Session {self.path.name}: {self.n_frames} frames, {self.scheme.name}, "
+                f"{int((self._s.status == Status.MANUAL).sum())} manual, "
+                f"{int((self._s.status == Status.TRACKED).sum())} tracked, mode={self.mode!r}>")
+
+    # ------------------------------------------------------------ properties
+    def _ro(self, a):
+        v = a.view()
+        v.setflags(write=False)
+        return v
+
+    @property
+    def n_frames(self) -> int:
+        return int(self._s.video["n_frames"])
+
+    @property
+    def n_points(self) -> int:
+        return int(self._s.landmarks.shape[1])
+
+    @property
+    def fps(self) -> float:
+        return float(self._s.video["fps"])
+
+    @property
+    def frame_size(self) -> tuple[int, int]:
+        """``(width, height)`` of the frames."""
+        return int(self._s.video["width"]), int(self._s.video["height"])
+
+    @property
+    def scheme(self):
+        """The :class:`LandmarkScheme` of the landmarks."""
+        from ._schemes import LandmarkScheme
+
+        if self._scheme is None or self._scheme.to_json() != self._s.scheme_json:
+            self._scheme = LandmarkScheme.from_dict(json.loads(self._s.scheme_json),
+                                                    source=str(self.path))
+        return self._scheme
+
+    @property
+    def video_sha256(self) -> str:
+        return str(self._s.video["sha256"])
+
+    @property
+    def video_info(self) -> dict:
+        """The video reference (path, relpath, sha256, kind, size_bytes, n_frames, fps, ...)."""
+        return dict(self._s.video)
+
+    @property
+    def video_path(self) -> Path:
+        """The video, relative to the session file when they moved together, else as recorded."""
+        rel = self.path.resolve().parent / self._s.video["relpath"]
+        if rel.exists():
+            return rel.resolve()
+        return Path(self._s.video["path"])
+
+    @property
+    def timestamps(self) -> np.ndarray:
+        """``(n_frames,)`` float64 time of each frame in seconds."""
+        return self._ro(self._s.timestamps)
+
+    @property
+    def monotonic(self):
+        """``(n_frames,)`` float64 monotonic clock of a recorded capture, or None."""
+        return None if self._s.monotonic is None else self._ro(self._s.monotonic)
+
+    @property
+    def frame_numbers(self) -> np.ndarray:
+        """``(n_frames,)`` int64 file number of each frame (image folders), else ``0..n-1``."""
+        if self._s.frame_numbers is None:
+            return np.arange(self.n_frames, dtype=np.int64)
+        return self._ro(self._s.frame_numbers)
+
+    @property
+    def landmarks(self) -> np.ndarray:
+        """``(n_frames, n_points, 2)`` float32 (x, y), NaN where none. Read-only view."""
+        return self._ro(self._s.landmarks)
+
+    @property
+    def status(self) -> np.ndarray:
+        """``(n_frames,)`` uint8 :class:`Status` codes. Read-only view."""
+        return self._ro(self._s.status)
+
+    @property
+    def confidence(self) -> np.ndarray:
+        """``(n_frames,)`` float32, NaN where none. Read-only view."""
+        return self._ro(self._s.confidence)
+
+    @property
+    def set_by(self) -> list:
+        """Per frame, who or what set its landmarks/status last (``""``: never)."""
+        return list(self._s.set_by)
+
+    @property
+    def set_at(self) -> np.ndarray:
+        """``(n_frames,)`` float64 Unix time of the last change of each frame (NaN: never)."""
+        return self._ro(self._s.set_at)
+
+    @property
+    def history(self) -> list:
+        """The append-only edit history, oldest first (a copy).
+
+        Each entry is a dict with ``time``, ``op``, ``source`` and, for edits of
+        frames, ``frames`` as half-open runs ``[[start, stop], ...]`` and ``status``.
+        """
+        return [dict(e) for e in self._s.history]
+
+    @property
+    def review_frames(self) -> np.ndarray:
+        """Sorted int64 frames marked "to review"."""
+        return np.array(sorted(self._s.review), dtype=np.int64)
+
+    @property
+    def review_reasons(self) -> dict:
+        """``{frame: reason}`` of the frames to review."""
+        return dict(self._s.review)
+
+    @property
+    def metadata(self) -> dict:
+        """Free-form JSON metadata (a copy; change it with :meth:`update_metadata`)."""
+        return json.loads(json.dumps(self._s.metadata))
+
+    @property
+    def iterations(self) -> list:
+        """The recorded tracker iterations (copies of the dicts given to :meth:`append_iteration`)."""
+        return json.loads(json.dumps(self._s.iterations))
+
+    def frames_with(self, *statuses) -> np.ndarray:
+        """Sorted frames whose status is one of ``statuses``."""
+        return np.flatnonzero(np.isin(self._s.status, [int(s) for s in statuses]))
+
+    def frame_info(self, frame: int) -> dict:
+        """Status, confidence, source and time of one frame."""
+        k = self._frames(frame)[0]
+        return {"frame": int(k), "status": Status(int(self._s.status[k])),
+                "confidence": float(self._s.confidence[k]), "set_by": self._s.set_by[k],
+                "set_at": float(self._s.set_at[k]), "review": self._s.review.get(int(k))}
+
+    # ------------------------------------------------------------ validation
+    def _frames(self, frames) -> np.ndarray:
+        f = np.atleast_1d(np.asarray(frames))
+        if f.ndim != 1 or (f.size and not np.issubdtype(f.dtype, np.integer)):
+            raise ValueError(f"frames: expected an int or a 1-D sequence of ints, got {frames!r:.60}")
+        f = f.astype(np.int64)
+        bad = f[(f < 0) | (f >= self.n_frames)]
+        if bad.size:
+            raise ValueError(f"frames: expected 0 <= frame < {self.n_frames}, got {_frames_list(bad)}")
+        if len(np.unique(f)) != len(f):
+            raise ValueError("frames: repeated frames")
+        return f
+
+    @staticmethod
+    def _source(source) -> str:
+        if not isinstance(source, str) or not source.strip():
+            raise ValueError(f"source: expected a non-empty string naming who or what sets it "
+                             f"(e.g. 'user:anna', 'tracker'), got {source!r}")
+        return source
+
+    @staticmethod
+    def _status(status) -> Status:
+        try:
+            return Status(int(status))
+        except (ValueError, TypeError):
+            raise ValueError(f"status: expected a Status (NONE..REJECTED), got {status!r}") from None
+
+    def _check_protected(self, f, new_status, force, what):
+        if force or new_status in PROTECTED:
+            return
+        cur = self._s.status[f]
+        hit = f[np.isin(cur, [int(s) for s in PROTECTED])]
+        if hit.size:
+            raise ValueError(
+                f"{self.path}: refusing to {what} manual/corrected landmarks of frames "
+                f"{_frames_list(np.sort(hit))} with {new_status.name} ones (pass force=True)")
+
+    # ------------------------------------------------------------ edits
+    def set_landmarks(self, frames, points, *, status, source, confidence=None, force=False):
+        """Set the landmarks of some frames.
+
+        Parameters
+        ----------
+        frames : int or (K,) array_like of int
+        points : (n_points, 2) or (K, n_points, 2) array_like
+            (x, y) pixel coordinates; NaN for a point that is not placed.
+        status : Status
+            ``MANUAL``, ``TRACKED``, ``CORRECTED`` or ``REJECTED``.
+        source : str
+            Who or what sets them (``"user:anna"``, ``"tracker:aam"``, ``"import:DIR"``).
+        confidence : float or (K,) array_like, optional
+            NaN (none) by default.
+        force : bool, optional
+            Allow ``TRACKED``/``REJECTED`` landmarks to replace ``MANUAL``/``CORRECTED`` ones.
+
+        Raises
+        ------
+        ValueError
+            When an automatic status would overwrite a person's landmarks without
+            ``force`` (the message names the frames), or on bad arguments.
+        """
+        self._writable()
+        f = self._frames(frames)
+        st = self._status(status)
+        if st == Status.NONE:
+            raise ValueError("status: NONE is not a landmark status (use clear())")
+        src = self._source(source)
+        p = np.asarray(points, dtype=np.float64)
+        if p.ndim == 2:
+            p = p[None]
+        want = (len(f), self.n_points, 2)
+        if p.shape != want:
+            raise ValueError(f"points: expected shape {want} ({self.scheme.name}), got {p.shape}")
+        if np.isinf(p).any():
+            raise ValueError("points: infinite coordinates")
+        if confidence is not None:
+            c = np.broadcast_to(np.asarray(confidence, dtype=np.float32), (len(f),))
+        self._check_protected(f, st, force, "overwrite")
+        if not f.size:
+            return
+        order = np.argsort(f)  # records store sorted runs
+        rec = {"op": "landmarks", "time": time.time(), "frames": _ranges(f), "status": int(st),
+               "source": src, "points": _b64(p[order].astype("<f4")), "forced": bool(force)}
+        if confidence is not None:
+            rec["confidence"] = _b64(np.asarray(c)[order].astype("<f4"))
+        self._commit(rec)
+
+    def set_status(self, frames, status, *, source, force=False):
+        """Change the status of frames, keeping their landmarks (e.g. accept or reject).
+
+        Changing ``MANUAL``/``CORRECTED`` frames to another status needs ``force``.
+        """
+        self._writable()
+        f = self._frames(frames)
+        st = self._status(status)
+        src = self._source(source)
+        if not force:
+            cur = self._s.status[f]
+            hit = f[np.isin(cur, [int(s) for s in PROTECTED]) & (cur != int(st))]
+            if hit.size and st not in PROTECTED:
+                raise ValueError(f"{self.path}: refusing to change manual/corrected frames "
+                                 f"{_frames_list(np.sort(hit))} to {st.name} (pass force=True)")
+        if f.size:
+            self._commit({"op": "status", "time": time.time(), "frames": _ranges(f),
+                          "status": int(st), "source": src, "forced": bool(force)})
+
+    def clear(self, frames, *, source, force=False):
+        """Remove the landmarks of frames (NaN, status NONE); manual ones need ``force``."""
+        self._writable()
+        f = self._frames(frames)
+        src = self._source(source)
+        self._check_protected(f, Status.NONE, force, "clear")
+        if f.size:
+            self._commit({"op": "clear", "time": time.time(), "frames": _ranges(f),
+                          "source": src, "forced": bool(force)})
+
+    def set_review(self, frames, reasons="", *, source="facedisk"):
+        """Mark frames "to review", with a reason each (or one for all)."""
+        self._writable()
+        f = np.sort(self._frames(frames))
+        if isinstance(reasons, str):
+            rs = [reasons] * len(f)
+        else:
+            order = np.argsort(self._frames(frames))
+            rs = [str(r) for r in reasons]
+            if len(rs) != len(f):
+                raise ValueError(f"reasons: expected one reason per frame ({len(f)}), got {len(rs)}")
+            rs = [rs[i] for i in order]
+        if f.size:
+            self._commit({"op": "review", "time": time.time(), "frames": _ranges(f),
+                          "reasons": rs, "source": self._source(source)})
+
+    def clear_review(self, frames=None, *, source="facedisk"):
+        """Unmark frames (all of them by default)."""
+        self._writable()
+        f = self.review_frames if frames is None else self._frames(frames)
+        if f.size:
+            self._commit({"op": "unreview", "time": time.time(), "frames": _ranges(f),
+                          "source": self._source(source)})
+
+    def update_metadata(self, update=None, *, remove=(), source="facedisk", **kwargs):
+        """Merge keys into the free-form JSON metadata (and remove ``remove`` keys)."""
+        self._writable()
+        upd = dict(update or {}, **kwargs)
+        upd = _json_ok(upd, "update")
+        self._commit({"op": "metadata", "time": time.time(), "update": upd,
+                      "remove": [str(k) for k in remove], "source": self._source(source)})
+
+    def append_iteration(self, data: dict, *, source="tracker"):
+        """Record one tracker iteration (any JSON-able dict: settings, errors, counts)."""
+        self._writable()
+        if not isinstance(data, dict):
+            raise ValueError(f"data: expected a dict, got {type(data).__name__}")
+        self._commit({"op": "iteration", "time": time.time(), "data": _json_ok(data, "data"),
+                      "source": self._source(source)})
+
+    def set_scheme(self, scheme, *, source="facedisk"):
+        """Change the landmark scheme; allowed while no frame has landmarks, or for the
+        same number of points."""
+        from ._schemes import get_scheme
+
+        self._writable()
+        sch = get_scheme(scheme)
+        if sch.n_points != self.n_points and np.isfinite(self._s.landmarks).any():
+            raise ValueError(f"{self.path}: cannot change the scheme from {self.scheme.name} "
+                             f"({self.n_points} points) to {sch.name} ({sch.n_points} points): "
+                             "the session already has landmarks")
+        self._commit({"op": "scheme", "time": time.time(), "scheme": sch.to_json(),
+                      "source": self._source(source)})
+
+    # ------------------------------------------------------------ the video
+    def source(self, *, verify=False, progress=None):
+        """Open the referenced video as a :class:`FrameSource`.
+
+        The video is looked up relative to the session file first (when both
+        moved together), then at its recorded absolute path. Its size is checked
+        against the recorded one, and with ``verify=True`` its sha256.
+        """
+        from ._sources import ImageFolderSource, VideoFileSource
+
+        v = self._s.video
+        p = self.video_path
+        if not p.exists():
+            raise FileNotFoundError(f"{self.path}: the session's video is missing: neither "
+                                    f"{self.path.parent / v['relpath']} nor {v['path']} exists")
+        if v["kind"] == "file" and p.stat().st_size != v["size_bytes"]:
+            raise ValueError(f"{p}: the video changed since the session {self.path} was made "
+                             f"({p.stat().st_size} bytes, expected {v['size_bytes']})")
+        if verify and sha256_of(p) != v["sha256"]:
+            raise ValueError(f"{p}: sha256 differs from the one recorded in {self.path}")
+        if v["kind"] == "folder":
+            src = ImageFolderSource(p, fps=self.fps)
+            if len(src) != self.n_frames:
+                raise ValueError(f"{p}: has {len(src)} images, the session {self.path} "
+                                 f"expects {self.n_frames}")
+            return src
+        return VideoFileSource(p, n_frames=self.n_frames, timestamps=self._s.pts,
+                               progress=progress)

@@ -1,0 +1,228 @@
+"""The session store: creation, edits, protection of manual work, history, reopening."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from capture import Session, Status
+from capture._session import sha256_of
+from _video_helpers import make_video
+
+
+@pytest.fixture()
+def video(tmp_path):
+    path = tmp_path / "clip.mp4"
+    make_video(path, n=40)
+    return path
+
+
+@pytest.fixture()
+def session(tmp_path, video):
+    s = Session.create(tmp_path / "s.h5", video=video)
+    yield s
+    s.close()
+
+
+def _pts(seed, n=68):
+    return np.random.default_rng(seed).uniform(0, 90, (n, 2))
+
+
+def test_create_records_the_video(tmp_path, video, session):
+    s = session
+    assert s.n_frames == 40 and s.n_points == 68
+    assert s.frame_size == (96, 64)
+    assert_allclose(s.fps, 25.0, rtol=1e-3)
+    assert s.scheme.name == "ibug68"
+    assert s.video_sha256 == sha256_of(video)
+    assert s.video_path == video.resolve()
+    assert_allclose(s.timestamps, np.arange(40) / 25.0, atol=2e-3)
+    assert s.landmarks.shape == (40, 68, 2) and s.landmarks.dtype == np.float32
+    assert np.isnan(s.landmarks).all()
+    assert s.status.dtype == np.uint8 and (s.status == Status.NONE).all()
+    assert np.isnan(s.confidence).all()
+    assert s.history[0]["op"] == "create"
+    with pytest.raises(ValueError, match="read-only"):
+        s.landmarks[0, 0, 0] = 1.0
+    with pytest.raises(FileExistsError, match="s.h5"):
+        Session.create(tmp_path / "s.h5", video=video)
+
+
+def test_edits_persist_and_reopen(tmp_path, session):
+    s = session
+    a, b = _pts(1), _pts(2)
+    s.set_landmarks(3, a, status=Status.MANUAL, source="user:anna")
+    s.set_landmarks([7, 5], np.stack([b, a]), status=Status.TRACKED, source="tracker:aam",
+                    confidence=[0.9, 0.4])
+    s.set_review([5, 7], ["jump", "blur"])
+    s.update_metadata({"actor": "x"}, note=1)
+    s.append_iteration({"iteration": 1, "error_px": 1.5})
+    # A second reader sees every edit before close (journal replay).
+    with Session.open(tmp_path / "s.h5") as r:
+        assert_allclose(r.landmarks[3], a, rtol=1e-6)
+        assert_allclose(r.landmarks[7], b, rtol=1e-6)
+        assert_allclose(r.landmarks[5], a, rtol=1e-6)
+        assert r.status[[3, 5, 7]].tolist() == [Status.MANUAL, Status.TRACKED, Status.TRACKED]
+        assert_allclose(r.confidence[[5, 7]], [0.4, 0.9], rtol=1e-6)
+        assert r.review_reasons == {5: "jump", 7: "blur"}
+        assert r.metadata == {"actor": "x", "note": 1}
+        assert r.iterations == [{"iteration": 1, "error_px": 1.5}]
+        assert r.set_by[3] == "user:anna" and r.set_by[5] == "tracker:aam" and r.set_by[0] == ""
+        assert np.isfinite(r.set_at[[3, 5, 7]]).all() and np.isnan(r.set_at[0])
+        with pytest.raises(ValueError, match="read-only"):
+            r.set_landmarks(1, a, status=Status.MANUAL, source="u")
+    s.close()
+    with Session.open(tmp_path / "s.h5", mode="r+") as s2:
+        assert_allclose(s2.landmarks[3], a, rtol=1e-6)
+        ops = [h["op"] for h in s2.history]
+        assert ops == ["create", "landmarks", "landmarks", "review", "metadata", "iteration"]
+        assert s2.history[2]["frames"] == [[5, 6], [7, 8]]
+        assert s2.history[2]["status_name"] == "TRACKED"
+        s2.clear_review([5])
+    with Session.open(tmp_path / "s.h5") as r:
+        assert_array_equal(r.review_frames, [7])
+        assert len(r.history) == 7
+
+
+def test_manual_landmarks_are_never_overwritten_silently(session):
+    s = session
+    man = _pts(3)
+    s.set_landmarks([2, 4], np.stack([man, man]), status=Status.MANUAL, source="user")
+    s.set_landmarks(6, man, status=Status.CORRECTED, source="user")
+    with pytest.raises(ValueError, match=r"frames 2, 6"):
+        s.set_landmarks([1, 2, 3, 6], np.zeros((4, 68, 2)), status=Status.TRACKED, source="tracker")
+    assert_allclose(s.landmarks[2], man, rtol=1e-6)
+    assert np.isnan(s.landmarks[1]).all()  # nothing of the refused call was applied
+    with pytest.raises(ValueError, match="frames 4"):
+        s.set_status([4, 5], Status.REJECTED, source="tracker")
+    with pytest.raises(ValueError, match="frames 2"):
+        s.clear([2], source="tracker")
+    # explicit force, and manual over manual, are allowed
+    s.set_landmarks(2, np.zeros((68, 2)), status=Status.TRACKED, source="tracker", force=True)
+    assert s.status[2] == Status.TRACKED and s.history[-1]["forced"] is True
+    s.set_landmarks(4, _pts(4), status=Status.CORRECTED, source="user")
+    s.set_status([5], Status.REJECTED, source="tracker")
+    assert s.status[5] == Status.REJECTED
+    s.clear([5], source="user")
+    assert s.status[5] == Status.NONE
+
+
+def test_argument_validation(session):
+    s = session
+    with pytest.raises(ValueError, match=r"points: expected shape \(1, 68, 2\)"):
+        s.set_landmarks(0, np.zeros((67, 2)), status=Status.MANUAL, source="u")
+    with pytest.raises(ValueError, match="frames: expected 0 <= frame < 40"):
+        s.set_landmarks(40, np.zeros((68, 2)), status=Status.MANUAL, source="u")
+    with pytest.raises(ValueError, match="source"):
+        s.set_landmarks(0, np.zeros((68, 2)), status=Status.MANUAL, source="")
+    with pytest.raises(ValueError, match="status"):
+        s.set_landmarks(0, np.zeros((68, 2)), status=9, source="u")
+    with pytest.raises(ValueError, match="infinite"):
+        s.set_landmarks(0, np.full((68, 2), np.inf), status=Status.MANUAL, source="u")
+    with pytest.raises(ValueError, match="metadata|update"):
+        s.update_metadata({"x": object()})
+    with pytest.raises(ValueError, match="mode"):
+        Session.open(s.path, mode="w")
+
+
+def test_batch_and_compaction(tmp_path, session):
+    s = session
+    with s.batch():
+        for k in range(10):
+            s.set_landmarks(k, _pts(k), status=Status.TRACKED, source="tracker")
+    s.compact()
+    jp = tmp_path / "s.h5.journal"
+    assert jp.stat().st_size == 28  # header only after compaction
+    with Session.open(tmp_path / "s.h5") as r:
+        assert_allclose(r.landmarks[9], _pts(9), rtol=1e-6)
+
+
+def test_one_writer_at_a_time(tmp_path, session):
+    with pytest.raises(OSError, match="open for writing in another process"):
+        Session.open(tmp_path / "s.h5", mode="r+")
+    with Session.open(tmp_path / "s.h5"):  # readers are fine
+        pass
+
+
+def test_moved_together_finds_the_video_relative(tmp_path, video, session):
+    s = session
+    s.set_landmarks(1, _pts(1), status=Status.MANUAL, source="u")
+    s.close()
+    dst = tmp_path / "moved"
+    dst.mkdir()
+    shutil.move(str(tmp_path / "s.h5"), dst / "s.h5")
+    shutil.move(str(tmp_path / "s.h5.journal"), dst / "s.h5.journal")
+    shutil.move(str(video), dst / "clip.mp4")
+    with Session.open(dst / "s.h5") as r:
+        assert r.video_path == (dst / "clip.mp4").resolve()
+        with r.source(verify=True) as src:
+            assert len(src) == 40
+            assert src.read(39).shape == (64, 96, 3)
+    (dst / "clip.mp4").unlink()
+    with Session.open(dst / "s.h5") as r:
+        with pytest.raises(FileNotFoundError, match="video is missing"):
+            r.source()
+
+
+def test_source_detects_changed_video(tmp_path, video, session):
+    session.close()
+    with open(video, "ab") as f:
+        f.write(b"x")
+    with Session.open(tmp_path / "s.h5") as r:
+        with pytest.raises(ValueError, match="changed"):
+            r.source()
+
+
+def test_image_folder_session_and_scheme(tmp_path):
+    import cv2
+
+    d = tmp_path / "frames"
+    d.mkdir()
+    for n in range(1, 6):
+        cv2.imwrite(str(d / f"img_{n:03d}.png"), np.full((10, 12, 3), n * 20, np.uint8))
+    with Session.create(tmp_path / "f.h5", video=d, scheme="imm58", fps=10) as s:
+        assert s.n_frames == 5 and s.fps == 10 and s.n_points == 58
+        assert_array_equal(s.frame_numbers, [1, 2, 3, 4, 5])
+        assert_allclose(s.timestamps, np.arange(5) / 10)
+        s.set_scheme("ibug68")
+        assert s.n_points == 68 and s.landmarks.shape == (5, 68, 2)
+        s.set_landmarks(0, _pts(0), status=Status.MANUAL, source="u")
+        with pytest.raises(ValueError, match="already has landmarks"):
+            s.set_scheme("imm58")
+        with s.source() as src:
+            assert_array_equal(src.read(4), np.full((10, 12, 3), 100, np.uint8))
+    with Session.open(tmp_path / "f.h5") as r:
+        assert r.scheme.name == "ibug68"
+
+
+def test_custom_scheme_travels_with_the_session(tmp_path, video):
+    f = tmp_path / "tri.json"
+    f.write_text(json.dumps({"name": "tri", "point_names": ["a", "b", "c"],
+                             "edges": [[0, 1], [1, 2]], "groups": {"all": [0, 1, 2]},
+                             "colours": {"all": "#ff0000"}}))
+    with Session.create(tmp_path / "c.h5", video=video, scheme=f) as s:
+        s.set_landmarks(0, [[1, 2], [3, 4], [5, 6]], status=Status.MANUAL, source="u")
+    f.unlink()
+    with Session.open(tmp_path / "c.h5") as r:
+        assert r.scheme.name == "tri" and r.scheme.n_points == 3
+        assert r.scheme.colours == {"all": "#ff0000"}
+        assert_allclose(r.landmarks[0], [[1, 2], [3, 4], [5, 6]])
+
+
+def test_not_a_session(tmp_path):
+    p = tmp_path / "x.h5"
+    p.write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="x.h5: not a readable HDF5 session"):
+        Session.open(p)
+    import h5py
+
+    with h5py.File(tmp_path / "y.h5", "w") as f:
+        f["a"] = 1
+    with pytest.raises(ValueError, match="y.h5: not a facedisk session"):
+        Session.open(tmp_path / "y.h5")
+    with pytest.raises(FileNotFoundError, match="z.h5"):
+        Session.open(tmp_path / "z.h5")
