@@ -8,8 +8,30 @@ appearance dimensions as the candidate extreme expressions. Facet enumeration
 Clarkson's output-sensitive scheme [1]_: each point is tested against the set
 ``E`` of vertices found so far; when it is not in ``conv(E)`` the separating
 direction of the LP gives a new vertex by a maximum dot product over all the
-points. Each LP has ``D + 1`` variables and ``|E| <= H`` constraints, and at
-most ``N + H`` of them are solved.
+points. Each LP has ``D + 1`` rows and ``|E| <= H`` columns, and at most
+``N + H`` of them are solved.
+
+Speed comes from three things:
+
+- prefilters: the maximiser of a linear function over the points is a vertex, so
+  the maximisers along random and axis directions, and every point that
+  maximises its own (whitened) direction, are vertices without any LP -- in
+  30-D that is almost every point;
+- the LPs are solved in *batches* by a vectorised phase-1 simplex (one
+  ``(D + 1) x (D + 1)`` basis inverse per point, Dantzig pricing as one matrix
+  product for the whole batch), in rounds: every point is tested against the
+  current ``E``; points inside are done, each point outside gives a new vertex
+  along its separating direction, and the outside points are retested against
+  the grown ``E`` in the next round. A per-call LP solver spends about 1 ms per
+  test in overheads; a batch spends a few microseconds;
+- the cloud is centred and whitened first (an affine map: the vertices are the
+  same), which conditions the LPs and gives the tolerance a scale.
+
+Every answer is certified: a vertex is the unique maximiser of a linear function
+(a prefilter direction or an LP's separating direction), a non-vertex has a
+convex combination of vertices within ``tol``. A test the batch cannot settle
+(numerically) is redone by HiGHS (the ``highspy`` bindings, or their copy inside
+scipy) in the same Clarkson loop.
 
 References
 ----------
@@ -26,7 +48,7 @@ __all__ = ["extreme_points", "HullInfo"]
 
 _METHODS = ("clarkson", "qhull")
 _DEGENERATE = ("subspace", "raise")
-_BACKENDS = ("auto", "highs", "linprog")
+_BACKENDS = ("auto", "batch", "highs", "linprog")
 
 
 @dataclass(frozen=True)
@@ -44,7 +66,10 @@ class HullInfo:
     n_lp : int
         Linear programs solved.
     lp_backend : str
-        ``"highspy"``, ``"scipy-highs"``, ``"linprog"``, ``"qhull"`` or ``"none"``.
+        ``"batch"``, ``"batch+highspy"`` (some tests redone by HiGHS), ``"highspy"``,
+        ``"scipy-highs"``, ``"linprog"``, ``"qhull"`` or ``"none"``.
+    extra : dict
+        ``n_rounds`` and ``n_fallback`` (tests redone by HiGHS) of the batch.
     """
 
     rank: int
@@ -194,18 +219,141 @@ def _make_lp(D: int, backend: str):
     return _LinprogLP(D)
 
 
-def _clarkson(Y: np.ndarray, *, tol: float, rng, n_directions: int, backend: str):
+def _batch_phase1(A: np.ndarray, b: np.ndarray, *, tol: float, max_iter: int):
+    """Phase-1 simplex for ``A lam = b_i, lam >= 0`` for many right-hand sides ``b_i`` at once.
+
+    ``A = [E^T; 1^T]`` is ``(D + 1, m)``, ``b`` is ``(B, D + 1)`` (``[p_i, 1]``). Every problem
+    starts from the all-artificial basis and runs Dantzig's rule; the basis inverses
+    ``(B, D + 1, D + 1)`` are updated by eta pivots and refactorised every ``2 (D + 1)``
+    iterations. Returns ``status (B,)`` (0: ``p_i`` in ``conv(E)``, 1: outside, 2: unresolved)
+    and the phase-1 duals ``y (B, D + 1)``: for an outside point, ``y[:D] . e + y[D] <= 0`` for
+    every column and ``y . b_i > tol``, so ``y[:D]`` separates ``p_i`` from ``E``.
+    """
+    D1, m = A.shape
+    B = b.shape[0]
+    s = np.where(b < 0, -1.0, 1.0)  # flip rows so that the artificial start is feasible
+    bp = np.abs(b)
+    x = bp.copy()
+    Binv = np.tile(np.eye(D1), (B, 1, 1))
+    cB = np.ones((B, D1))
+    basis = np.tile(-1 - np.arange(D1), (B, 1))  # negative: the artificial of that row
+    status = np.full(B, -1)
+    duals = np.zeros((B, D1))
+    colnorm = np.sqrt((A * A).sum(axis=0))
+    active = np.arange(B)
+    refactor = 2 * D1
+    for it in range(max_iter):
+        if active.size == 0:
+            break
+        if it and it % refactor == 0:
+            bas = basis[active]
+            art = bas < 0
+            cols = A[:, np.maximum(bas, 0)].transpose(1, 0, 2) * s[active][:, :, None]
+            cols[np.broadcast_to(art[:, None, :], cols.shape)] = 0.0
+            ai, ak = np.nonzero(art)
+            cols[ai, -1 - bas[ai, ak], ak] = 1.0
+            try:
+                Binv[active] = np.linalg.inv(cols)
+            except np.linalg.LinAlgError:
+                status[active] = 2
+                break
+            x[active] = np.maximum(np.matmul(Binv[active], bp[active][:, :, None])[:, :, 0], 0.0)
+        Bi = Binv[active]
+        yt = np.matmul(cB[active][:, None, :], Bi)[:, 0, :] * s[active]
+        R = yt @ A  # y . A'_j: a column enters while this is positive
+        q = R.argmax(axis=1)
+        ar = np.arange(active.size)
+        best = R[ar, q]
+        done = best <= 1e-12 * np.maximum(1.0, np.abs(yt).sum(axis=1)) * colnorm[q]
+        if done.any():
+            fin = active[done]
+            duals[fin] = yt[done]
+            obj = (cB[fin] * x[fin]).sum(axis=1)
+            status[fin] = np.where(obj <= tol, 0, 1)
+            keep = ~done
+            active, Bi, q = active[keep], Bi[keep], q[keep]
+            if active.size == 0:
+                break
+            ar = np.arange(active.size)
+        col = A[:, q].T * s[active]
+        d = np.matmul(Bi, col[:, :, None])[:, :, 0]
+        xa = x[active]
+        pos = d > 1e-11
+        ratio = np.where(pos, xa / np.where(pos, d, 1.0), np.inf)
+        r = ratio.argmin(axis=1)
+        theta = ratio[ar, r]
+        bad = ~np.isfinite(theta)
+        xa = np.maximum(xa - np.where(bad, 0.0, theta)[:, None] * d, 0.0)
+        xa[ar, r] = np.where(bad, xa[ar, r], theta)
+        x[active] = xa
+        row = Bi[ar, r, :] / d[ar, r][:, None]
+        Bi = Bi - d[:, :, None] * row[:, None, :]
+        Bi[ar, r, :] = row
+        good = ~bad
+        Binv[active[good]] = Bi[good]
+        cB[active[good], r[good]] = 0.0
+        basis[active[good], r[good]] = q[good]
+        status[active[bad]] = 2
+        active = active[good]
+    status[status < 0] = 2
+    return status, duals
+
+
+def _new_vertices(Y: np.ndarray, directions: np.ndarray):
+    """For each direction, the point of the unique maximum dot product (ties: lexicographic max)."""
+    out = np.empty(directions.shape[0], dtype=np.intp)
+    chunk = max(1, int(4_000_000 // max(Y.shape[0], 1)))
+    for s0 in range(0, directions.shape[0], chunk):
+        S = Y @ directions[s0:s0 + chunk].T
+        top = S.argmax(axis=0)
+        best = S[top, np.arange(S.shape[1])]
+        near = S >= best - 1e-12 * np.maximum(1.0, np.abs(best))
+        out[s0:s0 + chunk] = top
+        for k in np.flatnonzero(near.sum(axis=0) > 1):
+            ties = np.flatnonzero(near[:, k])
+            out[s0 + k] = ties[np.lexsort(Y[ties].T[::-1])[-1]]
+    return out
+
+
+def _clarkson_batched(Y: np.ndarray, is_ext: np.ndarray, *, tol: float, max_iter: int):
+    """Rounds of batched LP tests; returns the points left unresolved (for the exact fallback)."""
     N, D = Y.shape
-    is_ext = np.zeros(N, dtype=bool)
-    lp = _make_lp(D, backend)
-    pre = _prefilter(Y, rng, n_directions)
-    for j in pre:
+    pending = ~is_ext
+    failed = np.zeros(N, dtype=bool)
+    n_lp = n_rounds = 0
+    while True:
+        P = np.flatnonzero(pending & ~failed)
+        if P.size == 0:
+            break
+        n_rounds += 1
+        in_round = is_ext.copy()
+        E = np.flatnonzero(in_round)
+        A = np.vstack([Y[E].T, np.ones(E.size)])
+        chunk = max(64, int(2_000_000 // max(E.size, 1)))
+        for s0 in range(0, P.size, chunk):
+            Pc = P[s0:s0 + chunk]
+            status, duals = _batch_phase1(A, np.c_[Y[Pc], np.ones(Pc.size)], tol=tol, max_iter=max_iter)
+            n_lp += Pc.size
+            pending[Pc[status == 0]] = False
+            failed[Pc[status == 2]] = True
+            out = np.flatnonzero(status == 1)
+            if out.size:
+                q = _new_vertices(Y, duals[out, :D])
+                again = in_round[q]  # numerically failed separation: leave it to the exact fallback
+                failed[Pc[out[again]]] = True
+                fresh = np.unique(q[~again])
+                is_ext[fresh] = True
+                pending[fresh] = False
+    return np.flatnonzero(pending & ~is_ext), n_lp, n_rounds
+
+
+def _clarkson_sequential(Y: np.ndarray, is_ext: np.ndarray, candidates, *, tol: float, backend: str):
+    """One LP per test on a warm-started HiGHS model (or linprog), Clarkson's loop."""
+    lp = _make_lp(Y.shape[1], backend)
+    for j in np.flatnonzero(is_ext):
         lp.add(Y[j])
-    is_ext[pre] = True
     n_lp = 0
-    # outermost first: they are the likeliest vertices, and they grow E quickly
-    order = np.argsort(-np.einsum("ij,ij->i", Y, Y), kind="stable")
-    for p in order:
+    for p in candidates:
         while not is_ext[p]:
             obj, c = lp.solve(Y[p])
             n_lp += 1
@@ -214,7 +362,30 @@ def _clarkson(Y: np.ndarray, *, tol: float, rng, n_directions: int, backend: str
             q = _argmax_outside(Y, c, is_ext)
             lp.add(Y[q])
             is_ext[q] = True
-    return np.flatnonzero(is_ext), len(pre), n_lp, lp.backend
+    return n_lp, lp.backend
+
+
+def _clarkson(Y: np.ndarray, *, tol: float, rng, n_directions: int, backend: str, max_iter: int):
+    N, D = Y.shape
+    is_ext = np.zeros(N, dtype=bool)
+    pre = _prefilter(Y, rng, n_directions)
+    is_ext[pre] = True
+    # outermost first: they are the likeliest vertices, and they grow E quickly
+    order = np.argsort(-np.einsum("ij,ij->i", Y, Y), kind="stable")
+    extra = {}
+    if backend in ("auto", "batch"):
+        left, n_lp, n_rounds = _clarkson_batched(Y, is_ext, tol=tol, max_iter=max_iter)
+        extra = {"n_rounds": n_rounds, "n_fallback": int(left.size)}
+        used = "batch"
+        if left.size:
+            keep = np.zeros(N, dtype=bool)
+            keep[left] = True
+            n2, fb = _clarkson_sequential(Y, is_ext, order[keep[order]], tol=tol, backend="auto")
+            n_lp += n2
+            used = f"batch+{fb}"
+    else:
+        n_lp, used = _clarkson_sequential(Y, is_ext, order, tol=tol, backend=backend)
+    return np.flatnonzero(is_ext), len(pre), n_lp, used, extra
 
 
 def _qhull(Y: np.ndarray) -> np.ndarray:
@@ -224,7 +395,7 @@ def _qhull(Y: np.ndarray) -> np.ndarray:
 
 
 def extreme_points(points, *, tol=1e-9, method="clarkson", degenerate="subspace",
-                   rank_tol=1e-10, n_directions=None, lp_backend="auto", seed=0,
+                   rank_tol=1e-10, n_directions=None, lp_backend="auto", max_iter=None, seed=0,
                    return_info=False):
     """Indices of the vertices of the convex hull of a point cloud, exactly.
 
@@ -233,11 +404,11 @@ def extreme_points(points, *, tol=1e-9, method="clarkson", degenerate="subspace"
     points : (N, D) array_like
         The points.
     tol : float, optional
-        A point counts as a vertex when it lies farther than ``tol`` outside the hull of
-        the others, measured along a direction normalised to unit max-norm in the
-        whitened coordinates (the cloud centred and scaled to unit variance along each
-        principal axis), so ``tol`` is relative to the spread of the cloud. Points on a
-        face of the hull but not at a corner are not vertices.
+        Absolute tolerance of the containment test, in whitened coordinates (the cloud
+        centred and scaled to unit variance along each principal axis, so relative to
+        its spread): a point whose distance to the hull of the vertices is at most
+        ``tol`` (L1 residual of the phase-1 LP) is not a vertex. Points on a face of the
+        hull but not at a corner are not vertices.
     method : {"clarkson", "qhull"}, optional
         ``"clarkson"``: LP tests in Clarkson's output-sensitive scheme (scales to 30-D).
         ``"qhull"``: ``scipy.spatial.ConvexHull``, exponential in ``D`` (a reference).
@@ -251,11 +422,15 @@ def extreme_points(points, *, tol=1e-9, method="clarkson", degenerate="subspace"
     n_directions : int, optional
         Random directions of the prefilter (the maximiser along a direction is a vertex).
         Default ``max(64, 16 * D)``.
-    lp_backend : {"auto", "highs", "linprog"}, optional
-        ``"highs"``: one warm-started HiGHS model, rows added as vertices are found (the
+    lp_backend : {"auto", "batch", "highs", "linprog"}, optional
+        ``"batch"`` (what ``"auto"`` means): the vectorised phase-1 simplex in rounds,
+        HiGHS for any test it leaves unresolved. ``"highs"``: one warm-started HiGHS model, rows added as vertices are found (the
         ``highspy`` bindings when installed, else the same bindings shipped inside scipy);
         ``"linprog"``: ``scipy.optimize.linprog`` rebuilt for each test (slow, a reference).
-        ``"auto"``: ``"highs"`` when importable, else ``"linprog"``.
+        Both sequential back-ends are references for the batch.
+    max_iter : int, optional
+        Simplex iterations per batched test before it is handed to HiGHS
+        (default ``50 (D + 1)``).
     seed : int, optional
         Seed of the prefilter's random directions (the result does not depend on it).
     return_info : bool, optional
@@ -307,8 +482,9 @@ def extreme_points(points, *, tol=1e-9, method="clarkson", degenerate="subspace"
         if n_directions is None:
             n_directions = max(64, 16 * rank)
         rng = np.random.default_rng(seed)
-        local, n_pre, n_lp, backend = _clarkson(Y, tol=tol, rng=rng, n_directions=int(n_directions),
-                                                backend=lp_backend)
-        info = HullInfo(**info_kw, n_prefilter=n_pre, n_lp=n_lp, lp_backend=backend)
+        local, n_pre, n_lp, backend, extra = _clarkson(
+            Y, tol=tol, rng=rng, n_directions=int(n_directions), backend=lp_backend,
+            max_iter=int(max_iter) if max_iter is not None else 50 * (rank + 1))
+        info = HullInfo(**info_kw, n_prefilter=n_pre, n_lp=n_lp, lp_backend=backend, extra=extra)
     indices = np.sort(distinct[local]).astype(np.intp)
     return (indices, info) if return_info else indices

@@ -31,6 +31,25 @@ def test_linprog_backend_agrees():
     assert_array_equal(extreme_points(X, lp_backend="linprog"), np.sort(ConvexHull(X).vertices))
 
 
+def test_batched_and_sequential_lp_agree_in_8d():
+    rng = np.random.default_rng(7)
+    X = np.vstack([rng.standard_normal((700, 8)), rng.standard_t(2, size=(300, 8))])
+    a, info = extreme_points(X, return_info=True)
+    assert info.lp_backend == "batch" and info.extra["n_fallback"] == 0
+    assert_array_equal(a, extreme_points(X, lp_backend="highs"))
+
+
+def test_lattice_degenerate_faces():
+    # {0, 1, 2}^6: 729 points, most on faces of the cube; only the 64 corners are vertices
+    import itertools
+
+    G = np.array(list(itertools.product(range(3), repeat=6)), dtype=float)
+    perm = np.random.default_rng(0).permutation(len(G))
+    idx = extreme_points(G[perm])
+    corners = np.flatnonzero(np.all(G[perm] != 1, axis=1))
+    assert_array_equal(idx, corners)
+
+
 def test_scipy_bundled_highs_agrees(monkeypatch):
     import model._hull as hull
 
@@ -38,7 +57,7 @@ def test_scipy_bundled_highs_agrees(monkeypatch):
     monkeypatch.setattr(hull, "_highs_core", lambda: (core, "scipy-highs"))
     rng = np.random.default_rng(4)
     X = rng.standard_normal((300, 5))
-    idx, info = extreme_points(X, return_info=True)
+    idx, info = extreme_points(X, lp_backend="highs", return_info=True)
     assert info.lp_backend == "scipy-highs"
     assert_array_equal(idx, np.sort(ConvexHull(X).vertices))
 
