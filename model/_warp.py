@@ -514,26 +514,47 @@ def _render_one(texture: np.ndarray, shape: np.ndarray, frame: ReferenceFrame, o
     valid = labels >= 0
     if not valid.any():
         return
-    A = _image_to_frame_affines(shape, frame).astype(np.float32)
+    A = _image_to_frame_affines(shape, frame).astype(np.float32).reshape(-1, 6)
     xs = np.arange(x0, x1 + 1, dtype=np.float32)[None, :]
     ys = np.arange(y0, y1 + 1, dtype=np.float32)[:, None]
-    a = A[labels]  # (bh, bw, 2, 3); index -1 = sentinel
-    mx = a[..., 0, 0] * xs + a[..., 0, 1] * ys + a[..., 0, 2]
-    my = a[..., 1, 0] * xs + a[..., 1, 1] * ys + a[..., 1, 2]
-    ref = frame.image_from_texture(texture, fill="nearest")
-    if backend == "opencv":
-        patch = cv2.remap(ref, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    else:
-        coords = np.stack([mx.ravel(), my.ravel()], axis=-1)[None]
-        patch = _remap_kornia([ref], coords, device)[0].reshape((bh, bw) + ref.shape[2:])
-    if patch.ndim == 2 and out.ndim == 3:
-        patch = patch[..., None]
+    # per-pixel affine back to the frame (label -1 picks the sentinel row)
+    mx = np.take(A[:, 0], labels)
+    mx *= xs
+    t = np.take(A[:, 1], labels)
+    t *= ys
+    mx += t
+    mx += np.take(A[:, 2], labels)
+    my = np.take(A[:, 3], labels)
+    my *= xs
+    np.take(A[:, 4], labels, out=t)
+    t *= ys
+    my += t
+    my += np.take(A[:, 5], labels)
     if out.dtype == np.uint8:
-        patch = np.clip(np.rint(patch), 0, 255).astype(np.uint8)
+        tex = np.clip(texture, 0, 255)
+        tex += 0.5
+        tex = tex.astype(np.uint8)
+    elif out.dtype in (np.float32, np.float64):
+        tex = texture.astype(out.dtype, copy=False)
     else:
-        patch = patch.astype(out.dtype, copy=False)
+        tex = texture
+    ref = tex[frame._fill_index].reshape((frame.height, frame.width) + tex.shape[1:])
     view = out[y0 : y1 + 1, x0 : x1 + 1]
-    np.copyto(view, patch.reshape(view.shape), where=valid.reshape(valid.shape + (1,) * (view.ndim - 2)))
+    if backend == "opencv" and ref.dtype == out.dtype:
+        # pixels outside the face map far outside the frame: BORDER_TRANSPARENT leaves them as they are
+        res = cv2.remap(ref, mx, my, cv2.INTER_LINEAR, dst=view, borderMode=cv2.BORDER_TRANSPARENT)
+        if res is not view and not np.shares_memory(res, view):  # OpenCV could not write in place
+            np.copyto(view, res.reshape(view.shape), where=valid.reshape(valid.shape + (1,) * (view.ndim - 2)))
+    else:
+        if backend == "opencv":
+            patch = cv2.remap(ref, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        else:
+            coords = np.stack([mx.ravel(), my.ravel()], axis=-1)[None]
+            patch = _remap_kornia([ref.astype(np.float32)], coords, device)[0].reshape((bh, bw) + ref.shape[2:])
+            if out.dtype == np.uint8:
+                patch = np.clip(np.rint(patch), 0, 255).astype(np.uint8)
+        patch = patch.astype(out.dtype, copy=False)
+        np.copyto(view, patch.reshape(view.shape), where=valid.reshape(valid.shape + (1,) * (view.ndim - 2)))
     if mask_out is not None:
         mask_out[y0 : y1 + 1, x0 : x1 + 1] |= valid
 

@@ -1,0 +1,955 @@
+"""Active Appearance Model (paper section 3.2.1, equations 1 and 2).
+
+- :class:`ShapeModel`: generalized Procrustes alignment and PCA of the shapes,
+  ``s = s_mean + Phi_s^T b_s`` (shapes in the unit-norm Procrustes space).
+- :class:`TextureModel`: photometric normalisation and PCA of the shape-free textures sampled in a
+  :class:`~model._warp.ReferenceFrame`, ``t = t_mean + Phi_t^T b_t``; exact or randomized, the
+  textures streamed in chunks (from memory or an HDF5 dataset).
+- :class:`AppearanceModel`: the combined PCA of ``b = [W_s b_s | b_t]`` with
+  ``W_s = sqrt(sum texture eigenvalues / sum shape eigenvalues)``, ``b = Phi^T c``; projection of
+  (image, landmarks) to ``c``, reconstruction, rendering, HDF5 persistence.
+
+Conventions: landmarks ``(x, y)`` pixels; images uint8 ``(H, W)`` grey or ``(H, W, 3)`` (BGR from
+video); a pose is a ``(2, 3)`` similarity from reference-frame pixels to image pixels.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from ._pca import PCAResult, n_components_for, pca_exact, pca_streaming
+from ._procrustes import _similarity_batch, apply_similarity, compose_similarity, generalized_procrustes, invert_similarity
+from ._warp import ReferenceFrame, warp_from_reference, warp_to_reference
+
+__all__ = ["ShapeModel", "TextureModel", "AppearanceModel", "SCHEMA_VERSION"]
+
+SCHEMA_VERSION = 1
+_NORMALISE = ("channel", "global", "mean", "none")
+_SVD = ("auto", "exact", "randomized")
+_GREY_BGR = np.array([0.114, 0.587, 0.299], np.float32)  # cv2.COLOR_BGR2GRAY weights
+
+
+def _tqdm(total, desc, progress):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="frame", disable=None if progress else True, leave=False)
+
+
+def _where(group) -> str:
+    f = getattr(group, "file", None)
+    return f"{getattr(f, 'filename', '?')}:{getattr(group, 'name', '?')}"
+
+
+def _check_group(group, kind: str) -> None:
+    if group.attrs.get("kind") != kind:
+        raise ValueError(f"{_where(group)}: not a {kind} group (kind={group.attrs.get('kind')!r})")
+    v = int(group.attrs.get("schema_version", -1))
+    if v != SCHEMA_VERSION:
+        raise ValueError(f"{_where(group)}: {kind} schema_version {v} is not supported (expected {SCHEMA_VERSION})")
+
+
+def _read(group, key: str):
+    try:
+        return group[key][()]
+    except KeyError:
+        raise ValueError(f"{_where(group)}: missing dataset {key!r}") from None
+
+
+def _write(group, key: str, value) -> None:
+    if key in group:
+        del group[key]
+    group.create_dataset(key, data=np.asarray(value))
+
+
+def _check_landmarks(landmarks, name: str = "landmarks", *, n_points: int | None = None) -> np.ndarray:
+    """(N, P, 2) float64, finite, consistent point counts."""
+    if isinstance(landmarks, np.ndarray):
+        arr = landmarks.astype(np.float64, copy=False)
+    else:
+        items = [np.asarray(x, dtype=np.float64) for x in landmarks]
+        if not items:
+            raise ValueError(f"{name}: expected (N, P, 2) landmarks, got none")
+        counts = [x.shape for x in items]
+        for i, c in enumerate(counts):
+            if c != counts[0]:
+                raise ValueError(f"{name}: sample {i} has shape {c}, expected {counts[0]} like sample 0 "
+                                 "(mismatched landmark counts)")
+        arr = np.stack(items)
+    if arr.ndim != 3 or arr.shape[2] != 2:
+        raise ValueError(f"{name}: expected an (N, P, 2) array of (x, y) points, got shape {arr.shape}")
+    if n_points is not None and arr.shape[1] != n_points:
+        raise ValueError(f"{name}: expected {n_points} points per sample (the model's), got {arr.shape[1]}")
+    bad = ~np.isfinite(arr).all(axis=2)
+    if bad.any():
+        i = int(np.argmax(bad.any(axis=1)))
+        raise ValueError(f"{name}: sample {i} has NaN or infinite coordinates (points "
+                         f"{np.flatnonzero(bad[i]).tolist()[:10]})")
+    return arr
+
+
+def _check_inside(shape: np.ndarray, image: np.ndarray, i: int, name: str = "landmarks") -> None:
+    h, w = image.shape[:2]
+    out = (shape[:, 0] < -0.5) | (shape[:, 0] > w - 0.5) | (shape[:, 1] < -0.5) | (shape[:, 1] > h - 0.5)
+    if out.any():
+        j = int(np.argmax(out))
+        raise ValueError(f"{name}: sample {i} has {int(out.sum())} points outside its {w}x{h} image "
+                         f"(point {j} at ({shape[j, 0]:.1f}, {shape[j, 1]:.1f}))")
+
+
+# =========================================================================== shape
+class ShapeModel:
+    """Procrustes-aligned shape PCA: ``s = mean + components.T @ b`` (unit-norm model space).
+
+    Attributes
+    ----------
+    mean : (P, 2) ndarray
+        Procrustes mean, centred, unit norm.
+    components : (k, 2P) ndarray
+        Orthonormal modes (rows), points flattened ``x0, y0, x1, y1, ...``.
+    eigenvalues : (k,) ndarray
+    variance_ratio : (k,) ndarray
+        Share of the total shape variance of each mode.
+    total_variance : float
+    params : (N, k) ndarray
+        ``b_s`` of the training shapes.
+    """
+
+    def __init__(self, mean, components, eigenvalues, total_variance, params=None):
+        self.mean = np.asarray(mean, np.float64)
+        self.components = np.asarray(components, np.float64)
+        self.eigenvalues = np.asarray(eigenvalues, np.float64)
+        self.total_variance = float(total_variance)
+        self.params = None if params is None else np.asarray(params, np.float64)
+
+    @property
+    def n_points(self) -> int:
+        return int(self.mean.shape[0])
+
+    @property
+    def n_components(self) -> int:
+        return int(self.components.shape[0])
+
+    @property
+    def variance_ratio(self) -> np.ndarray:
+        return self.eigenvalues / self.total_variance
+
+    def __repr__(self):
+        return (f"ShapeModel({self.n_points} points, {self.n_components} modes, "
+                f"{self.variance_ratio.sum():.1%} of the variance)")
+
+    @classmethod
+    def from_estimate(cls, shapes, *, variance: float = 0.98, max_components: int | None = None,
+                      max_iter: int = 100, tol: float = 1e-7) -> "ShapeModel":
+        """Align the shapes (generalized Procrustes) and keep the modes holding ``variance``.
+
+        Parameters
+        ----------
+        shapes : (N, P, 2) array_like
+            Training landmarks, ``(x, y)``; N >= 3, all finite.
+        variance : float
+            Share of the shape variance to keep (0 < variance <= 1).
+        max_components : int, optional
+            Upper bound on the number of modes (needs ``N > max_components``).
+        """
+        X = _check_landmarks(shapes, "shapes")
+        n = X.shape[0]
+        if n < 3:
+            raise ValueError(f"shapes: need at least 3 samples for a shape model, got {n}")
+        if max_components is not None and (int(max_components) < 1 or int(max_components) > n - 1):
+            raise ValueError(f"max_components: {max_components} shape modes need at least {int(max_components) + 1} "
+                             f"samples and at least 1 mode, got {n} samples")
+        if not 0 < variance <= 1:
+            raise ValueError(f"variance: expected a share in (0, 1], got {variance}")
+        gpa = generalized_procrustes(X, max_iter=max_iter, tol=tol)
+        D = gpa.aligned.reshape(n, -1) - gpa.mean.ravel()
+        total = float(np.sum(D * D)) / (n - 1)
+        if total <= 1e-20:
+            raise ValueError("shapes: zero shape variance (all shapes are the same up to a similarity)")
+        U, S, Vt = np.linalg.svd(D, full_matrices=False)
+        ev = S**2 / (n - 1)
+        keep = ev > ev[0] * 1e-12
+        ev, Vt, U, S = ev[keep], Vt[keep], U[:, keep], S[keep]
+        k = n_components_for(ev, total, variance, max_components=max_components)
+        return cls(gpa.mean, Vt[:k], ev[:k], total, U[:, :k] * S[:k])
+
+    def instance(self, params) -> np.ndarray:
+        """Shape(s) ``(P, 2)`` / ``(N, P, 2)`` in model space from ``b_s`` ``(k,)`` / ``(N, k)``."""
+        b = np.asarray(params, np.float64)
+        if b.shape[-1] != self.n_components:
+            raise ValueError(f"params: expected {self.n_components} shape parameters, got shape {b.shape}")
+        s = self.mean.ravel() + b @ self.components
+        return s.reshape(b.shape[:-1] + (self.n_points, 2))
+
+    def project(self, shapes):
+        """Shape parameters and pose of shape(s) in an image.
+
+        Parameters
+        ----------
+        shapes : (P, 2) or (N, P, 2) array_like
+
+        Returns
+        -------
+        params : (k,) or (N, k) ndarray
+        pose : (2, 3) or (N, 2, 3) ndarray
+            Similarity from model space to the image: ``shape ~ pose(instance(params))``.
+        """
+        s = np.asarray(shapes, np.float64)
+        single = s.ndim == 2
+        s = _check_landmarks(s[None] if single else s, "shapes", n_points=self.n_points)
+        T = _similarity_batch(s, np.broadcast_to(self.mean, s.shape))
+        aligned = apply_similarity(T, s)
+        b = (aligned.reshape(s.shape[0], -1) - self.mean.ravel()) @ self.components.T
+        pose = invert_similarity(T)
+        return (b[0], pose[0]) if single else (b, pose)
+
+    def save(self, group) -> None:
+        group.attrs["kind"] = "ShapeModel"
+        group.attrs["schema_version"] = SCHEMA_VERSION
+        group.attrs["total_variance"] = self.total_variance
+        for key in ("mean", "components", "eigenvalues"):
+            _write(group, key, getattr(self, key))
+        if self.params is not None:
+            _write(group, "params", self.params)
+
+    @classmethod
+    def load(cls, group) -> "ShapeModel":
+        _check_group(group, "ShapeModel")
+        m = cls(_read(group, "mean"), _read(group, "components"), _read(group, "eigenvalues"),
+                float(group.attrs["total_variance"]), group["params"][()] if "params" in group else None)
+        if m.mean.ndim != 2 or m.mean.shape[1] != 2 or m.components.shape != (m.eigenvalues.size, m.mean.size):
+            raise ValueError(f"{_where(group)}: inconsistent ShapeModel arrays (mean {m.mean.shape}, "
+                             f"components {m.components.shape}, eigenvalues {m.eigenvalues.shape})")
+        return m
+
+
+# =========================================================================== texture
+class TextureModel:
+    """Photometrically normalised texture PCA: ``t_norm = mean + components.T @ b``.
+
+    Attributes
+    ----------
+    n_pixels, n_channels : int
+        Texture layout ``(M, C)``; flattened ``D = M * C`` (channels interleaved).
+    normalise : {"channel", "global", "mean", "none"}
+        Per sample: subtract the mean and divide by the standard deviation of each channel
+        (``channel``), of all channels together (``global``), subtract the channel means only
+        (``mean``), or nothing.
+    mean : (D,) ndarray of float32
+    components : (k, D) ndarray of float32
+    eigenvalues : (k,) ndarray
+    variance_ratio : (k,) ndarray
+    total_variance : float
+    params : (N, k) ndarray
+        ``b_t`` of the training textures.
+    offsets, scales : (N, C) ndarray
+        Photometric normalisation of each training texture (``t = t_norm * scale + offset``).
+    """
+
+    def __init__(self, mean, components, eigenvalues, total_variance, *, n_pixels, n_channels, normalise,
+                 params=None, offsets=None, scales=None):
+        self.mean = np.asarray(mean, np.float32)
+        self.components = np.ascontiguousarray(components, np.float32)
+        self.eigenvalues = np.asarray(eigenvalues, np.float64)
+        self.total_variance = float(total_variance)
+        self.n_pixels = int(n_pixels)
+        self.n_channels = int(n_channels)
+        if normalise not in _NORMALISE:
+            raise ValueError(f"normalise: expected one of {_NORMALISE}, got {normalise!r}")
+        self.normalise = normalise
+        self.params = None if params is None else np.asarray(params, np.float64)
+        self.offsets = None if offsets is None else np.asarray(offsets, np.float64)
+        self.scales = None if scales is None else np.asarray(scales, np.float64)
+
+    @property
+    def n_components(self) -> int:
+        return int(self.components.shape[0])
+
+    @property
+    def n_features(self) -> int:
+        return self.n_pixels * self.n_channels
+
+    @property
+    def variance_ratio(self) -> np.ndarray:
+        return self.eigenvalues / self.total_variance
+
+    @property
+    def mean_photometric(self):
+        """Average ``(offset (C,), scale (C,))`` of the training textures (1 and 0 when unknown)."""
+        if self.offsets is None:
+            return np.zeros(self.n_channels), np.ones(self.n_channels)
+        return self.offsets.mean(axis=0), self.scales.mean(axis=0)
+
+    def __repr__(self):
+        return (f"TextureModel({self.n_pixels} pixels x {self.n_channels} channels, {self.n_components} modes, "
+                f"{self.variance_ratio.sum():.1%} of the variance, normalise={self.normalise!r})")
+
+    # -- photometric normalisation
+    @staticmethod
+    def _normalise(t: np.ndarray, mode: str, first: int = 0):
+        """(n, M, C) float32 -> (n, D) float32 normalised, offsets (n, C), scales (n, C)."""
+        n, M, C = t.shape
+        if mode == "none":
+            return t.reshape(n, -1), np.zeros((n, C)), np.ones((n, C))
+        if mode == "global":
+            off = t.mean(axis=(1, 2), dtype=np.float64)[:, None].repeat(C, axis=1)
+        else:
+            off = t.mean(axis=1, dtype=np.float64)
+        x = t - off[:, None, :].astype(np.float32)
+        if mode == "mean":
+            return x.reshape(n, -1), off, np.ones((n, C))
+        if mode == "global":
+            sc = np.sqrt(np.einsum("nmc,nmc->n", x, x, dtype=np.float64) / (M * C))[:, None].repeat(C, axis=1)
+        else:
+            sc = np.sqrt(np.einsum("nmc,nmc->nc", x, x, dtype=np.float64) / M)
+        if np.any(sc < 1e-6):
+            i = int(np.argmax((sc < 1e-6).any(axis=1)))
+            raise ValueError(f"textures: texture {first + i} has zero variance (a flat image region?); "
+                             "use normalise='mean' or 'none' for it")
+        x /= sc[:, None, :].astype(np.float32)
+        return x.reshape(n, -1), off, sc
+
+    def _as_3d(self, textures, name="textures") -> np.ndarray:
+        t = np.asarray(textures, np.float32)
+        if t.ndim == 2 and self.n_channels == 1 and t.shape[1] == self.n_pixels:
+            t = t[..., None]
+        if t.ndim != 3 or t.shape[1:] != (self.n_pixels, self.n_channels):
+            raise ValueError(f"{name}: expected (N, {self.n_pixels}" + (f", {self.n_channels})" if self.n_channels > 1
+                             else ")") + f" textures, got shape {t.shape}")
+        return t
+
+    def normalise_textures(self, textures):
+        """Normalised textures ``(N, D)`` float32, offsets ``(N, C)``, scales ``(N, C)``."""
+        return self._normalise(self._as_3d(textures), self.normalise)
+
+    def denormalise(self, normalised, offsets=None, scales=None) -> np.ndarray:
+        """Textures in grey levels ``(N, M[, C])`` from normalised ``(N, D)`` (training average photometry
+        by default)."""
+        x = np.asarray(normalised, np.float32)
+        single = x.ndim == 1
+        x = x.reshape(-1, self.n_pixels, self.n_channels)
+        mo, ms = self.mean_photometric
+        off = np.broadcast_to(mo if offsets is None else np.asarray(offsets, np.float64), (x.shape[0], self.n_channels))
+        sc = np.broadcast_to(ms if scales is None else np.asarray(scales, np.float64), (x.shape[0], self.n_channels))
+        out = x * sc[:, None, :].astype(np.float32) + off[:, None, :].astype(np.float32)
+        if self.n_channels == 1:
+            out = out[..., 0]
+        return out[0] if single else out
+
+    def project(self, textures, *, return_photometric: bool = False):
+        """Texture parameters ``b_t`` ``(N, k)`` (``(k,)`` for one ``(M[, C])`` texture)."""
+        t = np.asarray(textures, np.float32)
+        single = t.ndim == (1 if self.n_channels == 1 else 2)
+        x, off, sc = self.normalise_textures(t[None] if single else t)
+        b = (x - self.mean) @ self.components.T
+        b = b.astype(np.float64)
+        if single:
+            b, off, sc = b[0], off[0], sc[0]
+        return (b, off, sc) if return_photometric else b
+
+    def instance(self, params, *, offsets=None, scales=None) -> np.ndarray:
+        """Texture(s) in grey levels from ``b_t`` ``(k,)`` / ``(N, k)``."""
+        b = np.asarray(params, np.float64)
+        if b.shape[-1] != self.n_components:
+            raise ValueError(f"params: expected {self.n_components} texture parameters, got shape {b.shape}")
+        x = self.mean + b.astype(np.float32) @ self.components
+        return self.denormalise(x, offsets, scales)
+
+    # -- estimation
+    @classmethod
+    def from_estimate(cls, textures, *, variance: float = 0.98, normalise: str = "channel", svd: str = "auto",
+                      max_components: int | None = None, chunk_size: int = 512, memory_limit: float = 2 * 2**30,
+                      n_iter: int = 3, random_state=0, progress: bool = False) -> "TextureModel":
+        """Texture PCA from ``(N, M)`` / ``(N, M, C)`` textures, streamed in chunks.
+
+        Parameters
+        ----------
+        textures : (N, M) or (N, M, C) array_like or h5py.Dataset
+            Shape-free textures in grey levels (``warp_to_reference`` output); an HDF5 dataset (or
+            anything sliceable with ``.shape``) is read ``chunk_size`` rows at a time.
+        variance : float
+            Share of the (normalised) texture variance to keep.
+        normalise : {"channel", "global", "mean", "none"}
+        svd : {"auto", "exact", "randomized"}
+            ``exact``: in memory (Gram or covariance eigendecomposition) when ``N * D * 4`` bytes fit
+            in ``memory_limit``, else a streamed ``D x D`` covariance. ``randomized``: streamed
+            subspace iteration keeping at most ``max_components`` modes (default
+            ``min(N - 1, D, 300)``). ``auto``: exact when in memory and ``min(N, D) <= 6000``,
+            else randomized.
+        max_components : int, optional
+        chunk_size : int
+        memory_limit : float
+            Bytes the textures may take in memory.
+        n_iter : int
+            Power iterations of the randomized SVD.
+        random_state : int or numpy Generator
+        progress : bool
+            tqdm progress bar.
+        """
+        if normalise not in _NORMALISE:
+            raise ValueError(f"normalise: expected one of {_NORMALISE}, got {normalise!r}")
+        if svd not in _SVD:
+            raise ValueError(f"svd: expected one of {_SVD}, got {svd!r}")
+        if not 0 < variance <= 1:
+            raise ValueError(f"variance: expected a share in (0, 1], got {variance}")
+        shape = tuple(getattr(textures, "shape", np.shape(textures)))
+        if len(shape) not in (2, 3):
+            raise ValueError(f"textures: expected (N, M) or (N, M, C) textures, got shape {shape}")
+        n, m = shape[0], shape[1]
+        c = 1 if len(shape) == 2 else shape[2]
+        d = m * c
+        if n < 3:
+            raise ValueError(f"textures: need at least 3 samples for a texture model, got {n}")
+        if max_components is not None and (int(max_components) < 1 or int(max_components) > n - 1):
+            raise ValueError(f"max_components: {max_components} texture modes need at least "
+                             f"{int(max_components) + 1} samples, got {n}")
+        offsets = np.zeros((n, c))
+        scales = np.ones((n, c))
+
+        def read(a, b):
+            t = np.asarray(textures[a:b], np.float32)
+            if t.ndim == 2:
+                t = t[..., None]
+            if not np.all(np.isfinite(t)):
+                raise ValueError(f"textures: rows {a}-{b} contain NaN or infinite values")
+            x, off, sc = cls._normalise(t, normalise, a)
+            offsets[a:b], scales[a:b] = off, sc
+            return x
+
+        fits = n * d * 4 <= memory_limit
+        method = svd
+        if svd == "auto":
+            method = "exact" if fits and min(n, d) <= 6000 else "randomized"
+        if method == "exact" and not fits and d > 16384:
+            raise ValueError(f"svd: 'exact' needs the {n}x{d} textures in memory ({n * d * 4 / 2**30:.1f} GiB > "
+                             f"memory_limit) or a covariance of {d}x{d}; use svd='randomized'")
+        kmax = int(max_components) if max_components is not None else min(n - 1, d, 300)
+        bar = _tqdm(None, "texture PCA", progress)
+        try:
+            if method == "exact":
+                res = pca_exact(read, n, d, chunk_size=chunk_size, in_memory=fits, progress=bar)
+            else:
+                res = pca_streaming(read, n, d, n_components=kmax, n_iter=n_iter, chunk_size=chunk_size,
+                                    random_state=random_state, progress=bar)
+        finally:
+            bar.close()
+        if res.total_variance <= 1e-12 or res.eigenvalues.size == 0 or res.eigenvalues[0] <= 1e-12 * max(
+                res.total_variance, 1e-300):
+            raise ValueError("textures: zero texture variance (all training textures are the same after "
+                             "normalisation)")
+        k = n_components_for(res.eigenvalues, res.total_variance, variance, max_components=kmax)
+        return cls(res.mean, res.components[:k], res.eigenvalues[:k], res.total_variance, n_pixels=m,
+                   n_channels=c, normalise=normalise, params=res.params[:, :k], offsets=offsets, scales=scales)
+
+    def save(self, group) -> None:
+        group.attrs["kind"] = "TextureModel"
+        group.attrs["schema_version"] = SCHEMA_VERSION
+        group.attrs["total_variance"] = self.total_variance
+        group.attrs["n_pixels"] = self.n_pixels
+        group.attrs["n_channels"] = self.n_channels
+        group.attrs["normalise"] = self.normalise
+        for key in ("mean", "components", "eigenvalues", "params", "offsets", "scales"):
+            if getattr(self, key) is not None:
+                _write(group, key, getattr(self, key))
+
+    @classmethod
+    def load(cls, group) -> "TextureModel":
+        _check_group(group, "TextureModel")
+        opt = {k: (group[k][()] if k in group else None) for k in ("params", "offsets", "scales")}
+        m = cls(_read(group, "mean"), _read(group, "components"), _read(group, "eigenvalues"),
+                float(group.attrs["total_variance"]), n_pixels=int(group.attrs["n_pixels"]),
+                n_channels=int(group.attrs["n_channels"]), normalise=str(group.attrs["normalise"]), **opt)
+        if m.mean.shape != (m.n_features,) or m.components.shape != (m.eigenvalues.size, m.n_features):
+            raise ValueError(f"{_where(group)}: inconsistent TextureModel arrays (mean {m.mean.shape}, components "
+                             f"{m.components.shape}, {m.n_pixels} pixels x {m.n_channels} channels)")
+        return m
+
+
+# =========================================================================== appearance
+class AppearanceModel:
+    """Combined shape and texture model (paper eq. 1-2): ``b = [W_s b_s | b_t] = Phi^T c``.
+
+    Build with :meth:`from_estimate`; load with :meth:`load`.
+
+    Attributes
+    ----------
+    frame : ReferenceFrame
+        Mean shape in pixels, triangulation, mask.
+    shape_model : ShapeModel
+    texture_model : TextureModel
+    shape_weight : float
+        ``W_s``.
+    components : (n_params, k_s + k_t) ndarray
+        Combined modes ``Phi`` (rows).
+    eigenvalues : (n_params,) ndarray
+    variance_ratio : (n_params,) ndarray
+        Share of the combined variance of each appearance mode.
+    params : (N, n_params) ndarray
+        ``c`` of the training samples.
+    color : {"grey", "rgb"}
+        Grey textures, or three channels in the input's order (BGR for video frames).
+    """
+
+    def __init__(self, frame: ReferenceFrame, shape_model: ShapeModel, texture_model: TextureModel, *,
+                 shape_weight: float, components, eigenvalues, total_variance: float, b_mean=None, params=None,
+                 color: str = "grey"):
+        self.frame = frame
+        self.shape_model = shape_model
+        self.texture_model = texture_model
+        self.shape_weight = float(shape_weight)
+        self.components = np.asarray(components, np.float64)
+        self.eigenvalues = np.asarray(eigenvalues, np.float64)
+        self.total_variance = float(total_variance)
+        ks, kt = shape_model.n_components, texture_model.n_components
+        self.b_mean = np.zeros(ks + kt) if b_mean is None else np.asarray(b_mean, np.float64)
+        self.params = None if params is None else np.asarray(params, np.float64)
+        if color not in ("grey", "rgb"):
+            raise ValueError(f"color: expected 'grey' or 'rgb', got {color!r}")
+        self.color = color
+        if self.components.shape[1] != ks + kt:
+            raise ValueError(f"components: expected {ks + kt} columns (shape + texture modes), got "
+                             f"{self.components.shape}")
+        if frame.n_points != shape_model.n_points or frame.n_pixels != texture_model.n_pixels:
+            raise ValueError("frame: does not match the shape/texture models (points or pixels differ)")
+        self._prepare()
+
+    def _prepare(self) -> None:
+        """Linear maps c -> frame shape / normalised texture, and back (precomputed for speed)."""
+        ks = self.shape_model.n_components
+        Phi_s = self.components[:, :ks] / self.shape_weight  # c -> b_s
+        Phi_t = self.components[:, ks:]  # c -> b_t
+        T = self.frame.transform
+        scale = T[0, 0]
+        base = self.shape_model.mean.ravel() + (self.b_mean[:ks] / self.shape_weight) @ self.shape_model.components
+        self._shape0 = (base.reshape(-1, 2) * scale + T[:, 2]).ravel()  # frame pixels
+        self._shape_c = scale * (Phi_s @ self.shape_model.components)  # (n_c, 2P)
+        tm = self.texture_model
+        self._tex0 = (tm.mean + (self.b_mean[ks:] @ tm.components.astype(np.float64)).astype(np.float32))
+        self._tex_c = np.ascontiguousarray((Phi_t @ tm.components.astype(np.float64)).astype(np.float32))
+        mo, ms = tm.mean_photometric
+        sc = np.tile(ms.astype(np.float32), tm.n_pixels)
+        self._tex_c_phot = self._tex_c * sc
+        self._tex0_phot = self._tex0 * sc + np.tile(mo.astype(np.float32), tm.n_pixels)
+        # projection: c = Phi_s' W_s b_s + (Phi_t' Phi_tex) (t - t_mean) - Phi b_mean
+        self._proj_s = self.components[:, :ks] * self.shape_weight  # (n_c, ks)
+        self._proj_t = self._tex_c  # (n_c, D), valid since Phi rows and texture modes are orthonormal
+        self._proj_t_mean = tm.mean
+        self._proj_c0 = self.components @ self.b_mean
+
+    # -- properties
+    @property
+    def n_params(self) -> int:
+        return int(self.components.shape[0])
+
+    @property
+    def variance_ratio(self) -> np.ndarray:
+        return self.eigenvalues / self.total_variance
+
+    @property
+    def n_channels(self) -> int:
+        return self.texture_model.n_channels
+
+    @property
+    def n_points(self) -> int:
+        return self.frame.n_points
+
+    @property
+    def n_samples(self) -> int | None:
+        return None if self.params is None else int(self.params.shape[0])
+
+    def __repr__(self):
+        return (f"AppearanceModel({self.color}, {self.n_params} appearance modes "
+                f"({self.variance_ratio.sum():.1%}), shape {self.shape_model.n_components} modes, texture "
+                f"{self.texture_model.n_components} modes, frame {self.frame.width}x{self.frame.height})")
+
+    # -- estimation
+    @classmethod
+    def from_estimate(cls, images, landmarks, *, size: int = 128, color: str = "grey",
+                      shape_variance: float = 0.98, texture_variance: float = 0.98, appearance_variance: float = 0.98,
+                      normalise: str = "channel", backend: str = "opencv", svd: str = "auto",
+                      max_shape_components: int | None = None, max_texture_components: int | None = None,
+                      max_appearance_components: int | None = None, triangles=None, margin: int = 2,
+                      chunk_size: int = 256, memory_limit: float = 2 * 2**30, random_state=0, device=None,
+                      progress: bool = True) -> "AppearanceModel":
+        """Fit the appearance model to images and their landmarks.
+
+        Parameters
+        ----------
+        images : sequence or iterable of (H, W) / (H, W, 3) uint8 arrays
+            One image per landmark set (BGR for colour, as OpenCV reads video); a generator is
+            consumed once and never held in memory.
+        landmarks : (N, P, 2) array_like
+            ``(x, y)`` pixels, finite, inside each image.
+        size : int
+            Larger side of the reference frame (pixels).
+        color : {"grey", "rgb"}
+            Grey textures (colour images are converted) or three channels.
+        shape_variance, texture_variance, appearance_variance : float
+            Shares of variance kept by the three PCAs.
+        normalise : {"channel", "global", "mean", "none"}
+            Photometric normalisation of the textures.
+        backend : {"opencv", "kornia"}
+            Warp back-end for texture sampling.
+        svd : {"auto", "exact", "randomized"}
+            Texture PCA method (see :meth:`TextureModel.from_estimate`).
+        max_shape_components, max_texture_components, max_appearance_components : int, optional
+        triangles : (T, 3) array_like of int, optional
+            Triangulation (default: Delaunay of the mean shape without slivers).
+        margin : int
+            Frame margin in pixels.
+        chunk_size : int
+            Images warped together / texture rows per PCA chunk.
+        memory_limit : float
+            Bytes the sampled textures may take in memory; beyond, they go to a temporary HDF5 file
+            (float16) that is streamed.
+        random_state : int
+            Seed of the randomized SVD.
+        device : torch device for the kornia back-end.
+        progress : bool
+            tqdm progress bars (silent off a terminal).
+
+        Returns
+        -------
+        AppearanceModel
+        """
+        if color not in ("grey", "rgb"):
+            raise ValueError(f"color: expected 'grey' or 'rgb', got {color!r}")
+        if backend not in ("opencv", "kornia"):
+            raise ValueError(f"backend: expected 'opencv' or 'kornia', got {backend!r}")
+        if normalise not in _NORMALISE:
+            raise ValueError(f"normalise: expected one of {_NORMALISE}, got {normalise!r}")
+        if svd not in _SVD:
+            raise ValueError(f"svd: expected one of {_SVD}, got {svd!r}")
+        for name, v in (("shape_variance", shape_variance), ("texture_variance", texture_variance),
+                        ("appearance_variance", appearance_variance)):
+            if not 0 < v <= 1:
+                raise ValueError(f"{name}: expected a share in (0, 1], got {v}")
+        L = _check_landmarks(landmarks)
+        n = L.shape[0]
+        if isinstance(images, Sequence) or isinstance(images, np.ndarray):
+            if len(images) != n:
+                raise ValueError(f"images: expected {n} images (one per landmark set), got {len(images)}")
+        if n < 3:
+            raise ValueError(f"landmarks: need at least 3 samples for an appearance model, got {n}")
+        for name, v in (("max_shape_components", max_shape_components),
+                        ("max_texture_components", max_texture_components),
+                        ("max_appearance_components", max_appearance_components)):
+            if v is not None and (int(v) < 1 or int(v) > n - 1):
+                raise ValueError(f"{name}: {v} modes need at least {int(v) + 1} samples (and at least 1 mode), "
+                                 f"got {n} samples")
+        shape_model = ShapeModel.from_estimate(L, variance=shape_variance, max_components=max_shape_components)
+        frame = ReferenceFrame.from_shape(shape_model.mean, size=size, triangles=triangles, margin=margin)
+        C = 1 if color == "grey" else 3
+        M = frame.n_pixels
+        tshape = (n, M) if C == 1 else (n, M, C)
+        tmpdir = None
+        h5 = None
+        if n * M * C * 4 <= memory_limit:
+            store = np.empty(tshape, np.float32)
+        else:
+            import h5py
+
+            tmpdir = tempfile.mkdtemp(prefix="facedisk-textures-")
+            h5 = h5py.File(os.path.join(tmpdir, "textures.h5"), "w")
+            store = h5.create_dataset("textures", shape=tshape, dtype=np.float16,
+                                      chunks=(max(1, min(chunk_size, n)),) + tshape[1:])
+        try:
+            cls._sample_textures(images, L, frame, store, color=color, backend=backend, device=device,
+                                 chunk_size=chunk_size, progress=progress)
+            try:
+                texture_model = TextureModel.from_estimate(
+                    store, variance=texture_variance, normalise=normalise, svd=svd,
+                    max_components=max_texture_components, chunk_size=max(chunk_size, 512),
+                    memory_limit=memory_limit, random_state=random_state, progress=progress)
+            except ValueError as exc:
+                msg = str(exc)
+                if msg.startswith("textures:"):
+                    raise ValueError("images:" + msg[len("textures:"):]) from None
+                raise
+        finally:
+            if h5 is not None:
+                h5.close()
+                os.remove(os.path.join(tmpdir, "textures.h5"))
+                os.rmdir(tmpdir)
+        # combined PCA of b = [Ws bs | bt]
+        ws = float(np.sqrt(texture_model.total_variance / shape_model.total_variance))
+        B = np.concatenate([ws * shape_model.params, texture_model.params], axis=1)
+        b_mean = B.mean(axis=0)
+        Bc = B - b_mean
+        U, S, Vt = np.linalg.svd(Bc, full_matrices=False)
+        ev = S**2 / (n - 1)
+        total = float(np.sum(Bc * Bc)) / (n - 1)
+        if total <= 1e-20:
+            raise ValueError("images: zero appearance variance")
+        keep = ev > ev[0] * 1e-12
+        ev, Vt, U, S = ev[keep], Vt[keep], U[:, keep], S[keep]
+        k = n_components_for(ev, total, appearance_variance, max_components=max_appearance_components)
+        return cls(frame, shape_model, texture_model, shape_weight=ws, components=Vt[:k], eigenvalues=ev[:k],
+                   total_variance=total, b_mean=b_mean, params=U[:, :k] * S[:k], color=color)
+
+    @staticmethod
+    def _convert_textures(t: np.ndarray, color: str) -> np.ndarray:
+        """Sampled textures (n, M[, C]) -> the model's channels."""
+        if color == "grey":
+            if t.ndim == 3:
+                if t.shape[2] == 3:
+                    return t @ _GREY_BGR
+                if t.shape[2] == 1:
+                    return t[..., 0]
+                raise ValueError(f"images: expected grey or 3-channel images, got {t.shape[2]} channels")
+            return t
+        if t.ndim != 3 or t.shape[2] != 3:
+            raise ValueError("images: color='rgb' needs (H, W, 3) images, got grey ones")
+        return t
+
+    @classmethod
+    def _sample_textures(cls, images: Iterable, L: np.ndarray, frame: ReferenceFrame, store, *, color, backend,
+                         device, chunk_size, progress):
+        n = L.shape[0]
+        bar = _tqdm(n, "sampling textures", progress)
+        batch: list = []
+        start = 0
+        count = 0
+
+        def flush():
+            nonlocal start, batch
+            if not batch:
+                return
+            k = len(batch)
+            t = warp_to_reference(batch, L[start : start + k], frame, backend=backend, device=device)
+            store[start : start + k] = cls._convert_textures(t, color)
+            start += k
+            batch = []
+            bar.update(k)
+
+        try:
+            for img in images:
+                if count >= n:
+                    raise ValueError(f"images: got more images than the {n} landmark sets")
+                img = np.asarray(img)
+                if img.ndim not in (2, 3) or img.size == 0:
+                    raise ValueError(f"images: image {count} should be (H, W) or (H, W, 3), got shape {img.shape}")
+                _check_inside(L[count], img, count)
+                batch.append(img)
+                count += 1
+                if len(batch) >= chunk_size:
+                    flush()
+            flush()
+        finally:
+            bar.close()
+        if count != n:
+            raise ValueError(f"images: expected {n} images (one per landmark set), got {count}")
+
+    # -- projection
+    def _textures(self, images, L, backend, device) -> np.ndarray:
+        t = warp_to_reference(images, L, self.frame, backend=backend, device=device)
+        return self._convert_textures(t, self.color)
+
+    def project(self, image, landmarks, *, backend: str = "opencv", device=None, return_details: bool = False):
+        """Appearance parameters ``c`` of a face.
+
+        Parameters
+        ----------
+        image : (H, W) or (H, W, 3) array_like
+        landmarks : (P, 2) array_like
+            The face's landmarks in ``image``.
+        return_details : bool
+            Also return a dict: ``shape_params``, ``texture_params``, ``pose`` (2x3 frame -> image),
+            ``offsets``, ``scales`` (photometric), ``texture`` (sampled, grey levels).
+
+        Returns
+        -------
+        c : (n_params,) ndarray
+        """
+        L = np.asarray(landmarks, np.float64)
+        if L.ndim != 2:
+            raise ValueError(f"landmarks: expected ({self.n_points}, 2) points for one image, got shape {L.shape}")
+        out = self.project_batch([np.asarray(image)], L[None], backend=backend, device=device,
+                                 return_details=return_details)
+        if return_details:
+            c, det = out
+            return c[0], {k: v[0] for k, v in det.items()}
+        return out[0]
+
+    def project_batch(self, images, landmarks, *, backend: str = "opencv", device=None, chunk_size: int = 256,
+                      return_details: bool = False):
+        """Appearance parameters ``(N, n_params)`` of many faces (images may be an iterable).
+
+        See :meth:`project`; details come as arrays with a leading ``N`` axis.
+        """
+        L = _check_landmarks(landmarks, n_points=self.n_points)
+        n = L.shape[0]
+        if (isinstance(images, Sequence) or isinstance(images, np.ndarray)) and len(images) != n:
+            raise ValueError(f"images: expected {n} images (one per landmark set), got {len(images)}")
+        bs, pose_model = self.shape_model.project(L)
+        frame_to_model = invert_similarity(self.frame.transform)
+        out = np.empty((n, self.n_params))
+        tex_all = [] if return_details else None
+        offs, scs = np.empty((n, self.n_channels)), np.empty((n, self.n_channels))
+        batch = []
+        start = 0
+
+        def flush():
+            nonlocal batch, start
+            k = len(batch)
+            if not k:
+                return
+            t = self._textures(batch, L[start : start + k], backend, device)
+            x, off, sc = self.texture_model.normalise_textures(t)
+            x -= self._proj_t_mean
+            out[start : start + k] = x @ self._proj_t.T
+            offs[start : start + k], scs[start : start + k] = off, sc
+            if tex_all is not None:
+                tex_all.append(t)
+            start += k
+            batch = []
+
+        count = 0
+        for img in images:
+            if count >= n:
+                raise ValueError(f"images: got more images than the {n} landmark sets")
+            img = np.asarray(img)
+            if img.ndim not in (2, 3):
+                raise ValueError(f"images: image {count} should be (H, W) or (H, W, 3), got shape {img.shape}")
+            _check_inside(L[count], img, count)
+            batch.append(img)
+            count += 1
+            if len(batch) >= chunk_size:
+                flush()
+        flush()
+        if count != n:
+            raise ValueError(f"images: expected {n} images (one per landmark set), got {count}")
+        out += bs @ self._proj_s.T - self._proj_c0
+        if not return_details:
+            return out
+        tex = np.concatenate(tex_all)
+        bt = (self.texture_model.normalise_textures(tex)[0] - self.texture_model.mean) @ self.texture_model.components.T
+        pose = compose_similarity(pose_model, frame_to_model)
+        return out, {"shape_params": bs, "texture_params": bt.astype(np.float64), "pose": pose, "offsets": offs,
+                     "scales": scs, "texture": tex}
+
+    # -- synthesis
+    def _check_c(self, c) -> np.ndarray:
+        c = np.asarray(c, np.float64)
+        if c.shape[-1:] != (self.n_params,) or c.ndim > 2:
+            raise ValueError(f"c: expected ({self.n_params},) or (N, {self.n_params}) appearance parameters, got "
+                             f"shape {c.shape}")
+        if not np.all(np.isfinite(c)):
+            raise ValueError("c: contains NaN or infinite values")
+        return c
+
+    def shape_instance(self, c, *, pose=None) -> np.ndarray:
+        """Shape ``(P, 2)`` (``(N, P, 2)``) of ``c``: frame pixels, or image pixels under ``pose`` (2x3)."""
+        c = self._check_c(c)
+        s = (self._shape0 + c @ self._shape_c).reshape(c.shape[:-1] + (self.n_points, 2))
+        if pose is not None:
+            s = apply_similarity(np.asarray(pose, np.float64), s)
+        return s
+
+    def texture_instance(self, c, *, offsets=None, scales=None) -> np.ndarray:
+        """Texture ``(M[, C])`` in grey levels of ``c`` (training average photometry unless given)."""
+        c = self._check_c(c)
+        if offsets is None and scales is None:  # training photometry folded into the matrices
+            x = c.astype(np.float32) @ self._tex_c_phot
+            x += self._tex0_phot
+            shape = c.shape[:-1] + ((self.frame.n_pixels,) if self.n_channels == 1 else
+                                    (self.frame.n_pixels, self.n_channels))
+            return x.reshape(shape)
+        x = self._tex0 + c.astype(np.float32) @ self._tex_c
+        return self.texture_model.denormalise(x, offsets, scales)
+
+    def reconstruct(self, c, *, offsets=None, scales=None):
+        """``(shape (P, 2) in frame pixels, texture (M[, C]) grey levels)`` of ``c`` (batched for ``(N, n)``)."""
+        return self.shape_instance(c), self.texture_instance(c, offsets=offsets, scales=scales)
+
+    def default_pose(self, size) -> np.ndarray:
+        """Pose (2x3) that fits the reference frame in an image of ``size = (h, w)``, centred."""
+        h, w = size
+        s = min(h / self.frame.height, w / self.frame.width)
+        cx, cy = (self.frame.width - 1) / 2, (self.frame.height - 1) / 2
+        return np.array([[s, 0.0, (w - 1) / 2 - s * cx], [0.0, s, (h - 1) / 2 - s * cy]])
+
+    def render(self, c, *, pose=None, canvas=None, size=None, offsets=None, scales=None, backend: str = "opencv",
+               device=None, return_mask: bool = False):
+        """Synthesize the face of ``c`` into an image.
+
+        Parameters
+        ----------
+        c : (n_params,) array_like
+        pose : (2, 3) array_like, optional
+            Similarity from frame pixels to image pixels; default: fitted and centred in the image.
+        canvas : (H, W[, 3]) uint8 array_like, optional
+            Background (not modified); a grey model draws grey on a colour canvas.
+        size : (height, width), optional
+            Image size when there is no canvas (default: the frame's size); black background.
+        offsets, scales : (C,) array_like, optional
+            Photometry (default: the training average).
+        backend : {"opencv", "kornia"}
+        return_mask : bool
+            Also return the (H, W) bool mask of the face pixels.
+
+        Returns
+        -------
+        image : (H, W[, 3]) ndarray of uint8 (mask with ``return_mask``)
+        """
+        c = self._check_c(c)
+        if c.ndim != 1:
+            raise ValueError(f"c: render takes one ({self.n_params},) vector, got shape {c.shape}")
+        if canvas is not None:
+            canvas = np.asarray(canvas)
+            hw = canvas.shape[:2]
+        elif size is not None:
+            try:
+                hw = tuple(int(v) for v in size)
+            except (TypeError, ValueError):
+                raise ValueError(f"size: expected (height, width), got {size!r}") from None
+            if len(hw) != 2 or min(hw) < 1:
+                raise ValueError(f"size: expected (height, width) > 0, got {size!r}")
+        else:
+            hw = (self.frame.height, self.frame.width)
+        P = self.default_pose(hw) if pose is None else np.asarray(pose, np.float64)
+        if P.shape != (2, 3) or not np.all(np.isfinite(P)):
+            raise ValueError(f"pose: expected a finite (2, 3) matrix, got shape {P.shape}")
+        shape = self.shape_instance(c, pose=P)
+        tex = self.texture_instance(c, offsets=offsets, scales=scales)
+        if canvas is not None and canvas.ndim == 3 and tex.ndim == 1:
+            tex = np.repeat(tex[:, None], canvas.shape[2], axis=1)
+        return warp_from_reference(tex, shape, self.frame, canvas=canvas, size=None if canvas is not None else hw,
+                                   backend=backend, device=device, return_mask=return_mask)
+
+    # -- persistence
+    def save(self, group) -> None:
+        """Write the model into an h5py group (``schema_version`` attribute; no pickle)."""
+        group.attrs["kind"] = "AppearanceModel"
+        group.attrs["schema_version"] = SCHEMA_VERSION
+        group.attrs["color"] = self.color
+        group.attrs["shape_weight"] = self.shape_weight
+        group.attrs["total_variance"] = self.total_variance
+        for key in ("components", "eigenvalues", "b_mean"):
+            _write(group, key, getattr(self, key))
+        if self.params is not None:
+            _write(group, "params", self.params)
+        for name, obj in (("frame", self.frame), ("shape", self.shape_model), ("texture", self.texture_model)):
+            sub = group.require_group(name)
+            obj.save(sub)
+
+    @classmethod
+    def load(cls, group) -> "AppearanceModel":
+        """Read a model written by :meth:`save`; checks the schema and the array shapes."""
+        _check_group(group, "AppearanceModel")
+        for name in ("frame", "shape", "texture"):
+            if name not in group:
+                raise ValueError(f"{_where(group)}: missing group {name!r}")
+        frame = ReferenceFrame.load(group["frame"])
+        sm = ShapeModel.load(group["shape"])
+        tm = TextureModel.load(group["texture"])
+        try:
+            return cls(frame, sm, tm, shape_weight=float(group.attrs["shape_weight"]),
+                       components=_read(group, "components"), eigenvalues=_read(group, "eigenvalues"),
+                       total_variance=float(group.attrs["total_variance"]), b_mean=_read(group, "b_mean"),
+                       params=group["params"][()] if "params" in group else None, color=str(group.attrs["color"]))
+        except (KeyError, IndexError) as exc:
+            raise ValueError(f"{_where(group)}: inconsistent AppearanceModel ({exc})") from None

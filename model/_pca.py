@@ -1,0 +1,155 @@
+"""PCA helpers: component count for a share of variance, exact and streaming randomized PCA.
+
+All routines see the data as ``N`` rows of ``D`` values that can be read in chunks
+(``read(start, stop) -> (n, D) float32``), so a data set on disk (HDF5) never has to be in
+memory at once.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+__all__ = ["PCAResult", "n_components_for", "pca_exact", "pca_streaming", "cumulative_dims"]
+
+Reader = Callable[[int, int], np.ndarray]
+
+
+class PCAResult(NamedTuple):
+    """mean (D,), components (k, D) orthonormal rows, eigenvalues (k,) descending,
+    total_variance (sum of all eigenvalues), params (N, k) of the rows."""
+
+    mean: np.ndarray
+    components: np.ndarray
+    eigenvalues: np.ndarray
+    total_variance: float
+    params: np.ndarray
+
+
+def n_components_for(eigenvalues, total_variance: float, variance: float, *, max_components=None) -> int:
+    """Smallest ``k`` whose first ``k`` eigenvalues hold ``variance`` of ``total_variance``.
+
+    Limited to ``max_components`` and to the number of eigenvalues given; at least 1.
+    """
+    ev = np.asarray(eigenvalues, dtype=np.float64)
+    if not 0 < variance <= 1:
+        raise ValueError(f"variance: expected a share in (0, 1], got {variance}")
+    cum = np.cumsum(ev) / total_variance
+    k = int(np.searchsorted(cum, variance - 1e-12) + 1)
+    k = min(k, ev.size)
+    if max_components is not None:
+        k = min(k, int(max_components))
+    return max(k, 1)
+
+
+def cumulative_dims(variance_ratio, thresholds=(0.75, 0.90, 0.98)) -> dict:
+    """``{threshold: dims}``: dimensions needed for each share of variance (None when not reached)."""
+    cum = np.cumsum(np.asarray(variance_ratio, dtype=np.float64))
+    out = {}
+    for t in thresholds:
+        i = int(np.searchsorted(cum, t - 1e-12))
+        out[float(t)] = i + 1 if i < cum.size else None
+    return out
+
+
+def _chunks(n: int, size: int):
+    for start in range(0, n, size):
+        yield start, min(n, start + size)
+
+
+def pca_exact(read: Reader, n: int, d: int, *, chunk_size: int = 1024, in_memory: bool = True,
+              progress=None) -> PCAResult:
+    """Exact PCA.
+
+    In memory (``in_memory``): the rows are read once into an ``(N, D)`` float32 array and the
+    smaller of the Gram (N x N) and covariance (D x D) matrices is diagonalised. Otherwise the
+    covariance ``D x D`` is accumulated over chunks (one pass; needs ``8 D^2`` bytes).
+    """
+    if in_memory:
+        X = np.empty((n, d), np.float32)
+        for a, b in _chunks(n, chunk_size):
+            X[a:b] = read(a, b)
+            if progress is not None:
+                progress.update(b - a)
+        mean = X.mean(axis=0, dtype=np.float64).astype(np.float32)
+        X -= mean
+        total = float(np.einsum("ij,ij->", X, X, dtype=np.float64)) / (n - 1)
+        if n <= d:
+            G = (X @ X.T).astype(np.float64)
+            w, U = np.linalg.eigh(G)
+            order = np.argsort(w)[::-1]
+            w, U = np.maximum(w[order], 0.0), U[:, order]
+            keep = w > w[0] * 1e-10 if w[0] > 0 else np.zeros(w.size, bool)
+            w, U = w[keep], U[:, keep]
+            comps = (U.T.astype(np.float32) @ X) / np.sqrt(w)[:, None].astype(np.float32)
+            params = U * np.sqrt(w)[None]
+        else:
+            C = (X.T @ X).astype(np.float64)
+            w, V = np.linalg.eigh(C)
+            order = np.argsort(w)[::-1]
+            w, V = np.maximum(w[order], 0.0), V[:, order]
+            keep = w > w[0] * 1e-10 if w[0] > 0 else np.zeros(w.size, bool)
+            w, V = w[keep], V[:, keep]
+            comps = V.T.astype(np.float32)
+            params = (X @ V.astype(np.float32)).astype(np.float64)
+        return PCAResult(mean.astype(np.float64), comps.astype(np.float64), w / (n - 1), total, params)
+    # streaming exact: covariance accumulated in float64
+    s = np.zeros(d)
+    C = np.zeros((d, d))
+    for a, b in _chunks(n, chunk_size):
+        x = read(a, b).astype(np.float64)
+        s += x.sum(axis=0)
+        C += x.T @ x
+        if progress is not None:
+            progress.update(b - a)
+    mean = s / n
+    C -= n * np.outer(mean, mean)
+    total = float(np.trace(C)) / (n - 1)
+    w, V = np.linalg.eigh(C)
+    order = np.argsort(w)[::-1][: n - 1]
+    w, V = np.maximum(w[order], 0.0), V[:, order]
+    params = np.empty((n, V.shape[1]))
+    for a, b in _chunks(n, chunk_size):
+        params[a:b] = (read(a, b).astype(np.float64) - mean) @ V
+    return PCAResult(mean, V.T.copy(), w / (n - 1), total, params)
+
+
+def pca_streaming(read: Reader, n: int, d: int, *, n_components: int, n_iter: int = 2, oversample: int = 10,
+                  chunk_size: int = 1024, random_state=0, progress=None) -> PCAResult:
+    """Randomized PCA (subspace iteration, Halko et al. 2011) with the data read in chunks.
+
+    ``n_iter + 3`` passes over the rows; memory ``O((N + D) (k + oversample))``. The mean and the
+    total variance are exact.
+    """
+    rng = np.random.default_rng(random_state)
+    l = int(min(n_components + oversample, n, d))
+    s = np.zeros(d)
+    ss = 0.0
+    for a, b in _chunks(n, chunk_size):
+        x = read(a, b)
+        s += x.sum(axis=0, dtype=np.float64)
+        ss += float(np.einsum("ij,ij->", x, x, dtype=np.float64))
+        if progress is not None:
+            progress.update(b - a)
+    mean = s / n
+    total = (ss - n * float(mean @ mean)) / (n - 1)
+    mean32 = mean.astype(np.float32)
+    Q = np.linalg.qr(rng.standard_normal((d, l)))[0].astype(np.float32)
+    for _ in range(n_iter + 1):
+        Y = np.zeros((d, l), np.float64)
+        for a, b in _chunks(n, chunk_size):
+            x = read(a, b) - mean32
+            Y += x.T @ (x @ Q)
+            if progress is not None:
+                progress.update(b - a)
+        Q = np.linalg.qr(Y)[0].astype(np.float32)
+    B = np.empty((n, l), np.float64)
+    for a, b in _chunks(n, chunk_size):
+        B[a:b] = (read(a, b) - mean32) @ Q
+        if progress is not None:
+            progress.update(b - a)
+    U, S, Vt = np.linalg.svd(B, full_matrices=False)
+    k = int(min(n_components, l))
+    comps = (Vt[:k] @ Q.T.astype(np.float64))
+    return PCAResult(mean, comps, S[:k] ** 2 / (n - 1), total, U[:, :k] * S[:k])

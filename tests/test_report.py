@@ -1,0 +1,56 @@
+"""The shared report writer: files written, JSON content, bad names."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from model._report import Report, new_figure, to_jsonable
+
+
+def test_report_writes_png_json_html(tmp_path):
+    rep = Report(tmp_path / "r", "A <test> report")
+    fig, ax = new_figure()
+    x = np.arange(5)
+    ax.plot(x, x**2)
+    rep.add_heading("Curves")
+    rep.add_text("Some text & more")
+    p = rep.add_figure("curve", fig, "squares", data={"x": x, "y": x**2})
+    img = np.zeros((20, 30, 3), np.uint8)
+    img[..., 2] = 255  # red in BGR
+    rep.add_image("red", img, "a red image")
+    rep.add_table("dims", [["shape", 3, 0.5], ["texture", 40, 0.25]], header=["model", "dims", "share"])
+    rep.add_json("n_params", np.int64(31))
+    rep.add_json("ratios", np.array([0.5, np.nan]))
+    page = rep.write()
+    assert p.is_file() and cv2.imread(str(p)) is not None
+    back = cv2.imread(str(tmp_path / "r" / "red.png"))
+    assert back.shape == (20, 30, 3) and (back[..., 2] == 255).all() and (back[..., 0] == 0).all()
+    data = json.loads((tmp_path / "r" / "report.json").read_text())
+    assert data["title"] == "A <test> report"
+    assert data["n_params"] == 31 and data["ratios"] == [0.5, None]
+    assert data["figures"]["curve"]["data"]["y"] == [0, 1, 4, 9, 16]
+    assert data["tables"]["dims"]["rows"][1] == ["texture", 40, 0.25]
+    text = page.read_text()
+    assert "A &lt;test&gt; report" in text and "curve.png" in text and "red.png" in text and "<table>" in text
+
+
+def test_report_bad_input(tmp_path):
+    rep = Report(tmp_path, "t")
+    fig, _ = new_figure()
+    rep.add_figure("a", fig)
+    with pytest.raises(ValueError, match="already"):
+        rep.add_figure("a", fig)
+    with pytest.raises(ValueError, match="name"):
+        rep.add_figure("../evil", fig)
+    with pytest.raises(ValueError, match="every row"):
+        rep.add_table("t", [[1, 2]], header=["a"])
+    with pytest.raises(ValueError, match="image"):
+        rep.add_image("img", np.zeros((3, 3, 2)))
+    with pytest.raises(TypeError, match="JSON"):
+        to_jsonable(object())
+    with pytest.raises(ValueError, match="reserved"):
+        rep.add_json("figures", 1)
