@@ -11,10 +11,14 @@ here the tour is exact:
 - ``n <= 13``: Held-Karp dynamic programming, vectorised over subsets;
 - larger ``n``: an integer program on ``scipy.optimize.milp`` (HiGHS) over the
   edges of the symmetric problem, with the degree constraints and lazily added
-  subtour-elimination cuts: solve, find the subtours as connected components,
-  cut each, repeat until the solution is one tour. Every intermediate optimum
-  is a lower bound; a 2-opt/Or-opt tour gives the upper bound used when a time
-  limit stops the search.
+  subtour-elimination cuts ``x(delta(S)) >= 2``. First the LP relaxation is
+  tightened to the subtour polytope by exact separation (connected components of
+  the fractional support, then Stoer-Wagner minimum cuts), which usually leaves
+  branch and bound a single node; then milp is solved, the subtours of its
+  integer optimum (connected components) are cut, and it is solved again until
+  the optimum is one tour. Every relaxation's optimum is a lower bound; when a
+  time limit stops the search, the best tour known (milp's or a 2-opt/Or-opt
+  tour) is returned with the best bound and the gap.
 """
 
 from __future__ import annotations
@@ -107,15 +111,19 @@ def _canonical(tour) -> np.ndarray:
 
 
 def _brute_force(D: np.ndarray) -> np.ndarray:
+    """Every tour starting at 0, costed in vectorised chunks of permutations."""
     n = D.shape[0]
+    perms = itertools.permutations(range(1, n))
     best, best_t = math.inf, None
-    for perm in itertools.permutations(range(1, n)):
-        if n > 2 and perm[0] > perm[-1]:
-            continue  # each cycle once, not in both orientations
-        t = (0, *perm)
-        c = sum(D[t[k], t[(k + 1) % n]] for k in range(n))
-        if c < best - 1e-12:
-            best, best_t = c, t
+    while True:
+        block = np.fromiter(itertools.chain.from_iterable(itertools.islice(perms, 200_000)), dtype=np.intp)
+        if block.size == 0:
+            break
+        tours = np.c_[np.zeros(block.size // (n - 1), dtype=np.intp), block.reshape(-1, n - 1)]
+        costs = D[tours, np.roll(tours, -1, axis=1)].sum(axis=1)
+        k = int(costs.argmin())
+        if costs[k] < best - 1e-12:
+            best, best_t = costs[k], tours[k]
     return np.asarray(best_t, dtype=np.intp)
 
 
@@ -248,8 +256,44 @@ def _tour_from_edges(n: int, edges: np.ndarray) -> np.ndarray:
     return np.asarray(tour, dtype=np.intp)
 
 
+def _phase_cuts(W: np.ndarray, threshold: float) -> list[np.ndarray]:
+    """Stoer-Wagner on edge weights ``W (n, n)``: every cut-of-the-phase lighter than ``threshold``.
+
+    The lightest of them is the global minimum cut, so an empty list proves every cut weighs
+    at least ``threshold``.
+    """
+    n = W.shape[0]
+    W = W.copy()
+    groups = [[i] for i in range(n)]
+    alive = list(range(n))
+    cuts = []
+    while len(alive) > 1:
+        idx = np.asarray(alive)
+        sub = W[np.ix_(idx, idx)]
+        k = idx.size
+        conn = sub[0].copy()
+        conn[0] = -np.inf
+        prev = last = 0
+        value = 0.0
+        for _ in range(k - 1):
+            nxt = int(conn.argmax())
+            value = conn[nxt]
+            prev, last = last, nxt
+            conn = conn + sub[nxt]
+            conn[nxt] = -np.inf
+        if value < threshold:
+            cuts.append(np.asarray(groups[idx[last]]))
+        a, b = idx[prev], idx[last]
+        W[a] += W[b]
+        W[:, a] += W[:, b]
+        W[a, a] = 0.0
+        groups[a] = groups[a] + groups[b]
+        alive.remove(b)
+    return cuts
+
+
 def _milp(D: np.ndarray, time_limit, t0):
-    from scipy.optimize import Bounds, LinearConstraint, milp
+    from scipy.optimize import Bounds, LinearConstraint, linprog, milp
     from scipy.sparse import coo_matrix, csr_matrix, vstack
 
     n = D.shape[0]
@@ -258,61 +302,92 @@ def _milp(D: np.ndarray, time_limit, t0):
     cost = D[iu, ju]
     e_ids = np.arange(n_e)
     deg = csr_matrix(coo_matrix((np.ones(2 * n_e), (np.r_[iu, ju], np.r_[e_ids, e_ids])), shape=(n, n_e)))
-    rows = [deg]
-    lo, hi = [np.full(n, 2.0)], [np.full(n, 2.0)]
-    ub_tour = _heuristic(D)
-    ub = tour_cost(D, ub_tour)
+    cuts: list = []  # rows of x(delta(S)) >= 2
+    seen: set = set()
     lb = 0.0
-    n_cuts = n_solves = 0
-    edge_of = np.full((n, n), -1, dtype=np.int64)
-    edge_of[iu, ju] = e_ids
-    edge_of[ju, iu] = e_ids
+    n_solves = 0
 
-    def cut_row(S: np.ndarray):
+    def add_cut(S) -> bool:
         inside = np.zeros(n, dtype=bool)
-        inside[S] = True
-        cross = inside[iu] != inside[ju]  # edges leaving S: at least 2 of them
-        return csr_matrix((np.ones(cross.sum()), (np.zeros(cross.sum(), dtype=np.int64), np.flatnonzero(cross))),
-                          shape=(1, n_e))
+        inside[np.asarray(S)] = True
+        if inside[0]:
+            inside = ~inside  # S and its complement give the same cut
+        key = inside.tobytes()
+        if key in seen or not inside.any() or inside.all():
+            return False
+        seen.add(key)
+        cross = np.flatnonzero(inside[iu] != inside[ju])
+        cuts.append(csr_matrix((np.ones(cross.size), (np.zeros(cross.size, dtype=np.int64), cross)),
+                               shape=(1, n_e)))
+        return True
 
-    while True:
-        opts = {"disp": False}
-        if time_limit is not None:
-            left = time_limit - (time.perf_counter() - t0)
-            if left <= 0:
-                break
-            opts["time_limit"] = left
-        A = vstack(rows, format="csr")
-        res = milp(cost, integrality=np.ones(n_e), bounds=Bounds(0, 1),
-                   constraints=LinearConstraint(A, np.concatenate(lo), np.concatenate(hi)), options=opts)
+    def left():
+        return None if time_limit is None else time_limit - (time.perf_counter() - t0)
+
+    # 1. Root: the LP relaxation tightened to the subtour polytope by exact separation
+    #    (connected components of the support, then Stoer-Wagner minimum cuts).
+    for _ in range(10 * n):
+        rem = left()
+        if rem is not None and rem <= 0:
+            break
+        A_ub = -vstack(cuts, format="csr") if cuts else None
+        res = linprog(cost, A_ub=A_ub, b_ub=np.full(len(cuts), -2.0) if cuts else None, A_eq=deg,
+                      b_eq=np.full(n, 2.0), bounds=(0, 1), method="highs",
+                      options={} if rem is None else {"time_limit": rem})
         n_solves += 1
-        # the optimum of a relaxation (fewer subtour cuts) bounds the tour from below
+        if res.status != 0:
+            break
+        lb = max(lb, float(res.fun) - 1e-9 * max(1.0, abs(res.fun)))
+        x = res.x
+        support = x > 1e-9
+        comps = _components(n, np.c_[iu[support], ju[support]])
+        if len(comps) > 1:
+            added = [add_cut(S) for S in comps]
+        else:
+            W = np.zeros((n, n))
+            W[iu, ju] = x
+            W[ju, iu] = x
+            added = [add_cut(S) for S in _phase_cuts(W, 2.0 - 1e-7)]
+        if not any(added):
+            break
+    # 2. Branch and bound on milp, adding the subtours of each integer optimum as cuts.
+    ub_tour, ub = None, math.inf
+    while True:
+        rem = left()
+        if rem is not None and rem <= 0:
+            break
+        opts = {"disp": False, "mip_rel_gap": 0.0}
+        if rem is not None:
+            opts["time_limit"] = rem
+        A = vstack([deg, *cuts], format="csr")
+        lo = np.r_[np.full(n, 2.0), np.full(len(cuts), 2.0)]
+        hi = np.r_[np.full(n, 2.0), np.full(len(cuts), np.inf)]
+        res = milp(cost, integrality=np.ones(n_e), bounds=Bounds(0, 1),
+                   constraints=LinearConstraint(A, lo, hi), options=opts)
+        n_solves += 1
         dual = getattr(res, "mip_dual_bound", None)
-        if res.status == 0 and res.fun is not None:
-            lb = max(lb, float(res.fun))
-        elif dual is not None and np.isfinite(dual):
+        if dual is not None and np.isfinite(dual):
             lb = max(lb, float(dual))
         if res.x is None:
             break
-        x = res.x > 0.5
-        edges = np.c_[iu[x], ju[x]]
+        chosen = res.x > 0.5
+        edges = np.c_[iu[chosen], ju[chosen]]
         comps = _components(n, edges)
         if len(comps) == 1:
             tour = _tour_from_edges(n, edges)
             c = tour_cost(D, tour)
             if res.status == 0:
-                return tour, c, c, True, n_cuts, n_solves
-            if c < ub:
-                ub_tour, ub = tour, c
+                return tour, c, max(min(lb, c), c - 1e-6), True, len(cuts), n_solves
+            ub_tour, ub = tour, c
             break
         for S in comps:
-            rows.append(cut_row(S))
-            lo.append(np.array([2.0]))
-            hi.append(np.array([np.inf]))
-            n_cuts += 1
+            add_cut(S)
         if res.status != 0:
             break
-    return ub_tour, ub, min(lb, ub), False, n_cuts, n_solves
+    heur = _heuristic(D)
+    if ub_tour is None or tour_cost(D, heur) < ub:
+        ub_tour, ub = heur, tour_cost(D, heur)
+    return ub_tour, ub, min(lb, ub), False, len(cuts), n_solves
 
 
 def solve_tsp(distances, *, method="auto", time_limit=None):

@@ -13,8 +13,12 @@ from model._tsp import tour_cost
 
 
 def _brute(D):
+    """Independent of model._tsp: every permutation, vectorised."""
     n = len(D)
-    return min(tour_cost(D, (0, *p)) for p in itertools.permutations(range(1, n)))
+    if n == 1:
+        return 0.0
+    tours = np.array([(0, *p) for p in itertools.permutations(range(1, n))])
+    return float(D[tours, np.roll(tours, -1, axis=1)].sum(axis=1).min())
 
 
 def _random_directions(rng, n, d=8):
@@ -27,7 +31,7 @@ def test_held_karp_and_milp_match_brute_force(n):
     for _ in range(3):
         D = _random_directions(rng, n)
         best = _brute(D)
-        for method in ("auto", "held-karp", "milp"):
+        for method in ("auto", "held-karp", "milp", "brute-force"):
             r = solve_tsp(D, method=method)
             assert isinstance(r, TSPResult)
             assert r.proven_optimal and r.gap == 0.0
