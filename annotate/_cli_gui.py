@@ -1,5 +1,57 @@
-"""Subcommands of this module are registered by ``register``; filled in by its owner."""
+"""``facedisk annotate SESSION.h5``: the napari annotation workstation.
+
+napari and Qt are imported inside the handler only, so ``facedisk --help`` works without Qt.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
 
 
 def register(subparsers):
-    """Add this module's subcommands to ``subparsers`` (none yet)."""
+    """Add ``annotate`` to ``subparsers``."""
+    p = subparsers.add_parser(
+        "annotate",
+        help="annotate and correct a session's landmarks in napari",
+        description=(
+            "Open SESSION.h5 in napari: the video, its landmarks coloured by status, and a "
+            "panel to jump between flagged, unannotated and low-confidence frames, accept or "
+            "correct them (edits are written to the session at once), and retrain and track."
+        ),
+    )
+    p.add_argument("session", type=Path, help="session file (.h5)")
+    p.add_argument("--frame", type=int, default=None, help="frame to show first")
+    p.add_argument("--user", default=None, help="name recorded with each edit (default: login name)")
+    p.add_argument(
+        "--screenshot",
+        type=Path,
+        default=None,
+        help="write a PNG of the window and exit instead of running the GUI",
+    )
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    path = args.session
+    if not path.is_file():
+        raise OSError(f"{path}: no such session file")
+    from ._reader import is_session_file
+
+    if not is_session_file(path):
+        raise ValueError(f"{path}: not a facedisk session (cannot be opened as one)")
+    try:
+        import napari
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise OSError(f"napari is not installed ({exc}); pip install 'facedisk[gui]'") from exc
+
+    from ._viewer import _open_viewer
+
+    viewer, widget = _open_viewer(path, show=True, user=args.user)
+    if args.frame is not None:
+        widget.set_frame(args.frame)
+    if args.screenshot is not None:
+        viewer.screenshot(str(args.screenshot), canvas_only=False)
+        viewer.close()
+        return 0
+    napari.run()
+    return 0
