@@ -103,7 +103,8 @@ class _Detector:
         if self.cascade.empty():  # pragma: no cover - broken OpenCV install
             raise OSError(f"{path}: cannot load the Haar cascade")
         rel = []
-        for img, s in zip(images, shapes):
+        step = max(1, len(images) // 8)  # a few frames are enough to learn the placement
+        for img, s in list(zip(images, shapes))[::step]:
             box = self._best_box(img, s)
             if box is not None:
                 x, y, w, h = box
@@ -193,7 +194,7 @@ class Tracker:
         detector = _Detector(imgs, L, fitter.mean_shape)
         calib = np.array([np.log(0.02) - 0.5 * np.log(0.01), 0.5, 0.0])
         if calibrate and L.shape[0] >= 6:
-            calib = _calibrate(imgs, L, opts, seed=seed)
+            calib = _calibrate(imgs, L, opts, seed=seed, like=fitter)
         return cls(fitter, detector, calib, n_train=L.shape[0],
                    options=dict(residual_jump=residual_jump, residual_floor=residual_floor, bounds=bounds,
                                 scale_jump=scale_jump))
@@ -308,7 +309,7 @@ class Tracker:
                 np.asarray(out_f, bool), np.asarray(out_i, bool))
 
 
-def _calibrate(imgs, L, opts, *, seed=0, n_folds=4, n_starts=4):
+def _calibrate(imgs, L, opts, *, seed=0, n_folds=4, n_starts=4, like=None):
     """Fit ``log err = c0 + c1 log residual`` on held-out annotated frames (perturbed starts)."""
     from model import AAMFitter
 
@@ -321,7 +322,7 @@ def _calibrate(imgs, L, opts, *, seed=0, n_folds=4, n_starts=4):
         keep = np.setdiff1d(np.arange(N), held)
         if len(keep) < 3:
             continue
-        f = AAMFitter.from_estimate([imgs[i] for i in keep], L[keep], **opts)
+        f = AAMFitter.from_estimate([imgs[i] for i in keep], L[keep], _like=like, **opts)
         for i in held:
             pyr = f.prepare(imgs[i])
             rad = _rms_radius(L[i])

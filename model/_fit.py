@@ -105,6 +105,24 @@ def _similarity_basis(s0: np.ndarray) -> np.ndarray:
     return q
 
 
+def _orthonormal(X: np.ndarray) -> np.ndarray:
+    """Orthonormal basis (M, k) of the span of the columns of a tall X (M, k), via its Gram matrix."""
+    w, V = np.linalg.eigh(X.T @ X)
+    keep = w > 1e-10 * w.max()
+    return (X @ V[:, keep]) / np.sqrt(w[keep])
+
+
+def _wide_svd(R: np.ndarray):
+    """Singular values and right vectors of a wide R (N, M), N << M, via R R^T (descending)."""
+    w, V = np.linalg.eigh(R @ R.T)
+    order = np.argsort(w)[::-1]
+    w, V = np.clip(w[order], 0, None), V[:, order]
+    sv = np.sqrt(w)
+    keep = sv > 1e-8 * max(sv.max(initial=0), 1e-30)
+    Vt = (V[:, keep].T @ R) / sv[keep, None]
+    return sv[keep], Vt
+
+
 def _extrapolated_barycentric(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray):
     """Triangle (the one the point is least outside of) and barycentric weights (may be < 0)."""
     p = vertices[triangles]  # (T, 3, 2)
@@ -122,11 +140,22 @@ def _extrapolated_barycentric(points: np.ndarray, vertices: np.ndarray, triangle
 class _Level:
     """One pyramid level: reference frame, shape and appearance models, precomputed IC update."""
 
+    _GEOMETRY = ("frame", "s0", "scale", "n_points", "B", "B_ext", "n_pixels", "u", "_ext", "_grid")
+
     def __init__(self, images, shapes, *, octave, detail, s0_unit, triangles, n_shape, n_appearance,
-                 ring, gradient_sigma):
+                 ring, gradient_sigma, geometry=None):
         self.octave = int(octave)
         f = 2.0 ** -self.octave
         shapes = shapes * f  # image coordinates at this pyramid octave
+        if geometry is not None:  # the reference frame and warp tables of another level (same mean)
+            for name in self._GEOMETRY:
+                setattr(self, name, getattr(geometry, name))
+        else:
+            self._build_geometry(shapes, detail=detail, s0_unit=s0_unit, triangles=triangles, ring=ring)
+        self._build_models(images, shapes, n_shape=n_shape, n_appearance=n_appearance,
+                           gradient_sigma=gradient_sigma)
+
+    def _build_geometry(self, shapes, *, detail, s0_unit, triangles, ring):
         # face scale: the norm of the centred shapes (Procrustes mean has unit norm)
         cen = shapes - shapes.mean(axis=1, keepdims=True)
         face_norm = float(np.sqrt((cen ** 2).sum(axis=(1, 2))).mean())
@@ -173,8 +202,14 @@ class _Level:
         self.B = B
         self.B_ext = B_ext
         self.n_pixels = B.shape[0]
-        u = grid[is_fit] - c0  # centred reference coordinates of the fitted pixels
-        self.u = u
+        self.u = grid[is_fit] - c0  # centred reference coordinates of the fitted pixels
+        self._ext = (H, W, ext_mask, ys, xs, is_fit)
+        self._grid = grid
+
+    def _build_models(self, images, shapes, *, n_shape, n_appearance, gradient_sigma):
+        s0, B, B_ext, u, frame = self.s0, self.B, self.B_ext, self.u, self.frame
+        P = self.n_points
+        H, W, ext_mask, ys, xs, is_fit = self._ext
 
         # ---- shape model at this level (orthogonal to the similarity of s0)
         aligned = np.empty_like(shapes)
@@ -191,8 +226,7 @@ class _Level:
         if n_s < 1:
             raise ValueError("landmarks: the training shapes do not vary beyond a similarity")
         S = Vt[:n_s].T
-        S = S - Q @ (Q.T @ S)
-        S, _ = np.linalg.qr(S)
+        S = S - Q @ (Q.T @ S)  # (already orthonormal and orthogonal to the similarity; numerical clean-up)
         self.S = S  # (2P, k)
         self.sigma = np.sqrt(var[:n_s])
         self.n_shape = n_s
@@ -210,10 +244,11 @@ class _Level:
         M = self.n_pixels
         base = np.stack([np.ones(M), A0], axis=1)
         R = T_fit - A0
-        R = R - (base @ np.linalg.lstsq(base, R.T, rcond=None)[0]).T
-        _, asv, aVt = np.linalg.svd(R, full_matrices=False)
+        Qb = _orthonormal(base)
+        R = R - (R @ Qb) @ Qb.T
+        asv, aVt = _wide_svd(R)
         n_a = int(min(n_appearance, int((asv > 1e-6 * max(asv.max(initial=0), 1e-30)).sum())))
-        U, _ = np.linalg.qr(np.concatenate([base, aVt[:n_a].T], axis=1))
+        U = _orthonormal(np.concatenate([base, aVt[:n_a].T], axis=1))
         self.U = U  # (M, 2 + n_a) orthonormal
         self.n_appearance = n_a
 
@@ -340,7 +375,7 @@ class AAMFitter:
     @classmethod
     def from_estimate(cls, images, landmarks, *, levels=((2, 1.0), (1, 1.0), (0, 0.6)), n_shape=12,
                       n_appearance=8, ring=2, blur=0.7, gradient_sigma=0.0, max_iter=(8, 6, 5), tol=0.02,
-                      clamp=3.0, robust=False, triangles=None) -> "AAMFitter":
+                      clamp=3.0, robust=False, triangles=None, _like=None) -> "AAMFitter":
         """Train the fitter from annotated images.
 
         Parameters
@@ -393,15 +428,18 @@ class AAMFitter:
         max_iter = [int(m) for m in max_iter]
         if len(max_iter) != len(levels) or min(max_iter) < 1:
             raise ValueError(f"max_iter: expected {len(levels)} positive caps (one per level), got {max_iter}")
-        gpa = generalized_procrustes(L)
-        s0_unit = gpa.mean
-        tris = triangulate(s0_unit) if triangles is None else np.asarray(triangles, np.int32)
+        if _like is not None:  # same reference frames as another fitter (held-out calibration folds)
+            s0_unit, tris = _like.mean_shape, _like.triangles
+        else:
+            s0_unit = generalized_procrustes(L).mean
+            tris = triangulate(s0_unit) if triangles is None else np.asarray(triangles, np.int32)
         n_oct = max(o for o, _ in levels) + 1
         pyrs = [_pyramid(_to_grey_float(im, "images"), n_oct, blur) for im in imgs]
         built = [
             _Level([p[o] for p in pyrs], L, octave=o, detail=d, s0_unit=s0_unit, triangles=tris, n_shape=n_shape,
-                   n_appearance=n_appearance, ring=ring, gradient_sigma=gradient_sigma)
-            for o, d in levels
+                   n_appearance=n_appearance, ring=ring, gradient_sigma=gradient_sigma,
+                   geometry=None if _like is None else _like.levels[i])
+            for i, (o, d) in enumerate(levels)
         ]
         opts = dict(levels=levels, n_shape=n_shape, n_appearance=n_appearance, ring=ring, blur=blur,
                     gradient_sigma=gradient_sigma, max_iter=max_iter, tol=tol, clamp=clamp, robust=robust)

@@ -1,0 +1,109 @@
+"""AAM fitting: planted similarity on a synthetic texture; real frames from perturbed starts."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from model import AAMFitter, FitResult
+
+from _track_data import TRAIN, half_res, nme
+
+
+def _texture(h=240, w=320, seed=0):
+    rng = np.random.default_rng(seed)
+    base = rng.uniform(0, 255, (h // 10, w // 10)).astype(np.float32)
+    img = cv2.GaussianBlur(cv2.resize(base, (w, h), interpolation=cv2.INTER_CUBIC), (0, 0), 2.5)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _similarity(scale, angle_deg, tx, ty):
+    a = np.radians(angle_deg)
+    return np.array([[scale * np.cos(a), -scale * np.sin(a), tx], [scale * np.sin(a), scale * np.cos(a), ty]])
+
+
+def _planted(seed=0, n=12):
+    """Images of one texture under known similarities, with the planted shapes."""
+    rng = np.random.default_rng(seed)
+    tex = _texture(seed=seed)
+    ang = np.linspace(0, 2 * np.pi, 11, endpoint=False)
+    base = np.concatenate([np.stack([160 + 60 * np.cos(ang), 120 + 70 * np.sin(ang)], 1),
+                           [[140, 100], [180, 100], [160, 125], [160, 150]]])
+    imgs, shapes = [], []
+    for _ in range(n):
+        T = _similarity(rng.uniform(0.9, 1.1), rng.uniform(-8, 8), 0, 0)
+        T[:, 2] = (160, 120) - T[:, :2] @ (160, 120) + rng.uniform(-10, 10, 2)
+        imgs.append(cv2.warpAffine(tex, T, (320, 240), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT))
+        shapes.append(base @ T[:, :2].T + T[:, 2] + rng.normal(0, 0.15, base.shape))
+    return imgs, np.asarray(shapes), tex, base
+
+
+def test_planted_similarity_recovered():
+    imgs, shapes, tex, base = _planted()
+    fit = AAMFitter.from_estimate(imgs, shapes, levels=((1, 1.0), (0, 1.0)), n_shape=3, n_appearance=3,
+                                  max_iter=(20, 20), tol=0.005)
+    T = _similarity(1.04, 5.0, 0, 0)
+    T[:, 2] = (160, 120) - T[:, :2] @ (160, 120) + (6.0, -4.0)
+    img = cv2.warpAffine(tex, T, (320, 240), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    truth = base @ T[:, :2].T + T[:, 2]
+    start = truth + (5.0, -4.0)
+    r = fit(img, start)
+    assert isinstance(r, FitResult)
+    assert_allclose(r.shape, truth, atol=0.6)
+    assert r.residual < 0.05
+    assert r.n_iter >= 2
+    # the pose maps the unit mean shape onto the fit
+    assert_allclose(fit.mean_shape @ r.pose[:, :2].T + r.pose[:, 2], r.shape, atol=2.0)
+
+
+def test_validation():
+    imgs, shapes, *_ = _planted(n=5)
+    with pytest.raises(ValueError, match="landmarks"):
+        AAMFitter.from_estimate(imgs, shapes[:, :, 0])
+    with pytest.raises(ValueError, match="images"):
+        AAMFitter.from_estimate(imgs[:3], shapes)
+    with pytest.raises(ValueError, match="levels"):
+        AAMFitter.from_estimate(imgs, shapes, levels=((-1, 1.0),))
+    fit = AAMFitter.from_estimate(imgs, shapes, levels=((0, 1.0),), max_iter=3)
+    with pytest.raises(ValueError, match="initial_shape"):
+        fit(imgs[0], shapes[0][:5])
+    with pytest.raises(ValueError, match="image"):
+        fit(np.zeros((4, 4, 2), np.uint8), shapes[0])
+
+
+@pytest.fixture(scope="module")
+def real(shared_data):
+    imgs, shapes = half_res(shared_data, TRAIN)
+    fit = AAMFitter.from_estimate(list(imgs), shapes)
+    test_idx = [25, 133, 260, 377, 488, 612, 745, 868, 921, 990]
+    timgs, tshapes = half_res(shared_data, test_idx)
+    return fit, timgs, tshapes
+
+
+def test_real_frames_from_perturbed_start(real):
+    fit, imgs, truth = real
+    rng = np.random.default_rng(1)
+    errs, start_errs = [], []
+    for img, s in zip(imgs, truth):
+        c = s.mean(axis=0)
+        T = _similarity(rng.uniform(0.95, 1.05), rng.uniform(-4, 4), 0, 0)
+        start = (s - c) @ T[:, :2].T + c + rng.uniform(-6, 6, 2)  # ~10% of the pupil distance
+        r = fit(img, start)
+        errs.append(nme(r.shape, s)[0])
+        start_errs.append(nme(start, s)[0])
+    errs = np.asarray(errs)
+    assert np.mean(start_errs) > 6.0
+    assert errs.mean() < 1.6, errs
+    assert errs.max() < 3.5, errs
+
+
+def test_residual_separates_face_from_background(real):
+    fit, imgs, truth = real
+    good = fit(imgs[0], truth[0])
+    off = truth[0] + (150.0, 0.0)  # over the blue background and the image border
+    bad = fit(imgs[0], off, max_iter=(1, 1, 1))
+    assert good.residual < 0.05
+    assert bad.residual > 4 * good.residual
+    assert good.converged or good.n_iter > 0

@@ -1,0 +1,167 @@
+"""Tracking real frames: a short clip, a cut to a far-away frame (detected, recovered), sessions."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from numpy.testing import assert_array_equal
+
+from capture import Session, Status, suggest_frames, track_session
+from capture._suggest import _pick_diverse, review_candidates
+from capture._track import Tracker, track_frames
+
+from _track_data import TRAIN, half_res, nme
+
+
+@pytest.fixture(scope="module")
+def tracker(shared_data):
+    imgs, shapes = half_res(shared_data, TRAIN)
+    return Tracker.from_estimate(list(imgs), shapes)
+
+
+@pytest.fixture(scope="module")
+def clip(shared_data):
+    idx = list(range(100, 141))
+    return half_res(shared_data, idx)
+
+
+def test_tracks_a_short_clip_both_ways(tracker, clip):
+    frames, truth = clip
+    anchors = {0: truth[0], len(frames) - 1: truth[-1]}
+    res = track_frames(frames, anchors, tracker=tracker, progress=False)
+    e = nme(res.landmarks[1:-1], truth[1:-1])
+    assert e.mean() < 1.3, e
+    assert e.max() < 3.0, e
+    assert_array_equal(res.landmarks[0], truth[0].astype(np.float32))
+    assert set(np.unique(res.direction[1:-1])) <= {1, -1}
+    assert (res.direction[1:-1] == -1).any()  # the backward run took the frames next to the end
+    assert np.all((res.confidence[1:-1] > 0) & (res.confidence[1:-1] <= 1))
+    assert not res.failed.any()
+
+
+def test_cut_to_far_away_frame_is_detected_and_recovered(tracker, shared_data):
+    a, ta = half_res(shared_data, range(300, 306))
+    b, tb = half_res(shared_data, range(700, 706))
+    T = np.float32([[1, 0, 70], [0, 1, 25]])  # the second shot: the face 70 px right, 25 px down
+    b = np.stack([cv2.warpAffine(im, T, (im.shape[1], im.shape[0]), borderMode=cv2.BORDER_REPLICATE) for im in b])
+    tb = tb + (70, 25)
+    frames = np.concatenate([a[1:], b])
+    truth = np.concatenate([ta[1:], tb])
+    S, R, D, F, I = tracker.run(frames, ta[0])
+    e = nme(S, truth)
+    cut = len(a) - 1
+    assert I[cut], "the cut was not detected"
+    assert not I[:cut].any()
+    assert e[:cut].max() < 2.5
+    assert e[cut:].max() < 3.0, e  # recovered at the cut itself
+    assert not F.any()
+    # without re-initialisation the plain fit is lost at the cut
+    lost = tracker.fitter(frames[cut], S[cut - 1], start_level=1)
+    assert nme(lost.shape, truth[cut])[0] > 8.0
+    assert lost.residual > 3 * np.median(R[:cut])
+
+
+def test_confidence_separates_failures(tracker, clip):
+    frames, truth = clip
+    rng = np.random.default_rng(0)
+    conf, err = [], []
+    for k in range(0, len(frames), 2):
+        for amp in (1.0, 25.0):
+            start = truth[k] + rng.normal(0, amp, 2)
+            r = tracker.fitter(frames[k], start)
+            conf.append(float(tracker.confidence(r.residual, r.shape_distance)))
+            err.append(nme(r.shape, truth[k])[0])
+    conf, err = np.asarray(conf), np.asarray(err)
+    good, bad = err < 3, err > 8
+    assert good.sum() > 10 and bad.sum() > 2
+    assert conf[good].min() > conf[bad].max()
+    assert conf[good].min() > 0.5 > conf[bad].max()
+
+
+def test_review_candidates_spread_and_worst():
+    n = 200
+
+    class R:
+        pass
+
+    r = R()
+    rng = np.random.default_rng(0)
+    r.landmarks = np.tile(rng.normal(0, 20, (1, 10, 2)), (n, 1, 1))
+    r.landmarks[120] += 15  # a jump
+    r.confidence = np.full(n, 0.9)
+    r.confidence[[30, 31, 32]] = 0.1
+    r.direction = np.ones(n, np.int8)
+    r.direction[0] = 0
+    frames, reasons = review_candidates(r, n=4)
+    assert len(frames) == 4
+    assert {120, 119} & set(frames.tolist())
+    assert len({30, 31, 32} & set(frames.tolist())) == 1  # spread: one of the three neighbours
+    assert any("low confidence" in s for s in reasons) and any("jump" in s for s in reasons)
+
+
+def test_pick_diverse_clusters():
+    rng = np.random.default_rng(0)
+    centres = rng.normal(0, 10, (5, 8))
+    X = np.concatenate([c + rng.normal(0, 0.1, (40, 8)) for c in centres])
+    done = np.zeros(len(X), bool)
+    done[3] = True  # cluster 0 already annotated
+    picks = _pick_diverse(X, 4, done)
+    assert sorted(set(picks // 40)) == [1, 2, 3, 4]
+
+
+def _session_video(tmp_path, frames):
+    path = tmp_path / "clip.avi"
+    h, w = frames.shape[1:3]
+    wr = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 25, (w, h))
+    for im in frames:
+        wr.write(im)
+    wr.release()
+    return path
+
+
+def test_track_session_keeps_manual_and_records(tmp_path, shared_data):
+    idx = list(range(0, 1000, 50))[:12] + list(range(600, 631))
+    idx = sorted(set(idx))
+    frames, truth = half_res(shared_data, idx)
+    video = _session_video(tmp_path, frames)
+    s = Session.create(tmp_path / "s.h5", video=video, scheme="fgnet68")
+    manual = [i for i, k in enumerate(idx) if k % 50 == 0]
+    s.set_landmarks(manual, truth[manual], status=Status.MANUAL, source="user:test")
+    corrected = idx.index(615)
+    s.set_landmarks([corrected], truth[corrected][None] + 0.25, status=Status.CORRECTED, source="user:test")
+    before = s.landmarks.copy()
+    res = track_session(s, n_review=3)
+    st = s.status
+    assert_array_equal(s.landmarks[manual], before[manual])
+    assert_array_equal(s.landmarks[corrected], before[corrected])
+    assert np.all(st[manual] == Status.MANUAL) and st[corrected] == Status.CORRECTED
+    others = [i for i in range(len(idx)) if i not in manual and i != corrected]
+    assert np.all(np.isin(st[others], [Status.TRACKED, Status.REJECTED]))
+    clip = [i for i in others if idx[i] >= 600]
+    assert nme(s.landmarks[clip], truth[clip]).mean() < 1.5
+    assert np.all(np.isfinite(s.confidence[others]))
+    it = s.iterations
+    assert len(it) == 1 and it[0]["n_annotated"] == len(manual) + 1
+    assert len(s.review_frames) == 3 and not set(s.review_frames) & set(manual)
+    assert res.n_fitted == len(others)
+    # a second run retrains and replaces the tracker's review marks, not the others
+    s.set_review([manual[0]], "user: check")
+    track_session(s, n_review=2)
+    reasons = s.review_reasons
+    assert reasons[manual[0]] == "user: check"
+    assert sum(str(v).startswith("tracker") for v in reasons.values()) == 2
+    assert len(s.iterations) == 2
+    assert_array_equal(s.landmarks[manual], before[manual])
+    got = suggest_frames(s, n=3)
+    assert len(got) == 3 and not set(got) & set(manual)
+    s.close()
+
+
+def test_track_session_needs_annotations(tmp_path, shared_data):
+    frames, truth = half_res(shared_data, range(10))
+    s = Session.create(tmp_path / "s.h5", video=_session_video(tmp_path, frames), scheme="fgnet68")
+    s.set_landmarks([0, 5], truth[[0, 5]], status=Status.MANUAL, source="user:test")
+    with pytest.raises(ValueError, match="at least 3"):
+        track_session(s)
+    s.close()
