@@ -265,13 +265,9 @@ def _ibug68():
         ("outer_lip", _R(48, 60), True),
         ("inner_lip", _R(60, 68), True),
     ]
-    s = _build("ibug68", "iBUG 300-W 68 points (menpo's 'face_ibug_68'); 0-based indices; "
-               "'left' is the image left (the subject's right).", parts,
-               {g: _COLOURS[g] for g, _, _ in parts})
-    # menpo also joins the bridge to the base (30-33).
-    return LandmarkScheme(name=s.name, point_names=s.point_names, groups=s.groups,
-                          edges=np.vstack([s.edges, [[30, 33]]]), colours=s.colours,
-                          description=s.description)
+    return _build("ibug68", "iBUG 300-W 68 points (menpo's 'face_ibug_68'); 0-based indices; "
+                  "'left' is the image left (the subject's right).", parts,
+                  {g: _COLOURS[g] for g, _, _ in parts})
 
 
 def _fgnet68():

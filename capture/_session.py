@@ -48,6 +48,9 @@ _JOURNAL_HEADER = struct.Struct("<4s16sQ")  # magic, session uuid, generation
 _RECORD = struct.Struct("<II")  # payload length, crc32
 #: Compact automatically when the journal grows past this many bytes.
 COMPACT_BYTES = 32 * 1024 * 1024
+#: Test hook: ``_crash_hook(point, **info)`` is called at the crash-critical points
+#: ("journal_write" with fd and data, "h5_written", "h5_replaced"); None in normal use.
+_crash_hook = None
 
 
 class Status(enum.IntEnum):
@@ -593,8 +596,12 @@ class Session:
                 os.fsync(fd)
             finally:
                 os.close(fd)
+            if _crash_hook is not None:
+                _crash_hook("h5_written")
             os.replace(tmp, path)
             _fsync_dir(path.parent)
+            if _crash_hook is not None:
+                _crash_hook("h5_replaced")
         finally:
             if tmp.exists():
                 tmp.unlink()
@@ -631,6 +638,8 @@ class Session:
 
     def _write_blobs(self, blobs):
         data = b"".join(blobs)
+        if _crash_hook is not None:
+            _crash_hook("journal_write", fd=self._journal_fd, data=data)
         view = memoryview(data)
         while view:
             k = os.write(self._journal_fd, view)

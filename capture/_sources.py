@@ -180,8 +180,11 @@ class VideoFileSource(FrameSource):
             n = len(ts)
             if n == 0:
                 raise ValueError(f"{self.path}: the video has no decodable frames")
-            if (not allow_truncated and self._meta_count > 0
-                    and n < 0.9 * self._meta_count - 2):
+            # mp4/mov index every sample: a shortfall there means a cut file; other
+            # containers estimate the count from the duration, so allow slack.
+            exact = self.path.suffix.lower() in (".mp4", ".mov", ".m4v", ".3gp")
+            slack = max(2, 0.01 * self._meta_count) if exact else 0.1 * self._meta_count + 2
+            if not allow_truncated and self._meta_count > 0 and n < self._meta_count - slack:
                 raise ValueError(
                     f"{self.path}: truncated or damaged video: the container announces "
                     f"{self._meta_count} frames but only {n} decode"
