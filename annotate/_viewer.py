@@ -237,8 +237,8 @@ def open_session(path, *, viewer=None, show: bool = True, user=None):
     return _open_viewer(path, viewer=viewer, show=show, user=user)[0]
 
 
-def _open_viewer(path, *, viewer=None, show=True, user=None):
-    """:func:`open_session`, returning ``(viewer, widget)``."""
+def _open_viewer(path, *, viewer=None, show=True, user=None, confirm=None):
+    """:func:`open_session`, returning ``(viewer, widget)`` (``confirm``: see the widget)."""
     import napari
 
     from ._widget import AnnotateWidget
@@ -251,8 +251,9 @@ def _open_viewer(path, *, viewer=None, show=True, user=None):
     layers = session_layer_data(path)
     for data, kwargs, kind in layers:
         getattr(viewer, f"add_{kind}")(data, **kwargs)
-    widget = AnnotateWidget(viewer, session_path=path, user=user)
+    widget = AnnotateWidget(viewer, session_path=path, user=user, confirm=confirm)
     viewer.window.add_dock_widget(widget, name="facedisk", area="right")
+    widget.hook_window()  # the session file is released when the window closes
     viewer.dims.axis_labels = ("frame", "y", "x")
     viewer.layers.selection.active = viewer.layers[POINTS_LAYER]
     return viewer, widget

@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from qtpy.QtCore import Qt
+from qtpy.QtCore import QEvent, Qt
 from qtpy.QtWidgets import (
     QComboBox,
     QDoubleSpinBox,
@@ -172,6 +172,26 @@ class AnnotateWidget(QWidget):
             pass
 
     # ---------------------------------------------------------------------------------------
+    # closing: release the session file when the window closes
+    # ---------------------------------------------------------------------------------------
+    def event(self, ev):  # noqa: D102 - Qt override
+        if ev.type() in (QEvent.Type.ParentChange, QEvent.Type.Show):
+            self.hook_window()
+        return super().event(ev)
+
+    def hook_window(self) -> None:
+        """Close the session when the top-level window that holds this widget closes."""
+        win = self.window()
+        if win is not self and win is not getattr(self, "_hooked", None):
+            win.installEventFilter(self)
+            self._hooked = win
+
+    def eventFilter(self, obj, ev):  # noqa: D102 - Qt override
+        if obj is getattr(self, "_hooked", None) and ev.type() == QEvent.Type.Close:
+            self.close_session()
+        return False
+
+    # ---------------------------------------------------------------------------------------
     # session
     # ---------------------------------------------------------------------------------------
     def _find_session_path(self):
@@ -217,6 +237,8 @@ class AnnotateWidget(QWidget):
             if close is not None:
                 close()
         self.session = None
+        if self._worker is None:
+            self._enable(False)
 
     @property
     def points(self):

@@ -1,0 +1,220 @@
+"""The napari workstation on a planted session: layers, slider sync, edits through the Points
+layer, navigation, the mean shape, retrain-and-track in a worker. Needs napari, Qt and a display
+(pytest-xvfb starts Xvfb); skips otherwise."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from _annotate_helpers import N_FRAMES, SIZE, base_shape, make_session
+
+pytestmark = [
+    pytest.mark.gui,
+    # napari 0.9.2 and npe2 0.10 still use pydantic-1 style options that pydantic 2.14 deprecates.
+    pytest.mark.filterwarnings("ignore:`json_encoders` is deprecated:DeprecationWarning"),
+    pytest.mark.filterwarnings("ignore:Using extra keyword arguments on `Field` is deprecated:DeprecationWarning"),
+    pytest.mark.filterwarnings("ignore:`allow_mutation` is deprecated:DeprecationWarning"),
+]
+
+_PROBE = "from qtpy.QtWidgets import QApplication; app = QApplication([]); print('ok')"
+
+
+@pytest.fixture(scope="module")
+def qt_display():
+    """Skip unless napari imports and a Qt application can start on this display."""
+    pytest.importorskip("napari", reason="napari is not installed (pip install 'facedisk[gui]')")
+    pytest.importorskip("qtpy", reason="qtpy is not installed (pip install 'facedisk[gui]')")
+    if sys.platform.startswith("linux") and not os.environ.get("DISPLAY") and os.environ.get(
+        "QT_QPA_PLATFORM", ""
+    ) not in ("offscreen",):
+        pytest.skip("no display: install Xvfb (pytest-xvfb then starts one) or set DISPLAY")
+    # A Qt platform plugin that cannot load aborts the process: probe in a subprocess first.
+    r = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=60)
+    if r.returncode != 0 or "ok" not in r.stdout:
+        tail = (r.stderr or r.stdout).strip().splitlines()[-1:] or ["(no output)"]
+        pytest.skip(f"Qt cannot start on this display (missing xcb libraries?): {tail[0]}")
+
+
+@pytest.fixture
+def workstation(qt_display, tmp_path):
+    """``(viewer, widget, path, shapes, asked)`` on the planted session; closed afterwards."""
+    from annotate._viewer import _open_viewer
+
+    path, shapes = make_session(tmp_path)
+    asked = []
+    answers = []
+
+    def confirm(msg):
+        asked.append(msg)
+        return answers.pop(0) if answers else False
+
+    viewer, widget = _open_viewer(path, show=False, user="carol", confirm=confirm)
+    widget._answers = answers
+    try:
+        yield viewer, widget, path, shapes, asked
+    finally:
+        widget.close_session()
+        viewer.close()
+
+
+def _process(n=3):
+    from qtpy.QtWidgets import QApplication
+
+    for _ in range(n):
+        QApplication.processEvents()
+
+
+def _session_state(path):
+    from capture import Session
+
+    with Session.open(path, "r") as s:
+        return np.array(s.landmarks, np.float64), np.array(s.status).astype(int), s.review_reasons, list(s.set_by)
+
+
+def test_layers_slider_and_lazy_video(workstation):
+    viewer, widget, path, shapes, _ = workstation
+    names = [layer.name for layer in viewer.layers]
+    assert names == ["video", "edges", "landmarks"]
+    video = viewer.layers["video"].data
+    assert video.shape == (N_FRAMES, SIZE[1], SIZE[0], 3)
+    pts = viewer.layers["landmarks"]
+    assert len(pts.data) == int(np.isfinite(shapes[..., 0]).sum())
+    assert viewer.dims.nsteps[0] == N_FRAMES
+    widget.set_frame(6)
+    _process()
+    assert widget.slider.value() == 6 and "6 / 11" in widget.frame_label.text()
+    assert "tracked" in widget.info.text() and "0.60" in widget.info.text()
+    widget.slider.setValue(4)  # the slider drives the viewer too
+    assert viewer.dims.current_step[0] == 4
+    assert "manual" in widget.info.text()
+    edges = viewer.layers["edges"].data
+    assert len(edges) > 60 and np.all(edges[:, 0, 0] == 4)  # the shown frame's edges
+    assert video.decoded <= 4  # frames shown, not the whole video
+    rows = pts.features["frame"].to_numpy() == 4
+    assert_allclose(pts.data[rows][:, 1:], shapes[4][:, ::-1], atol=1e-4)  # (y, x) rows
+    from capture import Session
+
+    with pytest.raises(OSError, match="open for writing"):
+        Session.open(path, "r+")  # the workstation holds the session
+    viewer.close()  # closing the window releases it
+    Session.open(path, "r+").close()
+    assert not widget.accept_btn.isEnabled()
+
+
+def test_drag_edit_is_saved_corrected_and_undone(workstation):
+    viewer, widget, path, shapes, asked = workstation
+    pts = viewer.layers["landmarks"]
+    widget.set_frame(2)
+    frames = pts.features["frame"].to_numpy()
+    row = int(np.flatnonzero(frames == 2)[30])
+    point = int(pts.features["point"].to_numpy()[row])
+    data = pts.data.copy()
+    data[row, 1:] += [3.0, -2.0]  # (dy, dx): the user drags point 30 of frame 2
+    pts.data = data  # one 'changed' event for every row: only frame 2 moved
+    lm, st, reasons, by = _session_state(path)
+    assert st[2] == 3 and by[2] == "user:carol"  # CORRECTED
+    assert_allclose(lm[2, point], shapes[2, point] + [-2.0, 3.0], atol=1e-4)  # back to (x, y)
+    assert 2 not in reasons
+    assert st[0] == 1 and by[0] == "user:alice" and not asked  # manual frames untouched, nobody asked
+    assert "corrected" in widget.message.text()
+    assert widget.undo_btn.isEnabled()
+    widget.undo_btn.click()
+    lm, st, reasons, _ = _session_state(path)
+    assert st[2] == 2 and reasons.get(2) == "tracker: jump"
+    assert_allclose(lm[2], shapes[2], atol=1e-4)
+    rows = pts.features["frame"].to_numpy() == 2
+    assert_allclose(pts.data[rows][:, 1:], shapes[2][:, ::-1], atol=1e-4)  # the layer follows
+
+
+def test_manual_frame_asks_before_replacing(workstation):
+    viewer, widget, path, shapes, asked = workstation
+    pts = viewer.layers["landmarks"]
+    widget.set_frame(0)
+    frames = pts.features["frame"].to_numpy()
+    row = int(np.flatnonzero(frames == 0)[5])
+    data = pts.data.copy()
+    data[row, 2] += 4.0
+    pts.data = data  # answer: no
+    assert len(asked) == 1 and "frame 0 has manual landmarks set by user:alice" in asked[0]
+    lm, st, _, by = _session_state(path)
+    assert_allclose(lm[0], shapes[0], atol=1e-4) and by[0] == "user:alice"
+    assert_allclose(pts.data[row], data[row] - [0, 0, 4.0], atol=1e-6)  # the layer was reverted
+    widget._answers.append(True)
+    data = pts.data.copy()
+    data[row, 2] += 4.0
+    pts.data = data  # answer: yes
+    lm, st, _, by = _session_state(path)
+    assert st[0] == 1 and by[0] == "user:carol"
+    p = int(pts.features["point"].to_numpy()[row])
+    assert_allclose(lm[0, p, 0], shapes[0, p, 0] + 4.0, atol=1e-4)
+
+
+def test_navigation_accept_and_mean_shape(workstation):
+    viewer, widget, path, shapes, _ = workstation
+    widget.set_frame(0)
+    widget.kind.setCurrentIndex(widget.kind.findData("flagged"))
+    widget.next_btn.click()
+    assert widget.frame == 2
+    widget.next_btn.click()
+    assert widget.frame == 5
+    widget.accept_btn.click()  # tracked 5 -> corrected, no longer flagged
+    widget.next_btn.click()
+    assert widget.frame == 2  # wrapped: 5 is done
+    widget.kind.setCurrentIndex(widget.kind.findData("low_confidence"))
+    widget.threshold.setValue(0.35)
+    widget.prev_btn.click()
+    assert widget.frame == 1  # tracked frames 1, 2, 3 have confidence < 0.35; before 2: 1
+    widget.kind.setCurrentIndex(widget.kind.findData("unannotated"))
+    widget.next_btn.click()
+    assert widget.frame == 7
+    widget.mean_btn.click()
+    pts = viewer.layers["landmarks"]
+    rows = pts.features["frame"].to_numpy() == 7
+    assert rows.sum() == 68
+    placed = pts.data[rows][:, :0:-1]  # (x, y)
+    assert_allclose(placed, shapes[6], atol=1e-3)  # the mean, on the nearest frame's face
+    _, st, _, _ = _session_state(path)
+    assert st[7] == 0  # nothing written until the user accepts or drags
+    widget.accept_btn.click()
+    lm, st, reasons, by = _session_state(path)
+    assert st[7] == 1 and by[7] == "user:carol" and st[5] == 3 and 5 not in reasons
+    assert_allclose(lm[7], placed, atol=1e-4)
+    n = len(pts.data)
+    pts.add([7, 10.0, 10.0])  # single points are refused: the layer is redrawn from the session
+    assert len(pts.data) == n
+
+
+def test_retrain_and_track_runs_in_a_worker(workstation, monkeypatch):
+    import capture
+    from capture import Session, Status
+
+    viewer, widget, path, shapes, _ = workstation
+    calls = []
+
+    def fake_track(session_path, **kwargs):
+        calls.append(session_path)
+        with Session.open(session_path, "r+") as s:  # the widget released the file
+            todo = np.flatnonzero(np.asarray(s.status) == Status.NONE)
+            s.set_landmarks(todo, np.repeat(base_shape()[None], len(todo), 0), status=Status.TRACKED,
+                            source="tracker:fake", confidence=np.full(len(todo), 0.9, np.float32))
+        return "tracked %d frames" % len(todo)
+
+    monkeypatch.setattr(capture, "track_session", fake_track)
+    worker = widget.retrain_and_track()
+    assert not widget.track_btn.isEnabled()
+    t0 = time.time()
+    while widget._worker is not None and time.time() - t0 < 20:
+        _process()
+        time.sleep(0.01)
+    assert calls == [path]
+    assert widget.track_btn.isEnabled() and "tracked 5 frames" in widget.message.text()
+    assert len(viewer.layers["landmarks"].data) == N_FRAMES * 68
+    assert np.all(widget.controller.status != 0)
+    del worker
