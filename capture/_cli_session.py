@@ -62,8 +62,8 @@ def register(subparsers):
     src.add_argument("--csv", metavar="FILE", help="a landmark CSV (frame,x0,y0,...)")
     pi.add_argument("--scheme", default=None,
                     help="scheme of the files (sets the session's while it has no landmarks)")
-    pi.add_argument("--pts-origin", type=float, default=1.0,
-                    help="coordinate of the top-left pixel centre in the .pts files (default 1)")
+    pi.add_argument("--pts-origin", type=float, default=0.0,
+                    help="coordinate of the top-left pixel centre in the .pts files: 0 (default) takes the numbers as they are, 1 converts 1-based iBUG/menpo files")
     pi.add_argument("--source", default=None, help="who made them (default import:DIR)")
     pi.add_argument("--force", action="store_true", help="overwrite manual/corrected frames")
     pi.set_defaults(func=_landmarks_import)
@@ -78,8 +78,8 @@ def register(subparsers):
     dst.add_argument("--csv", metavar="FILE", help="CSV file to write")
     pe.add_argument("--status", default=None,
                     help="only frames with these statuses, comma separated (e.g. manual,corrected)")
-    pe.add_argument("--pts-origin", type=float, default=1.0,
-                    help="coordinate of the top-left pixel centre in the .pts files (default 1)")
+    pe.add_argument("--pts-origin", type=float, default=0.0,
+                    help="coordinate of the top-left pixel centre in the .pts files: 0 (default) takes the numbers as they are, 1 converts 1-based iBUG/menpo files")
     pe.set_defaults(func=_landmarks_export)
 
 

@@ -5,10 +5,15 @@ coordinates in the project's convention: x = column, y = row, origin at the
 *centre* of the top-left pixel (0-based). Each format's own convention is
 converted at the file boundary:
 
-- ``.pts`` (iBUG 300-W / 300-VW): 1-based, like Matlab; the centre of the
-  top-left pixel is (1, 1). The reader subtracts ``origin`` (1 by default) and
-  the writer adds it back, exactly as menpo does. Files made 0-based (or with
-  another origin) are read with ``origin=0`` (or that origin).
+- ``.pts``: read and written **as-is** by default (``origin=0``): the numbers in
+  the file are taken to be 0-based pixel-centre coordinates, which is what this
+  project writes (the sample actor's ``bootstrap/*.pts``, ``landmarks export``)
+  and how ``../shared/data/talking-face-dev`` describes its files ("pixel
+  coordinates, origin at the top-left"). The iBUG 300-W / 300-VW annotations are
+  1-based, Matlab style, and menpo subtracts 1 from every ``.pts`` it reads; pass
+  ``origin=1`` (``--pts-origin 1`` on the command line) to convert such files the
+  way menpo does. The conversion is ``x_ours = x_file - origin`` on read and
+  the inverse on write, so any origin round-trips exactly.
 - ``.ljson`` (menpo, version 1-3): menpo's own 0-based (y, x) order; the
   reader swaps to (x, y), ``null`` points are missing.
 - ``.asf`` (IMM face database): coordinates relative to the image size; the
@@ -96,7 +101,7 @@ def _atomic_write_text(path, text: str) -> None:
 # --------------------------------------------------------------------------- .pts
 
 
-def read_pts(path, *, n_points=None, origin=1.0, allow_missing=False) -> np.ndarray:
+def read_pts(path, *, n_points=None, origin=0.0, allow_missing=False) -> np.ndarray:
     """Read an iBUG ``.pts`` file (version 1).
 
     Parameters
@@ -105,8 +110,10 @@ def read_pts(path, *, n_points=None, origin=1.0, allow_missing=False) -> np.ndar
     n_points : int, optional
         Expected number of points (checked).
     origin : float, optional
-        The file's coordinate of the centre of the top-left pixel: 1 for iBUG /
-        300-W / 300-VW files (menpo's assumption, the default), 0 for 0-based files.
+        The file's coordinate of the centre of the top-left pixel, subtracted from
+        every value: 0 (default) reads the numbers as they are (this project's
+        files, talking-face-dev); 1 converts 1-based iBUG 300-W / 300-VW files as
+        menpo does.
     allow_missing : bool, optional
         Accept ``nan`` entries (default: they are an error).
 
@@ -162,7 +169,7 @@ def read_pts(path, *, n_points=None, origin=1.0, allow_missing=False) -> np.ndar
     return _finish(path, p, allow_missing=allow_missing, n_points=n_points)
 
 
-def write_pts(path, points, *, origin=1.0) -> None:
+def write_pts(path, points, *, origin=0.0) -> None:
     """Write an iBUG ``.pts`` file (version 1).
 
     Parameters
@@ -171,7 +178,8 @@ def write_pts(path, points, *, origin=1.0) -> None:
     points : (n_points, 2) array_like
         (x, y), 0-based pixel centres; no NaN (the format cannot say "missing").
     origin : float, optional
-        Added to every coordinate: 1 for iBUG files (default), see :func:`read_pts`.
+        Added to every coordinate: 0 (default) writes them as they are, 1 writes
+        1-based iBUG/menpo-style files; see :func:`read_pts`.
     """
     p = _check_points(points) + float(origin)
     body = "\n".join(f"{x:.6f} {y:.6f}" for x, y in p)

@@ -674,6 +674,12 @@ class Session:
             if blobs:
                 self._write_blobs(blobs)
 
+    def reload(self) -> None:
+        """Re-read the file and journal (a reader catching up with a writer)."""
+        if self.mode != "r":
+            raise ValueError(f"{self.path}: reload() is for sessions opened read-only")
+        self._s, _ = self._load(self.path)
+
     def flush(self) -> None:
         """Nothing to do outside a batch: every edit is already on disk."""
 

@@ -27,17 +27,19 @@ def _all_pts(shared_data):
 
 
 def test_pts_round_trip_on_real_files(shared_data, tmp_path):
+    """Every real .pts file: read, write, read gives the same points and the same text values."""
     files = _all_pts(shared_data)
     assert len(files) >= 4 + 4 + 40
     for f in files:
         p = read_pts(f)
-        # 1-based in the file, 0-based in memory (menpo's convention)
-        assert_allclose(p, _raw_pts(f) - 1.0, atol=1e-9, err_msg=str(f))
-        out = tmp_path / f.name
-        write_pts(out, p)
-        assert_allclose(read_pts(out), p, atol=1e-6, err_msg=str(f))
-        assert_allclose(_raw_pts(out), _raw_pts(f), atol=1e-6)
-        assert_allclose(read_pts(f, origin=0.0), _raw_pts(f), atol=1e-9)
+        assert_allclose(p, _raw_pts(f), atol=1e-9, err_msg=str(f))  # as-is by default
+        menpo = read_pts(f, origin=1.0)  # menpo's 1-based reading of iBUG files
+        assert_allclose(menpo, _raw_pts(f) - 1.0, atol=1e-9)
+        for origin, q in ((0.0, p), (1.0, menpo)):
+            out = tmp_path / f.name
+            write_pts(out, q, origin=origin)
+            assert_allclose(read_pts(out, origin=origin), q, atol=1e-6, err_msg=str(f))
+            assert_allclose(_raw_pts(out), _raw_pts(f), atol=1e-6)
     assert read_pts(shared_data / "menpo-assets" / "tongue.pts").shape == (19, 2)
     assert read_pts(shared_data / "menpo-assets" / "takeo.pts", n_points=68).shape == (68, 2)
 

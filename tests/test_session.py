@@ -141,11 +141,21 @@ def test_batch_and_compaction(tmp_path, session):
         assert_allclose(r.landmarks[9], _pts(9), rtol=1e-6)
 
 
-def test_one_writer_at_a_time(tmp_path, session):
+def test_one_writer_at_a_time_and_readers_catch_up(tmp_path, session):
     with pytest.raises(OSError, match="open for writing in another process"):
         Session.open(tmp_path / "s.h5", mode="r+")
-    with Session.open(tmp_path / "s.h5"):  # readers are fine
-        pass
+    with Session.open(tmp_path / "s.h5") as r:  # readers are fine
+        assert r.status[4] == Status.NONE
+        session.set_landmarks(4, _pts(4), status=Status.MANUAL, source="u")
+        assert r.status[4] == Status.NONE  # a snapshot ...
+        r.reload()
+        assert r.status[4] == Status.MANUAL  # ... until reloaded
+        session.compact()
+        session.set_landmarks(5, _pts(5), status=Status.MANUAL, source="u")
+        r.reload()
+        assert r.status[5] == Status.MANUAL
+        with pytest.raises(ValueError, match="read-only"):
+            session.reload()
 
 
 def test_moved_together_finds_the_video_relative(tmp_path, video, session):

@@ -216,3 +216,41 @@ def test_v4l2_capture_reads_back_granted():  # pragma: no cover - needs a camera
                 break
         assert np.all(np.diff(frames) >= 0)
         assert os.path.exists(dev)
+
+
+def test_v4l2_ioctl_numbers_match_the_kernel_headers():
+    from capture import _v4l2
+
+    # values of VIDIOC_* in linux/videodev2.h on every Linux architecture with the generic ioctl layout
+    assert _v4l2.VIDIOC_QUERYCAP == 0x80685600
+    assert _v4l2.VIDIOC_ENUM_FMT == 0xC0405602
+    assert _v4l2.VIDIOC_ENUM_FRAMESIZES == 0xC02C564A
+    assert _v4l2.VIDIOC_ENUM_FRAMEINTERVALS == 0xC034564B
+    assert _v4l2.fourcc_to_str(0x47504A4D) == "MJPG"
+    assert _v4l2.fourcc_to_str(0x56595559) == "YUYV"
+
+
+def test_non_v4l2_nodes_are_reported_not_crashed():
+    from capture import _v4l2
+
+    info = _v4l2.describe("/dev/null")
+    assert info["capture"] is False and "not a V4L2 device" in info["error"]
+    assert "cannot open" in _v4l2.describe("/nonexistent/video0")["error"]
+    with pytest.raises(OSError, match="/dev/null: cannot open the V4L2 device"):
+        V4L2Source("/dev/null")
+
+
+def test_devices_command_prints_formats(monkeypatch, capsys):
+    import capture._sources as sources
+    from annotate._cli import main
+
+    fake = [{"path": "/dev/video0", "driver": "uvcvideo", "card": "Cam", "capture": True,
+             "error": None, "formats": [{"fourcc": "MJPG", "description": "Motion-JPEG",
+                                         "sizes": [(640, 480, [30.0, 15.0])]}]},
+            {"path": "/dev/video1", "driver": "uvcvideo", "card": "Cam", "capture": False,
+             "error": None, "formats": []}]
+    monkeypatch.setattr(sources, "list_devices", lambda: fake)
+    assert main(["devices"]) == 0
+    out = capsys.readouterr().out
+    assert "/dev/video0: Cam (uvcvideo)" in out and "640x480 @ 30, 15 fps" in out
+    assert "/dev/video1: Cam (uvcvideo): not a capture device" in out
