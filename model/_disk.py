@@ -15,7 +15,8 @@ frame) this module builds the 2-D control disk of the paper:
    they span (its rank ``r``, found by SVD) and a note is recorded; ``r < 2``
    is an error.
 3. **Dominant directions** (3.3.2): the unit directions from neutral to the
-   hull samples, clustered on the hypersphere by
+   hull samples (in the first ``direction_dims`` dimensions, ``k`` by default),
+   clustered on the hypersphere by
    :func:`model._meanshift.spherical_mean_shift`. Each mode is represented by
    its most extreme hull sample (largest projection on the mode): the segment
    neutral -> representative is the direction, and the representative is its
@@ -403,7 +404,7 @@ class ControlDisk:
         Rows on the convex hull of the first ``k`` dimensions.
     hull_labels : (H,) ndarray of int
         Direction of each hull sample (its nearest direction).
-    modes : (K, n_c) ndarray
+    modes : (K, direction_dims) ndarray
         Mean-shift modes (unit vectors) of the hull directions.
     extreme_indices : (K,) ndarray of int
         The representative (extreme) hull sample of each direction.
@@ -414,7 +415,8 @@ class ControlDisk:
     support : (K,) ndarray of int
         Database samples whose nearest direction is this one.
     angle_matrix : (K, K) ndarray
-        Angles (radians) between the directions.
+        Angles (radians) between the directions, measured in the first
+        ``direction_dims`` dimensions.
     tour : (K,) ndarray of int
         Optimal TSP tour over the directions (the order around the circle).
     angles : (K,) ndarray
@@ -428,7 +430,7 @@ class ControlDisk:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_estimate(cls, params, *, neutral=None, k: int = 8, bandwidth=None, n_key: int = 27,
+    def from_estimate(cls, params, *, neutral=None, k: int = 8, direction_dims=None, bandwidth=None, n_key: int = 27,
                       radii=(0.25, 0.5, 0.75, 1.0), place_samples: bool = True, smoothing=None,
                       anchor_smoothing: float = 0.1, max_directions: int = 30, min_support: int | None = None,
                       min_angle: float = 0.1, min_extent: float = 0.2, mixture_tol: float = 0.25,
@@ -446,8 +448,15 @@ class ControlDisk:
             default :func:`estimate_neutral` (the densest sample).
         k : int, optional
             Leading dimensions used for the hull (8, as in the paper).
+        direction_dims : int, optional
+            Leading dimensions in which the directions are found and their
+            angles measured; default ``k``, the hull's. (The paper measures
+            angles in all ``n_c`` dimensions; the trailing, low-variance ones
+            are mostly noise, which pulls every angle towards 90 degrees and
+            blurs the mean-shift, so by default they are left out. The extremes,
+            extents and mappings always use all dimensions.)
         bandwidth : float, optional
-            Mean-shift bandwidth; by default the mean-shift's own data rule.
+            Mean-shift bandwidth (radians); by default the mean-shift's own data rule.
         n_key : int, optional
             Number of key expressions (A-database), neutral included.
         radii : sequence of float, optional
@@ -492,7 +501,7 @@ class ControlDisk:
         """
         from ._hull import extreme_points
         from ._meanshift import spherical_mean_shift
-        from ._tsp import embed_tour, solve_tsp
+        from ._tsp import angle_matrix, embed_tour, solve_tsp
 
         timings: dict[str, float] = {}
         notes: list[str] = []
@@ -546,22 +555,26 @@ class ControlDisk:
         hull = hull[hull != neutral_index]
         timings["hull_s"] = time.perf_counter() - t0
 
-        # 3. dominant directions
+        # 3. dominant directions (in the first direction_dims dimensions)
         t0 = time.perf_counter()
+        dd = k if direction_dims is None else int(direction_dims)
+        if not 2 <= dd <= n_c:
+            raise ValueError(f"direction_dims: expected 2..{n_c} dimensions, got {direction_dims}")
         V = X - c0
-        norms = np.linalg.norm(V, axis=1)
+        Vd = V[:, :dd]
+        norms = np.linalg.norm(Vd, axis=1)
         scale = float(np.median(norms[hull])) if len(hull) else 0.0
         hull = hull[norms[hull] > 1e-9 * max(scale, 1e-300)]
         if len(hull) < 3:
             raise ValueError(f"params: only {len(hull)} hull samples away from neutral; need at least 3")
-        U = V[hull] / norms[hull, None]
+        U = Vd[hull] / norms[hull, None]
         if min_support is None:
             min_support = max(3, int(math.ceil(0.02 * n)))
         bw = bandwidth
         for attempt in range(3):
             ms = spherical_mean_shift(U, bandwidth=bw)
             modes = _unit(np.asarray(ms.modes, dtype=np.float64))
-            modes, extreme_idx = _select_directions(modes, V, norms, hull, U, scale=scale, min_angle=min_angle,
+            modes, extreme_idx = _select_directions(modes, Vd, norms, hull, U, scale=scale, min_angle=min_angle,
                                                     min_support=min_support, max_directions=max_directions,
                                                     min_extent=min_extent, mixture_tol=mixture_tol, notes=notes)
             if len(modes) >= 3:
@@ -575,14 +588,14 @@ class ControlDisk:
         ext_vec = V[extreme_idx]
         extents = np.linalg.norm(ext_vec, axis=1)
         dirs = ext_vec / extents[:, None]
-        hull_labels = np.argmax(U @ dirs.T, axis=1)
-        support = _population(dirs, V, norms, scale)
+        dirs_d = Vd[extreme_idx] / norms[extreme_idx, None]
+        hull_labels = np.argmax(U @ dirs_d.T, axis=1)
+        support = _population(dirs_d, Vd, norms, scale)
         timings["directions_s"] = time.perf_counter() - t0
 
         # 4. embedding
         t0 = time.perf_counter()
-        A = np.arccos(np.clip(dirs @ dirs.T, -1.0, 1.0))
-        np.fill_diagonal(A, 0.0)
+        A = angle_matrix(dirs_d)
         tsp = solve_tsp(A, method=tsp_method)
         tour = np.asarray(tsp.tour, dtype=np.int64)
         angles = np.asarray(embed_tour(A, tour), dtype=np.float64)
@@ -600,7 +613,7 @@ class ControlDisk:
                    extents=extents, support=support, angle_matrix=A, tour=tour, tour_cost=float(tsp.cost),
                    tour_lower_bound=float(tsp.lower_bound), tour_gap=float(tsp.gap), tour_method=str(tsp.method),
                    tour_proven_optimal=bool(tsp.proven_optimal), angles=angles, key_indices=key,
-                   bandwidth=used_bandwidth, radii=radii, anchor_smoothing=float(anchor_smoothing),
+                   bandwidth=used_bandwidth, direction_dims=dd, radii=radii, anchor_smoothing=float(anchor_smoothing),
                    cm2_points=np.zeros((0, 2)), cm2_values=np.zeros((0, n_c)), cm2_smoothing=np.zeros(0),
                    cm2_n_anchors=0, cv_smoothing=np.zeros(0), cv_error=np.zeros(0), smoothing=np.nan,
                    placed_fraction=0.0, notes=notes, timings=timings)
@@ -642,7 +655,7 @@ class ControlDisk:
         "key_indices": ("i", 1), "radii": ("f", 1), "cm2_points": ("f", 2), "cm2_values": ("f", 2),
         "cm2_smoothing": ("f", 1), "cv_smoothing": ("f", 1), "cv_error": ("f", 1),
     }
-    _SCALARS = ("neutral_index", "k", "hull_rank", "tour_cost", "tour_lower_bound", "tour_gap", "tour_method",
+    _SCALARS = ("neutral_index", "k", "direction_dims", "hull_rank", "tour_cost", "tour_lower_bound", "tour_gap", "tour_method",
                 "tour_proven_optimal", "bandwidth", "anchor_smoothing", "cm2_n_anchors", "smoothing",
                 "placed_fraction")
 
@@ -684,7 +697,7 @@ class ControlDisk:
         checks = {
             "neutral": d["neutral"].shape == (n_c,),
             "directions": d["directions"].shape == (K, n_c) and K >= 3,
-            "modes": d["modes"].shape == (K, n_c),
+            "modes": d["modes"].shape == (K, int(d["direction_dims"])),
             "extents": d["extents"].shape == (K,) and (d["extents"] > 0).all(),
             "extreme_indices": d["extreme_indices"].shape == (K,) and _in_range(d["extreme_indices"], n),
             "support": d["support"].shape == (K,),
@@ -705,6 +718,7 @@ class ControlDisk:
                                  f"{n} samples, {n_c} dims, {K} directions)")
         d["neutral_index"] = int(d["neutral_index"])
         d["k"] = int(d["k"])
+        d["direction_dims"] = int(d["direction_dims"])
         d["hull_rank"] = int(d["hull_rank"])
         d["cm2_n_anchors"] = int(d["cm2_n_anchors"])
         d["tour_proven_optimal"] = bool(d["tour_proven_optimal"])

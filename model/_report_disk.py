@@ -1,0 +1,497 @@
+"""The control disk's quality report: the paper's figures 3-7, the tour, residuals and continuity.
+
+:func:`write_disk_report` writes ``index.html`` with PNG figures and a
+``report.json`` of every figure through :class:`model._report.Report`.
+Figures (matplotlib :class:`~matplotlib.figure.Figure`, never pyplot):
+
+- ``fig3_space``: the samples in the first three appearance dimensions, neutral marked;
+- ``fig4_hull``: hull samples and the dominant directions (neutral -> extreme);
+- ``fig5_tour``: the optimal tour through the directions and the disk, with a
+  synthesized thumbnail of each extreme;
+- ``fig6_grid``: faces synthesized on a grid over the disk;
+- ``fig7_strip``: frames along a path through the disk;
+- ``continuity``: frame-to-frame change along circles, CM2 (TPS) against the
+  piecewise-linear mapping, and the smoothing's cross-validation curve.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ._disk import ControlDisk, disk_path
+
+__all__ = ["write_disk_report", "direction_purity", "mixture_betweenness", "default_path"]
+
+
+def _rgb(img):
+    img = np.asarray(img)
+    return img[..., ::-1] if img.ndim == 3 else np.repeat(img[..., None], 3, axis=2)
+
+
+def _colors(n):
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab10" if n <= 10 else "tab20"]
+    return [cmap(i % cmap.N) for i in range(n)]
+
+
+# --------------------------------------------------------------------------- evaluation with known labels
+def direction_purity(disk: ControlDisk, activations, *, n_nearest: int = 30, min_intensity: float = 0.3,
+                     names=None) -> list[dict]:
+    """How pure each direction is: the dominant known expression among its nearest samples.
+
+    Parameters
+    ----------
+    disk : ControlDisk
+    activations : (N, n_expr) array_like
+        Known expression intensities of the disk's samples (``disk.params`` rows).
+    n_nearest : int, optional
+        Samples per direction: the ``n_nearest`` with the smallest angle to the
+        direction among those farther than ``min_intensity`` times the mean
+        extent from neutral.
+    min_intensity : float, optional
+    names : sequence of str, optional
+        Expression names.
+
+    Returns
+    -------
+    rows : list of dict
+        Per direction: ``direction``, ``expression`` (dominant), ``purity``
+        (its share), ``mean_activation`` of it.
+    """
+    act = np.asarray(activations, dtype=np.float64)
+    if act.ndim != 2 or len(act) != len(disk.params):
+        raise ValueError(f"activations: expected ({len(disk.params)}, n_expr), got shape {act.shape}")
+    names = list(names) if names is not None else [str(i) for i in range(act.shape[1])]
+    V = disk.params - disk.neutral
+    n = np.linalg.norm(V, axis=1)
+    cos = (V / np.maximum(n, 1e-300)[:, None]) @ disk.directions.T
+    moving = n > min_intensity * float(disk.extents.mean())
+    label = np.where(act.max(1) > 0, act.argmax(1), -1)
+    rows = []
+    for j in range(disk.n_directions):
+        near = np.argsort(-np.where(moving, cos[:, j], -np.inf))[: min(n_nearest, int(moving.sum()))]
+        lab = label[near]
+        lab = lab[lab >= 0]
+        if len(lab) == 0:
+            rows.append({"direction": j, "expression": None, "purity": 0.0, "mean_activation": 0.0})
+            continue
+        counts = np.bincount(lab, minlength=act.shape[1])
+        e = int(counts.argmax())
+        rows.append({"direction": j, "expression": names[e], "purity": float(counts[e] / len(near)),
+                     "mean_activation": float(act[near, e].mean())})
+    return rows
+
+
+def mixture_betweenness(disk: ControlDisk, activations, *, names=None, min_share: float = 0.25,
+                        min_total: float = 0.3) -> list[dict]:
+    """Do samples mixing two expressions sit between those expressions' directions on the disk?
+
+    For each pair of known expressions that both have a direction (the
+    direction where the expression is dominant), the samples in which both are
+    active (each at least ``min_share`` of the sample's total activation, the
+    total at least ``min_total``, no other expression above ``min_share``) are
+    placed in the disk (:meth:`ControlDisk.locate`), and counted *between* when
+    their angle lies on the shorter arc between the two directions.
+
+    Returns
+    -------
+    rows : list of dict
+        ``a``, ``b``, ``n`` samples, ``between`` share, ``arc_deg``.
+    """
+    act = np.asarray(activations, dtype=np.float64)
+    names = list(names) if names is not None else [str(i) for i in range(act.shape[1])]
+    pur = direction_purity(disk, act, names=names)
+    angle_of = {}
+    for r in pur:
+        if r["expression"] is not None and r["expression"] not in angle_of:
+            angle_of[r["expression"]] = float(disk.angles[r["direction"]])
+    tot = act.sum(1)
+    share = act / np.maximum(tot, 1e-300)[:, None]
+    rows = []
+    for ia in range(act.shape[1]):
+        for ib in range(ia + 1, act.shape[1]):
+            a, b = names[ia], names[ib]
+            if a not in angle_of or b not in angle_of:
+                continue
+            others = np.delete(share, [ia, ib], axis=1).max(1) if act.shape[1] > 2 else np.zeros(len(act))
+            sel = (share[:, ia] >= min_share) & (share[:, ib] >= min_share) & (tot >= min_total) & (others < min_share)
+            if sel.sum() < 3:
+                continue
+            xy, _ = disk.locate(disk.params[sel])
+            phi = np.mod(np.arctan2(xy[:, 1], xy[:, 0]), 2 * np.pi)
+            pa, pb = angle_of[a], angle_of[b]
+            d = np.mod(pb - pa, 2 * np.pi)
+            lo, width = (pa, d) if d <= np.pi else (pb, 2 * np.pi - d)
+            inside = np.mod(phi - lo, 2 * np.pi) <= width + 1e-9
+            rows.append({"a": a, "b": b, "n": int(sel.sum()), "between": float(inside.mean()),
+                         "arc_deg": float(np.degrees(width))})
+    return rows
+
+
+def default_path(disk: ControlDisk) -> np.ndarray:
+    """A demo path: neutral -> the first direction's extreme -> along the rim through the next two -> neutral."""
+    order = np.argsort(np.mod(disk.angles, 2 * np.pi))
+    a = disk.angles[order[: min(3, len(order))]]
+    rim = [[0.95 * math.cos(t), 0.95 * math.sin(t)] for t in np.linspace(a[0], a[-1], 4)]
+    return np.array([[0.0, 0.0], *rim, [0.0, 0.0]])
+
+
+# --------------------------------------------------------------------------- figures
+def _sample_colors(disk, labels, label_names):
+    if labels is not None:
+        labels = np.asarray(labels)
+        cols = _colors(max(len(label_names or []), int(labels.max()) + 2))
+        c = np.array([cols[int(l)] if l >= 0 else (0.7, 0.7, 0.7, 1.0) for l in labels])
+        return c, None
+    inten = np.linalg.norm(disk.params - disk.neutral, axis=1)
+    return inten, "intensity (distance from neutral)"
+
+
+def fig_space(disk: ControlDisk, *, labels=None, label_names=None):
+    """Figure 3: the samples in (d1, d2, d3), two views, neutral marked."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 5), layout="constrained")
+    P = disk.params[:, :3] if disk.n_params >= 3 else np.pad(disk.params, ((0, 0), (0, 3 - disk.n_params)))
+    c, clabel = _sample_colors(disk, labels, label_names)
+    n0 = disk.neutral[:3]
+    for i, (elev, azim) in enumerate(((25, -60), (10, 30))):
+        ax = fig.add_subplot(1, 2, i + 1, projection="3d")
+        sc = ax.scatter(P[:, 0], P[:, 1], P[:, 2], c=c, s=4, alpha=0.6, cmap="viridis" if clabel else None,
+                        depthshade=False)
+        ax.scatter(*n0, c="k", marker="*", s=220, label="neutral", depthshade=False)
+        ax.view_init(elev=elev, azim=azim)
+        ax.set_xlabel("d1"), ax.set_ylabel("d2"), ax.set_zlabel("d3")
+        if i == 0:
+            ax.legend(loc="upper left")
+    if clabel:
+        fig.colorbar(sc, ax=fig.axes, shrink=0.6, label=clabel)
+    elif label_names:
+        from matplotlib.lines import Line2D
+
+        cols = _colors(len(label_names) + 1)
+        fig.legend([Line2D([], [], ls="", marker="o", color=cols[i]) for i in range(len(label_names))],
+                   label_names, loc="lower center", ncol=min(len(label_names), 8))
+    fig.suptitle("Figure 3: database samples in the first three appearance dimensions")
+    return fig
+
+
+def fig_hull(disk: ControlDisk):
+    """Figure 4: hull samples (black) and the dominant directions (neutral -> extreme)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 5), layout="constrained")
+    P = disk.params[:, :3]
+    H = P[disk.hull_indices]
+    E = disk.extremes[:, :3]
+    n0 = disk.neutral[:3]
+    cols = _colors(disk.n_directions)
+    for i, title in enumerate(("hull samples (first k dims)", "dominant directions")):
+        ax = fig.add_subplot(1, 2, i + 1, projection="3d")
+        ax.scatter(P[:, 0], P[:, 1], P[:, 2], c="0.8", s=2, alpha=0.4, depthshade=False)
+        if i == 0:
+            ax.scatter(H[:, 0], H[:, 1], H[:, 2], c="k", s=8, depthshade=False, label=f"{len(H)} hull samples")
+            ax.legend(loc="upper left")
+        else:
+            for j, e in enumerate(E):
+                ax.plot([n0[0], e[0]], [n0[1], e[1]], [n0[2], e[2]], color=cols[j], lw=2.5)
+                ax.text(e[0], e[1], e[2], str(j), color=cols[j], fontsize=11, weight="bold")
+        ax.scatter(*n0, c="k", marker="*", s=200, depthshade=False)
+        ax.set_title(title)
+        ax.set_xlabel("d1"), ax.set_ylabel("d2"), ax.set_zlabel("d3")
+    fig.suptitle(f"Figure 4: convex hull in {disk.k} dims ({len(disk.hull_indices)} samples) and "
+                 f"{disk.n_directions} dominant directions")
+    return fig
+
+
+def fig_tour(disk: ControlDisk, thumbnails=None, *, direction_names=None):
+    """Figure 5: the tour over the directions (3-D) and the directions embedded on the disk."""
+    from matplotlib.figure import Figure
+    from matplotlib.offsetbox import AnnotationBbox, OffsetImage
+    from matplotlib.patches import Circle
+
+    fig = Figure(figsize=(13, 6.2), layout="constrained")
+    cols = _colors(disk.n_directions)
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    D = disk.directions[:, :3]
+    D = D / np.maximum(np.linalg.norm(D, axis=1, keepdims=True), 1e-12)
+    loop = np.concatenate([disk.tour, disk.tour[:1]])
+    for j, d in enumerate(D):
+        ax.plot([0, d[0]], [0, d[1]], [0, d[2]], color=cols[j], lw=2)
+        ax.text(*(1.08 * d), str(j), color=cols[j], weight="bold")
+    ax.plot(D[loop, 0], D[loop, 1], D[loop, 2], color="0.3", lw=1.5, ls="--")
+    poly = [list(map(tuple, D[loop]))]
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    ax.add_collection3d(Poly3DCollection([[(0, 0, 0), tuple(D[a]), tuple(D[b])] for a, b in zip(loop[:-1], loop[1:])],
+                                         facecolor="0.6", alpha=0.25, edgecolor="none"))
+    del poly
+    ax.set_title(f"optimal tour (cost {disk.tour_cost:.3f} rad, gap {disk.tour_gap:.1e}, {disk.tour_method})\n"
+                 "directions' first 3 dims, normalised")
+    ax.set_xlabel("d1"), ax.set_ylabel("d2"), ax.set_zlabel("d3")
+
+    ax = fig.add_subplot(1, 2, 2)
+    ax.add_patch(Circle((0, 0), 1, fill=False, lw=1.5, color="0.3"))
+    xy = disk.direction_xy
+    for j, (x, y) in enumerate(xy):
+        ax.plot([0, x], [0, y], color=cols[j], lw=2)
+        name = f"{j}" + (f" {direction_names[j]}" if direction_names is not None and direction_names[j] else "")
+        ax.text(1.06 * x, 1.06 * y, name, color=cols[j], ha="center", va="center", fontsize=9, weight="bold")
+        if thumbnails is not None:
+            im = OffsetImage(_rgb(thumbnails[j]), zoom=min(1.0, 56 / max(thumbnails[j].shape[:2])))
+            ax.add_artist(AnnotationBbox(im, (1.36 * x, 1.36 * y), frameon=True, pad=0.1,
+                                         bboxprops={"edgecolor": cols[j], "lw": 2}))
+    ax.plot(0, 0, "k*", ms=14)
+    lim = 1.65 if thumbnails is not None else 1.2
+    ax.set_xlim(-lim, lim), ax.set_ylim(-lim, lim), ax.set_aspect("equal"), ax.axis("off")
+    ax.set_title("embedding on the disk (gaps proportional to the tour's angles, eq. 4)")
+    fig.suptitle("Figure 5: travelling-salesman tour and disk embedding")
+    return fig
+
+
+def _mosaic(disk, model, n, size):
+    h, w = size
+    ys = np.linspace(1, -1, n)
+    xs = np.linspace(-1, 1, n)
+    pts = np.array([(x, y) for y in ys for x in xs])
+    inside = np.linalg.norm(pts, axis=1) <= 1.0 + 1e-9
+    faces = disk.synthesize(model, pts[inside], size=size)
+    canvas = np.full((n * h, n * w, 3), 255, np.uint8)
+    it = iter(faces)
+    for k, ok in enumerate(inside):
+        if ok:
+            r, c = divmod(k, n)
+            canvas[r * h:(r + 1) * h, c * w:(c + 1) * w] = _rgb(next(it))
+    return canvas
+
+
+def fig_grid(disk: ControlDisk, model, *, n: int = 9, size=(96, 96)):
+    """Figure 6: faces synthesized on an n x n grid over the disk (cells outside the disk blank)."""
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Circle
+
+    canvas = _mosaic(disk, model, n, size)
+    fig = Figure(figsize=(10, 10.4), layout="constrained")
+    ax = fig.add_subplot(1, 1, 1)
+    H, W = canvas.shape[:2]
+    ax.imshow(canvas, extent=(-1 - 1 / (n - 1), 1 + 1 / (n - 1), -1 - 1 / (n - 1), 1 + 1 / (n - 1)))
+    ax.add_patch(Circle((0, 0), 1, fill=False, lw=1, color="tab:red", alpha=0.6))
+    cols = _colors(disk.n_directions)
+    for j, (x, y) in enumerate(disk.direction_xy):
+        ax.annotate(str(j), (x, y), color=cols[j], weight="bold", fontsize=12, ha="center", va="center",
+                    bbox={"boxstyle": "circle", "fc": "white", "ec": cols[j], "alpha": 0.8})
+    ax.set_xlabel("x"), ax.set_ylabel("y")
+    ax.set_title(f"Figure 6: faces synthesized over the disk ({n} x {n} grid, CM2 + appearance model); "
+                 "numbers: directions")
+    return fig
+
+
+def fig_strip(disk: ControlDisk, model, waypoints, *, n_frames: int = 10, size=(112, 112)):
+    """Figure 7: frames along a path, with the path drawn on the disk."""
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Circle
+
+    wp = np.asarray(waypoints, dtype=float)
+    path = disk_path(wp, frames_per_segment=40)
+    idx = np.linspace(0, len(path) - 1, n_frames).round().astype(int)
+    faces = disk.synthesize(model, path[idx], size=size)
+    fig = Figure(figsize=(2 + 1.3 * n_frames, 2.6), layout="constrained")
+    gs = fig.add_gridspec(1, n_frames + 1, width_ratios=[1.4] + [1] * n_frames)
+    ax = fig.add_subplot(gs[0, 0])
+    ax.add_patch(Circle((0, 0), 1, fill=False, color="0.3"))
+    ax.plot(path[:, 0], path[:, 1], "-", color="tab:blue")
+    ax.plot(path[idx, 0], path[idx, 1], "o", color="tab:orange", ms=4)
+    for j, (x, y) in enumerate(disk.direction_xy):
+        ax.plot([0, x], [0, y], color="0.8", lw=0.8)
+    ax.set_xlim(-1.1, 1.1), ax.set_ylim(-1.1, 1.1), ax.set_aspect("equal"), ax.axis("off")
+    for i, f in enumerate(faces):
+        a = fig.add_subplot(gs[0, i + 1])
+        a.imshow(_rgb(f))
+        a.set_title(f"({path[idx[i], 0]:.2f},{path[idx[i], 1]:.2f})", fontsize=7)
+        a.axis("off")
+    fig.suptitle("Figure 7: synthesized frames along a path through the disk")
+    return fig, faces
+
+
+def fig_continuity(disk: ControlDisk):
+    """Step sizes along circles (TPS vs piecewise linear) and the smoothing's cross-validation."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(12, 4), layout="constrained")
+    theta = np.linspace(0, 2 * np.pi, 721)
+    ext = float(disk.extents.mean())
+    for i, r in enumerate((0.5, 1.0)):
+        ax = fig.add_subplot(1, 3, i + 1)
+        pts = np.stack([r * np.cos(theta), r * np.sin(theta)], 1)
+        for name, f, col in (("TPS (CM2)", disk.disk, "tab:blue"), ("piecewise linear", disk.piecewise_linear,
+                                                                        "tab:orange")):
+            c = f(pts)
+            step = np.linalg.norm(np.diff(c, axis=0), axis=1) / (theta[1] * r) / ext
+            ax.plot(np.degrees(theta[:-1]), step, color=col, label=name, lw=1)
+        for a in np.degrees(np.mod(disk.angles, 2 * np.pi)):
+            ax.axvline(a, color="0.8", lw=0.8, zorder=0)
+        ax.set_xlabel("angle on the disk (deg); grey: directions")
+        ax.set_ylabel("|dc/ds| / mean extent")
+        ax.set_title(f"rate of change along the circle r = {r}")
+        ax.legend(fontsize=8)
+    ax = fig.add_subplot(1, 3, 3)
+    if len(disk.cv_smoothing):
+        ax.loglog(disk.cv_smoothing, disk.cv_error, "o-")
+        ax.axvline(disk.smoothing, color="tab:red", ls="--", label=f"chosen {disk.smoothing:g}")
+        ax.legend()
+    ax.set_xlabel("TPS smoothing"), ax.set_ylabel("held-out squared error")
+    ax.set_title("smoothing by cross-validation")
+    return fig
+
+
+# --------------------------------------------------------------------------- the report
+def _table(rep, name, caption, rows):
+    header = []
+    for r in rows:
+        for k in r:
+            if k not in header:
+                header.append(k)
+    flat = []
+    for r in rows:
+        flat.append([_cell(r.get(h)) for h in header])
+    rep.add_table(name, flat, header=header, caption=caption)
+
+
+def _cell(v):
+    if v is None:
+        return ""
+    if isinstance(v, (dict, list)):
+        import json
+
+        return json.dumps(v)
+    if isinstance(v, (np.floating, float)):
+        return float(v)
+    if isinstance(v, (np.integer, np.bool_)):
+        return v.item()
+    return v
+
+
+def write_disk_report(directory, disk: ControlDisk, *, model=None, activations=None, expression_names=None,
+                      summary=None, extra=None, title: str = "facedisk: control disk", path_waypoints=None,
+                      grid: int = 9, face_size=(96, 96)) -> Path:
+    """Write the control disk's report (HTML, PNG, JSON) to ``directory``.
+
+    Parameters
+    ----------
+    directory : str or Path
+        Output folder (created).
+    disk : ControlDisk
+    model : AppearanceModel, optional
+        Needed for the face figures (5's thumbnails, 6, 7).
+    activations : (N, n_expr) array_like, optional
+        Known expression intensities of the samples (the sample actor): colours
+        figure 3 and adds the purity and mixture tables.
+    expression_names : sequence of str, optional
+    summary : dict, optional
+        The bundle's summary (``Bundle.summary()``), added to the JSON.
+    extra : dict, optional
+        More JSON-able figures (the key-expression claim, build timings).
+    title : str, optional
+    path_waypoints : (P, 2) array_like, optional
+        The path of figure 7 (default: :func:`default_path`).
+    grid : int, optional
+        Grid size of figure 6.
+    face_size : (h, w), optional
+        Size of the synthesized faces.
+
+    Returns
+    -------
+    index : Path
+        The report's ``index.html``.
+    """
+    from ._report import Report
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    rep = Report(directory, title)
+    labels = None
+    names = list(expression_names) if expression_names is not None else None
+    purity = mixtures = None
+    if activations is not None:
+        act = np.asarray(activations, dtype=float)
+        labels = np.where(act.max(1) > 0.15, act.argmax(1), -1)
+        names = names or [str(i) for i in range(act.shape[1])]
+        purity = direction_purity(disk, act, names=names)
+        mixtures = mixture_betweenness(disk, act, names=names)
+    dir_names = [r["expression"] for r in purity] if purity else None
+
+    neutral_txt = (f"sample {disk.neutral_index}" if disk.neutral_index >= 0 else "a given vector")
+    rep.add_figure("fig3_space", fig_space(disk, labels=labels, label_names=names),
+                   f"Figure 3. Samples in the first three appearance dimensions; neutral ({neutral_txt}; "
+                   f"{disk.notes[0] if disk.notes else ''}) marked by the star."
+                   + (" Colours: dominant known expression (grey: neutral)." if labels is not None else
+                      " Colour: distance from neutral."))
+    rep.add_figure("fig4_hull", fig_hull(disk),
+                   f"Figure 4. Left: the {len(disk.hull_indices)} samples on the convex hull of the first {disk.k} "
+                   f"dimensions. Right: the {disk.n_directions} dominant directions (mean-shift modes over the hull "
+                   f"samples' directions, bandwidth {disk.bandwidth:.3f} rad), neutral -> extreme.")
+    thumbs = disk.synthesize(model, disk.direction_xy, size=face_size) if model is not None else None
+    rep.add_figure("fig5_tour", fig_tour(disk, thumbs, direction_names=dir_names),
+                   f"Figure 5. Left: the optimal travelling-salesman tour over the directions' angles (cost "
+                   f"{disk.tour_cost:.4f} rad, lower bound {disk.tour_lower_bound:.4f}, gap {disk.tour_gap:.2e}, "
+                   f"{disk.tour_method}, proven optimal: {disk.tour_proven_optimal}). Right: the directions on the "
+                   "disk in tour order" + (", each with the face synthesized at its extreme (radius 1)."
+                                           if thumbs is not None else "."))
+    strip_faces = None
+    if model is not None:
+        rep.add_figure("fig6_grid", fig_grid(disk, model, n=grid, size=face_size),
+                       "Figure 6. Faces synthesized over the disk: every grid point inside the unit disk through CM2 "
+                       "and the appearance model. Centre: neutral; rim: full intensity.")
+        wp = default_path(disk) if path_waypoints is None else np.asarray(path_waypoints, float)
+        fig7, strip_faces = fig_strip(disk, model, wp, size=(face_size[0] + 16, face_size[1] + 16))
+        rep.add_figure("fig7_strip", fig7, "Figure 7. Frames along a path through the disk (left: the path).")
+    rep.add_figure("continuity", fig_continuity(disk),
+                   "Continuity: the rate of change of the appearance along circles of the disk for the TPS (CM2) "
+                   "and a piecewise-linear mapping (linear in polar coordinates between neighbouring directions, "
+                   "exact at the anchors); the piecewise-linear one jumps at every direction (a kink in the "
+                   "expression's motion), the TPS varies smoothly. Right: the smoothing's cross-validation.")
+
+    res = disk.residuals()
+    cont = disk.continuity()
+    _table(rep, "tour", "Tour", [
+        {"directions": disk.n_directions, "tour": " ".join(map(str, disk.tour)), "cost_rad": round(disk.tour_cost, 5),
+         "lower_bound_rad": round(disk.tour_lower_bound, 5), "gap": f"{disk.tour_gap:.2e}",
+         "method": disk.tour_method, "proven_optimal": disk.tour_proven_optimal}])
+    _table(rep, "directions", "Directions", [
+        {"direction": j, "angle_deg": round(float(np.degrees(disk.angles[j])), 1),
+         "extreme_sample": int(disk.extreme_indices[j]), "extent": round(float(disk.extents[j]), 4),
+         "support": int(disk.support[j]),
+         **({"expression": purity[j]["expression"], "purity": round(purity[j]["purity"], 3)} if purity else {})}
+        for j in range(disk.n_directions)])
+    _table(rep, "residuals", "Mapping residuals (CM2 at its training points, over the mean extent)", [res])
+    _table(rep, "continuity_table", "Continuity (largest step over the mean extent per unit length; kink: largest "
+           "second difference over the median step)", [{"mapping": k, **{a: round(b, 4) for a, b in v.items()}}
+                                                       for k, v in cont.items()])
+    if purity:
+        _table(rep, "purity", "Purity: dominant known expression among each direction's 30 nearest samples", purity)
+    if mixtures:
+        _table(rep, "mixtures", "Mixtures: share of two-expression samples placed between the two directions", mixtures)
+    if extra and "key_expression_claim" in extra:
+        kc = dict(extra["key_expression_claim"])
+        images = kc.pop("images", None)
+        _table(rep, "key_expressions", "Key expressions (A-database): share of the database's modelled variance "
+               "that the span of the key expressions misses (key), against the best linear model of the same rank "
+               "(pca) and as many random samples (random)", [kc])
+        if images and "full" in images:
+            _table(rep, "key_expressions_images",
+                   f"The claim on images: appearance models trained on the {images['n_key']} key frames, on as many "
+                   f"random frames, and on all frames, projecting the same {images['n_eval']} frames (RMS shape "
+                   "error in pixels, RMS texture error in grey levels)",
+                   [{"model": k, **images[k]} for k in ("full", "key", "random") if k in images])
+    _table(rep, "notes", "Notes", [{"note": n} for n in disk.notes] or [{"note": "none"}])
+    figures = {"summary": summary, "residuals": res, "continuity": cont, "purity": purity, "mixtures": mixtures,
+               "smoothing": {"chosen": disk.smoothing, "grid": list(map(float, disk.cv_smoothing)),
+                             "cv_error": list(map(float, disk.cv_error))},
+               "placed_fraction": disk.placed_fraction, "notes": disk.notes, **(extra or {})}
+    rep.add_json("report", figures)
+    out = rep.write()
+    return Path(out) if out is not None else directory / "index.html"

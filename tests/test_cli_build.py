@@ -1,0 +1,194 @@
+"""``facedisk build | inspect | synth | animate`` on a small drawn-face session (fast, known activations)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from annotate._cli import main
+
+EXPR = ("joy", "surprise", "anger", "jaw_open")
+
+
+def _drawn_face(shape, size):
+    """A cheap face drawing from 68 iBUG points: skin, brows, eyes, nose, lips, mouth cavity."""
+    import cv2
+
+    img = np.full((size, size, 3), (90, 110, 130), np.uint8)
+    p = np.round(shape).astype(np.int32)
+    hull = cv2.convexHull(np.vstack([p[:17], p[17:27] - [0, 8]]))
+    cv2.fillConvexPoly(img, hull, (150, 180, 220))
+    for a, b in ((17, 22), (22, 27)):
+        cv2.polylines(img, [p[a:b]], False, (40, 60, 80), 2)
+    for a in (36, 42):
+        cv2.fillPoly(img, [p[a:a + 6]], (250, 250, 250))
+        c = p[a:a + 6].mean(0).astype(int)
+        cv2.circle(img, tuple(int(v) for v in c), 2, (60, 40, 20), -1)
+    cv2.polylines(img, [p[27:31]], False, (110, 130, 170), 1)
+    cv2.fillPoly(img, [p[48:60]], (90, 90, 190))
+    cv2.fillPoly(img, [p[60:68]], (40, 30, 70))
+    return img
+
+
+def make_session(folder: Path, n: int = 240, size: int = 128, seed: int = 0, with_landmarks=None):
+    """Write a video of a drawn face performing 4 expressions (and mixtures), and its session."""
+    import cv2
+
+    from capture import ExpressionRig
+    from capture._landmark_io import read_pts
+    from capture._session import Session, Status
+
+    EXPRESSIONS = ExpressionRig.expressions
+    base = read_pts(Path(__file__).resolve().parents[1] / "capture" / "data" / "astronaut_ibug68.pts")
+    base = (base - base.mean(0)) * (0.55 * size / np.ptp(base[:, 0])) + [size / 2, size / 2 + 4]
+    rig = ExpressionRig(base)
+    rng = np.random.default_rng(seed)
+    cols = [EXPRESSIONS.index(e) for e in EXPR]
+    act = np.zeros((n, len(EXPRESSIONS)))
+    t = np.arange(n)
+    seg = n // 8
+    for k in range(8):  # each expression twice, as a ramp up and down; the last two segments mix neighbours
+        sl = slice(k * seg, (k + 1) * seg)
+        ramp = np.sin(np.pi * (t[sl] - k * seg) / seg) * rng.uniform(0.8, 1.0)
+        if k < 6:
+            act[sl, cols[k % 4]] = ramp
+        else:
+            act[sl, cols[k - 6]] = 0.5 * ramp
+            act[sl, cols[k - 5]] = 0.5 * ramp
+    act[:12] = 0
+    video = folder / "drawn.mp4"
+    vw = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, (size, size))
+    L = []
+    for i in range(n):
+        shape = rig(act[i]) + 0.3 * rng.standard_normal((68, 2))
+        vw.write(_drawn_face(shape, size))
+        L.append(shape)
+    vw.release()
+    L = np.array(L, np.float32)
+    np.savez(folder / "drawn_truth.npz", activations=act.astype(np.float32), expressions=np.array(EXPRESSIONS))
+    path = folder / "session.h5"
+    rows = np.arange(n) if with_landmarks is None else np.asarray(with_landmarks)
+    with Session.create(path, video=video, scheme="ibug68") as s:
+        s.set_landmarks(rows, L[rows], status=Status.MANUAL, source="test")
+    return path, act
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    d = tmp_path_factory.mktemp("build")
+    session, act = make_session(d)
+    bundle = d / "bundle.h5"
+    rc = main(["build", str(session), "--out", str(bundle), "--size", "48", "--no-claim", "--neutral-frame", "3"])
+    assert rc == 0
+    return d, session, bundle, act
+
+
+def test_build_and_inspect(built, capsys):
+    d, session, bundle, act = built
+    capsys.readouterr()
+    assert main(["inspect", str(bundle), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["n_samples"] == 240
+    assert s["neutral_index"] == 3  # the given neutral frame (every frame has landmarks)
+    assert s["n_directions"] >= 3
+    assert s["tour_proven_optimal"] and s["tour_gap"] <= 1e-9
+    assert len(s["tour"]) == s["n_directions"] and sorted(s["tour"]) == list(range(s["n_directions"]))
+    assert 0 < s["appearance_model"]["variance_explained"] <= 1
+    assert s["inputs"][0]["frames_used"] == 240 and len(s["inputs"][0]["sha256"]) == 64
+    assert "appearance_model_s" in s["build_timings_s"]
+    assert main(["inspect", str(bundle)]) == 0
+    text = capsys.readouterr().out
+    assert "tour:" in text and "variance shares" in text
+
+
+def test_directions_follow_the_known_expressions(built):
+    from model import load_bundle
+    from model._report_disk import direction_purity
+
+    d, session, bundle, act = built
+    b = load_bundle(bundle)
+    from capture import ExpressionRig
+
+    rows = direction_purity(b.disk, act, names=ExpressionRig.expressions)
+    assert min(r["purity"] for r in rows) >= 0.8
+    # jaw_open and surprise both open the drawn mouth; at least three of the four get their own direction
+    assert len({r["expression"] for r in rows} & set(EXPR)) >= 3
+
+
+def test_synth_and_animate(built, capsys):
+    import cv2
+
+    d, session, bundle, act = built
+    face = d / "face.png"
+    assert main(["synth", str(bundle), "--at", "0.6,0.2", "--out", str(face), "--size", "64"]) == 0
+    img = cv2.imread(str(face))
+    assert img.shape == (64, 64, 3) and img.std() > 5
+    centre = d / "centre.png"
+    assert main(["synth", str(bundle), "--at", "0,0", "--out", str(centre), "--size", "64"]) == 0
+    assert np.abs(cv2.imread(str(centre)).astype(int) - img).mean() > 1  # different expressions
+    gif = d / "clip.gif"
+    assert main(["animate", str(bundle), "--path", "0,0:0.9,0:0,0.9", "--out", str(gif), "--frames-per-segment",
+                 "4", "--size", "48"]) == 0
+    from PIL import Image
+
+    with Image.open(gif) as im:
+        assert im.n_frames == 9
+    mp4 = d / "clip.mp4"
+    assert main(["animate", str(bundle), "--path", "0,0:0.5,0.5", "--out", str(mp4), "--frames-per-segment", "5",
+                 "--size", "48"]) == 0
+    cap = cv2.VideoCapture(str(mp4))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    cap.release()
+    assert n == 6
+
+
+def test_errors_are_clear(built, tmp_path, capsys):
+    d, session, bundle, act = built
+    capsys.readouterr()
+    assert main(["synth", str(bundle), "--at", "0.6", "--out", str(tmp_path / "x.png")]) == 2
+    assert "X,Y" in capsys.readouterr().err
+    assert main(["animate", str(bundle), "--path", "0,0", "--out", str(tmp_path / "x.mp4")]) == 2
+    assert "at least two points" in capsys.readouterr().err
+    assert main(["animate", str(bundle), "--path", "0,0:1,0", "--out", str(tmp_path / "x.avi2")]) == 2
+    assert "suffix" in capsys.readouterr().err
+    assert main(["inspect", str(tmp_path / "none.h5")]) == 2
+    assert "no such bundle" in capsys.readouterr().err
+    # --out must never clobber a session
+    assert main(["build", str(session), "--out", str(session), "--no-claim"]) == 2
+    assert "not a facedisk bundle" in capsys.readouterr().err
+    assert main(["inspect", str(session)]) == 2
+    assert "not a facedisk bundle" in capsys.readouterr().err
+
+
+def test_too_few_frames_and_bad_neutral(tmp_path, capsys):
+    session, _ = make_session(tmp_path, n=40, with_landmarks=np.arange(5))
+    assert main(["build", str(session), "--out", str(tmp_path / "b.h5")]) == 2
+    err = capsys.readouterr().err
+    assert "only 5 frame(s) with landmarks" in err and str(session) in err
+    session2, _ = make_session(tmp_path / "x" if (tmp_path / "x").mkdir() is None else tmp_path, n=40,
+                               with_landmarks=np.arange(20))
+    assert main(["build", str(session2), "--out", str(tmp_path / "b.h5"), "--neutral-frame", "30"]) == 2
+    assert "--neutral-frame 30 has no usable landmarks" in capsys.readouterr().err
+    assert not (tmp_path / "b.h5").exists()
+
+
+@pytest.mark.slow
+def test_build_with_report_and_claim(tmp_path):
+    session, act = make_session(tmp_path, n=200)
+    bundle = tmp_path / "b.h5"
+    rep = tmp_path / "report"
+    assert main(["build", str(session), "--out", str(bundle), "--report", str(rep), "--size", "48"]) == 0
+    for name in ("index.html", "report.json", "fig3_space.png", "fig4_hull.png", "fig5_tour.png", "fig6_grid.png",
+                 "fig7_strip.png", "continuity.png"):
+        assert (rep / name).is_file(), name
+    r = json.loads((rep / "report.json").read_text())["report"]
+    assert r["truth"].endswith("drawn_truth.npz")  # found beside the video
+    assert len(r["purity"]) == r["summary"]["n_directions"]
+    claim = r["key_expression_claim"]
+    assert claim["images"]["key"]["n_params"] <= claim["n_key"]
+    assert claim["key_unexplained"] >= claim["pca_unexplained"] - 1e-12
