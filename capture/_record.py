@@ -218,6 +218,8 @@ def record_device(device, out, *, size=None, fps=None, fourcc=None, codec="auto"
     out = Path(out)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out}: the session file exists (use --force)")
+    if isinstance(device, str) and device.isdigit():
+        device = int(device)
     with V4L2Source(device, fourcc=fourcc, size=size, fps=fps) as src:
         return record_session(src, out, codec=codec, max_frames=max_frames, duration=duration,
                               scheme=scheme, overwrite=overwrite, progress=progress)

@@ -281,29 +281,38 @@ class VideoFileSource(FrameSource):
         return _as_bgr(img)
 
     def _seek(self, k: int) -> bool:
-        """Seek so that the next frame read is ``k``; verify by presentation time."""
+        """Seek so that the next frame read is ``k``; verify by presentation time.
+
+        Seeks to frame ``k - 1`` (then further back when the container lands
+        late or somewhere unknown), grabs it, finds which frame it really is from
+        its presentation time, and decodes forward to ``k``. Returns False when
+        nothing could be verified (the caller then decodes from the start).
+        """
         cv2 = _cv2()
         ts = self._timestamps
         if k == 0:
             self._reopen()
             return True
         if ts is None or not np.all(np.diff(ts) > 0):
-            return False  # nothing to verify against: caller decodes from the start
-        # Seek to frame k - 1, grab it and check its time: the next read is then k.
-        target = k - 1
-        self._cap.set(cv2.CAP_PROP_POS_FRAMES, target)
-        if not self._cap.grab():
-            return False
-        got = self._pts()
-        tol = 0.25 / max(self._fps, 1e-6)
-        j = int(np.searchsorted(ts, got - tol))
-        if j >= len(ts) or abs(ts[j] - got) > tol or j > target:
-            return False
-        self._pos = j + 1
-        if k - self._pos > 4 * self.FORWARD_WINDOW:
-            return False
-        self._grab_to(k)
-        return True
+            return False  # nothing to verify against
+        tol = 0.25 * float(np.min(np.diff(ts))) if len(ts) > 1 else 1e-3
+        for back in (0, self.FORWARD_WINDOW, 8 * self.FORWARD_WINDOW):
+            target = k - 1 - back
+            if target < 0:
+                self._reopen()
+                return True
+            self._cap.set(cv2.CAP_PROP_POS_FRAMES, target)
+            if not self._cap.grab():
+                continue
+            got = self._pts()
+            j = int(np.searchsorted(ts, got - tol))
+            if j >= len(ts) or abs(ts[j] - got) > tol or j > k - 1:
+                continue  # landed on an unknown time, or after k - 1
+            self._pos = j + 1
+            if k - self._pos > 16 * self.FORWARD_WINDOW:
+                continue  # landed far too early: try the next back-off (or the start)
+            return True
+        return False
 
     def read(self, index: int) -> np.ndarray:
         k = self._check_index(index)

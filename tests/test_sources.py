@@ -254,3 +254,46 @@ def test_devices_command_prints_formats(monkeypatch, capsys):
     out = capsys.readouterr().out
     assert "/dev/video0: Cam (uvcvideo)" in out and "640x480 @ 30, 15 fps" in out
     assert "/dev/video1: Cam (uvcvideo): not a capture device" in out
+
+
+class _SloppySeek:
+    """A VideoCapture whose seeks land ``offset`` frames off (as some containers do)."""
+
+    def __init__(self, cap, offsets, counter):
+        self._cap = cap
+        self._offsets = list(offsets)
+        self.counter = counter
+
+    def set(self, prop, value):
+        import cv2
+
+        if prop == cv2.CAP_PROP_POS_FRAMES:
+            off = self._offsets[self.counter[0] % len(self._offsets)]
+            self.counter[0] += 1
+            value = max(0, value + off)
+        return self._cap.set(prop, value)
+
+    def __getattr__(self, name):
+        return getattr(self._cap, name)
+
+
+@pytest.mark.parametrize("offsets", [[3], [-9], [5, 0], [40, 40, 40]])
+def test_seek_verification_recovers_from_inexact_seeks(tmp_path, offsets, monkeypatch):
+    path = tmp_path / "clip.mp4"
+    make_video(path, n=120)
+    seq = _decode_all(path)
+    src = VideoFileSource(path)
+    src.FORWARD_WINDOW = 4  # force real seeks on short hops
+    orig_reopen = src._reopen
+    seeks = [0]
+
+    def reopen():
+        orig_reopen()
+        src._cap = _SloppySeek(src._cap, offsets, seeks)
+
+    monkeypatch.setattr(src, "_reopen", reopen)
+    reopen()
+    for k in [60, 119, 1, 90, 30, 31, 100, 0, 75]:
+        assert_array_equal(src.read(k), seq[k], err_msg=f"frame {k}, offsets {offsets}")
+    assert seeks[0] >= 7  # the reads did go through (sloppy) seeks
+    src.close()
