@@ -210,7 +210,7 @@ class _State:
         entry = {"time": t, "op": op, "source": rec.get("source", "")}
         if frames is not None:
             entry["frames"] = rec["frames"]
-        for k in ("status", "forced", "note"):
+        for k in ("status", "forced", "replaced", "note"):
             if k in rec:
                 entry[k] = rec[k]
         if op == "status" or op == "landmarks":
@@ -242,7 +242,7 @@ class _State:
                 v.create_dataset("frame_numbers", data=self.frame_numbers.astype(np.int64))
             g = f.create_group("frames")
             g.attrs["schema_version"] = SCHEMA_VERSION
-            g.attrs["scheme"] = self.scheme_json
+            g.create_dataset("scheme", data=self.scheme_json, dtype=str_t)
             g.attrs["scheme_name"] = json.loads(self.scheme_json)["name"]
             chunks = (min(256, max(1, len(self.status))),) + self.landmarks.shape[1:]
             g.create_dataset("landmarks", data=self.landmarks, chunks=chunks,
@@ -299,7 +299,8 @@ class _State:
                 s.pts = v["pts"][()] if "pts" in v else None
                 s.monotonic = v["monotonic"][()] if "monotonic" in v else None
                 g = f["frames"]
-                s.scheme_json = str(g.attrs["scheme"])
+                s.scheme_json = (g["scheme"].asstr()[()] if "scheme" in g
+                                 else str(g.attrs["scheme"]))  # files of the first hour
                 s.landmarks = g["landmarks"][()].astype(np.float32)
                 s.status = g["status"][()].astype(np.uint8)
                 s.confidence = g["confidence"][()].astype(np.float32)
@@ -309,7 +310,8 @@ class _State:
                 keys = f["review/frames"][()].tolist()
                 reasons = f["review/reasons"].asstr()[()].tolist()
                 s.review = dict(zip(keys, reasons))
-                s.metadata = json.loads(f["metadata/json"].asstr()[()])
+                m = f["metadata"]
+                s.metadata = json.loads(m["json"].asstr()[()] if "json" in m else m.attrs["json"])
                 s.iterations = [json.loads(e) for e in f["iterations/entries"].asstr()[()]]
             except (KeyError, TypeError) as exc:
                 raise ValueError(f"{path}: damaged or incomplete session file ({exc})") from None
@@ -905,6 +907,11 @@ class Session:
                 f"{self.path}: refusing to {what} manual/corrected landmarks of frames "
                 f"{_frames_list(np.sort(hit))} with {new_status.name} ones (pass force=True)")
 
+    def _replaced(self, f) -> dict:
+        """``{status name: count}`` of the frames an edit replaces (NONE left out)."""
+        vals, counts = np.unique(self._s.status[f], return_counts=True)
+        return {Status(int(v)).name: int(c) for v, c in zip(vals, counts) if v != Status.NONE}
+
     # ------------------------------------------------------------ edits
     def set_landmarks(self, frames, points, *, status, source, confidence=None, force=False):
         """Set the landmarks of some frames.
@@ -950,7 +957,8 @@ class Session:
             return
         order = np.argsort(f)  # records store sorted runs
         rec = {"op": "landmarks", "time": time.time(), "frames": _ranges(f), "status": int(st),
-               "source": src, "points": _b64(p[order].astype("<f4")), "forced": bool(force)}
+               "source": src, "points": _b64(p[order].astype("<f4")), "forced": bool(force),
+               "replaced": self._replaced(f)}
         if confidence is not None:
             rec["confidence"] = _b64(np.asarray(c)[order].astype("<f4"))
         self._commit(rec)
@@ -972,7 +980,7 @@ class Session:
                                  f"{_frames_list(np.sort(hit))} to {st.name} (pass force=True)")
         if f.size:
             self._commit({"op": "status", "time": time.time(), "frames": _ranges(f),
-                          "status": int(st), "source": src, "forced": bool(force)})
+                          "status": int(st), "source": src, "forced": bool(force), "replaced": self._replaced(f)})
 
     def clear(self, frames, *, source, force=False):
         """Remove the landmarks of frames (NaN, status NONE); manual ones need ``force``."""
@@ -982,7 +990,7 @@ class Session:
         self._check_protected(f, Status.NONE, force, "clear")
         if f.size:
             self._commit({"op": "clear", "time": time.time(), "frames": _ranges(f),
-                          "source": src, "forced": bool(force)})
+                          "source": src, "forced": bool(force), "replaced": self._replaced(f)})
 
     def set_review(self, frames, reasons="", *, source="facedisk"):
         """Mark frames "to review", with a reason each (or one for all)."""

@@ -104,6 +104,7 @@ def test_manual_landmarks_are_never_overwritten_silently(session):
     # explicit force, and manual over manual, are allowed
     s.set_landmarks(2, np.zeros((68, 2)), status=Status.TRACKED, source="tracker", force=True)
     assert s.status[2] == Status.TRACKED and s.history[-1]["forced"] is True
+    assert s.history[-1]["replaced"] == {"MANUAL": 1}  # the audit trail says what was lost
     s.set_landmarks(4, _pts(4), status=Status.CORRECTED, source="user")
     s.set_status([5], Status.REJECTED, source="tracker")
     assert s.status[5] == Status.REJECTED
