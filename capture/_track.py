@@ -272,14 +272,14 @@ class Tracker:
         out_s, out_r, out_d, out_f, out_i = [], [], [], [], []
         for i, img in enumerate(frames):
             g = _grey(img)
-            pyr = fit.prepare(g)
+            pyr = fit.prepare(g, around=prev)
             r = fit(None, prev, pyramid=pyr, start_level=1)
             failed = self._failed(r, recent, prev_scale)
             reinit = False
             if failed:
                 reinit = True
                 warm = r
-                r2 = self.reinitialise(g, good, pyramid=pyr, previous=prev)
+                r2 = self.reinitialise(g, good, previous=prev)
                 if r2 is not None and r2.residual < r.residual:
                     r = r2
                 failed = self._failed(r, recent, None)

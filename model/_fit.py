@@ -137,6 +137,14 @@ def _extrapolated_barycentric(points: np.ndarray, vertices: np.ndarray, triangle
     return t, lam[np.arange(len(points)), t]
 
 
+class _Pyramid(list):
+    """Grey float32 images by octave, of the image region whose top-left pixel is ``offset``."""
+
+    def __init__(self, levels, offset=(0, 0)):
+        super().__init__(levels)
+        self.offset = np.asarray(offset, dtype=np.float64)
+
+
 class _Level:
     """One pyramid level: reference frame, shape and appearance models, precomputed IC update."""
 
@@ -293,29 +301,39 @@ class _Level:
         Jqv[:, 1, 0], Jqv[:, 1, 1], Jqv[:, 1, 3] = s0[:, 1], s0[:, 0], 1
         self.Jv = np.concatenate([Jqv, S.reshape(P, 2, n_s)], axis=2).reshape(2 * P, 4 + n_s)
         self._s0n2 = float((s0 ** 2).sum())
+        self._s0f = s0.ravel()
+        self._s0r = np.stack([-s0[:, 1], s0[:, 0]], axis=1).ravel()  # s0 rotated by 90 degrees
+        # pixel positions in the reference frame are linear in p: u + G p (B reproduces affine maps)
+        G = np.concatenate([JS[:, 0, :], JS[:, 1, :]], axis=0)  # (2M, k)
+        self._G = np.ascontiguousarray(G, np.float32)
+        self._u = np.ascontiguousarray(np.concatenate([u[:, 0], u[:, 1]]), np.float32)
 
     # ------------------------------------------------------------------ pose/params <-> shape
     def project(self, shape):
         """(A (2, 2), t (2,), p (k,)) of an image shape at this level's octave."""
         mu = shape.mean(axis=0)
-        d = shape - mu
-        s0 = self.s0
-        a = float((s0 * d).sum()) / self._s0n2
-        b = float((s0[:, 0] * d[:, 1] - s0[:, 1] * d[:, 0]).sum()) / self._s0n2
+        d = (shape - mu).ravel()
+        a = float(self._s0f @ d) / self._s0n2
+        b = float(self._s0r @ d) / self._s0n2
         A = np.array([[a, -b], [b, a]])
         Ainv = np.array([[a, b], [-b, a]]) / (a * a + b * b)
-        ref = d @ Ainv.T
-        p = self.S.T @ (ref - s0).ravel()
+        ref = d.reshape(-1, 2) @ Ainv.T
+        p = self.S.T @ (ref.ravel() - self._s0f)
         return A, mu, p
 
     def shape_ref(self, p):
         return self.s0 + (self.S @ p).reshape(-1, 2)
 
     def sample(self, img, A, t, p):
-        v = self.shape_ref(p) @ A.T + t
-        pts = self.B @ v
-        pts = pts.astype(np.float32)
-        return cv2.remap(img, pts[:, 0:1], pts[:, 1:2], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
+        """Texture (M,) float32 of ``img`` under the pose (A, t) and shape parameters p."""
+        q = self._u + self._G @ p.astype(np.float32)
+        M = self.n_pixels
+        px, py = q[:M], q[M:]
+        a, b = float(A[0, 0]), float(A[1, 0])
+        mx = a * px - b * py + float(t[0])
+        my = b * px + a * py + float(t[1])
+        return cv2.remap(img, mx.reshape(M, 1), my.reshape(M, 1), cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)[:, 0]
 
     def residual(self, tex):
         t = tex.astype(np.float64)
@@ -355,7 +373,7 @@ class _Level:
             if step < tol:
                 converged = True
                 break
-        return self.shape_ref(p) @ A.T + t, A, t, p, n, converged
+        return self.shape_ref(p) @ A.T + t, A, t, p, n, converged, tex
 
 
 class AAMFitter:
@@ -450,9 +468,38 @@ class AAMFitter:
     def n_octaves(self) -> int:
         return max(lv.octave for lv in self.levels) + 1
 
-    def prepare(self, image):
-        """The image pyramid a fit samples (grey float32), reusable for several starts."""
-        return _pyramid(_to_grey_float(image), self.n_octaves, self.options["blur"])
+    def prepare(self, image, *, around=None, margin=0.6):
+        """The image pyramid a fit samples (grey float32), reusable for several starts.
+
+        Parameters
+        ----------
+        image : (H, W) or (H, W, 3) uint8
+        around : (P, 2) array_like, optional
+            Only the region around this shape (its box grown by ``margin`` times its size on each
+            side) is prepared: faster, for fits that start near it.
+        margin : float
+
+        Returns
+        -------
+        _Pyramid
+        """
+        img = np.asarray(image)
+        if img.ndim not in (2, 3):
+            raise ValueError(f"image: expected a (H, W) grey or (H, W, 3) BGR image, got shape {img.shape}")
+        ox = oy = 0
+        if around is not None:
+            s = np.asarray(around, dtype=np.float64)
+            lo, hi = s.min(axis=0), s.max(axis=0)
+            pad = margin * (hi - lo).max() + 8
+            step = 2 ** (self.n_octaves - 1)
+            x0 = max(0, int(np.floor((lo[0] - pad) / step)) * step)
+            y0 = max(0, int(np.floor((lo[1] - pad) / step)) * step)
+            x1 = min(img.shape[1], int(np.ceil(hi[0] + pad)))
+            y1 = min(img.shape[0], int(np.ceil(hi[1] + pad)))
+            if x1 - x0 >= 4 * step and y1 - y0 >= 4 * step:
+                img = img[y0:y1, x0:x1]
+                ox, oy = x0, y0
+        return _Pyramid(_pyramid(_to_grey_float(img), self.n_octaves, self.options["blur"]), (ox, oy))
 
     def __call__(self, image, initial_shape, *, max_iter=None, start_level=0, pyramid=None,
                  robust=None) -> FitResult:
@@ -483,6 +530,8 @@ class AAMFitter:
         if not np.all(np.isfinite(s)):
             raise ValueError("initial_shape: contains NaN or infinite coordinates")
         pyr = self.prepare(image) if pyramid is None else pyramid
+        off = getattr(pyr, "offset", np.zeros(2))
+        s = s - off
         robust_fine = robust
         caps = self.options["max_iter"] if max_iter is None else list(max_iter)
         n_total = 0
@@ -493,15 +542,15 @@ class AAMFitter:
             lv = self.levels[li]
             f = 2.0 ** lv.octave
             robust = (self.options["robust"] if robust_fine is None else bool(robust_fine)) and li == last
-            shape_l, A, t, p, n, converged = lv.fit(pyr[lv.octave], s / f, max_iter=caps[li], tol=self.options["tol"],
+            shape_l, A, t, p, n, converged, tex = lv.fit(pyr[lv.octave], s / f, max_iter=caps[li], tol=self.options["tol"],
                                                     clamp=self.options["clamp"], robust=robust)
             s = shape_l * f
             n_total += n
         lv = self.levels[last]
         f = 2.0 ** lv.octave
-        tex = lv.sample(pyr[lv.octave], A, t, p)
-        res = lv.residual(tex)
-        pose = np.concatenate([A * (lv.scale * f), (t * f)[:, None]], axis=1)
+        res = lv.residual(tex)  # of the last iteration's texture (the final update is below tol)
+        s = s + off
+        pose = np.concatenate([A * (lv.scale * f), (t * f + off)[:, None]], axis=1)
         sp = p / lv.sigma
         return FitResult(shape=s, params=sp, pose=pose, residual=res, n_iter=n_total, converged=bool(converged),
                          shape_distance=float(np.sqrt(sp @ sp)))

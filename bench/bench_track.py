@@ -1,0 +1,234 @@
+"""Benchmark of the AAM tracker on talking-face-dev at 360x288 (one core), with its peers.
+
+Protocol (issue 6): 1000 real frames of a talking face, downscaled to 360x288; 20 ground-truth
+frames (every 50th: 0, 50, ..., 950) are the only training data and are given as annotations;
+every other frame is tracked from the previous one and scored by the point-to-point error
+normalised by the pupil distance (FGNet points 31 and 36): mean and median NME, failures (NME > 8%).
+
+Rows:
+* ours, session protocol: :func:`capture.track_frames` (forward and backward from every annotated
+  frame, failure detection and re-initialisation), one process;
+* ours, forward only: the same tracker, each frame from the previous one, frames 1..999 in order;
+* ours from the video file: decoding included (the session path);
+* menpofit 0.7.1 HolisticAAM + Wiberg / ProjectOut (separate venv, ``bench/setup_peers.sh``), same
+  training frames, forward only, run in a subprocess on the first ``--peer-frames`` frames;
+* baseline: the mean shape placed in the Haar face detector's box (placement learnt on the 20 frames).
+
+Speed is the frames fitted per second of tracking (training excluded, shown apart) and its ratio
+to plain decoding of the same 360x288 video (MJPG AVI written from the frames) in the same run.
+
+usage: .venv/bin/python bench/bench_track.py [--peer-frames N] [--no-peers] [--peers-python PATH]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_v] = "1"
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent))
+
+import _talking_face as tfd  # noqa: E402
+
+RESULTS = HERE / "results" / "track.md"
+
+
+def _scores(pred, truth, mask):
+    e = tfd.nme(pred[mask], truth[mask])
+    finite = np.isfinite(e)
+    e = np.where(finite, e, np.inf)
+    return {"mean": float(np.mean(e[finite])) if finite.all() else float("inf"),
+            "median": float(np.median(e)), "fail": float(100 * np.mean(e > 8.0)), "max": float(np.max(e)),
+            "n": int(mask.sum()), "nme": e}
+
+
+def _forward_only(tracker, frames, truth, train):
+    """Each frame from the previous result; annotated frames reset to their truth."""
+    is_train = np.zeros(len(frames), bool)
+    is_train[train] = True
+    pred = np.full(truth.shape, np.nan)
+    n_fit = 0
+    t_fit = 0.0
+    k = 0
+    while k < len(frames):
+        if is_train[k]:
+            pred[k] = truth[k]
+            k += 1
+            continue
+        j = k
+        while j < len(frames) and not is_train[j]:
+            j += 1
+        t0 = time.perf_counter()
+        S, *_ = tracker.run((frames[i] for i in range(k, j)), pred[k - 1])
+        t_fit += time.perf_counter() - t0
+        pred[k:j] = S
+        n_fit += j - k
+        k = j
+    return pred, n_fit / t_fit
+
+
+def _baseline(tracker, frames, truth, train):
+    det = tracker.detector
+    pred = np.full(truth.shape, np.nan)
+    last = None
+    t0 = time.perf_counter()
+    for k in range(len(frames)):
+        g = cv2.cvtColor(np.asarray(frames[k]), cv2.COLOR_BGR2GRAY)
+        cands = det.shapes(g)
+        if cands:
+            if last is not None and len(cands) > 1:  # the box nearest the previous one
+                cands.sort(key=lambda s: np.linalg.norm(s.mean(0) - last.mean(0)))
+            last = cands[0]
+        pred[k] = last if last is not None else np.nan
+    fps = len(frames) / (time.perf_counter() - t0)
+    return pred, fps, det.n_learnt
+
+
+def _peer(python, algo, n_frames, train):
+    out = Path(tfd.CACHE) / f"peer_{algo}_{n_frames}.npz"
+    train_file = Path(tfd.CACHE) / "train_idx.npy"
+    np.save(train_file, np.asarray(train))
+    cmd = [python, str(HERE / "_peer_menpofit.py"), str(tfd.CACHE / "tfd_1000_0.5_grey.npy"),
+           str(tfd.CACHE / "tfd_1000_0.5_lm.npy"), str(train_file), str(n_frames), algo, str(out)]
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
+               PYTHONWARNINGS="ignore")
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    if proc.returncode != 0:
+        raise RuntimeError(f"menpofit {algo} failed:\n{proc.stderr[-2000:]}")
+    d = np.load(out)
+    return d["pred"], float(d["n_fit"]) / float(d["t_fit"]), float(d["t_train"]), time.perf_counter() - t0
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--peer-frames", type=int, default=1000, help="frames 0..N-1 for menpofit (default all 1000)")
+    ap.add_argument("--no-peers", action="store_true", help="skip menpofit")
+    ap.add_argument("--peers-python", default="/work/peers-venv/bin/python", help="python of the peers' venv")
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    args = ap.parse_args(argv)
+    cv2.setNumThreads(1)
+
+    from scipy.stats import spearmanr
+
+    from capture._track import Tracker, track_frames
+
+    bgr, grey, truth, video = tfd.load()
+    bgr = np.ascontiguousarray(bgr)  # in memory: decoding is not counted twice
+    n = len(bgr)
+    train = np.arange(0, n, 50)
+    scored = np.ones(n, bool)
+    scored[train] = False
+    dec_fps, n_dec = tfd.decode_fps(video)
+    print(f"decoding {video.name} ({n_dec} frames 360x288, MJPG): {dec_fps:.0f} frames/s", flush=True)
+
+    rows = []
+    t0 = time.perf_counter()
+    tracker = Tracker.from_estimate([bgr[k] for k in train], truth[train])
+    t_train = time.perf_counter() - t0
+    anchors = {int(k): truth[k] for k in train}
+    res = track_frames(bgr, anchors, tracker=tracker, progress=False)
+    s = _scores(res.landmarks, truth, scored)
+    fps = res.n_fitted / res.seconds
+    rho = spearmanr(-res.confidence[scored], s["nme"]).correlation
+    rho_res = spearmanr(res.residual[scored], s["nme"]).correlation
+    rows.append(("ours: AAM IC project-out, session protocol (fwd+bwd, re-init)", s, fps, t_train))
+    print(f"ours session: {s['mean']:.3f}% mean, {s['median']:.3f}% median, {s['fail']:.2f}% failures, "
+          f"{fps:.0f} frames/s, confidence Spearman {rho:.3f}; re-initialised {int(res.reinitialised.sum())}, "
+          f"rejected {int(res.failed.sum())}", flush=True)
+
+    pred_f, fps_f = _forward_only(tracker, bgr, truth, train)
+    s_f = _scores(pred_f, truth, scored)
+    rows.append(("ours: forward only (each frame from the previous)", s_f, fps_f, t_train))
+    print(f"ours forward: {s_f['mean']:.3f}% mean, {s_f['fail']:.2f}% failures, {fps_f:.0f} frames/s", flush=True)
+
+    from capture._sources import VideoFileSource
+
+    src = VideoFileSource(video)
+    res_v = track_frames(src, anchors, tracker=tracker, progress=False)
+    src.close()
+    s_v = _scores(res_v.landmarks, truth, scored)
+    fps_v = res_v.n_fitted / res_v.seconds
+    rows.append(("ours: from the video file (decoding included)", s_v, fps_v, t_train))
+    print(f"ours from video: {s_v['mean']:.3f}% mean, {fps_v:.0f} frames/s", flush=True)
+
+    peer_note = ""
+    if not args.no_peers:
+        npf = min(int(args.peer_frames), n)
+        pmask = scored.copy()
+        pmask[npf:] = False
+        ours_sub = _scores(res.landmarks, truth, pmask)
+        for algo, label in (("wiberg", "menpofit 0.7.1 HolisticAAM + WibergInverseCompositional"),
+                            ("projectout", "menpofit 0.7.1 HolisticAAM + ProjectOutInverseCompositional")):
+            pred, pfps, ptrain, wall = _peer(args.peers_python, algo, npf, train)
+            full = np.full(truth.shape, np.nan)
+            full[:npf] = pred
+            sp = _scores(full, truth, pmask)
+            rows.append((label + ("" if npf == n else f" (frames 0-{npf - 1})"), sp, pfps, ptrain))
+            print(f"{label}: {sp['mean']:.3f}% mean, {sp['fail']:.2f}% failures, {pfps:.1f} frames/s "
+                  f"({wall:.0f} s)", flush=True)
+        if npf < n:
+            peer_note = (f"menpofit ran on frames 0-{npf - 1} only ({int(pmask.sum())} scored frames); on the "
+                         f"same frames ours scores {ours_sub['mean']:.3f}% mean, {ours_sub['fail']:.2f}% failures.")
+
+    pred_b, fps_b, n_learnt = _baseline(tracker, bgr, truth, train)
+    s_b = _scores(pred_b, truth, scored)
+    rows.append((f"baseline: mean shape in the Haar face box (placement from {n_learnt} frames)", s_b, fps_b, 0.0))
+    print(f"baseline: {s_b['mean']:.3f}% mean, {s_b['fail']:.2f}% failures, {fps_b:.0f} frames/s", flush=True)
+
+    # ---- report
+    lines = [
+        "# Tracker benchmark: talking-face-dev at 360x288, 20 annotated frames, one core",
+        "",
+        f"Command: `.venv/bin/python bench/bench_track.py{' '.join([''] + (argv or sys.argv[1:]))}` "
+        f"({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {platform.processor() or platform.machine()}, "
+        f"{os.cpu_count()} cores shared with other jobs, BLAS/OpenCV limited to one thread).",
+        "",
+        "Protocol: frames 0-999 of the FGNet talking face, downscaled by 2 (INTER_AREA), landmarks mapped to the "
+        "half-resolution grid; the 20 frames 0, 50, ..., 950 are the only training data and are given as "
+        "annotations; the other 980 frames are tracked and scored: NME = mean point-to-point error / pupil "
+        "distance (FGNet points 31 and 36, about 56 px here); failure = NME > 8%.",
+        "",
+        f"Plain decoding of the same video (MJPG AVI, 360x288) in this run: **{dec_fps:.0f} frames/s**.",
+        "",
+        "| method | mean NME % | median NME % | failures % (>8%) | max NME % | frames/s | x decoding | training s |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for label, sc, f, tt in rows:
+        lines.append(f"| {label} | {sc['mean']:.3f} | {sc['median']:.3f} | {sc['fail']:.2f} | {sc['max']:.2f} | "
+                     f"{f:.1f} | {f / dec_fps:.3f} | {tt:.2f} |")
+    lines += [
+        "",
+        f"Confidence (session protocol) vs true NME over the 980 tracked frames: Spearman rank correlation "
+        f"**{rho:.3f}** (confidence negated; residual alone: {rho_res:.3f}). Re-initialised frames: "
+        f"{int(res.reinitialised.sum())}; rejected (failure not recovered): {int(res.failed.sum())}.",
+    ]
+    if peer_note:
+        lines += ["", peer_note]
+    lines += ["", "Goal (issue 6): mean NME <= 1.0%, failures <= 0.3%, >= 300 frames/s on one core."]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    json_out = args.out.with_suffix(".json")
+    json_out.write_text(json.dumps({"decode_fps": dec_fps, "spearman": rho, "rows": [
+        {"method": lab, "mean": sc["mean"], "median": sc["median"], "fail": sc["fail"], "max": sc["max"],
+         "fps": f, "train_s": tt} for lab, sc, f, tt in rows]}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
