@@ -122,18 +122,22 @@ class AnnotateWidget(QWidget):
         self.mean_btn.setToolTip("start this frame from the mean of the annotated shapes")
         self.undo_btn = QPushButton("undo")
         self.save_btn = QPushButton("save")
+        self.suggest_btn = QPushButton("suggest frames")
+        self.suggest_btn.setToolTip("pick diverse frames to annotate first and flag them for review")
         self.track_btn = QPushButton("retrain and track")
         self.track_btn.setToolTip("retrain the tracker on the manual and corrected frames, then track the video")
         self.accept_btn.clicked.connect(self.accept_frame)
         self.mean_btn.clicked.connect(self.place_mean_shape)
         self.undo_btn.clicked.connect(self.undo)
         self.save_btn.clicked.connect(self.save)
-        self.track_btn.clicked.connect(self.retrain_and_track)
+        self.track_btn.clicked.connect(lambda: self.retrain_and_track())
+        self.suggest_btn.clicked.connect(lambda: self.suggest())
         grid.addWidget(self.mean_btn, 0, 0)
         grid.addWidget(self.accept_btn, 0, 1)
         grid.addWidget(self.undo_btn, 1, 0)
         grid.addWidget(self.save_btn, 1, 1)
-        grid.addWidget(self.track_btn, 2, 0, 1, 2)
+        grid.addWidget(self.suggest_btn, 2, 0)
+        grid.addWidget(self.track_btn, 2, 1)
         lay.addLayout(grid)
 
         self.summary = QLabel("")
@@ -145,7 +149,7 @@ class AnnotateWidget(QWidget):
         lay.addStretch(1)
         self._buttons = [
             self.prev_btn, self.next_btn, self.accept_btn, self.mean_btn,
-            self.undo_btn, self.save_btn, self.track_btn, self.slider,
+            self.undo_btn, self.save_btn, self.track_btn, self.suggest_btn, self.slider,
         ]  # fmt: skip
         self._enable(False)
 
@@ -224,10 +228,36 @@ class AnnotateWidget(QWidget):
             kw = points_layer_kwargs(c.landmarks, c.status, self.scheme, path=self.session_path)
             self.viewer.add_points(kw.pop("data"), **kw)
         self.points.events.data.connect(self._on_points_data)
+        self._bind_keys()
         self.viewer.dims.events.current_step.connect(self._on_dims)
         self._enable(True)
         self.refresh_frame()
         self._update_summary()
+
+    #: Keyboard shortcuts (viewer-wide): key -> (method name, label).
+    SHORTCUTS = {
+        "Shift-N": ("_key_next", "next"),
+        "Shift-B": ("_key_previous", "previous"),
+        "Shift-A": ("accept_frame", "accept frame"),
+        "Shift-M": ("place_mean_shape", "place mean shape"),
+        "Shift-U": ("undo", "undo"),
+    }
+
+    def _bind_keys(self) -> None:
+        for key, (name, _) in self.SHORTCUTS.items():
+            method = getattr(self, name)
+            self.viewer.bind_key(key, lambda viewer, m=method: m(), overwrite=True)
+        buttons = {"next": self.next_btn, "previous": self.prev_btn, "accept frame": self.accept_btn,
+                   "place mean shape": self.mean_btn, "undo": self.undo_btn}  # fmt: skip
+        for key, (_, label) in self.SHORTCUTS.items():
+            b = buttons[label]
+            b.setToolTip((b.toolTip() + " " if b.toolTip() else "") + f"[{key}]")
+
+    def _key_next(self):
+        return self.go_next(direction=1) if self.controller is not None else None
+
+    def _key_previous(self):
+        return self.go_next(direction=-1) if self.controller is not None else None
 
     def close_session(self) -> None:
         """Close the session file (edits are already written)."""
@@ -264,10 +294,23 @@ class AnnotateWidget(QWidget):
     def _on_dims(self, event=None) -> None:
         self.refresh_frame()
 
+    def _busy(self) -> bool:
+        """True (and says why) while the session cannot be edited: closed, or a job runs."""
+        if self._worker is not None:
+            self.say("busy: wait for the tracker or the frame suggestion to finish")
+            return True
+        if getattr(self, "session", None) is None or self.controller is None:
+            self.say("no session open for editing")
+            return True
+        return False
+
     def _on_points_data(self, event) -> None:
         if self._syncing or self.controller is None:
             return
         action = str(getattr(event, "action", ""))
+        if action in ("changed", "added", "removed") and self._busy():
+            self.sync_points()  # edits are refused while busy: show the session's state again
+            return
         if action == "changed":
             rows = np.asarray(event.data_indices, dtype=np.int64)
             frames = np.unique(np.asarray(self.points.features["frame"])[rows]) if rows.size else []
@@ -319,6 +362,8 @@ class AnnotateWidget(QWidget):
     def go_next(self, *, direction: int = 1, kind: str | None = None):
         """Jump to the next (``direction=-1``: previous) frame of the chosen kind."""
         c = self.controller
+        if c is None:
+            return None
         kind = kind or self.kind.currentData()
         mask = _logic.navigation_mask(
             c.status, kind=kind, review=c.review, confidence=c.confidence, threshold=self.threshold.value()
@@ -332,6 +377,8 @@ class AnnotateWidget(QWidget):
 
     def accept_frame(self):
         """Keep the current frame's landmarks as checked by the user."""
+        if self._busy():
+            return None
         k = self.frame
         try:
             edit = self.controller.accept(k)
@@ -350,6 +397,8 @@ class AnnotateWidget(QWidget):
         A frame that already has landmarks keeps them (drag them instead). The placed points
         are written to the session when they are first moved or the frame is accepted.
         """
+        if self._busy():
+            return None
         c = self.controller
         k = self.frame
         if np.all(np.isfinite(c.landmarks[k])):
@@ -370,6 +419,8 @@ class AnnotateWidget(QWidget):
 
     def undo(self):
         """Undo the last edit."""
+        if self._busy():
+            return None
         e = self.controller.undo()
         if e is None:
             self.say("nothing to undo")
@@ -380,13 +431,17 @@ class AnnotateWidget(QWidget):
         return e
 
     def save(self) -> None:
-        """Flush the session file (every edit is already written as it is made)."""
+        """Fold the session's journal into its ``.h5`` file.
+
+        Every edit is already durable when it is made (the session journals it); saving
+        rewrites the ``.h5`` file whole (atomically) so that it alone holds everything.
+        """
+        if self._busy():
+            return None
         s = self.session
-        for name in ("save", "flush"):
-            fn = getattr(s, name, None)
-            if callable(fn):
-                fn()
-                break
+        fn = getattr(s, "compact", None) or getattr(s, "flush", None)
+        if callable(fn):
+            fn()
         self.say(f"saved {self.session_path.name}")
 
     def retrain_and_track(self, *, track_kwargs=None):
@@ -402,6 +457,8 @@ class AnnotateWidget(QWidget):
 
         from capture import track_session
 
+        if self._busy():
+            return None
         path = self.session_path
         kwargs = dict(track_kwargs or {})
         self.close_session()
@@ -415,6 +472,51 @@ class AnnotateWidget(QWidget):
         worker = _run()
         worker.returned.connect(self._tracking_done)
         worker.errored.connect(self._tracking_failed)
+        self._worker = worker
+        worker.start()
+        return worker
+
+    def suggest(self, *, n: int = 20):
+        """Pick ``n`` diverse frames to annotate first (k-means), in a thread; flag them.
+
+        Returns
+        -------
+        napari.qt.threading.FunctionWorker
+        """
+        from napari.qt.threading import thread_worker
+
+        from capture import suggest_frames
+
+        if self._busy():
+            return None
+        session = self.session
+        self._enable(False)
+        self.say("choosing frames to annotate...")
+
+        @thread_worker(progress={"desc": "reading frames"})
+        def _run():
+            return suggest_frames(session, n=n)
+
+        def _done(frames):
+            self._worker = None
+            frames = np.asarray(frames, dtype=np.int64)
+            todo = frames[~_logic.navigation_mask(self.controller.status, kind="annotated")[frames]]
+            if todo.size:
+                self.session.set_review(todo, "suggest: annotate", source=self.controller.source)
+            self.controller.reload()
+            self._enable(True)
+            self.refresh_frame()
+            self._update_summary()
+            self.say(f"{todo.size} frames suggested: 'go to flagged for review', then 'next'")
+
+        def _failed(exc):
+            self._worker = None
+            self._enable(True)
+            self.say(f"suggesting frames failed: {exc}")
+
+        worker = _run()
+        worker.returned.connect(_done)
+        worker.errored.connect(_failed)
         self._worker = worker
         worker.start()
         return worker
@@ -434,7 +536,8 @@ class AnnotateWidget(QWidget):
     def _tracking_done(self, result) -> None:
         self._worker = None
         self._reopen()
-        self.say("tracking done: " + _describe_result(result))
+        its = getattr(self.session, "iterations", None) or []
+        self.say("tracking done: " + _describe_result(result, its[-1] if its else None))
 
     def _tracking_failed(self, exc) -> None:
         self._worker = None
@@ -515,11 +618,22 @@ class AnnotateWidget(QWidget):
         return Status(int(code)).name.lower()
 
 
-def _describe_result(result) -> str:
+def _describe_result(result, iteration=None) -> str:
+    """One line on a tracking run: the session's recorded iteration, else the result."""
+    if isinstance(iteration, dict) and "n_tracked" in iteration:
+        it = iteration
+        fps = it.get("frames_per_second")
+        text = f"iteration {it.get('iteration', '?')}: {it['n_tracked']} frames tracked"
+        if it.get("n_rejected"):
+            text += f", {it['n_rejected']} rejected"
+        if isinstance(fps, (int, float)) and np.isfinite(fps):
+            text += f" at {fps:.0f} frames/s"
+        return text + f", {len(it.get('review', []))} flagged to review"
     if result is None:
         return "ok"
-    for attr in ("summary", "message"):
-        v = getattr(result, attr, None)
-        if isinstance(v, str):
-            return v
-    return str(result)[:200]
+    if isinstance(result, str):
+        return result
+    fps = getattr(result, "frames_per_second", None)
+    if isinstance(fps, float) and np.isfinite(fps):
+        return f"{fps:.0f} frames/s"
+    return type(result).__name__

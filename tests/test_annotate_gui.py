@@ -218,3 +218,63 @@ def test_retrain_and_track_runs_in_a_worker(workstation, monkeypatch):
     assert len(viewer.layers["landmarks"].data) == N_FRAMES * 68
     assert np.all(widget.controller.status != 0)
     del worker
+
+
+def test_shortcuts_save_and_suggest(workstation, monkeypatch):
+    import capture
+    from napari.utils.key_bindings import coerce_keybinding
+
+    viewer, widget, path, shapes, _ = workstation
+    keys = viewer.keymap
+    widget.kind.setCurrentIndex(widget.kind.findData("flagged"))
+    widget.set_frame(0)
+    keys[coerce_keybinding("Shift-N")](viewer)
+    assert widget.frame == 2
+    keys[coerce_keybinding("Shift-A")](viewer)  # accept
+    assert widget.controller.status[2] == 3
+    keys[coerce_keybinding("Shift-U")](viewer)  # undo
+    assert widget.controller.status[2] == 2
+    keys[coerce_keybinding("Shift-B")](viewer)  # previous flagged: wraps to 5
+    assert widget.frame == 5
+    widget.save_btn.click()
+    journal = path.with_name(path.name + ".journal")
+    assert journal.stat().st_size < 100  # folded into the .h5
+    assert "saved" in widget.message.text()
+
+    monkeypatch.setattr(capture, "suggest_frames", lambda session, n=20: np.array([0, 3, 8]))
+    widget.suggest_btn.click()
+    t0 = time.time()
+    while widget._worker is not None and time.time() - t0 < 20:
+        _process()
+        time.sleep(0.01)
+    _, _, reasons, _ = _session_state(path)
+    assert reasons.get(3) == "suggest: annotate" and reasons.get(8) == "suggest: annotate"
+    assert 0 not in reasons  # manual frames are not suggested again
+    assert "2 frames suggested" in widget.message.text()
+    assert widget.go_next(kind="flagged") == 8  # from 5: the next flagged frame
+
+
+def test_edits_are_refused_while_tracking(workstation, monkeypatch):
+    import threading
+
+    import capture
+
+    viewer, widget, path, shapes, _ = workstation
+    release = threading.Event()
+    monkeypatch.setattr(capture, "track_session", lambda p, **kw: release.wait(20) and None)
+    widget.retrain_and_track()
+    pts = viewer.layers["landmarks"]
+    data = pts.data.copy()
+    row = int(np.flatnonzero(pts.features["frame"].to_numpy() == 3)[0])
+    data[row, 1] += 5.0
+    pts.data = data
+    assert "busy" in widget.message.text()
+    assert_allclose(pts.data[row, 1], data[row, 1] - 5.0)  # reverted
+    release.set()
+    t0 = time.time()
+    while widget._worker is not None and time.time() - t0 < 20:
+        _process()
+        time.sleep(0.01)
+    lm, st, _, _ = _session_state(path)
+    assert_allclose(lm[3], shapes[3], atol=1e-4) and st[3] == 2
+    assert widget.accept_btn.isEnabled()
