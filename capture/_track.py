@@ -219,7 +219,7 @@ class Tracker:
         if r.shape_distance > o["bounds"] * np.sqrt(k):
             return True
         if prev_scale is not None:
-            scale = float(np.sqrt(abs(np.linalg.det(r.pose[:, :2]))))
+            scale = float(np.hypot(r.pose[0, 0], r.pose[1, 0]))
             if abs(scale / prev_scale - 1.0) > o["scale_jump"]:
                 return True
         return False
@@ -271,15 +271,14 @@ class Tracker:
         recent = deque(maxlen=25)
         out_s, out_r, out_d, out_f, out_i = [], [], [], [], []
         for i, img in enumerate(frames):
-            g = _grey(img)
-            pyr = fit.prepare(g, around=prev)
+            pyr = fit.prepare(img, around=prev)
             r = fit(None, prev, pyramid=pyr, start_level=1)
             failed = self._failed(r, recent, prev_scale)
             reinit = False
             if failed:
                 reinit = True
                 warm = r
-                r2 = self.reinitialise(g, good, previous=prev)
+                r2 = self.reinitialise(_grey(img), good, previous=prev)
                 if r2 is not None and r2.residual < r.residual:
                     r = r2
                 failed = self._failed(r, recent, None)
@@ -288,7 +287,7 @@ class Tracker:
                     # closed eyes), not a lost face; keep it (its confidence says how unusual)
                     rad = _rms_radius(r.shape)
                     failed = np.linalg.norm(r.shape - warm.shape, axis=1).mean() > 0.05 * rad
-            scale = float(np.sqrt(abs(np.linalg.det(r.pose[:, :2]))))
+            scale = float(np.hypot(r.pose[0, 0], r.pose[1, 0]))
             if not failed:
                 recent.append(r.residual)
                 good = r.shape
@@ -352,7 +351,7 @@ class _Range:
         return self.hi - self.lo
 
     def _read(self, k):
-        return _grey(self.frames[k] if self.is_array else self.frames.read(k))
+        return self.frames[k] if self.is_array else self.frames.read(k)
 
     def __iter__(self):
         for k in range(self.lo, self.hi):

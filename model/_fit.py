@@ -301,12 +301,22 @@ class _Level:
         Jqv[:, 1, 0], Jqv[:, 1, 1], Jqv[:, 1, 3] = s0[:, 1], s0[:, 0], 1
         self.Jv = np.concatenate([Jqv, S.reshape(P, 2, n_s)], axis=2).reshape(2 * P, 4 + n_s)
         self._s0n2 = float((s0 ** 2).sum())
+        # vertex Jacobians of the piecewise-affine warp s0 -> shape are linear in the shape: K
+        K = np.stack([self._vertex_jacobians(e.reshape(P, 2)).ravel() for e in np.eye(2 * P)], axis=1)
+        self._KS = K @ S  # (4P, k): Jacobians at s0 + S p are I + (KS p)
         self._s0f = s0.ravel()
         self._s0r = np.stack([-s0[:, 1], s0[:, 0]], axis=1).ravel()  # s0 rotated by 90 degrees
         # pixel positions in the reference frame are linear in p: u + G p (B reproduces affine maps)
         G = np.concatenate([JS[:, 0, :], JS[:, 1, :]], axis=0)  # (2M, k)
         self._G = np.ascontiguousarray(G, np.float32)
         self._u = np.ascontiguousarray(np.concatenate([u[:, 0], u[:, 1]]), np.float32)
+
+    def _vertex_jacobians(self, shape):
+        """(P, 2, 2) mean affine map (s0 -> shape) of the triangles around each vertex."""
+        tri = self.tri
+        Ec = np.stack([shape[tri[:, 1]] - shape[tri[:, 0]], shape[tri[:, 2]] - shape[tri[:, 0]]], axis=-1)
+        L = Ec @ self.E0inv  # (T, 2, 2)
+        return (self.vavg @ L.reshape(-1, 4)).reshape(-1, 2, 2)
 
     # ------------------------------------------------------------------ pose/params <-> shape
     def project(self, shape):
@@ -336,10 +346,13 @@ class _Level:
                          borderMode=cv2.BORDER_REPLICATE)[:, 0]
 
     def residual(self, tex):
+        """Fraction of the texture's variance (about its mean) outside the appearance subspace."""
         t = tex.astype(np.float64)
-        r = t - self.U @ (self.U.T @ t)
         c = t - t.mean()
-        return float((r @ r) / max(c @ c, 1e-12))
+        cc = float(c @ c)
+        proj = self.U.T @ t
+        r2 = float(t @ t) - float(proj @ proj)
+        return max(r2, 0.0) / max(cc, 1e-12)
 
     def fit(self, img, shape, *, max_iter, tol, clamp, robust):
         A, t, p = self.project(shape)
@@ -358,18 +371,18 @@ class _Level:
                 dpq = np.linalg.solve(self.SD.T @ SDw, SDw.T @ e)
             else:
                 dpq = self.R32 @ tex
-            # compose W(q, p) o W(dq, dp)^-1 on the vertices
+            # compose W(q, p) o W(dq, dp)^-1 on the vertices: each vertex of the current shape moves
+            # by the mean affine map of its triangles (linear in p: I + KS p) applied to the
+            # first-order inverse increment
             delta = -(self.Jv @ dpq).reshape(-1, 2)  # W(dq,dp)^-1(s0) - s0
-            cur = self.shape_ref(p)
-            tri = self.tri
-            Ec = np.stack([cur[tri[:, 1]] - cur[tri[:, 0]], cur[tri[:, 2]] - cur[tri[:, 0]]], axis=-1)
-            L = Ec @ self.E0inv  # (T, 2, 2)
-            Lv = (self.vavg @ L.reshape(-1, 4)).reshape(-1, 2, 2)
-            new_ref = cur + np.einsum("pij,pj->pi", Lv, delta)
-            new_img = new_ref @ A.T + t
-            A, t, p = self.project(new_img)
+            Lp = (self._KS @ p).reshape(-1, 2, 2)
+            dx, dy = delta[:, 0], delta[:, 1]
+            new_ref = self.shape_ref(p) + delta
+            new_ref[:, 0] += Lp[:, 0, 0] * dx + Lp[:, 0, 1] * dy
+            new_ref[:, 1] += Lp[:, 1, 0] * dx + Lp[:, 1, 1] * dy
+            A, t, p = self.project(new_ref @ A.T + t)
             np.clip(p, -lim, lim, out=p)
-            step = float(np.abs(delta).max()) * float(np.sqrt(abs(np.linalg.det(A))))
+            step = float(np.abs(delta).max()) * float(np.hypot(A[0, 0], A[1, 0]))
             if step < tol:
                 converged = True
                 break
