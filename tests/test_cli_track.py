@@ -13,7 +13,7 @@ from _track_data import half_res, nme
 
 
 def _write_pts(path, pts):
-    body = "".join(f"{x + 1:.4f} {y + 1:.4f}\n" for x, y in pts)  # .pts: top-left pixel centre at 1
+    body = "".join(f"{x:.4f} {y:.4f}\n" for x, y in pts)  # as-is (the import's default origin 0)
     path.write_text(f"version: 1\nn_points: {len(pts)}\n{{\n{body}}}\n")
 
 
