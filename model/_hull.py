@@ -131,15 +131,22 @@ def _prefilter(Y: np.ndarray, rng: np.random.Generator, n_directions: int) -> np
         n_at_top = (S >= best - 1e-12 * np.maximum(1.0, np.abs(best))).sum(axis=0)
         found.append(top[n_at_top == 1])
     # Each point in its own direction: y_i is a vertex if y_i . y_i > y_i . y_j for all j != i.
+    # Screen first against the vertices just found (cheap, removes most interior points in
+    # low dimensions), then check the survivors against every point.
     sq = np.einsum("ij,ij->i", Y, Y)
+    margin = 1e-9 * np.maximum(1.0, sq)
+    first = np.unique(np.concatenate(found))
+    cand = np.ones(N, dtype=bool)
+    cand[first] = False
+    if first.size:
+        cand &= (Y @ Y[first].T).max(axis=1) < sq - margin
+    cand = np.flatnonzero(cand)
     chunk = max(1, int(4_000_000 // max(N, 1)))
-    for start in range(0, N, chunk):
-        G = Y[start:start + chunk] @ Y.T
-        own = sq[start:start + chunk]
-        rows = np.arange(G.shape[0])
-        G[rows, start + rows] = -np.inf
-        margin = 1e-9 * np.maximum(1.0, own)
-        found.append(start + np.flatnonzero(G.max(axis=1) < own - margin))
+    for start in range(0, cand.size, chunk):
+        rows = cand[start:start + chunk]
+        G = Y[rows] @ Y.T
+        G[np.arange(rows.size), rows] = -np.inf
+        found.append(rows[G.max(axis=1) < sq[rows] - margin[rows]])
     return np.unique(np.concatenate(found)) if found else np.zeros(0, dtype=np.intp)
 
 
@@ -223,79 +230,76 @@ def _batch_phase1(A: np.ndarray, b: np.ndarray, *, tol: float, max_iter: int):
     """Phase-1 simplex for ``A lam = b_i, lam >= 0`` for many right-hand sides ``b_i`` at once.
 
     ``A = [E^T; 1^T]`` is ``(D + 1, m)``, ``b`` is ``(B, D + 1)`` (``[p_i, 1]``). Every problem
-    starts from the all-artificial basis and runs Dantzig's rule; the basis inverses
-    ``(B, D + 1, D + 1)`` are updated by eta pivots and refactorised every ``2 (D + 1)``
-    iterations. Returns ``status (B,)`` (0: ``p_i`` in ``conv(E)``, 1: outside, 2: unresolved)
-    and the phase-1 duals ``y (B, D + 1)``: for an outside point, ``y[:D] . e + y[D] <= 0`` for
-    every column and ``y . b_i > tol``, so ``y[:D]`` separates ``p_i`` from ``E``.
+    starts from the all-artificial basis and runs Dantzig's rule on normalised columns; the
+    basis inverses ``(B, D + 1, D + 1)`` are updated by eta pivots and refactorised every
+    ``2 (D + 1)`` iterations; the arrays are compacted as problems finish. Returns
+    ``status (B,)`` (0: ``p_i`` in ``conv(E)``, 1: outside, 2: unresolved) and the phase-1
+    duals ``y (B, D + 1)``: for an outside point ``y[:D] . e + y[D] <= 0`` for every column
+    and ``y . b_i > tol``, so ``y[:D]`` separates ``p_i`` from ``E``.
     """
     D1, m = A.shape
     B = b.shape[0]
-    s = np.where(b < 0, -1.0, 1.0)  # flip rows so that the artificial start is feasible
+    inv_norm = 1.0 / np.sqrt((A * A).sum(axis=0))
+    status = np.full(B, 2)
+    duals = np.zeros((B, D1))
+    # working arrays of the problems still running (compacted as they finish)
+    ids = np.arange(B)
+    s = np.where(b < 0, -1.0, 1.0)  # row signs that make the artificial start feasible
     bp = np.abs(b)
     x = bp.copy()
-    Binv = np.tile(np.eye(D1), (B, 1, 1))
+    Bi = np.tile(np.eye(D1), (B, 1, 1))
     cB = np.ones((B, D1))
     basis = np.tile(-1 - np.arange(D1), (B, 1))  # negative: the artificial of that row
-    status = np.full(B, -1)
-    duals = np.zeros((B, D1))
-    colnorm = np.sqrt((A * A).sum(axis=0))
-    active = np.arange(B)
     refactor = 2 * D1
     for it in range(max_iter):
-        if active.size == 0:
+        if ids.size == 0:
             break
         if it and it % refactor == 0:
-            bas = basis[active]
-            art = bas < 0
-            cols = A[:, np.maximum(bas, 0)].transpose(1, 0, 2) * s[active][:, :, None]
+            art = basis < 0
+            cols = A[:, np.maximum(basis, 0)].transpose(1, 0, 2) * s[:, :, None]
             cols[np.broadcast_to(art[:, None, :], cols.shape)] = 0.0
             ai, ak = np.nonzero(art)
-            cols[ai, -1 - bas[ai, ak], ak] = 1.0
+            cols[ai, -1 - basis[ai, ak], ak] = 1.0
             try:
-                Binv[active] = np.linalg.inv(cols)
+                Bi = np.linalg.inv(cols)
             except np.linalg.LinAlgError:
-                status[active] = 2
-                break
-            x[active] = np.maximum(np.matmul(Binv[active], bp[active][:, :, None])[:, :, 0], 0.0)
-        Bi = Binv[active]
-        yt = np.matmul(cB[active][:, None, :], Bi)[:, 0, :] * s[active]
-        R = yt @ A  # y . A'_j: a column enters while this is positive
+                break  # all left unresolved: the exact fallback takes them
+            x = np.maximum(np.matmul(Bi, bp[:, :, None])[:, :, 0], 0.0)
+        yt = np.matmul(cB[:, None, :], Bi)[:, 0, :] * s
+        # y . A'_j / |A_j|: a column enters while this is positive (Dantzig's rule on normalised
+        # columns, a static steepest edge: far fewer pivots on heavy-tailed clouds)
+        R = yt @ A
+        R *= inv_norm
         q = R.argmax(axis=1)
-        ar = np.arange(active.size)
-        best = R[ar, q]
-        done = best <= 1e-12 * np.maximum(1.0, np.abs(yt).sum(axis=1)) * colnorm[q]
-        if done.any():
-            fin = active[done]
-            duals[fin] = yt[done]
-            obj = (cB[fin] * x[fin]).sum(axis=1)
-            status[fin] = np.where(obj <= tol, 0, 1)
-            keep = ~done
-            active, Bi, q = active[keep], Bi[keep], q[keep]
-            if active.size == 0:
-                break
-            ar = np.arange(active.size)
-        col = A[:, q].T * s[active]
+        ar = np.arange(ids.size)
+        done = R[ar, q] <= 1e-12 * np.maximum(1.0, np.abs(yt).sum(axis=1))
+        col = A[:, q].T * s
         d = np.matmul(Bi, col[:, :, None])[:, :, 0]
-        xa = x[active]
         pos = d > 1e-11
-        ratio = np.where(pos, xa / np.where(pos, d, 1.0), np.inf)
+        ratio = np.where(pos, x / np.where(pos, d, 1.0), np.inf)
         r = ratio.argmin(axis=1)
         theta = ratio[ar, r]
-        bad = ~np.isfinite(theta)
-        xa = np.maximum(xa - np.where(bad, 0.0, theta)[:, None] * d, 0.0)
-        xa[ar, r] = np.where(bad, xa[ar, r], theta)
-        x[active] = xa
+        bad = ~done & ~np.isfinite(theta)
+        stop = done | bad
+        if stop.any():
+            fin = np.flatnonzero(done)
+            duals[ids[fin]] = yt[fin]
+            obj = (cB[fin] * x[fin]).sum(axis=1)
+            status[ids[fin]] = np.where(obj <= tol, 0, 1)
+            keep = ~stop
+            ids, s, bp, x, Bi, cB, basis = ids[keep], s[keep], bp[keep], x[keep], Bi[keep], cB[keep], basis[keep]
+            q, d, r, theta = q[keep], d[keep], r[keep], theta[keep]
+            ar = np.arange(ids.size)
+            if ids.size == 0:
+                break
+        x -= theta[:, None] * d
+        np.maximum(x, 0.0, out=x)
+        x[ar, r] = theta
         row = Bi[ar, r, :] / d[ar, r][:, None]
-        Bi = Bi - d[:, :, None] * row[:, None, :]
+        Bi -= d[:, :, None] * row[:, None, :]
         Bi[ar, r, :] = row
-        good = ~bad
-        Binv[active[good]] = Bi[good]
-        cB[active[good], r[good]] = 0.0
-        basis[active[good], r[good]] = q[good]
-        status[active[bad]] = 2
-        active = active[good]
-    status[status < 0] = 2
+        cB[ar, r] = 0.0
+        basis[ar, r] = q
     return status, duals
 
 
