@@ -148,6 +148,11 @@ class VideoFileSource(FrameSource):
 
     #: Frames decoded forward instead of seeking when the target is this close ahead.
     FORWARD_WINDOW = 48
+    #: After a seek, this many frames before the target are decoded fully and cached,
+    #: so that stepping backwards frame by frame costs one seek per this many frames.
+    CACHE_BEHIND = 32
+    #: Bytes of decoded frames kept (least recently used dropped first).
+    cache_bytes = 64 * 1024 * 1024
 
     def __init__(self, path, *, n_frames=None, timestamps=None, progress=None,
                  allow_truncated=False):
@@ -175,6 +180,8 @@ class VideoFileSource(FrameSource):
         h = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
         self._meta_count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
         self._pos = 0  # index of the next frame a plain read() returns
+        self._cache = {}  # frame -> image, in least-recently-used order
+        self._cached = 0
         if n_frames is None:
             ts = self._count(progress)
             n = len(ts)
@@ -265,13 +272,30 @@ class VideoFileSource(FrameSource):
         """The frame count the container announces (often wrong; 0 when absent)."""
         return self._meta_count
 
-    def _grab_to(self, k: int) -> None:
-        """Grab forward from ``self._pos`` until the next frame is ``k``."""
+    def _grab_to(self, k: int, *, keep_from=None) -> None:
+        """Decode forward from ``self._pos`` until the next frame is ``k``; the frames
+        from ``keep_from`` on are decoded fully and cached."""
         while self._pos < k:
+            if keep_from is not None and self._pos >= keep_from and self.cache_bytes > 0:
+                j = self._pos
+                self._remember(j, self._read_next())
+                continue
             if not self._cap.grab():
                 raise OSError(f"{self.path}: decoding stopped at frame {self._pos} "
                               f"(of {self._n}); the file may have changed")
             self._pos += 1
+
+    def _remember(self, k: int, img: np.ndarray) -> None:
+        if self.cache_bytes <= 0 or img.nbytes > self.cache_bytes:
+            return
+        old = self._cache.pop(k, None)
+        if old is not None:
+            self._cached -= old.nbytes
+        self._cache[k] = img
+        self._cached += img.nbytes
+        while self._cached > self.cache_bytes:
+            drop = self._cache.pop(next(iter(self._cache)))
+            self._cached -= drop.nbytes
 
     def _read_next(self) -> np.ndarray:
         ok, img = self._cap.read()
@@ -280,10 +304,10 @@ class VideoFileSource(FrameSource):
         self._pos += 1
         return _as_bgr(img)
 
-    def _seek(self, k: int) -> bool:
+    def _seek(self, k: int, *, lead: int = 0) -> bool:
         """Seek so that the next frame read is ``k``; verify by presentation time.
 
-        Seeks to frame ``k - 1`` (then further back when the container lands
+        Seeks to frame ``k - 1 - lead`` (then further back when the container lands
         late or somewhere unknown), grabs it, finds which frame it really is from
         its presentation time, and decodes forward to ``k``. Returns False when
         nothing could be verified (the caller then decodes from the start).
@@ -297,7 +321,7 @@ class VideoFileSource(FrameSource):
             return False  # nothing to verify against
         tol = 0.25 * float(np.min(np.diff(ts))) if len(ts) > 1 else 1e-3
         for back in (0, self.FORWARD_WINDOW, 8 * self.FORWARD_WINDOW):
-            target = k - 1 - back
+            target = k - 1 - lead - back
             if target < 0:
                 self._reopen()
                 return True
@@ -316,11 +340,19 @@ class VideoFileSource(FrameSource):
 
     def read(self, index: int) -> np.ndarray:
         k = self._check_index(index)
+        hit = self._cache.pop(k, None)
+        if hit is not None:
+            self._cache[k] = hit  # most recently used
+            return hit.copy()
+        keep_from = None
         if not (self._pos <= k <= self._pos + self.FORWARD_WINDOW):
-            if not self._seek(k):
+            if not self._seek(k, lead=self.CACHE_BEHIND if self.cache_bytes > 0 else 0):
                 self._reopen()
-        self._grab_to(k)
-        return self._read_next()
+            keep_from = k - self.CACHE_BEHIND
+        self._grab_to(k, keep_from=keep_from)
+        img = self._read_next()
+        self._remember(k, img.copy())
+        return img
 
     def __iter__(self):
         ts = self.timestamps

@@ -277,13 +277,15 @@ class _SloppySeek:
         return getattr(self._cap, name)
 
 
+@pytest.mark.parametrize("cache", [0, 64 << 20])
 @pytest.mark.parametrize("offsets", [[3], [-9], [5, 0], [40, 40, 40]])
-def test_seek_verification_recovers_from_inexact_seeks(tmp_path, offsets, monkeypatch):
+def test_seek_verification_recovers_from_inexact_seeks(tmp_path, offsets, cache, monkeypatch):
     path = tmp_path / "clip.mp4"
     make_video(path, n=120)
     seq = _decode_all(path)
     src = VideoFileSource(path)
     src.FORWARD_WINDOW = 4  # force real seeks on short hops
+    src.cache_bytes = cache
     orig_reopen = src._reopen
     seeks = [0]
 
@@ -295,5 +297,25 @@ def test_seek_verification_recovers_from_inexact_seeks(tmp_path, offsets, monkey
     reopen()
     for k in [60, 119, 1, 90, 30, 31, 100, 0, 75]:
         assert_array_equal(src.read(k), seq[k], err_msg=f"frame {k}, offsets {offsets}")
-    assert seeks[0] >= 7  # the reads did go through (sloppy) seeks
+    assert seeks[0] >= (7 if cache == 0 else 3)  # the reads did go through (sloppy) seeks
     src.close()
+
+
+def test_stepping_backwards_uses_the_cache_and_stays_exact(tmp_path, monkeypatch):
+    path = tmp_path / "clip.webm"
+    make_video(path, n=100, fourcc="VP80")
+    seq = _decode_all(path)
+    src = VideoFileSource(path)
+    seeks = []
+    orig = src._seek
+    monkeypatch.setattr(src, "_seek", lambda k, **kw: seeks.append(k) or orig(k, **kw))
+    for k in range(99, -1, -1):
+        img = src.read(k)
+        assert_array_equal(img, seq[k], err_msg=f"frame {k}")
+        img[:] = 0  # the caller's copy: the cache must not change
+    assert len(seeks) <= 100 // src.CACHE_BEHIND + 2
+    assert_array_equal(src.read(50), seq[50])
+    src.cache_bytes = 3 * seq[0].nbytes  # the cache stays within its budget
+    src._remember(1, seq[1].copy())
+    src._remember(2, seq[2].copy())
+    assert src._cached <= src.cache_bytes
