@@ -47,11 +47,24 @@ def _run(args) -> int:
     from ._viewer import _open_viewer
 
     viewer, widget = _open_viewer(path, show=True, user=args.user)
-    if args.frame is not None:
-        widget.set_frame(args.frame)
-    if args.screenshot is not None:
-        viewer.screenshot(str(args.screenshot), canvas_only=False)
+    try:
+        if args.frame is not None:
+            n = viewer.dims.nsteps[0]
+            if not 0 <= args.frame < n:
+                raise ValueError(f"--frame: expected 0 <= frame < {n}, got {args.frame}")
+            widget.set_frame(args.frame)
+        if args.screenshot is not None:
+            from qtpy.QtWidgets import QApplication
+
+            viewer.window.resize(1400, 860)
+            for _ in range(5):
+                QApplication.processEvents()
+            viewer.reset_view()
+            viewer.screenshot(str(args.screenshot), canvas_only=False)
+            print(f"wrote {args.screenshot}")
+            return 0
+        napari.run()
+    finally:
+        widget.close_session()
         viewer.close()
-        return 0
-    napari.run()
     return 0

@@ -278,3 +278,45 @@ def test_edits_are_refused_while_tracking(workstation, monkeypatch):
     lm, st, _, _ = _session_state(path)
     assert_allclose(lm[3], shapes[3], atol=1e-4) and st[3] == 2
     assert widget.accept_btn.isEnabled()
+
+
+@pytest.mark.slow  # two shown windows: about 5-10 s
+def test_cli_screenshot(qt_display, tmp_path, capsys):
+    from annotate._cli import main
+    from capture import Session
+
+    path, _ = make_session(tmp_path)
+    out = tmp_path / "shot.png"
+    assert main(["annotate", str(path), "--frame", "4", "--screenshot", str(out)]) == 0
+    assert out.stat().st_size > 10_000
+    from skimage.io import imread
+
+    img = imread(out)
+    assert img.ndim == 3 and img.shape[1] >= 1000  # the whole window, dock included
+    Session.open(path, "r+").close()  # released
+    assert main(["annotate", str(path), "--frame", "99", "--screenshot", str(out)]) == 2
+    assert "--frame" in capsys.readouterr().err
+
+
+def test_napari_finds_the_reader_and_the_widget(qt_display, tmp_path):
+    import h5py
+    import napari
+
+    path, shapes = make_session(tmp_path)
+    foreign = tmp_path / "other.h5"
+    with h5py.File(foreign, "w") as f:
+        f["a"] = np.arange(3)
+    viewer = napari.Viewer(show=False)
+    widget = None
+    try:
+        viewer.open(str(path), plugin="facedisk")
+        assert [layer.name for layer in viewer.layers] == ["video", "edges", "landmarks"]
+        _, widget = viewer.window.add_plugin_dock_widget("facedisk", "facedisk annotation")
+        assert widget.controller is not None and widget.session_path == path
+        assert "2 manual, 5 tracked" in widget.summary.text()
+        with pytest.raises(ValueError, match="refused"):
+            viewer.open(str(foreign), plugin="facedisk")
+    finally:
+        if widget is not None:
+            widget.close_session()
+        viewer.close()
