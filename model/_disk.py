@@ -18,7 +18,8 @@ frame) this module builds the 2-D control disk of the paper:
    hull samples (in the first ``direction_dims`` dimensions, ``k`` by default),
    clustered on the hypersphere by
    :func:`model._meanshift.spherical_mean_shift`. Each mode is represented by
-   its most extreme hull sample (largest projection on the mode): the segment
+   its most extreme hull sample on its axis (largest projection on the mode
+   among the hull samples within one bandwidth of it): the segment
    neutral -> representative is the direction, and the representative is its
    extreme (intensity 1). Modes closer than ``min_angle`` are duplicates and
    are merged; modes whose cone holds fewer than ``min_support`` database
@@ -69,6 +70,8 @@ __all__ = [
 
 #: Fewest samples a control disk is built from.
 MIN_SAMPLES = 12
+#: Cap (radians) of the data-driven mean-shift bandwidth: wider kernels merge distinct expressions.
+MAX_DEFAULT_BANDWIDTH = 0.25
 #: Smoothing candidates of the cross-validation (the TPS kernel on the unit disk is O(1)).
 SMOOTHING_GRID = tuple(float(s) for s in np.logspace(-6, 1, 8))
 
@@ -456,7 +459,10 @@ class ControlDisk:
             blurs the mean-shift, so by default they are left out. The extremes,
             extents and mappings always use all dimensions.)
         bandwidth : float, optional
-            Mean-shift bandwidth (radians); by default the mean-shift's own data rule.
+            Mean-shift bandwidth (radians); by default the mean-shift's own data
+            rule (:func:`model._meanshift.default_bandwidth`: the median angle
+            from each hull direction to its ``ceil(sqrt(H))``-th nearest
+            neighbour), capped at :data:`MAX_DEFAULT_BANDWIDTH`.
         n_key : int, optional
             Number of key expressions (A-database), neutral included.
         radii : sequence of float, optional
@@ -570,13 +576,21 @@ class ControlDisk:
         U = Vd[hull] / norms[hull, None]
         if min_support is None:
             min_support = max(3, int(math.ceil(0.02 * n)))
-        bw = bandwidth
+        if bandwidth is None:
+            from ._meanshift import default_bandwidth
+
+            bw = min(float(default_bandwidth(U)), MAX_DEFAULT_BANDWIDTH)
+        else:
+            bw = float(bandwidth)
+            if not (np.isfinite(bw) and bw > 0):
+                raise ValueError(f"bandwidth: expected a positive number of radians, got {bandwidth!r}")
         for attempt in range(3):
             ms = spherical_mean_shift(U, bandwidth=bw)
             modes = _unit(np.asarray(ms.modes, dtype=np.float64))
             modes, extreme_idx = _select_directions(modes, Vd, norms, hull, U, scale=scale, min_angle=min_angle,
                                                     min_support=min_support, max_directions=max_directions,
-                                                    min_extent=min_extent, mixture_tol=mixture_tol, notes=notes)
+                                                    min_extent=min_extent, mixture_tol=mixture_tol,
+                                                    cone_angle=max(float(ms.bandwidth), 0.05), notes=notes)
             if len(modes) >= 3:
                 break
             bw = 0.5 * float(ms.bandwidth)
@@ -632,7 +646,8 @@ class ControlDisk:
                 s = float(grid[int(np.argmin(err))])
             else:
                 grid, err, s = np.zeros(0), np.zeros(0), 1e-3
-                notes.append(f"only {len(data_xy)} placed cells: smoothing not cross-validated, set to {s:g}")
+                if place_samples:
+                    notes.append(f"only {len(data_xy)} placed cells: smoothing not cross-validated, set to {s:g}")
         else:
             s = float(smoothing)
             if not s >= 0:
@@ -1098,7 +1113,7 @@ def _population(dirs, V, norms, scale):
 
 
 def _select_directions(modes, V, norms, hull, U, *, scale, min_angle, min_support, max_directions, min_extent,
-                       mixture_tol, notes):
+                       mixture_tol, cone_angle, notes):
     """Merge near-duplicate modes, pick each mode's extreme, drop weak ones; returns (modes, extreme rows)."""
     pop = _population(modes, V, norms, scale)
     kept = []
@@ -1108,14 +1123,15 @@ def _select_directions(modes, V, norms, hull, U, *, scale, min_angle, min_suppor
     if len(kept) < len(modes):
         notes.append(f"{len(modes) - len(kept)} near-duplicate mode(s) merged (closer than {min_angle} rad)")
     modes = modes[np.sort(kept)]
-    # extreme of each mode: its hull member with the largest projection on it
-    labels = np.argmax(U @ modes.T, axis=1)
+    # extreme of each mode: the most intense hull sample on its axis (within cone_angle of the mode),
+    # so that a wide mode is not represented by an off-axis mixture
+    cos = U @ modes.T
     ext = np.empty(len(modes), dtype=np.int64)
     for j, m in enumerate(modes):
-        members = np.flatnonzero(labels == j)
-        if len(members) == 0:
-            members = np.arange(len(hull))
-        ext[j] = hull[members[int(np.argmax(V[hull[members]] @ m))]]
+        cone = np.flatnonzero(cos[:, j] >= math.cos(cone_angle))
+        if len(cone) == 0:
+            cone = np.array([int(np.argmax(cos[:, j]))])
+        ext[j] = hull[cone[int(np.argmax(V[hull[cone]] @ m))]]
     _, first = np.unique(ext, return_index=True)
     keep = np.sort(first)
     if len(keep) < len(ext):

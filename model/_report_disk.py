@@ -23,7 +23,7 @@ import numpy as np
 
 from ._disk import ControlDisk, disk_path
 
-__all__ = ["write_disk_report", "direction_purity", "mixture_betweenness", "default_path"]
+__all__ = ["write_disk_report", "direction_purity", "mixture_betweenness", "mixture_summary", "default_path"]
 
 
 def _rgb(img):
@@ -127,9 +127,22 @@ def mixture_betweenness(disk: ControlDisk, activations, *, names=None, min_share
             d = np.mod(pb - pa, 2 * np.pi)
             lo, width = (pa, d) if d <= np.pi else (pb, 2 * np.pi - d)
             inside = np.mod(phi - lo, 2 * np.pi) <= width + 1e-9
+            others_on_arc = np.mod(np.mod(disk.angles, 2 * np.pi) - lo, 2 * np.pi)
+            adjacent = not ((others_on_arc > 1e-9) & (others_on_arc < width - 1e-9)).any()
             rows.append({"a": a, "b": b, "n": int(sel.sum()), "between": float(inside.mean()),
-                         "arc_deg": float(np.degrees(width))})
+                         "arc_deg": float(np.degrees(width)), "adjacent": bool(adjacent)})
     return rows
+
+
+def mixture_summary(rows) -> dict:
+    """Sample-weighted share of mixtures placed between their components: all pairs, and neighbouring pairs."""
+    out = {}
+    for key, sel in (("all_pairs", lambda r: True), ("neighbour_pairs", lambda r: r["adjacent"])):
+        rr = [r for r in rows if sel(r)]
+        n = sum(r["n"] for r in rr)
+        out[key] = {"pairs": len(rr), "samples": n,
+                    "between": (sum(r["n"] * r["between"] for r in rr) / n) if n else None}
+    return out
 
 
 def default_path(disk: ControlDisk) -> np.ndarray:
@@ -240,10 +253,11 @@ def fig_tour(disk: ControlDisk, thumbnails=None, *, direction_names=None):
     for j, (x, y) in enumerate(xy):
         ax.plot([0, x], [0, y], color=cols[j], lw=2)
         name = f"{j}" + (f" {direction_names[j]}" if direction_names is not None and direction_names[j] else "")
-        ax.text(1.06 * x, 1.06 * y, name, color=cols[j], ha="center", va="center", fontsize=9, weight="bold")
+        ax.text(0.62 * x, 0.62 * y, name, color=cols[j], ha="center", va="center", fontsize=9, weight="bold",
+                bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1}, zorder=5)
         if thumbnails is not None:
             im = OffsetImage(_rgb(thumbnails[j]), zoom=min(1.0, 56 / max(thumbnails[j].shape[:2])))
-            ax.add_artist(AnnotationBbox(im, (1.36 * x, 1.36 * y), frameon=True, pad=0.1,
+            ax.add_artist(AnnotationBbox(im, (1.3 * x, 1.3 * y), frameon=True, pad=0.1,
                                          bboxprops={"edgecolor": cols[j], "lw": 2}))
     ax.plot(0, 0, "k*", ms=14)
     lim = 1.65 if thumbnails is not None else 1.2
@@ -474,6 +488,10 @@ def write_disk_report(directory, disk: ControlDisk, *, model=None, activations=N
     if purity:
         _table(rep, "purity", "Purity: dominant known expression among each direction's 30 nearest samples", purity)
     if mixtures:
+        ms = mixture_summary(mixtures)
+        _table(rep, "mixture_summary", "Mixtures placed between their two components (sample-weighted); a circle "
+               "makes each direction the neighbour of two others only, so pairs with other directions between them "
+               "cannot all be between", [{"pairs": k, **v} for k, v in ms.items()])
         _table(rep, "mixtures", "Mixtures: share of two-expression samples placed between the two directions", mixtures)
     if extra and "key_expression_claim" in extra:
         kc = dict(extra["key_expression_claim"])
@@ -489,6 +507,7 @@ def write_disk_report(directory, disk: ControlDisk, *, model=None, activations=N
                    [{"model": k, **images[k]} for k in ("full", "key", "random") if k in images])
     _table(rep, "notes", "Notes", [{"note": n} for n in disk.notes] or [{"note": "none"}])
     figures = {"summary": summary, "residuals": res, "continuity": cont, "purity": purity, "mixtures": mixtures,
+               "mixture_summary": mixture_summary(mixtures) if mixtures else None,
                "smoothing": {"chosen": disk.smoothing, "grid": list(map(float, disk.cv_smoothing)),
                              "cv_error": list(map(float, disk.cv_error))},
                "placed_fraction": disk.placed_fraction, "notes": disk.notes, **(extra or {})}
