@@ -375,6 +375,7 @@ class Session:
         self._journal_fd = None
         self._batch = None
         self._closed = False
+        self._broken = None
         self._scheme = None
         if mode == "r+":
             self._open_journal_for_append()
@@ -629,24 +630,39 @@ class Session:
                                    os.O_WRONLY | os.O_APPEND)
 
     def _commit(self, rec: dict) -> None:
-        """Apply one edit in memory and make it durable (or queue it in a batch)."""
-        self._s.apply(rec)
+        """Make one edit durable, then apply it in memory (in a batch: apply, queue)."""
         payload = json.dumps(rec, allow_nan=True).encode("utf-8")
         blob = _RECORD.pack(len(payload), zlib.crc32(payload)) + payload
         if self._batch is not None:
+            self._s.apply(rec)
             self._batch.append(blob)
             return
-        self._write_blobs([blob])
+        self._write_blobs([blob])  # raises: nothing applied, nothing acknowledged
+        self._s.apply(rec)
+        self._maybe_compact()
 
     def _write_blobs(self, blobs):
+        """Append records to the journal and fsync; on failure cut the journal back."""
         data = b"".join(blobs)
-        if _crash_hook is not None:
-            _crash_hook("journal_write", fd=self._journal_fd, data=data)
-        view = memoryview(data)
-        while view:
-            k = os.write(self._journal_fd, view)
-            view = view[k:]
-        os.fsync(self._journal_fd)
+        fd = self._journal_fd
+        start = os.lseek(fd, 0, os.SEEK_END)
+        try:
+            if _crash_hook is not None:
+                _crash_hook("journal_write", fd=fd, data=data)
+            view = memoryview(data)
+            while view:
+                k = os.write(fd, view)
+                view = view[k:]
+            os.fsync(fd)
+        except BaseException as exc:
+            try:  # a partial record must not stay in front of later ones
+                os.ftruncate(fd, start)
+                os.fsync(fd)
+            except OSError:
+                self._broken = f"the journal could not be repaired after a failed write ({exc})"
+            raise
+
+    def _maybe_compact(self):
         if os.fstat(self._journal_fd).st_size > COMPACT_BYTES:
             self.compact()
 
@@ -655,6 +671,9 @@ class Session:
             raise ValueError(f"{self.path}: the session is closed")
         if self.mode != "r+":
             raise ValueError(f"{self.path}: the session is open read-only (use mode='r+')")
+        if self._broken:
+            raise OSError(f"{self.path}: {self._broken}; close and reopen the session "
+                          "(every acknowledged edit is on disk)")
 
     # ------------------------------------------------------------ durability API
     @contextlib.contextmanager
@@ -674,7 +693,13 @@ class Session:
         finally:
             blobs, self._batch = self._batch, None
             if blobs:
-                self._write_blobs(blobs)
+                try:
+                    self._write_blobs(blobs)
+                except BaseException:
+                    # the edits are in memory but not on disk: refuse to go on with them
+                    self._broken = "a batch of edits could not be written"
+                    raise
+                self._maybe_compact()
 
     def reload(self) -> None:
         """Re-read the file and journal (a reader catching up with a writer)."""
@@ -690,7 +715,11 @@ class Session:
         self._writable()
         if self._batch:
             blobs, self._batch = self._batch, []
-            self._write_blobs(blobs)
+            try:
+                self._write_blobs(blobs)
+            except BaseException:
+                self._broken = "a batch of edits could not be written"
+                raise
         s = self._s
         s.generation += 1
         try:
@@ -699,15 +728,21 @@ class Session:
             s.generation -= 1
             raise
         # Crash here: the new .h5 has generation g+1, the old journal g: it is ignored.
-        self._write_journal_header(self._journal_path(self.path), s.uuid, s.generation)
-        self._open_journal_for_append()
+        try:
+            self._write_journal_header(self._journal_path(self.path), s.uuid, s.generation)
+            self._open_journal_for_append()
+        except BaseException:
+            # Everything is in the new .h5, but edits appended to the old journal would be
+            # ignored: accept no more.
+            self._broken = "the journal could not be renewed after compaction"
+            raise
 
     def close(self) -> None:
         """Compact (when writable) and release the session."""
         if self._closed:
             return
         try:
-            if self.mode == "r+":
+            if self.mode == "r+" and not self._broken:
                 self.compact()
         finally:
             self._closed = True

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 
 import numpy as np
@@ -237,3 +238,34 @@ def test_not_a_session(tmp_path):
         Session.open(tmp_path / "y.h5")
     with pytest.raises(FileNotFoundError, match="z.h5"):
         Session.open(tmp_path / "z.h5")
+
+
+def test_failed_journal_write_is_rolled_back(tmp_path, session, monkeypatch):
+    import capture._session as cs
+
+    s = session
+    s.set_landmarks(1, _pts(1), status=Status.MANUAL, source="u")
+
+    def fail(point, fd=None, data=None):
+        if point == "journal_write":
+            os.write(fd, data[: len(data) // 2])  # half a record, then the disk is full
+            raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(cs, "_crash_hook", fail)
+    with pytest.raises(OSError, match="No space left"):
+        s.set_landmarks(2, _pts(2), status=Status.MANUAL, source="u")
+    assert s.status[2] == Status.NONE  # not acknowledged, not applied
+    monkeypatch.setattr(cs, "_crash_hook", None)
+    s.set_landmarks(3, _pts(3), status=Status.MANUAL, source="u")  # lands after a clean tail
+    with Session.open(tmp_path / "s.h5") as r:
+        assert r.status[[1, 2, 3]].tolist() == [Status.MANUAL, Status.NONE, Status.MANUAL]
+    monkeypatch.setattr(cs, "_crash_hook", fail)
+    with pytest.raises(OSError):
+        with s.batch():
+            s.set_landmarks(4, _pts(4), status=Status.MANUAL, source="u")
+    monkeypatch.setattr(cs, "_crash_hook", None)
+    with pytest.raises(OSError, match="could not be written; close and reopen"):
+        s.set_landmarks(5, _pts(5), status=Status.MANUAL, source="u")
+    s.close()  # no compaction of the unwritten batch
+    with Session.open(tmp_path / "s.h5") as r:
+        assert r.status[[3, 4, 5]].tolist() == [Status.MANUAL, Status.NONE, Status.NONE]
