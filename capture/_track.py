@@ -33,7 +33,7 @@ import numpy as np
 __all__ = ["Tracker", "TrackResult", "track_frames", "track_session"]
 
 #: Default fitter options for tracking (see model.AAMFitter.from_estimate).
-FITTER_OPTIONS = dict(levels=((2, 1.0), (1, 1.0), (0, 0.6)), n_shape=12, n_appearance=8, ring=2, blur=0.7,
+FITTER_OPTIONS = dict(levels=((2, 1.0), (1, 1.0), (0, 0.6)), n_shape=10, n_appearance=18, ring=2, blur=0.7,
                       max_iter=(8, 4, 3), tol=0.05, clamp=3.0)
 
 

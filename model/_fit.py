@@ -404,8 +404,8 @@ class AAMFitter:
         self.n_points = int(mean_shape.shape[0])
 
     @classmethod
-    def from_estimate(cls, images, landmarks, *, levels=((2, 1.0), (1, 1.0), (0, 0.6)), n_shape=12,
-                      n_appearance=8, ring=2, blur=0.7, gradient_sigma=0.0, max_iter=(8, 6, 5), tol=0.02,
+    def from_estimate(cls, images, landmarks, *, levels=((2, 1.0), (1, 1.0), (0, 0.6)), n_shape=10,
+                      n_appearance=18, ring=2, blur=0.7, gradient_sigma=0.0, max_iter=(8, 4, 3), tol=0.05,
                       clamp=3.0, robust=False, triangles=None, _like=None) -> "AAMFitter":
         """Train the fitter from annotated images.
 
