@@ -319,3 +319,31 @@ def test_stepping_backwards_uses_the_cache_and_stays_exact(tmp_path, monkeypatch
     src._remember(1, seq[1].copy())
     src._remember(2, seq[2].copy())
     assert src._cached <= src.cache_bytes
+
+
+def test_wrong_container_count_is_replaced_by_decoding(tmp_path):
+    import struct
+
+    from capture import Session
+
+    path = tmp_path / "a.avi"
+    seq = make_video(path, n=40, fourcc="MJPG")
+    b = bytearray(path.read_bytes())
+    i, j = b.find(b"avih"), b.find(b"strh")
+    struct.pack_into("<I", b, i + 8 + 16, 7)  # dwTotalFrames
+    struct.pack_into("<I", b, j + 8 + 32, 7)  # the stream's dwLength
+    bad = tmp_path / "lying.avi"
+    bad.write_bytes(bytes(b))
+    with open_source(bad) as src:
+        assert src.metadata_frame_count == 7
+        assert len(src) == 40
+        decoded = _decode_all(bad)
+        assert_array_equal(src.read(39), decoded[39])
+        assert_array_equal(src.read(8), decoded[8])
+        err = [np.abs(src.read(20).astype(int) - seq[k]).mean() for k in (19, 20, 21)]
+        assert err[1] < min(err[0], err[2]) / 2  # frame 20 (MJPG is lossy)
+    with Session.create(tmp_path / "s.h5", video=bad) as s:
+        assert s.n_frames == 40 and s.video_info["metadata_frame_count"] == 7
+        with s.source() as src:  # the cached count: no second decoding pass
+            assert len(src) == 40
+            assert_array_equal(src.read(39), decoded[39])
