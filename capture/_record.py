@@ -23,7 +23,7 @@ __all__ = ["record_session", "record_device", "open_writer"]
 _CODECS = {"ffv1": ("FFV1", ".mkv"), "mjpg": ("MJPG", ".avi")}
 
 
-def open_writer(base, size, fps, *, codec="auto"):
+def open_writer(base, size, fps, *, codec="auto", overwrite=False):
     """Open a ``cv2.VideoWriter`` beside ``base`` (its suffix replaced).
 
     Parameters
@@ -35,6 +35,9 @@ def open_writer(base, size, fps, *, codec="auto"):
     fps : float
     codec : {"auto", "ffv1", "mjpg"}
         ``"auto"``: FFV1 .mkv, else MJPG .avi.
+    overwrite : bool, optional
+        Replace an existing video file (by default that is an error: a recording is
+        never written over another file).
 
     Returns
     -------
@@ -57,6 +60,9 @@ def open_writer(base, size, fps, *, codec="auto"):
     for name in (("ffv1", "mjpg") if codec == "auto" else (codec,)):
         fourcc, suffix = _CODECS[name]
         path = Path(base).with_suffix(suffix)
+        if path.exists() and not overwrite:
+            raise FileExistsError(f"{path}: a file of that name exists beside the session "
+                                  "(use --force to replace it)")
         writer = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*fourcc),
                                  fps, (w, h))
         if writer.isOpened():
@@ -133,7 +139,7 @@ def record_session(source, out, *, codec="auto", max_frames=None, duration=None,
     if max_frames is not None and int(max_frames) <= 0:
         raise ValueError(f"max_frames: expected a positive count, got {max_frames}")
     fps = float(getattr(source, "fps", 0) or 0) or 30.0
-    writer, video, used = open_writer(out, source.size, fps, codec=codec)
+    writer, video, used = open_writer(out, source.size, fps, codec=codec, overwrite=overwrite)
     ts, mono = [], []
     stopped_by = "end"
     t_start = time.monotonic()

@@ -94,6 +94,10 @@ def test_record_errors(tmp_path):
     (tmp_path / "x.h5").write_bytes(b"")
     with pytest.raises(FileExistsError, match="x.h5: the session file exists"):
         record_session(FakeCamera([0.0]), tmp_path / "x.h5")
+    (tmp_path / "mine.mkv").write_bytes(b"precious")
+    with pytest.raises(FileExistsError, match="mine.mkv: a file of that name exists"):
+        record_session(FakeCamera([0.0]), tmp_path / "mine.h5")
+    assert (tmp_path / "mine.mkv").read_bytes() == b"precious"
     with pytest.raises(ValueError, match="codec"):
         open_writer(tmp_path / "a.h5", (64, 48), 30, codec="h264")
     with pytest.raises(ValueError, match="out: expected a session file name ending in .h5"):
