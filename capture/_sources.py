@@ -182,6 +182,28 @@ class VideoFileSource(FrameSource):
         self._pos = 0  # index of the next frame a plain read() returns
         self._cache = {}  # frame -> image, in least-recently-used order
         self._cached = 0
+        try:
+            n = self._init_count(n_frames, timestamps, progress, allow_truncated)
+        except BaseException:
+            self.close()
+            raise
+        self._n = n
+        ts = self._timestamps
+        est = None
+        if ts is not None and n > 2:
+            d = np.diff(ts)
+            if np.all(d > 0):
+                est = 1.0 / float(np.median(d))
+        if est is not None and (not self._fps > 0 or abs(est - self._fps) > 0.05 * est):
+            self._fps = est  # the container's rate disagrees with the frames' own times
+        elif not self._fps > 0 or not np.isfinite(self._fps):
+            self._fps = 25.0
+        if w <= 0 or h <= 0:
+            img = self.read(0)
+            h, w = img.shape[:2]
+        self._size = (w, h)
+
+    def _init_count(self, n_frames, timestamps, progress, allow_truncated) -> int:
         if n_frames is None:
             ts = self._count(progress)
             n = len(ts)
@@ -210,17 +232,7 @@ class VideoFileSource(FrameSource):
                     raise ValueError(
                         f"timestamps: expected shape ({n},), got {ts.shape}")
             self._timestamps = ts
-        self._n = n
-        if not self._fps > 0 or not np.isfinite(self._fps):
-            ts = self._timestamps
-            if ts is not None and n > 1 and ts[-1] > ts[0]:
-                self._fps = (n - 1) / (ts[-1] - ts[0])
-            else:
-                self._fps = 25.0
-        if w <= 0 or h <= 0:
-            img = self.read(0)
-            h, w = img.shape[:2]
-        self._size = (w, h)
+        return n
 
     # -- helpers
     def _reopen(self):
