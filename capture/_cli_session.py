@@ -201,7 +201,7 @@ def _landmarks_import(args):
             frames.append(numbers[n])
         frames = np.asarray(frames, dtype=np.int64)
         if scheme != s.scheme:
-            s.set_scheme(scheme, source="cli:landmarks-import")
+            s.set_scheme(scheme, source="cli:landmarks-import", force=args.force)
         # Refuse to replace different manual work silently.
         cur = s.status[frames]
         prot = np.isin(cur, [int(x) for x in PROTECTED])

@@ -417,8 +417,13 @@ class Session:
             if gen > state.generation:
                 time.sleep(0.01)  # a writer compacted between our two reads
                 continue
-            for rec in records:
-                state.apply(rec)
+            for i, rec in enumerate(records):
+                try:
+                    state.apply(rec)
+                except (KeyError, TypeError, ValueError, IndexError) as exc:
+                    raise ValueError(f"{cls._journal_path(path)}: journal record {i} cannot be "
+                                     f"applied ({exc!r}); the file may come from a newer "
+                                     "facedisk") from None
             return state, length
         raise OSError(f"{path}: the session keeps changing under the reader; try again")
 
@@ -1067,19 +1072,29 @@ class Session:
         self._commit({"op": "iteration", "time": time.time(), "data": _json_ok(data, "data"),
                       "source": self._source(source)})
 
-    def set_scheme(self, scheme, *, source="facedisk"):
-        """Change the landmark scheme; allowed while no frame has landmarks, or for the
-        same number of points."""
+    def set_scheme(self, scheme, *, source="facedisk", force=False):
+        """Change the landmark scheme.
+
+        Allowed while no frame has landmarks. With landmarks, only to a scheme of
+        the same number of points and with ``force`` (renaming/regrouping the
+        points of the existing landmarks); otherwise a ``ValueError``.
+        """
         from ._schemes import get_scheme
 
         self._writable()
         sch = get_scheme(scheme)
-        if sch.n_points != self.n_points and np.isfinite(self._s.landmarks).any():
-            raise ValueError(f"{self.path}: cannot change the scheme from {self.scheme.name} "
-                             f"({self.n_points} points) to {sch.name} ({sch.n_points} points): "
-                             "the session already has landmarks")
+        if sch == self.scheme:
+            return
+        if np.isfinite(self._s.landmarks).any():
+            if sch.n_points != self.n_points or not force:
+                raise ValueError(
+                    f"{self.path}: cannot change the scheme from {self.scheme.name} "
+                    f"({self.n_points} points) to {sch.name} ({sch.n_points} points): the "
+                    "session already has landmarks"
+                    + (" (same point count: pass force=True to relabel them)"
+                       if sch.n_points == self.n_points else ""))
         self._commit({"op": "scheme", "time": time.time(), "scheme": sch.to_json(),
-                      "source": self._source(source)})
+                      "source": self._source(source), "forced": bool(force)})
 
     # ------------------------------------------------------------ the video
     def source(self, *, verify=False, progress=None):

@@ -205,6 +205,11 @@ def test_image_folder_session_and_scheme(tmp_path):
         s.set_landmarks(0, _pts(0), status=Status.MANUAL, source="u")
         with pytest.raises(ValueError, match="already has landmarks"):
             s.set_scheme("imm58")
+        with pytest.raises(ValueError, match="pass force=True to relabel"):
+            s.set_scheme("fgnet68")
+        s.set_scheme("fgnet68", force=True)
+        assert s.scheme.name == "fgnet68" and np.isfinite(s.landmarks[0]).all()
+        s.set_scheme("ibug68", force=True)
         with s.source() as src:
             assert_array_equal(src.read(4), np.full((10, 12, 3), 100, np.uint8))
     with Session.open(tmp_path / "f.h5") as r:
