@@ -72,15 +72,17 @@ def worker(args) -> None:
                          **info.extra}
     # best of up to 3 runs while they are short (the machine is shared: the minimum is the
     # figure least disturbed by other load)
-    times = []
+    times, cpus = [], []
     while True:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         idx, extra = call()
         times.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
         if len(times) >= 3 or sum(times) > 3.0:
             break
     dt = min(times)
     extra["runs"] = len(times)
+    extra["cpu_s"] = min(cpus)
     np.save(args.out, idx)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print(json.dumps({"time_s": dt, "peak_rss_mb": peak_mb, "h": int(idx.size), **extra}))
@@ -128,10 +130,11 @@ def main(argv=None) -> int:
         high = [("gaussian", 30, 2000), ("expr", 30, 2000)]
     else:
         grid = [(kind, d, n) for kind in ("gaussian", "heavy") for d in (2, 3, 4, 5, 6, 7, 8)
-                for n in (500, 2000, 5000)]
+                for n in ((500, 1000, 2000, 5000) if d == 8 else (500, 2000, 5000))]
         grid += [("expr", 8, 5000)]
         high = [(kind, d, 5000) for kind in ("gaussian", "heavy", "expr") for d in (10, 15, 20, 30)]
     rows, high_rows = [], []
+    args.load0 = os.getloadavg()[0]
     seq_row = None
     with tempfile.TemporaryDirectory() as tmpd:
         tmp = Path(tmpd)
@@ -186,12 +189,14 @@ def write_md(args, rows, seq_row, high_rows) -> None:
          f"scipy {__import__('scipy').__version__}. Date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}. "
          "Times are of the call alone, the best of up to 3 runs while they take under 3 s in all "
          "(the 2-core machine is shared with other work, so the minimum is the least disturbed figure); peak memory is the worker process's maximum resident set "
-         "(about 60-90 MB of it is Python, numpy and scipy).", "",
+         "(about 60-90 MB of it is Python, numpy and scipy). "
+         f"Load average (1 min) at start / end: {args.load0:.1f} / {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores.",
+         "",
          "Clouds: `gaussian` N(0, I); `heavy` Student-t (3 dof) times a PCA-like spectrum 1/i; "
          "`expr` a neutral core, 8 expression directions at random intensities and mixtures, plus noise "
          "(appearance-space-like).", "",
-         "| cloud | D | N | ours (s) | ours peak MB | H | Qhull (s) | Qhull peak MB | agree | Qhull / ours |",
-         "|---|---|---|---|---|---|---|---|---|---|"]
+         "| cloud | D | N | ours (s) | ours CPU (s) | ours peak MB | H | Qhull (s) | Qhull peak MB | agree | Qhull / ours |",
+         "|---|---|---|---|---|---|---|---|---|---|---|"]
     for kind, d, n, ours, qh in rows:
         agree = ""
         if ours.get("status") == "ok" and qh.get("status") == "ok":
@@ -200,7 +205,8 @@ def write_md(args, rows, seq_row, high_rows) -> None:
         ratio = f"{qh['time_s'] / ours['time_s']:.1f}" if qh.get("status") == "ok" else \
             (f"> {args.qhull_timeout / ours['time_s']:.0f}" if qh.get("status", "").startswith("timeout") else "")
         qmb = f"{qh['peak_rss_mb']:.0f}" if qh.get("status") == "ok" else ""
-        L.append(f"| {kind} | {d} | {n} | {fmt_t(ours)} | {ours.get('peak_rss_mb', 0):.0f} | {ours.get('h', '')} | "
+        L.append(f"| {kind} | {d} | {n} | {fmt_t(ours)} | {ours.get('cpu_s', float('nan')):.3f} | "
+                 f"{ours.get('peak_rss_mb', 0):.0f} | {ours.get('h', '')} | "
                  f"{fmt_t(qh)} | {qmb} | {agree} | {ratio} |")
     n, ours, seq = seq_row
     L += ["", f"Same LP tests, one HiGHS call per test (warm-started model, `lp_backend=\"highs\"`), "
@@ -208,10 +214,11 @@ def write_md(args, rows, seq_row, high_rows) -> None:
           f"({seq['time_s'] / ours['time_s']:.0f}x); identical vertices: "
           f"{np.array_equal(ours['idx'], seq['idx']) if seq.get('status') == 'ok' else '-'}.", "",
           "## Higher dimensions (ours only; Qhull does not finish from about 9-D on)", "",
-          "| cloud | D | N | ours (s) | H | LP tests | vertices by prefilter | batch rounds | peak MB |",
-          "|---|---|---|---|---|---|---|---|---|"]
+          "| cloud | D | N | ours (s) | CPU (s) | H | LP tests | vertices by prefilter | batch rounds | peak MB |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
     for kind, d, n, ours in high_rows:
-        L.append(f"| {kind} | {d} | {n} | {fmt_t(ours)} | {ours.get('h', '')} | {ours.get('n_lp', '')} | "
+        L.append(f"| {kind} | {d} | {n} | {fmt_t(ours)} | {ours.get('cpu_s', float('nan')):.3f} | "
+                 f"{ours.get('h', '')} | {ours.get('n_lp', '')} | "
                  f"{ours.get('n_prefilter', '')} | {ours.get('n_rounds', '')} | {ours.get('peak_rss_mb', 0):.0f} |")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(L) + "\n")

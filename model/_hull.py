@@ -226,6 +226,17 @@ def _make_lp(D: int, backend: str):
     return _LinprogLP(D)
 
 
+def _basis_matrices(A: np.ndarray, basis: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The basis matrices ``(B, D + 1, D + 1)``: row-flipped columns of ``A``, or unit columns
+    for the artificials (``basis < 0``: the artificial of row ``-1 - basis``)."""
+    art = basis < 0
+    cols = A[:, np.maximum(basis, 0)].transpose(1, 0, 2) * s[:, :, None]
+    cols[np.broadcast_to(art[:, None, :], cols.shape)] = 0.0
+    ai, ak = np.nonzero(art)
+    cols[ai, -1 - basis[ai, ak], ak] = 1.0
+    return cols
+
+
 def _batch_phase1(A: np.ndarray, b: np.ndarray, *, tol: float, max_iter: int):
     """Phase-1 simplex for ``A lam = b_i, lam >= 0`` for many right-hand sides ``b_i`` at once.
 
@@ -255,13 +266,8 @@ def _batch_phase1(A: np.ndarray, b: np.ndarray, *, tol: float, max_iter: int):
         if ids.size == 0:
             break
         if it and it % refactor == 0:
-            art = basis < 0
-            cols = A[:, np.maximum(basis, 0)].transpose(1, 0, 2) * s[:, :, None]
-            cols[np.broadcast_to(art[:, None, :], cols.shape)] = 0.0
-            ai, ak = np.nonzero(art)
-            cols[ai, -1 - basis[ai, ak], ak] = 1.0
             try:
-                Bi = np.linalg.inv(cols)
+                Bi = np.linalg.inv(_basis_matrices(A, basis, s))
             except np.linalg.LinAlgError:
                 break  # all left unresolved: the exact fallback takes them
             x = np.maximum(np.matmul(Bi, bp[:, :, None])[:, :, 0], 0.0)
@@ -285,7 +291,15 @@ def _batch_phase1(A: np.ndarray, b: np.ndarray, *, tol: float, max_iter: int):
             fin = np.flatnonzero(done)
             duals[ids[fin]] = yt[fin]
             obj = (cB[fin] * x[fin]).sum(axis=1)
-            status[ids[fin]] = np.where(obj <= tol, 0, 1)
+            inside = obj <= tol
+            uncertified = np.zeros(fin.size, dtype=bool)
+            if inside.any():
+                # certify: the basic solution reproduces b (the artificials' share is obj <= tol)
+                f = fin[inside]
+                cols = _basis_matrices(A, basis[f], s[f])
+                resid = np.abs(bp[f] - np.matmul(cols, x[f][:, :, None])[:, :, 0]).sum(axis=1)
+                uncertified[np.flatnonzero(inside)[resid > tol]] = True
+            status[ids[fin]] = np.where(uncertified, 2, np.where(inside, 0, 1))
             keep = ~stop
             ids, s, bp, x, Bi, cB, basis = ids[keep], s[keep], bp[keep], x[keep], Bi[keep], cB[keep], basis[keep]
             q, d, r, theta = q[keep], d[keep], r[keep], theta[keep]
