@@ -63,22 +63,23 @@ def main(argv):
     pred = np.full((n, lm.shape[1], 2), np.nan)
     shape = lm[0].copy()
     is_train = set(train)
-    t_fit = 0.0
+    t_fit = c_fit = 0.0
     n_fit = 0
     for k in range(n):
         if k in is_train:
             shape = lm[k].copy()
         else:
             im = image(k)
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.process_time()
             res = fitter.fit_from_shape(im, pc(shape))
             t_fit += time.perf_counter() - t1
+            c_fit += time.process_time() - c1
             n_fit += 1
             shape = res.final_shape.points[:, ::-1].copy()
             if not np.all(np.isfinite(shape)):
                 shape = pred[k - 1] if k else lm[0].copy()
         pred[k] = shape
-    np.savez(out, pred=pred, t_fit=t_fit, n_fit=n_fit, t_train=t_train)
+    np.savez(out, pred=pred, t_fit=t_fit, c_fit=c_fit, n_fit=n_fit, t_train=t_train)
     print(f"menpofit {algo}: {n_fit} frames in {t_fit:.1f} s ({n_fit / max(t_fit, 1e-9):.1f} frames/s), "
           f"trained in {t_train:.1f} s", flush=True)
 

@@ -92,15 +92,34 @@ def load(n_frames=1000, *, scale=0.5):
 
 
 def decode_fps(video, *, n_frames=None):
-    """Frames per second of plain decoding ``video`` with OpenCV (one pass, BGR frames)."""
+    """Plain decoding of ``video`` with OpenCV (one pass, BGR frames).
+
+    Returns
+    -------
+    wall_fps, cpu_fps, n : float, float, int
+        Frames per second of wall time and of this process's CPU time, frames decoded.
+    """
     cap = cv2.VideoCapture(str(video))
     n = 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     while n_frames is None or n < n_frames:
         ok, _ = cap.read()
         if not ok:
             break
         n += 1
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     cap.release()
-    return n / dt, n
+    return n / dt, n / dc, n
+
+
+def write_mp4v(frames, path):
+    """The frames as an MPEG-4 part 2 (mp4v) file, for a second decode timing."""
+    path = Path(path)
+    if not path.exists():
+        h, w = frames.shape[1:3]
+        wr = cv2.VideoWriter(str(path) + ".tmp.mp4", cv2.VideoWriter_fourcc(*"mp4v"), 25, (w, h))
+        for im in frames:
+            wr.write(np.ascontiguousarray(im))
+        wr.release()
+        os.replace(str(path) + ".tmp.mp4", path)
+    return path

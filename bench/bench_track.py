@@ -56,13 +56,24 @@ def _scores(pred, truth, mask):
             "n": int(mask.sum()), "nme": e}
 
 
+class _Clock:
+    """Wall and process CPU time of a block."""
+
+    def __enter__(self):
+        self.w, self.c = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc):
+        self.wall, self.cpu = time.perf_counter() - self.w, time.process_time() - self.c
+
+
 def _forward_only(tracker, frames, truth, train):
     """Each frame from the previous result; annotated frames reset to their truth."""
     is_train = np.zeros(len(frames), bool)
     is_train[train] = True
     pred = np.full(truth.shape, np.nan)
     n_fit = 0
-    t_fit = 0.0
+    t_fit = c_fit = 0.0
     k = 0
     while k < len(frames):
         if is_train[k]:
@@ -72,20 +83,21 @@ def _forward_only(tracker, frames, truth, train):
         j = k
         while j < len(frames) and not is_train[j]:
             j += 1
-        t0 = time.perf_counter()
-        S, *_ = tracker.run((frames[i] for i in range(k, j)), pred[k - 1])
-        t_fit += time.perf_counter() - t0
+        with _Clock() as ck:
+            S, *_ = tracker.run((frames[i] for i in range(k, j)), pred[k - 1])
+        t_fit += ck.wall
+        c_fit += ck.cpu
         pred[k:j] = S
         n_fit += j - k
         k = j
-    return pred, n_fit / t_fit
+    return pred, n_fit / t_fit, n_fit / c_fit
 
 
 def _baseline(tracker, frames, truth, train):
     det = tracker.detector
     pred = np.full(truth.shape, np.nan)
     last = None
-    t0 = time.perf_counter()
+    ck = _Clock().__enter__()
     for k in range(len(frames)):
         g = cv2.cvtColor(np.asarray(frames[k]), cv2.COLOR_BGR2GRAY)
         cands = det.shapes(g)
@@ -94,8 +106,8 @@ def _baseline(tracker, frames, truth, train):
                 cands.sort(key=lambda s: np.linalg.norm(s.mean(0) - last.mean(0)))
             last = cands[0]
         pred[k] = last if last is not None else np.nan
-    fps = len(frames) / (time.perf_counter() - t0)
-    return pred, fps, det.n_learnt
+    ck.__exit__()
+    return pred, len(frames) / ck.wall, len(frames) / ck.cpu, det.n_learnt
 
 
 def _peer(python, algo, n_frames, train):
@@ -111,7 +123,9 @@ def _peer(python, algo, n_frames, train):
     if proc.returncode != 0:
         raise RuntimeError(f"menpofit {algo} failed:\n{proc.stderr[-2000:]}")
     d = np.load(out)
-    return d["pred"], float(d["n_fit"]) / float(d["t_fit"]), float(d["t_train"]), time.perf_counter() - t0
+    n_fit = float(d["n_fit"])
+    return (d["pred"], n_fit / float(d["t_fit"]), n_fit / float(d["c_fit"]), float(d["t_train"]),
+            time.perf_counter() - t0)
 
 
 def main(argv=None):
@@ -133,38 +147,47 @@ def main(argv=None):
     train = np.arange(0, n, 50)
     scored = np.ones(n, bool)
     scored[train] = False
-    dec_fps, n_dec = tfd.decode_fps(video)
-    print(f"decoding {video.name} ({n_dec} frames 360x288, MJPG): {dec_fps:.0f} frames/s", flush=True)
+    dec_wall, dec_cpu, n_dec = tfd.decode_fps(video)
+    mp4 = tfd.write_mp4v(bgr, tfd.CACHE / "tfd_1000_0.5_mp4v.mp4")
+    dec4_wall, dec4_cpu, _ = tfd.decode_fps(mp4)
+    print(f"decoding 360x288: MJPG {dec_wall:.0f} frames/s wall, {dec_cpu:.0f} per CPU second; "
+          f"mp4v {dec4_wall:.0f} wall, {dec4_cpu:.0f} per CPU second", flush=True)
+    # the reference for the speed ratio: the faster decoder (per CPU second)
+    dec_ref = max(dec_cpu, dec4_cpu)
 
     rows = []
     t0 = time.perf_counter()
     tracker = Tracker.from_estimate([bgr[k] for k in train], truth[train])
     t_train = time.perf_counter() - t0
     anchors = {int(k): truth[k] for k in train}
-    res = track_frames(bgr, anchors, tracker=tracker, progress=False)
+    with _Clock() as ck:
+        res = track_frames(bgr, anchors, tracker=tracker, progress=False)
     s = _scores(res.landmarks, truth, scored)
-    fps = res.n_fitted / res.seconds
     rho = spearmanr(-res.confidence[scored], s["nme"]).correlation
     rho_res = spearmanr(res.residual[scored], s["nme"]).correlation
-    rows.append(("ours: AAM IC project-out, session protocol (fwd+bwd, re-init)", s, fps, t_train))
+    rows.append(("ours: AAM IC project-out, session protocol (fwd+bwd, re-init)", s,
+                 res.n_fitted / ck.wall, res.n_fitted / ck.cpu, t_train))
     print(f"ours session: {s['mean']:.3f}% mean, {s['median']:.3f}% median, {s['fail']:.2f}% failures, "
-          f"{fps:.0f} frames/s, confidence Spearman {rho:.3f}; re-initialised {int(res.reinitialised.sum())}, "
-          f"rejected {int(res.failed.sum())}", flush=True)
+          f"{res.n_fitted / ck.wall:.0f} frames/s wall, {res.n_fitted / ck.cpu:.0f} per CPU second, confidence "
+          f"Spearman {rho:.3f}; re-initialised {int(res.reinitialised.sum())}, rejected {int(res.failed.sum())}",
+          flush=True)
 
-    pred_f, fps_f = _forward_only(tracker, bgr, truth, train)
+    pred_f, fps_f, cps_f = _forward_only(tracker, bgr, truth, train)
     s_f = _scores(pred_f, truth, scored)
-    rows.append(("ours: forward only (each frame from the previous)", s_f, fps_f, t_train))
-    print(f"ours forward: {s_f['mean']:.3f}% mean, {s_f['fail']:.2f}% failures, {fps_f:.0f} frames/s", flush=True)
+    rows.append(("ours: forward only (each frame from the previous)", s_f, fps_f, cps_f, t_train))
+    print(f"ours forward: {s_f['mean']:.3f}% mean, {s_f['fail']:.2f}% failures, {fps_f:.0f} frames/s wall, "
+          f"{cps_f:.0f} per CPU second", flush=True)
 
     from capture._sources import VideoFileSource
 
     src = VideoFileSource(video)
-    res_v = track_frames(src, anchors, tracker=tracker, progress=False)
+    with _Clock() as ck:
+        res_v = track_frames(src, anchors, tracker=tracker, progress=False)
     src.close()
     s_v = _scores(res_v.landmarks, truth, scored)
-    fps_v = res_v.n_fitted / res_v.seconds
-    rows.append(("ours: from the video file (decoding included)", s_v, fps_v, t_train))
-    print(f"ours from video: {s_v['mean']:.3f}% mean, {fps_v:.0f} frames/s", flush=True)
+    rows.append(("ours: reading the MJPG video file (decoding included)", s_v, res_v.n_fitted / ck.wall,
+                 res_v.n_fitted / ck.cpu, t_train))
+    print(f"ours from video: {s_v['mean']:.3f}% mean, {res_v.n_fitted / ck.wall:.0f} frames/s wall", flush=True)
 
     peer_note = ""
     if not args.no_peers:
@@ -174,20 +197,21 @@ def main(argv=None):
         ours_sub = _scores(res.landmarks, truth, pmask)
         for algo, label in (("wiberg", "menpofit 0.7.1 HolisticAAM + WibergInverseCompositional"),
                             ("projectout", "menpofit 0.7.1 HolisticAAM + ProjectOutInverseCompositional")):
-            pred, pfps, ptrain, wall = _peer(args.peers_python, algo, npf, train)
+            pred, pfps, pcps, ptrain, wall = _peer(args.peers_python, algo, npf, train)
             full = np.full(truth.shape, np.nan)
             full[:npf] = pred
             sp = _scores(full, truth, pmask)
-            rows.append((label + ("" if npf == n else f" (frames 0-{npf - 1})"), sp, pfps, ptrain))
+            rows.append((label + ("" if npf == n else f" (frames 0-{npf - 1})"), sp, pfps, pcps, ptrain))
             print(f"{label}: {sp['mean']:.3f}% mean, {sp['fail']:.2f}% failures, {pfps:.1f} frames/s "
                   f"({wall:.0f} s)", flush=True)
         if npf < n:
             peer_note = (f"menpofit ran on frames 0-{npf - 1} only ({int(pmask.sum())} scored frames); on the "
                          f"same frames ours scores {ours_sub['mean']:.3f}% mean, {ours_sub['fail']:.2f}% failures.")
 
-    pred_b, fps_b, n_learnt = _baseline(tracker, bgr, truth, train)
+    pred_b, fps_b, cps_b, n_learnt = _baseline(tracker, bgr, truth, train)
     s_b = _scores(pred_b, truth, scored)
-    rows.append((f"baseline: mean shape in the Haar face box (placement from {n_learnt} frames)", s_b, fps_b, 0.0))
+    rows.append((f"baseline: mean shape in the Haar face box (placement from {n_learnt} frames)", s_b, fps_b,
+                 cps_b, 0.0))
     print(f"baseline: {s_b['mean']:.3f}% mean, {s_b['fail']:.2f}% failures, {fps_b:.0f} frames/s", flush=True)
 
     # ---- report
@@ -203,14 +227,19 @@ def main(argv=None):
         "annotations; the other 980 frames are tracked and scored: NME = mean point-to-point error / pupil "
         "distance (FGNet points 31 and 36, about 56 px here); failure = NME > 8%.",
         "",
-        f"Plain decoding of the same video (MJPG AVI, 360x288) in this run: **{dec_fps:.0f} frames/s**.",
+        f"Plain decoding of the same frames in this run: MJPG AVI {dec_wall:.0f} frames/s wall "
+        f"({dec_cpu:.0f} per CPU second), mp4v {dec4_wall:.0f} frames/s wall ({dec4_cpu:.0f} per CPU second). "
+        f"Speed is given per second of wall time and per second of this process's CPU time (the machine's 2 "
+        f"cores are shared with other jobs, so wall time is inflated by waiting); the ratio is CPU-time speed "
+        f"over the faster decoder's CPU-time speed ({dec_ref:.0f} frames/s).",
         "",
-        "| method | mean NME % | median NME % | failures % (>8%) | max NME % | frames/s | x decoding | training s |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| method | mean NME % | median NME % | failures % (>8%) | max NME % | frames/s (wall) | frames/s (CPU) "
+        "| x decoding | training s |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for label, sc, f, tt in rows:
+    for label, sc, f, c, tt in rows:
         lines.append(f"| {label} | {sc['mean']:.3f} | {sc['median']:.3f} | {sc['fail']:.2f} | {sc['max']:.2f} | "
-                     f"{f:.1f} | {f / dec_fps:.3f} | {tt:.2f} |")
+                     f"{f:.1f} | {c:.1f} | {c / dec_ref:.3f} | {tt:.2f} |")
     lines += [
         "",
         f"Confidence (session protocol) vs true NME over the 980 tracked frames: Spearman rank correlation "
@@ -224,9 +253,10 @@ def main(argv=None):
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     json_out = args.out.with_suffix(".json")
-    json_out.write_text(json.dumps({"decode_fps": dec_fps, "spearman": rho, "rows": [
+    json_out.write_text(json.dumps({"decode_fps_cpu": {"mjpg": dec_cpu, "mp4v": dec4_cpu},
+                                    "decode_fps_wall": {"mjpg": dec_wall, "mp4v": dec4_wall}, "spearman": rho, "rows": [
         {"method": lab, "mean": sc["mean"], "median": sc["median"], "fail": sc["fail"], "max": sc["max"],
-         "fps": f, "train_s": tt} for lab, sc, f, tt in rows]}, indent=2))
+         "fps_wall": f, "fps_cpu": c, "train_s": tt} for lab, sc, f, c, tt in rows]}, indent=2))
     return 0
 
 
