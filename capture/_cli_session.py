@@ -44,6 +44,8 @@ def register(subparsers):
                    help="landmark scheme: ibug68, fgnet68, imm58 or a .toml/.json file")
     p.add_argument("--fps", type=float, default=None, help="rate of an image folder (default 25)")
     p.add_argument("--force", action="store_true", help="replace an existing session")
+    p.add_argument("--allow-truncated", action="store_true",
+                   help="accept a video that decodes to fewer frames than its container claims")
     p.set_defaults(func=_import)
 
     p = subparsers.add_parser("landmarks", help="import or export a session's landmarks",
@@ -137,10 +139,14 @@ def _import(args):
     from ._session import Session
 
     s = Session.create(args.session, video=args.video, scheme=args.scheme, fps=args.fps,
-                       overwrite=args.force, progress=None)
+                       overwrite=args.force, progress=None, allow_truncated=args.allow_truncated)
     with s:
         print(f"{args.session}: {s.n_frames} frames, {s.frame_size[0]}x{s.frame_size[1]}, "
               f"{s.fps:g} fps, scheme {s.scheme.name}, video sha256 {s.video_sha256[:12]}...")
+        claimed = s.video_info.get("metadata_frame_count", s.n_frames)
+        if s.video_info.get("kind") == "file" and claimed != s.n_frames:
+            print(f"note: the container claims {claimed} frames; {s.n_frames} decode "
+                  "(the decoded count is used)")
     return 0
 
 

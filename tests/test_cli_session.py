@@ -178,6 +178,18 @@ def test_bad_videos_are_clear_errors_and_leave_nothing(bad_videos, tmp_path, cap
     assert not sess.exists()
 
 
+def test_truncated_video_accepted_on_request(bad_videos, tmp_path, capsys):
+    sess = tmp_path / "half.h5"
+    assert main(["import", str(bad_videos / "half.mp4"), str(sess), "--allow-truncated"]) == 0
+    out = capsys.readouterr().out
+    assert "the container claims 1337 frames" in out
+    with Session.open(sess) as s:
+        n = s.n_frames
+        assert 600 < n < 700
+        with s.source() as src:
+            assert src.read(n - 1).shape == (300, 400, 3)
+
+
 def test_zero_frame_and_missing_inputs(tmp_path, capsys):
     import cv2
 
