@@ -9,7 +9,8 @@ here the tour is exact:
 
 - ``n <= 3``: every tour has the same cost;
 - ``n <= 13``: Held-Karp dynamic programming, vectorised over subsets;
-- larger ``n``: an integer program on ``scipy.optimize.milp`` (HiGHS) over the
+- larger ``n``: an integer program on HiGHS (one model through the bindings that
+  scipy ships, else ``scipy.optimize.linprog``/``milp``) over the
   edges of the symmetric problem, with the degree constraints and lazily added
   subtour-elimination cuts ``x(delta(S)) >= 2``. First the LP relaxation is
   tightened to the subtour polytope by exact separation (connected components of
@@ -292,7 +293,136 @@ def _phase_cuts(W: np.ndarray, threshold: float) -> list[np.ndarray]:
     return cuts
 
 
+class _HighsTSP:
+    """The edge formulation on one HiGHS model (scipy's bundled bindings, or highspy's):
+    LP re-solves warm-started as cuts are added, then the same model as a MIP, one thread."""
+
+    def __init__(self, cost: np.ndarray, deg_csr):
+        from ._hull import _highs_core
+
+        core, _ = _highs_core()
+        self.core = core
+        h = core._Highs()
+        for k, v in (("output_flag", False), ("threads", 1), ("mip_rel_gap", 0.0), ("presolve", "off")):
+            h.setOptionValue(k, v)
+        n_e = cost.size
+        empty = np.zeros(0, dtype=np.int32)
+        h.addCols(n_e, cost, np.zeros(n_e), np.ones(n_e), 0, empty, empty, np.zeros(0))
+        h.addRows(deg_csr.shape[0], np.full(deg_csr.shape[0], 2.0), np.full(deg_csr.shape[0], 2.0), deg_csr.nnz,
+                  deg_csr.indptr[:-1].astype(np.int32), deg_csr.indices.astype(np.int32), deg_csr.data)
+        self.h, self.n_e = h, n_e
+
+    def add_cut(self, cols: np.ndarray) -> None:
+        self.h.addRow(2.0, self.core.kHighsInf, cols.size, cols.astype(np.int32), np.ones(cols.size))
+
+    def solve(self, *, integer: bool, time_limit):
+        h, core = self.h, self.core
+        if integer:
+            h.setOptionValue("presolve", "on")
+            h.changeColsIntegrality(self.n_e, np.arange(self.n_e, dtype=np.int32),
+                                    np.full(self.n_e, core.HighsVarType.kInteger))
+        h.setOptionValue("time_limit", float(time_limit) if time_limit is not None else core.kHighsInf)
+        h.run()
+        status = h.getModelStatus()
+        info = h.getInfo()
+        x = np.asarray(h.getSolution().col_value) if info.primal_solution_status == core.kSolutionStatusFeasible else None
+        optimal = status == core.HighsModelStatus.kOptimal
+        if integer:
+            bound = float(info.mip_dual_bound)
+        else:
+            bound = float(info.objective_function_value) if optimal else -math.inf
+        return x, optimal, bound
+
+
 def _milp(D: np.ndarray, time_limit, t0):
+    """Subtour polytope by LP cutting planes, then branch and bound with lazy subtour cuts."""
+    from scipy.sparse import coo_matrix, csr_matrix
+
+    n = D.shape[0]
+    iu, ju = np.triu_indices(n, 1)
+    n_e = iu.size
+    cost = D[iu, ju]
+    e_ids = np.arange(n_e)
+    deg = csr_matrix(coo_matrix((np.ones(2 * n_e), (np.r_[iu, ju], np.r_[e_ids, e_ids])), shape=(n, n_e)))
+    try:
+        model = _HighsTSP(cost, deg)
+    except (ImportError, AttributeError):
+        return _milp_scipy(D, time_limit, t0)
+    seen: set = set()
+    n_cuts = n_solves = 0
+    lb = 0.0
+
+    def add_cut(S) -> bool:
+        nonlocal n_cuts
+        inside = np.zeros(n, dtype=bool)
+        inside[np.asarray(S)] = True
+        if inside[0]:
+            inside = ~inside  # S and its complement give the same cut
+        key = inside.tobytes()
+        if key in seen or not inside.any() or inside.all():
+            return False
+        seen.add(key)
+        model.add_cut(np.flatnonzero(inside[iu] != inside[ju]))
+        n_cuts += 1
+        return True
+
+    def left():
+        return None if time_limit is None else time_limit - (time.perf_counter() - t0)
+
+    for _ in range(10 * n):
+        rem = left()
+        if rem is not None and rem <= 0:
+            break
+        x, optimal, bound = model.solve(integer=False, time_limit=rem)
+        n_solves += 1
+        if not optimal or x is None:
+            break
+        lb = max(lb, bound - 1e-9 * max(1.0, abs(bound)))
+        support = x > 1e-9
+        comps = _components(n, np.c_[iu[support], ju[support]])
+        if len(comps) > 1:
+            added = [add_cut(S) for S in comps]
+        else:
+            W = np.zeros((n, n))
+            W[iu, ju] = x
+            W[ju, iu] = x
+            added = [add_cut(S) for S in _phase_cuts(W, 2.0 - 1e-7)]
+        if not any(added):
+            break
+    ub_tour, ub = None, math.inf
+    while True:
+        rem = left()
+        if rem is not None and rem <= 0:
+            break
+        x, optimal, bound = model.solve(integer=True, time_limit=rem)
+        n_solves += 1
+        if np.isfinite(bound):
+            lb = max(lb, bound)
+        if x is None:
+            break
+        chosen = x > 0.5
+        edges = np.c_[iu[chosen], ju[chosen]]
+        comps = _components(n, edges)
+        if len(comps) == 1:
+            tour = _tour_from_edges(n, edges)
+            c = tour_cost(D, tour)
+            if optimal:
+                return tour, c, max(min(lb, c), c - 1e-6), True, n_cuts, n_solves
+            ub_tour, ub = tour, c
+            break
+        for S in comps:
+            add_cut(S)
+        if not optimal:
+            break
+    heur = _heuristic(D)
+    if ub_tour is None or tour_cost(D, heur) < ub:
+        ub_tour, ub = heur, tour_cost(D, heur)
+    return ub_tour, ub, min(lb, ub), False, n_cuts, n_solves
+
+
+def _milp_scipy(D: np.ndarray, time_limit, t0):
+    """The same algorithm through scipy's public linprog and milp (used when the HiGHS
+    bindings cannot be imported): a fresh model for every solve."""
     from scipy.optimize import Bounds, LinearConstraint, linprog, milp
     from scipy.sparse import coo_matrix, csr_matrix, vstack
 

@@ -51,6 +51,22 @@ def test_milp_matches_held_karp_on_larger_instances():
         assert_allclose(mi.cost, hk.cost, rtol=1e-9)
 
 
+def test_scipy_milp_fallback_agrees(monkeypatch):
+    import model._tsp as tsp
+
+    def unavailable(*args, **kwargs):
+        raise ImportError("no HiGHS bindings")
+
+    rng = np.random.default_rng(12)
+    D = _random_directions(rng, 16, d=30)
+    direct = solve_tsp(D, method="milp")
+    monkeypatch.setattr(tsp, "_HighsTSP", unavailable)
+    fallback = solve_tsp(D, method="milp")
+    assert direct.proven_optimal and fallback.proven_optimal
+    assert_allclose(fallback.cost, direct.cost, rtol=1e-9)
+    assert_allclose(direct.cost, solve_tsp(D, method="held-karp").cost, rtol=1e-9)
+
+
 def test_planted_circle_order_is_recovered():
     # directions on a great circle of R^6, shuffled: the optimal tour walks around the circle
     rng = np.random.default_rng(5)
