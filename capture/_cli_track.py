@@ -29,9 +29,10 @@ def register(subparsers):
                     "recovered) with a per-frame confidence, mark the least reliable frames 'to "
                     "review' and record the iteration. Manual and corrected landmarks are never "
                     "overwritten. Run it again after correcting frames: it retrains with them.")
-    p.add_argument("session", help="the session file (.h5)")
+    p.add_argument("session", nargs="+", help="the session file(s) (.h5)")
     p.add_argument("--workers", type=int, default=1,
-                   help="processes tracking the gaps between annotated frames in parallel (default 1)")
+                   help="processes in parallel (default 1): one session's gaps between annotated "
+                        "frames, or, with several sessions, one session each")
     p.add_argument("--review", type=int, default=20, help="frames to mark 'to review' (default 20)")
     p.set_defaults(func=_track)
 
@@ -51,8 +52,30 @@ def _suggest(args):
     return 0
 
 
-def _track(args):
+def _report(name, res, workers):
     import numpy as np
+
+    fitted = (res.direction != 0) & (res.direction != -2)
+    n = int(fitted.sum())
+    med = float(np.nanmedian(res.confidence[fitted])) if n else float("nan")
+    return (f"{name}: tracked {n} frames from {int((res.direction == 0).sum())} annotated ones in "
+            f"{res.seconds:.2f} s: {res.frames_per_second:.1f} frames/s (training {res.train_seconds:.2f} s, "
+            f"{workers} worker{'s' if workers != 1 else ''}); {int(res.reinitialised[fitted].sum())} "
+            f"re-initialised, {int(res.failed[fitted].sum())} rejected, median confidence {med:.2f}")
+
+
+def _one_session(job):
+    from ._track import track_session
+
+    path, workers, review = job
+    try:
+        return path, _report(path, track_session(path, workers=workers, n_review=review, progress=False), workers), None
+    except (ValueError, OSError) as exc:
+        return path, None, str(exc)
+
+
+def _track(args):
+    import time
 
     from ._track import track_session
 
@@ -60,12 +83,34 @@ def _track(args):
         raise ValueError(f"--workers: expected a positive number of processes, got {args.workers}")
     if args.review < 0:
         raise ValueError(f"--review: expected a non-negative number of frames, got {args.review}")
-    res = track_session(args.session, workers=args.workers, n_review=args.review)
-    fitted = (res.direction != 0) & (res.direction != -2)
-    n = int(fitted.sum())
-    print(f"tracked {n} frames from {int((res.direction == 0).sum())} annotated ones in {res.seconds:.2f} s: "
-          f"{res.frames_per_second:.1f} frames/s (training {res.train_seconds:.2f} s, "
-          f"{args.workers} worker{'s' if args.workers != 1 else ''}); "
-          f"{int(res.reinitialised[fitted].sum())} re-initialised, {int(res.failed[fitted].sum())} rejected, "
-          f"median confidence {float(np.nanmedian(res.confidence[fitted])) if n else float('nan'):.2f}")
+    sessions = list(dict.fromkeys(args.session))
+    if len(sessions) == 1:
+        res = track_session(sessions[0], workers=args.workers, n_review=args.review)
+        print(_report(sessions[0], res, args.workers))
+        return 0
+    import multiprocessing as mp
+
+    t0 = time.perf_counter()
+    jobs = [(p, 1, args.review) for p in sessions]
+    errors = []
+    if args.workers == 1:
+        results = map(_one_session, jobs)
+        pool = None
+    else:
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+        pool = ctx.Pool(min(args.workers, len(jobs)))
+        results = pool.imap_unordered(_one_session, jobs)
+    try:
+        for path, line, err in results:
+            if err:
+                errors.append(f"{path}: {err}")
+            else:
+                print(line, flush=True)
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+    print(f"{len(sessions) - len(errors)} of {len(sessions)} sessions tracked in {time.perf_counter() - t0:.1f} s")
+    if errors:
+        raise ValueError("; ".join(errors))
     return 0

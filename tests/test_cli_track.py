@@ -61,3 +61,15 @@ def test_cli_chain(tmp_path, shared_data, capsys):
     picked = [int(v) for v in capsys.readouterr().out.split()]
     assert len(picked) == 4 and not set(picked) & set(manual)
     assert main(["track", s, "--workers", "0"]) == 2
+    # several sessions, one process each
+    s2 = str(tmp_path / "s2.h5")
+    assert main(["import", str(video), s2, "--scheme", "fgnet68"]) == 0
+    assert main(["landmarks", "import", s2, "--pts", str(pts)]) == 0
+    capsys.readouterr()
+    assert main(["track", s, s2, "--workers", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "2 of 2 sessions tracked" in out and "s2.h5: tracked" in out
+    with Session.open(s2) as ses:
+        assert len(ses.iterations) == 1
+        e2 = nme(ses.landmarks[others], truth[others])
+    assert e2.mean() < 2.0
