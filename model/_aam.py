@@ -426,7 +426,10 @@ class TextureModel:
         if method == "exact" and not fits and d > 16384:
             raise ValueError(f"svd: 'exact' needs the {n}x{d} textures in memory ({n * d * 4 / 2**30:.1f} GiB > "
                              f"memory_limit) or a covariance of {d}x{d}; use svd='randomized'")
-        kmax = int(max_components) if max_components is not None else min(n - 1, d, 300)
+        if max_components is not None:
+            kmax = int(max_components)
+        else:
+            kmax = min(n - 1, d) if method == "exact" else min(n - 1, d, 300)
         bar = _tqdm(None, "texture PCA", progress)
         try:
             if method == "exact":
@@ -830,6 +833,28 @@ class AppearanceModel:
         pose = compose_similarity(pose_model, frame_to_model)
         return out, {"shape_params": bs, "texture_params": bt.astype(np.float64), "pose": pose, "offsets": offs,
                      "scales": scs, "texture": tex}
+
+    def reconstruction_errors(self, images, landmarks, *, backend: str = "opencv") -> dict:
+        """Per-sample errors of projecting then reconstructing faces (held-out evaluation).
+
+        Returns
+        -------
+        dict
+            ``shape_rms (N,)``: RMS landmark error in image pixels of ``shape_instance(c, pose)``;
+            ``texture_rms (N,)``: RMS error in grey levels of ``texture_instance(c)`` (with each
+            sample's photometry) against the sampled texture; ``texture_rms_texture_model (N,)``:
+            the same through the texture model alone (``b_t``); ``c (N, n_params)``.
+        """
+        c, det = self.project_batch(images, landmarks, backend=backend, return_details=True)
+        L = _check_landmarks(landmarks, n_points=self.n_points)
+        shapes = apply_similarity(det["pose"], self.shape_instance(c))
+        srms = np.sqrt(np.mean(np.sum((shapes - L) ** 2, axis=-1), axis=-1))
+        tex = self.texture_instance(c, offsets=det["offsets"], scales=det["scales"])
+        axes = tuple(range(1, tex.ndim))
+        trms = np.sqrt(np.mean((tex - det["texture"]) ** 2, axis=axes))
+        ttex = self.texture_model.instance(det["texture_params"], offsets=det["offsets"], scales=det["scales"])
+        ttrms = np.sqrt(np.mean((ttex - det["texture"]) ** 2, axis=axes))
+        return {"shape_rms": srms, "texture_rms": trms, "texture_rms_texture_model": ttrms, "c": c}
 
     # -- synthesis
     def _check_c(self, c) -> np.ndarray:

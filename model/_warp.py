@@ -26,7 +26,7 @@ __all__ = ["ReferenceFrame", "warp_to_reference", "warp_from_reference", "triang
 
 SCHEMA_VERSION = 1
 _BACKENDS = ("opencv", "kornia")
-_REMAP_COLS = 4096  # cv2.remap needs map dimensions < 32767
+_REMAP_COLS = 32000  # cv2.remap needs map dimensions < 32767 (one row: no thread overhead)
 
 
 # --------------------------------------------------------------------------- triangulation
@@ -448,19 +448,20 @@ def warp_to_reference(images, shapes, frame: ReferenceFrame, *, backend: str = "
     """
     _check_backend(backend)
     imgs, s, single = _batch_args(images, shapes, frame)
-    if coords is None:
-        c = frame.sample_points(s)
-    else:
-        c = np.asarray(coords, dtype=np.float32).reshape(s.shape[0], frame.n_pixels, 2)
+    if coords is not None:
+        coords = np.asarray(coords, dtype=np.float32).reshape(s.shape[0], frame.n_pixels, 2)
     tails = {im.shape[2:] for im in imgs}
     if len(tails) > 1:
         raise ValueError(f"images: all images must have the same number of channels, got {sorted(tails)}")
     tail = tails.pop() if imgs else ()
     out = np.empty((len(imgs), frame.n_pixels) + tail, np.float32)
     if backend == "opencv":
+        W = frame._weights
         for i, im in enumerate(imgs):
-            out[i] = _remap_cv(im, c[i])
+            ci = np.asarray(W @ s[i], dtype=np.float32) if coords is None else coords[i]
+            out[i] = _remap_cv(im, ci)
     else:
+        c = frame.sample_points(s) if coords is None else coords
         groups: dict[tuple, list[int]] = {}
         for i, im in enumerate(imgs):
             groups.setdefault(im.shape, []).append(i)

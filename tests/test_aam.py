@@ -273,3 +273,30 @@ def test_bad_use_of_a_model():
         model.render(np.zeros(model.n_params), size=(0, 5))
     with pytest.raises(ValueError, match="shapes: need at least 3"):
         ShapeModel.from_estimate(shapes[:2])
+
+
+def test_aam_report(real, tmp_path):
+    import json
+
+    import cv2
+
+    from model import write_aam_report
+
+    model, _, _, imgs, L = real
+    e = model.reconstruction_errors(imgs, L)
+    assert e["shape_rms"].shape == (len(imgs),) and np.all(e["texture_rms"] > 0)
+    page = write_aam_report(model, tmp_path / "rep", errors={"shape_rms": e["shape_rms"],
+                                                              "texture_rms": e["texture_rms"]})
+    assert page.is_file()
+    data = json.loads((tmp_path / "rep" / "report.json").read_text())
+    for name in ("variance", "mean_face", "modes", "errors"):
+        assert cv2.imread(str(tmp_path / "rep" / f"{name}.png")) is not None, name
+    dims = data["dims_for_variance"]
+    for key in ("shape", "texture", "combined"):
+        d = [dims[key][t] for t in ("0.75", "0.90", "0.98")]
+        assert d[0] <= d[1] <= d[2]
+    assert dims["combined"]["0.98"] == model.n_params
+    assert_allclose(data["figures"]["variance"]["data"]["combined"]["variance_ratio"], model.variance_ratio)
+    assert_allclose(data["errors"]["shape_rms"]["median"], np.median(e["shape_rms"]))
+    mean_face = cv2.imread(str(tmp_path / "rep" / "mean_face.png"), cv2.IMREAD_GRAYSCALE)
+    assert 60 < mean_face[mean_face > 0].mean() < 220
