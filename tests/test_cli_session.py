@@ -269,3 +269,29 @@ def test_landmarks_import_ljson_and_csv(tmp_path, shared_data):
         assert_array_equal(s.frames_with(Status.MANUAL), [3, 5, 6])
         assert_allclose(s.landmarks[3], lenna, atol=1e-4)
         assert_allclose(s.landmarks[6], lenna + 2, atol=1e-4)
+
+
+def test_folder_numbered_from_one_maps_file_numbers(tmp_path, capsys):
+    import cv2
+
+    d = tmp_path / "imgs"
+    d.mkdir()
+    for n in range(1, 6):
+        cv2.imwrite(str(d / f"img_{n:03d}.png"), np.full((20, 30, 3), n * 10, np.uint8))
+    sess = tmp_path / "f.h5"
+    assert main(["import", str(d), str(sess), "--fps", "10"]) == 0
+    pts = tmp_path / "pts"
+    pts.mkdir()
+    p = np.random.default_rng(0).uniform(0, 20, (68, 2))
+    write_pts(pts / "img_003.pts", p)  # the image img_003.png: frame index 2
+    assert main(["landmarks", "import", str(sess), "--pts", str(pts)]) == 0
+    with Session.open(sess) as s:
+        assert_array_equal(s.frames_with(Status.MANUAL), [2])
+        assert_array_equal(s.frame_numbers, [1, 2, 3, 4, 5])
+    out = tmp_path / "out"
+    assert main(["landmarks", "export", str(sess), "--pts", str(out)]) == 0
+    assert [f.name for f in out.iterdir()] == ["frame_00003.pts"]
+    assert_allclose(read_pts(out / "frame_00003.pts"), p, atol=1e-5)
+    write_pts(pts / "img_009.pts", p)
+    assert main(["landmarks", "import", str(sess), "--pts", str(pts)]) == 2
+    assert "img_009.pts: no frame numbered 9 in the session's image folder" in capsys.readouterr().err
