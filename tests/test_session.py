@@ -274,3 +274,29 @@ def test_failed_journal_write_is_rolled_back(tmp_path, session, monkeypatch):
     s.close()  # no compaction of the unwritten batch
     with Session.open(tmp_path / "s.h5") as r:
         assert r.status[[3, 4, 5]].tolist() == [Status.MANUAL, Status.NONE, Status.NONE]
+
+
+def test_the_documented_layout_is_the_file(tmp_path, session):
+    import re
+
+    import h5py
+
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "session_format.md").read_text()
+    session.close()
+    rows = [ln for ln in doc.splitlines() if ln.startswith("| `/")]
+    assert len(rows) >= 15
+    with h5py.File(tmp_path / "s.h5", "r") as f:
+        for row in rows:
+            path = re.match(r"\| `(/[^`]*)`", row).group(1)
+            if path.endswith(" attrs") or path == "/":
+                continue
+            if "optional" in row:
+                continue
+            assert path in f, f"documented {path} missing from the file"
+        documented = {re.match(r"\| `(/[^`]*)`", r).group(1) for r in rows}
+        for name, obj in f.items():
+            assert obj.attrs["schema_version"] == 1
+            for sub in obj:
+                assert f"/{name}/{sub}" in documented, f"/{name}/{sub} is not documented"
