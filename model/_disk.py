@@ -416,7 +416,8 @@ class ControlDisk:
     extents : (K,) ndarray
         Distance from neutral to each extreme (radius 1 on the disk).
     support : (K,) ndarray of int
-        Database samples whose nearest direction is this one.
+        Database samples whose nearest direction is this one and that reach
+        at least half its extent along it.
     angle_matrix : (K, K) ndarray
         Angles (radians) between the directions, measured in the first
         ``direction_dims`` dimensions.
@@ -604,7 +605,7 @@ class ControlDisk:
         dirs = ext_vec / extents[:, None]
         dirs_d = Vd[extreme_idx] / norms[extreme_idx, None]
         hull_labels = np.argmax(U @ dirs_d.T, axis=1)
-        support = _population(dirs_d, Vd, norms, scale)
+        support = _population(dirs_d, Vd, norms, scale, norms[extreme_idx])
         timings["directions_s"] = time.perf_counter() - t0
 
         # 4. embedding
@@ -1103,12 +1104,24 @@ def _in_range(idx, n):
     return idx.size == 0 or (idx.min() >= 0 and idx.max() < n)
 
 
-def _population(dirs, V, norms, scale):
-    """Samples (farther than 0.15 * scale from neutral) whose nearest direction is each of ``dirs``."""
+def _population(dirs, V, norms, scale, extents=None):
+    """Samples whose nearest direction is each of ``dirs`` (unit rows).
+
+    Only samples farther than ``0.15 * scale`` from neutral count; with
+    ``extents``, only those reaching at least half the direction's extent along
+    it (a real direction is populated at every intensity, a noise one only
+    near neutral).
+    """
     moving = norms > 0.15 * scale
     if len(dirs) == 0 or not moving.any():
         return np.zeros(len(dirs), dtype=np.int64)
-    a = np.argmax((V[moving] / norms[moving, None]) @ dirs.T, axis=1)
+    Vm = V[moving]
+    cos = (Vm / norms[moving, None]) @ dirs.T
+    a = np.argmax(cos, axis=1)
+    if extents is not None:
+        proj = np.einsum("ij,ij->i", Vm, dirs[a])
+        keep = proj >= 0.5 * np.asarray(extents)[a]
+        a = a[keep]
     return np.bincount(a, minlength=len(dirs)).astype(np.int64)
 
 
@@ -1143,7 +1156,7 @@ def _select_directions(modes, V, norms, hull, U, *, scale, min_angle, min_suppor
         notes.append(f"{int((~strong).sum())} direction(s) shorter than {min_extent} x the median extent dropped "
                      "(noise around neutral)")
     modes, ext = modes[strong], ext[strong]
-    pop = _population(V[ext] / norms[ext, None], V, norms, scale)
+    pop = _population(V[ext] / norms[ext, None], V, norms, scale, norms[ext])
     D = V[ext] / norms[ext, None]
     kept = []
     for i in np.argsort(-pop, kind="stable"):
@@ -1157,12 +1170,13 @@ def _select_directions(modes, V, norms, hull, U, *, scale, min_angle, min_suppor
         notes.append(f"{int(weak.sum())} direction(s) with fewer than {min_support} supporting samples dropped")
     modes, ext = modes[~weak], ext[~weak]
     if mixture_tol > 0 and len(ext) > 3:
-        keep = _drop_transitional(V[ext], _population(V[ext] / norms[ext, None], V, norms, scale), mixture_tol)
+        keep = _drop_transitional(V[ext], _population(V[ext] / norms[ext, None], V, norms, scale, norms[ext]),
+                                  mixture_tol)
         if len(keep) < len(ext):
             notes.append(f"{len(ext) - len(keep)} transitional direction(s) dropped (their extreme lies inside the "
                          "triangle of neutral and two other extremes: a mix reached between them)")
         modes, ext = modes[keep], ext[keep]
-    pop = _population(V[ext] / norms[ext, None], V, norms, scale)
+    pop = _population(V[ext] / norms[ext, None], V, norms, scale, norms[ext])
     order = np.argsort(-pop, kind="stable")
     if len(order) > max_directions:
         notes.append(f"{len(order) - max_directions} least-populated direction(s) dropped (max_directions)")
