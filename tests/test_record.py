@@ -152,3 +152,36 @@ def test_signal_stops_cleanly_with_everything_flushed(tmp_path, sig):
             assert len(src) == int(n)
             for k in (0, int(n) - 1):
                 assert_array_equal(src.read(k), np.full((48, 64, 3), k % 256, np.uint8))
+
+
+def test_record_command_end_to_end_with_a_fake_device(tmp_path, monkeypatch, capsys):
+    import capture._sources as sources
+    from annotate._cli import main
+
+    opened = {}
+
+    class FakeV4L2(FakeCamera):
+        def __init__(self, device, *, fourcc=None, size=None, fps=None):
+            opened.update(device=device, fourcc=fourcc, size=size, fps=fps)
+            super().__init__(np.arange(500) / 30.0, size=size, fps=fps)
+            self.asked = {"fourcc": fourcc, "width": size[0], "height": size[1], "fps": fps}
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            opened["closed"] = True
+
+    monkeypatch.setattr(sources, "V4L2Source", FakeV4L2)
+    out = tmp_path / "take1.h5"
+    rc = main(["record", "--device", "2", "--size", "80x60", "--fps", "30", "--fourcc", "MJPG",
+               "--frames", "45", "--out", str(out)])
+    assert rc == 0
+    assert opened == {"device": 2, "fourcc": "MJPG", "size": (80, 60), "fps": 30.0, "closed": True}
+    assert "recorded 45 frames" in capsys.readouterr().out
+    with Session.open(out) as s:
+        assert s.n_frames == 45 and s.frame_size == (80, 60)
+        assert s.metadata["recording"]["asked"]["fourcc"] == "MJPG"
+        assert s.video_path.name == "take1.mkv"
+    assert main(["record", "--size", "80by60", "--out", str(tmp_path / "x.h5")]) == 2
+    assert "--size: expected WIDTHxHEIGHT" in capsys.readouterr().err
