@@ -122,14 +122,8 @@ def _prefilter(Y: np.ndarray, rng: np.random.Generator, n_directions: int) -> np
     N, D = Y.shape
     U = rng.standard_normal((D, n_directions))
     U = np.concatenate([U, np.eye(D), -np.eye(D)], axis=1)
-    found = []
-    for start in range(0, U.shape[1], 256):
-        S = Y @ U[:, start:start + 256]
-        top = S.argmax(axis=0)
-        best = S[top, np.arange(S.shape[1])]
-        # keep only directions whose maximiser is unique (strict by a margin)
-        n_at_top = (S >= best - 1e-12 * np.maximum(1.0, np.abs(best))).sum(axis=0)
-        found.append(top[n_at_top == 1])
+    # the maximiser along each direction (ties: the lexicographic maximum, also a vertex)
+    found = [_new_vertices(Y, U.T)]
     # Each point in its own direction: y_i is a vertex if y_i . y_i > y_i . y_j for all j != i.
     # Screen first against the vertices just found (cheap, removes most interior points in
     # low dimensions), then check the survivors against every point.
@@ -322,13 +316,13 @@ def _new_vertices(Y: np.ndarray, directions: np.ndarray):
     out = np.empty(directions.shape[0], dtype=np.intp)
     chunk = max(1, int(4_000_000 // max(Y.shape[0], 1)))
     for s0 in range(0, directions.shape[0], chunk):
-        S = Y @ directions[s0:s0 + chunk].T
-        top = S.argmax(axis=0)
-        best = S[top, np.arange(S.shape[1])]
-        near = S >= best - 1e-12 * np.maximum(1.0, np.abs(best))
+        S = directions[s0:s0 + chunk] @ Y.T  # (k, N): row-wise reductions are contiguous
+        top = S.argmax(axis=1)
+        best = S[np.arange(S.shape[0]), top]
+        near = S >= (best - 1e-12 * np.maximum(1.0, np.abs(best)))[:, None]
         out[s0:s0 + chunk] = top
-        for k in np.flatnonzero(near.sum(axis=0) > 1):
-            ties = np.flatnonzero(near[:, k])
+        for k in np.flatnonzero(near.sum(axis=1) > 1):
+            ties = np.flatnonzero(near[k])
             out[s0 + k] = ties[np.lexsort(Y[ties].T[::-1])[-1]]
     return out
 
@@ -504,5 +498,35 @@ def extreme_points(points, *, tol=1e-9, method="clarkson", degenerate="subspace"
             Y, tol=tol, rng=rng, n_directions=int(n_directions), backend=lp_backend,
             max_iter=int(max_iter) if max_iter is not None else 50 * (rank + 1))
         info = HullInfo(**info_kw, n_prefilter=n_pre, n_lp=n_lp, lp_backend=backend, extra=extra)
+    if local.size > 1 and rank >= 1:
+        local = _merge_near_duplicates(Y, local, 10.0 * max(tol, 1e-12))
     indices = np.sort(distinct[local]).astype(np.intp)
     return (indices, info) if return_info else indices
+
+
+def _merge_near_duplicates(Y: np.ndarray, local: np.ndarray, radius: float) -> np.ndarray:
+    """Points within ``radius`` (whitened) of a vertex are the same point: keep the first index.
+
+    Two points that close have projections on any unit vector closer than ``radius``, so only
+    the runs of such projections (sorted) are searched, usually none.
+    """
+    from scipy.spatial import cKDTree
+
+    u = np.random.default_rng(12345).standard_normal(Y.shape[1])
+    proj = Y @ (u / np.linalg.norm(u))
+    order = np.argsort(proj, kind="stable")
+    close = np.diff(proj[order]) <= radius
+    if not close.any():
+        return local
+    cand = np.unique(np.r_[order[:-1][close], order[1:][close]])
+    is_vertex = np.zeros(Y.shape[0], dtype=bool)
+    is_vertex[local] = True
+    vc = cand[is_vertex[cand]]
+    if vc.size == 0:
+        return local
+    pairs = cKDTree(Y[cand]).sparse_distance_matrix(cKDTree(Y[vc]), radius, output_type="ndarray")
+    first = vc.copy()
+    if pairs.size:
+        np.minimum.at(first, pairs["j"], cand[pairs["i"]])
+    keep = local[~np.isin(local, vc)]
+    return np.unique(np.r_[keep, first])

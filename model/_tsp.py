@@ -215,11 +215,14 @@ def _two_opt(D: np.ndarray, tour: np.ndarray) -> np.ndarray:
     return np.asarray(t, dtype=np.intp)
 
 
-def _heuristic(D: np.ndarray) -> np.ndarray:
-    """Best 2-opt/Or-opt local optimum from a few nearest-neighbour starts."""
+def _heuristic(D: np.ndarray, deadline=None) -> np.ndarray:
+    """Best 2-opt/Or-opt local optimum from a few nearest-neighbour starts (at least one start;
+    no new start after ``deadline``, a ``time.perf_counter()`` value)."""
     n = D.shape[0]
     best, best_c = None, math.inf
     for start in range(min(n, 5)):
+        if best is not None and deadline is not None and time.perf_counter() > deadline:
+            break
         seen = np.zeros(n, dtype=bool)
         t = [start]
         seen[start] = True
@@ -414,9 +417,9 @@ def _milp(D: np.ndarray, time_limit, t0):
             add_cut(S)
         if not optimal:
             break
-    heur = _heuristic(D)
-    if ub_tour is None or tour_cost(D, heur) < ub:
-        ub_tour, ub = heur, tour_cost(D, heur)
+    if ub_tour is None:
+        ub_tour = _heuristic(D, deadline=None if time_limit is None else t0 + time_limit)
+        ub = tour_cost(D, ub_tour)
     return ub_tour, ub, min(lb, ub), False, n_cuts, n_solves
 
 

@@ -80,6 +80,18 @@ def test_duplicates_give_one_index_per_vertex():
     assert_array_equal(extreme_points(X), [0, 1, 2, 3])
 
 
+def test_near_duplicates_count_once():
+    rng = np.random.default_rng(6)
+    X = rng.standard_normal((80, 4))
+    base = extreme_points(X)
+    Y = np.vstack([X, X[base] + 1e-13 * rng.standard_normal((base.size, 4))])  # copies after the originals
+    assert_array_equal(extreme_points(Y), base)
+
+
+def test_one_dimensional_points():
+    assert_array_equal(extreme_points([[3.0], [1.0], [2.0], [3.0]]), [0, 1])
+
+
 def test_degenerate_subspace_and_raise():
     rng = np.random.default_rng(1)
     Z = rng.standard_normal((300, 3))
