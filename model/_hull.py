@@ -231,7 +231,7 @@ def _basis_matrices(A: np.ndarray, basis: np.ndarray, s: np.ndarray) -> np.ndarr
     return cols
 
 
-def _batch_phase1(A: np.ndarray, b: np.ndarray, *, tol: float, max_iter: int):
+def _batch_phase1(A: np.ndarray, b: np.ndarray, *, tol: float, max_iter: int, start=None):
     """Phase-1 simplex for ``A lam = b_i, lam >= 0`` for many right-hand sides ``b_i`` at once.
 
     ``A = [E^T; 1^T]`` is ``(D + 1, m)``, ``b`` is ``(B, D + 1)`` (``[p_i, 1]``). Every problem
@@ -240,7 +240,10 @@ def _batch_phase1(A: np.ndarray, b: np.ndarray, *, tol: float, max_iter: int):
     ``2 (D + 1)`` iterations; the arrays are compacted as problems finish. Returns
     ``status (B,)`` (0: ``p_i`` in ``conv(E)``, 1: outside, 2: unresolved) and the phase-1
     duals ``y (B, D + 1)``: for an outside point ``y[:D] . e + y[D] <= 0`` for every column
-    and ``y . b_i > tol``, so ``y[:D]`` separates ``p_i`` from ``E``.
+    and ``y . b_i > tol``, so ``y[:D]`` separates ``p_i`` from ``E``, and the final bases
+    ``(B, D + 1)`` (column indices; negative: artificial), from which a later call with more
+    columns can start (``start (B, D + 1)``: such bases, rows without a column index start
+    from the artificials).
     """
     D1, m = A.shape
     B = b.shape[0]
@@ -255,6 +258,22 @@ def _batch_phase1(A: np.ndarray, b: np.ndarray, *, tol: float, max_iter: int):
     Bi = np.tile(np.eye(D1), (B, 1, 1))
     cB = np.ones((B, D1))
     basis = np.tile(-1 - np.arange(D1), (B, 1))  # negative: the artificial of that row
+    final_basis = basis.copy()
+    if start is not None:
+        warm = np.flatnonzero((start >= 0).any(axis=1))
+        if warm.size:
+            try:
+                Bw = np.linalg.inv(_basis_matrices(A, start[warm], s[warm]))
+                xw = np.matmul(Bw, bp[warm][:, :, None])[:, :, 0]
+                ok = np.all(xw >= -1e-9, axis=1) & np.all(np.isfinite(xw), axis=1)
+            except np.linalg.LinAlgError:
+                ok = np.zeros(warm.size, dtype=bool)
+            w = warm[ok]
+            if w.size:
+                Bi[w] = Bw[ok]
+                x[w] = np.maximum(xw[ok], 0.0)
+                basis[w] = start[w]
+                cB[w] = (start[w] < 0).astype(float)
     refactor = 2 * D1
     for it in range(max_iter):
         if ids.size == 0:
@@ -294,6 +313,7 @@ def _batch_phase1(A: np.ndarray, b: np.ndarray, *, tol: float, max_iter: int):
                 resid = np.abs(bp[f] - np.matmul(cols, x[f][:, :, None])[:, :, 0]).sum(axis=1)
                 uncertified[np.flatnonzero(inside)[resid > tol]] = True
             status[ids[fin]] = np.where(uncertified, 2, np.where(inside, 0, 1))
+            final_basis[ids[fin]] = basis[fin]
             keep = ~stop
             ids, s, bp, x, Bi, cB, basis = ids[keep], s[keep], bp[keep], x[keep], Bi[keep], cB[keep], basis[keep]
             q, d, r, theta = q[keep], d[keep], r[keep], theta[keep]
@@ -308,7 +328,7 @@ def _batch_phase1(A: np.ndarray, b: np.ndarray, *, tol: float, max_iter: int):
         Bi[ar, r, :] = row
         cB[ar, r] = 0.0
         basis[ar, r] = q
-    return status, duals
+    return status, duals, final_basis
 
 
 def _new_vertices(Y: np.ndarray, directions: np.ndarray):
@@ -332,6 +352,7 @@ def _clarkson_batched(Y: np.ndarray, is_ext: np.ndarray, *, tol: float, max_iter
     N, D = Y.shape
     pending = ~is_ext
     failed = np.zeros(N, dtype=bool)
+    saved = np.tile(-1 - np.arange(D + 1), (N, 1))  # last basis of each point, as point indices
     n_lp = n_rounds = 0
     while True:
         P = np.flatnonzero(pending & ~failed)
@@ -344,7 +365,13 @@ def _clarkson_batched(Y: np.ndarray, is_ext: np.ndarray, *, tol: float, max_iter
         chunk = max(64, int(2_000_000 // max(E.size, 1)))
         for s0 in range(0, P.size, chunk):
             Pc = P[s0:s0 + chunk]
-            status, duals = _batch_phase1(A, np.c_[Y[Pc], np.ones(Pc.size)], tol=tol, max_iter=max_iter)
+            # warm start: the final basis of the point's previous test (E has only grown)
+            start = saved[Pc]
+            col = np.searchsorted(E, np.maximum(start, 0))
+            start = np.where(start >= 0, col, start)
+            status, duals, bases = _batch_phase1(A, np.c_[Y[Pc], np.ones(Pc.size)], tol=tol,
+                                                 max_iter=max_iter, start=start)
+            saved[Pc] = np.where(bases >= 0, E[np.maximum(bases, 0)], bases)
             n_lp += Pc.size
             pending[Pc[status == 0]] = False
             failed[Pc[status == 2]] = True
@@ -452,7 +479,8 @@ def extreme_points(points, *, tol=1e-9, method="clarkson", degenerate="subspace"
     -------
     indices : (H,) ndarray of int
         Sorted indices into ``points`` of the hull vertices; of duplicated points only
-        the first occurrence is returned.
+        the first occurrence is returned (points closer than ``10 tol`` in the whitened
+        coordinates count as duplicates).
     info : HullInfo
         Only with ``return_info=True``.
 
