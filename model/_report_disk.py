@@ -444,6 +444,10 @@ def write_disk_report(directory, disk: ControlDisk, *, model=None, activations=N
                    f"{disk.notes[0] if disk.notes else ''}) marked by the star."
                    + (" Colours: dominant known expression (grey: neutral)." if labels is not None else
                       " Colour: distance from neutral."))
+    if model is not None:
+        rule = disk.notes[0] if disk.notes and disk.notes[0].startswith("neutral") else "neutral"
+        rep.add_image("neutral", np.asarray(model.render(disk.neutral, size=(192, 192))),
+                      f"The neutral face (the disk's centre): {rule}.")
     rep.add_figure("fig4_hull", fig_hull(disk),
                    f"Figure 4. Left: the {len(disk.hull_indices)} samples on the convex hull of the first {disk.k} "
                    f"dimensions. Right: the {disk.n_directions} dominant directions (mean-shift modes over the hull "
