@@ -155,7 +155,8 @@ class Tracker:
 
     @classmethod
     def from_estimate(cls, images, landmarks, *, fitter_options=None, calibrate=True, seed=0,
-                      residual_jump=4.0, residual_floor=0.08, bounds=2.5, scale_jump=0.15) -> "Tracker":
+                      residual_jump=4.0, residual_floor=0.08, residual_lost=0.3, bounds=2.5,
+                      scale_jump=0.15) -> "Tracker":
         """Train the fitter on annotated frames and calibrate the confidence on them.
 
         Parameters
@@ -174,6 +175,9 @@ class Tracker:
         residual_jump, residual_floor : float
             A fit fails when its residual exceeds ``max(residual_floor, residual_jump * median)`` of the
             run's recent residuals.
+        residual_lost : float
+            A failed fit that re-initialisation cannot move is kept as an unusual appearance
+            (occlusion, closed eyes) when its residual is below this, else it stays a failure.
         bounds : float
             A fit fails when its shape's Mahalanobis distance exceeds ``bounds * sqrt(k)``.
         scale_jump : float
@@ -196,8 +200,8 @@ class Tracker:
         if calibrate and L.shape[0] >= 6:
             calib = _calibrate(imgs, L, opts, seed=seed, like=fitter)
         return cls(fitter, detector, calib, n_train=L.shape[0],
-                   options=dict(residual_jump=residual_jump, residual_floor=residual_floor, bounds=bounds,
-                                scale_jump=scale_jump))
+                   options=dict(residual_jump=residual_jump, residual_floor=residual_floor,
+                                residual_lost=residual_lost, bounds=bounds, scale_jump=scale_jump))
 
     # ------------------------------------------------------------------ quality
     def predicted_error(self, residual, distance):
@@ -212,6 +216,8 @@ class Tracker:
 
     def _failed(self, r, recent, prev_scale):
         o = self.options
+        if not (np.isfinite(r.residual) and np.all(np.isfinite(r.shape))):
+            return True
         med = float(np.median(recent)) if recent else r.residual
         if r.residual > max(o["residual_floor"], o["residual_jump"] * med):
             return True
@@ -286,7 +292,8 @@ class Tracker:
                     # every start converges to the same place: an unusual appearance (occlusion,
                     # closed eyes), not a lost face; keep it (its confidence says how unusual)
                     rad = _rms_radius(r.shape)
-                    failed = np.linalg.norm(r.shape - warm.shape, axis=1).mean() > 0.05 * rad
+                    moved = np.linalg.norm(r.shape - warm.shape, axis=1).mean() > 0.05 * rad
+                    failed = moved or r.residual > self.options["residual_lost"]
             scale = float(np.hypot(r.pose[0, 0], r.pose[1, 0]))
             if not failed:
                 recent.append(r.residual)

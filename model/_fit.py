@@ -55,7 +55,8 @@ class FitResult:
         Similarity from the model's (unit-norm, centred) mean shape to the image.
     residual : float
         Fraction of the warped texture's variance (after removing its mean) that the appearance
-        subspace does not explain, at the finest level: 0 is a perfect fit, ~1 no face.
+        subspace does not explain, at the finest level: 0 is a perfect fit, ~1 no face (1 where the
+        texture has under a quarter of the mean texture's contrast).
     n_iter : int
         Iterations made over all levels.
     converged : bool
@@ -258,6 +259,7 @@ class _Level:
         n_a = int(min(n_appearance, int((asv > 1e-6 * max(asv.max(initial=0), 1e-30)).sum())))
         U = _orthonormal(np.concatenate([base, aVt[:n_a].T], axis=1))
         self.U = U  # (M, 2 + n_a) orthonormal
+        self._a0_std = float(A0.std())
         self.n_appearance = n_a
 
         # ---- template gradient in the reference frame
@@ -350,9 +352,11 @@ class _Level:
         t = tex.astype(np.float64)
         c = t - t.mean()
         cc = float(c @ c)
+        if cc < (0.25 * self._a0_std) ** 2 * len(t):
+            return 1.0  # hardly any contrast (a blank or saturated region): not a face
         proj = self.U.T @ t
         r2 = float(t @ t) - float(proj @ proj)
-        return max(r2, 0.0) / max(cc, 1e-12)
+        return max(r2, 0.0) / cc
 
     def fit(self, img, shape, *, max_iter, tol, clamp, robust):
         A, t, p = self.project(shape)
@@ -380,7 +384,10 @@ class _Level:
             new_ref = self.shape_ref(p) + delta
             new_ref[:, 0] += Lp[:, 0, 0] * dx + Lp[:, 0, 1] * dy
             new_ref[:, 1] += Lp[:, 1, 0] * dx + Lp[:, 1, 1] * dy
-            A, t, p = self.project(new_ref @ A.T + t)
+            A1, t1, p1 = self.project(new_ref @ A.T + t)
+            if not (np.isfinite(p1).all() and np.isfinite(t1).all() and A1[0, 0] ** 2 + A1[1, 0] ** 2 > 1e-8):
+                break  # degenerate update (e.g. the shape collapsed): keep the last valid state
+            A, t, p = A1, t1, p1
             np.clip(p, -lim, lim, out=p)
             step = float(np.abs(delta).max()) * float(np.hypot(A[0, 0], A[1, 0]))
             if step < tol:

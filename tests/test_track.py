@@ -62,6 +62,21 @@ def test_cut_to_far_away_frame_is_detected_and_recovered(tracker, shared_data):
     assert lost.residual > 3 * np.median(R[:cut])
 
 
+def test_face_gone_then_back(tracker, shared_data):
+    a, ta = half_res(shared_data, range(500, 510))
+    blank = np.zeros_like(a[:3])
+    blank[...] = np.median(a[0].reshape(-1, 3), axis=0).astype(np.uint8)  # the blue background
+    frames = np.concatenate([a[1:5], blank, a[5:]])
+    truth_idx = list(range(1, 5)) + [None] * 3 + list(range(5, 10))
+    S, R, D, F, I = tracker.run(frames, ta[0])
+    assert F[4:7].all() and I[4:7].all()  # no face: failures detected, not recovered
+    assert np.all(R[4:7] >= 0.99)
+    back = [i for i, k in enumerate(truth_idx) if k is not None and i > 6]
+    e = nme(S[back], ta[[truth_idx[i] for i in back]])
+    assert not F[back].any() and e.max() < 3.0, e  # found again when it returns
+    assert nme(S[:4], ta[1:5]).max() < 3.0
+
+
 def test_confidence_separates_failures(tracker, clip):
     frames, truth = clip
     rng = np.random.default_rng(0)
