@@ -61,6 +61,10 @@ class MeanShiftResult:
     n_iter: int = 0
     converged: bool = True
 
+    def __iter__(self):
+        """``modes, labels = spherical_mean_shift(...)`` (the contract in ARCHITECTURE.md)."""
+        return iter((self.modes, self.labels))
+
 
 def _validate_directions(directions) -> np.ndarray:
     try:
@@ -119,7 +123,33 @@ def default_bandwidth(directions, *, k=None) -> float:
     return float(min(max(np.median(kth), 1e-6), _MAX_DEFAULT))
 
 
-def spherical_mean_shift(directions, *, bandwidth=None, weights=None, max_iter=300, tol=1e-7,
+def _fuse_trajectories(M, owner, alive, active, radius) -> None:
+    """Fuse trajectories closer than ``radius`` into the lowest-numbered one (in place)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    live = np.flatnonzero(alive)
+    if live.size < 2:
+        return
+    pairs = cKDTree(M[live]).query_pairs(radius, output_type="ndarray")
+    if pairs.size == 0:
+        return
+    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(live.size, live.size))
+    _, comp = connected_components(g, directed=False)
+    leader = np.full(comp.max() + 1, live.size)
+    np.minimum.at(leader, comp, np.arange(live.size))
+    target = live[leader[comp]]  # each live trajectory -> the leader of its group
+    remap = np.arange(M.shape[0])
+    remap[live] = target
+    owner[:] = remap[owner]
+    fused = live[target != live]
+    alive[fused] = False
+    # a group keeps moving while any of its members did
+    np.logical_or.at(active, target, active[live])
+
+
+def spherical_mean_shift(directions, *, bandwidth=None, weights=None, max_iter=500, tol=None,
                          merge=0.5):
     """Modes of the directions' kernel density on the unit hypersphere.
 
@@ -136,7 +166,10 @@ def spherical_mean_shift(directions, *, bandwidth=None, weights=None, max_iter=3
     max_iter : int, optional
         Iterations of the mean-shift update.
     tol : float, optional
-        Convergence: every trajectory moves less than ``tol`` radians in one iteration.
+        Convergence: every trajectory moves less than ``tol * bandwidth`` radians in one
+        iteration (default ``1e-3``). Every 5 iterations, trajectories closer than
+        ``0.01 * bandwidth`` are fused (they follow the same path), so the work shrinks as
+        the samples gather at their modes.
     merge : float, optional
         Converged points closer than ``merge * bandwidth`` radians share a mode.
 
@@ -165,17 +198,23 @@ def spherical_mean_shift(directions, *, bandwidth=None, weights=None, max_iter=3
         h = float(bandwidth)
         if not (np.isfinite(h) and h > 0):
             raise ValueError(f"bandwidth: expected a positive number of radians, got {bandwidth!r}")
+    if tol is not None and not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol: expected a positive fraction of the bandwidth, got {tol!r}")
     if not (int(max_iter) >= 1):
         raise ValueError(f"max_iter: expected a positive integer, got {max_iter!r}")
     if not (np.isfinite(merge) and merge > 0):
         raise ValueError(f"merge: expected a positive fraction of the bandwidth, got {merge!r}")
     inv_h2 = 1.0 / (h * h)
+    tol_rad = float(tol) * h if tol is not None else 1e-3 * h
+    fuse = 1e-2 * h  # trajectories this close follow the same path: keep one
     M = X.copy()
-    active = np.ones(N, dtype=bool)
+    owner = np.arange(N)  # the trajectory each input direction follows
+    alive = np.ones(N, dtype=bool)  # trajectories still computed (not fused into another)
+    active = np.ones(N, dtype=bool)  # ... and not yet converged
     n_iter = 0
     chunk = max(1, int(2_000_000 // N))
     for n_iter in range(1, int(max_iter) + 1):
-        idx = np.flatnonzero(active)
+        idx = np.flatnonzero(active & alive)
         if idx.size == 0:
             n_iter -= 1
             break
@@ -189,8 +228,11 @@ def spherical_mean_shift(directions, *, bandwidth=None, weights=None, max_iter=3
             new[~ok] = M[rows][~ok]
             moved = np.arccos(np.clip(np.einsum("ij,ij->i", new, M[rows]), -1.0, 1.0))
             M[rows] = new
-            active[rows] = moved >= tol
-    converged = not active.any()
+            active[rows] = moved >= tol_rad
+        if n_iter % 5 == 0:
+            _fuse_trajectories(M, owner, alive, active, fuse)
+    converged = not (active & alive).any()
+    M = M[owner]  # every input direction at the end of its trajectory
     # density at each converged point, to merge into the densest modes first
     dens = np.concatenate([(np.exp((M[s:s + chunk] @ X.T - 1.0) * inv_h2) * w).sum(axis=1)
                            for s in range(0, N, chunk)])

@@ -66,6 +66,12 @@ def test_bandwidth_override_and_extremes():
     assert 0.01 < default_bandwidth(X) < 0.3
 
 
+def test_unpacks_as_modes_and_labels():
+    X = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    modes, labels = spherical_mean_shift(X, bandwidth=0.1)
+    assert_allclose(modes[labels], X, atol=1e-12)
+
+
 def test_weights_pull_the_mode():
     X = np.array([[1.0, 0.0], [np.cos(0.1), np.sin(0.1)]])
     r = spherical_mean_shift(X, bandwidth=0.5, weights=[3.0, 1.0])
