@@ -173,6 +173,47 @@ def _examples(bgr, pred, truth, errors, frames, path):
     cv2.imwrite(str(path), np.concatenate(tiles, axis=1))
 
 
+def _sample_actor(tmp):
+    """The stable command chain on the shipped sample actor, scored against its exact truth.
+
+    Returns None when the sample has not been generated.
+    """
+    from annotate._cli import main as cli
+
+    sample = HERE.parent / "sample_videos"
+    video, truth_npz, boot = sample / "sample_actor.mp4", sample / "sample_actor_truth.npz", sample / "bootstrap"
+    if not (video.is_file() and truth_npz.is_file() and boot.is_dir()):
+        return None
+    tmp = Path(tmp)
+    tmp.mkdir(parents=True, exist_ok=True)
+    ses, npy = tmp / "sample.h5", tmp / "sample_tracked.npy"
+    for f in (ses, npy):
+        if f.exists():
+            f.unlink()
+    for argv in (["import", str(video), str(ses), "--force"], ["landmarks", "import", str(ses), "--pts", str(boot)]):
+        if cli(argv) != 0:
+            raise RuntimeError(f"facedisk {' '.join(argv)} failed")
+    with _Clock() as ck:
+        if cli(["track", str(ses)]) != 0:
+            raise RuntimeError("facedisk track failed on the sample actor")
+    if cli(["landmarks", "export", str(ses), "--npy", str(npy)]) != 0:
+        raise RuntimeError("facedisk landmarks export failed")
+    from capture import Session, Status
+
+    with Session.open(ses) as s:
+        manual = s.status == int(Status.MANUAL)
+        it = s.iterations[-1]
+    got = np.load(npy, allow_pickle=False).astype(np.float64)
+    truth = np.load(truth_npz, allow_pickle=False)["landmarks"].astype(np.float64)
+    iod = np.linalg.norm(truth[:, 36:42].mean(1) - truth[:, 42:48].mean(1), axis=1)  # iBUG eye centres
+    e = 100 * np.linalg.norm(got - truth, axis=2).mean(1) / iod
+    e = e[~manual]
+    e = np.where(np.isfinite(e), e, np.inf)
+    return {"n": int(e.size), "mean": float(e.mean()), "median": float(np.median(e)),
+            "fail": float(100 * np.mean(e > 8)), "max": float(e.max()), "fps": float(it["frames_per_second"]),
+            "wall_s": ck.wall, "n_annotated": int(manual.sum()), "n_frames": int(len(truth))}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--peer-frames", type=int, default=1000, help="frames 0..N-1 for menpofit (default all 1000)")
@@ -259,6 +300,10 @@ def main(argv=None):
                  cps_b, 0.0))
     print(f"baseline: {s_b['mean']:.3f}% mean, {s_b['fail']:.2f}% failures, {fps_b:.0f} frames/s", flush=True)
 
+    sa = _sample_actor(tfd.CACHE / "sample_actor")
+    if sa is not None:
+        print(f"sample actor: {sa['mean']:.3f}% mean, {sa['fail']:.2f}% failures, {sa['fps']:.0f} frames/s", flush=True)
+
     # ---- examples: the median frame and the worst ones
     err_all = np.full(n, np.nan)
     err_all[scored] = s["nme"]
@@ -304,6 +349,15 @@ def main(argv=None):
     ]
     if peer_note:
         lines += ["", peer_note]
+    if sa is not None:
+        lines += ["", f"Sample actor (`sample_videos/`, {sa['n_frames']} frames, {sa['n_annotated']} bootstrap `.pts`), "
+                  "the stable chain `facedisk import` / `landmarks import --pts` / `track` / `landmarks export --npy`, "
+                  "scored against its exact truth (NME by the iBUG eye-centre distance) over the "
+                  f"{sa['n']} tracked frames: mean **{sa['mean']:.3f}%**, median {sa['median']:.3f}%, failures "
+                  f"{sa['fail']:.2f}%, max {sa['max']:.2f}%; {sa['fps']:.0f} frames/s wall (decoding included, "
+                  f"training excluded); the whole `track` command {sa['wall_s']:.1f} s."]
+    else:
+        lines += ["", "Sample actor: not generated here (`facedisk sample-actor`), not measured."]
     lines += ["", f"`{png.name}`: truth (red) and ours (green) on frames {picks} (the median error, then the "
               "three worst)."]
     lines += ["", "Goal (issue 6): mean NME <= 1.0%, failures <= 0.3%, >= 300 frames/s on one core."]
