@@ -40,6 +40,8 @@ _EXPORTS = {
     "track_session": "._track",
     "suggest_frames": "._suggest",
     "ExpressionRig": "._sample_actor",
+    "SampleActor": "._sample_actor",
+    "sample_performance": "._sample_actor",
     "render_sample_actor": "._sample_actor",
 }
 
