@@ -372,7 +372,7 @@ def point_colours(point_rgba, frame_status, frames, points):
     return face, border
 
 
-def edge_vectors(landmarks_frame, edges, frame: int) -> np.ndarray:
+def edge_vectors(landmarks_frame, edges, frame: int, *, return_index: bool = False):
     """One frame's scheme edges as napari Vectors data.
 
     Parameters
@@ -381,16 +381,21 @@ def edge_vectors(landmarks_frame, edges, frame: int) -> np.ndarray:
         ``(x, y)`` of the frame's points (NaN where none; edges touching them are dropped).
     edges : (E, 2) array_like of int
     frame : int
+    return_index : bool
+        Also return which edges were kept.
 
     Returns
     -------
     vectors : (E', 2, 3) ndarray
         ``[[frame, y0, x0], [0, y1 - y0, x1 - x0]]`` per edge (napari's start + projection).
+    kept : (E',) ndarray of int
+        Rows of ``edges`` drawn (with ``return_index``).
     """
     xy = np.asarray(landmarks_frame, dtype=np.float64)
     e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
     if e.size == 0:
-        return np.zeros((0, 2, 3))
+        empty = np.zeros((0, 2, 3))
+        return (empty, np.zeros(0, np.int64)) if return_index else empty
     a, b = xy[e[:, 0]], xy[e[:, 1]]
     ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
     a, b = a[ok], b[ok]
@@ -400,7 +405,7 @@ def edge_vectors(landmarks_frame, edges, frame: int) -> np.ndarray:
     out[:, 0, 2] = a[:, 0]
     out[:, 1, 1] = b[:, 1] - a[:, 1]
     out[:, 1, 2] = b[:, 0] - a[:, 0]
-    return out
+    return (out, np.flatnonzero(ok)) if return_index else out
 
 
 # --------------------------------------------------------------------------------------------

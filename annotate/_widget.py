@@ -27,7 +27,7 @@ from qtpy.QtWidgets import (
 )
 
 from . import _logic
-from ._viewer import EDGES_LAYER, IMAGE_LAYER, POINTS_LAYER, edge_colour, points_layer_kwargs
+from ._viewer import EDGES_LAYER, IMAGE_LAYER, POINTS_LAYER, points_layer_kwargs
 
 __all__ = ["AnnotateWidget"]
 
@@ -596,10 +596,10 @@ class AnnotateWidget(QWidget):
         self.info.setText("   ".join(parts))
         if EDGES_LAYER in self.viewer.layers:
             lay = self.viewer.layers[EDGES_LAYER]
-            vec = _logic.edge_vectors(c.landmarks[k], self.edges, k)
-            lay.data = vec if len(vec) else np.zeros((0, 2, 3))
+            vec, kept = _logic.edge_vectors(c.landmarks[k], self.edges, k, return_index=True)
+            lay.data = vec
             if len(vec):
-                lay.edge_color = edge_colour(self.scheme, self.edges, c.landmarks[k], c.n_points)
+                lay.edge_color = self.point_rgba[self.edges[kept, 0]]
 
     def _update_summary(self) -> None:
         c = self.controller

@@ -125,6 +125,8 @@ def test_edge_vectors_reach_their_endpoints():
     ends = v[:, 0, 1:] + v[:, 1, 1:]  # (y, x)
     assert_allclose(v[0, 0, 1:], [2.0, 1.0])
     assert_allclose(ends, [[6.0, 4.0], [1.0, 10.0]])
+    v2, kept = _logic.edge_vectors(xy, edges, 7, return_index=True)
+    assert_allclose(v2, v) and kept.tolist() == [0, 2]
     sch = get_scheme("ibug68")
     e = _logic.scheme_edges(sch, 68)
     assert e.shape[1] == 2 and len(e) > 60
