@@ -264,6 +264,22 @@ def main(argv=None):
     print(f"ours forward: {s_f['mean']:.3f}% mean, {s_f['fail']:.2f}% failures, {fps_f:.0f} frames/s wall, "
           f"{cps_f:.0f} per CPU second", flush=True)
 
+    # stress: one run from frame 0, never reset to the annotations; every frame, then every 8th
+    # (8x the motion between frames)
+    for step in (1, 8):
+        idx = [k for k in range(1, n) if scored[k] and k % step == 0]
+        with _Clock() as ck:
+            S, *_ = tracker.run((bgr[k] for k in idx), truth[0])
+        full = np.full(truth.shape, np.nan)
+        full[idx] = S
+        m = np.zeros(n, bool)
+        m[idx] = True
+        s_s = _scores(full, truth, m)
+        label = ("ours: one run from frame 0, no resets" if step == 1 else
+                 f"ours: every {step}th frame ({step}x the motion), one run, no resets")
+        rows.append((label, s_s, len(idx) / ck.wall, len(idx) / ck.cpu, t_train))
+        print(f"{label}: {s_s['mean']:.3f}% mean, {s_s['fail']:.2f}% failures", flush=True)
+
     from capture._sources import VideoFileSource
 
     src = VideoFileSource(video)
