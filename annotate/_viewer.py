@@ -149,7 +149,7 @@ def points_layer_kwargs(landmarks, status, scheme, *, path=None) -> dict:
         "face_color": face,
         "border_color": border,
         "border_width": 0.2,
-        "size": max(4.0, 0.03 * _extent(lm)),
+        "size": max(4.0, 0.022 * _extent(lm)),
         "name": POINTS_LAYER,
         "ndim": 3,
         "metadata": {"facedisk_session": str(path) if path else None, "point_rgba": rgba},

@@ -140,6 +140,13 @@ class AnnotateWidget(QWidget):
         grid.addWidget(self.track_btn, 2, 1)
         lay.addLayout(grid)
 
+        legend = QLabel(
+            "point borders: <b style='color:#ffffff'>manual</b>, <b style='color:#33ff33'>corrected</b>, "
+            "<b style='color:#999999'>tracked</b> (dark, translucent), <b style='color:#ff3333'>rejected</b>; "
+            "faint: placed, not saved yet"
+        )
+        legend.setWordWrap(True)
+        lay.addWidget(legend)
         self.summary = QLabel("")
         self.summary.setWordWrap(True)
         lay.addWidget(self.summary)
@@ -593,7 +600,7 @@ class AnnotateWidget(QWidget):
         if c.review[k]:
             why = c.reasons.get(k, "")
             parts.append("to review" + (f" ({why})" if why else ""))
-        self.info.setText("   ".join(parts))
+        self.info.setText("   ".join(parts[:2]) + ("\n" + parts[2] if len(parts) > 2 else ""))
         if EDGES_LAYER in self.viewer.layers:
             lay = self.viewer.layers[EDGES_LAYER]
             vec, kept = _logic.edge_vectors(c.landmarks[k], self.edges, k, return_index=True)
