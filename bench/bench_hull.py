@@ -78,22 +78,25 @@ def worker(args) -> None:
         idx, extra = call()
         times.append(time.perf_counter() - t0)
         cpus.append(time.process_time() - c0)
-        if len(times) >= 3 or sum(times) > 3.0:
+        if len(times) >= args.runs or sum(times) > args.budget:
             break
     dt = min(times)
     extra["runs"] = len(times)
     extra["cpu_s"] = min(cpus)
+    extra["times"] = times
+    extra["cpus"] = cpus
     np.save(args.out, idx)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print(json.dumps({"time_s": dt, "peak_rss_mb": peak_mb, "h": int(idx.size), **extra}))
 
 
-def run(method: str, X: np.ndarray, timeout: float, tmp: Path) -> dict:
+def run(method: str, X: np.ndarray, timeout: float, tmp: Path, runs: int = 3, budget: float = 3.0) -> dict:
     pts, out = tmp / "points.npy", tmp / f"{method}.npy"
     np.save(pts, X)
     if out.exists():
         out.unlink()
-    cmd = [sys.executable, __file__, "--worker", "--method", method, "--points", str(pts), "--out", str(out)]
+    cmd = [sys.executable, __file__, "--worker", "--method", method, "--points", str(pts), "--out", str(out),
+           "--runs", str(runs), "--budget", str(budget)]
     t0 = time.perf_counter()
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env={**os.environ, **ONE_THREAD})
@@ -115,11 +118,13 @@ def fmt_t(r: dict) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a few cases; do not write the results file")
-    ap.add_argument("--qhull-timeout", type=float, default=20.0, help="seconds per Qhull run (default 20)")
+    ap.add_argument("--qhull-timeout", type=float, default=60.0, help="seconds per Qhull run (default 60)")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "hull.md")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--method", help=argparse.SUPPRESS)
     ap.add_argument("--points", help=argparse.SUPPRESS)
+    ap.add_argument("--runs", type=int, default=3, help=argparse.SUPPRESS)
+    ap.add_argument("--budget", type=float, default=3.0, help=argparse.SUPPRESS)
     args, _ = ap.parse_known_args(argv)
     if args.worker:
         worker(args)
@@ -154,9 +159,13 @@ def main(argv=None) -> int:
                 (f"> {args.qhull_timeout / ours['time_s']:.0f}x" if qh.get("status", "").startswith("timeout") else "")
             print(f"{kind:8s} D={d:2d} N={n:5d}  ours {fmt_t(ours):>8s} s  H={ours.get('h', '?'):5}  "
                   f"qhull {fmt_t(qh):>14s}  H={qh.get('h', '-')!s:5}  agree={agree:4s} ratio={ratio}", flush=True)
-        # the sequential HiGHS loop (one LP per test): what the batch replaces
+        # the goal case, 7 runs; and the sequential HiGHS loop (one LP per test) it replaces
         X = cloud("gaussian", 5000 if not args.quick else 2000, 8, seed=1000 * 8 + 5000)
-        ours = run("ours", X, 600, tmp)
+        ours = run("ours", X, 600, tmp, runs=7, budget=60.0)
+        args.goal = ours
+        print(f"goal: gaussian 8-D N={X.shape[0]}, {ours['runs']} runs: wall min {min(ours['times']):.3f} "
+              f"median {np.median(ours['times']):.3f} max {max(ours['times']):.3f} s; CPU min {min(ours['cpus']):.3f} "
+              f"median {np.median(ours['cpus']):.3f} s; peak {ours['peak_rss_mb']:.0f} MB", flush=True)
         seq = run("ours-highs", X, 300, tmp)
         seq_row = (X.shape[0], ours, seq)
         print(f"sequential HiGHS 8-D N={X.shape[0]}: {fmt_t(seq)} s vs batch {fmt_t(ours)} s; "
@@ -209,6 +218,11 @@ def write_md(args, rows, seq_row, high_rows) -> None:
                  f"{ours.get('peak_rss_mb', 0):.0f} | {ours.get('h', '')} | "
                  f"{fmt_t(qh)} | {qmb} | {agree} | {ratio} |")
     n, ours, seq = seq_row
+    g = args.goal
+    L += ["", f"**Goal case** (5000 Gaussian points in 8-D, {g['runs']} runs in one process): wall "
+          f"min {min(g['times']):.3f} / median {np.median(g['times']):.3f} / max {max(g['times']):.3f} s, "
+          f"CPU min {min(g['cpus']):.3f} / median {np.median(g['cpus']):.3f} s, "
+          f"peak resident {g['peak_rss_mb']:.0f} MB; H = {g['h']}."]
     L += ["", f"Same LP tests, one HiGHS call per test (warm-started model, `lp_backend=\"highs\"`), "
           f"gaussian 8-D N={n}: **{fmt_t(seq)} s** against the batch's **{fmt_t(ours)} s** "
           f"({seq['time_s'] / ours['time_s']:.0f}x); identical vertices: "
