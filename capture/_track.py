@@ -218,7 +218,7 @@ class Tracker:
         o = self.options
         if not (np.isfinite(r.residual) and np.all(np.isfinite(r.shape))):
             return True
-        med = float(np.median(recent)) if recent else r.residual
+        med = float(np.median(recent)) if recent else 0.0  # first frame of a run: the floor alone
         if r.residual > max(o["residual_floor"], o["residual_jump"] * med):
             return True
         k = len(r.params)
