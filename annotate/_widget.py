@@ -377,7 +377,16 @@ class AnnotateWidget(QWidget):
         )
         k = _logic.next_frame(self.frame, mask, direction=direction)
         if k is None:
-            self.say(f"no frame {_KIND_LABELS[kind]}")
+            text = f"no frame {_KIND_LABELS[kind]}"
+            if kind == "low_confidence":
+                text += f" (below {self.threshold.value():.2f})"
+                from capture import Status
+
+                tracked = np.flatnonzero((c.status == int(Status.TRACKED)) & np.isfinite(c.confidence))
+                if tracked.size:
+                    j = int(tracked[np.argmin(c.confidence[tracked])])
+                    text += f"; the lowest is {c.confidence[j]:.2f}, at frame {j}"
+            self.say(text)
             return None
         self.set_frame(k)
         return k

@@ -320,3 +320,72 @@ def test_napari_finds_the_reader_and_the_widget(qt_display, tmp_path):
         if widget is not None:
             widget.close_session()
         viewer.close()
+
+
+def _wait(widget, timeout=120):
+    t0 = time.time()
+    while widget._worker is not None and time.time() - t0 < timeout:
+        _process()
+        time.sleep(0.02)
+    assert widget._worker is None, "the worker did not finish"
+
+
+@pytest.mark.slow  # the real tracker, twice, on 240 frames of the sample actor: about 10-20 s
+def test_correct_retrain_and_track_on_the_sample_actor(qt_display, sample_dir, tmp_path):
+    """The loop of the brief: annotate a few frames, track, correct the worst flagged frame,
+    retrain and track again; the correction is kept and becomes training data."""
+    import cv2
+
+    from annotate._viewer import _open_viewer
+    from capture import Session, Status
+
+    truth = np.load(sample_dir / "sample_actor_truth.npz", allow_pickle=False)["landmarks"]
+    n = 240
+    cap = cv2.VideoCapture(str(sample_dir / "sample_actor.mp4"))
+    w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    clip = tmp_path / "clip.avi"
+    out = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 25, (w, h))
+    for _ in range(n):
+        ok, img = cap.read()
+        assert ok
+        out.write(img)
+    out.release()
+    cap.release()
+    path = tmp_path / "clip.h5"
+    anchors = [0, 80, 160, 239]
+    with Session.create(path, video=clip, scheme="ibug68") as s:
+        s.set_landmarks(anchors, truth[anchors], status=Status.MANUAL, source="user:test")
+    viewer, widget = _open_viewer(path, show=False, user="carol", confirm=lambda m: False)
+    try:
+        widget.track_btn.click()
+        _wait(widget)
+        c = widget.controller
+        assert "iteration 1" in widget.message.text(), widget.message.text()
+        tracked = np.flatnonzero(c.status == Status.TRACKED)
+        assert len(tracked) == n - len(anchors)
+        err = np.linalg.norm(c.landmarks[tracked] - truth[tracked], axis=-1).mean(axis=1)
+        assert np.median(err) < 3.0  # pixels, on a 320 px face video
+        flagged = np.flatnonzero(c.review & (c.status == Status.TRACKED))
+        assert flagged.size
+        k = int(flagged[np.argmax(err[np.searchsorted(tracked, flagged)])])
+        widget.set_frame(k)
+        pts = viewer.layers["landmarks"]
+        data = pts.data.copy()
+        rows = np.flatnonzero(pts.features["frame"].to_numpy() == k)
+        p = pts.features["point"].to_numpy()[rows]
+        data[rows, 1] = truth[k, p, 1]
+        data[rows, 2] = truth[k, p, 0]
+        pts.data = data  # the user drags the frame's points onto the face
+        assert c.status[k] == Status.CORRECTED
+        widget.track_btn.click()
+        _wait(widget)
+        assert "iteration 2" in widget.message.text(), widget.message.text()
+        assert widget.controller.status[k] == Status.CORRECTED
+        assert_allclose(widget.controller.landmarks[k], truth[k], atol=1e-3)  # kept exactly
+    finally:
+        widget.close_session()
+        viewer.close()
+    with Session.open(path, "r") as s:
+        its = s.iterations
+        assert len(its) == 2 and k in its[1]["annotated_frames"] and k not in its[0]["annotated_frames"]
+        assert s.set_by[k] == "user:carol"
