@@ -68,9 +68,11 @@ modes unless said): baseline 0.779 / 545; 4 modes 0.926; 14 modes 0.635; **18 mo
 18 + 16 shape modes 0.617; 18 + 10 shape modes 0.605 / 617 (kept); no ring outside the outline 0.826;
 ring 4 px 0.780; blur 0.4 0.772, 1.0 0.785; finest frame 0.8 x face 0.772 (-20% speed); more
 iterations (8, 6, 6, tol 0.02) 0.778 (-30% speed); Huber-robust residual at the finest level 0.600
-(half the speed: used only for re-initialisation). Simultaneous / alternating IC was not needed:
-with every appearance mode projected out the remaining error is below the ground truth's own jitter
-(frame 0 -> 1 of the truth jumps 2.2 px on average, 10.7 px at most).
+(half the speed: used only for re-initialisation). A simultaneous-style refinement (2 more
+iterations at the finest level whose Jacobian uses the gradient of the current appearance
+reconstruction instead of the mean texture's, still projected out): 0.644, worse than plain
+project-out (0.605), so not kept. Much of the remaining error is the ground truth's own jitter:
+frame 0 -> 1 of the truth jumps 2.2 px on average, 10.7 px at most, and frames 1-4 are our worst.
 """
 
 
