@@ -21,7 +21,7 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from ._pca import PCAResult, n_components_for, pca_exact, pca_streaming
+from ._pca import n_components_for, pca_exact, pca_streaming, thin_pca
 from ._procrustes import _similarity_batch, apply_similarity, compose_similarity, generalized_procrustes, invert_similarity
 from ._warp import ReferenceFrame, warp_from_reference, warp_to_reference
 
@@ -169,12 +169,10 @@ class ShapeModel:
         total = float(np.sum(D * D)) / (n - 1)
         if total <= 1e-20:
             raise ValueError("shapes: zero shape variance (all shapes are the same up to a similarity)")
-        U, S, Vt = np.linalg.svd(D, full_matrices=False)
-        ev = S**2 / (n - 1)
-        keep = ev > ev[0] * 1e-12
-        ev, Vt, U, S = ev[keep], Vt[keep], U[:, keep], S[keep]
+        w, Vt, scores = thin_pca(D)
+        ev = w / (n - 1)
         k = n_components_for(ev, total, variance, max_components=max_components)
-        return cls(gpa.mean, Vt[:k], ev[:k], total, U[:, :k] * S[:k])
+        return cls(gpa.mean, Vt[:k], ev[:k], total, scores[:, :k])
 
     def instance(self, params) -> np.ndarray:
         """Shape(s) ``(P, 2)`` / ``(N, P, 2)`` in model space from ``b_s`` ``(k,)`` / ``(N, k)``."""
@@ -682,16 +680,14 @@ class AppearanceModel:
         B = np.concatenate([ws * shape_model.params, texture_model.params], axis=1)
         b_mean = B.mean(axis=0)
         Bc = B - b_mean
-        U, S, Vt = np.linalg.svd(Bc, full_matrices=False)
-        ev = S**2 / (n - 1)
         total = float(np.sum(Bc * Bc)) / (n - 1)
         if total <= 1e-20:
             raise ValueError("images: zero appearance variance")
-        keep = ev > ev[0] * 1e-12
-        ev, Vt, U, S = ev[keep], Vt[keep], U[:, keep], S[keep]
+        w, Vt, scores = thin_pca(Bc)
+        ev = w / (n - 1)
         k = n_components_for(ev, total, appearance_variance, max_components=max_appearance_components)
         return cls(frame, shape_model, texture_model, shape_weight=ws, components=Vt[:k], eigenvalues=ev[:k],
-                   total_variance=total, b_mean=b_mean, params=U[:, :k] * S[:k], color=color)
+                   total_variance=total, b_mean=b_mean, params=scores[:, :k], color=color)
 
     @staticmethod
     def _convert_textures(t: np.ndarray, color: str) -> np.ndarray:

@@ -11,7 +11,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-__all__ = ["PCAResult", "n_components_for", "pca_exact", "pca_streaming", "cumulative_dims"]
+__all__ = ["PCAResult", "n_components_for", "pca_exact", "pca_streaming", "cumulative_dims", "thin_pca"]
 
 Reader = Callable[[int, int], np.ndarray]
 
@@ -58,6 +58,40 @@ def _chunks(n: int, size: int):
         yield start, min(n, start + size)
 
 
+def thin_pca(D: np.ndarray, *, rtol: float = 1e-12):
+    """PCA of centred rows ``D (n, m)`` with small ``m``: (sums of squares (k,), modes (k, m), scores (n, k)).
+
+    Eigendecomposition of the ``m x m`` scatter matrix in float64 (cheaper and steadier than an SVD
+    of a tall matrix on a busy machine); modes with a share below ``rtol`` of the largest are dropped.
+    """
+    D = np.asarray(D, np.float64)
+    w, V = np.linalg.eigh(D.T @ D)
+    w, V = np.maximum(w[::-1], 0.0), V[:, ::-1]
+    keep = w > w[0] * rtol if w.size and w[0] > 0 else np.zeros(w.size, bool)
+    w, V = w[keep], np.ascontiguousarray(V[:, keep])
+    return w, V.T.copy(), D @ V
+
+
+def _eigh_desc(S: np.ndarray, *, rtol: float):
+    """Eigenvalues (descending, > rtol * largest) and eigenvectors of a symmetric float matrix.
+
+    The matrices here are float32 Gram/covariance products, so the decomposition runs in float32,
+    through torch (MKL's LAPACK: about 3x faster than numpy's float64 ``eigh`` on 3000 x 3000);
+    numpy float64 when torch is not importable.
+    """
+    try:
+        import torch
+
+        w, V = torch.linalg.eigh(torch.from_numpy(np.ascontiguousarray(S, np.float32)))
+        w, V = w.numpy().astype(np.float64), V.numpy()
+    except ImportError:  # pragma: no cover - torch is a dependency
+        w, V = np.linalg.eigh(np.asarray(S, np.float64))
+    w, V = w[::-1], V[:, ::-1]
+    w = np.maximum(w, 0.0)
+    keep = w > w[0] * rtol if w[0] > 0 else np.zeros(w.size, bool)
+    return w[keep], np.ascontiguousarray(V[:, keep])
+
+
 def pca_exact(read: Reader, n: int, d: int, *, chunk_size: int = 1024, in_memory: bool = True,
               progress=None) -> PCAResult:
     """Exact PCA.
@@ -76,21 +110,11 @@ def pca_exact(read: Reader, n: int, d: int, *, chunk_size: int = 1024, in_memory
         X -= mean
         total = float(np.einsum("ij,ij->", X, X, dtype=np.float64)) / (n - 1)
         if n <= d:
-            G = (X @ X.T).astype(np.float64)
-            w, U = np.linalg.eigh(G)
-            order = np.argsort(w)[::-1]
-            w, U = np.maximum(w[order], 0.0), U[:, order]
-            keep = w > w[0] * 1e-10 if w[0] > 0 else np.zeros(w.size, bool)
-            w, U = w[keep], U[:, keep]
+            w, U = _eigh_desc(X @ X.T, rtol=1e-6)
             comps = (U.T.astype(np.float32) @ X) / np.sqrt(w)[:, None].astype(np.float32)
-            params = U * np.sqrt(w)[None]
+            params = U.astype(np.float64) * np.sqrt(w)[None]
         else:
-            C = (X.T @ X).astype(np.float64)
-            w, V = np.linalg.eigh(C)
-            order = np.argsort(w)[::-1]
-            w, V = np.maximum(w[order], 0.0), V[:, order]
-            keep = w > w[0] * 1e-10 if w[0] > 0 else np.zeros(w.size, bool)
-            w, V = w[keep], V[:, keep]
+            w, V = _eigh_desc(X.T @ X, rtol=1e-6)
             comps = V.T.astype(np.float32)
             params = (X @ V.astype(np.float32)).astype(np.float64)
         return PCAResult(mean.astype(np.float64), comps.astype(np.float64), w / (n - 1), total, params)
@@ -149,7 +173,7 @@ def pca_streaming(read: Reader, n: int, d: int, *, n_components: int, n_iter: in
         B[a:b] = (read(a, b) - mean32) @ Q
         if progress is not None:
             progress.update(b - a)
-    U, S, Vt = np.linalg.svd(B, full_matrices=False)
-    k = int(min(n_components, l))
+    w, Vt, scores = thin_pca(B)
+    k = int(min(n_components, w.size))
     comps = (Vt[:k] @ Q.T.astype(np.float64))
-    return PCAResult(mean, comps, S[:k] ** 2 / (n - 1), total, U[:, :k] * S[:k])
+    return PCAResult(mean, comps, w[:k] / (n - 1), total, scores[:, :k])
