@@ -282,6 +282,18 @@ def main(argv=None):
         rows.append((label, s_s, len(idx) / ck.wall, len(idx) / ck.cpu, t_train))
         print(f"{label}: {s_s['mean']:.3f}% mean, {s_s['fail']:.2f}% failures", flush=True)
 
+    # fewer annotations: the 10 frames 0, 100, ..., 900 (scored on the same 980 frames)
+    train10 = np.arange(0, n, 100)
+    t10 = time.perf_counter()
+    tracker10 = Tracker.from_estimate([bgr[k] for k in train10], truth[train10])
+    t10 = time.perf_counter() - t10
+    with _Clock() as ck:
+        res10 = track_frames(bgr, {int(k): truth[k] for k in train10}, tracker=tracker10, progress=False)
+    s10 = _scores(res10.landmarks, truth, scored)
+    rows.append(("ours: session protocol, only 10 annotated frames (0, 100, ..., 900)", s10,
+                 res10.n_fitted / ck.wall, res10.n_fitted / ck.cpu, t10))
+    print(f"ours, 10 annotations: {s10['mean']:.3f}% mean, {s10['fail']:.2f}% failures", flush=True)
+
     from capture._sources import VideoFileSource
 
     src = VideoFileSource(video)
