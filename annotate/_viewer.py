@@ -255,5 +255,7 @@ def _open_viewer(path, *, viewer=None, show=True, user=None, confirm=None):
     viewer.window.add_dock_widget(widget, name="facedisk", area="right")
     widget.hook_window()  # the session file is released when the window closes
     viewer.dims.axis_labels = ("frame", "y", "x")
-    viewer.layers.selection.active = viewer.layers[POINTS_LAYER]
+    points = viewer.layers[POINTS_LAYER]
+    viewer.layers.selection.active = points
+    points.mode = "select"  # dragging moves points at once (no add mode: a frame has all or none)
     return viewer, widget

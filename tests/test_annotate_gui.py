@@ -82,6 +82,7 @@ def test_layers_slider_and_lazy_video(workstation):
     viewer, widget, path, shapes, _ = workstation
     names = [layer.name for layer in viewer.layers]
     assert names == ["video", "edges", "landmarks"]
+    assert viewer.layers.selection.active.name == "landmarks" and str(viewer.layers["landmarks"].mode) == "select"
     video = viewer.layers["video"].data
     assert video.shape == (N_FRAMES, SIZE[1], SIZE[0], 3)
     pts = viewer.layers["landmarks"]
