@@ -39,6 +39,9 @@ def _run(args) -> int:
 
     if not is_session_file(path):
         raise ValueError(f"{path}: not a facedisk session (cannot be opened as one)")
+    from capture import Session
+
+    Session.open(path, "r+").close()  # OSError now, before any window, when another process writes it
     try:
         import napari
     except ImportError as exc:  # pragma: no cover - depends on the install

@@ -246,12 +246,18 @@ def _open_viewer(path, *, viewer=None, show=True, user=None, confirm=None):
     path = Path(path)
     if not path.is_file():
         raise OSError(f"{path}: no such session file")
-    if viewer is None:
+    layers = session_layer_data(path)  # bad files fail here, before any window opens
+    own = viewer is None
+    if own:
         viewer = napari.Viewer(title=f"facedisk annotate - {path.name}", show=show)
-    layers = session_layer_data(path)
-    for data, kwargs, kind in layers:
-        getattr(viewer, f"add_{kind}")(data, **kwargs)
-    widget = AnnotateWidget(viewer, session_path=path, user=user, confirm=confirm)
+    try:
+        for data, kwargs, kind in layers:
+            getattr(viewer, f"add_{kind}")(data, **kwargs)
+        widget = AnnotateWidget(viewer, session_path=path, user=user, confirm=confirm)
+    except BaseException:
+        if own:
+            viewer.close()
+        raise
     viewer.window.add_dock_widget(widget, name="facedisk", area="right")
     widget.hook_window()  # the session file is released when the window closes
     viewer.dims.axis_labels = ("frame", "y", "x")

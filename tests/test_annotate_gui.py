@@ -390,3 +390,16 @@ def test_correct_retrain_and_track_on_the_sample_actor(qt_display, sample_dir, t
         its = s.iterations
         assert len(its) == 2 and k in its[1]["annotated_frames"] and k not in its[0]["annotated_frames"]
         assert s.set_by[k] == "user:carol"
+
+
+def test_open_session_refuses_a_session_another_process_writes(qt_display, tmp_path):
+    import napari
+
+    from annotate import open_session
+    from capture import Session
+
+    path, _ = make_session(tmp_path)
+    before = napari.current_viewer()
+    with Session.open(path, "r+"), pytest.raises(OSError, match="open for writing"):
+        open_session(path, show=False)
+    assert napari.current_viewer() is before  # no window left behind

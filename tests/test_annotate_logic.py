@@ -405,6 +405,7 @@ def test_help_does_not_import_qt_or_napari():
 
 
 def test_cli_annotate_bad_files(tmp_path, capsys):
+    (tmp_path / "s").mkdir()
     from annotate._cli import main
 
     assert main(["annotate", str(tmp_path / "missing.h5")]) == 2
@@ -412,3 +413,7 @@ def test_cli_annotate_bad_files(tmp_path, capsys):
     (tmp_path / "junk.h5").write_bytes(b"\x89HDF junk")
     assert main(["annotate", str(tmp_path / "junk.h5")]) == 2
     assert "not a facedisk session" in capsys.readouterr().err
+    path, _ = make_session(tmp_path / "s")
+    with Session.open(path, "r+"):  # another process (here: this one) is writing it
+        assert main(["annotate", str(path)]) == 2
+    assert "open for writing in another process" in capsys.readouterr().err
