@@ -36,9 +36,12 @@ class VideoFrames:
         ``(H, W, 3)`` BGR or ``(H, W)`` grey uint8 image.
     cache : int
         Decoded frames kept (LRU).
+    max_frames : int
+        Most frames one index may ask for (a 3-D view of a long video would otherwise decode
+        all of it into memory); more raise ``ValueError``.
     """
 
-    def __init__(self, source, *, cache: int = 32):
+    def __init__(self, source, *, cache: int = 32, max_frames: int = 256):
         self.source = source
         n = len(source)
         if n <= 0:
@@ -49,6 +52,7 @@ class VideoFrames:
         self.ndim = 4
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
         self._cache_size = max(1, int(cache))
+        self.max_frames = int(max_frames)
         self._lock = threading.Lock()
         self.decoded = 0  # frames decoded so far (tests check the laziness)
 
@@ -93,7 +97,12 @@ class VideoFrames:
         first, rest = key[0], key[1:]
         if isinstance(first, (int, np.integer)):
             return self.frame(int(first))[rest] if rest else self.frame(int(first))
-        idx = np.arange(self.shape[0])[first]
+        idx = np.atleast_1d(np.arange(self.shape[0])[first])
+        if idx.size > self.max_frames:
+            raise ValueError(
+                f"VideoFrames: refusing to decode {idx.size} frames at once (at most {self.max_frames}); "
+                "view the video one frame at a time (2-D)"
+            )
         stack = np.stack([self.frame(int(k)) for k in np.atleast_1d(idx)])
         return stack[(slice(None),) + rest] if rest else stack
 

@@ -327,6 +327,9 @@ def test_video_frames_decode_on_demand_exactly(tmp_path):
         v[N_FRAMES]
     with pytest.raises(TypeError, match="whole video"):
         np.asarray(v)
+    v.max_frames = 3
+    with pytest.raises(ValueError, match="refusing to decode 4 frames"):
+        v[0:4]
     assert v.decoded <= 6  # never the whole video
     src.close()
 
