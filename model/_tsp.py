@@ -537,8 +537,9 @@ def solve_tsp(distances, *, method="auto", time_limit=None):
         (not proven; the lower bound is then the trivial one of the minimum degree-2
         edges, see ``lower_bound``).
     time_limit : float, optional
-        Seconds for the ``milp`` search; when it runs out, the best tour known is
-        returned with ``proven_optimal=False`` and the best proven ``lower_bound``.
+        Seconds for the ``milp`` search (approximately: the solve running when it expires
+        stops at HiGHS's next check); when it runs out, the best tour known is returned
+        with ``proven_optimal=False``, the best proven ``lower_bound`` and the ``gap``.
 
     Returns
     -------
