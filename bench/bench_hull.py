@@ -177,8 +177,8 @@ def main(argv=None) -> int:
             print(f"{kind:8s} D={d:2d} N={n:5d}  ours {fmt_t(ours):>8s} s  H={ours.get('h', '?'):5}  "
                   f"LPs={ours.get('n_lp', '?')} prefilter={ours.get('n_prefilter', '?')} "
                   f"rss={ours.get('peak_rss_mb', 0):.0f} MB", flush=True)
-    if args.quick:
-        return 0
+    if args.quick and args.out == ROOT / "bench" / "results" / "hull.md":
+        return 0  # a quick run writes only where --out says
     write_md(args, rows, seq_row, high_rows)
     print(f"wrote {args.out}")
     return 0
@@ -217,9 +217,20 @@ def write_md(args, rows, seq_row, high_rows) -> None:
         L.append(f"| {kind} | {d} | {n} | {fmt_t(ours)} | {ours.get('cpu_s', float('nan')):.3f} | "
                  f"{ours.get('peak_rss_mb', 0):.0f} | {ours.get('h', '')} | "
                  f"{fmt_t(qh)} | {qmb} | {agree} | {ratio} |")
+    both = [(o, q) for _, _, _, o, q in rows if o.get("status") == "ok" and q.get("status") == "ok"]
+    same = sum(np.array_equal(o["idx"], q["idx"]) for o, q in both)
+    largest = max(((k, d, n) for k, d, n, o, q in rows if q.get("status") == "ok" and d == max(
+        dd for _, dd, _, _, qq in rows if qq.get("status") == "ok")), key=lambda r: r[2])
+    at = L.index("| cloud | D | N | ours (s) | ours CPU (s) | ours peak MB | H | Qhull (s) | Qhull peak MB | agree | "
+                 "Qhull / ours |")
+    L[at:at] = [
+        f"**Agreement**: Qhull finished {len(both)} of the {len(rows)} cases (up to {largest[1]}-D with "
+        f"N = {largest[2]}); the vertex sets are identical in {same} of them. "
+        "CPU (process time) is close to the time on an idle core; wall time includes waiting for the "
+        "shared CPUs.", ""]
     n, ours, seq = seq_row
     g = args.goal
-    L += ["", f"**Goal case** (5000 Gaussian points in 8-D, {g['runs']} runs in one process): wall "
+    L += ["", f"**Goal case** ({n} Gaussian points in 8-D, {g['runs']} runs in one process): wall "
           f"min {min(g['times']):.3f} / median {np.median(g['times']):.3f} / max {max(g['times']):.3f} s, "
           f"CPU min {min(g['cpus']):.3f} / median {np.median(g['cpus']):.3f} s, "
           f"peak resident {g['peak_rss_mb']:.0f} MB; H = {g['h']}."]

@@ -153,8 +153,8 @@ def main(argv=None) -> int:
             print(f"{kind:9s} n={n:2d}: ours median {np.median(ts) * 1e3:7.1f} ms max {np.max(ts) * 1e3:7.1f} ms "
                   f"(CPU {np.median(cpu) * 1e3:.1f} / {np.max(cpu) * 1e3:.1f}) "
                   f"({'/'.join(sorted(methods))}, proven {proven}/{reps}); {txt}", flush=True)
-    if args.quick:
-        return 0
+    if args.quick and args.out == ROOT / "bench" / "results" / "tsp.md":
+        return 0  # a quick run writes only where --out says
     cpu = platform.machine()
     try:
         cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
@@ -174,6 +174,14 @@ def main(argv=None) -> int:
          "|---|---|---|---|"]
     for n, ok, total, to, tb in bf_rows:
         L.append(f"| {n} | {ok}/{total} | {to * 1e3:.2f} | {tb * 1e3:.1f} |")
+    n_ok = sum(r[1] for r in bf_rows)
+    n_all = sum(r[2] for r in bf_rows)
+    r30 = [r for r in rows if r[1] == 30]
+    L += ["", f"**Summary**: {n_ok} of {n_all} exact solves equal brute force. 30 directions: proven optimal in "
+          f"{sum(r[7] for r in r30)} of {sum(r[8] for r in r30)} instances, at most {max(r[3] for r in r30) * 1e3:.0f} ms "
+          f"wall ({max(r[5] for r in r30) * 1e3:.0f} ms CPU); simulated annealing with {SWEEPS[-1]} n moves "
+          f"(about {np.median([r[10][-1][0] for r in r30]):.1f} s) found the optimum in "
+          f"{sum(r[10][-1][3] for r in r30)} of them, and could not have known it."]
     L += ["", "## Time to proven optimality, and the paper's simulated annealing on the same instances", "",
           "Annealing: 2-opt reversals, Metropolis, geometric cooling over `sweeps * n` moves (pure Python), "
           f"with sweeps = {SWEEPS[0]} and {SWEEPS[1]}. Excess = (annealing cost - optimum) / optimum; "
