@@ -71,7 +71,7 @@ __all__ = [
 #: Fewest samples a control disk is built from.
 MIN_SAMPLES = 12
 #: Cap (radians) of the data-driven mean-shift bandwidth: wider kernels merge distinct expressions.
-MAX_DEFAULT_BANDWIDTH = 0.25
+MAX_DEFAULT_BANDWIDTH = 0.12
 #: Smoothing candidates of the cross-validation (the TPS kernel on the unit disk is O(1)).
 SMOOTHING_GRID = tuple(float(s) for s in np.logspace(-6, 1, 8))
 
@@ -437,7 +437,7 @@ class ControlDisk:
     def from_estimate(cls, params, *, neutral=None, k: int = 8, direction_dims=None, bandwidth=None, n_key: int = 27,
                       radii=(0.25, 0.5, 0.75, 1.0), place_samples: bool = True, smoothing=None,
                       anchor_smoothing: float = 0.1, max_directions: int = 30, min_support: int | None = None,
-                      min_angle: float = 0.1, min_extent: float = 0.2, mixture_tol: float = 0.25,
+                      min_angle: float = 0.1, min_extent: float = 0.4, mixture_tol: float = 0.25,
                       max_residual: float = 0.6, n_rings: int = 10,
                       cv_folds: int = 5, hull_tol: float = 1e-9, tsp_method: str = "auto", seed: int = 0):
         """Build the control disk from the appearance parameters of a database.
@@ -479,9 +479,11 @@ class ControlDisk:
             At most this many directions (the most populated); fewer
             supporting samples than ``min_support`` (default: 2% of the
             samples, at least 3) drops a direction; modes
-            closer than ``min_angle`` radians are merged; a direction whose
-            extreme is closer to neutral than ``min_extent`` times the median
-            extreme distance is noise around neutral and is dropped.
+            closer than ``min_angle`` radians are merged; a (supported)
+            direction whose extreme is closer to neutral than ``min_extent``
+            times the median extreme distance of the supported directions is
+            variation around neutral (noise, lighting, small head motion) and
+            is dropped.
         mixture_tol : float, optional
             A direction whose extreme is, to this relative residual, a
             non-negative mix ``alpha V_a + beta V_b`` of two other extremes with
@@ -1150,12 +1152,6 @@ def _select_directions(modes, V, norms, hull, U, *, scale, min_angle, min_suppor
     if len(keep) < len(ext):
         notes.append(f"{len(ext) - len(keep)} mode(s) shared an extreme with another; merged")
     modes, ext = modes[keep], ext[keep]
-    extents = norms[ext]
-    strong = extents >= min_extent * float(np.median(extents)) if len(ext) else np.zeros(0, bool)
-    if (~strong).any():
-        notes.append(f"{int((~strong).sum())} direction(s) shorter than {min_extent} x the median extent dropped "
-                     "(noise around neutral)")
-    modes, ext = modes[strong], ext[strong]
     pop = _population(V[ext] / norms[ext, None], V, norms, scale, norms[ext])
     D = V[ext] / norms[ext, None]
     kept = []
@@ -1169,6 +1165,12 @@ def _select_directions(modes, V, norms, hull, U, *, scale, min_angle, min_suppor
     if weak.any():
         notes.append(f"{int(weak.sum())} direction(s) with fewer than {min_support} supporting samples dropped")
     modes, ext = modes[~weak], ext[~weak]
+    extents = norms[ext]
+    strong = extents >= min_extent * float(np.median(extents)) if len(ext) else np.zeros(0, bool)
+    if (~strong).any():
+        notes.append(f"{int((~strong).sum())} direction(s) shorter than {min_extent} x the median extent dropped "
+                     "(variation around neutral: noise, lighting, small head motion)")
+    modes, ext = modes[strong], ext[strong]
     if mixture_tol > 0 and len(ext) > 3:
         keep = _drop_transitional(V[ext], _population(V[ext] / norms[ext, None], V, norms, scale, norms[ext]),
                                   mixture_tol)

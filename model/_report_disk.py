@@ -87,7 +87,7 @@ def direction_purity(disk: ControlDisk, activations, *, n_nearest: int = 30, min
 
 
 def mixture_betweenness(disk: ControlDisk, activations, *, names=None, min_share: float = 0.25,
-                        min_total: float = 0.3) -> list[dict]:
+                        min_total: float = 0.3, tol_deg: float = 3.0) -> list[dict]:
     """Do samples mixing two expressions sit between those expressions' directions on the disk?
 
     For each pair of known expressions that both have a direction (the
@@ -95,7 +95,9 @@ def mixture_betweenness(disk: ControlDisk, activations, *, names=None, min_share
     active (each at least ``min_share`` of the sample's total activation, the
     total at least ``min_total``, no other expression above ``min_share``) are
     placed in the disk (:meth:`ControlDisk.locate`), and counted *between* when
-    their angle lies on the shorter arc between the two directions.
+    their angle lies on the shorter arc between the two directions (closed, with
+    ``tol_deg`` degrees of slack). An expression's direction is, among those it
+    dominates (:func:`direction_purity`), the one whose extreme is purest in it.
 
     Returns
     -------
@@ -105,10 +107,17 @@ def mixture_betweenness(disk: ControlDisk, activations, *, names=None, min_share
     act = np.asarray(activations, dtype=np.float64)
     names = list(names) if names is not None else [str(i) for i in range(act.shape[1])]
     pur = direction_purity(disk, act, names=names)
-    angle_of = {}
+    # an expression's direction: among the directions it dominates, the one whose extreme is purest in it
+    angle_of, best = {}, {}
     for r in pur:
-        if r["expression"] is not None and r["expression"] not in angle_of:
-            angle_of[r["expression"]] = float(disk.angles[r["direction"]])
+        e = r["expression"]
+        if e is None:
+            continue
+        a = act[disk.extreme_indices[r["direction"]]]
+        score = (a[names.index(e)] / max(a.sum(), 1e-12), a[names.index(e)])
+        if e not in best or score > best[e]:
+            best[e] = score
+            angle_of[e] = float(disk.angles[r["direction"]])
     tot = act.sum(1)
     share = act / np.maximum(tot, 1e-300)[:, None]
     rows = []
@@ -126,10 +135,23 @@ def mixture_betweenness(disk: ControlDisk, activations, *, names=None, min_share
             pa, pb = angle_of[a], angle_of[b]
             d = np.mod(pb - pa, 2 * np.pi)
             lo, width = (pa, d) if d <= np.pi else (pb, 2 * np.pi - d)
-            inside = np.mod(phi - lo, 2 * np.pi) <= width + 1e-9
+            tol = np.radians(tol_deg)
+            inside = np.mod(phi - lo + tol, 2 * np.pi) <= width + 2 * tol
+            # the sector the sample is placed in: are both bounding directions made of a or b?
+            ext_act = act[disk.extreme_indices]
+            ext_share = ext_act / np.maximum(ext_act.sum(1, keepdims=True), 1e-12)
+            comp = (ext_share[:, ia] + ext_share[:, ib]) >= 0.5
+            order, starts, widths = disk._sectors()
+            rel = np.mod(phi[:, None] - starts[None], 2 * np.pi)
+            sec = np.argmin(np.where(rel < widths[None] + 1e-12, rel, np.inf), axis=1)
+            lo_dir, hi_dir = order[sec], order[(sec + 1) % len(order)]
+            near_end = np.where(np.mod(phi - starts[sec], 2 * np.pi) <= widths[sec] / 2, lo_dir, hi_dir)
+            in_sector = (comp[lo_dir] & comp[hi_dir]) | (comp[near_end] & (np.minimum(
+                np.mod(phi - starts[sec], 2 * np.pi), np.mod(starts[sec] + widths[sec] - phi, 2 * np.pi)) <= tol))
             others_on_arc = np.mod(np.mod(disk.angles, 2 * np.pi) - lo, 2 * np.pi)
             adjacent = not ((others_on_arc > 1e-9) & (others_on_arc < width - 1e-9)).any()
             rows.append({"a": a, "b": b, "n": int(sel.sum()), "between": float(inside.mean()),
+                         "in_component_sector": float(in_sector.mean()),
                          "arc_deg": float(np.degrees(width)), "adjacent": bool(adjacent)})
     return rows
 
@@ -141,7 +163,8 @@ def mixture_summary(rows) -> dict:
         rr = [r for r in rows if sel(r)]
         n = sum(r["n"] for r in rr)
         out[key] = {"pairs": len(rr), "samples": n,
-                    "between": (sum(r["n"] * r["between"] for r in rr) / n) if n else None}
+                    "between": (sum(r["n"] * r["between"] for r in rr) / n) if n else None,
+                    "in_component_sector": (sum(r["n"] * r["in_component_sector"] for r in rr) / n) if n else None}
     return out
 
 

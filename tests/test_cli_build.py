@@ -120,9 +120,14 @@ def test_directions_follow_the_known_expressions(built):
     rows = direction_purity(b.disk, act, names=ExpressionRig.expressions)
     # jaw_open and surprise both open the drawn mouth; at least three of the four get their own pure direction
     assert len({r["expression"] for r in rows if r["purity"] >= 0.8} & set(EXPR)) >= 3
-    # the three best-supported directions are pure (weaker ones may be video noise on 240 drawn frames)
-    strongest = np.argsort(-b.disk.support)[:3]
-    assert min(rows[j]["purity"] for j in strongest) >= 0.8
+    # every direction whose extreme shows one expression is pure (the performance also holds strong
+    # mixtures of two, whose extremes are directions of their own)
+    ext = act[b.disk.extreme_indices]
+    single = ext.max(1) >= 0.8 * ext.sum(1)
+    assert single.sum() >= 3
+    # (>= 0.6 here: on the drawn face jaw_open is surprise without the brows, so their nearest samples mix;
+    # the >= 0.8 check on the photographic sample actor is in test_disk_sample_actor.py)
+    assert min(r["purity"] for r, one in zip(rows, single) if one) >= 0.6
 
 
 def test_synth_and_animate(built, capsys):
