@@ -340,8 +340,7 @@ def main(argv=None):
     idx = np.flatnonzero(scored)
     by_err = idx[np.argsort(err_all[idx])]
     picks = [int(by_err[len(by_err) // 2])] + [int(k) for k in by_err[::-1][:3]]
-    png = args.out.with_name("track_examples.png")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
+    png = tfd.CACHE / "track_examples.png"  # frames of the shared data: never written into the project
     _examples(bgr, res.landmarks, truth, err_all, picks, png)
 
     # ---- report
@@ -388,8 +387,8 @@ def main(argv=None):
                   f"training excluded); the whole `track` command {sa['wall_s']:.1f} s."]
     else:
         lines += ["", "Sample actor: not generated here (`facedisk sample-actor`), not measured."]
-    lines += ["", f"`{png.name}`: truth (red) and ours (green) on frames {picks} (the median error, then the "
-              "three worst)."]
+    lines += ["", f"`{png}` (outside the project, the data may not be copied into it): truth (red) and ours "
+              f"(green) on frames {picks} (the median error, then the three worst)."]
     lines += ["", "Goal (issue 6): mean NME <= 1.0%, failures <= 0.3%, >= 300 frames/s on one core."]
     lines += ["", NOTES]
     args.out.parent.mkdir(parents=True, exist_ok=True)
