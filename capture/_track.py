@@ -497,6 +497,15 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
     bad = [k for k in anchors if not 0 <= k < n]
     if bad:
         raise ValueError(f"anchors: frames must lie in [0, {n}), got {sorted(bad)[:10]}")
+    shapes = {v.shape for v in anchors.values()}
+    if len(shapes) != 1 or len(next(iter(shapes))) != 2 or next(iter(shapes))[1] != 2:
+        raise ValueError(f"anchors: expected (P, 2) shapes, all alike, got {sorted(shapes)}")
+    bad = [k for k, v in anchors.items() if not np.all(np.isfinite(v))]
+    if bad:
+        raise ValueError(f"anchors: frames {sorted(bad)[:10]} have missing (NaN) or infinite points")
+    if tracker is not None and next(iter(shapes))[0] != tracker.fitter.n_points:
+        raise ValueError(f"anchors: the tracker has {tracker.fitter.n_points} points, the anchors "
+                         f"{next(iter(shapes))[0]}")
     if int(workers) < 1:
         raise ValueError(f"workers: expected a positive number of processes, got {workers}")
     src = _Frames(frames)

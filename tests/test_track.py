@@ -94,6 +94,22 @@ def test_confidence_separates_failures(tracker, clip):
     assert conf[good].min() > 0.5 > conf[bad].max()
 
 
+def test_track_frames_validation(tracker, clip):
+    frames, truth = clip
+    with pytest.raises(ValueError, match="anchors"):
+        track_frames(frames, {}, tracker=tracker)
+    with pytest.raises(ValueError, match="anchors"):
+        track_frames(frames, {len(frames): truth[0]}, tracker=tracker)
+    with pytest.raises(ValueError, match="NaN"):
+        track_frames(frames, {0: np.full((68, 2), np.nan)}, tracker=tracker)
+    with pytest.raises(ValueError, match="68 points"):
+        track_frames(frames, {0: truth[0][:10]}, tracker=tracker)
+    with pytest.raises(ValueError, match="workers"):
+        track_frames(frames, {0: truth[0]}, tracker=tracker, workers=0)
+    with pytest.raises(ValueError, match="at least 3"):
+        Tracker.from_estimate(list(frames[:2]), truth[:2])
+
+
 def test_review_candidates_spread_and_worst():
     n = 200
 
