@@ -120,12 +120,21 @@ def render_child(model_path: str, n: int) -> None:
     torch.set_num_threads(1)
     with h5py.File(model_path, "r") as f:
         model = AppearanceModel.load(f["aam"])
-    cs = model.params[np.linspace(0, model.params.shape[0] - 1, 50).astype(int)]
-    model.render(cs[0], size=(256, 256))
-    t0, p0 = time.perf_counter(), time.process_time()
-    for i in range(n):
-        img = model.render(cs[i % len(cs)], size=(256, 256))
-    wall, cpu = time.perf_counter() - t0, time.process_time() - p0
+    def rate(mdl):
+        cs = mdl.params[np.linspace(0, mdl.params.shape[0] - 1, 50).astype(int)]
+        img = mdl.render(cs[0], size=(256, 256))
+        t0, p0 = time.perf_counter(), time.process_time()
+        for i in range(n):
+            img = mdl.render(cs[i % len(cs)], size=(256, 256))
+        return n / (time.perf_counter() - t0), n / (time.process_time() - p0), img
+
+    wall_rate, cpu_rate, img = rate(model)
+    k = min(30, model.n_params)  # the paper's dimension (about 30)
+    small = AppearanceModel(model.frame, model.shape_model, model.texture_model, shape_weight=model.shape_weight,
+                            components=model.components[:k], eigenvalues=model.eigenvalues[:k],
+                            total_variance=model.total_variance, b_mean=model.b_mean, params=model.params[:, :k],
+                            color=model.color)
+    wall30, cpu30, _ = rate(small)
     # baseline: one cv2.warpAffine of a 256x256 RGB image (the cheapest possible 'render')
     A = model.default_pose((256, 256))
     src = np.ascontiguousarray(cv2.resize(img, (model.frame.width, model.frame.height)))
@@ -133,7 +142,8 @@ def render_child(model_path: str, n: int) -> None:
     for _ in range(n):
         cv2.warpAffine(src, A, (256, 256))
     base = time.perf_counter() - t1
-    print(json.dumps({"renders_per_s_wall": n / wall, "renders_per_s_cpu": n / cpu, "cpus": len(os.sched_getaffinity(0)),
+    print(json.dumps({"renders_per_s_wall": wall_rate, "renders_per_s_cpu": cpu_rate, "n_params": model.n_params,
+                      "renders_per_s_wall_30": wall30, "renders_per_s_cpu_30": cpu30, "cpus": len(os.sched_getaffinity(0)),
                       "warpaffine_per_s": n / base, "shape": list(img.shape)}))
 
 
@@ -234,15 +244,19 @@ def main() -> None:
     # ------------------------------------------------------------------ build time
     say(f"## Build time from {build_name} (texture sampling included, goal <= 30 s on 2 cores)")
     say()
-    say("| colour | texture PCA | build s | modes (shape / texture / combined) | combined variance of the first 8 |")
-    say("|---|---|---|---|---|")
+    say("| colour | texture PCA | build s (wall) | CPU s (both cores) | load avg | modes (shape / texture / combined) "
+        "| combined variance of the first 8 |")
+    say("|---|---|---|---|---|---|---|")
     built = {}
     for color, svd in (("grey", "auto"), ("grey", "randomized"), ("rgb", "auto")):
+        p0 = time.process_time()
         model, t = timed(AppearanceModel.from_estimate, build_images, build_L, color=color, svd=svd, progress=False)
+        cpu = time.process_time() - p0
         built[(color, svd)] = model
         figures[f"build_{color}_{svd}_s"] = t
-        say(f"| {color} | {svd} | {t:.1f} | {model.shape_model.n_components} / {model.texture_model.n_components} / "
-            f"{model.n_params} | {model.variance_ratio[:8].sum():.1%} |")
+        figures[f"build_{color}_{svd}_cpu_s"] = cpu
+        say(f"| {color} | {svd} | {t:.1f} | {cpu:.1f} | {os.getloadavg()[0]:.1f} | {model.shape_model.n_components} / "
+            f"{model.texture_model.n_components} / {model.n_params} | {model.variance_ratio[:8].sum():.1%} |")
     say()
 
     # ------------------------------------------------------------------ projection speed
@@ -252,15 +266,18 @@ def main() -> None:
     say(f"## Projection (image + landmarks -> c), {m} frames {imgs[0].shape[1]}x{imgs[0].shape[0]} BGR, "
         "goal >= 2000 frames/s")
     say()
-    say("| model | back-end | frames/s | baseline: texture sampling only, frames/s |")
-    say("|---|---|---|---|")
+    say("| model | back-end | frames/s (wall) | frames/s (CPU time) | baseline: texture sampling only, frames/s |")
+    say("|---|---|---|---|---|")
     for key in (("grey", "auto"), ("rgb", "auto")):
         mdl = built[key]
         for backend in ("opencv", "kornia"):
+            p0 = time.process_time()
             _, t = timed(mdl.project_batch, imgs, Ls, backend=backend, repeat=3)
+            cpu = (time.process_time() - p0) / 3
             _, tw = timed(warp_to_reference, imgs, Ls, mdl.frame, backend=backend, repeat=3)
             figures[f"project_{key[0]}_{backend}_fps"] = m / t
-            say(f"| {key[0]} ({mdl.n_params} params) | {backend} | {m / t:.0f} | {m / tw:.0f} |")
+            figures[f"project_{key[0]}_{backend}_fps_cpu"] = m / cpu
+            say(f"| {key[0]} ({mdl.n_params} params) | {backend} | {m / t:.0f} | {m / cpu:.0f} | {m / tw:.0f} |")
     say()
 
     # ------------------------------------------------------------------ warps side by side
@@ -296,9 +313,17 @@ def main() -> None:
     figures["render"] = r
     say(f"## Rendering a 256x256 RGB face from c (one core, {rgb.n_params}-parameter RGB model), goal >= 500/s")
     say()
-    say("| renders/s (wall) | renders/s (CPU time) | baseline: cv2.warpAffine of a 256x256 RGB image /s |")
-    say("|---|---|---|")
-    say(f"| {r['renders_per_s_wall']:.0f} | {r['renders_per_s_cpu']:.0f} | {r['warpaffine_per_s']:.0f} |")
+    say("| model | renders/s (wall) | renders/s (CPU time) | baseline: cv2.warpAffine of a 256x256 RGB image /s |")
+    say("|---|---|---|---|")
+    say(f"| all {rgb.n_params} modes (98%) | {r['renders_per_s_wall']:.0f} | {r['renders_per_s_cpu']:.0f} | "
+        f"{r['warpaffine_per_s']:.0f} |")
+    say(f"| first 30 modes (the paper's size) | {r['renders_per_s_wall_30']:.0f} | {r['renders_per_s_cpu_30']:.0f} | "
+        f"{r['warpaffine_per_s']:.0f} |")
+    say()
+    say("The texture synthesis reads an n_params x (pixels x 3) float32 matrix per render "
+        f"({rgb.n_params} x {rgb.texture_model.n_features}: "
+        f"{rgb.n_params * rgb.texture_model.n_features * 4 / 2**20:.0f} MiB), so the rate falls with the "
+        "number of modes; the warp itself is the rest.")
     say()
     say("```json")
     say(json.dumps(figures, indent=1, default=float))

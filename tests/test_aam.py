@@ -300,3 +300,25 @@ def test_aam_report(real, tmp_path):
     assert_allclose(data["errors"]["shape_rms"]["median"], np.median(e["shape_rms"]))
     mean_face = cv2.imread(str(tmp_path / "rep" / "mean_face.png"), cv2.IMREAD_GRAYSCALE)
     assert 60 < mean_face[mean_face > 0].mean() < 220
+
+
+def test_pca_helpers():
+    from model._pca import cumulative_dims, n_components_for, thin_pca
+
+    ev = np.array([5.0, 3.0, 1.0, 0.5, 0.5])
+    assert n_components_for(ev, 10.0, 0.5) == 1
+    assert n_components_for(ev, 10.0, 0.8) == 2
+    assert n_components_for(ev, 10.0, 0.9) == 3
+    assert n_components_for(ev, 10.0, 1.0) == 5
+    assert n_components_for(ev, 10.0, 1.0, max_components=2) == 2
+    assert cumulative_dims(ev / 10.0) == {0.75: 2, 0.90: 3, 0.98: 5}
+    assert cumulative_dims(ev[:2] / 10.0)[0.98] is None
+    with pytest.raises(ValueError, match="variance"):
+        n_components_for(ev, 10.0, 0.0)
+    rng = np.random.default_rng(0)
+    D = rng.normal(size=(50, 4)) * [5.0, 2.0, 1.0, 0.1]
+    D -= D.mean(axis=0)
+    w, Vt, scores = thin_pca(D)
+    s = np.linalg.svd(D, compute_uv=False)
+    assert_allclose(w, s**2, rtol=1e-10)
+    assert_allclose(scores @ Vt, D, atol=1e-10)
