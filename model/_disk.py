@@ -40,8 +40,8 @@ frame) this module builds the 2-D control disk of the paper:
    appearance space, fitted on anchors (the centre = neutral, every direction
    at the radii ``radii``) and on the database samples placed in the disk
    (each sample is explained as a non-negative mix of the two directions of
-   one sector; samples that no sector explains are left out), averaged in
-   polar cells. The smoothing is chosen by k-fold cross-validation over the
+   one sector; samples that no sector explains, or beyond the extremes, are
+   left out), averaged in polar cells. The smoothing is chosen by k-fold cross-validation over the
    placed cells. **CM1** (disk -> an avatar's appearance space) is built by
    :meth:`ControlDisk.avatar_mapping` from the avatar's versions of the key
    expressions, with the same anchors.
@@ -472,7 +472,9 @@ class ControlDisk:
             Also fit CM2 on the database samples placed in the disk.
         smoothing : float, optional
             TPS smoothing of the placed samples; by default chosen by
-            ``cv_folds``-fold cross-validation over :data:`SMOOTHING_GRID`.
+            ``cv_folds``-fold cross-validation over :data:`SMOOTHING_GRID`:
+            the largest smoothing whose held-out error is within 10% of the
+            smallest (the paper trades a little accuracy for smoothness).
         anchor_smoothing : float, optional
             The anchors' smoothing, as a fraction of the samples'.
         max_directions, min_support, min_angle, min_extent : optional
@@ -646,7 +648,8 @@ class ControlDisk:
             if len(data_xy) >= 2 * cv_folds:
                 grid = np.asarray(SMOOTHING_GRID)
                 err = _cv_smoothing(anchor_xy, anchor_c, data_xy, data_c, grid, anchor_smoothing, cv_folds, seed)
-                s = float(grid[int(np.argmin(err))])
+                # the smoothest candidate within 10% of the best held-out error (navigation wants smoothness)
+                s = float(grid[np.flatnonzero(err <= 1.1 * err.min())].max())
             else:
                 grid, err, s = np.zeros(0), np.zeros(0), 1e-3
                 if place_samples:
@@ -886,14 +889,14 @@ class ControlDisk:
     def _placed_cells(self, X, *, max_residual, n_rings):
         V = X - self.neutral
         xy, rel, tot = self._locate(V)
-        ok = (rel <= max_residual) & (tot <= 1.25)
+        ok = (rel <= max_residual) & (tot <= 1.05)
         placed = float(ok.mean())
         if not ok.any():
             return np.zeros((0, 2)), np.zeros((0, X.shape[1])), placed
         p, c = xy[ok], X[ok]
         r = np.linalg.norm(p, axis=1)
         ring = np.minimum((r * n_rings).astype(np.int64), n_rings - 1)
-        nseg = np.maximum(6, np.round(2 * np.pi * (ring + 0.5)).astype(np.int64) * 2)
+        nseg = np.maximum(6, np.round(2 * np.pi * (ring + 0.5)).astype(np.int64))
         nseg[ring == 0] = 1
         phi = np.mod(np.arctan2(p[:, 1], p[:, 0]), 2 * np.pi)
         seg = np.minimum((phi / (2 * np.pi) * nseg).astype(np.int64), nseg - 1)

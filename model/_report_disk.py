@@ -273,17 +273,23 @@ def fig_tour(disk: ControlDisk, thumbnails=None, *, direction_names=None):
     ax = fig.add_subplot(1, 2, 2)
     ax.add_patch(Circle((0, 0), 1, fill=False, lw=1.5, color="0.3"))
     xy = disk.direction_xy
+    rank = np.empty(disk.n_directions, dtype=int)
+    rank[np.argsort(np.mod(disk.angles, 2 * np.pi))] = np.arange(disk.n_directions)
+    crowded = disk.n_directions > 8
     for j, (x, y) in enumerate(xy):
         ax.plot([0, x], [0, y], color=cols[j], lw=2)
         name = f"{j}" + (f" {direction_names[j]}" if direction_names is not None and direction_names[j] else "")
         ax.text(0.62 * x, 0.62 * y, name, color=cols[j], ha="center", va="center", fontsize=9, weight="bold",
                 bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1}, zorder=5)
         if thumbnails is not None:
-            im = OffsetImage(_rgb(thumbnails[j]), zoom=min(1.0, 56 / max(thumbnails[j].shape[:2])))
-            ax.add_artist(AnnotationBbox(im, (1.3 * x, 1.3 * y), frameon=True, pad=0.1,
+            zoom = min(1.0, (44 if crowded else 56) / max(thumbnails[j].shape[:2]))
+            rr = (1.25 if rank[j] % 2 == 0 else 1.62) if crowded else 1.3
+            im = OffsetImage(_rgb(thumbnails[j]), zoom=zoom)
+            ax.plot([x, rr * x], [y, rr * y], color=cols[j], lw=0.8, ls=":")
+            ax.add_artist(AnnotationBbox(im, (rr * x, rr * y), frameon=True, pad=0.1,
                                          bboxprops={"edgecolor": cols[j], "lw": 2}))
     ax.plot(0, 0, "k*", ms=14)
-    lim = 1.65 if thumbnails is not None else 1.2
+    lim = (1.9 if crowded else 1.65) if thumbnails is not None else 1.2
     ax.set_xlim(-lim, lim), ax.set_ylim(-lim, lim), ax.set_aspect("equal"), ax.axis("off")
     ax.set_title("embedding on the disk (gaps proportional to the tour's angles, eq. 4)")
     fig.suptitle("Figure 5: travelling-salesman tour and disk embedding")

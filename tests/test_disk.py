@@ -146,7 +146,9 @@ def test_key_expressions(disk, space):
 
 def test_cm2_smoothing_cross_validated_and_residuals(disk):
     assert len(disk.cv_error) == len(disk.cv_smoothing) > 3
-    assert disk.smoothing == disk.cv_smoothing[np.argmin(disk.cv_error)]
+    best = disk.cv_error.min()
+    assert disk.cv_error[list(disk.cv_smoothing).index(disk.smoothing)] <= 1.1 * best
+    assert disk.smoothing == disk.cv_smoothing[disk.cv_error <= 1.1 * best].max()
     res = disk.residuals()
     assert res["anchors_median"] < 0.05
     assert res["n_sample_cells"] > 20
