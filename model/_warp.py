@@ -508,29 +508,42 @@ def _render_one(texture: np.ndarray, shape: np.ndarray, frame: ReferenceFrame, o
     if x1 < x0 or y1 < y0:
         return
     bw, bh = x1 - x0 + 1, y1 - y0 + 1
-    labels = np.full((bh, bw), -1, np.int32)
+    T = frame.n_triangles
+    small = T < 255  # uint8 labels: gathers through cv2.LUT (about 2x faster than np.take)
+    outside = 255 if small else -1
+    labels = np.full((bh, bw), outside, np.uint8 if small else np.int32)
     pts = np.round((shape - (x0, y0)) * 16.0).astype(np.int32)
     for t, tri in enumerate(frame.triangles):
         cv2.fillConvexPoly(labels, pts[tri], t, lineType=cv2.LINE_8, shift=4)
-    valid = labels >= 0
+    valid = labels != outside
     if not valid.any():
         return
-    A = _image_to_frame_affines(shape, frame).astype(np.float32).reshape(-1, 6)
+    A = _image_to_frame_affines(shape, frame).astype(np.float32).reshape(-1, 6)  # last row: outside
+    if small:
+        table = np.empty((6, 256), np.float32)
+        table[:] = A[-1][:, None]
+        table[:, :T] = A[:-1].T
+
+        def gather(k):
+            return cv2.LUT(labels, table[k])
+    else:
+        def gather(k):
+            return np.take(A[:, k], labels)
     xs = np.arange(x0, x1 + 1, dtype=np.float32)[None, :]
     ys = np.arange(y0, y1 + 1, dtype=np.float32)[:, None]
-    # per-pixel affine back to the frame (label -1 picks the sentinel row)
-    mx = np.take(A[:, 0], labels)
+    # per-pixel affine back to the frame
+    mx = gather(0)
     mx *= xs
-    t = np.take(A[:, 1], labels)
+    t = gather(1)
     t *= ys
     mx += t
-    mx += np.take(A[:, 2], labels)
-    my = np.take(A[:, 3], labels)
+    mx += gather(2)
+    my = gather(3)
     my *= xs
-    np.take(A[:, 4], labels, out=t)
+    t = gather(4)
     t *= ys
     my += t
-    my += np.take(A[:, 5], labels)
+    my += gather(5)
     if out.dtype == np.uint8:
         tex = np.clip(texture, 0, 255)
         tex += 0.5

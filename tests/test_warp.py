@@ -200,3 +200,17 @@ def test_bad_input(frame):
         ReferenceFrame.from_shape(np.zeros((2, 2)))
     with pytest.raises(ValueError, match="triangles"):
         ReferenceFrame.from_shape(frame.shape, triangles=np.array([[0, 1, 99]]))
+
+
+def test_render_many_triangles():
+    """More than 254 triangles: the int32 label path of the renderer."""
+    rng = np.random.default_rng(4)
+    pts = np.concatenate([rng.uniform(0, 1, (200, 2)), [[0, 0], [1, 0], [0, 1], [1, 1]]])
+    fr = ReferenceFrame.from_shape(pts, size=80, min_angle=0)
+    assert fr.n_triangles > 255
+    img = _smooth_image(channels=3, seed=2)
+    S = apply_similarity(np.array([[1.2, 0.2, 60.0], [-0.2, 1.2, 50.0]]), fr.shape)
+    tex = warp_to_reference(img, S, fr)
+    out, mask = warp_from_reference(tex, S, fr, canvas=np.zeros_like(img), return_mask=True)
+    assert abs(mask.sum() - fr.n_pixels * (1.2**2 + 0.2**2)) < 0.1 * fr.n_pixels
+    assert np.abs(out.astype(float) - img)[mask].mean() < 1.0
