@@ -401,6 +401,17 @@ class AAMFitter:
 
     Build with :meth:`from_estimate` from a few annotated images; call it on an image with an
     initial shape (for tracking: the previous frame's result).
+
+    Attributes
+    ----------
+    levels : list
+        The pyramid levels, coarse to fine (reference frame, models, precomputed update).
+    mean_shape : (P, 2) ndarray
+        The Procrustes mean of the training shapes (centred, unit norm); ``FitResult.pose`` maps it
+        into the image.
+    triangles : (T, 3) ndarray of int
+    options : dict
+        The training options.
     """
 
     def __init__(self, levels, *, mean_shape, triangles, options):
@@ -482,6 +493,11 @@ class AAMFitter:
         opts = dict(levels=levels, n_shape=n_shape, n_appearance=n_appearance, ring=ring, blur=blur,
                     gradient_sigma=gradient_sigma, max_iter=max_iter, tol=tol, clamp=clamp, robust=robust)
         return cls(built, mean_shape=s0_unit, triangles=tris, options=opts)
+
+    def __repr__(self) -> str:
+        lv = ", ".join(f"octave {l.octave}: {l.n_pixels} px, {l.n_shape} shape / {l.n_appearance} appearance modes"
+                       for l in self.levels)
+        return f"AAMFitter({self.n_points} points; {lv})"
 
     # ------------------------------------------------------------------
     @property
