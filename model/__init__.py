@@ -36,6 +36,7 @@ _EXPORTS = {
     "angle_matrix": "._tsp",
     "embed_tour": "._tsp",
     "ControlDisk": "._disk",
+    "AvatarMapping": "._disk",
     "Bundle": "._bundle",
     "save_bundle": "._bundle",
     "load_bundle": "._bundle",
