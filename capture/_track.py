@@ -166,7 +166,9 @@ class Tracker:
         landmarks : (N, P, 2) array_like
             Their landmarks (all finite), N >= 3.
         fitter_options : dict, optional
-            Passed to :meth:`model.AAMFitter.from_estimate` (default :data:`FITTER_OPTIONS`).
+            Passed to :meth:`model.AAMFitter.from_estimate` (default :data:`FITTER_OPTIONS`). Without
+            ``levels``, the default levels move one image octave up per doubling of the face size
+            past about 140 pixels, so large faces track at the speed of small ones.
         calibrate : bool
             Learn the residual -> error mapping from held-out annotated frames (about a second);
             otherwise use a generic mapping.
@@ -194,6 +196,11 @@ class Tracker:
         if not np.all(np.isfinite(L)):
             raise ValueError("landmarks: the annotated frames must have all their points placed")
         opts = dict(FITTER_OPTIONS, **(fitter_options or {}))
+        if "levels" not in (fitter_options or {}):
+            # larger faces: the same levels one octave up per doubling past ~140 px (same speed)
+            size = float(np.mean((L.max(axis=1) - L.min(axis=1)).max(axis=1)))
+            shift = max(0, int(round(np.log2(max(size, 1.0) / 140.0))))
+            opts["levels"] = tuple((o + shift, d) for o, d in opts["levels"])
         fitter = AAMFitter.from_estimate(imgs, L, **opts)
         detector = _Detector(imgs, L, fitter.mean_shape)
         calib = np.array([np.log(0.02) - 0.5 * np.log(0.01), 0.5, 0.0])
