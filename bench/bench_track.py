@@ -61,7 +61,9 @@ blurred. Failure detection: residual over max(0.08, 4x the run's recent median),
 sqrt(k) Mahalanobis, scale jump over 15%; re-initialisation: a robust (Huber) fit from the previous
 shape, a 3x3 grid of starts around the last good shape and the Haar detector's boxes, best residual
 wins. Confidence: log error regressed on log residual over held-out annotated frames (4 folds,
-perturbed starts), mapped to [0, 1].
+perturbed starts), mapped to [0, 1]. Larger faces use the same levels one octave up per doubling
+of the face size past ~140 px (the 720x576 originals, frames 201-399 from one annotation: 0.58% mean
+at about 320 frames per CPU second).
 
 Development sweep (forward-only protocol, same data; mean NME %, CPU frames/s, with 8 appearance
 modes unless said): baseline 0.779 / 545; 4 modes 0.926; 14 modes 0.635; **18 modes 0.608** (kept);
