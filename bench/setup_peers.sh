@@ -10,7 +10,7 @@ if [ ! -x "$VENV/bin/python" ]; then
     "$PY" -m venv "$VENV"
 fi
 "$VENV/bin/pip" install -q --upgrade pip
-"$VENV/bin/pip" install -q "menpofit==0.7.1" "menpo==0.11.1"
+"$VENV/bin/pip" install -q "menpofit==0.7.1" "menpo==0.11.1" "opencv-python-headless"
 "$VENV/bin/python" - <<'PY'
 import numpy as np, scipy.integrate
 if not hasattr(scipy.integrate, "simps"):
