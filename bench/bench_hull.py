@@ -219,13 +219,17 @@ def write_md(args, rows, seq_row, high_rows) -> None:
                  f"{fmt_t(qh)} | {qmb} | {agree} | {ratio} |")
     both = [(o, q) for _, _, _, o, q in rows if o.get("status") == "ok" and q.get("status") == "ok"]
     same = sum(np.array_equal(o["idx"], q["idx"]) for o, q in both)
-    largest = max(((k, d, n) for k, d, n, o, q in rows if q.get("status") == "ok" and d == max(
-        dd for _, dd, _, _, qq in rows if qq.get("status") == "ok")), key=lambda r: r[2])
+    reach = []
+    for kind in dict.fromkeys(r[0] for r in rows):
+        done = [(d, n) for k, d, n, _, q in rows if k == kind and q.get("status") == "ok"]
+        if done:
+            d, n = max(done)
+            reach.append(f"{kind} up to {d}-D with N = {n}")
     at = L.index("| cloud | D | N | ours (s) | ours CPU (s) | ours peak MB | H | Qhull (s) | Qhull peak MB | agree | "
                  "Qhull / ours |")
     L[at:at] = [
-        f"**Agreement**: Qhull finished {len(both)} of the {len(rows)} cases (up to {largest[1]}-D with "
-        f"N = {largest[2]}); the vertex sets are identical in {same} of them. "
+        f"**Agreement**: Qhull finished {len(both)} of the {len(rows)} cases ({'; '.join(reach)}); the vertex "
+        f"sets are identical in {same} of them. "
         "CPU (process time) is close to the time on an idle core; wall time includes waiting for the "
         "shared CPUs.", ""]
     n, ours, seq = seq_row
