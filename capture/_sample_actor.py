@@ -13,7 +13,7 @@ neutral, closed-mouth face (the *neutral canvas*); each frame then
 4. paints the texture that geometry cannot give: the mouth cavity with teeth and tongue inside
    the inner-lip contour, the closing upper eyelids, and shaded wrinkles (forehead lines, brow
    furrow, crow's feet, nasolabial folds, nose wrinkles, chin),
-5. adds a slow lighting drift and sensor noise.
+5. adds a slow lighting drift, a slight optical blur and sensor noise.
 
 :func:`render_sample_actor` renders a whole performance and writes ``sample_videos/``.
 """
@@ -49,7 +49,7 @@ FPS = 25.0
 _DATA = Path(__file__).resolve().parent / "data"
 BASE_PTS = _DATA / "astronaut_ibug68.pts"
 
-# Photo -> canvas: c = (p - _CROP_ORIGIN) * _CROP_SCALE  (a 256 x 256 photo window).
+# Photo -> frame: c = (p - _CROP_ORIGIN) * _CROP_SCALE  (a 232 x 232 photo window).
 _CROP_ORIGIN = np.array([108.0, -14.0])
 _CROP_SCALE = FRAME_SIZE / 232.0
 # Rows of smooth backdrop added above the photograph (the crop starts above its top edge).
@@ -139,7 +139,7 @@ def _expression_tables():
     e["joy"] = {
         48: (-0.10, -0.10), 60: (-0.09, -0.085),
         49: (-0.06, -0.07), 50: (-0.025, -0.045), 51: (0.0, -0.04),
-        61: (-0.035, -0.06), 62: (0.0, -0.06),
+        61: (-0.035, -0.075), 62: (0.0, -0.075),
         59: (-0.075, -0.02), 58: (-0.03, 0.05), 57: (0.0, 0.06),
         67: (-0.05, 0.05), 66: (0.0, 0.07),
         40: (0.0, -0.05), 41: (0.0, -0.05), 36: (0.0, -0.015), 39: (0.0, -0.005),
@@ -177,8 +177,8 @@ def _expression_tables():
     f[49] = (-0.07, 0.035)
     f[50] = (-0.03, 0.015)
     f[51] = (0.0, 0.01)
-    f[61] = (-0.04, 0.03)
-    f[62] = (0.0, 0.02)
+    f[61] = (-0.04, -0.02)
+    f[62] = (0.0, -0.025)
     f[59] = (-0.09, 0.20)
     f[58] = (-0.04, 0.28)
     f[67] = (-0.06, 0.24)
@@ -194,10 +194,10 @@ def _expression_tables():
         40: (0.0, -0.03), 41: (0.0, -0.03), 36: (0.0, -0.005),
         27: (0.0, 0.03),
         31: (-0.035, -0.005), 32: (-0.01, 0.0),
-        48: (0.035, 0.01), 60: (0.03, 0.005),
-        49: (0.02, 0.025), 50: (0.0, 0.035), 51: (0.0, 0.035),
+        48: (0.03, 0.045), 60: (0.03, 0.04),
+        49: (0.02, 0.04), 50: (0.0, 0.035), 51: (0.0, 0.035),
         61: (0.0, 0.005), 62: (0.0, 0.005),
-        59: (0.02, -0.035), 58: (0.0, -0.05), 57: (0.0, -0.05),
+        59: (0.02, -0.01), 58: (0.0, -0.05), 57: (0.0, -0.05),
         67: (0.0, -0.003), 66: (0.0, -0.003),
         7: (0.0, -0.02), 8: (0.0, -0.025),
     }
@@ -437,8 +437,8 @@ class SampleActor:
         self.photo_teeth = _teeth_texture(photo, shifted)
         filled = _soften_folds(_close_photo_mouth(photo, shifted))
         self.neutral_canvas = self._build_neutral_canvas(filled, base_c, neutral)
-        # mean skin and tooth colours for the synthetic layers
-        self._grid_n = 64
+        # the coarse grid on which the per-frame warp is evaluated
+        self._grid_n = 96
         g = (np.arange(self._grid_n) + 0.5) * s / self._grid_n - 0.5
         gx, gy = np.meshgrid(g, g)
         self._grid = np.column_stack([gx.ravel(), gy.ravel()])
@@ -486,10 +486,6 @@ class SampleActor:
 
     # ---- rendering --------------------------------------------------------------------------
     def render(self, activations, pose=(0.0, 1.0, 0.0, 0.0), *, lighting=None, noise_seed=None):
-        with _one_blas_thread():
-            return self._render(activations, pose, lighting=lighting, noise_seed=noise_seed)
-
-    def _render(self, activations, pose, *, lighting, noise_seed):
         """Render one frame.
 
         Parameters
@@ -510,6 +506,10 @@ class SampleActor:
         landmarks : (68, 2) ndarray of float64
             Where the 68 points are in the frame.
         """
+        with _one_blas_thread():
+            return self._render(activations, pose, lighting=lighting, noise_seed=noise_seed)
+
+    def _render(self, activations, pose, *, lighting, noise_seed):
         cv2 = self._cv2
         a = self.rig._check(activations)
         pose = np.asarray(pose, dtype=float)
@@ -517,7 +517,10 @@ class SampleActor:
             raise ValueError(f"pose: expected 4 finite values, got {pose}")
         if not (-30 <= pose[0] <= 30 and 0.5 <= pose[1] <= 2.0):
             raise ValueError(f"pose: expected |rotation| <= 30 deg and scale in [0.5, 2], got {pose}")
-        light = _Lighting(*(np.asarray(lighting, float) if lighting is not None else (1, 0, 0, 0)))
+        lv = np.asarray(lighting if lighting is not None else (1, 0, 0, 0), dtype=float)
+        if lv.shape != (4,) or not np.all(np.isfinite(lv)) or not 0.2 <= lv[0] <= 5:
+            raise ValueError(f"lighting: expected (gain in [0.2, 5], grad_x, grad_y, warmth), got {lv}")
+        light = _Lighting(*lv)
         m = self.pose_matrix(pose)
 
         def posed(p):
@@ -543,9 +546,11 @@ class SampleActor:
         )
         iod, ex, ey = _face_frame(final_open)
         img = self._wrinkles(img, a, final, iod, ex, ey)
-        img = self._mouth(img, final, iod, ex, ey)
+        img = self._mouth(img, final, posed(self.rig.neutral), iod, ex, ey)
         img = self._eyelids(img, final_open, final, a[-1], iod, ex, ey)
         img = self._light(img, light)
+        # camera optics: a slight blur (it also keeps the mp4 small)
+        img = cv2.GaussianBlur(img, (0, 0), 0.5)
         if noise_seed is not None:
             rng = np.random.default_rng(noise_seed)
             sigma = 0.9 + 0.06 * np.sqrt(np.clip(img, 0, 255))
@@ -561,7 +566,13 @@ class SampleActor:
         w = np.array([1 - light.warmth, 1.0, 1 + light.warmth], np.float32)
         return img * f[..., None] * w
 
-    def _mouth(self, img, shape, iod, ex, ey):
+    def _mouth(self, img, shape, neutral, iod, ex, ey):
+        """Mouth interior inside the inner-lip contour: cavity, tongue, teeth.
+
+        The upper teeth are fixed to the skull (their edge where the closed lips meet in the
+        neutral face), the lower ones to the jaw (they follow the chin): raising the upper lip
+        bares more of the upper teeth and the gum, opening the jaw shows the lower teeth.
+        """
         cv2 = self._cv2
         inner = shape[60:68]
         # opening: mean distance between upper and lower inner lips
@@ -577,11 +588,11 @@ class SampleActor:
         pts = np.round((mid + 0.5) * 16 - 0.5).astype(np.int32)
         wt = np.sin(np.linspace(0, np.pi, len(pts))) ** 0.5
         for i in range(len(pts) - 1):
-            cv2.line(seam, tuple(pts[i]), tuple(pts[i + 1]), float(0.35 + 0.65 * wt[i]),
+            cv2.line(seam, tuple(pts[i]), tuple(pts[i + 1]), float(0.15 + 0.85 * wt[i]),
                      max(1, int(0.018 * iod)), cv2.LINE_AA, _SUB)
-        seam = cv2.GaussianBlur(seam, (0, 0), 0.03 * iod)
+        seam = cv2.GaussianBlur(seam, (0, 0), 0.035 * iod)
         taper = np.clip(1.0 - gap / (0.05 * iod), 0, 1)
-        img = img * (1 - 0.45 * taper * seam[..., None] * np.float32([0.9, 0.95, 1.0]))
+        img = img * (1 - 0.32 * taper * seam[..., None] * np.float32([0.9, 0.95, 1.0]))
         if gap < 0.01 * iod:
             return img
         mask = _fill_mask(img.shape[:2], poly, blur=0.5)
@@ -613,36 +624,54 @@ class SampleActor:
         open_ = np.clip(gap / (0.35 * iod), 0, 1)
         # cavity: dark red-brown, darkest at the back (centre), lighter near the lips
         side = np.clip(np.abs(uu), 0, 1)
-        cav = np.float32([28, 26, 62]) * (0.55 + 0.45 * side[..., None] ** 2)
+        cav = np.float32([38, 36, 84]) * (0.5 + 0.5 * side[..., None] ** 2)
         # tongue: a rounded pinkish mound at the bottom when open
         tongue = np.clip(1 - ((uu / 0.62) ** 2 + ((depth - 1.05) / 0.45) ** 2), 0, 1)
         tongue = _smoothstep(tongue * 3) * np.clip((open_ - 0.2) * 2.5, 0, 1)
         tcol = np.float32([70, 78, 150]) * (0.55 + 0.45 * depth[..., None])
         cav = cav * (1 - tongue[..., None]) + tcol * tongue[..., None]
         layer = cav
-        # lower teeth: behind the lower lip, their edges show when the mouth opens
-        lth = 0.06 * iod * np.clip((open_ - 0.08) * 3.0, 0, 1)
-        if lth > 0.5:
-            lv = (lo_v - vv) / lth
-            lmask = _smoothstep((1 - lv) / 0.25) * (lv > -0.3)
-            lmask *= _smoothstep((0.62 - np.abs(uu)) / 0.3)
-            tooth = self.photo_teeth.reshape(-1, 3).mean(0)
-            gaps = 1 - 0.12 * np.exp(-((np.sin(uu * 17.0) / 0.25) ** 2))
-            lcol = tooth * (0.55 + 0.25 * (1 - side**2))[..., None] * gaps[..., None]
-            lcol = lcol * (0.8 + 0.2 * np.clip(lv, 0, 1))[..., None]
-            layer = layer * (1 - lmask[..., None]) + lcol * lmask[..., None]
-        # upper teeth from the photograph, hanging from the upper inner lip
-        th = 0.13 * iod
-        tv = (vv - up_v) / th  # 0 at the lip, 1 at the incisal edge
+        # teeth coordinates: the neutral mouth (teeth do not stretch with the lips)
+        n_l, n_r = neutral[60], neutral[64]
+        wn = float(np.hypot(*(n_r - n_l)))
+        mn = 0.5 * (n_l + n_r)
+        dn = np.stack([xx - mn[0], yy - mn[1]], -1)
+        un = (dn @ ex) / (0.5 * wn)
+        vn = dn @ ey
+        seam_c = _catmull(neutral[60:65], n=16)
+        seam_v = np.interp(un, ((seam_c - mn) @ ex) / (0.5 * wn), (seam_c - mn) @ ey)
+        tooth = self.photo_teeth.reshape(-1, 3).mean(0)
+        side_n = np.clip(np.abs(un), 0, 1.5)
+        # lower teeth: follow the chin, sit just behind the upper ones when closed
+        drop = float((shape[8] - neutral[8]) @ ey) * 0.9
+        lo_edge = seam_v + 0.02 * iod + drop + 0.008 * iod * np.cos(un * 12)
+        lv = (vn - lo_edge) / (0.12 * iod)  # 0 at their edge, 1 toward the gum
+        lmask = _smoothstep(lv / 0.08) * _smoothstep((0.72 - np.abs(un)) / 0.3)
+        gaps = 1 - 0.10 * np.exp(-((np.sin(un * 16.0) / 0.22) ** 2))
+        lcol = tooth * np.float32([0.92, 0.96, 1.0]) * (
+            0.55 + 0.35 * (1 - np.clip(side_n, 0, 1) ** 2)
+        )[..., None]
+        lcol = lcol * gaps[..., None] * (1.0 - 0.2 * np.clip(lv, 0, 1))[..., None]
+        layer = layer * (1 - lmask[..., None]) + lcol * lmask[..., None]
+        # upper teeth from the photograph, their edge fixed below the neutral lip line
+        th = 0.15 * iod
+        up_edge = seam_v + 0.06 * iod  # incisal display below the relaxed upper lip
+        tv = 1 + (vn - up_edge) / th  # 0 at the gum, 1 at the incisal edge
         teeth = self.photo_teeth
-        tu = np.clip((uu * 0.5 + 0.5) * (teeth.shape[1] - 1), 0, teeth.shape[1] - 1)
+        tu = np.clip((un * 0.5 + 0.5) * (teeth.shape[1] - 1), 0, teeth.shape[1] - 1)
         tvv = np.clip(tv * (teeth.shape[0] - 1), 0, teeth.shape[0] - 1)
         tex = cv2.remap(teeth, tu.astype(np.float32), tvv.astype(np.float32), cv2.INTER_LINEAR)
-        edge = 1.0 - 0.05 * np.cos(uu * 14)  # slightly scalloped incisal edge
-        tmask = _smoothstep((edge - tv) / 0.12) * (tv > -0.2)
-        tmask *= _smoothstep((0.93 - np.abs(uu)) / 0.25)
-        shade = (0.5 + 0.5 * (1 - side**2))[..., None]
-        layer = layer * (1 - tmask[..., None]) + tex * shade * tmask[..., None]
+        edge = 1.0 - 0.04 * np.cos(un * 14)  # slightly scalloped incisal edge
+        tmask = _smoothstep((edge - tv) / 0.1) * _smoothstep((0.95 - np.abs(un)) / 0.25)
+        shade = (0.45 + 0.55 * (1 - np.clip(side_n, 0, 1) ** 2))[..., None]
+        # the gum above the teeth (a raised upper lip bares it)
+        gum = (tv < 0.02)[..., None]
+        tcol = np.where(gum, np.float32([105, 115, 185]) * shade, tex * shade)
+        layer = layer * (1 - tmask[..., None]) + tcol * tmask[..., None]
+        gmask = (_smoothstep((0.05 - tv) / 0.08) * _smoothstep((0.95 - np.abs(un)) / 0.25))
+        layer = layer * (1 - gmask[..., None]) + (np.float32([100, 110, 178]) * shade) * gmask[
+            ..., None
+        ]
         # shadow of the lips onto the inside
         lipsh = 1 - 0.25 * np.exp(-np.clip(vv - up_v, 0, None) / (0.025 * iod)) - 0.25 * np.exp(
             -np.clip(lo_v - vv, 0, None) / (0.03 * iod)
@@ -691,10 +720,17 @@ class SampleActor:
             sy = start + (yy - start) * reach / (cb - start)
             src = cv2.remap(soft, xx, sy.astype(np.float32), cv2.INTER_LINEAR,
                             borderMode=cv2.BORDER_REFLECT_101)
-            # a rounded lid over the eyeball: a little darker and pinker toward the margin,
-            # a faint fold where the open lid was
-            shade = 0.98 - 0.14 * frac**2 - 0.035 * np.exp(-(((frac - 0.05) / 0.1) ** 2))
-            lid = src * shade[..., None] * np.float32([0.97, 0.98, 1.0])
+            # closed: blend toward the skin under the lower lid, so the lid matches both sides
+            lo_y = np.interp(xx, *(lambda c: (c[np.argsort(c[:, 0]), 0],
+                                              c[np.argsort(c[:, 0]), 1]))(lo))
+            by = lo_y + 0.07 * iod + np.clip(lo_y - yy, 0, None) * 0.3
+            below = cv2.remap(soft, xx, by.astype(np.float32), cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_REFLECT_101)
+            w = (cover * 0.55 * _smoothstep(frac))[..., None]
+            src = src * (1 - w) + below * w
+            # a rounded lid over the eyeball: a little darker toward the margin, a faint fold
+            shade = 0.99 - 0.07 * frac**2 - 0.035 * np.exp(-(((frac - 0.08) / 0.1) ** 2))
+            lid = src * shade[..., None]
             # lashes: a dark brown margin, a little below the lid edge
             edge = np.clip(np.minimum(xx - topx[0], topx[-1] - xx) / (0.08 * iod), 0.3, 1.0)
             lash = edge * np.exp(-(((yy - cb + 0.3) / (0.014 * iod + 0.5)) ** 2))
@@ -710,7 +746,7 @@ class SampleActor:
 
     def _wrinkles(self, img, a, shape, iod, ex, ey):
         cv2 = self._cv2
-        joy, sur, fear, ang, dis, sad, jaw, _ = a
+        joy, sur, fear, ang, dis, sad = a[:6]
         dark = np.zeros(img.shape[:2], np.float32)
         light = np.zeros(img.shape[:2], np.float32)
 
@@ -797,10 +833,10 @@ class SampleActor:
         line([P(58, 0.0, 0.07), P(57, 0.0, 0.085), P(56, 0.0, 0.07)], w_m, width=0.03, hl=0.6)
         if dark.max() <= 0:
             return img
-        sig = max(0.6, 0.012 * iod)
+        sig = max(0.8, 0.018 * iod)
         dark = cv2.GaussianBlur(dark, (0, 0), sig)
         light = cv2.GaussianBlur(light, (0, 0), sig * 1.6)
-        k_dark = np.float32([0.30, 0.32, 0.24])  # creases: darker, slightly reddish-brown
+        k_dark = np.float32([0.36, 0.38, 0.29])  # creases: darker, slightly reddish-brown
         f = (1 - dark[..., None] * k_dark) * (1 + 0.10 * light[..., None])
         return img * f
 
@@ -910,10 +946,9 @@ def _neutralise(base):
         d[k] += 0.012 * iod * ey
     # the smile's corners: in and down
     for k, sgn in ((48, 1), (60, 1), (54, -1), (64, -1)):
-        d[k] += iod * (0.05 * sgn * ex + 0.05 * ey)
+        d[k] += iod * (0.055 * sgn * ex + 0.07 * ey)
     for k, sgn in ((49, 1), (59, 1), (53, -1), (55, -1)):
-        d[k] += iod * (0.025 * sgn * ex + 0.02 * ey)
-    d[60] += (base[48] - base[60]) * 0.0
+        d[k] += iod * (0.03 * sgn * ex + 0.03 * ey)
     # relax the smile's raised lower lids a little
     for k in (40, 41, 46, 47):
         d[k] += 0.012 * iod * ey
@@ -924,7 +959,7 @@ def _teeth_texture(photo, base):
     """The photograph's upper teeth unrolled to a (rows, cols, 3) strip (lip line at the top)."""
     import cv2
 
-    iod, ex, ey = _face_frame(base)
+    _, ex, _ = _face_frame(base)
     up = _catmull(np.vstack([base[60], base[61:64], base[64]]), n=20)
     lo = _catmull(np.vstack([base[60], base[67:64:-1], base[64]]), n=20)
     cols, rows = 96, 20
@@ -947,33 +982,18 @@ def _teeth_texture(photo, base):
 
 
 def _close_photo_mouth(photo, base):
-    """The photograph with the teeth between the lips replaced by mirrored lip texture."""
+    """The photograph with the teeth and the dark mouth corners inpainted from the lips."""
     import cv2
 
-    out = photo.copy()
-    iod, ex, ey = _face_frame(base)
     up = _catmull(np.vstack([base[48], base[60:65], base[54]]), n=12)
     lo = _catmull(np.vstack([base[54], base[64], base[65:68], base[60], base[48]]), n=12)
-    poly = np.vstack([up, lo])
-    mask = _fill_mask(photo.shape[:2], poly, blur=0.0)
-    mask = cv2.dilate(mask, np.ones((3, 3), np.uint8))
-    ys, xs = np.nonzero(mask > 0)
-    if len(xs) == 0:
-        return out
-    upx = up[np.argsort(up[:, 0])]
-    lox = lo[np.argsort(lo[:, 0])]
-    yu = np.interp(xs, upx[:, 0], upx[:, 1]) - 0.8
-    yl = np.interp(xs, lox[:, 0], lox[:, 1]) + 0.8
-    mid = 0.5 * (yu + yl)
-    sy = np.where(ys < mid, yu - (ys - yu) - 1.0, yl + (yl - ys) + 1.0)
-    src = cv2.remap(photo, xs.astype(np.float32)[None], sy.astype(np.float32)[None],
-                    cv2.INTER_LINEAR)[0]
-    m = cv2.GaussianBlur(mask, (0, 0), 0.7)[ys, xs][:, None]
-    out[ys, xs] = out[ys, xs] * (1 - m) + src * m
-    # soften the seam
-    blurred = cv2.GaussianBlur(out, (0, 0), 0.8)
-    mm = cv2.GaussianBlur(mask, (0, 0), 1.5)[..., None]
-    return out * (1 - 0.5 * mm) + blurred * 0.5 * mm
+    mask = _fill_mask(photo.shape[:2], np.vstack([up, lo]), blur=0.0)
+    mask = cv2.dilate((mask > 0.3).astype(np.uint8), np.ones((3, 3), np.uint8))
+    img8 = np.clip(photo + 0.5, 0, 255).astype(np.uint8)
+    filled = cv2.inpaint(img8, mask, 4, cv2.INPAINT_TELEA).astype(np.float32)
+    m = cv2.GaussianBlur(mask.astype(np.float32), (0, 0), 0.8)[..., None]
+    m = np.maximum(m, mask[..., None].astype(np.float32))
+    return photo * (1 - m) + filled * m
 
 
 # --------------------------------------------------------------------------------------------
@@ -1129,7 +1149,7 @@ def _contact_sheet(frames, labels, path):
     h, w = frames[0].shape[:2]
     cols = 6
     rows = int(np.ceil(len(frames) / cols))
-    th, tw = h // 2, w // 2
+    th, tw = (h * 13) // 20, (w * 13) // 20
     sheet = np.full((rows * (th + 18), cols * tw, 3), 255, np.uint8)
     for i, (f, lab) in enumerate(zip(frames, labels)):
         r, c = divmod(i, cols)
@@ -1236,28 +1256,41 @@ def render_sample_actor(out_dir, *, seed=0, n_frames=3000, progress=None):
 
 
 def _sheet_frames(act, k):
-    """``k`` frames for the contact sheet: neutral, each expression near its peak, mixtures."""
-    n = len(act)
+    """``k`` frames for the contact sheet: neutral, every channel alone at its peak and at a
+    middle intensity, then the strongest mixtures of two (each pair once)."""
+    n, m = act.shape
     chosen = [0]
-    peaks = []
-    for j in range(len(EXPRESSIONS)):
-        order = np.argsort(-act[:, j])
-        for i in order[:1]:
-            if act[i, j] > 0.2:
-                peaks.append(int(i))
-    chosen += [p for p in peaks if p not in chosen]
-    # mixtures: the frames where the second strongest channel is largest
-    srt = np.sort(act[:, :7], axis=1)
-    second = srt[:, -2]
-    for i in np.argsort(-second):
-        if len(chosen) >= k - 6:
-            break
-        if all(abs(int(i) - c) > 40 for c in chosen):
+
+    def add(i):
+        if i is not None and all(abs(i - c) > 8 for c in chosen) and len(chosen) < k:
             chosen.append(int(i))
-    # fill with evenly spread frames
-    for i in np.linspace(0, n - 1, 3 * k).astype(int):
-        if len(chosen) >= k:
-            break
-        if all(abs(int(i) - c) > 20 for c in chosen):
-            chosen.append(int(i))
-    return set(sorted(chosen)[:k])
+
+    def alone(j):
+        others = np.delete(act, j, axis=1)
+        return others.max(1) < 0.08
+
+    for target in (None, 0.55):
+        for j in range(m):
+            ok = alone(j) & (act[:, j] > 0.2)
+            if target is not None and j == m - 1:
+                continue
+            if not ok.any():
+                continue
+            cand = np.nonzero(ok)[0]
+            if target is None:
+                add(int(cand[np.argmax(act[cand, j])]))
+            else:
+                add(int(cand[np.argmin(np.abs(act[cand, j] - target))]))
+    pairs = []
+    for j in range(m - 1):
+        for q in range(j + 1, m - 1):
+            others = np.delete(act, [j, q], axis=1)
+            score = np.minimum(act[:, j], act[:, q]) * (others.max(1) < 0.08)
+            i = int(np.argmax(score))
+            if score[i] > 0.25:
+                pairs.append((score[i], i))
+    for _, i in sorted(pairs, reverse=True):
+        add(i)
+    for i in np.linspace(0, n - 1, 4 * k).astype(int):  # fill, if short
+        add(int(i))
+    return set(chosen)

@@ -55,6 +55,21 @@ def test_base_annotation_is_a_plausible_face():
     assert p[0, 0] < p[36, 0] < p[39, 0] < p[42, 0] < p[45, 0] < p[16, 0]  # left to right
     # the photo is smiling: the inner lips are apart (teeth)
     assert p[66, 1] - p[62, 1] > 0.1 * iod
+    # and the points sit on the photo's features: dark eyes, bright teeth, pink lips
+    from skimage.data import astronaut
+
+    photo = np.ascontiguousarray(astronaut()[:, :, ::-1])
+    g = grey(photo)
+    for eye in (p[36:42], p[42:48]):
+        inside = poly_mask(g.shape, eye)
+        around = poly_mask(g.shape, np.vstack([eye[:4] - (0, 6), eye[3:] + (0, 5)])) & ~inside
+        assert g[inside].min() < 60 and np.median(g[inside]) < np.median(g[around]) - 30
+    teeth = poly_mask(g.shape, p[60:68], erode=1)
+    lips = poly_mask(g.shape, p[48:60]) & ~poly_mask(g.shape, p[60:68])
+    assert np.median(g[teeth]) > np.median(g[lips]) + 30
+    red = photo[..., 2].astype(float) - photo[..., 1]
+    cheek = poly_mask(g.shape, np.array([p[3], p[31], p[48], p[4]]))
+    assert np.median(red[lips]) > np.median(red[cheek]) + 10
 
 
 # ---- the rig ----------------------------------------------------------------------------------
@@ -195,19 +210,36 @@ def test_background_far_from_the_face_does_not_move(actor):
             assert d.max() <= 4 and d.mean() < 0.5
 
 
-def test_expressions_change_texture_not_only_geometry(actor):
-    """Wrinkles: the forehead gets lines when the brows rise (more contrast above the brows)."""
-    _, lm = actor.render(NEUTRAL)
-    img_n, _ = actor.render(NEUTRAL)
-    img_s, lm_s = actor.render(act(surprise=1.0))
-    iod = np.hypot(*(lm[42:48].mean(0) - lm[36:42].mean(0)))
-    # a band above the raised brows
-    top = lm_s[18:26].copy()
-    band = np.vstack([top - (0, 0.05 * iod), (top - (0, 0.2 * iod))[::-1]])
-    m = poly_mask(img_n.shape[:2], band)
-    lap_n = np.abs(cv2.Laplacian(cv2.GaussianBlur(grey(img_n), (0, 0), 1.0), cv2.CV_64F))[m]
-    lap_s = np.abs(cv2.Laplacian(cv2.GaussianBlur(grey(img_s), (0, 0), 1.0), cv2.CV_64F))[m]
-    assert lap_s.mean() > 1.3 * lap_n.mean()
+def test_wrinkles_follow_the_expressions(actor):
+    """Shaded creases: forehead lines when the brows rise, crow's feet with joy, brow furrow
+    with anger, none on a neutral face (the layer alone, on a flat grey skin)."""
+    from capture._sample_actor import _face_frame
+
+    def creases(a):
+        shape = actor.landmarks(a)
+        iod, ex, ey = _face_frame(shape)
+        flat = np.full((actor.size, actor.size, 3), 180.0, np.float32)
+        out = actor._wrinkles(flat.copy(), a, shape, iod, ex, ey)
+        return 180.0 - out.mean(2), shape, iod
+
+    d, shape, iod = creases(NEUTRAL)
+    assert np.abs(d).max() < 1e-3
+    d, shape, iod = creases(act(surprise=1.0))
+    top = shape[18:26]
+    forehead = poly_mask(d.shape, np.vstack([top - (0, 0.04 * iod), (top - (0, 0.26 * iod))[::-1]]))
+    assert d[forehead].max() > 12 and (d[forehead] > 4).mean() > 0.1
+    d, shape, iod = creases(act(joy=1.0))
+    iodv = shape[45] - shape[36]
+    for corner, sgn in ((36, -1), (45, 1)):
+        c = shape[corner] + sgn * 0.12 * iodv
+        box = d[int(c[1]) - 6 : int(c[1]) + 7, int(c[0]) - 6 : int(c[0]) + 7]
+        assert box.max() > 8
+    top = shape[18:26]
+    forehead = poly_mask(d.shape, np.vstack([top - (0, 0.04 * iod), (top - (0, 0.26 * iod))[::-1]]))
+    assert d[forehead].max() < 3
+    d, shape, iod = creases(act(anger=1.0))
+    g = 0.5 * (shape[21] + shape[22])
+    assert d[int(g[1]) - 8 : int(g[1]) + 5, int(g[0]) - 8 : int(g[0]) + 9].max() > 10
 
 
 def test_render_rejects_bad_input(actor):
@@ -217,6 +249,8 @@ def test_render_rejects_bad_input(actor):
         actor.render(NEUTRAL, (45.0, 1.0, 0.0, 0.0))
     with pytest.raises(ValueError, match="activations"):
         actor.render(-NEUTRAL - 1)
+    with pytest.raises(ValueError, match="lighting"):
+        actor.render(NEUTRAL, lighting=(1.0, 0.0))
     with pytest.raises(ValueError, match="size"):
         SampleActor(size=10)
 
@@ -309,6 +343,7 @@ def test_short_sample_is_complete_and_consistent(short_sample, actor):
     assert np.abs(f0.astype(float) - ref).mean() < 4  # compression and noise only
 
 
+@pytest.mark.slow
 def test_same_seed_same_sample(short_sample, tmp_path):
     out, _ = short_sample
     render_sample_actor(tmp_path, seed=3, n_frames=40, progress=False)
