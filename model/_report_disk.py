@@ -32,10 +32,12 @@ def _rgb(img):
 
 
 def _colors(n):
+    """Distinct colours, grey left out (grey marks neutral samples)."""
     from matplotlib import colormaps
 
-    cmap = colormaps["tab10" if n <= 10 else "tab20"]
-    return [cmap(i % cmap.N) for i in range(n)]
+    base = [c for i, c in enumerate(colormaps["tab10"].colors) if i != 7]
+    base += [c for i, c in enumerate(colormaps["tab20"].colors) if i % 2 and i not in (15,)]
+    return [tuple(base[i % len(base)]) + (1.0,) for i in range(n)]
 
 
 # --------------------------------------------------------------------------- evaluation with known labels
@@ -181,7 +183,7 @@ def _sample_colors(disk, labels, label_names):
     if labels is not None:
         labels = np.asarray(labels)
         cols = _colors(max(len(label_names or []), int(labels.max()) + 2))
-        c = np.array([cols[int(l)] if l >= 0 else (0.7, 0.7, 0.7, 1.0) for l in labels])
+        c = np.array([cols[int(l)] if l >= 0 else (0.75, 0.75, 0.75, 0.5) for l in labels])
         return c, None
     inten = np.linalg.norm(disk.params - disk.neutral, axis=1)
     return inten, "intensity (distance from neutral)"
@@ -199,7 +201,8 @@ def fig_space(disk: ControlDisk, *, labels=None, label_names=None):
         ax = fig.add_subplot(1, 2, i + 1, projection="3d")
         sc = ax.scatter(P[:, 0], P[:, 1], P[:, 2], c=c, s=4, alpha=0.6, cmap="viridis" if clabel else None,
                         depthshade=False)
-        ax.scatter(*n0, c="k", marker="*", s=220, label="neutral", depthshade=False)
+        ax.scatter(*n0, c="k", marker="*", s=320, label="neutral", depthshade=False, zorder=10)
+        ax.text(*n0, "  neutral", color="k", weight="bold", zorder=11)
         ax.view_init(elev=elev, azim=azim)
         ax.set_xlabel("d1"), ax.set_ylabel("d2"), ax.set_zlabel("d3")
         if i == 0:
