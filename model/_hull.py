@@ -419,7 +419,10 @@ def _clarkson(Y: np.ndarray, *, tol: float, rng, n_directions: int, backend: str
         if left.size:
             keep = np.zeros(N, dtype=bool)
             keep[left] = True
-            n2, fb = _clarkson_sequential(Y, is_ext, order[keep[order]], tol=tol, backend="auto")
+            try:
+                n2, fb = _clarkson_sequential(Y, is_ext, order[keep[order]], tol=tol, backend="auto")
+            except (AttributeError, TypeError):  # scipy's private HiGHS bindings changed
+                n2, fb = _clarkson_sequential(Y, is_ext, order[keep[order]], tol=tol, backend="linprog")
             n_lp += n2
             used = f"batch+{fb}"
     else:

@@ -338,7 +338,18 @@ class _HighsTSP:
 
 
 def _milp(D: np.ndarray, time_limit, t0):
-    """Subtour polytope by LP cutting planes, then branch and bound with lazy subtour cuts."""
+    """Subtour polytope by LP cutting planes, then branch and bound with lazy subtour cuts.
+
+    On one HiGHS model through scipy's bundled bindings (private to scipy, so any failure
+    to use them -- a scipy without them, or with another interface -- falls back to the
+    same algorithm on the public ``linprog``/``milp``)."""
+    try:
+        return _milp_highs(D, time_limit, t0)
+    except (ImportError, AttributeError, TypeError):
+        return _milp_scipy(D, time_limit, t0)
+
+
+def _milp_highs(D: np.ndarray, time_limit, t0):
     from scipy.sparse import coo_matrix, csr_matrix
 
     n = D.shape[0]
@@ -347,10 +358,7 @@ def _milp(D: np.ndarray, time_limit, t0):
     cost = D[iu, ju]
     e_ids = np.arange(n_e)
     deg = csr_matrix(coo_matrix((np.ones(2 * n_e), (np.r_[iu, ju], np.r_[e_ids, e_ids])), shape=(n, n_e)))
-    try:
-        model = _HighsTSP(cost, deg)
-    except (ImportError, AttributeError):
-        return _milp_scipy(D, time_limit, t0)
+    model = _HighsTSP(cost, deg)
     seen: set = set()
     n_cuts = n_solves = 0
     lb = 0.0

@@ -39,6 +39,14 @@ def test_batched_and_sequential_lp_agree_in_8d():
     assert_array_equal(a, extreme_points(X, lp_backend="highs"))
 
 
+def test_unresolved_batch_tests_fall_back_to_highs():
+    rng = np.random.default_rng(9)
+    X = rng.standard_normal((300, 5))
+    idx, info = extreme_points(X, max_iter=2, return_info=True)  # too few pivots to settle any test
+    assert info.extra["n_fallback"] > 0 and info.lp_backend.startswith("batch+")
+    assert_array_equal(idx, np.sort(ConvexHull(X).vertices))
+
+
 def test_lattice_degenerate_faces():
     # {0, 1, 2}^6: 729 points, most on faces of the cube; only the 64 corners are vertices
     import itertools
