@@ -150,10 +150,20 @@ def mixture_betweenness(disk: ControlDisk, activations, *, names=None, min_share
             near_end = np.where(np.mod(phi - starts[sec], 2 * np.pi) <= widths[sec] / 2, lo_dir, hi_dir)
             in_sector = (comp[lo_dir] & comp[hi_dir]) | (comp[near_end] & (np.minimum(
                 np.mod(phi - starts[sec], 2 * np.pi), np.mod(starts[sec] + widths[sec] - phi, 2 * np.pi)) <= tol))
+            # between any direction of a and any direction of b (expressions may own several directions)
+            angs_a = [float(disk.angles[r["direction"]]) for r in pur if r["expression"] == a]
+            angs_b = [float(disk.angles[r["direction"]]) for r in pur if r["expression"] == b]
+            any_between = np.zeros(len(phi), dtype=bool)
+            for qa in angs_a:
+                for qb in angs_b:
+                    dd = np.mod(qb - qa, 2 * np.pi)
+                    l2, w2 = (qa, dd) if dd <= np.pi else (qb, 2 * np.pi - dd)
+                    any_between |= np.mod(phi - l2 + tol, 2 * np.pi) <= w2 + 2 * tol
             others_on_arc = np.mod(np.mod(disk.angles, 2 * np.pi) - lo, 2 * np.pi)
             adjacent = not ((others_on_arc > 1e-9) & (others_on_arc < width - 1e-9)).any()
             rows.append({"a": a, "b": b, "n": int(sel.sum()), "between": float(inside.mean()),
                          "in_component_sector": float(in_sector.mean()),
+                         "between_any": float(any_between.mean()),
                          "arc_deg": float(np.degrees(width)), "adjacent": bool(adjacent)})
     return rows
 
@@ -166,7 +176,8 @@ def mixture_summary(rows) -> dict:
         n = sum(r["n"] for r in rr)
         out[key] = {"pairs": len(rr), "samples": n,
                     "between": (sum(r["n"] * r["between"] for r in rr) / n) if n else None,
-                    "in_component_sector": (sum(r["n"] * r["in_component_sector"] for r in rr) / n) if n else None}
+                    "in_component_sector": (sum(r["n"] * r["in_component_sector"] for r in rr) / n) if n else None,
+                    "between_any": (sum(r["n"] * r["between_any"] for r in rr) / n) if n else None}
     return out
 
 
