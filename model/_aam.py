@@ -310,6 +310,23 @@ class TextureModel:
         x /= sc[:, None, :].astype(np.float32)
         return x.reshape(n, -1), off, sc
 
+    def _grey_photometry(self, t: np.ndarray, first: int = 0):
+        """Offsets and scales (n,) of grey textures (n, M), as :meth:`_normalise` computes them."""
+        n, m = t.shape
+        if self.normalise == "none":
+            return np.zeros(n), np.ones(n)
+        s1 = t.sum(axis=1, dtype=np.float64)
+        off = s1 / m
+        if self.normalise == "mean":
+            return off, np.ones(n)
+        s2 = np.einsum("nm,nm->n", t, t, dtype=np.float64)
+        sc = np.sqrt(np.maximum(s2 / m - off * off, 0.0))
+        if np.any(sc < 1e-6):
+            i = int(np.argmax(sc < 1e-6))
+            raise ValueError(f"textures: texture {first + i} has zero variance (a flat image region?); "
+                             "use normalise='mean' or 'none' for it")
+        return off, sc
+
     def _as_3d(self, textures, name="textures") -> np.ndarray:
         t = np.asarray(textures, np.float32)
         if t.ndim == 2 and self.n_channels == 1 and t.shape[1] == self.n_pixels:
@@ -538,6 +555,8 @@ class AppearanceModel:
         self._proj_s = self.components[:, :ks] * self.shape_weight  # (n_c, ks)
         self._proj_t = self._tex_c  # (n_c, D), valid since Phi rows and texture modes are orthonormal
         self._proj_t_mean = tm.mean
+        self._proj_t_rowsum = self._proj_t.sum(axis=1, dtype=np.float64).astype(np.float32)
+        self._proj_t_at_mean = (self._proj_t.astype(np.float64) @ tm.mean.astype(np.float64)).astype(np.float32)
         self._proj_c0 = self.components @ self.b_mean
 
     # -- properties
@@ -747,7 +766,8 @@ class AppearanceModel:
         t = warp_to_reference(images, L, self.frame, backend=backend, device=device)
         return self._convert_textures(t, self.color)
 
-    def project(self, image, landmarks, *, backend: str = "opencv", device=None, return_details: bool = False):
+    def project(self, image, landmarks, *, backend: str = "opencv", device=None, return_details: bool = False,
+                allow_outside: bool = False):
         """Appearance parameters ``c`` of a face.
 
         Parameters
@@ -758,6 +778,9 @@ class AppearanceModel:
         return_details : bool
             Also return a dict: ``shape_params``, ``texture_params``, ``pose`` (2x3 frame -> image),
             ``offsets``, ``scales`` (photometric), ``texture`` (sampled, grey levels).
+        allow_outside : bool
+            Accept landmarks outside the image (its border pixels are replicated) instead of
+            raising ``ValueError``.
 
         Returns
         -------
@@ -767,14 +790,14 @@ class AppearanceModel:
         if L.ndim != 2:
             raise ValueError(f"landmarks: expected ({self.n_points}, 2) points for one image, got shape {L.shape}")
         out = self.project_batch([np.asarray(image)], L[None], backend=backend, device=device,
-                                 return_details=return_details)
+                                 return_details=return_details, allow_outside=allow_outside)
         if return_details:
             c, det = out
             return c[0], {k: v[0] for k, v in det.items()}
         return out[0]
 
     def project_batch(self, images, landmarks, *, backend: str = "opencv", device=None, chunk_size: int = 256,
-                      return_details: bool = False):
+                      return_details: bool = False, allow_outside: bool = False):
         """Appearance parameters ``(N, n_params)`` of many faces (images may be an iterable).
 
         See :meth:`project`; details come as arrays with a leading ``N`` axis.
@@ -797,9 +820,19 @@ class AppearanceModel:
             if not k:
                 return
             t = self._textures(batch, L[start : start + k], backend, device)
-            x, off, sc = self.texture_model.normalise_textures(t)
-            x -= self._proj_t_mean
-            out[start : start + k] = x @ self._proj_t.T
+            if self.n_channels == 1 and t.ndim == 2:
+                # grey: c = (t @ P.T - offset * P.sum(1)) / scale - P @ mean, without a normalised copy
+                off, sc = self.texture_model._grey_photometry(t, start)
+                raw = t @ self._proj_t.T
+                raw -= off[:, None] * self._proj_t_rowsum
+                raw /= sc[:, None]
+                raw -= self._proj_t_at_mean
+                out[start : start + k] = raw
+                off, sc = off[:, None], sc[:, None]
+            else:
+                x, off, sc = self.texture_model.normalise_textures(t)
+                x -= self._proj_t_mean
+                out[start : start + k] = x @ self._proj_t.T
             offs[start : start + k], scs[start : start + k] = off, sc
             if tex_all is not None:
                 tex_all.append(t)
@@ -813,7 +846,8 @@ class AppearanceModel:
             img = np.asarray(img)
             if img.ndim not in (2, 3):
                 raise ValueError(f"images: image {count} should be (H, W) or (H, W, 3), got shape {img.shape}")
-            _check_inside(L[count], img, count)
+            if not allow_outside:
+                _check_inside(L[count], img, count)
             batch.append(img)
             count += 1
             if len(batch) >= chunk_size:

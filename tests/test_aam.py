@@ -44,6 +44,11 @@ def test_real_model_structure(real):
     assert_allclose(c, model.params[:20], atol=2e-3 * np.sqrt(model.eigenvalues[0]))
     # a single projection is the batch one
     assert_allclose(model.project(imgs[5], L[5]), c[5], atol=1e-4)
+    # and c is the definition: Phi ([Ws bs | bt] - mean)
+    _, det = model.project_batch(imgs[:5], L[:5], return_details=True)
+    bt = model.texture_model.project(det["texture"])
+    b = np.concatenate([model.shape_weight * det["shape_params"], bt], axis=1)
+    assert_allclose((b - model.b_mean) @ model.components.T, c[:5], atol=1e-3 * np.sqrt(model.eigenvalues[0]))
 
 
 def test_real_held_out_reconstruction(real):
@@ -263,6 +268,10 @@ def test_bad_use_of_a_model():
     model = AppearanceModel.from_estimate(images, shapes, size=48, progress=False)
     with pytest.raises(ValueError, match="landmarks: expected 19 points"):
         model.project(images[0], shapes[0][:10])
+    moved = shapes[0] + [60.0, 0.0]
+    with pytest.raises(ValueError, match="landmarks: sample 0 has .* points outside its 200x200 image"):
+        model.project(images[0], moved)
+    assert np.all(np.isfinite(model.project(images[0], moved, allow_outside=True)))
     with pytest.raises(ValueError, match="c: expected"):
         model.reconstruct(np.zeros(model.n_params + 1))
     with pytest.raises(ValueError, match="c: contains NaN"):
