@@ -512,9 +512,10 @@ def _render_one(texture: np.ndarray, shape: np.ndarray, frame: ReferenceFrame, o
     small = T < 255  # uint8 labels: gathers through cv2.LUT (about 2x faster than np.take)
     outside = 255 if small else -1
     labels = np.full((bh, bw), outside, np.uint8 if small else np.int32)
-    pts = np.round((shape - (x0, y0)) * 16.0).astype(np.int32)
-    for t, tri in enumerate(frame.triangles):
-        cv2.fillConvexPoly(labels, pts[tri], t, lineType=cv2.LINE_8, shift=4)
+    corners = np.round((shape - (x0, y0)) * 16.0).astype(np.int32)[frame.triangles]  # (T, 3, 2), 1/16 px
+    fill = cv2.fillConvexPoly
+    for t, tri in enumerate(corners):
+        fill(labels, tri, t, cv2.LINE_8, 4)
     valid = labels != outside
     if not valid.any():
         return
