@@ -71,7 +71,7 @@ __all__ = [
 #: Fewest samples a control disk is built from.
 MIN_SAMPLES = 12
 #: Cap (radians) of the data-driven mean-shift bandwidth: wider kernels merge distinct expressions.
-MAX_DEFAULT_BANDWIDTH = 0.12
+MAX_DEFAULT_BANDWIDTH = 0.1
 #: Smoothing candidates of the cross-validation (the TPS kernel on the unit disk is O(1)).
 SMOOTHING_GRID = tuple(float(s) for s in np.logspace(-6, 1, 8))
 
@@ -434,10 +434,11 @@ class ControlDisk:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_estimate(cls, params, *, neutral=None, k: int = 8, direction_dims=None, bandwidth=None, n_key: int = 27,
+    def from_estimate(cls, params, *, neutral=None, k: int = 8, direction_dims=None, bandwidth=None,
+                      bandwidth_scales=(1.0,), n_key: int = 27,
                       radii=(0.25, 0.5, 0.75, 1.0), place_samples: bool = True, smoothing=None,
                       anchor_smoothing: float = 0.1, max_directions: int = 30, min_support: int | None = None,
-                      min_angle: float = 0.1, min_extent: float = 0.4, mixture_tol: float = 0.25,
+                      min_angle: float = 0.1, min_extent: float = 0.4, mixture_tol: float = 0.0,
                       max_residual: float = 0.6, n_rings: int = 10,
                       cv_folds: int = 5, hull_tol: float = 1e-9, tsp_method: str = "auto", seed: int = 0):
         """Build the control disk from the appearance parameters of a database.
@@ -464,6 +465,10 @@ class ControlDisk:
             rule (:func:`model._meanshift.default_bandwidth`: the median angle
             from each hull direction to its ``ceil(sqrt(H))``-th nearest
             neighbour), capped at :data:`MAX_DEFAULT_BANDWIDTH`.
+        bandwidth_scales : sequence of float, optional
+            The mean-shift runs at ``bandwidth`` times each factor and the modes
+            are pooled (a direction found at any scale counts; duplicates are
+            merged). Default: one scale.
         n_key : int, optional
             Number of key expressions (A-database), neutral included.
         radii : sequence of float, optional
@@ -491,7 +496,10 @@ class ControlDisk:
             non-negative mix ``alpha V_a + beta V_b`` of two other extremes with
             ``alpha + beta <= 1.1`` (inside the triangle neutral-a-b: not extreme)
             and that is less populated than both is *transitional*: it is dropped,
-            the disk reaches it between ``a`` and ``b``. 0 keeps every direction.
+            the disk reaches it between ``a`` and ``b``. 0 (default) keeps every
+            direction: on the sample actor, whose strong two-expression mixtures
+            are hull extremes, the rule (e.g. 0.25) drops pure expressions that
+            lie inside the triangle of two of their mixtures.
         max_residual : float, optional
             A sample is placed only when its sector explains it to this
             relative residual.
@@ -589,21 +597,25 @@ class ControlDisk:
             bw = float(bandwidth)
             if not (np.isfinite(bw) and bw > 0):
                 raise ValueError(f"bandwidth: expected a positive number of radians, got {bandwidth!r}")
+        scales = tuple(float(f) for f in bandwidth_scales)
+        if not scales or min(scales) <= 0:
+            raise ValueError(f"bandwidth_scales: expected positive factors, got {bandwidth_scales!r}")
         for attempt in range(3):
-            ms = spherical_mean_shift(U, bandwidth=bw)
-            modes = _unit(np.asarray(ms.modes, dtype=np.float64))
+            # modes at every scale, pooled: the duplicate merge below keeps one per direction
+            modes = np.concatenate([_unit(np.asarray(spherical_mean_shift(U, bandwidth=bw * f).modes, np.float64))
+                                    for f in scales])
             modes, extreme_idx = _select_directions(modes, Vd, norms, hull, U, scale=scale, min_angle=min_angle,
                                                     min_support=min_support, max_directions=max_directions,
                                                     min_extent=min_extent, mixture_tol=mixture_tol,
-                                                    cone_angle=max(float(ms.bandwidth), 0.05), notes=notes)
+                                                    cone_angle=max(bw, 0.05), notes=notes)
             if len(modes) >= 3:
                 break
-            bw = 0.5 * float(ms.bandwidth)
+            bw = 0.5 * bw
             notes.append(f"mean-shift gave {len(modes)} usable directions; retried with bandwidth {bw:.4g}")
         else:
             raise ValueError(f"params: found only {len(modes)} dominant direction(s); a control disk needs at least 3 "
                              "(the expressions vary too little, or pass a smaller bandwidth)")
-        used_bandwidth = float(ms.bandwidth)
+        used_bandwidth = float(bw)
         ext_vec = V[extreme_idx]
         extents = np.linalg.norm(ext_vec, axis=1)
         dirs = ext_vec / extents[:, None]

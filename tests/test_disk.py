@@ -26,7 +26,15 @@ def space():
 
 @pytest.fixture(scope="module")
 def disk(space):
-    return ControlDisk.from_estimate(space.params, k=6)
+    # the planted mixtures lie inside the triangles of their components: the transitional rule drops them
+    return ControlDisk.from_estimate(space.params, k=6, mixture_tol=0.25)
+
+
+def test_transitional_rule_off_keeps_mixture_directions(space, disk):
+    every = ControlDisk.from_estimate(space.params, k=6, place_samples=False)
+    assert every.n_directions >= disk.n_directions
+    cos = every.directions @ space.directions.T
+    assert len(set(cos.argmax(1))) == 6  # every planted direction still found
 
 
 def _match(disk, space):
@@ -49,7 +57,7 @@ def test_neutral_is_estimated_in_the_neutral_cloud(disk, space):
     assert space.activations[disk.neutral_index].sum() == 0
     i = estimate_neutral(space.params, k=6)
     assert i == disk.neutral_index
-    given = ControlDisk.from_estimate(space.params, k=6, neutral=0, place_samples=False)
+    given = ControlDisk.from_estimate(space.params, k=6, neutral=0, place_samples=False, mixture_tol=0.25)
     assert given.neutral_index == 0
     assert_allclose(given.neutral, space.params[0])
 
@@ -256,7 +264,7 @@ def test_fewer_than_three_directions_is_an_error():
 def test_degenerate_hull_falls_back_to_the_spanned_subspace():
     sp = planted_space(n_directions=5, dim=4, seed=2, wobble=0.2)
     params = np.concatenate([sp.params, np.zeros((len(sp.params), 6))], 1)  # 4 of 10 dims used
-    d = ControlDisk.from_estimate(params, k=8, place_samples=False)
+    d = ControlDisk.from_estimate(params, k=8, place_samples=False, mixture_tol=0.25)
     assert any("degenerate" in n for n in d.notes)
     assert d.n_directions == 5
 
@@ -267,7 +275,7 @@ def test_duplicate_directions_are_merged():
     params = sp.params.copy()
     scale = 1 + 0.02 * np.random.default_rng(1).standard_normal(int(dup.sum()))
     params[dup] = sp.params[0] + scale[:, None] * (sp.extremes[4] - sp.params[0]) * sp.activations[dup, 5:6]
-    d = ControlDisk.from_estimate(params, k=6, place_samples=False)
+    d = ControlDisk.from_estimate(params, k=6, place_samples=False, mixture_tol=0.25)
     A = d.angle_matrix + np.eye(d.n_directions) * 9
     assert A.min() > 0.05
     assert d.n_directions == 5
