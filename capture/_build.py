@@ -227,6 +227,7 @@ def build_bundle(session_paths, out, *, report=None, neutral_frame=None, k: int 
 
     if out.exists() and not _is_bundle(out):
         raise FileExistsError(f"{out}: exists and is not a facedisk bundle; refusing to overwrite it")
+    out.parent.mkdir(parents=True, exist_ok=True)  # before the work, not after it
     t0 = time.perf_counter()
     samples = collect_samples(session_paths)
     paths = samples["paths"]
@@ -289,8 +290,12 @@ def build_bundle(session_paths, out, *, report=None, neutral_frame=None, k: int 
     index = None
     if report is not None:
         t0 = time.perf_counter()
+        report = Path(report)
+        _write_appearance_report(report / "appearance", bundle.model, paths, samples)
         act, names, truth_path = _truth(truth, paths[0], samples)
-        index = _write_report(report, bundle, act, names, truth_path, key_claim, timings)
+        links = {"The appearance model's report (variance curves, mean face and modes, "
+                 "reconstruction errors)": "appearance/index.html"}
+        index = _write_report(report, bundle, act, names, truth_path, key_claim, timings, links=links)
         timings["report_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_all
     # the final timings go into the bundle's metadata too
@@ -324,13 +329,26 @@ def _truth(truth, first_session, samples):
     return act[samples["frame"]], names, truth
 
 
-def _write_report(report, bundle, act, names, truth_path, key_claim, timings):
+def _write_appearance_report(directory, model, paths, samples, *, n_eval: int = 200):
+    """The appearance model's own report, with reconstruction errors of evenly spread training frames."""
+    from model._report_aam import write_aam_report
+
+    n = len(samples["frame"])
+    rows = np.unique(np.linspace(0, n - 1, min(n, n_eval)).round().astype(int))
+    images = list(_frames(paths, samples["session"][rows], samples["frame"][rows], desc="reconstruction errors"))
+    errors = model.reconstruction_errors(images, samples["landmarks"][rows])
+    errors.pop("c", None)
+    return write_aam_report(model, directory, errors=errors,
+                            title=f"Appearance model: {model.n_params} modes; errors on {len(rows)} of its {n} frames")
+
+
+def _write_report(report, bundle, act, names, truth_path, key_claim, timings, *, links=None):
     from model._report_disk import write_disk_report
 
     extra = {"key_expression_claim": key_claim, "build_timings_s": dict(timings),
              "truth": str(truth_path) if truth_path else None}
     return write_disk_report(report, bundle.disk, model=bundle.model, activations=act, expression_names=names,
-                             summary=bundle.summary(), extra=extra,
+                             summary=bundle.summary(), extra=extra, links=links,
                              title="facedisk: control disk report")
 
 

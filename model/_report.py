@@ -99,6 +99,10 @@ class Report:
         """A paragraph (plain text)."""
         self._items.append(("text", {"text": str(text)}))
 
+    def add_link(self, text: str, href: str) -> None:
+        """A paragraph linking to another page (e.g. the report of an earlier stage)."""
+        self._items.append(("link", {"text": str(text), "href": str(href)}))
+
     def add_figure(self, name: str, fig, caption: str = "", *, data=None, dpi: int | None = None) -> Path:
         """Save a matplotlib ``Figure`` as ``<name>.png``; ``data`` (JSON-able) goes to report.json."""
         self._claim(name)
@@ -164,6 +168,8 @@ class Report:
                 parts.append(f"<h2>{html.escape(item['text'])}</h2>")
             elif kind == "text":
                 parts.append(f"<p>{html.escape(item['text'])}</p>")
+            elif kind == "link":
+                parts.append(f"<p><a href='{html.escape(item['href'])}'>{html.escape(item['text'])}</a></p>")
             elif kind == "figure":
                 parts.append(f"<figure><img src='{html.escape(item['file'])}'>"
                              f"<figcaption>{html.escape(item['caption'])}</figcaption></figure>")

@@ -434,7 +434,7 @@ def _cell(v):
 
 def write_disk_report(directory, disk: ControlDisk, *, model=None, activations=None, expression_names=None,
                       summary=None, extra=None, title: str = "facedisk: control disk", path_waypoints=None,
-                      grid: int = 9, face_size=(96, 96)) -> Path:
+                      grid: int = 9, face_size=(96, 96), links=None) -> Path:
     """Write the control disk's report (HTML, PNG, JSON) to ``directory``.
 
     Parameters
@@ -459,6 +459,8 @@ def write_disk_report(directory, disk: ControlDisk, *, model=None, activations=N
         Grid size of figure 6.
     face_size : (h, w), optional
         Size of the synthesized faces.
+    links : dict of str to str, optional
+        ``{text: href}`` links shown under the title (the reports of earlier stages).
 
     Returns
     -------
@@ -470,6 +472,8 @@ def write_disk_report(directory, disk: ControlDisk, *, model=None, activations=N
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     rep = Report(directory, title)
+    for text, href in (links or {}).items():
+        rep.add_link(text, href)
     labels = None
     names = list(expression_names) if expression_names is not None else None
     purity = mixtures = None

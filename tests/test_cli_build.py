@@ -203,6 +203,12 @@ def test_build_with_report_and_claim(tmp_path):
     assert len(r["purity"]) == r["summary"]["n_directions"]
     claim = r["key_expression_claim"]
     assert claim["images"]["key"]["n_params"] <= claim["n_key"]
+    # the appearance model's own report sits beside it, linked, with the errors of its frames
+    assert "href='appearance/index.html'" in (rep / "index.html").read_text()
+    aam = json.loads((rep / "appearance" / "report.json").read_text())
+    assert aam["n_params"] == r["summary"]["n_params"]
+    for name in ("variance.png", "mean_face.png", "modes.png", "errors.png"):
+        assert (rep / "appearance" / name).is_file(), name
     assert claim["key_unexplained"] >= claim["pca_unexplained"] - 1e-12
 
 
