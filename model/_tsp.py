@@ -296,6 +296,24 @@ def _phase_cuts(W: np.ndarray, threshold: float) -> list[np.ndarray]:
     return cuts
 
 
+def _separate(n: int, iu: np.ndarray, ju: np.ndarray, x: np.ndarray, add_cut) -> bool:
+    """Add the subtour cuts that the LP solution ``x`` (one value per edge ``iu, ju``) violates.
+
+    Disconnected support: one cut per component; connected: the Stoer-Wagner phase cuts lighter
+    than 2. Returns whether any new cut was added (False proves ``x`` satisfies them all).
+    """
+    support = x > 1e-9
+    comps = _components(n, np.c_[iu[support], ju[support]])
+    if len(comps) > 1:
+        added = [add_cut(S) for S in comps]
+    else:
+        W = np.zeros((n, n))
+        W[iu, ju] = x
+        W[ju, iu] = x
+        added = [add_cut(S) for S in _phase_cuts(W, 2.0 - 1e-7)]
+    return any(added)
+
+
 class _HighsTSP:
     """The edge formulation on one HiGHS model (scipy's bundled bindings, or highspy's):
     LP re-solves warm-started as cuts are added, then the same model as a MIP, one thread."""
@@ -389,16 +407,7 @@ def _milp_highs(D: np.ndarray, time_limit, t0):
         if not optimal or x is None:
             break
         lb = max(lb, bound - 1e-9 * max(1.0, abs(bound)))
-        support = x > 1e-9
-        comps = _components(n, np.c_[iu[support], ju[support]])
-        if len(comps) > 1:
-            added = [add_cut(S) for S in comps]
-        else:
-            W = np.zeros((n, n))
-            W[iu, ju] = x
-            W[ju, iu] = x
-            added = [add_cut(S) for S in _phase_cuts(W, 2.0 - 1e-7)]
-        if not any(added):
+        if not _separate(n, iu, ju, x, add_cut):
             break
     ub_tour, ub = None, math.inf
     while True:
@@ -480,16 +489,7 @@ def _milp_scipy(D: np.ndarray, time_limit, t0):
             break
         lb = max(lb, float(res.fun) - 1e-9 * max(1.0, abs(res.fun)))
         x = res.x
-        support = x > 1e-9
-        comps = _components(n, np.c_[iu[support], ju[support]])
-        if len(comps) > 1:
-            added = [add_cut(S) for S in comps]
-        else:
-            W = np.zeros((n, n))
-            W[iu, ju] = x
-            W[ju, iu] = x
-            added = [add_cut(S) for S in _phase_cuts(W, 2.0 - 1e-7)]
-        if not any(added):
+        if not _separate(n, iu, ju, x, add_cut):
             break
     # 2. Branch and bound on milp, adding the subtours of each integer optimum as cuts.
     ub_tour, ub = None, math.inf
