@@ -150,34 +150,13 @@ def _import(args):
     return 0
 
 
-def _collect(folder, suffix):
-    from pathlib import Path
-
-    from ._sources import trailing_number
-
-    d = Path(folder)
-    if not d.is_dir():
-        raise FileNotFoundError(f"{d}: no such folder")
-    files = sorted(p for p in d.iterdir() if p.suffix.lower() == suffix and p.is_file())
-    if not files:
-        raise ValueError(f"{d}: no {suffix} files in the folder")
-    out = {}
-    for p in files:
-        n = trailing_number(p.name)
-        if n is None:
-            raise ValueError(f"{p}: the file name has no trailing frame number")
-        if n in out:
-            raise ValueError(f"{p}: frame {n} also given by {out[n].name}")
-        out[n] = p
-    return out
-
-
 def _landmarks_import(args):
     import numpy as np
 
     from ._landmark_io import read_csv, read_ljson, read_pts
     from ._schemes import get_scheme
     from ._session import PROTECTED, Session, Status
+    from ._sources import numbered_files
 
     with Session.open(args.session, mode="r+") as s:
         scheme = get_scheme(args.scheme) if args.scheme else s.scheme
@@ -190,7 +169,7 @@ def _landmarks_import(args):
         else:
             folder, suffix = (args.pts, ".pts") if args.pts else (args.ljson, ".ljson")
             where = folder
-            files = _collect(folder, suffix)
+            files = numbered_files(folder, (suffix,))
             nums = np.array(sorted(files), dtype=np.int64)
             if args.pts:
                 pts = [read_pts(files[n], n_points=n_p, origin=args.pts_origin) for n in nums]

@@ -393,6 +393,42 @@ def _as_bgr(img: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- image folders
 
 
+def numbered_files(folder, suffixes, *, what: str = "") -> dict[int, Path]:
+    """Files of ``folder`` whose suffix is in ``suffixes``, keyed by the trailing number of their names.
+
+    Parameters
+    ----------
+    folder : str or Path
+    suffixes : sequence of str
+        Lower-case suffixes with the dot (``(".pts",)``).
+    what : str, optional
+        What the files are, for the error messages (default: the suffixes).
+
+    Raises
+    ------
+    FileNotFoundError
+        When ``folder`` is not a folder.
+    ValueError
+        When it holds no such file, a name has no trailing number, or two names share a number.
+    """
+    folder = Path(folder)
+    what = what or " / ".join(suffixes) + " files"
+    if not folder.is_dir():
+        raise FileNotFoundError(f"{folder}: no such folder")
+    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in suffixes)
+    if not files:
+        raise ValueError(f"{folder}: no {what} in the folder")
+    out: dict[int, Path] = {}
+    for p in files:
+        n = trailing_number(p.name)
+        if n is None:
+            raise ValueError(f"{p}: the file name has no trailing frame number")
+        if n in out:
+            raise ValueError(f"{p}: frame number {n} also used by {out[n].name}")
+        out[n] = p
+    return out
+
+
 def list_image_files(folder) -> list[Path]:
     """Image files of ``folder`` ordered by the trailing number of their names.
 
@@ -402,25 +438,8 @@ def list_image_files(folder) -> list[Path]:
         When the folder holds no images, a name has no trailing number, or two
         names share a number.
     """
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise FileNotFoundError(f"{folder}: no such folder")
-    files = [p for p in folder.iterdir()
-             if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS]
-    if not files:
-        raise ValueError(f"{folder}: no image files ({', '.join(IMAGE_EXTENSIONS)}) in the folder")
-    numbered = []
-    seen = {}
-    for p in files:
-        n = trailing_number(p.name)
-        if n is None:
-            raise ValueError(f"{p}: image file name has no trailing frame number")
-        if n in seen:
-            raise ValueError(f"{p}: frame number {n} also used by {seen[n].name}")
-        seen[n] = p
-        numbered.append((n, p))
-    numbered.sort()
-    return [p for _, p in numbered]
+    numbered = numbered_files(folder, IMAGE_EXTENSIONS, what=f"image files ({', '.join(IMAGE_EXTENSIONS)})")
+    return [numbered[n] for n in sorted(numbered)]
 
 
 class ImageFolderSource(FrameSource):
