@@ -6,36 +6,27 @@ napari and Qt are imported only by the functions that open a window
 Public names load lazily, so ``import annotate`` is cheap.
 """
 
-from __future__ import annotations
+import lazy_loader as _lazy
 
-import importlib
-
-_EXPORTS = {
-    "open_session": "._viewer",
-    "VideoFrames": "._viewer",
-    "session_layer_data": "._viewer",
-    "EditController": "._logic",
-    "ConfirmationRequired": "._logic",
-    "landmarks_to_points": "._logic",
-    "points_to_landmarks": "._logic",
-    "navigation_mask": "._logic",
-    "next_frame": "._logic",
-    "get_reader": "._reader",
-    "is_session_file": "._reader",
+# private module -> the public names it defines (loaded on first use, as scikit-image does)
+_SUBMODULE_ATTRS = {
+    "_viewer": [
+        "open_session",
+        "VideoFrames",
+        "session_layer_data",
+    ],
+    "_logic": [
+        "EditController",
+        "ConfirmationRequired",
+        "landmarks_to_points",
+        "points_to_landmarks",
+        "navigation_mask",
+        "next_frame",
+    ],
+    "_reader": [
+        "get_reader",
+        "is_session_file",
+    ],
 }
 
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    try:
-        module = _EXPORTS[name]
-    except KeyError:
-        raise AttributeError(f"module 'annotate' has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(module, __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__, __all__ = _lazy.attach(__name__, submod_attrs=_SUBMODULE_ATTRS)

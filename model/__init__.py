@@ -8,52 +8,58 @@ thin-plate-spline mappings. No video, no Qt.
 Public names load lazily, so ``import model`` is cheap (no torch, no h5py).
 """
 
-from __future__ import annotations
+import lazy_loader as _lazy
 
-import importlib
-
-# name -> private module that defines it
-_EXPORTS = {
-    "generalized_procrustes": "._procrustes",
-    "similarity_align": "._procrustes",
-    "ReferenceFrame": "._warp",
-    "warp_to_reference": "._warp",
-    "warp_from_reference": "._warp",
-    "ShapeModel": "._aam",
-    "TextureModel": "._aam",
-    "AppearanceModel": "._aam",
-    "ProcrustesResult": "._procrustes",
-    "Report": "._report",
-    "write_aam_report": "._report_aam",
-    "AAMFitter": "._fit",
-    "FitResult": "._fit",
-    "extreme_points": "._hull",
-    "HullInfo": "._hull",
-    "spherical_mean_shift": "._meanshift",
-    "MeanShiftResult": "._meanshift",
-    "solve_tsp": "._tsp",
-    "TSPResult": "._tsp",
-    "angle_matrix": "._tsp",
-    "embed_tour": "._tsp",
-    "ControlDisk": "._disk",
-    "AvatarMapping": "._disk",
-    "Bundle": "._bundle",
-    "save_bundle": "._bundle",
-    "load_bundle": "._bundle",
+# private module -> the public names it defines (loaded on first use, as scikit-image does)
+_SUBMODULE_ATTRS = {
+    "_procrustes": [
+        "generalized_procrustes",
+        "similarity_align",
+        "ProcrustesResult",
+    ],
+    "_warp": [
+        "ReferenceFrame",
+        "warp_to_reference",
+        "warp_from_reference",
+    ],
+    "_aam": [
+        "ShapeModel",
+        "TextureModel",
+        "AppearanceModel",
+    ],
+    "_report": [
+        "Report",
+    ],
+    "_report_aam": [
+        "write_aam_report",
+    ],
+    "_fit": [
+        "AAMFitter",
+        "FitResult",
+    ],
+    "_hull": [
+        "extreme_points",
+        "HullInfo",
+    ],
+    "_meanshift": [
+        "spherical_mean_shift",
+        "MeanShiftResult",
+    ],
+    "_tsp": [
+        "solve_tsp",
+        "TSPResult",
+        "angle_matrix",
+        "embed_tour",
+    ],
+    "_disk": [
+        "ControlDisk",
+        "AvatarMapping",
+    ],
+    "_bundle": [
+        "Bundle",
+        "save_bundle",
+        "load_bundle",
+    ],
 }
 
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    try:
-        module = _EXPORTS[name]
-    except KeyError:
-        raise AttributeError(f"module 'model' has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(module, __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__, __all__ = _lazy.attach(__name__, submod_attrs=_SUBMODULE_ATTRS)

@@ -25,6 +25,24 @@ def test_packages_import(name):
     assert module.__doc__
 
 
+def test_public_names_resolve_without_heavy_imports():
+    """Every name in ``__all__`` exists; none of them pulls in torch or Qt by being imported."""
+    code = textwrap.dedent(
+        """
+        import sys, model, capture, annotate
+        for pkg in (model, capture, annotate):
+            assert pkg.__all__, pkg.__name__
+            for name in pkg.__all__:
+                getattr(pkg, name)
+        heavy = sorted(m for m in ("torch", "kornia", "napari", "PyQt6", "qtpy", "vispy") if m in sys.modules)
+        assert not heavy, heavy
+        """
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert run.returncode == 0, run.stderr
+
+
 def _blocked_env(tmp_path: Path) -> dict:
     """An environment whose ``sitecustomize`` makes any Qt/napari import fail loudly."""
     site = tmp_path / "site"
