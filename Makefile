@@ -20,7 +20,7 @@ system-deps:
 
 ## The main job on the shipped sample actor (writes demo_out/).
 demo: $(STAMP)
-	$(VENV)/bin/facedisk demo --out demo_out
+	$(VENV)/bin/facedisk demo --out demo_out --force
 
 ## The whole test suite (GUI tests run under Xvfb via pytest-xvfb).
 test: setup

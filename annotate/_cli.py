@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 #: Modules that contribute subcommands, in the order ``--help`` lists them.
@@ -46,8 +47,16 @@ def _version() -> str:
         return "facedisk (not installed)"
 
 
+def _quiet_video_libraries() -> None:
+    """Keep FFmpeg's and OpenCV's own log lines off the terminal (our errors name the file and
+    the problem); a user who wants them sets the variables first."""
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # AV_LOG_QUIET
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``facedisk`` console script."""
+    _quiet_video_libraries()
     parser = build_parser()
     args = parser.parse_args(argv)
     if getattr(args, "func", None) is None:

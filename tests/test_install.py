@@ -95,3 +95,18 @@ def test_console_script_installed():
         pytest.skip("facedisk console script not installed in this environment")
     run = subprocess.run([str(exe), "--version"], capture_output=True, text=True, timeout=60)
     assert run.returncode == 0 and run.stdout.startswith("facedisk")
+
+
+def test_cli_error_is_one_clear_line(tmp_path):
+    """A bad video gives our one-line error naming the file, without FFmpeg/OpenCV log noise."""
+    bad = tmp_path / "notes.mp4"
+    bad.write_text("this is not a video\n")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("OPENCV_")}
+    env["PYTHONPATH"] = str(ROOT)
+    run = subprocess.run([sys.executable, "-m", "annotate._cli", "import", str(bad), str(tmp_path / "s.h5")],
+                         env=env, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2
+    lines = [line for line in run.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, run.stderr
+    assert lines[0].startswith("facedisk import: error: ") and str(bad) in lines[0]
+    assert not (tmp_path / "s.h5").exists()
