@@ -55,6 +55,9 @@ _SUBMODULE_ATTRS = {
     "_suggest": [
         "suggest_frames",
     ],
+    "_report_track": [
+        "write_track_report",
+    ],
     "_sample_actor": [
         "ExpressionRig",
         "SampleActor",

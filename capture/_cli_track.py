@@ -1,4 +1,5 @@
-"""Tracking commands: ``suggest`` (frames to annotate first) and ``track`` (the AAM tracker).
+"""Tracking commands: ``suggest`` (frames to annotate first), ``track`` (the AAM tracker) and
+``report-track`` (the tracking report of a session).
 
 Heavy imports happen inside the handlers.
 """
@@ -7,7 +8,7 @@ from __future__ import annotations
 
 
 def register(subparsers):
-    """Add ``suggest`` and ``track`` to ``subparsers``."""
+    """Add ``suggest``, ``track`` and ``report-track`` to ``subparsers``."""
     p = subparsers.add_parser(
         "suggest", help="pick the frames to annotate first (diverse, by k-means)",
         description="Decode the session's video once, cluster downsampled frames by k-means and "
@@ -34,7 +35,27 @@ def register(subparsers):
                    help="processes in parallel (default 1): one session's gaps between annotated "
                         "frames, or, with several sessions, one session each")
     p.add_argument("--review", type=int, default=20, help="frames to mark 'to review' (default 20)")
+    p.add_argument("--report", default=None, metavar="DIR",
+                   help="write the tracking report (index.html, PNG figures, report.json) into this folder "
+                        "after tracking; with several sessions, one sub-folder per session")
     p.set_defaults(func=_track)
+
+    p = subparsers.add_parser(
+        "report-track", help="write the tracking report of a session",
+        description="Write the quality report of a session's tracking (index.html with PNG figures, and "
+                    "report.json with every figure's numbers): confidence over the frames with the annotated, "
+                    "rejected and to-review frames marked, frame-to-frame motion and its largest jumps, a "
+                    "confidence histogram, frames per status, the tracker's iterations, thumbnails of the "
+                    "least confident frames with their landmarks and, with --truth, the error per frame (NME, "
+                    "% of the inter-ocular distance) and its Spearman correlation with the confidence. The "
+                    "session is only read.")
+    p.add_argument("session", help="the session file (.h5)")
+    p.add_argument("--out", required=True, metavar="DIR", help="the report folder (created)")
+    p.add_argument("--truth", default=None, metavar="FILE.npz",
+                   help="ground-truth landmarks: an .npz with a 'landmarks' array (n_frames, n_points, 2), "
+                        "e.g. sample_videos/sample_actor_truth.npz, or an .npy")
+    p.add_argument("--thumbnails", type=int, default=12, help="frames drawn with their landmarks (default 12)")
+    p.set_defaults(func=_report_track)
 
 
 def _suggest(args):
@@ -64,14 +85,53 @@ def _report(name, res, workers):
             f"re-initialised, {int(res.failed[fitted].sum())} rejected, median confidence {med:.2f}")
 
 
+def _report_dirs(sessions, report):
+    """One report folder per session: ``report`` itself for one, ``report/<stem>`` for several."""
+    from pathlib import Path
+
+    if report is None:
+        return {p: None for p in sessions}
+    root = Path(report)
+    if len(sessions) == 1:
+        return {sessions[0]: root}
+    out, used = {}, set()
+    for p in sessions:
+        stem = Path(p).stem or "session"
+        name, i = stem, 2
+        while name in used:  # the same file name in two folders
+            name, i = f"{stem}_{i}", i + 1
+        used.add(name)
+        out[p] = root / name
+    return out
+
+
+def _write_report(path, directory):
+    from ._report_track import write_track_report
+
+    return f"{path}: report {write_track_report(path, directory)}"
+
+
 def _one_session(job):
     from ._track import track_session
 
-    path, workers, review = job
+    path, workers, review, report = job
     try:
-        return path, _report(path, track_session(path, workers=workers, n_review=review, progress=False), workers), None
+        line = _report(path, track_session(path, workers=workers, n_review=review, progress=False), workers)
+        if report is not None:
+            line += "\n" + _write_report(path, report)
+        return path, line, None
     except (ValueError, OSError) as exc:
         return path, None, str(exc)
+
+
+def _report_track(args):
+    from ._report_track import write_track_report
+
+    if args.thumbnails < 0:
+        raise ValueError(f"--thumbnails: expected a non-negative number of frames, got {args.thumbnails}")
+    index = write_track_report(args.session, args.out, truth=args.truth, n_thumbnails=args.thumbnails)
+    print(f"wrote {index}")
+    return 0
 
 
 def _track(args):
@@ -84,14 +144,17 @@ def _track(args):
     if args.review < 0:
         raise ValueError(f"--review: expected a non-negative number of frames, got {args.review}")
     sessions = list(dict.fromkeys(args.session))
+    reports = _report_dirs(sessions, args.report)
     if len(sessions) == 1:
         res = track_session(sessions[0], workers=args.workers, n_review=args.review)
         print(_report(sessions[0], res, args.workers))
+        if reports[sessions[0]] is not None:
+            print(_write_report(sessions[0], reports[sessions[0]]))
         return 0
     import multiprocessing as mp
 
     t0 = time.perf_counter()
-    jobs = [(p, 1, args.review) for p in sessions]
+    jobs = [(p, 1, args.review, reports[p]) for p in sessions]
     errors = []
     if args.workers == 1:
         results = map(_one_session, jobs)

@@ -1,0 +1,568 @@
+"""Quality report of the tracking stage of a session (HTML with PNG figures, and report.json).
+
+:func:`write_track_report` reads a session (``Session.open(path, mode="r")``) and writes, through
+:class:`model._report.Report`: the confidence over the frames with the annotated, rejected and
+to-review frames marked; the frame-to-frame landmark motion and its largest jumps; a histogram of
+the confidence; the counts per status; the tracker's iterations (training frames, speed,
+re-initialisations); thumbnails of the lowest-confidence and to-review frames with their landmarks;
+and, given a ground truth, the error per frame (NME, in % of the inter-ocular distance) and the
+Spearman correlation of the confidence with it. Every figure's numbers are in ``report.json``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["write_track_report", "ocular_points", "interocular_distance", "nme"]
+
+_STATUS_COLOURS = {"NONE": "#bbbbbb", "MANUAL": "#2ca02c", "TRACKED": "#1f77b4", "CORRECTED": "#9467bd",
+                   "REJECTED": "#d62728"}
+
+
+# --------------------------------------------------------------------------- normaliser
+def ocular_points(scheme):
+    """The points whose centres give a scheme's inter-ocular distance.
+
+    The pupils when the scheme names them (``left_pupil``/``right_pupil`` points, or a ``pupils``
+    group of two points: fgnet68's 31 and 36), else the centres of the ``left_eye`` and
+    ``right_eye`` groups (ibug68: 36-41 and 42-47; imm58), else None.
+
+    Parameters
+    ----------
+    scheme : LandmarkScheme or str
+
+    Returns
+    -------
+    (left, right, label) : (tuple of int, tuple of int, str), or None
+    """
+    from ._schemes import get_scheme
+
+    sch = get_scheme(scheme)
+    names = list(sch.point_names)
+    if "left_pupil" in names and "right_pupil" in names:
+        return (names.index("left_pupil"),), (names.index("right_pupil"),), "pupils"
+    pupils = sch.groups.get("pupils", ())
+    if len(pupils) == 2:
+        return (pupils[0],), (pupils[1],), "pupils"
+    le, re_ = sch.groups.get("left_eye", ()), sch.groups.get("right_eye", ())
+    if le and re_:
+        return tuple(le), tuple(re_), "eye centres"
+    return None
+
+
+def interocular_distance(landmarks, scheme):
+    """Per-frame normalising distance of landmarks of a scheme.
+
+    Parameters
+    ----------
+    landmarks : (n_frames, n_points, 2) or (n_points, 2) array_like
+    scheme : LandmarkScheme or str
+
+    Returns
+    -------
+    distance : (n_frames,) float64
+        The inter-ocular distance (:func:`ocular_points`); for a scheme without eyes the diagonal of
+        the landmarks' bounding box. NaN where the points are missing.
+    label : str
+        What was measured (``"pupils"``, ``"eye centres"``, ``"bounding-box diagonal"``).
+    """
+    L = np.asarray(landmarks, np.float64)
+    if L.ndim == 2:
+        L = L[None]
+    if L.ndim != 3 or L.shape[2] != 2:
+        raise ValueError(f"landmarks: expected (n_frames, n_points, 2), got shape {L.shape}")
+    pts = ocular_points(scheme)
+    if pts is None:
+        lo, hi = np.min(L, axis=1), np.max(L, axis=1)  # NaN propagates
+        return np.linalg.norm(hi - lo, axis=1), "bounding-box diagonal"
+    left, right, label = pts
+    d = np.linalg.norm(L[:, list(left)].mean(axis=1) - L[:, list(right)].mean(axis=1), axis=1)
+    return d, label
+
+
+def nme(landmarks, truth, scheme):
+    """Mean point-to-point error per frame in % of the truth's inter-ocular distance.
+
+    Parameters
+    ----------
+    landmarks, truth : (n_frames, n_points, 2) array_like
+    scheme : LandmarkScheme or str
+
+    Returns
+    -------
+    errors : (n_frames,) float64
+        NaN where either has no landmarks.
+    label : str
+        The normaliser (see :func:`interocular_distance`).
+    """
+    L, T = np.asarray(landmarks, np.float64), np.asarray(truth, np.float64)
+    if L.shape != T.shape:
+        raise ValueError(f"truth: expected the landmarks' shape {L.shape}, got {T.shape}")
+    d, label = interocular_distance(T, scheme)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        e = 100.0 * np.linalg.norm(L - T, axis=2).mean(axis=1) / d
+    e[~np.isfinite(e)] = np.nan
+    return e, label
+
+
+# --------------------------------------------------------------------------- helpers
+def _load_truth(truth, shape):
+    if isinstance(truth, (str, Path)):
+        p = Path(truth)
+        try:
+            if p.suffix.lower() == ".npz":
+                with np.load(p, allow_pickle=False) as z:
+                    if "landmarks" not in z.files:
+                        raise ValueError(f"{p}: expected a 'landmarks' array, the file has {sorted(z.files)}")
+                    arr = np.asarray(z["landmarks"])
+            else:
+                arr = np.load(p, allow_pickle=False)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"{p}: no such ground-truth file") from None
+        except (OSError, ValueError) as exc:
+            if str(exc).startswith(str(p)):
+                raise
+            raise ValueError(f"{p}: cannot read the ground truth: {exc}") from None
+        where = str(p)
+    else:
+        arr, where = np.asarray(truth), "truth"
+    if arr.ndim != 3 or arr.shape[2] != 2 or not np.issubdtype(arr.dtype, np.number):
+        raise ValueError(f"{where}: expected landmarks (n_frames, n_points, 2), got shape {arr.shape}")
+    if arr.shape != tuple(shape):
+        raise ValueError(f"{where}: expected landmarks of the session's shape {tuple(shape)} "
+                         f"(n_frames, n_points, 2), got {arr.shape}")
+    return arr.astype(np.float64)
+
+
+def _nan_stats(v):
+    v = np.asarray(v, np.float64)
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return {"n": 0, "mean": None, "median": None, "p90": None, "max": None}
+    return {"n": int(v.size), "mean": float(v.mean()), "median": float(np.median(v)),
+            "p90": float(np.percentile(v, 90)), "max": float(v.max())}
+
+
+def _motion(L, iod):
+    """Per frame (from the previous one): mean and max point displacement in % of the IOD."""
+    n = L.shape[0]
+    mean = np.full(n, np.nan)
+    peak = np.full(n, np.nan)
+    if n > 1:
+        d = np.linalg.norm(np.diff(L, axis=0), axis=2)  # (n-1, P)
+        norm = 0.5 * (iod[1:] + iod[:-1])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ok = np.isfinite(d).all(axis=1) & (norm > 0)
+            mean[1:][ok] = 100.0 * d[ok].mean(axis=1) / norm[ok]
+            peak[1:][ok] = 100.0 * d[ok].max(axis=1) / norm[ok]
+    return mean, peak
+
+
+def _spread(order, gap, n):
+    """The first ``n`` frames of ``order`` at least ``gap`` frames apart."""
+    picks = []
+    for k in order:
+        if len(picks) >= n:
+            break
+        if all(abs(int(k) - q) >= gap for q in picks):
+            picks.append(int(k))
+    return picks
+
+
+def _thumbnail_frames(conf, status, review, has_lm, n):
+    from ._session import Status
+
+    auto = np.isin(status, [int(Status.TRACKED), int(Status.REJECTED)]) & has_lm
+    c = np.where(np.isfinite(conf), conf, 0.0)
+    rev = [int(k) for k in review if has_lm[k]]
+    rev.sort(key=lambda k: (c[k], k))
+    gap = max(1, len(status) // (4 * max(n, 1)))  # not a run of neighbours of one bad stretch
+    low = _spread(np.flatnonzero(auto)[np.argsort(c[auto], kind="stable")], gap, n)
+    picks = []
+    # alternate: the lowest-confidence frames and the frames to review, so both are shown
+    for a, b in zip(low + [None] * len(rev), rev + [None] * len(low)):
+        for k in (a, b):
+            if k is not None and k not in picks and len(picks) < n:
+                picks.append(k)
+        if len(picks) >= n:
+            break
+    return sorted(picks, key=lambda k: (c[k], k))
+
+
+def _draw(ax, img, pts, scheme, *, truth=None):
+    from matplotlib.collections import LineCollection
+
+    ax.imshow(img[..., ::-1] if img.ndim == 3 else img, cmap=None if img.ndim == 3 else "gray",
+              interpolation="bilinear")
+    ok = np.isfinite(pts).all(axis=1)
+    if ok.any():
+        P = pts[ok]
+        lo, hi = P.min(axis=0), P.max(axis=0)
+        c, half = 0.5 * (lo + hi), 0.5 * (hi - lo).max() * 1.3 + 4
+        ax.set_xlim(c[0] - half, c[0] + half)
+        ax.set_ylim(c[1] + half, c[1] - half)
+    if truth is not None:
+        tk = np.isfinite(truth).all(axis=1)
+        ax.scatter(truth[tk, 0], truth[tk, 1], s=6, c="white", marker="+", linewidths=0.6, zorder=2)
+    cols = scheme.point_colours()
+    if len(scheme.edges):
+        e = [(a, b) for a, b in scheme.edges if ok[a] and ok[b]]
+        if e:
+            segs = [pts[[a, b]] for a, b in e]
+            ax.add_collection(LineCollection(segs, colors=[cols[a] for a, _ in e], linewidths=0.8, zorder=3))
+    ax.scatter(pts[ok, 0], pts[ok, 1], s=4, c=[cols[i] for i in np.flatnonzero(ok)], zorder=4)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+# --------------------------------------------------------------------------- the report
+def write_track_report(session_path, directory, *, truth=None, n_thumbnails: int = 12, n_jumps: int = 10,
+                       title: str | None = None) -> Path:
+    """Write the tracking report of a session (PNG figures, report.json, index.html).
+
+    Parameters
+    ----------
+    session_path : str, Path or Session
+        The session file (opened read-only here), or an open session.
+    directory : str or Path
+        The report folder (created; files of the same names replaced).
+    truth : str, Path or (n_frames, n_points, 2) array_like, optional
+        Ground-truth landmarks: an ``.npz`` with a ``landmarks`` array (as
+        ``sample_videos/sample_actor_truth.npz``), an ``.npy`` file or an array. Adds the error
+        per frame (NME in % of the inter-ocular distance, :func:`nme`) and the Spearman
+        correlation of the confidence with it.
+    n_thumbnails : int
+        Lowest-confidence and to-review frames drawn with their landmarks (only those decoded).
+    n_jumps : int
+        Largest frame-to-frame motions listed.
+    title : str, optional
+        Page title (default ``"Tracking: <session file name>"``).
+
+    Returns
+    -------
+    Path
+        The ``index.html`` written.
+    """
+    from ._session import Session
+
+    if isinstance(session_path, Session):
+        return _write(session_path, directory, truth=truth, n_thumbnails=n_thumbnails, n_jumps=n_jumps,
+                      title=title)
+    with Session.open(session_path, mode="r") as s:
+        return _write(s, directory, truth=truth, n_thumbnails=n_thumbnails, n_jumps=n_jumps, title=title)
+
+
+def _write(s, directory, *, truth, n_thumbnails, n_jumps, title):
+    from model._report import Report, new_figure
+
+    from ._session import Status
+
+    if int(n_thumbnails) < 0 or int(n_jumps) < 0:
+        raise ValueError(f"n_thumbnails, n_jumps: expected non-negative counts, got {n_thumbnails}, {n_jumps}")
+    L = np.asarray(s.landmarks, np.float64)
+    T = None if truth is None else _load_truth(truth, L.shape)
+    status = np.asarray(s.status).astype(np.int64)
+    conf = np.asarray(s.confidence, np.float64)
+    review = s.review_frames
+    reasons = s.review_reasons
+    iterations = s.iterations
+    scheme = s.scheme
+    n = s.n_frames
+    frames = np.arange(n)
+    has_lm = np.isfinite(L).all(axis=(1, 2))
+    by = {st.name: np.flatnonzero(status == int(st)) for st in Status}
+    counts = {k: int(v.size) for k, v in by.items()}
+    annotated = np.flatnonzero(np.isin(status, [int(Status.MANUAL), int(Status.CORRECTED)]))
+    auto = np.isin(status, [int(Status.TRACKED), int(Status.REJECTED)])
+
+    rep = Report(directory, title or f"Tracking: {s.path.name}")
+    rep.add_text(f"Session {s.path} ({n} frames, {s.frame_size[0]}x{s.frame_size[1]}, {s.fps:g} fps, scheme "
+                 f"{scheme.name}, video {s.video_path.name}); {len(iterations)} tracker iteration"
+                 f"{'s' if len(iterations) != 1 else ''} recorded.")
+    rep.add_json("session", str(s.path))
+    rep.add_json("video", str(s.video_path))
+    rep.add_json("n_frames", n)
+    rep.add_json("scheme", scheme.name)
+    rep.add_json("status_counts", counts)
+    rep.add_json("n_review", int(review.size))
+    rep.add_json("n_iterations", len(iterations))
+    conf_auto = conf[auto & np.isfinite(conf)]
+    rep.add_json("confidence", _nan_stats(conf_auto))
+
+    # -- counts per status
+    rep.add_heading("Frames per status")
+    fig, ax = new_figure(figsize=(6.4, 2.8))
+    names = list(counts)
+    bars = ax.barh(names[::-1], [counts[k] for k in names[::-1]],
+                   color=[_STATUS_COLOURS[k] for k in names[::-1]])
+    ax.bar_label(bars, labels=[f"{counts[k]} ({100 * counts[k] / max(n, 1):.1f}%)" for k in names[::-1]],
+                 padding=3, fontsize=8)
+    ax.set_xlim(0, max(1, max(counts.values())) * 1.25)
+    ax.set_xlabel("frames")
+    ax.set_title(f"{n} frames; {review.size} to review")
+    rep.add_figure("status_counts", fig, "Frames per landmark status (manual: annotated by a person; corrected: "
+                   "a person's correction of a tracked frame; tracked; rejected: a failure the tracker did not "
+                   "recover; none: no landmarks).", data={"counts": counts, "n_frames": n,
+                                                          "n_review": int(review.size)})
+    rep.add_table("status", [[k, counts[k], f"{100 * counts[k] / max(n, 1):.1f}%"] for k in names],
+                  header=["status", "frames", "share"], caption="Frames per status")
+
+    # -- confidence timeline
+    rep.add_heading("Confidence over the video")
+    fig, ax = new_figure(figsize=(11, 3.6))
+    shown = np.where(auto, conf, np.nan)
+    ax.plot(frames, shown, lw=0.7, color=_STATUS_COLOURS["TRACKED"], label="confidence (tracked)")
+    for st, marker in (("MANUAL", "|"), ("CORRECTED", "|")):
+        f = by[st]
+        if f.size:
+            ax.scatter(f, np.full(f.size, 1.04), marker=marker, s=60, color=_STATUS_COLOURS[st],
+                       label=f"{st.lower()} ({f.size})", zorder=4, clip_on=False)
+    f = by["REJECTED"]
+    if f.size:
+        ax.scatter(f, np.full(f.size, -0.04), marker="x", s=18, color=_STATUS_COLOURS["REJECTED"],
+                   label=f"rejected ({f.size})", zorder=4, clip_on=False)
+    if review.size:
+        yv = np.where(np.isfinite(conf[review]), conf[review], 0.0)
+        ax.scatter(review, yv, marker="v", s=22, facecolors="none", edgecolors="tab:orange",
+                   label=f"to review ({review.size})", zorder=5)
+    none = by["NONE"]
+    if none.size:  # runs of frames without landmarks, shaded
+        br = np.flatnonzero(np.diff(none) > 1)
+        starts, stops = np.r_[none[0], none[br + 1]], np.r_[none[br], none[-1]]
+        for a, b in zip(starts, stops):
+            ax.axvspan(a - 0.5, b + 0.5, color="#dddddd", lw=0, zorder=0)
+    ax.set_xlim(-0.01 * n - 0.5, 1.01 * n - 0.5)
+    ax.set_ylim(-0.08, 1.08)
+    ax.set_xlabel("frame")
+    ax.set_ylabel("confidence")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower left", fontsize=8, ncol=5, framealpha=0.8)
+    rep.add_figure("confidence_timeline", fig, "Confidence of each tracked frame (1: the calibrated predicted "
+                   "error is 0; 0.5 at 5% of the face's radius); ticks above: annotated frames (manual, "
+                   "corrected); crosses below: rejected frames; triangles: frames to review; grey: frames "
+                   "without landmarks.",
+                   data={"frames": frames, "confidence": conf, "status": status,
+                         "manual": by["MANUAL"], "corrected": by["CORRECTED"], "rejected": by["REJECTED"],
+                         "review": review, "review_reasons": {int(k): v for k, v in reasons.items()}})
+
+    # -- confidence histogram
+    fig, ax = new_figure(figsize=(6.4, 3.2))
+    edges = np.linspace(0.0, 1.0, 41)
+    hist = {}
+    for st in ("TRACKED", "REJECTED"):
+        v = conf[(status == int(Status[st])) & np.isfinite(conf)]
+        hist[st.lower()] = np.histogram(np.clip(v, 0, 1), bins=edges)[0]
+    ax.bar(edges[:-1], hist["tracked"], width=np.diff(edges), align="edge", color=_STATUS_COLOURS["TRACKED"],
+           label="tracked")
+    ax.bar(edges[:-1], hist["rejected"], width=np.diff(edges), align="edge", bottom=hist["tracked"],
+           color=_STATUS_COLOURS["REJECTED"], label="rejected")
+    if conf_auto.size:
+        ax.set_yscale("symlog", linthresh=1)
+    ax.set_xlim(0, 1)
+    ax.set_xlabel("confidence")
+    ax.set_ylabel("frames")
+    ax.legend(fontsize=8)
+    st_ = _nan_stats(conf_auto)
+    ax.set_title("no tracked frames" if not st_["n"] else
+                 f"{st_['n']} frames: median {st_['median']:.3f}, mean {st_['mean']:.3f}", fontsize=10)
+    rep.add_figure("confidence_histogram", fig, "Histogram of the confidence of the tracked and rejected frames "
+                   "(40 bins; the vertical axis is linear to 1 frame, then logarithmic).",
+                   data={"bin_edges": edges, **hist, "stats": st_})
+
+    # -- motion
+    rep.add_heading("Frame-to-frame motion")
+    iod, iod_label = interocular_distance(L, scheme)
+    mean_m, peak_m = _motion(L, iod)
+    order = np.argsort(np.where(np.isfinite(mean_m), -mean_m, np.inf), kind="stable")
+    top = _spread([k for k in order if np.isfinite(mean_m[k])], 5, int(n_jumps))  # distinct events
+    fig, ax = new_figure(figsize=(11, 3.4))
+    ax.plot(frames, peak_m, lw=0.5, color="#aaaaaa", label="largest point")
+    ax.plot(frames, mean_m, lw=0.8, color="tab:blue", label="mean over points")
+    if top:
+        ax.scatter(top, mean_m[top], color="tab:red", s=18, zorder=4, label=f"{len(top)} largest")
+        for k in top:
+            ax.annotate(str(k), (k, mean_m[k]), textcoords="offset points", xytext=(2, 3), fontsize=7,
+                        color="tab:red")
+    ax.set_xlim(-0.01 * n - 0.5, 1.01 * n - 0.5)
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("frame")
+    ax.set_ylabel(f"motion (% of {iod_label})")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    motion_stats = _nan_stats(mean_m)
+    rep.add_figure("motion", fig, f"Displacement of the landmarks from the previous frame, in % of the frame's "
+                   f"inter-ocular distance ({iod_label}): mean over the points, and the largest point; red: the "
+                   "largest jumps, at least 5 frames apart (a tracking failure, a seam where a run meets an annotated "
+                   "frame, or a fast movement).",
+                   data={"frames": frames, "mean": mean_m, "max_point": peak_m, "normaliser": iod_label,
+                         "largest": top, "stats": motion_stats})
+    rep.add_table("largest_jumps", [[k, float(mean_m[k]), float(peak_m[k]), Status(status[k]).name,
+                                     "" if not np.isfinite(conf[k]) else float(conf[k])] for k in top],
+                  header=["frame", "mean motion %", "largest point %", "status", "confidence"],
+                  caption="Largest frame-to-frame motions (from the previous frame)")
+    rep.add_json("motion", {"normaliser": iod_label, **motion_stats,
+                            "largest": [{"frame": k, "mean": float(mean_m[k]), "max_point": float(peak_m[k])}
+                                        for k in top]})
+
+    # -- iterations
+    rep.add_heading("Tracker iterations")
+    if not iterations:
+        rep.add_text("No tracker iteration is recorded in this session (run 'facedisk track').")
+        rep.add_json("last_iteration", None)
+    else:
+        last = iterations[-1]
+        keys = ("iteration", "n_annotated", "n_tracked", "n_rejected", "n_reinitialised", "frames_per_second",
+                "seconds", "train_seconds", "workers", "mean_confidence", "median_predicted_error")
+        rep.add_json("last_iteration", {k: last.get(k) for k in keys + ("annotated_frames", "review",
+                                                                         "calibration")})
+        its = [it.get("iteration", i + 1) for i, it in enumerate(iterations)]
+        fig, axes = new_figure(1, 3, figsize=(12, 3.2), width_ratios=(2.2, 1, 1))
+        ax = axes[0]
+        for i, it in enumerate(iterations):
+            fr = np.asarray(it.get("annotated_frames", []), np.int64)
+            ax.scatter(fr, np.full(fr.size, its[i]), marker="|", s=120,
+                       color="tab:green" if i == len(iterations) - 1 else "#999999")
+        ax.set_xlim(-0.01 * n - 0.5, 1.01 * n - 0.5)
+        ax.set_yticks(its)
+        ax.set_ylim(min(its) - 0.6, max(its) + 0.6)
+        ax.set_xlabel("frame")
+        ax.set_ylabel("iteration")
+        ax.set_title(f"training frames (last: {last.get('n_annotated')})", fontsize=10)
+        ax = axes[1]
+        fps = [it.get("frames_per_second") or 0.0 for it in iterations]
+        b = ax.bar(its, fps, color=["#999999"] * (len(its) - 1) + ["tab:blue"])
+        ax.bar_label(b, labels=[f"{v:.0f}" for v in fps], fontsize=8)
+        ax.set_xticks(its)
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("frames / s")
+        ax.set_title(f"speed (last: {fps[-1]:.0f} frames/s, training {last.get('train_seconds', 0):.1f} s)",
+                     fontsize=10)
+        ax = axes[2]
+        w = 0.38
+        rein = [it.get("n_reinitialised", 0) for it in iterations]
+        rej = [it.get("n_rejected", 0) for it in iterations]
+        b1 = ax.bar(np.asarray(its) - w / 2, rein, w, color="tab:orange", label="re-initialised")
+        b2 = ax.bar(np.asarray(its) + w / 2, rej, w, color=_STATUS_COLOURS["REJECTED"], label="rejected")
+        ax.bar_label(b1, fontsize=8)
+        ax.bar_label(b2, fontsize=8)
+        ax.set_xticks(its)
+        ax.set_ylim(0, max(1, max(rein + rej)) * 1.25)
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("frames")
+        ax.legend(fontsize=8)
+        ax.set_title("re-initialisations", fontsize=10)
+        rep.add_figure("iterations", fig, "Each tracker iteration: its training (manual and corrected) frames "
+                       "over the video (the last in green), its tracking speed, and its re-initialised and "
+                       "rejected frames.",
+                       data={"iteration": its, "annotated_frames": [it.get("annotated_frames", []) for it in iterations],
+                             "frames_per_second": fps, "train_seconds": [it.get("train_seconds") for it in iterations],
+                             "seconds": [it.get("seconds") for it in iterations], "n_reinitialised": rein,
+                             "n_rejected": rej, "n_tracked": [it.get("n_tracked") for it in iterations]})
+        rep.add_table("iteration_table", [[it.get(k, "") if it.get(k) is not None else "" for k in keys]
+                                          for it in iterations],
+                      header=list(keys), caption="Recorded tracker iterations")
+
+    # -- frames to review
+    if review.size:
+        rep.add_table("review", [[int(k), reasons.get(int(k), ""), Status(status[k]).name,
+                                  "" if not np.isfinite(conf[k]) else float(conf[k])] for k in review],
+                      header=["frame", "reason", "status", "confidence"], caption="Frames to review")
+
+    # -- error against the truth (before the thumbnails: they show it)
+    err = None
+    if T is not None:
+        rep.add_heading("Error against the ground truth")
+        err, label = nme(L, T, scheme)
+        per = {st: _nan_stats(err[by[st]]) for st in ("MANUAL", "CORRECTED", "TRACKED", "REJECTED")}
+        sel = auto & np.isfinite(err) & np.isfinite(conf)
+        rho = p = None
+        if sel.sum() >= 3 and np.ptp(conf[sel]) > 0 and np.ptp(err[sel]) > 0:
+            from scipy.stats import spearmanr
+
+            r = spearmanr(conf[sel], err[sel])
+            rho, p = float(r.statistic), float(r.pvalue)
+        spearman = {"rho": rho, "p": p, "n": int(sel.sum())}
+        worst = [int(k) for k in np.argsort(np.where(np.isfinite(err), -err, np.inf), kind="stable")[:10]
+                 if np.isfinite(err[k])]
+        fig, axes = new_figure(1, 2, figsize=(12, 3.6), width_ratios=(2.4, 1))
+        ax = axes[0]
+        ax.plot(frames, np.where(auto, err, np.nan), lw=0.7, color=_STATUS_COLOURS["TRACKED"], label="tracked")
+        for st in ("MANUAL", "CORRECTED", "REJECTED"):
+            f = by[st][np.isfinite(err[by[st]])]
+            if f.size:
+                ax.scatter(f, err[f], s=14, marker="x" if st == "REJECTED" else "o",
+                           color=_STATUS_COLOURS[st], label=f"{st.lower()} ({f.size})", zorder=4)
+        ax.set_xlim(-0.01 * n - 0.5, 1.01 * n - 0.5)
+        ax.set_ylim(bottom=0)
+        ax.set_xlabel("frame")
+        ax.set_ylabel(f"NME (% of {label})")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+        t = per["TRACKED"]
+        ax.set_title("no tracked frame with a truth" if not t["n"] else
+                     f"tracked: mean {t['mean']:.2f}%, median {t['median']:.2f}%, max {t['max']:.2f}%", fontsize=10)
+        ax = axes[1]
+        ax.scatter(conf[sel], err[sel], s=4, alpha=0.5, color=_STATUS_COLOURS["TRACKED"])
+        ax.set_xlabel("confidence")
+        ax.set_ylabel("NME (%)")
+        ax.grid(alpha=0.3)
+        ax.set_title("Spearman rho: n/a" if rho is None else f"Spearman rho {rho:.2f} (n = {spearman['n']})",
+                     fontsize=10)
+        rep.add_figure("nme", fig, f"Mean point-to-point error of each frame against the ground truth, in % of the "
+                       f"truth's inter-ocular distance ({label}; {scheme.name}); right: the error against the "
+                       "confidence of the tracked and rejected frames, and their Spearman rank correlation (a good "
+                       "confidence is strongly negative).",
+                       data={"frames": frames, "nme": err, "normaliser": label, "per_status": per,
+                             "spearman": spearman, "worst": worst})
+        rep.add_table("nme_per_status", [[st.lower(), v["n"], v["mean"], v["median"], v["p90"], v["max"]]
+                                         for st, v in per.items() if v["n"]],
+                      header=["status", "frames", "mean %", "median %", "90th pct %", "max %"],
+                      caption=f"NME per status (% of the {label} distance)")
+        rep.add_json("nme", {"normaliser": label, "per_status": per, "spearman": spearman, "worst": worst})
+
+    # -- thumbnails
+    rep.add_heading("Least confident frames and frames to review")
+    picks = _thumbnail_frames(conf, status, review, has_lm, int(n_thumbnails))
+    thumbs = []
+    if picks:
+        try:
+            src = s.source()
+        except (OSError, ValueError) as exc:
+            rep.add_text(f"No thumbnails: {exc}")
+            src = None
+        if src is not None:
+            try:
+                images = [src.read(k) for k in picks]
+            finally:
+                src.close()
+            ncols = min(6, len(picks))
+            nrows = -(-len(picks) // ncols)
+            fig, axes = new_figure(nrows, ncols, figsize=(2.1 * ncols, 2.45 * nrows), squeeze=False)
+            for i, ax in enumerate(axes.ravel()):
+                if i >= len(picks):
+                    ax.set_axis_off()
+                    continue
+                k = picks[i]
+                _draw(ax, images[i], L[k], scheme, truth=None if T is None else T[k])
+                st = Status(status[k]).name
+                c = conf[k]
+                head = f"{k}: {st.lower()}" + ("" if not np.isfinite(c) else f" {c:.2f}")
+                if err is not None and np.isfinite(err[k]):
+                    head += f", NME {err[k]:.2f}%"
+                why = reasons.get(k, "")
+                head += "\n" + (f"review: {why.replace('tracker: ', '')}" if why else "lowest confidence")
+                ax.set_title(head, fontsize=7.5, color=_STATUS_COLOURS[st])
+                thumbs.append({"frame": k, "status": st, "confidence": float(c), "review": why,
+                               "nme": None if err is None else float(err[k])})
+            rep.add_figure("thumbnails", fig, f"The {len(picks)} lowest-confidence and to-review frames (most "
+                           "doubtful first), decoded from the video, with their landmarks"
+                           + ("; white crosses: the ground truth" if T is not None else "")
+                           + "; title: frame, status, confidence and why it is shown (its reason for review, or among the "
+                           "lowest confidences, those at least a few frames apart).",
+                           data={"frames": picks, "thumbnails": thumbs}, dpi=110)
+    else:
+        rep.add_text("No tracked frame to show.")
+    rep.add_json("thumbnails", picks)
+    return rep.write()
