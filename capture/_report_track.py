@@ -311,38 +311,56 @@ def _write(s, directory, *, truth, n_thumbnails, n_jumps, title):
 
     # -- confidence timeline
     rep.add_heading("Confidence over the video")
-    fig, ax = new_figure(figsize=(11, 3.6))
+    fig, (ax, ax2) = new_figure(2, 1, figsize=(11, 5.2), sharex=True, height_ratios=(1.6, 1))
     shown = np.where(auto, conf, np.nan)
     ax.plot(frames, shown, lw=0.7, color=_STATUS_COLOURS["TRACKED"], label="confidence (tracked)")
-    for st, marker in (("MANUAL", "|"), ("CORRECTED", "|")):
+    for st in ("MANUAL", "CORRECTED"):
         f = by[st]
         if f.size:
-            ax.scatter(f, np.full(f.size, 1.04), marker=marker, s=60, color=_STATUS_COLOURS[st],
+            ax.scatter(f, np.full(f.size, 1.04), marker="|", s=60, color=_STATUS_COLOURS[st],
                        label=f"{st.lower()} ({f.size})", zorder=4, clip_on=False)
+            for a in (ax, ax2):
+                a.vlines(f, 0, 1, transform=a.get_xaxis_transform(), colors=_STATUS_COLOURS[st], lw=0.4,
+                         alpha=0.35, zorder=0)
     f = by["REJECTED"]
     if f.size:
         ax.scatter(f, np.full(f.size, -0.04), marker="x", s=18, color=_STATUS_COLOURS["REJECTED"],
                    label=f"rejected ({f.size})", zorder=4, clip_on=False)
+    # below: the doubt, 1 - confidence, on a log scale (the dips of a confident track show)
+    doubt = np.clip(1.0 - shown, 1e-5, 1.0)
+    ax2.plot(frames, doubt, lw=0.7, color=_STATUS_COLOURS["TRACKED"])
     if review.size:
-        yv = np.where(np.isfinite(conf[review]), conf[review], 0.0)
+        # no confidence: 1 on an annotated frame (a person's landmarks), else 0
+        yv = np.where(np.isfinite(conf[review]), conf[review],
+                      np.where(np.isin(review, annotated), 1.0, 0.0))
         ax.scatter(review, yv, marker="v", s=22, facecolors="none", edgecolors="tab:orange",
                    label=f"to review ({review.size})", zorder=5)
+        ax2.scatter(review, np.clip(1.0 - yv, 1e-5, 1.0), marker="v", s=22, facecolors="none",
+                    edgecolors="tab:orange", zorder=5)
+    if f.size:
+        ax2.scatter(f, np.ones(f.size), marker="x", s=18, color=_STATUS_COLOURS["REJECTED"], zorder=4)
     none = by["NONE"]
     if none.size:  # runs of frames without landmarks, shaded
         br = np.flatnonzero(np.diff(none) > 1)
         starts, stops = np.r_[none[0], none[br + 1]], np.r_[none[br], none[-1]]
         for a, b in zip(starts, stops):
-            ax.axvspan(a - 0.5, b + 0.5, color="#dddddd", lw=0, zorder=0)
+            for x in (ax, ax2):
+                x.axvspan(a - 0.5, b + 0.5, color="#dddddd", lw=0, zorder=0)
     ax.set_xlim(-0.01 * n - 0.5, 1.01 * n - 0.5)
     ax.set_ylim(-0.08, 1.08)
-    ax.set_xlabel("frame")
     ax.set_ylabel("confidence")
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower left", fontsize=8, ncol=5, framealpha=0.8)
+    fig.legend(loc="outside upper center", fontsize=8, ncol=5, frameon=False)
+    ax2.set_yscale("log")
+    ax2.set_ylim(1e-5, 1.5)
+    ax2.set_xlabel("frame")
+    ax2.set_ylabel("1 - confidence")
+    ax2.grid(alpha=0.3)
     rep.add_figure("confidence_timeline", fig, "Confidence of each tracked frame (1: the calibrated predicted "
                    "error is 0; 0.5 at 5% of the face's radius); ticks above: annotated frames (manual, "
-                   "corrected); crosses below: rejected frames; triangles: frames to review; grey: frames "
-                   "without landmarks.",
+                   "corrected; faint lines through both panels); crosses: rejected frames; triangles: frames to "
+                   "review; grey: frames without landmarks. Below, 1 - confidence on a log scale (clipped at "
+                   "1e-5), where the dips of a confident track show.",
                    data={"frames": frames, "confidence": conf, "status": status,
                          "manual": by["MANUAL"], "corrected": by["CORRECTED"], "rejected": by["REJECTED"],
                          "review": review, "review_reasons": {int(k): v for k, v in reasons.items()}})

@@ -166,6 +166,15 @@ def test_report_of_an_untracked_session_and_bad_truth(sample_dir, tmp_path, caps
     assert "short.npy: expected landmarks of the session's shape (430, 68, 2)" in err
     assert main(["report-track", str(s), "--out", str(out), "--truth", str(tmp_path / "none.npz")]) == 2
     assert "none.npz: no such ground-truth file" in capsys.readouterr().err
+    # tracked frames but the video gone: the report is written, without thumbnails, and says why
+    with Session.open(s, mode="r+") as ses:
+        ses.set_landmarks([5, 50], ses.landmarks[[0, 0]], status=Status.TRACKED, source="test",
+                          confidence=np.array([0.5, 0.6], np.float32))
+    (tmp_path / "clip.avi").unlink()
+    assert main(["report-track", str(s), "--out", str(out)]) == 0
+    rep, fig = _figures(out)
+    assert rep["thumbnails"] == [5, 50] and "thumbnails" not in fig
+    assert "No thumbnails" in (out / "index.html").read_text() and "video is missing" in (out / "index.html").read_text()
 
 
 def test_track_several_sessions_one_report_folder_each(sample_dir, tmp_path, capsys):
