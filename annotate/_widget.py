@@ -2,9 +2,9 @@
 
 Frame slider synced with the viewer's frame axis; previous/next buttons over flagged,
 unannotated, low-confidence or annotated frames; accept, undo, place the mean shape, save;
-"retrain and track" runs the tracker in a napari ``thread_worker`` with napari's progress
-bar. Dragging points in the ``landmarks`` layer edits the session at once (a frame a human
-annotated asks first).
+"retrain and track" runs the tracker in a napari ``thread_worker`` with a determinate napari
+progress bar (frames tracked of frames to track). Dragging points in the ``landmarks`` layer
+edits the session at once (a frame a human annotated asks first).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from qtpy.QtCore import QEvent, Qt
+from qtpy.QtCore import QEvent, QObject, Qt, Signal, Slot
 from qtpy.QtWidgets import (
     QComboBox,
     QDoubleSpinBox,
@@ -30,6 +30,38 @@ from . import _logic
 from ._viewer import EDGES_LAYER, IMAGE_LAYER, POINTS_LAYER, points_layer_kwargs
 
 __all__ = ["AnnotateWidget"]
+
+
+class _TrackProgress(QObject):
+    """A napari progress bar fed with ``(frames_done, frames_total)`` from the tracker's thread.
+
+    ``changed`` is emitted in the worker; the slot runs in the GUI thread (queued connection).
+    """
+
+    changed = Signal(int, int)
+
+    def __init__(self, desc, parent=None):
+        from napari.utils import progress
+
+        super().__init__(parent)
+        self.bar = progress(total=0, desc=desc)
+        self.done = self.total = 0
+        self.changed.connect(self.apply)
+
+    @Slot(int, int)
+    def apply(self, done, total):
+        if self.bar is None:
+            return
+        if total != self.bar.total:
+            self.bar.total = int(total)
+        self.bar.update(int(done) - self.bar.n)
+        self.done, self.total = int(done), int(total)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
 
 _KIND_LABELS = {
     "flagged": "flagged for review",
@@ -480,14 +512,18 @@ class AnnotateWidget(QWidget):
         self.close_session()
         self._enable(False)
         self.say("tracking...")
+        relay = _TrackProgress(f"tracking {path.name}", parent=self)  # determinate: frames done / total
+        kwargs["progress_callback"] = relay.changed.emit  # emitted in the worker, applied in the GUI thread
 
-        @thread_worker(progress={"desc": f"tracking {path.name}"})
+        @thread_worker
         def _run():
             return track_session(path, **kwargs)
 
         worker = _run()
+        worker.finished.connect(relay.close)
         worker.returned.connect(self._tracking_done)
         worker.errored.connect(self._tracking_failed)
+        self.track_progress = relay
         self._worker = worker
         worker.start()
         return worker

@@ -470,7 +470,7 @@ def _worker_unit(unit):
 
 
 def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fitter_options=None,
-                 open_frames=None) -> TrackResult:
+                 open_frames=None, progress_callback=None) -> TrackResult:
     """Track a sequence from its annotated frames.
 
     Parameters
@@ -490,6 +490,9 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
         Passed to the fitter when training.
     open_frames : callable, optional
         ``open_frames() -> FrameSource``, for workers (default: use ``frames``, an array or re-openable).
+    progress_callback : callable, optional
+        ``progress_callback(frames_done, frames_total)``, called from this thread as work units
+        finish (at most about 20 times a second, always once at the end).
 
     Returns
     -------
@@ -535,7 +538,15 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
     units = _units(n, anchors)
     n_fitted = 0
     t1 = time.perf_counter()
-    bar = tqdm(total=n - len(anchors), desc="tracking", unit="frame", disable=None if progress is None else not progress)
+    n_total = n - len(anchors)
+    bar = tqdm(total=n_total, desc="tracking", unit="frame", disable=None if progress is None else not progress)
+    last_call = [-np.inf]
+
+    def report(done, *, final=False):
+        now = time.perf_counter()
+        if progress_callback is not None and (final or now - last_call[0] >= 0.05):
+            last_call[0] = now
+            progress_callback(int(done), int(n_total))
 
     def store(out):
         nonlocal n_fitted
@@ -543,6 +554,7 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
         L[idx], res[idx], dist[idx], failed[idx], reinit[idx], direction[idx] = S, R, D, F, I, Dir
         n_fitted += len(idx)
         bar.update(len(idx))
+        report(min(n_fitted, n_total))
 
     try:
         if int(workers) == 1 or len(units) < 2:
@@ -571,6 +583,7 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
                     _WORKER.clear()
     finally:
         bar.close()
+    report(n_total, final=True)
     seconds = time.perf_counter() - t1
     tracked = direction != -2
     pred = np.full(n, np.nan, np.float32)
@@ -588,7 +601,7 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
 
 # ---------------------------------------------------------------------------- sessions
 def track_session(session, *, workers=1, progress=None, fitter_options=None, n_review=20,
-                  source="tracker:aam") -> TrackResult:
+                  source="tracker:aam", progress_callback=None) -> TrackResult:
     """Retrain from a session's manual and corrected frames and track every other frame.
 
     Manual and corrected landmarks are never overwritten. Tracked frames get status ``TRACKED``
@@ -611,6 +624,9 @@ def track_session(session, *, workers=1, progress=None, fitter_options=None, n_r
         Frames to mark "to review".
     source : str
         Recorded as the landmarks' source.
+    progress_callback : callable, optional
+        ``progress_callback(frames_done, frames_total)`` as frames are tracked (see
+        :func:`track_frames`; at most about 20 calls a second).
 
     Returns
     -------
@@ -622,7 +638,7 @@ def track_session(session, *, workers=1, progress=None, fitter_options=None, n_r
     if not isinstance(session, Session):
         with Session.open(session, mode="r+") as s:
             return track_session(s, workers=workers, progress=progress, fitter_options=fitter_options,
-                                 n_review=n_review, source=source)
+                                 n_review=n_review, source=source, progress_callback=progress_callback)
     if session.mode != "r+":
         raise ValueError(f"session: {session.path} is open read-only; open it with mode='r+'")
     status = session.status
@@ -638,7 +654,7 @@ def track_session(session, *, workers=1, progress=None, fitter_options=None, n_r
     src = session.source()
     try:
         result = track_frames(src, anchors, workers=workers, progress=progress, fitter_options=fitter_options,
-                              open_frames=session.source)
+                              open_frames=session.source, progress_callback=progress_callback)
     finally:
         src.close()
     fitted = (result.direction != -2) & (result.direction != 0) & ~protected
