@@ -6,12 +6,13 @@ It runs the same stable command chain a user runs by hand::
     facedisk landmarks import OUT/session.h5 --pts sample_videos/bootstrap
     facedisk track OUT/session.h5
     facedisk landmarks export OUT/session.h5 --npy OUT/tracked.npy
+    facedisk report-track OUT/session.h5 --out OUT/report/tracking --truth TRUTH.npz
     facedisk build OUT/session.h5 --out OUT/bundle.h5 --report OUT/report
     facedisk inspect OUT/bundle.h5 --json
     facedisk synth OUT/bundle.h5 --at X,Y --out OUT/face.png
     facedisk animate OUT/bundle.h5 --path ... --out OUT/clip.mp4
 
-and scores the tracked landmarks against the sample's exact ground truth.
+the tracking report scoring the tracked landmarks against the sample's exact ground truth.
 """
 
 from __future__ import annotations
@@ -52,28 +53,18 @@ def _step(title: str, argv: list[str]) -> None:
     print(f"   ({time.perf_counter() - t0:.1f} s)", flush=True)
 
 
-def _score(tracked_npy: Path, truth_npz: Path, out_json: Path) -> dict:
-    import numpy as np
-
-    tracked = np.load(tracked_npy, allow_pickle=False)
-    truth = np.load(truth_npz, allow_pickle=False)["landmarks"]
-    if tracked.shape != truth.shape:
-        raise ValueError(f"{tracked_npy}: shape {tracked.shape} does not match the truth {truth.shape}")
-    # iBUG 68: eye centres from the 6 points of each eye (36-41, 42-47).
-    iod = np.linalg.norm(truth[:, 36:42].mean(1) - truth[:, 42:48].mean(1), axis=1)
-    have = np.isfinite(tracked).all(axis=(1, 2))
-    nme = np.linalg.norm(tracked - truth, axis=2).mean(1) / iod
-    scored = nme[have]
-    figures = {
-        "frames": int(len(truth)),
-        "frames_with_landmarks": int(have.sum()),
-        "nme_mean_percent": float(100 * scored.mean()) if scored.size else None,
-        "nme_median_percent": float(100 * np.median(scored)) if scored.size else None,
-        "failure_rate_percent": float(100 * (scored > 0.08).mean()) if scored.size else None,
-        "normaliser": "inter-ocular distance (eye centres, iBUG 36-41 and 42-47)",
+def _tracking_figures(report_json: Path) -> dict:
+    """The tracking report's error figures against the truth (tracked frames)."""
+    r = json.loads(report_json.read_text())
+    tracked = r["nme"]["per_status"]["TRACKED"]
+    return {
+        "tracked_frames": tracked["n"],
+        "nme_mean_percent": tracked["mean"],
+        "nme_median_percent": tracked["median"],
+        "nme_max_percent": tracked["max"],
+        "normaliser": r["nme"]["normaliser"],
+        "confidence_error_spearman": r["nme"]["spearman"]["rho"],
     }
-    out_json.write_text(json.dumps(figures, indent=2))
-    return figures
 
 
 def _run(args) -> int:
@@ -98,15 +89,18 @@ def _run(args) -> int:
     if args.workers:
         track += ["--workers", str(args.workers)]
     _step("track the video from the annotated frames", track)
-    tracked = out / "tracked.npy"
-    _step("export the tracked landmarks", ["landmarks", "export", str(session), "--npy", str(tracked)])
-    score = _score(tracked, truth, out / "tracking_score.json")
-    print("   tracking against the exact ground truth:", json.dumps(score))
+    _step("export the tracked landmarks", ["landmarks", "export", str(session), "--npy", str(out / "tracked.npy")])
+    tracking_report = out / "report" / "tracking"
+    _step("report on the tracking, against the exact ground truth",
+          ["report-track", str(session), "--out", str(tracking_report), "--truth", str(truth)])
+    print("   tracking against the exact ground truth:",
+          json.dumps(_tracking_figures(tracking_report / "report.json")))
     bundle = out / "bundle.h5"
     _step("build the control disk", ["build", str(session), "--out", str(bundle), "--report", str(out / "report")])
     _step("inspect the bundle", ["inspect", str(bundle), "--json"])
     _step("synthesize a still", ["synth", str(bundle), "--at", "0.6,0.2", "--out", str(out / "face.png")])
     path = "0,0:0.9,0:0,0.9:-0.9,0:0,-0.9:0,0"
     _step("animate a path across the disk", ["animate", str(bundle), "--path", path, "--out", str(out / "clip.mp4")])
-    print(f"\ndemo finished in {time.perf_counter() - t0:.0f} s; open {out / 'report' / 'index.html'}")
+    print(f"\ndemo finished in {time.perf_counter() - t0:.0f} s; open {out / 'report' / 'index.html'} "
+          f"(and {tracking_report / 'index.html'})")
     return 0
