@@ -213,7 +213,7 @@ def main() -> None:
     # ------------------------------------------------------------------ sample actor
     sa = load_sample_actor(args.sample)
     if sa is not None:
-        (s_images, s_L), t_dec = (sa, None)
+        s_images, s_L = sa
         n = len(s_images)
         cut = int(round(0.8 * n))
         h0, w0 = s_images[0].shape[:2]

@@ -362,7 +362,6 @@ class _Level:
         A, t, p = self.project(shape)
         n = 0
         converged = False
-        k = self.n_shape
         lim = clamp * self.sigma
         for n in range(1, max_iter + 1):
             tex = self.sample(img, A, t, p)

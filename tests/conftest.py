@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -26,3 +28,22 @@ def sample_dir() -> Path:
     if not (SAMPLE_DIR / "sample_actor.mp4").is_file():
         pytest.skip(f"sample actor not found in {SAMPLE_DIR}")
     return SAMPLE_DIR
+
+
+_PROBE = "from qtpy.QtWidgets import QApplication; app = QApplication([]); print('ok')"
+
+
+@pytest.fixture(scope="module")
+def qt_display():
+    """Skip unless napari imports and a Qt application can start on this display."""
+    pytest.importorskip("napari", reason="napari is not installed (pip install 'facedisk[gui]')")
+    pytest.importorskip("qtpy", reason="qtpy is not installed (pip install 'facedisk[gui]')")
+    if sys.platform.startswith("linux") and not os.environ.get("DISPLAY") and os.environ.get(
+        "QT_QPA_PLATFORM", ""
+    ) not in ("offscreen",):
+        pytest.skip("no display: install Xvfb (pytest-xvfb then starts one) or set DISPLAY")
+    # A Qt platform plugin that cannot load aborts the process: probe in a subprocess first.
+    r = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=60)
+    if r.returncode != 0 or "ok" not in r.stdout:
+        tail = (r.stderr or r.stdout).strip().splitlines()[-1:] or ["(no output)"]
+        pytest.skip(f"Qt cannot start on this display (missing xcb libraries?): {tail[0]}")

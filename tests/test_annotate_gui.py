@@ -4,42 +4,17 @@ layer, navigation, the mean shape, retrain-and-track in a worker. Needs napari, 
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from _gui import GUI_MARKS, process_events
+
 from _annotate_helpers import N_FRAMES, SIZE, base_shape, make_session
 
-pytestmark = [
-    pytest.mark.gui,
-    # napari 0.9.2 and npe2 0.10 still use pydantic-1 style options that pydantic 2.14 deprecates.
-    pytest.mark.filterwarnings("ignore:`json_encoders` is deprecated:DeprecationWarning"),
-    pytest.mark.filterwarnings("ignore:Using extra keyword arguments on `Field` is deprecated:DeprecationWarning"),
-    pytest.mark.filterwarnings("ignore:`allow_mutation` is deprecated:DeprecationWarning"),
-]
-
-_PROBE = "from qtpy.QtWidgets import QApplication; app = QApplication([]); print('ok')"
-
-
-@pytest.fixture(scope="module")
-def qt_display():
-    """Skip unless napari imports and a Qt application can start on this display."""
-    pytest.importorskip("napari", reason="napari is not installed (pip install 'facedisk[gui]')")
-    pytest.importorskip("qtpy", reason="qtpy is not installed (pip install 'facedisk[gui]')")
-    if sys.platform.startswith("linux") and not os.environ.get("DISPLAY") and os.environ.get(
-        "QT_QPA_PLATFORM", ""
-    ) not in ("offscreen",):
-        pytest.skip("no display: install Xvfb (pytest-xvfb then starts one) or set DISPLAY")
-    # A Qt platform plugin that cannot load aborts the process: probe in a subprocess first.
-    r = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=60)
-    if r.returncode != 0 or "ok" not in r.stdout:
-        tail = (r.stderr or r.stdout).strip().splitlines()[-1:] or ["(no output)"]
-        pytest.skip(f"Qt cannot start on this display (missing xcb libraries?): {tail[0]}")
+pytestmark = GUI_MARKS
 
 
 @pytest.fixture
@@ -64,12 +39,6 @@ def workstation(qt_display, tmp_path):
         viewer.close()
 
 
-def _process(n=3):
-    from qtpy.QtWidgets import QApplication
-
-    for _ in range(n):
-        QApplication.processEvents()
-
 
 def _session_state(path):
     from capture import Session
@@ -89,7 +58,7 @@ def test_layers_slider_and_lazy_video(workstation):
     assert len(pts.data) == int(np.isfinite(shapes[..., 0]).sum())
     assert viewer.dims.nsteps[0] == N_FRAMES
     widget.set_frame(6)
-    _process()
+    process_events()
     assert widget.slider.value() == 6 and "6 / 11" in widget.frame_label.text()
     assert "tracked" in widget.info.text() and "0.60" in widget.info.text()
     widget.slider.setValue(4)  # the slider drives the viewer too
@@ -212,7 +181,7 @@ def test_retrain_and_track_runs_in_a_worker(workstation, monkeypatch):
     assert not widget.track_btn.isEnabled()
     t0 = time.time()
     while widget._worker is not None and time.time() - t0 < 20:
-        _process()
+        process_events()
         time.sleep(0.01)
     assert calls == [path]
     assert widget.track_btn.isEnabled() and "tracked 5 frames" in widget.message.text()
@@ -246,7 +215,7 @@ def test_shortcuts_save_and_suggest(workstation, monkeypatch):
     widget.suggest_btn.click()
     t0 = time.time()
     while widget._worker is not None and time.time() - t0 < 20:
-        _process()
+        process_events()
         time.sleep(0.01)
     _, _, reasons, _ = _session_state(path)
     assert reasons.get(3) == "suggest: annotate" and reasons.get(8) == "suggest: annotate"
@@ -274,7 +243,7 @@ def test_edits_are_refused_while_tracking(workstation, monkeypatch):
     release.set()
     t0 = time.time()
     while widget._worker is not None and time.time() - t0 < 20:
-        _process()
+        process_events()
         time.sleep(0.01)
     lm, st, _, _ = _session_state(path)
     assert_allclose(lm[3], shapes[3], atol=1e-4) and st[3] == 2
@@ -326,7 +295,7 @@ def test_napari_finds_the_reader_and_the_widget(qt_display, tmp_path):
 def _wait(widget, timeout=120):
     t0 = time.time()
     while widget._worker is not None and time.time() - t0 < timeout:
-        _process()
+        process_events()
         time.sleep(0.02)
     assert widget._worker is None, "the worker did not finish"
 

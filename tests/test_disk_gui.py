@@ -13,31 +13,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-pytestmark = [
-    pytest.mark.gui,
-    # napari 0.9.2 and npe2 0.10 still use pydantic-1 style options that pydantic 2.14 deprecates.
-    pytest.mark.filterwarnings("ignore:`json_encoders` is deprecated:DeprecationWarning"),
-    pytest.mark.filterwarnings("ignore:Using extra keyword arguments on `Field` is deprecated:DeprecationWarning"),
-    pytest.mark.filterwarnings("ignore:`allow_mutation` is deprecated:DeprecationWarning"),
-]
+from _gui import GUI_MARKS, process_events
 
-_PROBE = "from qtpy.QtWidgets import QApplication; app = QApplication([]); print('ok')"
-
-
-@pytest.fixture(scope="module")
-def qt_display():
-    """Skip unless napari imports and a Qt application can start on this display."""
-    pytest.importorskip("napari", reason="napari is not installed (pip install 'facedisk[gui]')")
-    pytest.importorskip("qtpy", reason="qtpy is not installed (pip install 'facedisk[gui]')")
-    if sys.platform.startswith("linux") and not os.environ.get("DISPLAY") and os.environ.get(
-        "QT_QPA_PLATFORM", ""
-    ) not in ("offscreen",):
-        pytest.skip("no display: install Xvfb (pytest-xvfb then starts one) or set DISPLAY")
-    # A Qt platform plugin that cannot load aborts the process: probe in a subprocess first.
-    r = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=60)
-    if r.returncode != 0 or "ok" not in r.stdout:
-        tail = (r.stderr or r.stdout).strip().splitlines()[-1:] or ["(no output)"]
-        pytest.skip(f"Qt cannot start on this display (missing xcb libraries?): {tail[0]}")
+pytestmark = GUI_MARKS
 
 
 @pytest.fixture(scope="module")
@@ -66,12 +44,6 @@ def disk_view(qt_display, bundle_path):
         viewer.close()
 
 
-def _process(n=3):
-    from qtpy.QtWidgets import QApplication
-
-    for _ in range(n):
-        QApplication.processEvents()
-
 
 class _Event:
     """What napari's drag callbacks read: ``type`` and ``position`` (canvas (row, col))."""
@@ -96,8 +68,8 @@ def test_layers_and_panel(disk_view, bundle_path):
     # a planted point on the ray of direction 1: the read-out names it, the face is the bundle's
     a = b.disk.angles[1]
     widget.set_point([0.7 * np.cos(a), 0.7 * np.sin(a)])
-    _process()
-    assert f"nearest direction: <b>1</b>" in widget.readout.text()
+    process_events()
+    assert "nearest direction: <b>1</b>" in widget.readout.text()
     assert "radius 0.700" in widget.readout.text()
     want = b.synthesize(np.round(widget.xy, 2), size=widget.face_size)[0][..., ::-1]
     assert_allclose(viewer.layers["face"].data, want)
@@ -152,7 +124,7 @@ def test_waypoints_play_and_export(disk_view, tmp_path):
     assert widget.play() and widget.timer.isActive()
     t0 = time.time()
     while widget.timer.isActive() and time.time() - t0 < 10:
-        _process()
+        process_events()
         time.sleep(0.01)
     assert not widget.timer.isActive()
     assert_allclose(widget.xy, [0.0, 0.6], atol=1e-9)  # at the path's end

@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import time
 
-
 from _annotate_helpers import make_session
 
-from test_disk_gui import _process, pytestmark, qt_display  # noqa: F401  (the shared skip logic)
+from _gui import GUI_MARKS, process_events
+
+pytestmark = GUI_MARKS
 
 
-def test_retrain_and_track_progress_is_determinate(qt_display, tmp_path, monkeypatch):  # noqa: F811
+def test_retrain_and_track_progress_is_determinate(qt_display, tmp_path, monkeypatch):
     import capture
     from annotate._viewer import _open_viewer
 
@@ -33,9 +34,9 @@ def test_retrain_and_track_progress_is_determinate(qt_display, tmp_path, monkeyp
         bar.events.value.connect(lambda e: seen.append((bar.n, bar.total)))
         t0 = time.time()
         while widget._worker is not None and time.time() - t0 < 20:
-            _process()
+            process_events()
             time.sleep(0.01)
-        _process()
+        process_events()
         assert (relay.done, relay.total) == (100, 100)
         assert seen and seen[-1] == (100, 100) and all(t == 100 for _, t in seen)
         assert [n for n, _ in seen] == sorted(n for n, _ in seen)
