@@ -19,8 +19,8 @@ COMMAND_MODULES = (
     "capture._cli_build",  # build, inspect, synth, animate
     "capture._cli_sample",  # sample-actor
     "annotate._cli_gui",  # annotate (napari, loaded lazily)
-    "annotate._cli_demo",  # demo: the main job on the shipped sample
     "annotate._cli_disk",  # disk: the interactive control disk (napari, loaded lazily)
+    "annotate._cli_demo",  # demo: the main job on the shipped sample
 )
 
 
