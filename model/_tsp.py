@@ -296,6 +296,22 @@ def _phase_cuts(W: np.ndarray, threshold: float) -> list[np.ndarray]:
     return cuts
 
 
+def _new_cut(S, n: int, iu: np.ndarray, ju: np.ndarray, seen: set) -> np.ndarray | None:
+    """The edges crossing the cut of the city set ``S``, or None when the cut is trivial or in ``seen``.
+
+    ``S`` and its complement give the same cut: the side without city 0 is the key kept in ``seen``.
+    """
+    inside = np.zeros(n, dtype=bool)
+    inside[np.asarray(S)] = True
+    if inside[0]:
+        inside = ~inside
+    key = inside.tobytes()
+    if key in seen or not inside.any() or inside.all():
+        return None
+    seen.add(key)
+    return np.flatnonzero(inside[iu] != inside[ju])
+
+
 def _separate(n: int, iu: np.ndarray, ju: np.ndarray, x: np.ndarray, add_cut) -> bool:
     """Add the subtour cuts that the LP solution ``x`` (one value per edge ``iu, ju``) violates.
 
@@ -383,15 +399,10 @@ def _milp_highs(D: np.ndarray, time_limit, t0):
 
     def add_cut(S) -> bool:
         nonlocal n_cuts
-        inside = np.zeros(n, dtype=bool)
-        inside[np.asarray(S)] = True
-        if inside[0]:
-            inside = ~inside  # S and its complement give the same cut
-        key = inside.tobytes()
-        if key in seen or not inside.any() or inside.all():
+        cross = _new_cut(S, n, iu, ju, seen)
+        if cross is None:
             return False
-        seen.add(key)
-        model.add_cut(np.flatnonzero(inside[iu] != inside[ju]))
+        model.add_cut(cross)
         n_cuts += 1
         return True
 
@@ -458,15 +469,9 @@ def _milp_scipy(D: np.ndarray, time_limit, t0):
     n_solves = 0
 
     def add_cut(S) -> bool:
-        inside = np.zeros(n, dtype=bool)
-        inside[np.asarray(S)] = True
-        if inside[0]:
-            inside = ~inside  # S and its complement give the same cut
-        key = inside.tobytes()
-        if key in seen or not inside.any() or inside.all():
+        cross = _new_cut(S, n, iu, ju, seen)
+        if cross is None:
             return False
-        seen.add(key)
-        cross = np.flatnonzero(inside[iu] != inside[ju])
         cuts.append(csr_matrix((np.ones(cross.size), (np.zeros(cross.size, dtype=np.int64), cross)),
                                shape=(1, n_e)))
         return True
