@@ -24,8 +24,8 @@ def register(subparsers):
     p.add_argument(
         "--path",
         default=None,
-        metavar="X,Y;X,Y;...",
-        help="waypoints to start with (semicolon-separated points)",
+        metavar="X1,Y1:X2,Y2:...",
+        help="waypoints to start with (as for 'facedisk animate --path'; ';' also separates)",
     )
     p.add_argument(
         "--screenshot",
@@ -36,24 +36,17 @@ def register(subparsers):
     p.set_defaults(func=_run)
 
 
-def _point(text, name):
-    try:
-        x, y = (float(v) for v in text.split(","))
-    except ValueError:
-        raise ValueError(f"{name}: expected X,Y (two numbers), got {text!r}") from None
-    return x, y
-
-
 def _run(args) -> int:
     path = args.bundle
     if not path.is_file():
         raise OSError(f"{path}: no such bundle file")
-    at = _point(args.at, "--at") if args.at else None
-    waypoints = [_point(t, "--path") for t in args.path.split(";") if t.strip()] if args.path else []
-    try:
-        import napari
-    except ImportError as exc:  # pragma: no cover - depends on the install
-        raise OSError(f"napari is not installed ({exc}); pip install 'facedisk[gui]'") from exc
+    from capture._cli_build import parse_point, parse_points
+
+    at = parse_point(args.at) if args.at else None
+    waypoints = parse_points(args.path, min_points=1) if args.path else []
+    from ._gui_cli import import_napari, window_screenshot
+
+    napari = import_napari()
 
     from ._disk_viewer import _open_disk
 
@@ -64,16 +57,7 @@ def _run(args) -> int:
         if at is not None:
             widget.set_point(at)
         if args.screenshot is not None:
-            from qtpy.QtWidgets import QApplication
-
-            viewer.window.resize(1400, 780)
-            for _ in range(5):
-                QApplication.processEvents()
-            viewer.reset_view()
-            for _ in range(3):
-                QApplication.processEvents()
-            viewer.screenshot(str(args.screenshot), canvas_only=False)
-            print(f"wrote {args.screenshot}")
+            window_screenshot(viewer, args.screenshot, size=(1400, 780))
             return 0
         napari.run()
     finally:

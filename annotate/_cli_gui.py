@@ -42,10 +42,9 @@ def _run(args) -> int:
     from capture import Session
 
     Session.open(path, "r+").close()  # OSError now, before any window, when another process writes it
-    try:
-        import napari
-    except ImportError as exc:  # pragma: no cover - depends on the install
-        raise OSError(f"napari is not installed ({exc}); pip install 'facedisk[gui]'") from exc
+    from ._gui_cli import import_napari, window_screenshot
+
+    napari = import_napari()
 
     from ._viewer import _open_viewer
 
@@ -57,14 +56,7 @@ def _run(args) -> int:
                 raise ValueError(f"--frame: expected 0 <= frame < {n}, got {args.frame}")
             widget.set_frame(args.frame)
         if args.screenshot is not None:
-            from qtpy.QtWidgets import QApplication
-
-            viewer.window.resize(1400, 860)
-            for _ in range(5):
-                QApplication.processEvents()
-            viewer.reset_view()
-            viewer.screenshot(str(args.screenshot), canvas_only=False)
-            print(f"wrote {args.screenshot}")
+            window_screenshot(viewer, args.screenshot, size=(1400, 860))
             return 0
         napari.run()
     finally:

@@ -8,18 +8,21 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def _point(text: str):
+def parse_point(text: str, name: str = "--at"):
+    """``"X,Y"`` -> ``(x, y)`` floats; a ValueError naming the option otherwise."""
     try:
         x, y = (float(v) for v in text.split(","))
     except ValueError:
-        raise ValueError(f"expected a disk point X,Y (e.g. 0.6,0.2), got {text!r}") from None
+        raise ValueError(f"{name}: expected a disk point X,Y (e.g. 0.6,0.2), got {text!r}") from None
     return x, y
 
 
-def _points(text: str):
-    pts = [_point(p) for p in text.split(":") if p.strip()]
-    if len(pts) < 2:
-        raise ValueError(f"--path: expected at least two points X1,Y1:X2,Y2, got {text!r}")
+def parse_points(text: str, name: str = "--path", *, min_points: int = 2):
+    """``"X1,Y1:X2,Y2:..."`` (``;`` also separates) -> a list of ``(x, y)``."""
+    pts = [parse_point(p, name) for p in text.replace(";", ":").split(":") if p.strip()]
+    if len(pts) < min_points:
+        count = {1: "one point", 2: "two points"}.get(min_points, f"{min_points} points")
+        raise ValueError(f"{name}: expected at least {count} X1,Y1:X2,Y2, got {text!r}")
     return pts
 
 
@@ -107,7 +110,7 @@ def _synth(args) -> int:
 
     from model import load_bundle
 
-    x, y = _point(args.at)
+    x, y = parse_point(args.at)
     if args.size < 16:
         raise ValueError(f"--size: expected at least 16 pixels, got {args.size}")
     b = load_bundle(args.bundle)
@@ -123,7 +126,7 @@ def _synth(args) -> int:
 def _animate(args) -> int:
     from model import load_bundle
 
-    pts = _points(args.path)
+    pts = parse_points(args.path)
     if args.frames_per_segment < 1:
         raise ValueError(f"--frames-per-segment: expected a positive integer, got {args.frames_per_segment}")
     if args.size < 16:
