@@ -57,7 +57,7 @@ def _open_disk(bundle_path, *, viewer=None, show: bool = True):
     """:func:`open_disk`, returning ``(viewer, widget)``."""
     import napari
 
-    from model import load_bundle
+    from facedisk.model import load_bundle
 
     from . import _disk_widget as dw
 

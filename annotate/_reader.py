@@ -23,7 +23,7 @@ def is_session_file(path) -> bool:
 
         if not h5py.is_hdf5(p):
             return False
-        from capture import Session
+        from facedisk.capture import Session
 
         s = Session.open(p, "r")
     except Exception:  # noqa: BLE001 - any failure means "not ours": napari tries another reader

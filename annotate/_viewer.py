@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _logic
+from . import _edit as _logic
 
 __all__ = ["VideoFrames", "open_session", "points_layer_kwargs", "session_layer_data"]
 
@@ -117,7 +117,7 @@ class VideoFrames:
 
 def _read_session(path):
     """Arrays and the frame source of a session (opened read-only, closed again)."""
-    from capture import Session
+    from facedisk.capture import Session
 
     with Session.open(path, "r") as s:
         landmarks = np.array(s.landmarks, dtype=np.float64)

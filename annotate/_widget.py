@@ -26,7 +26,7 @@ from qtpy.QtWidgets import (
     QWidget,
 )
 
-from . import _logic
+from . import _edit as _logic
 from ._viewer import EDGES_LAYER, IMAGE_LAYER, POINTS_LAYER, points_layer_kwargs
 
 __all__ = ["AnnotateWidget"]
@@ -252,7 +252,7 @@ class AnnotateWidget(QWidget):
 
     def attach(self, session_path) -> None:
         """Open ``session_path`` for editing and connect to its layers in the viewer."""
-        from capture import Session
+        from facedisk.capture import Session
 
         self.session_path = Path(session_path)
         self.session = Session.open(self.session_path, "r+")
@@ -412,7 +412,7 @@ class AnnotateWidget(QWidget):
             text = f"no frame {_KIND_LABELS[kind]}"
             if kind == "low_confidence":
                 text += f" (below {self.threshold.value():.2f})"
-                from capture import Status
+                from facedisk.capture import Status
 
                 tracked = np.flatnonzero((c.status == int(Status.TRACKED)) & np.isfinite(c.confidence))
                 if tracked.size:
@@ -503,7 +503,7 @@ class AnnotateWidget(QWidget):
         """
         from napari.qt.threading import thread_worker
 
-        from capture import track_session
+        from facedisk.annotate import track_session
 
         if self._busy():
             return None
@@ -537,7 +537,7 @@ class AnnotateWidget(QWidget):
         """
         from napari.qt.threading import thread_worker
 
-        from capture import suggest_frames
+        from facedisk.annotate import suggest_frames
 
         if self._busy():
             return None
@@ -574,7 +574,7 @@ class AnnotateWidget(QWidget):
         return worker
 
     def _reopen(self) -> None:
-        from capture import Session
+        from facedisk.capture import Session
 
         self.session = Session.open(self.session_path, "r+")
         self.controller.session = self.session
@@ -655,7 +655,7 @@ class AnnotateWidget(QWidget):
 
     def _update_summary(self) -> None:
         c = self.controller
-        from capture import Status
+        from facedisk.capture import Status
 
         counts = {s.name.lower(): int(np.sum(c.status == int(s))) for s in Status}
         flagged = int(np.sum(_logic.navigation_mask(c.status, kind="flagged", review=c.review)))
@@ -665,7 +665,7 @@ class AnnotateWidget(QWidget):
 
     @staticmethod
     def _status_name(code) -> str:
-        from capture import Status
+        from facedisk.capture import Status
 
         return Status(int(code)).name.lower()
 

@@ -4,10 +4,10 @@ contributions:
   commands:
     - id: facedisk.read_session
       title: Open a facedisk session
-      python_name: annotate._reader:get_reader
+      python_name: facedisk.annotate._reader:get_reader
     - id: facedisk.annotate_widget
       title: facedisk annotation
-      python_name: annotate._widget:AnnotateWidget
+      python_name: facedisk.annotate._widget:AnnotateWidget
   readers:
     - command: facedisk.read_session
       filename_patterns: ["*.h5", "*.hdf5"]

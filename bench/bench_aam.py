@@ -33,7 +33,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 if len(sys.argv) > 1 and sys.argv[1] == "--_render":  # child: one core, single-threaded libraries
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -92,7 +91,7 @@ def rms(x) -> float:
 
 def heldout(model, images, L):
     """Shape / texture RMS of the model and of the mean model (c = 0, same pose and photometry)."""
-    from model._procrustes import apply_similarity
+    from facedisk.model._procrustes import apply_similarity
 
     e = model.reconstruction_errors(images, L)
     c, det = model.project_batch(images, L, return_details=True)
@@ -114,7 +113,7 @@ def render_child(model_path: str, n: int) -> None:
     import h5py
     import torch
 
-    from model import AppearanceModel
+    from facedisk.model import AppearanceModel
 
     cv2.setNumThreads(1)
     torch.set_num_threads(1)
@@ -159,8 +158,8 @@ def main() -> None:
     import h5py
     import torch
 
-    from model import AppearanceModel, warp_from_reference, warp_to_reference
-    from model._report_aam import write_aam_report
+    from facedisk.model import AppearanceModel, warp_from_reference, warp_to_reference
+    from facedisk.model._report_aam import write_aam_report
 
     lines: list[str] = []
     figures: dict = {}

@@ -22,11 +22,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from model._disk import ControlDisk, estimate_neutral, key_expression_reconstruction  # noqa: E402
-from model._disk_synthetic import planted_space  # noqa: E402
-from model._tsp import angle_matrix, solve_tsp, tour_cost  # noqa: E402
+from facedisk.model._disk import ControlDisk, estimate_neutral, key_expression_reconstruction  # noqa: E402
+from facedisk.model._disk_synthetic import planted_space  # noqa: E402
+from facedisk.model._tsp import angle_matrix, solve_tsp, tour_cost  # noqa: E402
 
 
 def nn_2opt(D):
@@ -81,7 +80,7 @@ def main():
     out("")
     out(f"directions found: {disk.n_directions} (planted 12), distinct planted matched: {len(set(match))}, "
         f"worst cosine to its planted direction: {cos.max(1).min():.4f}")
-    from model._report_disk import direction_purity
+    from facedisk.model._report_disk import direction_purity
 
     pur = direction_purity(disk, sp.activations)
     out(f"purity (30 nearest samples of each direction): min {min(r['purity'] for r in pur):.2f}")

@@ -61,8 +61,7 @@ def worker(args) -> None:
         def call():
             return np.sort(ConvexHull(X).vertices), {}
     else:
-        sys.path.insert(0, str(ROOT))
-        from model import extreme_points
+        from facedisk.model import extreme_points
 
         backend = "auto" if args.method == "ours" else args.method.split("-", 1)[1]
 

@@ -40,7 +40,6 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-sys.path.insert(0, str(HERE.parent))
 
 import _talking_face as tfd  # noqa: E402
 
@@ -48,7 +47,7 @@ RESULTS = HERE / "results" / "track.md"
 
 NOTES = """## Method (ours) and what was tried
 
-`model.AAMFitter` (defaults of `capture._track.FITTER_OPTIONS`): inverse-compositional Lucas-Kanade with
+`model.AAMFitter` (defaults of `facedisk.annotate._track.FITTER_OPTIONS`): inverse-compositional Lucas-Kanade with
 the appearance projected out; similarity pose over a 10-mode PCA shape model orthogonal to it; the
 mean texture, a constant and all 18 appearance modes of the 20 frames projected out (gain/bias
 invariant); 3 levels (image octaves 2, 1, 0 with reference frames of 1.0, 1.0 and 0.6 times the face
@@ -182,7 +181,7 @@ def _sample_actor(tmp):
 
     Returns None when the sample has not been generated.
     """
-    from annotate._cli import main as cli
+    from facedisk.cli import main as cli
 
     sample = HERE.parent / "sample_videos"
     video, truth_npz, boot = sample / "sample_actor.mp4", sample / "sample_actor_truth.npz", sample / "bootstrap"
@@ -202,7 +201,7 @@ def _sample_actor(tmp):
             raise RuntimeError("facedisk track failed on the sample actor")
     if cli(["landmarks", "export", str(ses), "--npy", str(npy)]) != 0:
         raise RuntimeError("facedisk landmarks export failed")
-    from capture import Session, Status
+    from facedisk.capture import Session, Status
 
     with Session.open(ses) as s:
         manual = s.status == int(Status.MANUAL)
@@ -229,7 +228,7 @@ def main(argv=None):
 
     from scipy.stats import spearmanr
 
-    from capture._track import Tracker, track_frames
+    from facedisk.annotate._track import Tracker, track_frames
 
     bgr, grey, truth, video = tfd.load()
     bgr = np.ascontiguousarray(bgr)  # in memory: decoding is not counted twice
@@ -296,7 +295,7 @@ def main(argv=None):
                  res10.n_fitted / ck.wall, res10.n_fitted / ck.cpu, t10))
     print(f"ours, 10 annotations: {s10['mean']:.3f}% mean, {s10['fail']:.2f}% failures", flush=True)
 
-    from capture._sources import VideoFileSource
+    from facedisk.capture._sources import VideoFileSource
 
     src = VideoFileSource(video)
     with _Clock() as ck:

@@ -26,10 +26,9 @@ for _k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from model import angle_matrix, solve_tsp  # noqa: E402
-from model._tsp import tour_cost  # noqa: E402
+from facedisk.model import angle_matrix, solve_tsp  # noqa: E402
+from facedisk.model._tsp import tour_cost  # noqa: E402
 
 
 SWEEPS = (2000, 20000)

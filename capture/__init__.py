@@ -1,10 +1,10 @@
 """facedisk.capture: frames in, sessions kept.
 
-Video-file, image-folder and V4L2 sources; the crash-safe HDF5 session store;
-landmark file formats and schemes; the tracker over a session; the synthetic
-sample actor. Depends on :mod:`model`, never on napari or Qt.
+Video-file, image-folder and V4L2 sources; recording; the crash-safe HDF5
+session store; landmark file formats, schemes and import into a session; the
+synthetic sample actor. Depends on :mod:`facedisk.model`, never on napari or Qt.
 
-Public names load lazily, so ``import capture`` is cheap.
+Public names load lazily, so ``import facedisk.capture`` is cheap.
 """
 
 import lazy_loader as _lazy
@@ -41,22 +41,15 @@ _SUBMODULE_ATTRS = {
         "read_landmarks",
         "write_landmarks",
     ],
+    "_landmark_import": [
+        "read_landmark_files",
+        "import_landmarks",
+        "manual_clashes",
+    ],
     "_schemes": [
         "LandmarkScheme",
         "get_scheme",
         "available_schemes",
-    ],
-    "_track": [
-        "track_session",
-        "track_frames",
-        "Tracker",
-        "TrackResult",
-    ],
-    "_suggest": [
-        "suggest_frames",
-    ],
-    "_report_track": [
-        "write_track_report",
     ],
     "_sample_actor": [
         "ExpressionRig",

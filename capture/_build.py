@@ -49,7 +49,7 @@ def collect_samples(session_paths) -> dict:
         ``landmarks (N, P, 2)`` float64, ``paths`` (list of Path), ``sha256``
         (list of each session file's hash), ``video_sha256``, ``schemes``.
     """
-    from model._bundle import sha256_file
+    from facedisk.model._bundle import sha256_file
 
     from ._session import Session, Status
 
@@ -153,7 +153,7 @@ def _model_errors(model, images, landmarks):
 
 def appearance_claim(paths, samples, key_rows, full_model, *, size, color, n_eval=300, seed=0) -> dict:
     """Key-expression model vs random-frames model vs full model on the same frames (images)."""
-    from model import AppearanceModel
+    from facedisk.model import AppearanceModel
 
     rng = np.random.default_rng(seed)
     n = len(samples["frame"])
@@ -214,16 +214,16 @@ def build_bundle(session_paths, out, *, report=None, neutral_frame=None, k: int 
     result : dict
         ``bundle`` (path), ``report`` (index.html or None), ``summary`` (the bundle's).
     """
-    from model import AppearanceModel, ControlDisk, save_bundle
-    from model._bundle import load_bundle
-    from model._disk import key_expression_reconstruction
+    from facedisk.model import AppearanceModel, ControlDisk, save_bundle
+    from facedisk.model._bundle import load_bundle
+    from facedisk.model._disk import key_expression_reconstruction
 
     t_all = time.perf_counter()
     timings = {}
     out = Path(out)
     if color not in ("rgb", "grey"):
         raise ValueError(f"color: expected 'rgb' or 'grey', got {color!r}")
-    from model._bundle import _is_bundle
+    from facedisk.model._bundle import _is_bundle
 
     if out.exists() and not _is_bundle(out):
         raise FileExistsError(f"{out}: exists and is not a facedisk bundle; refusing to overwrite it")
@@ -232,7 +232,7 @@ def build_bundle(session_paths, out, *, report=None, neutral_frame=None, k: int 
     samples = collect_samples(session_paths)
     paths = samples["paths"]
     n = len(samples["frame"])
-    from model._disk import MIN_SAMPLES
+    from facedisk.model._disk import MIN_SAMPLES
 
     if n < MIN_SAMPLES:
         raise ValueError(f"{', '.join(map(str, paths))}: only {n} frame(s) with landmarks; a control disk needs "
@@ -331,7 +331,7 @@ def _truth(truth, first_session, samples):
 
 def _write_appearance_report(directory, model, paths, samples, *, n_eval: int = 200):
     """The appearance model's own report, with reconstruction errors of evenly spread training frames."""
-    from model._report_aam import write_aam_report
+    from facedisk.model._report_aam import write_aam_report
 
     n = len(samples["frame"])
     rows = np.unique(np.linspace(0, n - 1, min(n, n_eval)).round().astype(int))
@@ -343,7 +343,7 @@ def _write_appearance_report(directory, model, paths, samples, *, n_eval: int = 
 
 
 def _write_report(report, bundle, act, names, truth_path, key_claim, timings, *, links=None):
-    from model._report_disk import write_disk_report
+    from facedisk.model._report_disk import write_disk_report
 
     extra = {"key_expression_claim": key_claim, "build_timings_s": dict(timings),
              "truth": str(truth_path) if truth_path else None}

@@ -839,6 +839,11 @@ class Session:
         return None if self._s.monotonic is None else self._ro(self._s.monotonic)
 
     @property
+    def is_image_folder(self) -> bool:
+        """True when the frames are an image folder's files (``frame_numbers`` are their numbers)."""
+        return self._s.frame_numbers is not None
+
+    @property
     def frame_numbers(self) -> np.ndarray:
         """``(n_frames,)`` int64 file number of each frame (image folders), else ``0..n-1``."""
         if self._s.frame_numbers is None:

@@ -21,8 +21,8 @@ def frame_image(k: int) -> np.ndarray:
 
 def base_shape() -> np.ndarray:
     """A 68-point (x, y) shape inside the 80x60 frames (the sample actor's base face, scaled)."""
-    from annotate._logic import template_shape
-    from capture import get_scheme
+    from facedisk.annotate._edit import template_shape
+    from facedisk.capture import get_scheme
 
     t = template_shape(get_scheme("ibug68"), 68)
     t = (t - t.min(0)) / np.ptp(t, axis=0)
@@ -45,7 +45,7 @@ def make_session(tmp_path, *, manual=(0, 4), tracked=(1, 2, 3, 5, 6), review=(2,
     """
     import cv2
 
-    from capture import Session, Status
+    from facedisk.capture import Session, Status
 
     folder = tmp_path / "frames"
     folder.mkdir()

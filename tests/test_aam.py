@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from model import AppearanceModel, ReferenceFrame, ShapeModel, TextureModel, warp_from_reference
-from model._procrustes import apply_similarity
+from facedisk.model import AppearanceModel, ReferenceFrame, ShapeModel, TextureModel, warp_from_reference
+from facedisk.model._procrustes import apply_similarity
 
 from _aam_data import talking_face
 
@@ -118,7 +118,7 @@ def test_save_load_equality(real, tmp_path):
 
 def test_streaming_texture_pca_matches_exact(real, tmp_path):
     model, imgs, L, _, _ = real
-    from model import warp_to_reference
+    from facedisk.model import warp_to_reference
 
     tex = warp_to_reference(imgs[:80], L[:80], model.frame.scaled(0.4))  # ~900 pixels: D x D covariance
     exact = TextureModel.from_estimate(tex, svd="exact", max_components=20, variance=1.0)
@@ -289,7 +289,7 @@ def test_aam_report(real, tmp_path):
 
     import cv2
 
-    from model import write_aam_report
+    from facedisk.model import write_aam_report
 
     model, _, _, imgs, L = real
     e = model.reconstruction_errors(imgs, L)
@@ -312,7 +312,7 @@ def test_aam_report(real, tmp_path):
 
 
 def test_pca_helpers():
-    from model._pca import cumulative_dims, n_components_for, thin_pca
+    from facedisk.model._pca import cumulative_dims, n_components_for, thin_pca
 
     ev = np.array([5.0, 3.0, 1.0, 0.5, 0.5])
     assert n_components_for(ev, 10.0, 0.5) == 1

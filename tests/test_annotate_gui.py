@@ -20,7 +20,7 @@ pytestmark = GUI_MARKS
 @pytest.fixture
 def workstation(qt_display, tmp_path):
     """``(viewer, widget, path, shapes, asked)`` on the planted session; closed afterwards."""
-    from annotate._viewer import _open_viewer
+    from facedisk.annotate._viewer import _open_viewer
 
     path, shapes = make_session(tmp_path)
     asked = []
@@ -41,7 +41,7 @@ def workstation(qt_display, tmp_path):
 
 
 def _session_state(path):
-    from capture import Session
+    from facedisk.capture import Session
 
     with Session.open(path, "r") as s:
         return np.array(s.landmarks, np.float64), np.array(s.status).astype(int), s.review_reasons, list(s.set_by)
@@ -69,7 +69,7 @@ def test_layers_slider_and_lazy_video(workstation):
     assert video.decoded <= 4  # frames shown, not the whole video
     rows = pts.features["frame"].to_numpy() == 4
     assert_allclose(pts.data[rows][:, 1:], shapes[4][:, ::-1], atol=1e-4)  # (y, x) rows
-    from capture import Session
+    from facedisk.capture import Session
 
     with pytest.raises(OSError, match="open for writing"):
         Session.open(path, "r+")  # the workstation holds the session
@@ -162,8 +162,8 @@ def test_navigation_accept_and_mean_shape(workstation):
 
 
 def test_retrain_and_track_runs_in_a_worker(workstation, monkeypatch):
-    import capture
-    from capture import Session, Status
+    from facedisk import annotate
+    from facedisk.capture import Session, Status
 
     viewer, widget, path, shapes, _ = workstation
     calls = []
@@ -176,7 +176,7 @@ def test_retrain_and_track_runs_in_a_worker(workstation, monkeypatch):
                             source="tracker:fake", confidence=np.full(len(todo), 0.9, np.float32))
         return "tracked %d frames" % len(todo)
 
-    monkeypatch.setattr(capture, "track_session", fake_track)
+    monkeypatch.setattr(annotate, "track_session", fake_track)
     worker = widget.retrain_and_track()
     assert not widget.track_btn.isEnabled()
     t0 = time.time()
@@ -191,7 +191,7 @@ def test_retrain_and_track_runs_in_a_worker(workstation, monkeypatch):
 
 
 def test_shortcuts_save_and_suggest(workstation, monkeypatch):
-    import capture
+    from facedisk import annotate
     from napari.utils.key_bindings import coerce_keybinding
 
     viewer, widget, path, shapes, _ = workstation
@@ -211,7 +211,7 @@ def test_shortcuts_save_and_suggest(workstation, monkeypatch):
     assert journal.stat().st_size < 100  # folded into the .h5
     assert "saved" in widget.message.text()
 
-    monkeypatch.setattr(capture, "suggest_frames", lambda session, n=20: np.array([0, 3, 8]))
+    monkeypatch.setattr(annotate, "suggest_frames", lambda session, n=20: np.array([0, 3, 8]))
     widget.suggest_btn.click()
     t0 = time.time()
     while widget._worker is not None and time.time() - t0 < 20:
@@ -227,11 +227,11 @@ def test_shortcuts_save_and_suggest(workstation, monkeypatch):
 def test_edits_are_refused_while_tracking(workstation, monkeypatch):
     import threading
 
-    import capture
+    from facedisk import annotate
 
     viewer, widget, path, shapes, _ = workstation
     release = threading.Event()
-    monkeypatch.setattr(capture, "track_session", lambda p, **kw: release.wait(20) and None)
+    monkeypatch.setattr(annotate, "track_session", lambda p, **kw: release.wait(20) and None)
     widget.retrain_and_track()
     pts = viewer.layers["landmarks"]
     data = pts.data.copy()
@@ -252,8 +252,8 @@ def test_edits_are_refused_while_tracking(workstation, monkeypatch):
 
 @pytest.mark.slow  # two shown windows: about 5-10 s
 def test_cli_screenshot(qt_display, tmp_path, capsys):
-    from annotate._cli import main
-    from capture import Session
+    from facedisk.cli import main
+    from facedisk.capture import Session
 
     path, _ = make_session(tmp_path)
     out = tmp_path / "shot.png"
@@ -306,8 +306,8 @@ def test_correct_retrain_and_track_on_the_sample_actor(qt_display, sample_dir, t
     retrain and track again; the correction is kept and becomes training data."""
     import cv2
 
-    from annotate._viewer import _open_viewer
-    from capture import Session, Status
+    from facedisk.annotate._viewer import _open_viewer
+    from facedisk.capture import Session, Status
 
     truth = np.load(sample_dir / "sample_actor_truth.npz", allow_pickle=False)["landmarks"]
     n = 240
@@ -364,8 +364,8 @@ def test_correct_retrain_and_track_on_the_sample_actor(qt_display, sample_dir, t
 def test_open_session_refuses_a_session_another_process_writes(qt_display, tmp_path):
     import napari
 
-    from annotate import open_session
-    from capture import Session
+    from facedisk.annotate import open_session
+    from facedisk.capture import Session
 
     path, _ = make_session(tmp_path)
     before = napari.current_viewer()

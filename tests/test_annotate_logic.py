@@ -11,8 +11,8 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
 from _annotate_helpers import N_FRAMES, SIZE, base_shape, frame_image, make_session
-from annotate import _logic
-from capture import Session, Status, get_scheme
+from facedisk.annotate import _edit as _logic
+from facedisk.capture import Session, Status, get_scheme
 
 # ------------------------------------------------------------------ landmarks <-> Points
 
@@ -155,7 +155,7 @@ def test_mean_shape_recovers_the_planted_shape_and_places_it_on_the_neighbour():
     mean = _logic.mean_shape(lm, status)
     c = base - base.mean(0)
     c /= np.linalg.norm(c)
-    from model._procrustes import apply_similarity, similarity_align
+    from facedisk.model._procrustes import apply_similarity, similarity_align
 
     assert_allclose(apply_similarity(similarity_align(mean, c), mean), c, atol=2e-3)
     placed = _logic.place_shape(mean, lm, status, 9, image_size=SIZE)
@@ -305,7 +305,7 @@ def test_apply_edit_validates(tmp_path):
 
 
 def test_video_frames_decode_on_demand_exactly(tmp_path):
-    from annotate._viewer import VideoFrames
+    from facedisk.annotate._viewer import VideoFrames
 
     path, _ = make_session(tmp_path)
     with Session.open(path, "r") as s:
@@ -337,7 +337,7 @@ def test_video_frames_decode_on_demand_exactly(tmp_path):
 def test_reader_accepts_sessions_only(tmp_path):
     import h5py
 
-    from annotate._reader import get_reader
+    from facedisk.annotate._reader import get_reader
 
     path, shapes = make_session(tmp_path)
     foreign = tmp_path / "other.h5"
@@ -375,7 +375,7 @@ def test_manifest_declares_reader_and_widget():
     npe2 = pytest.importorskip("npe2")
     from pathlib import Path
 
-    from annotate import _reader
+    from facedisk.annotate import _reader
 
     pm = npe2.PluginManifest.from_file(str(Path(_reader.__file__).with_name("napari.yaml")))
     assert pm.name == "facedisk"
@@ -383,8 +383,8 @@ def test_manifest_declares_reader_and_widget():
     assert pm.contributions.readers[0].filename_patterns == ["*.h5", "*.hdf5"]
     assert [w.command for w in pm.contributions.widgets] == ["facedisk.annotate_widget"]
     cmds = {c.id: c.python_name for c in pm.contributions.commands}
-    assert cmds["facedisk.read_session"] == "annotate._reader:get_reader"
-    assert cmds["facedisk.annotate_widget"] == "annotate._widget:AnnotateWidget"
+    assert cmds["facedisk.read_session"] == "facedisk.annotate._reader:get_reader"
+    assert cmds["facedisk.annotate_widget"] == "facedisk.annotate._widget:AnnotateWidget"
 
 
 # ------------------------------------------------------------------ CLI
@@ -393,7 +393,7 @@ def test_manifest_declares_reader_and_widget():
 def test_help_does_not_import_qt_or_napari():
     code = (
         "import sys, contextlib, io\n"
-        "from annotate._cli import main\n"
+        "from facedisk.cli import main\n"
         "with contextlib.redirect_stdout(io.StringIO()) as out:\n"
         "    try:\n"
         "        main(['annotate', '--help'])\n"
@@ -409,7 +409,7 @@ def test_help_does_not_import_qt_or_napari():
 
 def test_cli_annotate_bad_files(tmp_path, capsys):
     (tmp_path / "s").mkdir()
-    from annotate._cli import main
+    from facedisk.cli import main
 
     assert main(["annotate", str(tmp_path / "missing.h5")]) == 2
     assert "missing.h5: no such session file" in capsys.readouterr().err

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from model._bundle import SCHEMA_VERSION, Bundle, load_bundle, save_bundle
-from model._disk import ControlDisk
-from model._disk_synthetic import planted_space
+from facedisk.model._bundle import SCHEMA_VERSION, Bundle, load_bundle, save_bundle
+from facedisk.model._disk import ControlDisk
+from facedisk.model._disk_synthetic import planted_space
 
 
 @pytest.fixture(scope="module")

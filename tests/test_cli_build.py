@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from annotate._cli import main
+from facedisk.cli import main
 
 EXPR = ("joy", "surprise", "anger", "jaw_open")
 
@@ -41,9 +41,9 @@ def make_session(folder: Path, n: int = 240, size: int = 128, seed: int = 0, wit
     """Write a video of a drawn face performing 4 expressions (and mixtures), and its session."""
     import cv2
 
-    from capture import ExpressionRig
-    from capture._landmark_io import read_pts
-    from capture._session import Session, Status
+    from facedisk.capture import ExpressionRig
+    from facedisk.capture._landmark_io import read_pts
+    from facedisk.capture._session import Session, Status
 
     EXPRESSIONS = ExpressionRig.expressions
     base = read_pts(Path(__file__).resolve().parents[1] / "capture" / "data" / "astronaut_ibug68.pts")
@@ -110,12 +110,12 @@ def test_build_and_inspect(built, capsys):
 
 
 def test_directions_follow_the_known_expressions(built):
-    from model import load_bundle
-    from model._report_disk import direction_purity
+    from facedisk.model import load_bundle
+    from facedisk.model._report_disk import direction_purity
 
     d, session, bundle, act = built
     b = load_bundle(bundle)
-    from capture import ExpressionRig
+    from facedisk.capture import ExpressionRig
 
     rows = direction_purity(b.disk, act, names=ExpressionRig.expressions)
     # jaw_open and surprise both open the drawn mouth; at least three of the four get their own pure direction
@@ -214,8 +214,8 @@ def test_build_with_report_and_claim(tmp_path):
 
 def test_cm1_drives_a_second_appearance_model(built):
     """CM1: the artist redraws the key expressions on an avatar; the avatar's model follows the disk."""
-    from model import AppearanceModel, load_bundle
-    from model._procrustes import apply_similarity, similarity_align
+    from facedisk.model import AppearanceModel, load_bundle
+    from facedisk.model._procrustes import apply_similarity, similarity_align
 
     d, session, bundle, act = built
     b = load_bundle(bundle)
@@ -253,7 +253,7 @@ def test_bundle_with_a_broken_appearance_model(built, tmp_path):
 
     import h5py
 
-    from model import load_bundle
+    from facedisk.model import load_bundle
 
     d, session, bundle, act = built
     bad = tmp_path / "bad.h5"

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from annotate._cli import main
-from capture import Session, Status, read_pts, write_pts
+from facedisk.cli import main
+from facedisk.capture import Session, Status, read_pts, write_pts
 from _video_helpers import make_video
 
 
@@ -243,7 +243,7 @@ def test_export_npy_is_nan_where_none_and_respects_status(tmp_path):
     assert np.isnan(a[[0, 3, 4, 5]]).all()
     csv = tmp_path / "a.csv"
     assert main(["landmarks", "export", str(sess), "--csv", str(csv)]) == 0
-    from capture import read_csv
+    from facedisk.capture import read_csv
 
     frames, lm = read_csv(csv)
     assert_array_equal(frames, [1, 2, 3])
@@ -251,7 +251,7 @@ def test_export_npy_is_nan_where_none_and_respects_status(tmp_path):
 
 
 def test_landmarks_import_ljson_and_csv(tmp_path, shared_data):
-    from capture import read_ljson, write_csv
+    from facedisk.capture import read_ljson, write_csv
 
     video = tmp_path / "clip.mp4"
     make_video(video, n=8)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from annotate._cli import main
+from facedisk.cli import main
 
 from _track_data import half_res, nme
 
@@ -52,7 +52,7 @@ def test_cli_chain(tmp_path, shared_data, capsys):
     got2 = np.load(npy, allow_pickle=False)
     assert_allclose(got2[manual], truth[manual], atol=1e-3)
     assert nme(got2[others], truth[others]).mean() < 2.0
-    from capture import Session
+    from facedisk.capture import Session
 
     with Session.open(s) as ses:
         assert len(ses.iterations) == 2 and ses.iterations[1]["workers"] == 2

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from capture import Session, Status
+from facedisk.capture import Session, Status
 from _video_helpers import make_video
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,10 +31,9 @@ N_FRAMES = 24
 
 DRIVER = textwrap.dedent(r"""
     import json, os, random, shutil, signal, sys, time
-    sys.path.insert(0, sys.argv[1])
     import numpy as np
-    import capture._session as cs
-    from capture._session import Session, Status
+    import facedisk.capture._session as cs
+    from facedisk.capture._session import Session, Status
 
     sess, snaps, n_iter, seed, n_frames = sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6])
     rng = random.Random(seed)

@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from annotate._cli import main
+from facedisk.cli import main
 
 N_FRAMES = 640  # holds 7 of the 20 bootstrap frames
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from model._disk import (
+from facedisk.model._disk import (
     ControlDisk,
     disk_path,
     estimate_neutral,
@@ -16,7 +16,7 @@ from model._disk import (
     select_key_expressions,
     write_animation,
 )
-from model._disk_synthetic import planted_space
+from facedisk.model._disk_synthetic import planted_space
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,7 @@ pytestmark = GUI_MARKS
 @pytest.fixture(scope="module")
 def bundle_path(tmp_path_factory):
     """A small bundle built from the drawn-face session of test_cli_build (a few seconds)."""
-    from annotate._cli import main
+    from facedisk.cli import main
     from test_cli_build import make_session
 
     d = tmp_path_factory.mktemp("disk_gui")
@@ -34,7 +34,7 @@ def bundle_path(tmp_path_factory):
 
 @pytest.fixture
 def disk_view(qt_display, bundle_path):
-    from annotate._disk_viewer import _open_disk
+    from facedisk.annotate._disk_viewer import _open_disk
 
     viewer, widget = _open_disk(bundle_path, show=False)
     try:
@@ -54,7 +54,7 @@ class _Event:
 
 
 def test_layers_and_panel(disk_view, bundle_path):
-    from model import load_bundle
+    from facedisk.model import load_bundle
 
     viewer, widget = disk_view
     names = [layer.name for layer in viewer.layers]
@@ -144,7 +144,7 @@ def test_waypoints_play_and_export(disk_view, tmp_path):
 def test_cli_screenshot(qt_display, bundle_path, tmp_path):
     out = tmp_path / "shot.png"
     env = dict(os.environ, QT_QPA_PLATFORM=os.environ.get("QT_QPA_PLATFORM", "xcb"))
-    r = subprocess.run([sys.executable, "-m", "annotate._cli", "disk", str(bundle_path), "--at", "0.5,0.3",
+    r = subprocess.run([sys.executable, "-m", "facedisk", "disk", str(bundle_path), "--at", "0.5,0.3",
                         "--path", "0,0;0.5,0.3", "--screenshot", str(out)], capture_output=True, text=True,
                        timeout=120, env=env)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -152,6 +152,6 @@ def test_cli_screenshot(qt_display, bundle_path, tmp_path):
 
     img = cv2.imread(str(out))
     assert img is not None and img.shape[0] > 300 and img.std() > 10
-    r = subprocess.run([sys.executable, "-m", "annotate._cli", "disk", str(tmp_path / "missing.h5")],
+    r = subprocess.run([sys.executable, "-m", "facedisk", "disk", str(tmp_path / "missing.h5")],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "no such bundle file" in r.stderr

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from annotate import _disk_logic as dl
+from facedisk.annotate import _disk_logic as dl
 
 
 def test_planted_coordinates_round_trip():

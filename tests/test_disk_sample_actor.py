@@ -22,7 +22,7 @@ def _truth(sample_dir):
 
 
 def _check(disk, act, names, *, min_sector=0.8):
-    from model._report_disk import direction_purity, mixture_betweenness, mixture_summary
+    from facedisk.model._report_disk import direction_purity, mixture_betweenness, mixture_summary
 
     rows = direction_purity(disk, act, names=names)
     found = {r["expression"] for r in rows if r["purity"] >= 0.8}
@@ -40,8 +40,8 @@ def _check(disk, act, names, *, min_sector=0.8):
 @pytest.mark.slow
 def test_shape_space_disk(sample_dir):
     """The disk of the actor's landmark shapes (Procrustes + PCA): no video decoding."""
-    from model import ControlDisk
-    from model._procrustes import generalized_procrustes
+    from facedisk.model import ControlDisk
+    from facedisk.model._procrustes import generalized_procrustes
 
     L, act, names = _truth(sample_dir)
     L, act = L[::2], act[::2]
@@ -58,8 +58,8 @@ def test_shape_space_disk(sample_dir):
 @pytest.mark.slow
 def test_build_from_the_video(sample_dir, tmp_path):
     """facedisk build on the sample video with its true landmarks (as manual): the whole pipeline."""
-    from capture._session import Session, Status
-    from annotate._cli import main
+    from facedisk.capture._session import Session, Status
+    from facedisk.cli import main
 
     L, act, names = _truth(sample_dir)
     session = tmp_path / "s.h5"
@@ -69,7 +69,7 @@ def test_build_from_the_video(sample_dir, tmp_path):
     report = tmp_path / "report"
     assert main(["build", str(session), "--out", str(bundle), "--report", str(report),
                  "--truth", str(sample_dir / "sample_actor_truth.npz")]) == 0
-    from model import load_bundle
+    from facedisk.model import load_bundle
 
     b = load_bundle(bundle)
     _check(b.disk, act, names, min_sector=0.75)

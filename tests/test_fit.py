@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from model import AAMFitter, FitResult
+from facedisk.model import AAMFitter, FitResult
 
 from _track_data import TRAIN, half_res, nme
 

@@ -7,8 +7,8 @@ import pytest
 from numpy.testing import assert_array_equal
 from scipy.spatial import ConvexHull
 
-from model import extreme_points
-from model._hull import HullInfo
+from facedisk.model import extreme_points
+from facedisk.model._hull import HullInfo
 
 
 @pytest.mark.parametrize("D", [2, 3, 4, 5, 6])
@@ -59,7 +59,7 @@ def test_lattice_degenerate_faces():
 
 
 def test_scipy_bundled_highs_agrees(monkeypatch):
-    import model._hull as hull
+    import facedisk.model._hull as hull
 
     core = pytest.importorskip("scipy.optimize._highspy._core")
     monkeypatch.setattr(hull, "_highs_core", lambda: (core, "scipy-highs"))

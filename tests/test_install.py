@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-import annotate._cli as cli
+import facedisk.cli as cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,7 +39,7 @@ def test_public_names_resolve_without_heavy_imports():
         """
     )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+                         env=dict(os.environ))
     assert run.returncode == 0, run.stderr
 
 
@@ -62,7 +62,7 @@ def _blocked_env(tmp_path: Path) -> dict:
         )
     )
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(site), str(ROOT)])
+    env["PYTHONPATH"] = str(site)
     env.pop("DISPLAY", None)
     return env
 
@@ -82,7 +82,7 @@ def test_cli_help_without_qt(tmp_path):
     assert {"import", "landmarks", "track", "build", "demo"} <= set(commands), commands
     for argv in [[]] + [[c] for c in commands]:
         run = subprocess.run(
-            [sys.executable, "-m", "annotate._cli", *argv, "--help"],
+            [sys.executable, "-m", "facedisk", *argv, "--help"],
             env=env, capture_output=True, text=True, timeout=120,
         )
         assert run.returncode == 0, (argv, run.stderr)
@@ -102,8 +102,7 @@ def test_cli_error_is_one_clear_line(tmp_path):
     bad = tmp_path / "notes.mp4"
     bad.write_text("this is not a video\n")
     env = {k: v for k, v in os.environ.items() if not k.startswith("OPENCV_")}
-    env["PYTHONPATH"] = str(ROOT)
-    run = subprocess.run([sys.executable, "-m", "annotate._cli", "import", str(bad), str(tmp_path / "s.h5")],
+    run = subprocess.run([sys.executable, "-m", "facedisk", "import", str(bad), str(tmp_path / "s.h5")],
                          env=env, capture_output=True, text=True, timeout=120)
     assert run.returncode == 2
     lines = [line for line in run.stderr.splitlines() if line.strip()]

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from capture import (read_asf, read_csv, read_ljson, read_pts, write_asf, write_csv,
+from facedisk.capture import (read_asf, read_csv, read_ljson, read_pts, write_asf, write_csv,
                      write_ljson, write_pts)
-from capture._landmark_io import read_landmarks
+from facedisk.capture._landmark_io import read_landmarks
 
 
 def _raw_pts(path):

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from model import MeanShiftResult, spherical_mean_shift
-from model._meanshift import default_bandwidth
+from facedisk.model import MeanShiftResult, spherical_mean_shift
+from facedisk.model._meanshift import default_bandwidth
 
 
 def _planted(rng, D, sizes, sigma, n_isolated, min_sep=0.7):

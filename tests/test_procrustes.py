@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from model import generalized_procrustes, similarity_align
-from model._procrustes import apply_similarity, compose_similarity, invert_similarity
+from facedisk.model import generalized_procrustes, similarity_align
+from facedisk.model._procrustes import apply_similarity, compose_similarity, invert_similarity
 
 
 def _similarity(scale, angle, tx, ty):

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from capture import Session
-from capture._record import open_writer, record_session
+from facedisk.capture import Session
+from facedisk.capture._record import open_writer, record_session
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -106,9 +106,8 @@ def test_record_errors(tmp_path):
 
 RECORDER = textwrap.dedent(r"""
     import sys, time
-    sys.path.insert(0, sys.argv[1])
     import numpy as np
-    from capture._record import record_session
+    from facedisk.capture._record import record_session
 
     class Endless:
         name = "endless"; size = (64, 48); fps = 100.0
@@ -155,8 +154,8 @@ def test_signal_stops_cleanly_with_everything_flushed(tmp_path, sig):
 
 
 def test_record_command_end_to_end_with_a_fake_device(tmp_path, monkeypatch, capsys):
-    import capture._sources as sources
-    from annotate._cli import main
+    import facedisk.capture._sources as sources
+    from facedisk.cli import main
 
     opened = {}
 

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from model._report import Report, new_figure, to_jsonable
+from facedisk.model._report import Report, new_figure, to_jsonable
 
 
 def test_report_writes_png_json_html(tmp_path):

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from annotate._cli import main
-from capture import Session, Status, get_scheme
-from capture._report_track import interocular_distance, nme, ocular_points
+from facedisk.cli import main
+from facedisk.capture import Session, Status, get_scheme
+from facedisk.annotate._report_track import interocular_distance, nme, ocular_points
 
 N_FRAMES = 430  # holds the bootstrap frames 0, 91, 188, 251, 370, 425
 PNGS = ("status_counts", "confidence_timeline", "confidence_histogram", "motion", "iterations", "thumbnails")
@@ -192,7 +192,7 @@ def test_normaliser_per_scheme():
     assert ocular_points("ibug68") == (tuple(range(36, 42)), tuple(range(42, 48)), "eye centres")
     assert ocular_points("fgnet68") == ((31,), (36,), "pupils")
     assert ocular_points("imm58")[2] == "eye centres"
-    from capture import LandmarkScheme
+    from facedisk.capture import LandmarkScheme
 
     assert ocular_points(LandmarkScheme(name="x", point_names=("a", "b", "c"))) is None
     pts = np.zeros((2, 68, 2))

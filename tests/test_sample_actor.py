@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from capture._sample_actor import (
+from facedisk.capture._sample_actor import (
     BASE_PTS,
     EXPRESSIONS,
     ExpressionRig,
@@ -15,7 +15,7 @@ from capture._sample_actor import (
     render_sample_actor,
     sample_performance,
 )
-from capture._landmark_io import read_pts
+from facedisk.capture._landmark_io import read_pts
 
 NEUTRAL = np.zeros(8)
 
@@ -213,7 +213,7 @@ def test_background_far_from_the_face_does_not_move(actor):
 def test_wrinkles_follow_the_expressions(actor):
     """Shaded creases: forehead lines when the brows rise, crow's feet with joy, brow furrow
     with anger, none on a neutral face (the layer alone, on a flat grey skin)."""
-    from capture._sample_actor import _face_frame
+    from facedisk.capture._sample_actor import _face_frame
 
     def creases(a):
         shape = actor.landmarks(a)
@@ -298,7 +298,7 @@ def test_performance_rejects_bad_arguments(tmp_path):
 
 
 def test_cli_reports_bad_arguments(tmp_path, capsys):
-    from annotate._cli import main
+    from facedisk.cli import main
 
     assert main(["sample-actor", "--frames", "3", "--out", str(tmp_path)]) == 2
     assert "n_frames" in capsys.readouterr().err

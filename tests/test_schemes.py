@@ -7,8 +7,8 @@ import json
 import pytest
 from numpy.testing import assert_array_equal
 
-from capture import LandmarkScheme, get_scheme, read_asf, read_ljson, read_pts
-from capture._schemes import available_schemes
+from facedisk.capture import LandmarkScheme, get_scheme, read_asf, read_ljson, read_pts
+from facedisk.capture._schemes import available_schemes
 
 
 def test_builtins():

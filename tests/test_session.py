@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from capture import Session, Status
-from capture._session import sha256_of
+from facedisk.capture import Session, Status
+from facedisk.capture._session import sha256_of
 from _video_helpers import make_video
 
 
@@ -246,7 +246,7 @@ def test_not_a_session(tmp_path):
 
 
 def test_failed_journal_write_is_rolled_back(tmp_path, session, monkeypatch):
-    import capture._session as cs
+    import facedisk.capture._session as cs
 
     s = session
     s.set_landmarks(1, _pts(1), status=Status.MANUAL, source="u")

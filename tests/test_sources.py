@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from capture._sources import (ImageFolderSource, V4L2Source, VideoFileSource, count_dropped,
+from facedisk.capture._sources import (ImageFolderSource, V4L2Source, VideoFileSource, count_dropped,
                               estimate_period, list_devices, open_source, trailing_number)
 from _video_helpers import make_video
 
@@ -219,7 +219,7 @@ def test_v4l2_capture_reads_back_granted():  # pragma: no cover - needs a camera
 
 
 def test_v4l2_ioctl_numbers_match_the_kernel_headers():
-    from capture import _v4l2
+    from facedisk.capture import _v4l2
 
     # values of VIDIOC_* in linux/videodev2.h on every Linux architecture with the generic ioctl layout
     assert _v4l2.VIDIOC_QUERYCAP == 0x80685600
@@ -231,7 +231,7 @@ def test_v4l2_ioctl_numbers_match_the_kernel_headers():
 
 
 def test_non_v4l2_nodes_are_reported_not_crashed():
-    from capture import _v4l2
+    from facedisk.capture import _v4l2
 
     info = _v4l2.describe("/dev/null")
     assert info["capture"] is False and "not a V4L2 device" in info["error"]
@@ -241,15 +241,15 @@ def test_non_v4l2_nodes_are_reported_not_crashed():
 
 
 def test_devices_command_prints_formats(monkeypatch, capsys):
-    import capture._sources as sources
-    from annotate._cli import main
+    from facedisk import capture
+    from facedisk.cli import main
 
     fake = [{"path": "/dev/video0", "driver": "uvcvideo", "card": "Cam", "capture": True,
              "error": None, "formats": [{"fourcc": "MJPG", "description": "Motion-JPEG",
                                          "sizes": [(640, 480, [30.0, 15.0])]}]},
             {"path": "/dev/video1", "driver": "uvcvideo", "card": "Cam", "capture": False,
              "error": None, "formats": []}]
-    monkeypatch.setattr(sources, "list_devices", lambda: fake)
+    monkeypatch.setattr(capture, "list_devices", lambda: fake)
     assert main(["devices"]) == 0
     out = capsys.readouterr().out
     assert "/dev/video0: Cam (uvcvideo)" in out and "640x480 @ 30, 15 fps" in out
@@ -324,7 +324,7 @@ def test_stepping_backwards_uses_the_cache_and_stays_exact(tmp_path, monkeypatch
 def test_wrong_container_count_is_replaced_by_decoding(tmp_path):
     import struct
 
-    from capture import Session
+    from facedisk.capture import Session
 
     path = tmp_path / "a.avi"
     seq = make_video(path, n=40, fourcc="MJPG")

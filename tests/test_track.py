@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from capture import Session, Status, suggest_frames, track_session
-from capture._suggest import _pick_diverse, review_candidates
-from capture._track import Tracker, track_frames
+from facedisk.annotate import suggest_frames, track_session
+from facedisk.capture import Session, Status
+from facedisk.annotate._suggest import _pick_diverse, review_candidates
+from facedisk.annotate._track import Tracker, track_frames
 
 from _track_data import TRAIN, half_res, nme
 

@@ -7,9 +7,9 @@ import time
 import numpy as np
 import pytest
 
-from capture import track_session
-from capture import _track
-from capture._track import Tracker, track_frames
+from facedisk.annotate import track_session
+from facedisk.annotate import _track
+from facedisk.annotate._track import Tracker, track_frames
 
 from _track_data import TRAIN, half_res
 
@@ -64,7 +64,7 @@ def test_track_session_passes_the_callback_on(tmp_path, monkeypatch):
         seen.update(kwargs)
         raise Stop
 
-    from capture import Session, Status
+    from facedisk.capture import Session, Status
 
     import cv2
 

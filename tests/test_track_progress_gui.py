@@ -13,8 +13,8 @@ pytestmark = GUI_MARKS
 
 
 def test_retrain_and_track_progress_is_determinate(qt_display, tmp_path, monkeypatch):
-    import capture
-    from annotate._viewer import _open_viewer
+    from facedisk import annotate
+    from facedisk.annotate._viewer import _open_viewer
 
     path, _ = make_session(tmp_path)
     seen = []
@@ -25,7 +25,7 @@ def test_retrain_and_track_progress_is_determinate(qt_display, tmp_path, monkeyp
             time.sleep(0.02)
         return "tracked 100 frames"
 
-    monkeypatch.setattr(capture, "track_session", fake_track)
+    monkeypatch.setattr(annotate, "track_session", fake_track)
     viewer, widget = _open_viewer(path, show=False, user="carol", confirm=lambda m: False)
     try:
         widget.retrain_and_track()

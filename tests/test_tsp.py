@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from model import TSPResult, angle_matrix, embed_tour, solve_tsp
-from model._tsp import tour_cost
+from facedisk.model import TSPResult, angle_matrix, embed_tour, solve_tsp
+from facedisk.model._tsp import tour_cost
 
 
 def _brute(D):
@@ -52,7 +52,7 @@ def test_milp_matches_held_karp_on_larger_instances():
 
 
 def test_scipy_milp_fallback_agrees(monkeypatch):
-    import model._tsp as tsp
+    import facedisk.model._tsp as tsp
 
     def unavailable(*args, **kwargs):
         raise ImportError("no HiGHS bindings")

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from model import ReferenceFrame, generalized_procrustes, warp_from_reference, warp_to_reference
-from model._procrustes import apply_similarity
-from model._warp import triangulate
+from facedisk.model import ReferenceFrame, generalized_procrustes, warp_from_reference, warp_to_reference
+from facedisk.model._procrustes import apply_similarity
+from facedisk.model._warp import triangulate
 
 from _aam_data import talking_face
 
@@ -149,7 +149,7 @@ def test_frame_scaled_and_save_load(frame, tmp_path):
 
 
 def test_triangulate_drops_slivers():
-    from model._warp import _angles, _boundary_mask
+    from facedisk.model._warp import _angles, _boundary_mask
 
     pts = np.random.default_rng(1).uniform(size=(40, 2))
     full = triangulate(pts, min_angle=0)

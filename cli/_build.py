@@ -83,7 +83,7 @@ def register(subparsers):
 
 
 def _build(args) -> int:
-    from ._build import build_bundle, summary_text
+    from facedisk.capture._build import build_bundle, summary_text
 
     res = build_bundle(args.sessions, args.out, report=args.report, neutral_frame=args.neutral_frame, k=args.k,
                        size=args.size, color="grey" if args.grey else "rgb", n_key=args.n_key,
@@ -96,9 +96,9 @@ def _build(args) -> int:
 
 
 def _inspect(args) -> int:
-    from model import load_bundle
+    from facedisk.model import load_bundle
 
-    from ._build import dumps, summary_text
+    from facedisk.capture._build import dumps, summary_text
 
     s = load_bundle(args.bundle).summary()
     print(dumps(s) if args.json else summary_text(s))
@@ -108,7 +108,7 @@ def _inspect(args) -> int:
 def _synth(args) -> int:
     import cv2
 
-    from model import load_bundle
+    from facedisk.model import load_bundle
 
     x, y = parse_point(args.at)
     if args.size < 16:
@@ -124,7 +124,7 @@ def _synth(args) -> int:
 
 
 def _animate(args) -> int:
-    from model import load_bundle
+    from facedisk.model import load_bundle
 
     pts = parse_points(args.path)
     if args.frames_per_segment < 1:

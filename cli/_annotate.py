@@ -35,18 +35,18 @@ def _run(args) -> int:
     path = args.session
     if not path.is_file():
         raise OSError(f"{path}: no such session file")
-    from ._reader import is_session_file
+    from facedisk.annotate import is_session_file
 
     if not is_session_file(path):
         raise ValueError(f"{path}: not a facedisk session (cannot be opened as one)")
-    from capture import Session
+    from facedisk.capture import Session
 
     Session.open(path, "r+").close()  # OSError now, before any window, when another process writes it
-    from ._gui_cli import import_napari, window_screenshot
+    from ._gui import import_napari, window_screenshot
 
     napari = import_napari()
 
-    from ._viewer import _open_viewer
+    from facedisk.annotate._viewer import _open_viewer
 
     viewer, widget = _open_viewer(path, show=True, user=args.user)
     try:

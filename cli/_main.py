@@ -1,4 +1,4 @@
-"""The ``facedisk`` command line: a thin dispatcher over the packages.
+"""The ``facedisk`` command line: a thin dispatcher over the command modules.
 
 Each subcommand lives in a small module that exposes ``register(subparsers)``;
 the module's heavy imports (torch, h5py, napari, Qt) happen inside the
@@ -8,19 +8,20 @@ command's handler so that ``facedisk --help`` stays fast and Qt-free.
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import sys
 
+from . import _annotate, _build, _demo, _disk, _sample, _session, _track
+
 #: Modules that contribute subcommands, in the order ``--help`` lists them.
 COMMAND_MODULES = (
-    "capture._cli_session",  # devices, record, import, landmarks
-    "capture._cli_track",  # suggest, track
-    "capture._cli_build",  # build, inspect, synth, animate
-    "capture._cli_sample",  # sample-actor
-    "annotate._cli_gui",  # annotate (napari, loaded lazily)
-    "annotate._cli_disk",  # disk: the interactive control disk (napari, loaded lazily)
-    "annotate._cli_demo",  # demo: the main job on the shipped sample
+    _session,  # devices, record, import, landmarks
+    _track,  # suggest, track, report-track
+    _build,  # build, inspect, synth, animate
+    _sample,  # sample-actor
+    _annotate,  # annotate (napari, loaded lazily)
+    _disk,  # disk: the interactive control disk (napari, loaded lazily)
+    _demo,  # demo: the main job on the shipped sample
 )
 
 
@@ -34,18 +35,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+    for module in COMMAND_MODULES:
+        module.register(sub)
     return parser
 
 
 def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
+    from facedisk import __version__
 
-    try:
-        return f"facedisk {version('facedisk')}"
-    except PackageNotFoundError:  # running from a source tree
-        return "facedisk (not installed)"
+    return f"facedisk {__version__}"
 
 
 def _quiet_video_libraries() -> None:

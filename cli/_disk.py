@@ -40,15 +40,15 @@ def _run(args) -> int:
     path = args.bundle
     if not path.is_file():
         raise OSError(f"{path}: no such bundle file")
-    from capture._cli_build import parse_point, parse_points
+    from ._build import parse_point, parse_points
 
     at = parse_point(args.at) if args.at else None
     waypoints = parse_points(args.path, min_points=1) if args.path else []
-    from ._gui_cli import import_napari, window_screenshot
+    from ._gui import import_napari, window_screenshot
 
     napari = import_napari()
 
-    from ._disk_viewer import _open_disk
+    from facedisk.annotate._disk_viewer import _open_disk
 
     viewer, widget = _open_disk(path, show=True)
     try:

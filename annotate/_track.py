@@ -185,7 +185,7 @@ class Tracker:
         scale_jump : float
             A fit fails when its scale changes by more than this fraction from the previous frame.
         """
-        from model import AAMFitter
+        from facedisk.model import AAMFitter
 
         L = np.asarray(landmarks, dtype=np.float64)
         imgs = [_grey(im) for im in images]
@@ -324,7 +324,7 @@ class Tracker:
 
 def _calibrate(imgs, L, opts, *, seed=0, n_folds=4, n_starts=4, like=None):
     """Fit ``log err = c0 + c1 log residual`` on held-out annotated frames (perturbed starts)."""
-    from model import AAMFitter
+    from facedisk.model import AAMFitter
 
     rng = np.random.default_rng(seed)
     N = L.shape[0]
@@ -632,7 +632,7 @@ def track_session(session, *, workers=1, progress=None, fitter_options=None, n_r
     -------
     TrackResult
     """
-    from ._session import Session, Status
+    from facedisk.capture import Session, Status
     from ._suggest import review_candidates
 
     if not isinstance(session, Session):

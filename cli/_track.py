@@ -59,8 +59,8 @@ def register(subparsers):
 
 
 def _suggest(args):
-    from ._session import Session
-    from ._suggest import suggest_frames
+    from facedisk.capture import Session
+    from facedisk.annotate import suggest_frames
 
     if args.n < 1:
         raise ValueError(f"--n: expected a positive number of frames, got {args.n}")
@@ -106,13 +106,13 @@ def _report_dirs(sessions, report):
 
 
 def _write_report(path, directory):
-    from ._report_track import write_track_report
+    from facedisk.annotate import write_track_report
 
     return f"{path}: report {write_track_report(path, directory)}"
 
 
 def _one_session(job):
-    from ._track import track_session
+    from facedisk.annotate import track_session
 
     path, workers, review, report = job
     try:
@@ -125,7 +125,7 @@ def _one_session(job):
 
 
 def _report_track(args):
-    from ._report_track import write_track_report
+    from facedisk.annotate import write_track_report
 
     if args.thumbnails < 0:
         raise ValueError(f"--thumbnails: expected a non-negative number of frames, got {args.thumbnails}")
@@ -137,7 +137,7 @@ def _report_track(args):
 def _track(args):
     import time
 
-    from ._track import track_session
+    from facedisk.annotate import track_session
 
     if args.workers < 1:
         raise ValueError(f"--workers: expected a positive number of processes, got {args.workers}")

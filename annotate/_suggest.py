@@ -88,7 +88,7 @@ def suggest_frames(session, *, n=20, seed=0, progress=None, features=None):
     """
     from tqdm import tqdm
 
-    from ._session import Session, Status
+    from facedisk.capture import Session, Status
 
     if int(n) < 1:
         raise ValueError(f"n: expected a positive number of frames, got {n}")

@@ -21,7 +21,12 @@ import json
 import time
 from pathlib import Path
 
-SAMPLE = Path(__file__).resolve().parents[1] / "sample_videos"
+
+def shipped_sample() -> Path:
+    """The sample actor's folder inside the installed package (``facedisk/sample_videos``)."""
+    from importlib.resources import files
+
+    return Path(str(files("facedisk") / "sample_videos"))
 
 
 def register(subparsers):
@@ -36,14 +41,15 @@ def register(subparsers):
         ),
     )
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default: demo_out)")
-    p.add_argument("--sample", type=Path, default=SAMPLE, help="sample actor folder (default: the shipped one)")
+    p.add_argument("--sample", type=Path, default=None,
+                   help="sample actor folder (default: the one shipped in the package)")
     p.add_argument("--workers", type=int, default=None, help="tracking processes (default: all cores)")
     p.add_argument("--force", action="store_true", help="replace an existing session in --out")
     p.set_defaults(func=_run)
 
 
 def _step(title: str, argv: list[str]) -> None:
-    from ._cli import main
+    from ._main import main
 
     print(f"\n== {title}\n$ facedisk {' '.join(argv)}", flush=True)
     t0 = time.perf_counter()
@@ -68,7 +74,7 @@ def _tracking_figures(report_json: Path) -> dict:
 
 
 def _run(args) -> int:
-    sample: Path = args.sample
+    sample: Path = args.sample if args.sample is not None else shipped_sample()
     video = sample / "sample_actor.mp4"
     truth = sample / "sample_actor_truth.npz"
     boot = sample / "bootstrap"

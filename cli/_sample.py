@@ -25,7 +25,7 @@ def register(subparsers):
 
 
 def _run(args):
-    from ._sample_actor import render_sample_actor
+    from facedisk.capture import render_sample_actor
 
     summary = render_sample_actor(args.out, seed=args.seed, n_frames=args.frames)
     print(

@@ -47,7 +47,7 @@ NAVIGATION_KINDS = ("flagged", "unannotated", "low_confidence", "annotated")
 
 
 def _status_enum():
-    from capture import Status
+    from facedisk.capture import Status
 
     return Status
 
@@ -434,7 +434,7 @@ def mean_shape(landmarks, status, *, template=None):
     mean : (n_points, 2) ndarray
         Centred on the origin, unit Frobenius norm (the scale comes from :func:`place_shape`).
     """
-    from model._procrustes import generalized_procrustes
+    from facedisk.model._procrustes import generalized_procrustes
 
     lm = _as_landmarks(landmarks)
     human = [k for k in _human_frames(status) if np.all(np.isfinite(lm[k]))]
@@ -467,11 +467,11 @@ def template_shape(scheme, n_points: int) -> np.ndarray:
     from pathlib import Path
 
     if scheme is not None and getattr(scheme, "name", None) == "ibug68" and n_points == 68:
-        import capture
+        from facedisk import capture
 
         pts = Path(capture.__file__).with_name("data") / "astronaut_ibug68.pts"
         if pts.is_file():
-            from capture import read_pts
+            from facedisk.capture import read_pts
 
             return np.asarray(read_pts(pts, n_points=68), dtype=np.float64)
     t = np.linspace(0.0, 2.0 * np.pi, n_points, endpoint=False)
@@ -499,7 +499,7 @@ def place_shape(mean, landmarks, status, frame: int, *, image_size):
     -------
     shape : (n_points, 2) ndarray of (x, y)
     """
-    from model._procrustes import apply_similarity, similarity_align
+    from facedisk.model._procrustes import apply_similarity, similarity_align
 
     m = np.asarray(mean, dtype=np.float64)
     lm = _as_landmarks(landmarks)

@@ -89,7 +89,7 @@ def register(subparsers):
 
 
 def _devices(args):
-    from ._sources import list_devices
+    from facedisk.capture import list_devices
 
     devs = list_devices()
     if not devs:
@@ -125,7 +125,7 @@ def _parse_size(text):
 
 
 def _record(args):
-    from ._record import record_device
+    from facedisk.capture import record_device
 
     info = record_device(args.device, args.out, size=_parse_size(args.size), fps=args.fps,
                          fourcc=args.fourcc, codec=args.codec, max_frames=args.frames,
@@ -136,7 +136,7 @@ def _record(args):
 
 
 def _import(args):
-    from ._session import Session
+    from facedisk.capture import Session
 
     s = Session.create(args.session, video=args.video, scheme=args.scheme, fps=args.fps,
                        overwrite=args.force, progress=None, allow_truncated=args.allow_truncated)
@@ -151,56 +151,16 @@ def _import(args):
 
 
 def _landmarks_import(args):
-    import numpy as np
-
-    from ._landmark_io import read_csv, read_ljson, read_pts
-    from ._schemes import get_scheme
-    from ._session import PROTECTED, Session, Status
-    from ._sources import numbered_files
+    from facedisk.capture import Session, get_scheme, import_landmarks, read_landmark_files
 
     with Session.open(args.session, mode="r+") as s:
         scheme = get_scheme(args.scheme) if args.scheme else s.scheme
-        n_p = scheme.n_points
-        numbers = {int(v): k for k, v in enumerate(s.frame_numbers)}
-        if args.csv:
-            nums, pts = read_csv(args.csv, n_points=n_p)
-            where = args.csv
-            names = [f"{args.csv} (frame {n})" for n in nums]
-        else:
-            folder, suffix = (args.pts, ".pts") if args.pts else (args.ljson, ".ljson")
-            where = folder
-            files = numbered_files(folder, (suffix,))
-            nums = np.array(sorted(files), dtype=np.int64)
-            if args.pts:
-                pts = [read_pts(files[n], n_points=n_p, origin=args.pts_origin) for n in nums]
-            else:
-                pts = [read_ljson(files[n], n_points=n_p) for n in nums]
-            pts = np.asarray(pts)
-            names = [str(files[n]) for n in nums]
-        frames = []
-        for n, name in zip(nums.tolist(), names):
-            if n not in numbers:
-                raise ValueError(f"{name}: frame {n} is outside the session's frames "
-                                 f"(0..{s.n_frames - 1})" if s._s.frame_numbers is None else
-                                 f"{name}: no frame numbered {n} in the session's image folder")
-            frames.append(numbers[n])
-        frames = np.asarray(frames, dtype=np.int64)
-        if scheme != s.scheme:
-            s.set_scheme(scheme, source="cli:landmarks-import", force=args.force)
-        # Refuse to replace different manual work silently.
-        cur = s.status[frames]
-        prot = np.isin(cur, [int(x) for x in PROTECTED])
-        old = s.landmarks[frames].astype(np.float64)
-        same = np.all(np.isclose(old, pts, atol=1e-3) | (np.isnan(old) & np.isnan(pts)), axis=(1, 2))
-        clash = frames[prot & ~same]
-        if clash.size and not args.force:
-            raise ValueError(f"{args.session}: frames {clash[:20].tolist()} already hold different "
-                             "manual/corrected landmarks (use --force to replace them)")
-        source = args.source or f"import:{where}"
-        with s.batch():
-            s.set_landmarks(frames, pts, status=Status.MANUAL, source=source, force=args.force)
-        print(f"{args.session}: imported {len(frames)} frames of landmarks ({scheme.name}) "
-              f"from {where}")
+        fmt, where = ("csv", args.csv) if args.csv else ("pts", args.pts) if args.pts else ("ljson", args.ljson)
+        numbers, points, names = read_landmark_files(where, n_points=scheme.n_points, format=fmt,
+                                                     pts_origin=args.pts_origin)
+        frames = import_landmarks(s, numbers, points, names=names, scheme=scheme,
+                                  source=args.source or f"import:{where}", force=args.force)
+        print(f"{args.session}: imported {len(frames)} frames of landmarks ({scheme.name}) from {where}")
     return 0
 
 
@@ -209,8 +169,7 @@ def _landmarks_export(args):
 
     import numpy as np
 
-    from ._landmark_io import write_csv, write_pts
-    from ._session import Session, Status
+    from facedisk.capture import Session, Status, write_csv, write_pts
 
     with Session.open(args.session, mode="r") as s:
         lm = np.array(s.landmarks, dtype=np.float32)

@@ -37,7 +37,7 @@ def ocular_points(scheme):
     -------
     (left, right, label) : (tuple of int, tuple of int, str), or None
     """
-    from ._schemes import get_scheme
+    from facedisk.capture import get_scheme
 
     sch = get_scheme(scheme)
     names = list(sch.point_names)
@@ -172,7 +172,7 @@ def _spread(order, gap, n):
 
 
 def _thumbnail_frames(conf, status, review, has_lm, n):
-    from ._session import Status
+    from facedisk.capture import Status
 
     auto = np.isin(status, [int(Status.TRACKED), int(Status.REJECTED)]) & has_lm
     c = np.where(np.isfinite(conf), conf, 0.0)
@@ -245,7 +245,7 @@ def write_track_report(session_path, directory, *, truth=None, n_thumbnails: int
     Path
         The ``index.html`` written.
     """
-    from ._session import Session
+    from facedisk.capture import Session
 
     if isinstance(session_path, Session):
         return _write(session_path, directory, truth=truth, n_thumbnails=n_thumbnails, n_jumps=n_jumps,
@@ -255,9 +255,9 @@ def write_track_report(session_path, directory, *, truth=None, n_thumbnails: int
 
 
 def _write(s, directory, *, truth, n_thumbnails, n_jumps, title):
-    from model._report import Report, new_figure
+    from facedisk.model._report import Report, new_figure
 
-    from ._session import Status
+    from facedisk.capture import Status
 
     if int(n_thumbnails) < 0 or int(n_jumps) < 0:
         raise ValueError(f"n_thumbnails, n_jumps: expected non-negative counts, got {n_thumbnails}, {n_jumps}")

@@ -1,0 +1,148 @@
+"""Landmarks from files into a session, under the session's rules.
+
+:func:`read_landmark_files` reads a folder of numbered ``.pts`` / ``.ljson`` files or one
+CSV; :func:`import_landmarks` writes such landmarks into a :class:`~facedisk.capture.Session`
+as a person's work (status ``MANUAL``), refusing to replace different manual or corrected
+landmarks unless ``force`` is given: a person's landmarks are never overwritten silently.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["read_landmark_files", "import_landmarks", "manual_clashes"]
+
+#: File formats :func:`read_landmark_files` reads: a folder of .pts, a folder of .ljson, one CSV.
+FORMATS = ("pts", "ljson", "csv")
+
+
+def read_landmark_files(path, *, n_points, format=None, pts_origin=0.0):
+    """Numbered landmark files.
+
+    Parameters
+    ----------
+    path : str or Path
+        A folder of ``.pts`` or ``.ljson`` files whose names end in the frame number
+        (``frame_00042.pts``), or a CSV file (``frame,x0,y0,...``).
+    n_points : int
+        Points per frame (the scheme's).
+    format : {"pts", "ljson", "csv"}, optional
+        Default: ``"csv"`` for a file, else ``"pts"``.
+    pts_origin : float, optional
+        Origin of ``.pts`` coordinates (see :func:`read_pts`).
+
+    Returns
+    -------
+    numbers : (K,) int64 ndarray
+        The frame numbers, ascending for folders, in file order for a CSV.
+    points : (K, n_points, 2) float64 ndarray
+    names : list of str
+        Where each frame's landmarks came from, for messages.
+    """
+    from ._landmark_io import read_csv, read_ljson, read_pts
+    from ._sources import numbered_files
+
+    path = Path(path)
+    fmt = format or ("csv" if path.is_file() else "pts")
+    if fmt not in FORMATS:
+        raise ValueError(f"format: expected one of {', '.join(FORMATS)}, got {fmt!r}")
+    if fmt == "csv":
+        numbers, points = read_csv(path, n_points=n_points)
+        return (np.asarray(numbers, dtype=np.int64), np.asarray(points, dtype=np.float64),
+                [f"{path} (frame {n})" for n in numbers])
+    files = numbered_files(path, (f".{fmt}",))
+    numbers = np.array(sorted(files), dtype=np.int64)
+    if fmt == "pts":
+        points = [read_pts(files[n], n_points=n_points, origin=pts_origin) for n in numbers]
+    else:
+        points = [read_ljson(files[n], n_points=n_points) for n in numbers]
+    return numbers, np.asarray(points, dtype=np.float64), [str(files[n]) for n in numbers]
+
+
+def _session_rows(session, numbers, names) -> np.ndarray:
+    """The session's frame index of each frame number, or a ValueError naming the first file off it."""
+    rows = {int(v): k for k, v in enumerate(session.frame_numbers)}
+    out = np.empty(len(numbers), dtype=np.int64)
+    for i, (n, name) in enumerate(zip(np.asarray(numbers).tolist(), names)):
+        if n not in rows:
+            if session.is_image_folder:
+                raise ValueError(f"{name}: no frame numbered {n} in the session's image folder")
+            raise ValueError(f"{name}: frame {n} is outside the session's frames (0..{session.n_frames - 1})")
+        out[i] = rows[n]
+    return out
+
+
+def manual_clashes(session, frames, points, *, atol=1e-3) -> np.ndarray:
+    """The frames among ``frames`` whose manual or corrected landmarks differ from ``points``.
+
+    Parameters
+    ----------
+    session : Session
+    frames : (K,) array_like of int
+        Frame indices of the session.
+    points : (K, P, 2) array_like
+    atol : float, optional
+        Pixels within which two landmarks are the same.
+
+    Returns
+    -------
+    clash : (M,) int64 ndarray
+    """
+    from ._session import PROTECTED
+
+    frames = np.asarray(frames, dtype=np.int64)
+    points = np.asarray(points, dtype=np.float64)
+    protected = np.isin(session.status[frames], [int(x) for x in PROTECTED])
+    old = session.landmarks[frames].astype(np.float64)
+    same = np.all(np.isclose(old, points, atol=atol) | (np.isnan(old) & np.isnan(points)), axis=(1, 2))
+    return frames[protected & ~same]
+
+
+def import_landmarks(session, numbers, points, *, names=None, scheme=None, source, force=False):
+    """Write landmarks into ``session`` as a person's (status ``MANUAL``).
+
+    Parameters
+    ----------
+    session : Session
+        Opened for writing.
+    numbers : (K,) array_like of int
+        Frame numbers (``session.frame_numbers``: the file numbers of an image folder,
+        else frame indices).
+    points : (K, P, 2) array_like
+        Landmarks in the session's (or ``scheme``'s) point order.
+    names : sequence of str, optional
+        Where each came from, for messages (default: ``frame N``).
+    scheme : LandmarkScheme, optional
+        Set on the session first when it differs (see :meth:`Session.set_scheme`).
+    source : str
+        Recorded in the session's history with every edit.
+    force : bool, optional
+        Replace different manual or corrected landmarks (refused otherwise).
+
+    Returns
+    -------
+    frames : (K,) int64 ndarray
+        The session's frame indices written.
+
+    Raises
+    ------
+    ValueError
+        A frame number the session does not have, or (without ``force``) frames whose
+        manual or corrected landmarks differ from the imported ones; nothing is written then.
+    """
+    from ._session import Status
+
+    numbers = np.asarray(numbers, dtype=np.int64)
+    names = list(names) if names is not None else [f"frame {n}" for n in numbers]
+    frames = _session_rows(session, numbers, names)
+    if scheme is not None and scheme != session.scheme:
+        session.set_scheme(scheme, source=source, force=force)
+    clash = manual_clashes(session, frames, points)
+    if clash.size and not force:
+        raise ValueError(f"{session.path}: frames {clash[:20].tolist()} already hold different "
+                         "manual/corrected landmarks (use --force to replace them)")
+    with session.batch():
+        session.set_landmarks(frames, points, status=Status.MANUAL, source=source, force=force)
+    return frames
