@@ -1,4 +1,4 @@
-"""``facedisk build | inspect | synth | animate``: the control disk from sessions, and faces from it.
+"""``facedisk build | inspect``: the control disk and model bundle from sessions, and its figures.
 
 Heavy imports (numpy, h5py, OpenCV, matplotlib) happen inside the handlers.
 """
@@ -8,26 +8,8 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def parse_point(text: str, name: str = "--at"):
-    """``"X,Y"`` -> ``(x, y)`` floats; a ValueError naming the option otherwise."""
-    try:
-        x, y = (float(v) for v in text.split(","))
-    except ValueError:
-        raise ValueError(f"{name}: expected a disk point X,Y (e.g. 0.6,0.2), got {text!r}") from None
-    return x, y
-
-
-def parse_points(text: str, name: str = "--path", *, min_points: int = 2):
-    """``"X1,Y1:X2,Y2:..."`` (``;`` also separates) -> a list of ``(x, y)``."""
-    pts = [parse_point(p, name) for p in text.replace(";", ":").split(":") if p.strip()]
-    if len(pts) < min_points:
-        count = {1: "one point", 2: "two points"}.get(min_points, f"{min_points} points")
-        raise ValueError(f"{name}: expected at least {count} X1,Y1:X2,Y2, got {text!r}")
-    return pts
-
-
 def register(subparsers):
-    """Add ``build``, ``inspect``, ``synth`` and ``animate`` to ``subparsers``."""
+    """Add ``build`` and ``inspect`` to ``subparsers``."""
     p = subparsers.add_parser(
         "build",
         help="build the control disk and model bundle from sessions",
@@ -62,25 +44,6 @@ def register(subparsers):
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_inspect)
 
-    p = subparsers.add_parser("synth", help="synthesize the face at a disk point",
-                              description="Synthesize the face at a point (x, y) of the unit disk.")
-    p.add_argument("bundle", type=Path, metavar="BUNDLE.h5")
-    p.add_argument("--at", required=True, metavar="X,Y", help="disk point, e.g. 0.6,0.2")
-    p.add_argument("--out", type=Path, required=True, metavar="FACE.png", help="image to write (.png, .jpg)")
-    p.add_argument("--size", type=int, default=256, help="output height and width in pixels (default 256)")
-    p.set_defaults(func=_synth)
-
-    p = subparsers.add_parser("animate", help="synthesize frames along a path through the disk",
-                              description="Synthesize frames along straight segments between disk points and "
-                                          "write an mp4 or a gif.")
-    p.add_argument("bundle", type=Path, metavar="BUNDLE.h5")
-    p.add_argument("--path", required=True, metavar="X1,Y1:X2,Y2:...", help="waypoints")
-    p.add_argument("--out", type=Path, required=True, metavar="CLIP.mp4", help=".mp4 or .gif")
-    p.add_argument("--fps", type=float, default=25.0, help="frames per second (default 25)")
-    p.add_argument("--frames-per-segment", type=int, default=25, help="frames per segment (default 25)")
-    p.add_argument("--size", type=int, default=256, help="frame height and width in pixels (default 256)")
-    p.set_defaults(func=_animate)
-
 
 def _build(args) -> int:
     from facedisk.capture._build import build_bundle, summary_text
@@ -102,38 +65,4 @@ def _inspect(args) -> int:
 
     s = load_bundle(args.bundle).summary()
     print(dumps(s) if args.json else summary_text(s))
-    return 0
-
-
-def _synth(args) -> int:
-    import cv2
-
-    from facedisk.model import load_bundle
-
-    x, y = parse_point(args.at)
-    if args.size < 16:
-        raise ValueError(f"--size: expected at least 16 pixels, got {args.size}")
-    b = load_bundle(args.bundle)
-    face = b.synthesize([x, y], size=(args.size, args.size))[0]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(args.out), face):
-        raise OSError(f"{args.out}: could not write the image (unknown extension?)")
-    r = (x * x + y * y) ** 0.5
-    print(f"wrote {args.out} (disk point {x:g},{y:g}{', projected on the rim' if r > 1 else ''})")
-    return 0
-
-
-def _animate(args) -> int:
-    from facedisk.model import load_bundle
-
-    pts = parse_points(args.path)
-    if args.frames_per_segment < 1:
-        raise ValueError(f"--frames-per-segment: expected a positive integer, got {args.frames_per_segment}")
-    if args.size < 16:
-        raise ValueError(f"--size: expected at least 16 pixels, got {args.size}")
-    b = load_bundle(args.bundle)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    b.animate(pts, args.out, fps=args.fps, frames_per_segment=args.frames_per_segment, size=(args.size, args.size))
-    n = (len(pts) - 1) * args.frames_per_segment + 1
-    print(f"wrote {args.out} ({n} frames at {args.fps:g} fps)")
     return 0

@@ -40,7 +40,7 @@ def _run(args) -> int:
     path = args.bundle
     if not path.is_file():
         raise OSError(f"{path}: no such bundle file")
-    from ._build import parse_point, parse_points
+    from ._args import parse_point, parse_points
 
     at = parse_point(args.at) if args.at else None
     waypoints = parse_points(args.path, min_points=1) if args.path else []

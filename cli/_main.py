@@ -11,13 +11,14 @@ import argparse
 import os
 import sys
 
-from . import _annotate, _build, _demo, _disk, _sample, _session, _track
+from . import _annotate, _build, _demo, _disk, _sample, _session, _synth, _track
 
 #: Modules that contribute subcommands, in the order ``--help`` lists them.
 COMMAND_MODULES = (
     _session,  # devices, record, import, landmarks
     _track,  # suggest, track, report-track
-    _build,  # build, inspect, synth, animate
+    _build,  # build, inspect
+    _synth,  # synth, animate
     _sample,  # sample-actor
     _annotate,  # annotate (napari, loaded lazily)
     _disk,  # disk: the interactive control disk (napari, loaded lazily)

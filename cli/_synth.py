@@ -1,0 +1,66 @@
+"""``facedisk synth | animate``: faces from points and paths of a bundle's control disk.
+
+Heavy imports (numpy, h5py, OpenCV) happen inside the handlers.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ._args import parse_point, parse_points
+
+
+def register(subparsers):
+    """Add ``synth`` and ``animate`` to ``subparsers``."""
+    p = subparsers.add_parser("synth", help="synthesize the face at a disk point",
+                              description="Synthesize the face at a point (x, y) of the unit disk.")
+    p.add_argument("bundle", type=Path, metavar="BUNDLE.h5")
+    p.add_argument("--at", required=True, metavar="X,Y", help="disk point, e.g. 0.6,0.2")
+    p.add_argument("--out", type=Path, required=True, metavar="FACE.png", help="image to write (.png, .jpg)")
+    p.add_argument("--size", type=int, default=256, help="output height and width in pixels (default 256)")
+    p.set_defaults(func=_synth)
+
+    p = subparsers.add_parser("animate", help="synthesize frames along a path through the disk",
+                              description="Synthesize frames along straight segments between disk points and "
+                                          "write an mp4 or a gif.")
+    p.add_argument("bundle", type=Path, metavar="BUNDLE.h5")
+    p.add_argument("--path", required=True, metavar="X1,Y1:X2,Y2:...", help="waypoints")
+    p.add_argument("--out", type=Path, required=True, metavar="CLIP.mp4", help=".mp4 or .gif")
+    p.add_argument("--fps", type=float, default=25.0, help="frames per second (default 25)")
+    p.add_argument("--frames-per-segment", type=int, default=25, help="frames per segment (default 25)")
+    p.add_argument("--size", type=int, default=256, help="frame height and width in pixels (default 256)")
+    p.set_defaults(func=_animate)
+
+
+def _synth(args) -> int:
+    import cv2
+
+    from facedisk.model import load_bundle
+
+    x, y = parse_point(args.at)
+    if args.size < 16:
+        raise ValueError(f"--size: expected at least 16 pixels, got {args.size}")
+    b = load_bundle(args.bundle)
+    face = b.synthesize([x, y], size=(args.size, args.size))[0]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(args.out), face):
+        raise OSError(f"{args.out}: could not write the image (unknown extension?)")
+    r = (x * x + y * y) ** 0.5
+    print(f"wrote {args.out} (disk point {x:g},{y:g}{', projected on the rim' if r > 1 else ''})")
+    return 0
+
+
+def _animate(args) -> int:
+    from facedisk.model import load_bundle
+
+    pts = parse_points(args.path)
+    if args.frames_per_segment < 1:
+        raise ValueError(f"--frames-per-segment: expected a positive integer, got {args.frames_per_segment}")
+    if args.size < 16:
+        raise ValueError(f"--size: expected at least 16 pixels, got {args.size}")
+    b = load_bundle(args.bundle)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    b.animate(pts, args.out, fps=args.fps, frames_per_segment=args.frames_per_segment, size=(args.size, args.size))
+    n = (len(pts) - 1) * args.frames_per_segment + 1
+    print(f"wrote {args.out} ({n} frames at {args.fps:g} fps)")
+    return 0
