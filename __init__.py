@@ -16,6 +16,5 @@ lazily, so ``import facedisk`` costs nothing.
 
 import lazy_loader as _lazy
 
-__getattr__, __dir__, __all__ = _lazy.attach(
-    __name__, submodules=["model", "capture", "annotate", "cli"], submod_attrs={"_version": ["__version__"]}
-)
+# The rooms and the version, listed in __init__.pyi; each loads on first use.
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)

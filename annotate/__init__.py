@@ -13,37 +13,6 @@ Public names load lazily, so ``import facedisk.annotate`` is cheap.
 
 import lazy_loader as _lazy
 
-# private module -> the public names it defines (loaded on first use, as scikit-image does)
-_SUBMODULE_ATTRS = {
-    "_suggest": [
-        "suggest_frames",
-    ],
-    "_track": [
-        "track_session",
-        "track_frames",
-        "Tracker",
-        "TrackResult",
-    ],
-    "_report_track": [
-        "write_track_report",
-    ],
-    "_viewer": [
-        "open_session",
-        "VideoFrames",
-        "session_layer_data",
-    ],
-    "_edit": [
-        "EditController",
-        "ConfirmationRequired",
-        "landmarks_to_points",
-        "points_to_landmarks",
-        "navigation_mask",
-        "next_frame",
-    ],
-    "_reader": [
-        "get_reader",
-        "is_session_file",
-    ],
-}
-
-__getattr__, __dir__, __all__ = _lazy.attach(__name__, submod_attrs=_SUBMODULE_ATTRS)
+# The public names and the private module defining each are listed once, in __init__.pyi
+# (scikit-image's mechanism): they load on first use, and IDEs see them.
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)

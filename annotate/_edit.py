@@ -1,17 +1,18 @@
-"""Qt-free logic of the annotation workstation.
+"""Qt-free logic of the annotation workstation: what the dock widget does, but drawing.
 
-Everything the napari widget does that is not drawing lives here, on plain arrays and a
-:class:`capture.Session`, so that it is tested without a viewer:
+The widget (:mod:`annotate._widget`) talks to the session only through an
+:class:`EditController`, so everything here is tested without a viewer:
 
-- converting between session landmarks ``(n_frames, n_points, 2)`` in **(x, y)** order and
-  napari Points data ``(M, 3)`` rows ``(frame, y, x)`` (napari uses row/column order);
 - the order in which the user visits frames (next flagged / unannotated / low-confidence);
-- per-point colours from the landmark scheme and the frame's status, and the scheme's edges
-  as napari Vectors data;
-- the mean shape placed on a new frame;
+- the mean shape placed on a new frame (the scheme's :attr:`~capture.LandmarkScheme.template_shape`
+  until a frame is annotated);
 - :class:`EditController`: applying a user's edit to the session (``MANUAL`` on a frame that
   had no landmarks, ``CORRECTED`` otherwise) with who and when, never overwriting a human's
-  landmarks without an explicit confirmation, and undoing the last edits.
+  landmarks without an explicit confirmation, undoing the last edits; saving, closing and
+  reopening the session; the retrain-and-track and frame-suggestion jobs (the widget runs
+  them in a napari worker thread); the texts the panel shows.
+
+The napari layers (points, colours, edges) are built in :mod:`annotate._layers`.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from __future__ import annotations
 import getpass
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -28,22 +30,22 @@ __all__ = [
     "EditController",
     "Edit",
     "NAVIGATION_KINDS",
-    "edge_vectors",
-    "frame_rows",
-    "landmarks_to_points",
+    "NAVIGATION_LABELS",
     "mean_shape",
     "navigation_mask",
     "next_frame",
     "place_shape",
-    "point_colours",
-    "points_to_landmarks",
-    "scheme_colours",
-    "scheme_edges",
-    "template_shape",
+    "status_name",
 ]
 
-#: What "next" can mean in the widget's navigation buttons.
-NAVIGATION_KINDS = ("flagged", "unannotated", "low_confidence", "annotated")
+#: What "next" can mean in the widget's navigation buttons, and how the panel says it.
+NAVIGATION_LABELS = {
+    "flagged": "flagged for review",
+    "unannotated": "without landmarks",
+    "low_confidence": "low confidence",
+    "annotated": "annotated by hand",
+}
+NAVIGATION_KINDS = tuple(NAVIGATION_LABELS)
 
 
 def _status_enum():
@@ -52,87 +54,38 @@ def _status_enum():
     return Status
 
 
-# --------------------------------------------------------------------------------------------
-# landmarks <-> napari Points
-# --------------------------------------------------------------------------------------------
+def _human(status) -> np.ndarray:
+    """``(n_frames,)`` bool: frames a person placed or checked (``MANUAL``/``CORRECTED``)."""
+    S = _status_enum()
+    return np.isin(np.asarray(status).astype(np.int64), [int(S.MANUAL), int(S.CORRECTED)])
 
 
-def _as_landmarks(landmarks, name="landmarks") -> np.ndarray:
-    arr = np.asarray(landmarks, dtype=np.float64)
-    if arr.ndim != 3 or arr.shape[-1] != 2:
-        raise ValueError(f"{name}: expected an (n_frames, n_points, 2) array of (x, y), got shape {arr.shape}")
-    return arr
-
-
-def landmarks_to_points(landmarks):
-    """Session landmarks to napari Points rows.
-
-    Parameters
-    ----------
-    landmarks : (n_frames, n_points, 2) array_like
-        ``(x, y)`` pixel coordinates, NaN where a frame (or a point) has none.
-
-    Returns
-    -------
-    data : (M, 3) ndarray of float64
-        One row ``(frame, y, x)`` per finite landmark, ordered by frame then point.
-    frames : (M,) ndarray of int64
-        The frame of each row.
-    points : (M,) ndarray of int64
-        The point index (in the scheme) of each row.
-    """
-    lm = _as_landmarks(landmarks)
-    ok = np.all(np.isfinite(lm), axis=-1)
-    frames, points = np.nonzero(ok)
-    xy = lm[frames, points]
-    data = np.column_stack([frames.astype(np.float64), xy[:, 1], xy[:, 0]])
-    return data, frames.astype(np.int64), points.astype(np.int64)
-
-
-def points_to_landmarks(data, frames, points, *, n_frames, n_points):
-    """napari Points rows back to session landmarks.
-
-    Parameters
-    ----------
-    data : (M, 3) array_like
-        ``(frame, y, x)`` rows (the frame coordinate is ignored: ``frames`` says where a row
-        belongs, so a point dragged in 2-D keeps its frame).
-    frames, points : (M,) array_like of int
-        Frame and point index of each row (the layer's ``features``).
-    n_frames, n_points : int
-        Shape of the result.
-
-    Returns
-    -------
-    landmarks : (n_frames, n_points, 2) ndarray of float64
-        ``(x, y)``, NaN where no row gives a point.
-    """
-    d = np.asarray(data, dtype=np.float64).reshape(-1, 3) if len(data) else np.zeros((0, 3))
-    f = np.asarray(frames, dtype=np.int64).ravel()
-    p = np.asarray(points, dtype=np.int64).ravel()
-    if not (len(d) == len(f) == len(p)):
-        raise ValueError(
-            f"frames, points: expected one entry per data row ({len(d)}), got {len(f)} and {len(p)}"
-        )
-    if len(f) and (f.min() < 0 or f.max() >= n_frames or p.min() < 0 or p.max() >= n_points):
-        raise ValueError(
-            f"frames, points: expected frames in [0, {n_frames}) and points in [0, {n_points}), "
-            f"got frames [{f.min()}, {f.max()}] and points [{p.min()}, {p.max()}]"
-        )
-    out = np.full((n_frames, n_points, 2), np.nan)
-    out[f, p, 0] = d[:, 2]
-    out[f, p, 1] = d[:, 1]
-    return out
-
-
-def frame_rows(frames, frame: int) -> np.ndarray:
-    """Indices of the Points rows that belong to ``frame``; ``frames`` is ``(M,)`` int."""
-    return np.flatnonzero(np.asarray(frames) == int(frame))
+def status_name(code) -> str:
+    """The lower-case name of a :class:`capture.Status` code (``"tracked"``)."""
+    return _status_enum()(int(code)).name.lower()
 
 
 # --------------------------------------------------------------------------------------------
 # navigation
 # --------------------------------------------------------------------------------------------
+
+
+def _review_mask(review, n: int) -> np.ndarray:
+    """``review`` (a ``(n,)`` bool mask or frame indices, or None) as a ``(n,)`` bool mask."""
+    flags = np.zeros(n, dtype=bool)
+    if review is None:
+        return flags
+    r = np.asarray(review)
+    if r.dtype == bool:
+        if r.shape != (n,):
+            raise ValueError(f"review: expected a ({n},) bool mask, got shape {r.shape}")
+        return r.copy()
+    if r.size:
+        idx = r.astype(np.int64).ravel()
+        if idx.min() < 0 or idx.max() >= n:
+            raise ValueError(f"review: expected frame indices in [0, {n}), got [{idx.min()}, {idx.max()}]")
+        flags[idx] = True
+    return flags
 
 
 def navigation_mask(status, *, kind, review=None, confidence=None, threshold=0.5):
@@ -161,25 +114,12 @@ def navigation_mask(status, *, kind, review=None, confidence=None, threshold=0.5
     S = _status_enum()
     st = np.asarray(status).astype(np.int64).ravel()
     n = len(st)
-    human = np.isin(st, [int(S.MANUAL), int(S.CORRECTED)])
     if kind == "flagged":
-        flags = np.zeros(n, dtype=bool)
-        if review is not None:
-            r = np.asarray(review)
-            if r.dtype == bool:
-                if r.shape != (n,):
-                    raise ValueError(f"review: expected a ({n},) bool mask, got shape {r.shape}")
-                flags = r.copy()
-            elif r.size:
-                idx = r.astype(np.int64).ravel()
-                if idx.min() < 0 or idx.max() >= n:
-                    raise ValueError(f"review: expected frame indices in [0, {n}), got [{idx.min()}, {idx.max()}]")
-                flags[idx] = True
-        return flags & ~human
+        return _review_mask(review, n) & ~_human(st)
     if kind == "unannotated":
         return st == int(S.NONE)
     if kind == "annotated":
-        return human
+        return _human(st)
     if kind == "low_confidence":
         tracked = st == int(S.TRACKED)
         if confidence is None:
@@ -217,195 +157,12 @@ def next_frame(current: int, mask, *, direction: int = 1, wrap: bool = True):
     if idx.size == 0:
         return None
     cur = int(current)
-    if direction == 1:
-        after = idx[idx > cur]
-        if after.size:
-            return int(after[0])
-        return int(idx[0]) if wrap else None
-    before = idx[idx < cur]
-    if before.size:
-        return int(before[-1])
-    return int(idx[-1]) if wrap else None
-
-
-# --------------------------------------------------------------------------------------------
-# colours and edges
-# --------------------------------------------------------------------------------------------
-
-_PALETTE = np.array(
-    [
-        [0.894, 0.102, 0.110],
-        [0.216, 0.494, 0.722],
-        [0.302, 0.686, 0.290],
-        [0.596, 0.306, 0.639],
-        [1.000, 0.498, 0.000],
-        [1.000, 1.000, 0.200],
-        [0.651, 0.337, 0.157],
-        [0.969, 0.506, 0.749],
-        [0.400, 0.761, 0.647],
-    ]
-)
-
-
-def _to_rgba(colour) -> np.ndarray:
-    """One colour (name, '#rrggbb', RGB/RGBA floats in [0, 1] or ints in [0, 255]) to RGBA."""
-    if isinstance(colour, str):
-        from matplotlib.colors import to_rgba
-
-        return np.asarray(to_rgba(colour), dtype=np.float64)
-    c = np.asarray(colour, dtype=np.float64).ravel()
-    if c.size not in (3, 4):
-        raise ValueError(f"colour: expected 3 or 4 components, got {c.size}")
-    if c.max() > 1.0:
-        c = c / 255.0
-    return np.append(c, 1.0) if c.size == 3 else c
-
-
-def scheme_colours(scheme, n_points: int) -> np.ndarray:
-    """Per-point RGBA colours of a landmark scheme.
-
-    The scheme's own colours are used when it has them (per point, or per group); points
-    outside every coloured group get a palette colour by group, and a scheme with neither
-    gets one colour.
-
-    Parameters
-    ----------
-    scheme : capture.LandmarkScheme or None
-    n_points : int
-
-    Returns
-    -------
-    colours : (n_points, 4) ndarray of float64
-    """
-    out = np.tile([1.0, 0.85, 0.0, 1.0], (n_points, 1))
-    if scheme is None:
-        return out
-    groups = _scheme_groups(scheme, n_points)
-    for gi, (_, idx) in enumerate(groups.items()):
-        out[idx] = np.append(_PALETTE[gi % len(_PALETTE)], 1.0)
-    per_point = None
-    for attr in ("point_colours", "point_colors"):
-        v = getattr(scheme, attr, None)
-        if callable(v):
-            v = v()
-        if v is not None:
-            per_point = v
-            break
-    if per_point is not None:
-        arr = [_to_rgba(c) for c in per_point]
-        if len(arr) == n_points:
-            return np.asarray(arr)
-    colours = getattr(scheme, "colours", None) or getattr(scheme, "colors", None)
-    if isinstance(colours, dict):
-        for name, c in colours.items():
-            if name in groups:
-                out[groups[name]] = _to_rgba(c)
-    elif colours is not None and len(colours) == n_points:
-        return np.asarray([_to_rgba(c) for c in colours])
-    return out
-
-
-def _scheme_groups(scheme, n_points: int) -> dict:
-    groups = getattr(scheme, "groups", None) or {}
-    out = {}
-    if isinstance(groups, dict):
-        for name, idx in groups.items():
-            idx = np.asarray(list(idx) if not isinstance(idx, slice) else range(n_points)[idx], dtype=np.int64)
-            out[name] = idx[(idx >= 0) & (idx < n_points)]
-    return out
-
-
-def scheme_edges(scheme, n_points: int) -> np.ndarray:
-    """The scheme's connections as an ``(E, 2)`` int array of point indices (may be empty)."""
-    e = getattr(scheme, "edges", None) if scheme is not None else None
-    if callable(e):
-        e = e()
-    if e is None:
-        return np.zeros((0, 2), dtype=np.int64)
-    e = np.asarray(e, dtype=np.int64).reshape(-1, 2)
-    keep = np.all((e >= 0) & (e < n_points), axis=1)
-    return e[keep]
-
-
-#: How a frame's status changes the look of its points: (face alpha, border RGBA).
-_STATUS_STYLE = {
-    "NONE": (0.35, (0.75, 0.75, 0.75, 1.0)),  # placed, not yet saved
-    "MANUAL": (1.0, (1.0, 1.0, 1.0, 1.0)),
-    "TRACKED": (0.7, (0.1, 0.1, 0.1, 1.0)),
-    "CORRECTED": (1.0, (0.2, 1.0, 0.2, 1.0)),
-    "REJECTED": (0.5, (1.0, 0.0, 0.0, 1.0)),
-}
-
-
-def point_colours(point_rgba, frame_status, frames, points):
-    """Face and border colours of Points rows from the scheme and the frame's status.
-
-    The face keeps the scheme's colour (so groups stay recognisable) with an opacity that
-    says how much to trust it (tracked points are translucent); the border says the status
-    (white manual, green corrected, dark tracked, red rejected, grey placed-not-saved).
-
-    Parameters
-    ----------
-    point_rgba : (n_points, 4) array_like
-        Per-point colours (:func:`scheme_colours`).
-    frame_status : (n_frames,) array_like of int
-        :class:`capture.Status` of every frame.
-    frames, points : (M,) array_like of int
-        Frame and point of each row.
-
-    Returns
-    -------
-    face, border : (M, 4) ndarray of float64
-    """
-    S = _status_enum()
-    rgba = np.asarray(point_rgba, dtype=np.float64)
-    st = np.asarray(frame_status).astype(np.int64)
-    f = np.asarray(frames, dtype=np.int64)
-    p = np.asarray(points, dtype=np.int64)
-    face = rgba[p].copy()
-    border = np.zeros((len(f), 4))
-    row_status = st[f]
-    for name, (alpha, bcol) in _STATUS_STYLE.items():
-        sel = row_status == int(S[name])
-        face[sel, 3] = alpha
-        border[sel] = bcol
-    return face, border
-
-
-def edge_vectors(landmarks_frame, edges, frame: int, *, return_index: bool = False):
-    """One frame's scheme edges as napari Vectors data.
-
-    Parameters
-    ----------
-    landmarks_frame : (n_points, 2) array_like
-        ``(x, y)`` of the frame's points (NaN where none; edges touching them are dropped).
-    edges : (E, 2) array_like of int
-    frame : int
-    return_index : bool
-        Also return which edges were kept.
-
-    Returns
-    -------
-    vectors : (E', 2, 3) ndarray
-        ``[[frame, y0, x0], [0, y1 - y0, x1 - x0]]`` per edge (napari's start + projection).
-    kept : (E',) ndarray of int
-        Rows of ``edges`` drawn (with ``return_index``).
-    """
-    xy = np.asarray(landmarks_frame, dtype=np.float64)
-    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
-    if e.size == 0:
-        empty = np.zeros((0, 2, 3))
-        return (empty, np.zeros(0, np.int64)) if return_index else empty
-    a, b = xy[e[:, 0]], xy[e[:, 1]]
-    ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
-    a, b = a[ok], b[ok]
-    out = np.zeros((len(a), 2, 3))
-    out[:, 0, 0] = frame
-    out[:, 0, 1] = a[:, 1]
-    out[:, 0, 2] = a[:, 0]
-    out[:, 1, 1] = b[:, 1] - a[:, 1]
-    out[:, 1, 2] = b[:, 0] - a[:, 0]
-    return (out, np.flatnonzero(ok)) if return_index else out
+    ahead = idx[idx > cur] if direction == 1 else idx[idx < cur][::-1]
+    if ahead.size:
+        return int(ahead[0])
+    if not wrap:
+        return None
+    return int(idx[0] if direction == 1 else idx[-1])
 
 
 # --------------------------------------------------------------------------------------------
@@ -413,10 +170,11 @@ def edge_vectors(landmarks_frame, edges, frame: int, *, return_index: bool = Fal
 # --------------------------------------------------------------------------------------------
 
 
-def _human_frames(status) -> np.ndarray:
-    S = _status_enum()
-    st = np.asarray(status).astype(np.int64)
-    return np.flatnonzero(np.isin(st, [int(S.MANUAL), int(S.CORRECTED)]))
+def _as_landmarks(landmarks, name="landmarks") -> np.ndarray:
+    arr = np.asarray(landmarks, dtype=np.float64)
+    if arr.ndim != 3 or arr.shape[-1] != 2:
+        raise ValueError(f"{name}: expected an (n_frames, n_points, 2) array of (x, y), got shape {arr.shape}")
+    return arr
 
 
 def mean_shape(landmarks, status, *, template=None):
@@ -427,17 +185,18 @@ def mean_shape(landmarks, status, *, template=None):
     landmarks : (n_frames, n_points, 2) array_like
     status : (n_frames,) array_like of int
     template : (n_points, 2) array_like, optional
-        Used when no frame is annotated by a human yet (e.g. the scheme's reference shape).
+        Used when no frame is annotated by a human yet (the scheme's
+        :attr:`~capture.LandmarkScheme.template_shape`).
 
     Returns
     -------
     mean : (n_points, 2) ndarray
         Centred on the origin, unit Frobenius norm (the scale comes from :func:`place_shape`).
     """
-    from facedisk.model._procrustes import generalized_procrustes
+    from facedisk.model import generalized_procrustes
 
     lm = _as_landmarks(landmarks)
-    human = [k for k in _human_frames(status) if np.all(np.isfinite(lm[k]))]
+    human = [k for k in np.flatnonzero(_human(status)) if np.all(np.isfinite(lm[k]))]
     if len(human) >= 2:
         return generalized_procrustes(lm[human]).mean
     shape = lm[human[0]] if human else None
@@ -452,30 +211,6 @@ def mean_shape(landmarks, status, *, template=None):
             raise ValueError(f"template: expected shape {lm.shape[1:]}, got {shape.shape}")
     c = shape - shape.mean(axis=0)
     return c / np.linalg.norm(c)
-
-
-def template_shape(scheme, n_points: int) -> np.ndarray:
-    """A starting shape for a session with no annotated frame yet.
-
-    The iBUG 68 scheme uses the sample actor's base face (``capture/data/astronaut_ibug68.pts``);
-    any other scheme gets its points on an ellipse, group after group, to drag into place.
-
-    Returns
-    -------
-    shape : (n_points, 2) ndarray of (x, y)
-    """
-    from pathlib import Path
-
-    if scheme is not None and getattr(scheme, "name", None) == "ibug68" and n_points == 68:
-        from facedisk import capture
-
-        pts = Path(capture.__file__).with_name("data") / "astronaut_ibug68.pts"
-        if pts.is_file():
-            from facedisk.capture import read_pts
-
-            return np.asarray(read_pts(pts, n_points=68), dtype=np.float64)
-    t = np.linspace(0.0, 2.0 * np.pi, n_points, endpoint=False)
-    return np.column_stack([0.8 * np.sin(t), -np.cos(t)])
 
 
 def place_shape(mean, landmarks, status, frame: int, *, image_size):
@@ -499,7 +234,7 @@ def place_shape(mean, landmarks, status, frame: int, *, image_size):
     -------
     shape : (n_points, 2) ndarray of (x, y)
     """
-    from facedisk.model._procrustes import apply_similarity, similarity_align
+    from facedisk.model import apply_similarity, similarity_align
 
     m = np.asarray(mean, dtype=np.float64)
     lm = _as_landmarks(landmarks)
@@ -554,7 +289,7 @@ class Edit:
 
 
 class EditController:
-    """Applies a user's edits to a session, with a confirmation path and undo.
+    """A user's editing session: edits with a confirmation path and undo, and the session's jobs.
 
     The controller keeps working copies of the session's ``landmarks``, ``status``,
     ``confidence`` and review flags (what the viewer shows) and writes every accepted edit
@@ -564,32 +299,77 @@ class EditController:
     Parameters
     ----------
     session : capture.Session
-        Opened for writing.
+        Opened for writing (:meth:`open` opens one from its path).
     user : str, optional
         Who edits (default: the login name); recorded as ``source="user:<user>"``.
+
+    Attributes
+    ----------
+    path : Path
+        The session file.
+    scheme : capture.LandmarkScheme
+        The session's landmark scheme.
+    landmarks : (n_frames, n_points, 2) ndarray of float64
+    status : (n_frames,) ndarray of int64
+    confidence : (n_frames,) ndarray of float64
+    review : (n_frames,) ndarray of bool
+    reasons : dict of int to str
+        Why each frame to review is flagged.
     """
 
     def __init__(self, session, *, user: str | None = None):
         self.session = session
+        self.path = Path(session.path)
         self.user = user or _login()
         self.undo_stack: list[Edit] = []
         self.reload()
+
+    @classmethod
+    def open(cls, path, *, user: str | None = None) -> "EditController":
+        """Open the session at ``path`` for writing and edit it (:meth:`close` releases it)."""
+        from facedisk.capture import Session
+
+        return cls(Session.open(Path(path), "r+"), user=user)
 
     # -- state -------------------------------------------------------------------------------
     def reload(self) -> None:
         """Re-read the working copies from the session (after tracking, say)."""
         s = self.session
+        self.scheme = s.scheme
         self.landmarks = np.array(s.landmarks, dtype=np.float64)
         self.status = np.array(s.status).astype(np.int64)
-        conf = getattr(s, "confidence", None)
-        self.confidence = (
-            np.full(len(self.status), np.nan) if conf is None else np.array(conf, dtype=np.float64)
-        )
+        self.confidence = np.array(s.confidence, dtype=np.float64)
         self.review = np.zeros(len(self.status), dtype=bool)
-        self.reasons = {int(k): str(v) for k, v in dict(getattr(s, "review_reasons", {}) or {}).items()}
-        rf = np.asarray(getattr(s, "review_frames", []), dtype=np.int64)
-        if rf.size:
-            self.review[rf] = True
+        self.review[np.asarray(s.review_frames, dtype=np.int64)] = True
+        self.reasons = {int(k): str(v) for k, v in s.review_reasons.items()}
+
+    @property
+    def is_open(self) -> bool:
+        """Whether the session file is open (edits can be made)."""
+        return self.session is not None
+
+    def close(self) -> None:
+        """Close the session file (every edit is already written; closing folds the journal in)."""
+        s, self.session = self.session, None
+        if s is not None:
+            s.close()
+
+    def reopen(self) -> None:
+        """Open the session file again and re-read it; the undo history starts afresh (the file
+        may have been rewritten, by the tracker say, while it was closed)."""
+        from facedisk.capture import Session
+
+        self.session = Session.open(self.path, "r+")
+        self.reload()
+        self.undo_stack.clear()
+
+    def save(self) -> None:
+        """Fold the session's journal into its ``.h5`` file.
+
+        Every edit is already durable when it is made (the session journals it); saving
+        rewrites the ``.h5`` file whole (atomically) so that it alone holds everything.
+        """
+        self.session.compact()
 
     @property
     def n_frames(self) -> int:
@@ -609,23 +389,63 @@ class EditController:
             raise ValueError(f"frame: expected an index in [0, {self.n_frames}), got {frame}")
         return k
 
+    # -- what the panel says -----------------------------------------------------------------
     def needs_confirmation(self, frame: int) -> bool:
         """Whether editing ``frame`` would replace landmarks a human placed or checked."""
-        S = _status_enum()
-        return int(self.status[self._check_frame(frame)]) in (int(S.MANUAL), int(S.CORRECTED))
+        return bool(_human(self.status)[self._check_frame(frame)])
 
     def describe(self, frame: int) -> str:
         """A sentence on who set ``frame`` and how (for a confirmation dialog)."""
-        S = _status_enum()
         k = self._check_frame(frame)
-        name = S(int(self.status[k])).name.lower()
         who, when = _frame_source(self.session, k)
-        text = f"frame {k} has {name} landmarks"
+        text = f"frame {k} has {status_name(self.status[k])} landmarks"
         if who:
             text += f" set by {who}"
         if when:
             text += f" on {when}"
         return text
+
+    def frame_info(self, frame: int) -> str:
+        """The frame's status and confidence, and on a second line why it is to review."""
+        k = self._check_frame(frame)
+        conf = self.confidence[k]
+        conf = f"{conf:.2f}" if np.isfinite(conf) else "-"
+        text = f"status: {status_name(self.status[k])}   confidence: {conf}"
+        if self.review[k]:
+            why = self.reasons.get(k, "")
+            text += "\nto review" + (f" ({why})" if why else "")
+        return text
+
+    def summary(self) -> str:
+        """Frames per status and frames flagged to review (``"2 manual, 5 tracked; 2 flagged to review"``)."""
+        counts = {s.name.lower(): int(np.sum(self.status == int(s))) for s in _status_enum()}
+        flagged = int(np.sum(navigation_mask(self.status, kind="flagged", review=self.review)))
+        return ", ".join(f"{v} {k}" for k, v in counts.items() if v) + f"; {flagged} flagged to review"
+
+    # -- navigation --------------------------------------------------------------------------
+    def find_frame(self, current: int, *, kind: str, direction: int = 1, threshold: float = 0.5):
+        """The next (``direction=-1``: previous) frame of ``kind`` (see :func:`navigation_mask`), or None."""
+        mask = navigation_mask(self.status, kind=kind, review=self.review, confidence=self.confidence,
+                               threshold=threshold)  # fmt: skip
+        return next_frame(current, mask, direction=direction)
+
+    def no_frame_message(self, kind: str, *, threshold: float = 0.5) -> str:
+        """What the panel says when :meth:`find_frame` finds none (the lowest confidence, say)."""
+        text = f"no frame {NAVIGATION_LABELS[kind]}"
+        if kind == "low_confidence":
+            text += f" (below {threshold:.2f})"
+            lowest = self.lowest_confidence()
+            if lowest is not None:
+                text += f"; the lowest is {lowest[1]:.2f}, at frame {lowest[0]}"
+        return text
+
+    def lowest_confidence(self):
+        """``(frame, confidence)`` of the tracked frame the tracker trusts least, or None."""
+        tracked = np.flatnonzero((self.status == int(_status_enum().TRACKED)) & np.isfinite(self.confidence))
+        if not tracked.size:
+            return None
+        k = int(tracked[np.argmin(self.confidence[tracked])])
+        return k, float(self.confidence[k])
 
     # -- edits -------------------------------------------------------------------------------
     def apply_edit(self, frame: int, points, *, confirm: Callable[[str], bool] | None = None) -> Edit:
@@ -661,14 +481,46 @@ class EditController:
                 + ("" if xy.shape != (self.n_points, 2) else " with NaN")
             )
         old = int(self.status[k])
-        force = False
-        if old in (int(S.MANUAL), int(S.CORRECTED)):
+        force = self.needs_confirmation(k)
+        if force:
             msg = f"{self.describe(k)}. Replace them with your edit?"
             if confirm is None or not confirm(msg):
                 raise ConfirmationRequired(msg)
-            force = True
         new = int(S.MANUAL) if old in (int(S.NONE), int(S.MANUAL)) else int(S.CORRECTED)
         return self._write(k, xy, new, force=force)
+
+    def commit_frame(self, frame: int, points, *, confirm: Callable[[str], bool] | None = None):
+        """:meth:`apply_edit` of the points the user moved on ``frame``; None when none moved.
+
+        Parameters
+        ----------
+        frame : int
+        points : (n_points, 2) array_like
+            ``(x, y)`` as drawn (NaN where the drawing has no point).
+        confirm : callable, optional
+            As for :meth:`apply_edit`.
+
+        Returns
+        -------
+        Edit or None
+
+        Raises
+        ------
+        ValueError
+            Some points are missing (the frame has no complete shape to write).
+        ConfirmationRequired
+            As :meth:`apply_edit`.
+        """
+        k = self._check_frame(frame)
+        xy = np.asarray(points, dtype=np.float64)
+        before = self.landmarks[k]
+        if np.array_equal(np.isfinite(xy), np.isfinite(before)) and np.allclose(
+            xy[np.isfinite(xy)], before[np.isfinite(before)], atol=1e-6
+        ):
+            return None
+        if not np.all(np.isfinite(xy)):
+            raise ValueError(f"frame {k}: some points are missing; place the mean shape first")
+        return self.apply_edit(k, xy, confirm=confirm)
 
     def accept(self, frame: int):
         """The user checked ``frame``'s landmarks and keeps them.
@@ -684,15 +536,48 @@ class EditController:
         """
         S = _status_enum()
         k = self._check_frame(frame)
-        old = int(self.status[k])
         xy = self.landmarks[k]
         if not np.all(np.isfinite(xy)):
             raise ValueError(f"frame: {k} has no complete set of landmarks to accept")
-        if old in (int(S.MANUAL), int(S.CORRECTED)):
+        if self.needs_confirmation(k):
             return None
-        if old == int(S.NONE):
+        if int(self.status[k]) == int(S.NONE):
             return self._write(k, xy.copy(), int(S.MANUAL), force=False)
         return self._write(k, None, int(S.CORRECTED), force=False)
+
+    def place_mean_shape(self, frame: int, *, image_size):
+        """Put the mean annotated shape on ``frame`` (a frame without landmarks) to drag into place.
+
+        Only the working copy changes (the frame's status stays ``NONE``): the points are
+        written when they are first moved (:meth:`commit_frame`) or the frame is accepted.
+
+        Parameters
+        ----------
+        frame : int
+        image_size : (int, int)
+            ``(width, height)`` of the video.
+
+        Returns
+        -------
+        shape : (n_points, 2) ndarray of (x, y)
+
+        Raises
+        ------
+        ValueError
+            The frame already has landmarks, or there is no shape to start from.
+        """
+        k = self._check_frame(frame)
+        if np.all(np.isfinite(self.landmarks[k])):
+            raise ValueError(f"frame {k} already has landmarks: drag them, or undo")
+        mean = mean_shape(self.landmarks, self.status, template=self._template())
+        xy = place_shape(mean, self.landmarks, self.status, k, image_size=image_size)
+        self.landmarks[k] = xy
+        return xy
+
+    def _template(self):
+        """The scheme's reference shape, when it has the session's number of points."""
+        s = self.scheme
+        return s.template_shape if s is not None and s.n_points == self.n_points else None
 
     def _write(self, k: int, xy, new_status: int, *, force: bool) -> Edit:
         """Write one frame: new landmarks (``xy``) or, with ``xy=None``, a status change only."""
@@ -707,7 +592,7 @@ class EditController:
             status_after=new_status,
             who=self.user,
         )
-        with _batch(s):
+        with s.batch():
             if xy is None:
                 s.set_status([k], new_status, source=self.source, force=force)
             else:
@@ -741,7 +626,7 @@ class EditController:
         e = self.undo_stack[-1]
         s = self.session
         src = f"{self.source}:undo"
-        with _batch(s):
+        with s.batch():
             if e.status_before == int(S.NONE) or not np.all(np.isfinite(e.before)):
                 s.clear([e.frame], source=src, force=True)
             elif np.array_equal(e.before, e.after, equal_nan=True):
@@ -763,13 +648,76 @@ class EditController:
             self.reasons[k] = e.review_before
         return e
 
+    # -- jobs (the widget runs them in a worker thread) --------------------------------------
+    def track(self, **track_kwargs):
+        """Retrain the tracker on the annotated frames and track the video (:func:`track_session`).
 
-def _batch(session):
-    """``session.batch()`` when the session has it (one durable write), else a no-op."""
-    import contextlib
+        The session is closed while the tracker writes it, then reopened and re-read (even
+        when tracking fails); the undo history starts afresh.
 
-    b = getattr(session, "batch", None)
-    return b() if callable(b) else contextlib.nullcontext()
+        Parameters
+        ----------
+        **track_kwargs
+            Passed to :func:`annotate.track_session` (``progress_callback``, say).
+
+        Returns
+        -------
+        The tracker's result.
+        """
+        from . import track_session  # looked up when called, so that it can be swapped (tests do)
+
+        self.close()
+        try:
+            return track_session(self.path, **track_kwargs)
+        finally:
+            self.reopen()
+
+    def describe_tracking(self, result) -> str:
+        """One line on a tracking run: the session's last recorded iteration, else ``result``."""
+        its = self.session.iterations if self.is_open else []
+        return _describe_iteration(its[-1]) if its and "n_tracked" in its[-1] else _describe_result(result)
+
+    def suggest(self, *, n: int = 20) -> np.ndarray:
+        """Pick ``n`` diverse frames to annotate first (:func:`suggest_frames`) and flag them.
+
+        Frames already annotated by hand are not flagged again.
+
+        Returns
+        -------
+        frames : (K,) ndarray of int64
+            The frames flagged ``"suggest: annotate"``.
+        """
+        from . import suggest_frames  # looked up when called, so that it can be swapped (tests do)
+
+        frames = np.asarray(suggest_frames(self.session, n=n), dtype=np.int64)
+        todo = frames[~_human(self.status)[frames]]
+        if todo.size:
+            self.session.set_review(todo, "suggest: annotate", source=self.source)
+        self.reload()
+        return todo
+
+
+def _describe_iteration(it: dict) -> str:
+    """One line on a recorded tracker iteration (``Session.iterations``)."""
+    fps = it.get("frames_per_second")
+    text = f"iteration {it.get('iteration', '?')}: {it['n_tracked']} frames tracked"
+    if it.get("n_rejected"):
+        text += f", {it['n_rejected']} rejected"
+    if isinstance(fps, (int, float)) and np.isfinite(fps):
+        text += f" at {fps:.0f} frames/s"
+    return text + f", {len(it.get('review', []))} flagged to review"
+
+
+def _describe_result(result) -> str:
+    """One line on what a tracker returned (when the session recorded no iteration)."""
+    if result is None:
+        return "ok"
+    if isinstance(result, str):
+        return result
+    fps = getattr(result, "frames_per_second", None)
+    if isinstance(fps, float) and np.isfinite(fps):
+        return f"{fps:.0f} frames/s"
+    return type(result).__name__
 
 
 def _frame_source(session, k: int):

@@ -52,8 +52,8 @@ def get_reader(path):
 
 
 def read_session(path):
-    """Layer-data tuples of a session file (see :func:`annotate._viewer.session_layer_data`)."""
-    from ._viewer import session_layer_data
+    """Layer-data tuples of a session file (see :func:`annotate._layers.session_layer_data`)."""
+    from ._layers import session_layer_data
 
     if isinstance(path, (list, tuple)):
         path = path[0]

@@ -11,6 +11,7 @@ Spearman correlation of the confidence with it. Every figure's numbers are in ``
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -255,44 +256,122 @@ def write_track_report(session_path, directory, *, truth=None, n_thumbnails: int
 
 
 def _write(s, directory, *, truth, n_thumbnails, n_jumps, title):
-    from facedisk.model._report import Report, new_figure
-
-    from facedisk.capture import Status
+    from facedisk.model import Report
 
     if int(n_thumbnails) < 0 or int(n_jumps) < 0:
         raise ValueError(f"n_thumbnails, n_jumps: expected non-negative counts, got {n_thumbnails}, {n_jumps}")
-    L = np.asarray(s.landmarks, np.float64)
-    T = None if truth is None else _load_truth(truth, L.shape)
-    status = np.asarray(s.status).astype(np.int64)
-    conf = np.asarray(s.confidence, np.float64)
-    review = s.review_frames
-    reasons = s.review_reasons
-    iterations = s.iterations
-    scheme = s.scheme
-    n = s.n_frames
-    frames = np.arange(n)
-    has_lm = np.isfinite(L).all(axis=(1, 2))
-    by = {st.name: np.flatnonzero(status == int(st)) for st in Status}
-    counts = {k: int(v.size) for k, v in by.items()}
-    annotated = np.flatnonzero(np.isin(status, [int(Status.MANUAL), int(Status.CORRECTED)]))
-    auto = np.isin(status, [int(Status.TRACKED), int(Status.REJECTED)])
-
+    d = _Track.read(s, truth)
     rep = Report(directory, title or f"Tracking: {s.path.name}")
+    _add_overview(rep, s, d)
+    _add_status_counts(rep, d)
+    _add_confidence_timeline(rep, d)
+    _add_confidence_histogram(rep, d)
+    _add_motion(rep, d, n_jumps=int(n_jumps))
+    _add_iterations(rep, d)
+    if d.review.size:
+        _add_review_table(rep, d)
+    # before the thumbnails: they show the error
+    err = None if d.truth is None else _add_truth_error(rep, d)
+    _add_thumbnails(rep, s, d, err, n_thumbnails=int(n_thumbnails))
+    return rep.write()
+
+
+@dataclass
+class _Track:
+    """What the report reads of a session, read once."""
+
+    landmarks: np.ndarray  # (n, P, 2) float64, NaN where none
+    truth: np.ndarray | None  # (n, P, 2) float64, the ground truth
+    status: np.ndarray  # (n,) int64 Status values
+    confidence: np.ndarray  # (n,) float64, NaN where none
+    review: np.ndarray  # (R,) frames to review
+    reasons: dict  # frame -> why it is to review
+    iterations: list  # the tracker's recorded iterations (dicts)
+    scheme: object  # LandmarkScheme
+    n_frames: int
+    by_status: dict  # Status name -> (k,) frames
+    counts: dict  # Status name -> number of frames
+
+    @classmethod
+    def read(cls, s, truth) -> "_Track":
+        """Read session ``s`` (and load ``truth``, checked against its landmarks' shape)."""
+        from facedisk.capture import Status
+
+        L = np.asarray(s.landmarks, np.float64)
+        T = None if truth is None else _load_truth(truth, L.shape)
+        status = np.asarray(s.status).astype(np.int64)
+        by = {st.name: np.flatnonzero(status == int(st)) for st in Status}
+        return cls(landmarks=L, truth=T, status=status, confidence=np.asarray(s.confidence, np.float64),
+                   review=s.review_frames, reasons=s.review_reasons, iterations=s.iterations, scheme=s.scheme,
+                   n_frames=s.n_frames, by_status=by, counts={k: int(v.size) for k, v in by.items()})
+
+    @property
+    def frames(self) -> np.ndarray:
+        """(n,) frame numbers."""
+        return np.arange(self.n_frames)
+
+    @property
+    def has_landmarks(self) -> np.ndarray:
+        """(n,) bool: every point finite."""
+        return np.isfinite(self.landmarks).all(axis=(1, 2))
+
+    @property
+    def annotated(self) -> np.ndarray:
+        """Frames with a person's landmarks (manual, corrected)."""
+        from facedisk.capture import Status
+
+        return np.flatnonzero(np.isin(self.status, [int(Status.MANUAL), int(Status.CORRECTED)]))
+
+    @property
+    def auto(self) -> np.ndarray:
+        """(n,) bool: the tracker's frames (tracked, rejected)."""
+        from facedisk.capture import Status
+
+        return np.isin(self.status, [int(Status.TRACKED), int(Status.REJECTED)])
+
+    @property
+    def auto_confidence(self) -> np.ndarray:
+        """The finite confidences of the tracker's frames."""
+        return self.confidence[self.auto & np.isfinite(self.confidence)]
+
+    def status_name(self, k: int) -> str:
+        from facedisk.capture import Status
+
+        return Status(self.status[k]).name
+
+
+def _frame_xlim(ax, n):
+    ax.set_xlim(-0.01 * n - 0.5, 1.01 * n - 0.5)
+
+
+def _conf_cell(c):
+    """A table cell of a confidence: empty when NaN."""
+    return "" if not np.isfinite(c) else float(c)
+
+
+# --------------------------------------------------------------------------- sections
+def _add_overview(rep, s, d: _Track) -> None:
+    """The session's description, and its numbers in report.json."""
+    n, its = d.n_frames, d.iterations
     rep.add_text(f"Session {s.path} ({n} frames, {s.frame_size[0]}x{s.frame_size[1]}, {s.fps:g} fps, scheme "
-                 f"{scheme.name}, video {s.video_path.name}); {len(iterations)} tracker iteration"
-                 f"{'s' if len(iterations) != 1 else ''} recorded.")
+                 f"{d.scheme.name}, video {s.video_path.name}); {len(its)} tracker iteration"
+                 f"{'s' if len(its) != 1 else ''} recorded.")
     rep.add_json("session", str(s.path))
     rep.add_json("video", str(s.video_path))
     rep.add_json("n_frames", n)
-    rep.add_json("scheme", scheme.name)
-    rep.add_json("status_counts", counts)
-    rep.add_json("n_review", int(review.size))
-    rep.add_json("n_iterations", len(iterations))
-    conf_auto = conf[auto & np.isfinite(conf)]
-    rep.add_json("confidence", _nan_stats(conf_auto))
+    rep.add_json("scheme", d.scheme.name)
+    rep.add_json("status_counts", d.counts)
+    rep.add_json("n_review", int(d.review.size))
+    rep.add_json("n_iterations", len(its))
+    rep.add_json("confidence", _nan_stats(d.auto_confidence))
 
-    # -- counts per status
+
+def _add_status_counts(rep, d: _Track) -> None:
+    """Frames per status: a bar chart and a table."""
+    from facedisk.model import new_figure
+
     rep.add_heading("Frames per status")
+    n, counts = d.n_frames, d.counts
     fig, ax = new_figure(figsize=(6.4, 2.8))
     names = list(counts)
     bars = ax.barh(names[::-1], [counts[k] for k in names[::-1]],
@@ -301,52 +380,44 @@ def _write(s, directory, *, truth, n_thumbnails, n_jumps, title):
                  padding=3, fontsize=8)
     ax.set_xlim(0, max(1, max(counts.values())) * 1.25)
     ax.set_xlabel("frames")
-    ax.set_title(f"{n} frames; {review.size} to review")
+    ax.set_title(f"{n} frames; {d.review.size} to review")
     rep.add_figure("status_counts", fig, "Frames per landmark status (manual: annotated by a person; corrected: "
                    "a person's correction of a tracked frame; tracked; rejected: a failure the tracker did not "
                    "recover; none: no landmarks).", data={"counts": counts, "n_frames": n,
-                                                          "n_review": int(review.size)})
+                                                          "n_review": int(d.review.size)})
     rep.add_table("status", [[k, counts[k], f"{100 * counts[k] / max(n, 1):.1f}%"] for k in names],
                   header=["status", "frames", "share"], caption="Frames per status")
 
-    # -- confidence timeline
+
+def _add_confidence_timeline(rep, d: _Track) -> None:
+    """The confidence over the frames (and 1 - confidence on a log scale), the other statuses marked."""
     rep.add_heading("Confidence over the video")
+    by = d.by_status
+    rep.add_figure("confidence_timeline", _fig_confidence_timeline(d), "Confidence of each tracked frame (1: the "
+                   "calibrated predicted error is 0; 0.5 at 5% of the face's radius); ticks above: annotated frames "
+                   "(manual, corrected; faint lines through both panels); crosses: rejected frames; triangles: "
+                   "frames to review; grey: frames without landmarks. Below, 1 - confidence on a log scale (clipped "
+                   "at 1e-5), where the dips of a confident track show.",
+                   data={"frames": d.frames, "confidence": d.confidence, "status": d.status,
+                         "manual": by["MANUAL"], "corrected": by["CORRECTED"], "rejected": by["REJECTED"],
+                         "review": d.review, "review_reasons": {int(k): v for k, v in d.reasons.items()}})
+
+
+def _fig_confidence_timeline(d: _Track):
+    from facedisk.model import new_figure
+
     fig, (ax, ax2) = new_figure(2, 1, figsize=(11, 5.2), sharex=True, height_ratios=(1.6, 1))
-    shown = np.where(auto, conf, np.nan)
-    ax.plot(frames, shown, lw=0.7, color=_STATUS_COLOURS["TRACKED"], label="confidence (tracked)")
-    for st in ("MANUAL", "CORRECTED"):
-        f = by[st]
-        if f.size:
-            ax.scatter(f, np.full(f.size, 1.04), marker="|", s=60, color=_STATUS_COLOURS[st],
-                       label=f"{st.lower()} ({f.size})", zorder=4, clip_on=False)
-            for a in (ax, ax2):
-                a.vlines(f, 0, 1, transform=a.get_xaxis_transform(), colors=_STATUS_COLOURS[st], lw=0.4,
-                         alpha=0.35, zorder=0)
-    f = by["REJECTED"]
-    if f.size:
-        ax.scatter(f, np.full(f.size, -0.04), marker="x", s=18, color=_STATUS_COLOURS["REJECTED"],
-                   label=f"rejected ({f.size})", zorder=4, clip_on=False)
+    shown = np.where(d.auto, d.confidence, np.nan)
+    _plot_confidence(ax, ax2, d, shown)
     # below: the doubt, 1 - confidence, on a log scale (the dips of a confident track show)
-    doubt = np.clip(1.0 - shown, 1e-5, 1.0)
-    ax2.plot(frames, doubt, lw=0.7, color=_STATUS_COLOURS["TRACKED"])
-    if review.size:
-        # no confidence: 1 on an annotated frame (a person's landmarks), else 0
-        yv = np.where(np.isfinite(conf[review]), conf[review],
-                      np.where(np.isin(review, annotated), 1.0, 0.0))
-        ax.scatter(review, yv, marker="v", s=22, facecolors="none", edgecolors="tab:orange",
-                   label=f"to review ({review.size})", zorder=5)
-        ax2.scatter(review, np.clip(1.0 - yv, 1e-5, 1.0), marker="v", s=22, facecolors="none",
-                    edgecolors="tab:orange", zorder=5)
-    if f.size:
-        ax2.scatter(f, np.ones(f.size), marker="x", s=18, color=_STATUS_COLOURS["REJECTED"], zorder=4)
-    none = by["NONE"]
-    if none.size:  # runs of frames without landmarks, shaded
-        br = np.flatnonzero(np.diff(none) > 1)
-        starts, stops = np.r_[none[0], none[br + 1]], np.r_[none[br], none[-1]]
-        for a, b in zip(starts, stops):
-            for x in (ax, ax2):
-                x.axvspan(a - 0.5, b + 0.5, color="#dddddd", lw=0, zorder=0)
-    ax.set_xlim(-0.01 * n - 0.5, 1.01 * n - 0.5)
+    ax2.plot(d.frames, np.clip(1.0 - shown, 1e-5, 1.0), lw=0.7, color=_STATUS_COLOURS["TRACKED"])
+    if d.review.size:
+        _plot_review(ax, ax2, d)
+    rejected = d.by_status["REJECTED"]
+    if rejected.size:
+        ax2.scatter(rejected, np.ones(rejected.size), marker="x", s=18, color=_STATUS_COLOURS["REJECTED"], zorder=4)
+    _shade_runs(d.by_status["NONE"], (ax, ax2))
+    _frame_xlim(ax, d.n_frames)
     ax.set_ylim(-0.08, 1.08)
     ax.set_ylabel("confidence")
     ax.grid(alpha=0.3)
@@ -356,45 +427,106 @@ def _write(s, directory, *, truth, n_thumbnails, n_jumps, title):
     ax2.set_xlabel("frame")
     ax2.set_ylabel("1 - confidence")
     ax2.grid(alpha=0.3)
-    rep.add_figure("confidence_timeline", fig, "Confidence of each tracked frame (1: the calibrated predicted "
-                   "error is 0; 0.5 at 5% of the face's radius); ticks above: annotated frames (manual, "
-                   "corrected; faint lines through both panels); crosses: rejected frames; triangles: frames to "
-                   "review; grey: frames without landmarks. Below, 1 - confidence on a log scale (clipped at "
-                   "1e-5), where the dips of a confident track show.",
-                   data={"frames": frames, "confidence": conf, "status": status,
-                         "manual": by["MANUAL"], "corrected": by["CORRECTED"], "rejected": by["REJECTED"],
-                         "review": review, "review_reasons": {int(k): v for k, v in reasons.items()}})
+    return fig
 
-    # -- confidence histogram
+
+def _plot_confidence(ax, ax2, d: _Track, shown):
+    """The tracked confidence; ticks (and faint lines through both panels) at annotated frames; rejected ones."""
+    ax.plot(d.frames, shown, lw=0.7, color=_STATUS_COLOURS["TRACKED"], label="confidence (tracked)")
+    for st in ("MANUAL", "CORRECTED"):
+        f = d.by_status[st]
+        if f.size:
+            ax.scatter(f, np.full(f.size, 1.04), marker="|", s=60, color=_STATUS_COLOURS[st],
+                       label=f"{st.lower()} ({f.size})", zorder=4, clip_on=False)
+            for a in (ax, ax2):
+                a.vlines(f, 0, 1, transform=a.get_xaxis_transform(), colors=_STATUS_COLOURS[st], lw=0.4,
+                         alpha=0.35, zorder=0)
+    f = d.by_status["REJECTED"]
+    if f.size:
+        ax.scatter(f, np.full(f.size, -0.04), marker="x", s=18, color=_STATUS_COLOURS["REJECTED"],
+                   label=f"rejected ({f.size})", zorder=4, clip_on=False)
+
+
+def _plot_review(ax, ax2, d: _Track):
+    """Triangles at the frames to review, in both panels."""
+    review, conf = d.review, d.confidence
+    # no confidence: 1 on an annotated frame (a person's landmarks), else 0
+    yv = np.where(np.isfinite(conf[review]), conf[review], np.where(np.isin(review, d.annotated), 1.0, 0.0))
+    ax.scatter(review, yv, marker="v", s=22, facecolors="none", edgecolors="tab:orange",
+               label=f"to review ({review.size})", zorder=5)
+    ax2.scatter(review, np.clip(1.0 - yv, 1e-5, 1.0), marker="v", s=22, facecolors="none",
+                edgecolors="tab:orange", zorder=5)
+
+
+def _shade_runs(frames, axes):
+    """Shade the runs of consecutive ``frames`` (sorted) on every axis of ``axes``."""
+    if not frames.size:
+        return
+    br = np.flatnonzero(np.diff(frames) > 1)
+    starts, stops = np.r_[frames[0], frames[br + 1]], np.r_[frames[br], frames[-1]]
+    for a, b in zip(starts, stops):
+        for x in axes:
+            x.axvspan(a - 0.5, b + 0.5, color="#dddddd", lw=0, zorder=0)
+
+
+def _add_confidence_histogram(rep, d: _Track) -> None:
+    """Histogram of the tracked and rejected frames' confidence (stacked)."""
+    from facedisk.capture import Status
+    from facedisk.model import new_figure
+
     fig, ax = new_figure(figsize=(6.4, 3.2))
     edges = np.linspace(0.0, 1.0, 41)
     hist = {}
     for st in ("TRACKED", "REJECTED"):
-        v = conf[(status == int(Status[st])) & np.isfinite(conf)]
+        v = d.confidence[(d.status == int(Status[st])) & np.isfinite(d.confidence)]
         hist[st.lower()] = np.histogram(np.clip(v, 0, 1), bins=edges)[0]
     ax.bar(edges[:-1], hist["tracked"], width=np.diff(edges), align="edge", color=_STATUS_COLOURS["TRACKED"],
            label="tracked")
     ax.bar(edges[:-1], hist["rejected"], width=np.diff(edges), align="edge", bottom=hist["tracked"],
            color=_STATUS_COLOURS["REJECTED"], label="rejected")
+    conf_auto = d.auto_confidence
     if conf_auto.size:
         ax.set_yscale("symlog", linthresh=1)
     ax.set_xlim(0, 1)
     ax.set_xlabel("confidence")
     ax.set_ylabel("frames")
     ax.legend(fontsize=8)
-    st_ = _nan_stats(conf_auto)
-    ax.set_title("no tracked frames" if not st_["n"] else
-                 f"{st_['n']} frames: median {st_['median']:.3f}, mean {st_['mean']:.3f}", fontsize=10)
+    stats = _nan_stats(conf_auto)
+    ax.set_title("no tracked frames" if not stats["n"] else
+                 f"{stats['n']} frames: median {stats['median']:.3f}, mean {stats['mean']:.3f}", fontsize=10)
     rep.add_figure("confidence_histogram", fig, "Histogram of the confidence of the tracked and rejected frames "
                    "(40 bins; the vertical axis is linear to 1 frame, then logarithmic).",
-                   data={"bin_edges": edges, **hist, "stats": st_})
+                   data={"bin_edges": edges, **hist, "stats": stats})
 
-    # -- motion
+
+def _add_motion(rep, d: _Track, *, n_jumps: int) -> None:
+    """The frame-to-frame landmark motion, its ``n_jumps`` largest jumps (figure, table, report.json)."""
     rep.add_heading("Frame-to-frame motion")
-    iod, iod_label = interocular_distance(L, scheme)
-    mean_m, peak_m = _motion(L, iod)
+    iod, iod_label = interocular_distance(d.landmarks, d.scheme)
+    mean_m, peak_m = _motion(d.landmarks, iod)
     order = np.argsort(np.where(np.isfinite(mean_m), -mean_m, np.inf), kind="stable")
-    top = _spread([k for k in order if np.isfinite(mean_m[k])], 5, int(n_jumps))  # distinct events
+    top = _spread([k for k in order if np.isfinite(mean_m[k])], 5, n_jumps)  # distinct events
+    motion_stats = _nan_stats(mean_m)
+    rep.add_figure("motion", _fig_motion(d.frames, mean_m, peak_m, top, iod_label),
+                   f"Displacement of the landmarks from the previous frame, in % of the frame's "
+                   f"inter-ocular distance ({iod_label}): mean over the points, and the largest point; red: the "
+                   "largest jumps, at least 5 frames apart (a tracking failure, a seam where a run meets an annotated "
+                   "frame, or a fast movement).",
+                   data={"frames": d.frames, "mean": mean_m, "max_point": peak_m, "normaliser": iod_label,
+                         "largest": top, "stats": motion_stats})
+    rep.add_table("largest_jumps", [[k, float(mean_m[k]), float(peak_m[k]), d.status_name(k),
+                                     _conf_cell(d.confidence[k])] for k in top],
+                  header=["frame", "mean motion %", "largest point %", "status", "confidence"],
+                  caption="Largest frame-to-frame motions (from the previous frame)")
+    rep.add_json("motion", {"normaliser": iod_label, **motion_stats,
+                            "largest": [{"frame": k, "mean": float(mean_m[k]), "max_point": float(peak_m[k])}
+                                        for k in top]})
+
+
+def _fig_motion(frames, mean_m, peak_m, top, iod_label):
+    """Mean and largest point motion per frame, the ``top`` frames marked."""
+    from facedisk.model import new_figure
+
     fig, ax = new_figure(figsize=(11, 3.4))
     ax.plot(frames, peak_m, lw=0.5, color="#aaaaaa", label="largest point")
     ax.plot(frames, mean_m, lw=0.8, color="tab:blue", label="mean over points")
@@ -403,184 +535,233 @@ def _write(s, directory, *, truth, n_thumbnails, n_jumps, title):
         for k in top:
             ax.annotate(str(k), (k, mean_m[k]), textcoords="offset points", xytext=(2, 3), fontsize=7,
                         color="tab:red")
-    ax.set_xlim(-0.01 * n - 0.5, 1.01 * n - 0.5)
+    _frame_xlim(ax, len(frames))
     ax.set_ylim(bottom=0)
     ax.set_xlabel("frame")
     ax.set_ylabel(f"motion (% of {iod_label})")
     ax.grid(alpha=0.3)
     ax.legend(loc="upper right", fontsize=8)
-    motion_stats = _nan_stats(mean_m)
-    rep.add_figure("motion", fig, f"Displacement of the landmarks from the previous frame, in % of the frame's "
-                   f"inter-ocular distance ({iod_label}): mean over the points, and the largest point; red: the "
-                   "largest jumps, at least 5 frames apart (a tracking failure, a seam where a run meets an annotated "
-                   "frame, or a fast movement).",
-                   data={"frames": frames, "mean": mean_m, "max_point": peak_m, "normaliser": iod_label,
-                         "largest": top, "stats": motion_stats})
-    rep.add_table("largest_jumps", [[k, float(mean_m[k]), float(peak_m[k]), Status(status[k]).name,
-                                     "" if not np.isfinite(conf[k]) else float(conf[k])] for k in top],
-                  header=["frame", "mean motion %", "largest point %", "status", "confidence"],
-                  caption="Largest frame-to-frame motions (from the previous frame)")
-    rep.add_json("motion", {"normaliser": iod_label, **motion_stats,
-                            "largest": [{"frame": k, "mean": float(mean_m[k]), "max_point": float(peak_m[k])}
-                                        for k in top]})
+    return fig
 
-    # -- iterations
+
+_ITERATION_KEYS = ("iteration", "n_annotated", "n_tracked", "n_rejected", "n_reinitialised", "frames_per_second",
+                   "seconds", "train_seconds", "workers", "mean_confidence", "median_predicted_error")
+
+
+def _add_iterations(rep, d: _Track) -> None:
+    """The tracker's iterations: training frames, speed, re-initialisations (figure, table, report.json)."""
     rep.add_heading("Tracker iterations")
+    iterations = d.iterations
     if not iterations:
         rep.add_text("No tracker iteration is recorded in this session (run 'facedisk track').")
         rep.add_json("last_iteration", None)
-    else:
-        last = iterations[-1]
-        keys = ("iteration", "n_annotated", "n_tracked", "n_rejected", "n_reinitialised", "frames_per_second",
-                "seconds", "train_seconds", "workers", "mean_confidence", "median_predicted_error")
-        rep.add_json("last_iteration", {k: last.get(k) for k in keys + ("annotated_frames", "review",
-                                                                         "calibration")})
-        its = [it.get("iteration", i + 1) for i, it in enumerate(iterations)]
-        fig, axes = new_figure(1, 3, figsize=(12, 3.2), width_ratios=(2.2, 1, 1))
-        ax = axes[0]
-        for i, it in enumerate(iterations):
-            fr = np.asarray(it.get("annotated_frames", []), np.int64)
-            ax.scatter(fr, np.full(fr.size, its[i]), marker="|", s=120,
-                       color="tab:green" if i == len(iterations) - 1 else "#999999")
-        ax.set_xlim(-0.01 * n - 0.5, 1.01 * n - 0.5)
-        ax.set_yticks(its)
-        ax.set_ylim(min(its) - 0.6, max(its) + 0.6)
-        ax.set_xlabel("frame")
-        ax.set_ylabel("iteration")
-        ax.set_title(f"training frames (last: {last.get('n_annotated')})", fontsize=10)
-        ax = axes[1]
-        fps = [it.get("frames_per_second") or 0.0 for it in iterations]
-        b = ax.bar(its, fps, color=["#999999"] * (len(its) - 1) + ["tab:blue"])
-        ax.bar_label(b, labels=[f"{v:.0f}" for v in fps], fontsize=8)
-        ax.set_xticks(its)
-        ax.set_xlabel("iteration")
-        ax.set_ylabel("frames / s")
-        ax.set_title(f"speed (last: {fps[-1]:.0f} frames/s, training {last.get('train_seconds', 0):.1f} s)",
-                     fontsize=10)
-        ax = axes[2]
-        w = 0.38
-        rein = [it.get("n_reinitialised", 0) for it in iterations]
-        rej = [it.get("n_rejected", 0) for it in iterations]
-        b1 = ax.bar(np.asarray(its) - w / 2, rein, w, color="tab:orange", label="re-initialised")
-        b2 = ax.bar(np.asarray(its) + w / 2, rej, w, color=_STATUS_COLOURS["REJECTED"], label="rejected")
-        ax.bar_label(b1, fontsize=8)
-        ax.bar_label(b2, fontsize=8)
-        ax.set_xticks(its)
-        ax.set_ylim(0, max(1, max(rein + rej)) * 1.25)
-        ax.set_xlabel("iteration")
-        ax.set_ylabel("frames")
-        ax.legend(fontsize=8)
-        ax.set_title("re-initialisations", fontsize=10)
-        rep.add_figure("iterations", fig, "Each tracker iteration: its training (manual and corrected) frames "
-                       "over the video (the last in green), its tracking speed, and its re-initialised and "
-                       "rejected frames.",
-                       data={"iteration": its, "annotated_frames": [it.get("annotated_frames", []) for it in iterations],
-                             "frames_per_second": fps, "train_seconds": [it.get("train_seconds") for it in iterations],
-                             "seconds": [it.get("seconds") for it in iterations], "n_reinitialised": rein,
-                             "n_rejected": rej, "n_tracked": [it.get("n_tracked") for it in iterations]})
-        rep.add_table("iteration_table", [[it.get(k, "") if it.get(k) is not None else "" for k in keys]
-                                          for it in iterations],
-                      header=list(keys), caption="Recorded tracker iterations")
+        return
+    from facedisk.model import new_figure
 
-    # -- frames to review
-    if review.size:
-        rep.add_table("review", [[int(k), reasons.get(int(k), ""), Status(status[k]).name,
-                                  "" if not np.isfinite(conf[k]) else float(conf[k])] for k in review],
-                      header=["frame", "reason", "status", "confidence"], caption="Frames to review")
+    last = iterations[-1]
+    keys = _ITERATION_KEYS
+    rep.add_json("last_iteration", {k: last.get(k) for k in keys + ("annotated_frames", "review", "calibration")})
+    its = [it.get("iteration", i + 1) for i, it in enumerate(iterations)]
+    fps = [it.get("frames_per_second") or 0.0 for it in iterations]
+    rein = [it.get("n_reinitialised", 0) for it in iterations]
+    rej = [it.get("n_rejected", 0) for it in iterations]
+    fig, axes = new_figure(1, 3, figsize=(12, 3.2), width_ratios=(2.2, 1, 1))
+    _plot_training_frames(axes[0], iterations, its, n=d.n_frames)
+    _plot_speed(axes[1], its, fps, train_seconds=last.get("train_seconds", 0))
+    _plot_reinitialisations(axes[2], its, rein, rej)
+    rep.add_figure("iterations", fig, "Each tracker iteration: its training (manual and corrected) frames "
+                   "over the video (the last in green), its tracking speed, and its re-initialised and "
+                   "rejected frames.",
+                   data={"iteration": its, "annotated_frames": [it.get("annotated_frames", []) for it in iterations],
+                         "frames_per_second": fps, "train_seconds": [it.get("train_seconds") for it in iterations],
+                         "seconds": [it.get("seconds") for it in iterations], "n_reinitialised": rein,
+                         "n_rejected": rej, "n_tracked": [it.get("n_tracked") for it in iterations]})
+    rep.add_table("iteration_table", [[it.get(k, "") if it.get(k) is not None else "" for k in keys]
+                                      for it in iterations],
+                  header=list(keys), caption="Recorded tracker iterations")
 
-    # -- error against the truth (before the thumbnails: they show it)
-    err = None
-    if T is not None:
-        rep.add_heading("Error against the ground truth")
-        err, label = nme(L, T, scheme)
-        per = {st: _nan_stats(err[by[st]]) for st in ("MANUAL", "CORRECTED", "TRACKED", "REJECTED")}
-        sel = auto & np.isfinite(err) & np.isfinite(conf)
-        rho = p = None
-        if sel.sum() >= 3 and np.ptp(conf[sel]) > 0 and np.ptp(err[sel]) > 0:
-            from scipy.stats import spearmanr
 
-            r = spearmanr(conf[sel], err[sel])
-            rho, p = float(r.statistic), float(r.pvalue)
-        spearman = {"rho": rho, "p": p, "n": int(sel.sum())}
-        worst = [int(k) for k in np.argsort(np.where(np.isfinite(err), -err, np.inf), kind="stable")[:10]
-                 if np.isfinite(err[k])]
-        fig, axes = new_figure(1, 2, figsize=(12, 3.6), width_ratios=(2.4, 1))
-        ax = axes[0]
-        ax.plot(frames, np.where(auto, err, np.nan), lw=0.7, color=_STATUS_COLOURS["TRACKED"], label="tracked")
-        for st in ("MANUAL", "CORRECTED", "REJECTED"):
-            f = by[st][np.isfinite(err[by[st]])]
-            if f.size:
-                ax.scatter(f, err[f], s=14, marker="x" if st == "REJECTED" else "o",
-                           color=_STATUS_COLOURS[st], label=f"{st.lower()} ({f.size})", zorder=4)
-        ax.set_xlim(-0.01 * n - 0.5, 1.01 * n - 0.5)
-        ax.set_ylim(bottom=0)
-        ax.set_xlabel("frame")
-        ax.set_ylabel(f"NME (% of {label})")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
-        t = per["TRACKED"]
-        ax.set_title("no tracked frame with a truth" if not t["n"] else
-                     f"tracked: mean {t['mean']:.2f}%, median {t['median']:.2f}%, max {t['max']:.2f}%", fontsize=10)
-        ax = axes[1]
-        ax.scatter(conf[sel], err[sel], s=4, alpha=0.5, color=_STATUS_COLOURS["TRACKED"])
-        ax.set_xlabel("confidence")
-        ax.set_ylabel("NME (%)")
-        ax.grid(alpha=0.3)
-        ax.set_title("Spearman rho: n/a" if rho is None else f"Spearman rho {rho:.2f} (n = {spearman['n']})",
-                     fontsize=10)
-        rep.add_figure("nme", fig, f"Mean point-to-point error of each frame against the ground truth, in % of the "
-                       f"truth's inter-ocular distance ({label}; {scheme.name}); right: the error against the "
-                       "confidence of the tracked and rejected frames, and their Spearman rank correlation (a good "
-                       "confidence is strongly negative).",
-                       data={"frames": frames, "nme": err, "normaliser": label, "per_status": per,
-                             "spearman": spearman, "worst": worst})
-        rep.add_table("nme_per_status", [[st.lower(), v["n"], v["mean"], v["median"], v["p90"], v["max"]]
-                                         for st, v in per.items() if v["n"]],
-                      header=["status", "frames", "mean %", "median %", "90th pct %", "max %"],
-                      caption=f"NME per status (% of the {label} distance)")
-        rep.add_json("nme", {"normaliser": label, "per_status": per, "spearman": spearman, "worst": worst})
+def _plot_training_frames(ax, iterations, its, *, n):
+    """One row of ticks per iteration at its training frames, the last in green."""
+    for i, it in enumerate(iterations):
+        fr = np.asarray(it.get("annotated_frames", []), np.int64)
+        ax.scatter(fr, np.full(fr.size, its[i]), marker="|", s=120,
+                   color="tab:green" if i == len(iterations) - 1 else "#999999")
+    _frame_xlim(ax, n)
+    ax.set_yticks(its)
+    ax.set_ylim(min(its) - 0.6, max(its) + 0.6)
+    ax.set_xlabel("frame")
+    ax.set_ylabel("iteration")
+    ax.set_title(f"training frames (last: {iterations[-1].get('n_annotated')})", fontsize=10)
 
-    # -- thumbnails
+
+def _plot_speed(ax, its, fps, *, train_seconds):
+    """Frames per second of each iteration, the last in blue."""
+    b = ax.bar(its, fps, color=["#999999"] * (len(its) - 1) + ["tab:blue"])
+    ax.bar_label(b, labels=[f"{v:.0f}" for v in fps], fontsize=8)
+    ax.set_xticks(its)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("frames / s")
+    ax.set_title(f"speed (last: {fps[-1]:.0f} frames/s, training {train_seconds:.1f} s)", fontsize=10)
+
+
+def _plot_reinitialisations(ax, its, rein, rej):
+    """Re-initialised and rejected frames of each iteration, side by side."""
+    w = 0.38
+    b1 = ax.bar(np.asarray(its) - w / 2, rein, w, color="tab:orange", label="re-initialised")
+    b2 = ax.bar(np.asarray(its) + w / 2, rej, w, color=_STATUS_COLOURS["REJECTED"], label="rejected")
+    ax.bar_label(b1, fontsize=8)
+    ax.bar_label(b2, fontsize=8)
+    ax.set_xticks(its)
+    ax.set_ylim(0, max(1, max(rein + rej)) * 1.25)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("frames")
+    ax.legend(fontsize=8)
+    ax.set_title("re-initialisations", fontsize=10)
+
+
+def _add_review_table(rep, d: _Track) -> None:
+    """The frames to review, with their reasons."""
+    rep.add_table("review", [[int(k), d.reasons.get(int(k), ""), d.status_name(k), _conf_cell(d.confidence[k])]
+                             for k in d.review],
+                  header=["frame", "reason", "status", "confidence"], caption="Frames to review")
+
+
+def _add_truth_error(rep, d: _Track) -> np.ndarray:
+    """The NME of every frame against the truth and its Spearman correlation with the confidence.
+
+    Returns
+    -------
+    err : (n,) ndarray
+        NME in % of the truth's inter-ocular distance (NaN where either has no landmarks).
+    """
+    rep.add_heading("Error against the ground truth")
+    err, label = nme(d.landmarks, d.truth, d.scheme)
+    by, conf = d.by_status, d.confidence
+    per = {st: _nan_stats(err[by[st]]) for st in ("MANUAL", "CORRECTED", "TRACKED", "REJECTED")}
+    sel = d.auto & np.isfinite(err) & np.isfinite(conf)
+    spearman = _spearman(conf, err, sel)
+    worst = [int(k) for k in np.argsort(np.where(np.isfinite(err), -err, np.inf), kind="stable")[:10]
+             if np.isfinite(err[k])]
+    from facedisk.model import new_figure
+
+    fig, axes = new_figure(1, 2, figsize=(12, 3.6), width_ratios=(2.4, 1))
+    _plot_nme(axes[0], d, err, label=label, tracked=per["TRACKED"])
+    _plot_nme_against_confidence(axes[1], conf[sel], err[sel], spearman)
+    rep.add_figure("nme", fig, f"Mean point-to-point error of each frame against the ground truth, in % of the "
+                   f"truth's inter-ocular distance ({label}; {d.scheme.name}); right: the error against the "
+                   "confidence of the tracked and rejected frames, and their Spearman rank correlation (a good "
+                   "confidence is strongly negative).",
+                   data={"frames": d.frames, "nme": err, "normaliser": label, "per_status": per,
+                         "spearman": spearman, "worst": worst})
+    rep.add_table("nme_per_status", [[st.lower(), v["n"], v["mean"], v["median"], v["p90"], v["max"]]
+                                     for st, v in per.items() if v["n"]],
+                  header=["status", "frames", "mean %", "median %", "90th pct %", "max %"],
+                  caption=f"NME per status (% of the {label} distance)")
+    rep.add_json("nme", {"normaliser": label, "per_status": per, "spearman": spearman, "worst": worst})
+    return err
+
+
+def _spearman(conf, err, sel) -> dict:
+    """``{"rho", "p", "n"}`` of the confidence against the error over ``sel``; None below 3 varying frames."""
+    rho = p = None
+    if sel.sum() >= 3 and np.ptp(conf[sel]) > 0 and np.ptp(err[sel]) > 0:
+        from scipy.stats import spearmanr
+
+        r = spearmanr(conf[sel], err[sel])
+        rho, p = float(r.statistic), float(r.pvalue)
+    return {"rho": rho, "p": p, "n": int(sel.sum())}
+
+
+def _plot_nme(ax, d: _Track, err, *, label, tracked):
+    """The NME over the frames: a line through the tracker's frames, marks at the others."""
+    ax.plot(d.frames, np.where(d.auto, err, np.nan), lw=0.7, color=_STATUS_COLOURS["TRACKED"], label="tracked")
+    for st in ("MANUAL", "CORRECTED", "REJECTED"):
+        f = d.by_status[st][np.isfinite(err[d.by_status[st]])]
+        if f.size:
+            ax.scatter(f, err[f], s=14, marker="x" if st == "REJECTED" else "o",
+                       color=_STATUS_COLOURS[st], label=f"{st.lower()} ({f.size})", zorder=4)
+    _frame_xlim(ax, d.n_frames)
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("frame")
+    ax.set_ylabel(f"NME (% of {label})")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    t = tracked
+    ax.set_title("no tracked frame with a truth" if not t["n"] else
+                 f"tracked: mean {t['mean']:.2f}%, median {t['median']:.2f}%, max {t['max']:.2f}%", fontsize=10)
+
+
+def _plot_nme_against_confidence(ax, conf, err, spearman):
+    """The tracker's frames' NME against their confidence, titled with the Spearman rho."""
+    rho = spearman["rho"]
+    ax.scatter(conf, err, s=4, alpha=0.5, color=_STATUS_COLOURS["TRACKED"])
+    ax.set_xlabel("confidence")
+    ax.set_ylabel("NME (%)")
+    ax.grid(alpha=0.3)
+    ax.set_title("Spearman rho: n/a" if rho is None else f"Spearman rho {rho:.2f} (n = {spearman['n']})",
+                 fontsize=10)
+
+
+def _add_thumbnails(rep, s, d: _Track, err, *, n_thumbnails: int) -> None:
+    """The lowest-confidence and to-review frames, decoded, with their landmarks (and the truth)."""
     rep.add_heading("Least confident frames and frames to review")
-    picks = _thumbnail_frames(conf, status, review, has_lm, int(n_thumbnails))
-    thumbs = []
-    if picks:
-        try:
-            src = s.source()
-        except (OSError, ValueError) as exc:
-            rep.add_text(f"No thumbnails: {exc}")
-            src = None
-        if src is not None:
-            try:
-                images = [src.read(k) for k in picks]
-            finally:
-                src.close()
-            ncols = min(6, len(picks))
-            nrows = -(-len(picks) // ncols)
-            fig, axes = new_figure(nrows, ncols, figsize=(2.1 * ncols, 2.45 * nrows), squeeze=False)
-            for i, ax in enumerate(axes.ravel()):
-                if i >= len(picks):
-                    ax.set_axis_off()
-                    continue
-                k = picks[i]
-                _draw(ax, images[i], L[k], scheme, truth=None if T is None else T[k])
-                st = Status(status[k]).name
-                c = conf[k]
-                head = f"{k}: {st.lower()}" + ("" if not np.isfinite(c) else f" {c:.2f}")
-                if err is not None and np.isfinite(err[k]):
-                    head += f", NME {err[k]:.2f}%"
-                why = reasons.get(k, "")
-                head += "\n" + (f"review: {why.replace('tracker: ', '')}" if why else "lowest confidence")
-                ax.set_title(head, fontsize=7.5, color=_STATUS_COLOURS[st])
-                thumbs.append({"frame": k, "status": st, "confidence": float(c), "review": why,
-                               "nme": None if err is None else float(err[k])})
+    picks = _thumbnail_frames(d.confidence, d.status, d.review, d.has_landmarks, n_thumbnails)
+    if not picks:
+        rep.add_text("No tracked frame to show.")
+    else:
+        images = _decode(s, picks, rep)
+        if images is not None:
+            fig, thumbs = _fig_thumbnails(d, picks, images, err)
             rep.add_figure("thumbnails", fig, f"The {len(picks)} lowest-confidence and to-review frames (most "
                            "doubtful first), decoded from the video, with their landmarks"
-                           + ("; white crosses: the ground truth" if T is not None else "")
-                           + "; title: frame, status, confidence and why it is shown (its reason for review, or among the "
-                           "lowest confidences, those at least a few frames apart).",
+                           + ("; white crosses: the ground truth" if d.truth is not None else "")
+                           + "; title: frame, status, confidence and why it is shown (its reason for review, or among "
+                           "the lowest confidences, those at least a few frames apart).",
                            data={"frames": picks, "thumbnails": thumbs}, dpi=110)
-    else:
-        rep.add_text("No tracked frame to show.")
     rep.add_json("thumbnails", picks)
-    return rep.write()
+
+
+def _decode(s, frames, rep):
+    """The images of ``frames`` from the session's video; None (and a note in ``rep``) when it cannot be read."""
+    try:
+        src = s.source()
+    except (OSError, ValueError) as exc:
+        rep.add_text(f"No thumbnails: {exc}")
+        return None
+    try:
+        return [src.read(k) for k in frames]
+    finally:
+        src.close()
+
+
+def _fig_thumbnails(d: _Track, picks, images, err):
+    """A grid of the ``picks`` frames (at most 6 a row) with their landmarks; returns the figure and its rows."""
+    from facedisk.model import new_figure
+
+    ncols = min(6, len(picks))
+    nrows = -(-len(picks) // ncols)
+    fig, axes = new_figure(nrows, ncols, figsize=(2.1 * ncols, 2.45 * nrows), squeeze=False)
+    thumbs = []
+    for i, ax in enumerate(axes.ravel()):
+        if i >= len(picks):
+            ax.set_axis_off()
+            continue
+        k = picks[i]
+        _draw(ax, images[i], d.landmarks[k], d.scheme, truth=None if d.truth is None else d.truth[k])
+        st = d.status_name(k)
+        c = d.confidence[k]
+        why = d.reasons.get(k, "")
+        ax.set_title(_thumbnail_title(k, st, c, None if err is None else err[k], why), fontsize=7.5,
+                     color=_STATUS_COLOURS[st])
+        thumbs.append({"frame": k, "status": st, "confidence": float(c), "review": why,
+                       "nme": None if err is None else float(err[k])})
+    return fig, thumbs
+
+
+def _thumbnail_title(k, status, conf, err, why) -> str:
+    """``"<frame>: <status> <confidence>, NME <err>%"`` and, below, why the frame is shown."""
+    head = f"{k}: {status.lower()}" + ("" if not np.isfinite(conf) else f" {conf:.2f}")
+    if err is not None and np.isfinite(err):
+        head += f", NME {err:.2f}%"
+    return head + "\n" + (f"review: {why.replace('tracker: ', '')}" if why else "lowest confidence")

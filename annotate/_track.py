@@ -32,11 +32,6 @@ import numpy as np
 
 __all__ = ["Tracker", "TrackResult", "track_frames", "track_session"]
 
-#: Default fitter options for tracking (see model.AAMFitter.from_estimate).
-FITTER_OPTIONS = dict(levels=((2, 1.0), (1, 1.0), (0, 0.6)), n_shape=10, n_appearance=18, ring=2, blur=0.7,
-                      max_iter=(8, 4, 3), tol=0.05, clamp=3.0)
-
-
 @dataclass
 class TrackResult:
     """Landmarks and per-frame quality of a tracked video.
@@ -166,9 +161,10 @@ class Tracker:
         landmarks : (N, P, 2) array_like
             Their landmarks (all finite), N >= 3.
         fitter_options : dict, optional
-            Passed to :meth:`model.AAMFitter.from_estimate` (default :data:`FITTER_OPTIONS`). Without
-            ``levels``, the default levels move one image octave up per doubling of the face size
-            past about 140 pixels, so large faces track at the speed of small ones.
+            Fitter options changed from the defaults of :class:`model.FitterOptions` (its field names:
+            ``n_shape``, ``levels``...). Without ``levels``, the default levels move one image octave
+            up per doubling of the face size past about 140 pixels, so large faces track at the speed
+            of small ones.
         calibrate : bool
             Learn the residual -> error mapping from held-out annotated frames (about a second);
             otherwise use a generic mapping.
@@ -195,17 +191,11 @@ class Tracker:
             raise ValueError(f"landmarks: expected at least 3 annotated frames, got {L.shape[0]}")
         if not np.all(np.isfinite(L)):
             raise ValueError("landmarks: the annotated frames must have all their points placed")
-        opts = dict(FITTER_OPTIONS, **(fitter_options or {}))
-        if "levels" not in (fitter_options or {}):
-            # larger faces: the same levels one octave up per doubling past ~140 px (same speed)
-            size = float(np.mean((L.max(axis=1) - L.min(axis=1)).max(axis=1)))
-            shift = max(0, int(round(np.log2(max(size, 1.0) / 140.0))))
-            opts["levels"] = tuple((o + shift, d) for o, d in opts["levels"])
-        fitter = AAMFitter.from_estimate(imgs, L, **opts)
+        fitter = AAMFitter.from_estimate(imgs, L, options=_fitter_options(fitter_options, L))
         detector = _Detector(imgs, L, fitter.mean_shape)
         calib = np.array([np.log(0.02) - 0.5 * np.log(0.01), 0.5, 0.0])
         if calibrate and L.shape[0] >= 6:
-            calib = _calibrate(imgs, L, opts, seed=seed, like=fitter)
+            calib = _calibrate(imgs, L, fitter, seed=seed)
         return cls(fitter, detector, calib, n_train=L.shape[0],
                    options=dict(residual_jump=residual_jump, residual_floor=residual_floor,
                                 residual_lost=residual_lost, bounds=bounds, scale_jump=scale_jump))
@@ -322,8 +312,29 @@ class Tracker:
                 np.asarray(out_f, bool), np.asarray(out_i, bool))
 
 
-def _calibrate(imgs, L, opts, *, seed=0, n_folds=4, n_starts=4, like=None):
-    """Fit ``log err = c0 + c1 log residual`` on held-out annotated frames (perturbed starts)."""
+def _fitter_options(fitter_options, landmarks):
+    """The defaults of ``model.FitterOptions`` changed by ``fitter_options`` (a dict).
+
+    Without ``levels`` there, larger faces get the same levels one octave up per doubling of the
+    face size past ~140 px (the same speed).
+    """
+    from facedisk.model import FitterOptions
+
+    changes = dict(fitter_options or {})
+    opts = FitterOptions().replace(**changes)
+    if "levels" in changes:
+        return opts
+    L = np.asarray(landmarks, dtype=np.float64)
+    size = float(np.mean((L.max(axis=1) - L.min(axis=1)).max(axis=1)))
+    shift = max(0, int(round(np.log2(max(size, 1.0) / 140.0))))
+    return opts.replace(levels=tuple((o + shift, d) for o, d in opts.levels))
+
+
+def _calibrate(imgs, L, fitter, *, seed=0, n_folds=4, n_starts=4):
+    """Fit ``log err = c0 + c1 log residual`` on held-out annotated frames (perturbed starts).
+
+    Each fold's fitter has the options and reference frames of ``fitter``.
+    """
     from facedisk.model import AAMFitter
 
     rng = np.random.default_rng(seed)
@@ -335,7 +346,7 @@ def _calibrate(imgs, L, opts, *, seed=0, n_folds=4, n_starts=4, like=None):
         keep = np.setdiff1d(np.arange(N), held)
         if len(keep) < 3:
             continue
-        f = AAMFitter.from_estimate([imgs[i] for i in keep], L[keep], _like=like, **opts)
+        f = AAMFitter.from_estimate([imgs[i] for i in keep], L[keep], options=fitter.options, like=fitter)
         for i in held:
             pyr = f.prepare(imgs[i])
             rad = _rms_radius(L[i])
@@ -469,6 +480,124 @@ def _worker_unit(unit):
     return unit, _run_unit(w["tracker"], w["frames"], w["anchors"], unit)
 
 
+def _check_anchors(anchors, n, tracker) -> dict:
+    """``{frame: (P, 2) float64}`` of the annotated frames, checked against the video and the tracker."""
+    if not isinstance(anchors, dict) or not anchors:
+        raise ValueError(f"anchors: expected a non-empty dict {{frame: (P, 2) shape}}, got {type(anchors).__name__}")
+    anchors = {int(k): np.asarray(v, dtype=np.float64) for k, v in anchors.items()}
+    bad = [k for k in anchors if not 0 <= k < n]
+    if bad:
+        raise ValueError(f"anchors: frames must lie in [0, {n}), got {sorted(bad)[:10]}")
+    shapes = {v.shape for v in anchors.values()}
+    if len(shapes) != 1 or len(next(iter(shapes))) != 2 or next(iter(shapes))[1] != 2:
+        raise ValueError(f"anchors: expected (P, 2) shapes, all alike, got {sorted(shapes)}")
+    bad = [k for k, v in anchors.items() if not np.all(np.isfinite(v))]
+    if bad:
+        raise ValueError(f"anchors: frames {sorted(bad)[:10]} have missing (NaN) or infinite points")
+    if tracker is not None and next(iter(shapes))[0] != tracker.fitter.n_points:
+        raise ValueError(f"anchors: the tracker has {tracker.fitter.n_points} points, the anchors "
+                         f"{next(iter(shapes))[0]}")
+    return anchors
+
+
+def _train_on_anchors(src, anchors, fitter_options) -> Tracker:
+    keys = sorted(anchors)
+    return Tracker.from_estimate([src.one(k) for k in keys], np.stack([anchors[k] for k in keys]),
+                                 fitter_options=fitter_options)
+
+
+class _Outputs:
+    """The per-frame arrays of a :class:`TrackResult`, the annotated frames set, filled by work units."""
+
+    def __init__(self, n, anchors):
+        P = next(iter(anchors.values())).shape[0]
+        self.landmarks = np.full((n, P, 2), np.nan, np.float32)
+        self.residual = np.full(n, np.nan, np.float32)
+        self.distance = np.full(n, np.nan, np.float32)
+        self.failed = np.zeros(n, bool)
+        self.reinitialised = np.zeros(n, bool)
+        self.direction = np.full(n, -2, np.int8)
+        for k, v in anchors.items():
+            self.landmarks[k] = v
+            self.direction[k] = 0
+        self.n_fitted = 0
+
+    def add(self, out) -> int:
+        """Store a :func:`_run_unit` result; returns the number of frames it fitted."""
+        idx, S, R, D, F, I, Dir = out
+        self.landmarks[idx], self.residual[idx], self.distance[idx] = S, R, D
+        self.failed[idx], self.reinitialised[idx], self.direction[idx] = F, I, Dir
+        self.n_fitted += len(idx)
+        return len(idx)
+
+    def result(self, tracker, **kwargs) -> TrackResult:
+        """The :class:`TrackResult`, with the tracker's confidence of every fitted frame."""
+        n = len(self.direction)
+        pred = np.full(n, np.nan, np.float32)
+        conf = np.full(n, np.nan, np.float32)
+        fitted = (self.direction != -2) & (self.direction != 0)
+        pred[fitted] = tracker.predicted_error(self.residual[fitted], self.distance[fitted])
+        conf[fitted] = tracker.confidence(self.residual[fitted], self.distance[fitted])
+        conf[self.failed] = 0.0
+        conf[self.direction == 0] = 1.0
+        return TrackResult(landmarks=self.landmarks, confidence=conf, predicted_error=pred, residual=self.residual,
+                           failed=self.failed, reinitialised=self.reinitialised, direction=self.direction,
+                           n_fitted=self.n_fitted, **kwargs)
+
+
+class _Progress:
+    """The tqdm bar over the frames to track and the throttled ``callback(frames_done, frames_total)``."""
+
+    def __init__(self, total, progress, callback):
+        from tqdm import tqdm
+
+        self.total, self.done, self.callback = int(total), 0, callback
+        self.bar = tqdm(total=total, desc="tracking", unit="frame", disable=None if progress is None else not progress)
+        self.last_call = -np.inf
+
+    def update(self, k) -> None:
+        self.done += k
+        self.bar.update(k)
+        self._report(min(self.done, self.total))
+
+    def _report(self, done, *, final=False) -> None:
+        now = time.perf_counter()
+        if self.callback is not None and (final or now - self.last_call >= 0.05):
+            self.last_call = now
+            self.callback(int(done), self.total)
+
+    def close(self) -> None:
+        self.bar.close()
+
+    def finish(self) -> None:
+        """The callback's last call (always made)."""
+        self._report(self.total, final=True)
+
+
+def _run_units(tracker, src, anchors, units, store, *, workers, open_frames):
+    """Track every unit, in this process or shared among ``workers`` forked ones; ``store(out)`` each."""
+    import multiprocessing as mp
+
+    ctx = None
+    if int(workers) > 1 and len(units) >= 2 and "fork" in mp.get_all_start_methods():
+        ctx = mp.get_context("fork")
+    if ctx is None:  # one process (or non-POSIX)
+        for u in units:
+            store(_run_unit(tracker, src, anchors, u))
+        return
+    _WORKER.clear()
+    _WORKER.update(tracker=tracker, anchors=anchors, open=(lambda: src.frames) if open_frames is None else open_frames)
+    if src.is_array:
+        _WORKER["frames"] = src
+    order = sorted(units, key=lambda u: -(u[2] - u[1]))  # longest units first, for balance
+    try:
+        with ctx.Pool(int(workers)) as pool:
+            for _, out in pool.imap_unordered(_worker_unit, order):
+                store(out)
+    finally:
+        _WORKER.clear()
+
+
 def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fitter_options=None,
                  open_frames=None, progress_callback=None) -> TrackResult:
     """Track a sequence from its annotated frames.
@@ -487,7 +616,8 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
     progress : bool or None
         tqdm bar over frames (None: only on a terminal).
     fitter_options : dict, optional
-        Passed to the fitter when training.
+        Fitter options changed from the defaults of :class:`model.FitterOptions`, when training
+        (see :meth:`Tracker.from_estimate`).
     open_frames : callable, optional
         ``open_frames() -> FrameSource``, for workers (default: use ``frames``, an array or re-openable).
     progress_callback : callable, optional
@@ -498,105 +628,27 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
     -------
     TrackResult
     """
-    from tqdm import tqdm
-
     n = len(frames)
-    if not isinstance(anchors, dict) or not anchors:
-        raise ValueError(f"anchors: expected a non-empty dict {{frame: (P, 2) shape}}, got {type(anchors).__name__}")
-    anchors = {int(k): np.asarray(v, dtype=np.float64) for k, v in anchors.items()}
-    bad = [k for k in anchors if not 0 <= k < n]
-    if bad:
-        raise ValueError(f"anchors: frames must lie in [0, {n}), got {sorted(bad)[:10]}")
-    shapes = {v.shape for v in anchors.values()}
-    if len(shapes) != 1 or len(next(iter(shapes))) != 2 or next(iter(shapes))[1] != 2:
-        raise ValueError(f"anchors: expected (P, 2) shapes, all alike, got {sorted(shapes)}")
-    bad = [k for k, v in anchors.items() if not np.all(np.isfinite(v))]
-    if bad:
-        raise ValueError(f"anchors: frames {sorted(bad)[:10]} have missing (NaN) or infinite points")
-    if tracker is not None and next(iter(shapes))[0] != tracker.fitter.n_points:
-        raise ValueError(f"anchors: the tracker has {tracker.fitter.n_points} points, the anchors "
-                         f"{next(iter(shapes))[0]}")
+    anchors = _check_anchors(anchors, n, tracker)
     if int(workers) < 1:
         raise ValueError(f"workers: expected a positive number of processes, got {workers}")
     src = _Frames(frames)
     t0 = time.perf_counter()
     if tracker is None:
-        keys = sorted(anchors)
-        tracker = Tracker.from_estimate([src.one(k) for k in keys],
-                                        np.stack([anchors[k] for k in keys]), fitter_options=fitter_options)
+        tracker = _train_on_anchors(src, anchors, fitter_options)
     t_train = time.perf_counter() - t0
-    P = next(iter(anchors.values())).shape[0]
-    L = np.full((n, P, 2), np.nan, np.float32)
-    res = np.full(n, np.nan, np.float32)
-    dist = np.full(n, np.nan, np.float32)
-    failed = np.zeros(n, bool)
-    reinit = np.zeros(n, bool)
-    direction = np.full(n, -2, np.int8)
-    for k, v in anchors.items():
-        L[k] = v
-        direction[k] = 0
     units = _units(n, anchors)
-    n_fitted = 0
+    out = _Outputs(n, anchors)
     t1 = time.perf_counter()
-    n_total = n - len(anchors)
-    bar = tqdm(total=n_total, desc="tracking", unit="frame", disable=None if progress is None else not progress)
-    last_call = [-np.inf]
-
-    def report(done, *, final=False):
-        now = time.perf_counter()
-        if progress_callback is not None and (final or now - last_call[0] >= 0.05):
-            last_call[0] = now
-            progress_callback(int(done), int(n_total))
-
-    def store(out):
-        nonlocal n_fitted
-        idx, S, R, D, F, I, Dir = out
-        L[idx], res[idx], dist[idx], failed[idx], reinit[idx], direction[idx] = S, R, D, F, I, Dir
-        n_fitted += len(idx)
-        bar.update(len(idx))
-        report(min(n_fitted, n_total))
-
+    prog = _Progress(n - len(anchors), progress, progress_callback)
     try:
-        if int(workers) == 1 or len(units) < 2:
-            for u in units:
-                store(_run_unit(tracker, src, anchors, u))
-        else:
-            import multiprocessing as mp
-
-            ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-            if ctx is None:  # pragma: no cover - non-POSIX
-                for u in units:
-                    store(_run_unit(tracker, src, anchors, u))
-            else:
-                _WORKER.clear()
-                _WORKER.update(tracker=tracker, anchors=anchors,
-                               open=(lambda: frames) if open_frames is None else open_frames)
-                if src.is_array:
-                    _WORKER["frames"] = src
-                # longest units first, for balance
-                order = sorted(units, key=lambda u: -(u[2] - u[1]))
-                try:
-                    with ctx.Pool(int(workers)) as pool:
-                        for _, out in pool.imap_unordered(_worker_unit, order):
-                            store(out)
-                finally:
-                    _WORKER.clear()
+        _run_units(tracker, src, anchors, units, lambda o: prog.update(out.add(o)), workers=workers,
+                   open_frames=open_frames)
     finally:
-        bar.close()
-    report(n_total, final=True)
-    seconds = time.perf_counter() - t1
-    tracked = direction != -2
-    pred = np.full(n, np.nan, np.float32)
-    conf = np.full(n, np.nan, np.float32)
-    fitted = tracked & (direction != 0)
-    pred[fitted] = tracker.predicted_error(res[fitted], dist[fitted])
-    conf[fitted] = tracker.confidence(res[fitted], dist[fitted])
-    conf[failed] = 0.0
-    conf[direction == 0] = 1.0
-    return TrackResult(landmarks=L, confidence=conf, predicted_error=pred, residual=res, failed=failed,
-                       reinitialised=reinit, direction=direction, seconds=seconds, train_seconds=t_train,
-                       n_fitted=n_fitted, info={"units": len(units), "workers": int(workers),
-                                                "calibration": [float(c) for c in tracker.calibration]})
+        prog.close()
+    prog.finish()
+    info = {"units": len(units), "workers": int(workers), "calibration": [float(c) for c in tracker.calibration]}
+    return out.result(tracker, seconds=time.perf_counter() - t1, train_seconds=t_train, info=info)
 
 
 # ---------------------------------------------------------------------------- sessions
@@ -619,7 +671,8 @@ def track_session(session, *, workers=1, progress=None, fitter_options=None, n_r
     progress : bool or None
         tqdm bar (None: only on a terminal).
     fitter_options : dict, optional
-        Passed to :meth:`model.AAMFitter.from_estimate`.
+        Fitter options changed from the defaults of :class:`model.FitterOptions` (see
+        :meth:`Tracker.from_estimate`).
     n_review : int
         Frames to mark "to review".
     source : str
@@ -633,6 +686,7 @@ def track_session(session, *, workers=1, progress=None, fitter_options=None, n_r
     TrackResult
     """
     from facedisk.capture import Session, Status
+    from facedisk.model import FitterOptions
     from ._suggest import review_candidates
 
     if not isinstance(session, Session):
@@ -693,6 +747,6 @@ def track_session(session, *, workers=1, progress=None, fitter_options=None, n_r
             "review": [int(k) for k in review],
             "calibration": result.info.get("calibration"),
             "fitter_options": {k: (list(v) if isinstance(v, tuple) else v)
-                               for k, v in dict(FITTER_OPTIONS, **(fitter_options or {})).items()},
+                               for k, v in FitterOptions().replace(**(fitter_options or {})).as_dict().items()},
         }, source=source)
     return result

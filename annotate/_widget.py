@@ -1,10 +1,12 @@
-"""The annotation dock widget: a thin Qt layer over :mod:`annotate._logic`.
+"""The annotation dock widget: a thin Qt layer over :class:`annotate._edit.EditController`.
 
-Frame slider synced with the viewer's frame axis; previous/next buttons over flagged,
-unannotated, low-confidence or annotated frames; accept, undo, place the mean shape, save;
-"retrain and track" runs the tracker in a napari ``thread_worker`` with a determinate napari
-progress bar (frames tracked of frames to track). Dragging points in the ``landmarks`` layer
-edits the session at once (a frame a human annotated asks first).
+The widget reaches the session only through its controller and builds its layers with
+:mod:`annotate._layers`. Frame slider synced with the viewer's frame axis; previous/next
+buttons over flagged, unannotated, low-confidence or annotated frames; accept, undo, place the
+mean shape, save; "retrain and track" and "suggest frames" run the controller's jobs in a napari
+``thread_worker`` (tracking with a determinate progress bar: frames tracked of frames to track).
+Dragging points in the ``landmarks`` layer edits the session at once (a frame a human annotated
+asks first).
 """
 
 from __future__ import annotations
@@ -26,8 +28,9 @@ from qtpy.QtWidgets import (
     QWidget,
 )
 
-from . import _edit as _logic
-from ._viewer import EDGES_LAYER, IMAGE_LAYER, POINTS_LAYER, points_layer_kwargs
+from . import _layers
+from ._edit import NAVIGATION_KINDS, NAVIGATION_LABELS, ConfirmationRequired, EditController, status_name
+from ._layers import EDGES_LAYER, IMAGE_LAYER, POINTS_LAYER
 
 __all__ = ["AnnotateWidget"]
 
@@ -63,14 +66,6 @@ class _TrackProgress(QObject):
             self.bar = None
 
 
-_KIND_LABELS = {
-    "flagged": "flagged for review",
-    "unannotated": "without landmarks",
-    "low_confidence": "low confidence",
-    "annotated": "annotated by hand",
-}
-
-
 class AnnotateWidget(QWidget):
     """Dock widget that edits one session shown in ``napari_viewer``.
 
@@ -89,11 +84,11 @@ class AnnotateWidget(QWidget):
     def __init__(self, napari_viewer, session_path=None, *, user=None, confirm=None):
         super().__init__()
         self.viewer = napari_viewer
-        self.controller: _logic.EditController | None = None
-        self.session_path: Path | None = None
+        self.controller: EditController | None = None
         self._confirm = confirm or self._ask
         self._syncing = False
         self._worker = None
+        self._closed = False
         self._user = user
         self._build_ui()
         if session_path is None:
@@ -128,8 +123,8 @@ class AnnotateWidget(QWidget):
 
         nav = QGridLayout()
         self.kind = QComboBox()
-        for k in _logic.NAVIGATION_KINDS:
-            self.kind.addItem(_KIND_LABELS[k], k)
+        for k in NAVIGATION_KINDS:
+            self.kind.addItem(NAVIGATION_LABELS[k], k)
         self.threshold = QDoubleSpinBox()
         self.threshold.setRange(0.0, 1.0)
         self.threshold.setSingleStep(0.05)
@@ -250,21 +245,21 @@ class AnnotateWidget(QWidget):
             if p and POINTS_LAYER in self.viewer.layers:
                 self.attach(p)
 
+    @property
+    def session_path(self) -> Path | None:
+        """The session file edited (None before :meth:`attach`)."""
+        return None if self.controller is None else self.controller.path
+
     def attach(self, session_path) -> None:
         """Open ``session_path`` for editing and connect to its layers in the viewer."""
-        from facedisk.capture import Session
-
-        self.session_path = Path(session_path)
-        self.session = Session.open(self.session_path, "r+")
-        self.controller = _logic.EditController(self.session, user=self._user)
-        c = self.controller
-        self.scheme = getattr(self.session, "scheme", None)
-        self.edges = _logic.scheme_edges(self.scheme, c.n_points)
-        self.point_rgba = _logic.scheme_colours(self.scheme, c.n_points)
-        self.title.setText(f"facedisk - {self.session_path.name}")
+        self.controller = c = EditController.open(session_path, user=self._user)
+        self._closed = False
+        self.edges = _layers.scheme_edges(c.scheme, c.n_points)
+        self.point_rgba = _layers.scheme_colours(c.scheme, c.n_points)
+        self.title.setText(f"facedisk - {c.path.name}")
         self.slider.setMaximum(c.n_frames - 1)
         if POINTS_LAYER not in self.viewer.layers:
-            kw = points_layer_kwargs(c.landmarks, c.status, self.scheme, path=self.session_path)
+            kw = _layers.points_layer_kwargs(c.landmarks, c.status, c.scheme, path=c.path)
             self.viewer.add_points(kw.pop("data"), **kw)
         self.points.events.data.connect(self._on_points_data)
         self._bind_keys()
@@ -299,13 +294,10 @@ class AnnotateWidget(QWidget):
         return self.go_next(direction=-1) if self.controller is not None else None
 
     def close_session(self) -> None:
-        """Close the session file (edits are already written)."""
-        s = getattr(self, "session", None)
-        if s is not None:
-            close = getattr(s, "close", None)
-            if close is not None:
-                close()
-        self.session = None
+        """Close the session file (edits are already written); a running job closes it when done."""
+        self._closed = True
+        if self.controller is not None:
+            self.controller.close()
         if self._worker is None:
             self._enable(False)
 
@@ -338,7 +330,7 @@ class AnnotateWidget(QWidget):
         if self._worker is not None:
             self.say("busy: wait for the tracker or the frame suggestion to finish")
             return True
-        if getattr(self, "session", None) is None or self.controller is None:
+        if self.controller is None or not self.controller.is_open:
             self.say("no session open for editing")
             return True
         return False
@@ -360,9 +352,10 @@ class AnnotateWidget(QWidget):
             self.sync_points()
 
     def _layer_frame_xy(self, k: int) -> np.ndarray:
+        """``(n_points, 2)`` ``(x, y)`` of frame ``k`` as the landmarks layer draws it (NaN: none)."""
         lay = self.points
-        rows = _logic.frame_rows(lay.features["frame"], k)
-        lm = _logic.points_to_landmarks(
+        rows = _layers.frame_rows(lay.features["frame"], k)
+        lm = _layers.points_to_landmarks(
             lay.data[rows], np.full(len(rows), 0), lay.features["point"].to_numpy()[rows],
             n_frames=1, n_points=self.controller.n_points,
         )  # fmt: skip
@@ -370,23 +363,18 @@ class AnnotateWidget(QWidget):
 
     def _commit_frame(self, k: int) -> None:
         """Write the layer's points of frame ``k`` to the session (after a drag)."""
-        xy = self._layer_frame_xy(k)
-        before = self.controller.landmarks[k]
-        if np.array_equal(np.isfinite(xy), np.isfinite(before)) and np.allclose(
-            xy[np.isfinite(xy)], before[np.isfinite(before)], atol=1e-6
-        ):
-            return  # nothing moved on this frame
-        if not np.all(np.isfinite(xy)):
-            self.say(f"frame {k}: some points are missing; place the mean shape first")
+        try:
+            edit = self.controller.commit_frame(k, self._layer_frame_xy(k), confirm=self._confirm)
+        except ValueError as exc:
+            self.say(str(exc))
             self.sync_points()
             return
-        try:
-            edit = self.controller.apply_edit(k, xy, confirm=self._confirm)
-        except _logic.ConfirmationRequired:
+        except ConfirmationRequired:
             self.say(f"frame {k}: edit discarded, the annotation was kept")
             self.sync_points()
             return
-        self._after_edit(f"frame {k}: saved as {self._status_name(edit.status_after)} by {edit.who}")
+        if edit is not None:
+            self._after_edit(f"frame {k}: saved as {status_name(edit.status_after)} by {edit.who}")
 
     def _after_edit(self, text: str) -> None:
         self.update_colours()
@@ -404,21 +392,10 @@ class AnnotateWidget(QWidget):
         if c is None:
             return None
         kind = kind or self.kind.currentData()
-        mask = _logic.navigation_mask(
-            c.status, kind=kind, review=c.review, confidence=c.confidence, threshold=self.threshold.value()
-        )
-        k = _logic.next_frame(self.frame, mask, direction=direction)
+        threshold = self.threshold.value()
+        k = c.find_frame(self.frame, kind=kind, direction=direction, threshold=threshold)
         if k is None:
-            text = f"no frame {_KIND_LABELS[kind]}"
-            if kind == "low_confidence":
-                text += f" (below {self.threshold.value():.2f})"
-                from facedisk.capture import Status
-
-                tracked = np.flatnonzero((c.status == int(Status.TRACKED)) & np.isfinite(c.confidence))
-                if tracked.size:
-                    j = int(tracked[np.argmin(c.confidence[tracked])])
-                    text += f"; the lowest is {c.confidence[j]:.2f}, at frame {j}"
-            self.say(text)
+            self.say(c.no_frame_message(kind, threshold=threshold))
             return None
         self.set_frame(k)
         return k
@@ -436,7 +413,7 @@ class AnnotateWidget(QWidget):
         if edit is None:
             self.say(f"frame {k} is already annotated by hand")
             return None
-        self._after_edit(f"frame {k}: accepted ({self._status_name(edit.status_after)})")
+        self._after_edit(f"frame {k}: accepted ({status_name(edit.status_after)})")
         return edit
 
     def place_mean_shape(self):
@@ -447,23 +424,23 @@ class AnnotateWidget(QWidget):
         """
         if self._busy():
             return None
-        c = self.controller
         k = self.frame
-        if np.all(np.isfinite(c.landmarks[k])):
-            self.say(f"frame {k} already has landmarks: drag them, or undo")
-            return None
         try:
-            mean = _logic.mean_shape(c.landmarks, c.status, template=_logic.template_shape(self.scheme, c.n_points))
+            xy = self.controller.place_mean_shape(k, image_size=self._image_size())
         except ValueError as exc:
             self.say(str(exc))
             return None
-        w, h = self.viewer.layers[IMAGE_LAYER].data.shape[2:0:-1] if IMAGE_LAYER in self.viewer.layers else (640, 480)
-        xy = _logic.place_shape(mean, c.landmarks, c.status, k, image_size=(w, h))
-        c.landmarks[k] = xy  # working copy only: status stays NONE until an edit or accept
         self.sync_points()
         self.refresh_frame()
         self.say(f"frame {k}: mean shape placed; drag the points, then 'accept frame'")
         return xy
+
+    def _image_size(self) -> tuple[int, int]:
+        """``(width, height)`` of the video layer (640 x 480 without one)."""
+        if IMAGE_LAYER not in self.viewer.layers:
+            return 640, 480
+        h, w = self.viewer.layers[IMAGE_LAYER].data.shape[1:3]
+        return int(w), int(h)
 
     def undo(self):
         """Undo the last edit."""
@@ -479,23 +456,27 @@ class AnnotateWidget(QWidget):
         return e
 
     def save(self) -> None:
-        """Fold the session's journal into its ``.h5`` file.
-
-        Every edit is already durable when it is made (the session journals it); saving
-        rewrites the ``.h5`` file whole (atomically) so that it alone holds everything.
-        """
+        """Fold the session's journal into its ``.h5`` file (every edit is already on disk)."""
         if self._busy():
             return None
-        s = self.session
-        fn = getattr(s, "compact", None) or getattr(s, "flush", None)
-        if callable(fn):
-            fn()
-        self.say(f"saved {self.session_path.name}")
+        self.controller.save()
+        self.say(f"saved {self.controller.path.name}")
+
+    def _start(self, worker, message: str, done, failed):
+        """Start a napari worker, the panel disabled until it calls ``done(result)`` or ``failed(exc)``."""
+        self._enable(False)
+        self.say(message)
+        worker.returned.connect(done)
+        worker.errored.connect(failed)
+        self._worker = worker
+        worker.start()
+        return worker
 
     def retrain_and_track(self, *, track_kwargs=None):
         """Retrain the tracker on the annotated frames and track the video, in a thread.
 
-        The session is closed while the tracker writes it, then reopened and redrawn.
+        The session is closed while the tracker writes it, then reopened and redrawn
+        (:meth:`EditController.track`); napari's progress bar counts the frames tracked.
 
         Returns
         -------
@@ -503,30 +484,15 @@ class AnnotateWidget(QWidget):
         """
         from napari.qt.threading import thread_worker
 
-        from facedisk.annotate import track_session
-
         if self._busy():
             return None
-        path = self.session_path
-        kwargs = dict(track_kwargs or {})
-        self.close_session()
-        self._enable(False)
-        self.say("tracking...")
-        relay = _TrackProgress(f"tracking {path.name}", parent=self)  # determinate: frames done / total
-        kwargs["progress_callback"] = relay.changed.emit  # emitted in the worker, applied in the GUI thread
-
-        @thread_worker
-        def _run():
-            return track_session(path, **kwargs)
-
-        worker = _run()
-        worker.finished.connect(relay.close)
-        worker.returned.connect(self._tracking_done)
-        worker.errored.connect(self._tracking_failed)
+        c = self.controller
+        relay = _TrackProgress(f"tracking {c.path.name}", parent=self)  # determinate: frames done / total
+        kwargs = {**(track_kwargs or {}), "progress_callback": relay.changed.emit}  # applied in the GUI thread
         self.track_progress = relay
-        self._worker = worker
-        worker.start()
-        return worker
+        worker = thread_worker(lambda: c.track(**kwargs))()
+        worker.finished.connect(relay.close)
+        return self._start(worker, "tracking...", self._tracking_done, self._tracking_failed)
 
     def suggest(self, *, n: int = 20):
         """Pick ``n`` diverse frames to annotate first (k-means), in a thread; flag them.
@@ -537,64 +503,34 @@ class AnnotateWidget(QWidget):
         """
         from napari.qt.threading import thread_worker
 
-        from facedisk.annotate import suggest_frames
-
         if self._busy():
             return None
-        session = self.session
-        self._enable(False)
-        self.say("choosing frames to annotate...")
+        c = self.controller
+        worker = thread_worker(lambda: c.suggest(n=n), progress={"desc": "reading frames"})()
+        return self._start(worker, "choosing frames to annotate...", self._suggest_done, self._suggest_failed)
 
-        @thread_worker(progress={"desc": "reading frames"})
-        def _run():
-            return suggest_frames(session, n=n)
-
-        def _done(frames):
-            self._worker = None
-            frames = np.asarray(frames, dtype=np.int64)
-            todo = frames[~_logic.navigation_mask(self.controller.status, kind="annotated")[frames]]
-            if todo.size:
-                self.session.set_review(todo, "suggest: annotate", source=self.controller.source)
-            self.controller.reload()
-            self._enable(True)
-            self.refresh_frame()
-            self._update_summary()
-            self.say(f"{todo.size} frames suggested: 'go to flagged for review', then 'next'")
-
-        def _failed(exc):
-            self._worker = None
-            self._enable(True)
-            self.say(f"suggesting frames failed: {exc}")
-
-        worker = _run()
-        worker.returned.connect(_done)
-        worker.errored.connect(_failed)
-        self._worker = worker
-        worker.start()
-        return worker
-
-    def _reopen(self) -> None:
-        from facedisk.capture import Session
-
-        self.session = Session.open(self.session_path, "r+")
-        self.controller.session = self.session
-        self.controller.reload()
-        self.controller.undo_stack.clear()  # the tracker rewrote the session
+    def _job_over(self, text: str) -> None:
+        self._worker = None
+        if self._closed:
+            self.controller.close()  # the window closed while the job ran
+            return
         self.sync_points()
         self.refresh_frame()
         self._update_summary()
         self._enable(True)
+        self.say(text)
+
+    def _suggest_done(self, frames) -> None:
+        self._job_over(f"{len(frames)} frames suggested: 'go to flagged for review', then 'next'")
+
+    def _suggest_failed(self, exc) -> None:
+        self._job_over(f"suggesting frames failed: {exc}")
 
     def _tracking_done(self, result) -> None:
-        self._worker = None
-        self._reopen()
-        its = getattr(self.session, "iterations", None) or []
-        self.say("tracking done: " + _describe_result(result, its[-1] if its else None))
+        self._job_over("tracking done: " + self.controller.describe_tracking(result))
 
     def _tracking_failed(self, exc) -> None:
-        self._worker = None
-        self._reopen()
-        self.say(f"tracking failed: {exc}")
+        self._job_over(f"tracking failed: {exc}")
 
     # ---------------------------------------------------------------------------------------
     # drawing
@@ -602,7 +538,7 @@ class AnnotateWidget(QWidget):
     def sync_points(self) -> None:
         """Redraw the landmarks layer from the controller's working copy."""
         c = self.controller
-        kw = points_layer_kwargs(c.landmarks, c.status, self.scheme, path=self.session_path)
+        kw = _layers.points_layer_kwargs(c.landmarks, c.status, c.scheme, path=c.path)
         lay = self.points
         self._syncing = True
         try:
@@ -616,10 +552,9 @@ class AnnotateWidget(QWidget):
 
     def update_colours(self) -> None:
         """Recolour points after a status change (data unchanged)."""
-        c = self.controller
         lay = self.points
-        frames = lay.features["frame"].to_numpy()
-        face, border = _logic.point_colours(self.point_rgba, c.status, frames, lay.features["point"].to_numpy())
+        frames, points = lay.features["frame"].to_numpy(), lay.features["point"].to_numpy()
+        face, border = _layers.point_colours(self.point_rgba, self.controller.status, frames, points)
         self._syncing = True
         try:
             lay.face_color = face
@@ -639,53 +574,13 @@ class AnnotateWidget(QWidget):
         finally:
             self._syncing = False
         self.frame_label.setText(f"{k} / {c.n_frames - 1}")
-        conf = c.confidence[k]
-        parts = [f"status: {self._status_name(c.status[k])}"]
-        parts.append("confidence: " + ("-" if not np.isfinite(conf) else f"{conf:.2f}"))
-        if c.review[k]:
-            why = c.reasons.get(k, "")
-            parts.append("to review" + (f" ({why})" if why else ""))
-        self.info.setText("   ".join(parts[:2]) + ("\n" + parts[2] if len(parts) > 2 else ""))
+        self.info.setText(c.frame_info(k))
         if EDGES_LAYER in self.viewer.layers:
             lay = self.viewer.layers[EDGES_LAYER]
-            vec, kept = _logic.edge_vectors(c.landmarks[k], self.edges, k, return_index=True)
+            vec, colours = _layers.frame_edges(c.landmarks[k], self.edges, k, self.point_rgba)
             lay.data = vec
             if len(vec):
-                lay.edge_color = self.point_rgba[self.edges[kept, 0]]
+                lay.edge_color = colours
 
     def _update_summary(self) -> None:
-        c = self.controller
-        from facedisk.capture import Status
-
-        counts = {s.name.lower(): int(np.sum(c.status == int(s))) for s in Status}
-        flagged = int(np.sum(_logic.navigation_mask(c.status, kind="flagged", review=c.review)))
-        self.summary.setText(
-            ", ".join(f"{v} {k}" for k, v in counts.items() if v) + f"; {flagged} flagged to review"
-        )
-
-    @staticmethod
-    def _status_name(code) -> str:
-        from facedisk.capture import Status
-
-        return Status(int(code)).name.lower()
-
-
-def _describe_result(result, iteration=None) -> str:
-    """One line on a tracking run: the session's recorded iteration, else the result."""
-    if isinstance(iteration, dict) and "n_tracked" in iteration:
-        it = iteration
-        fps = it.get("frames_per_second")
-        text = f"iteration {it.get('iteration', '?')}: {it['n_tracked']} frames tracked"
-        if it.get("n_rejected"):
-            text += f", {it['n_rejected']} rejected"
-        if isinstance(fps, (int, float)) and np.isfinite(fps):
-            text += f" at {fps:.0f} frames/s"
-        return text + f", {len(it.get('review', []))} flagged to review"
-    if result is None:
-        return "ok"
-    if isinstance(result, str):
-        return result
-    fps = getattr(result, "frames_per_second", None)
-    if isinstance(fps, float) and np.isfinite(fps):
-        return f"{fps:.0f} frames/s"
-    return type(result).__name__
+        self.summary.setText(self.controller.summary())

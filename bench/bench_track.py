@@ -47,7 +47,7 @@ RESULTS = HERE / "results" / "track.md"
 
 NOTES = """## Method (ours) and what was tried
 
-`model.AAMFitter` (defaults of `facedisk.annotate._track.FITTER_OPTIONS`): inverse-compositional Lucas-Kanade with
+`model.AAMFitter` (defaults of `facedisk.model.FitterOptions`): inverse-compositional Lucas-Kanade with
 the appearance projected out; similarity pose over a 10-mode PCA shape model orthogonal to it; the
 mean texture, a constant and all 18 appearance modes of the 20 frames projected out (gain/bias
 invariant); 3 levels (image octaves 2, 1, 0 with reference frames of 1.0, 1.0 and 0.6 times the face

@@ -20,6 +20,7 @@ neutral, closed-mouth face (the *neutral canvas*); each frame then
 
 from __future__ import annotations
 
+import importlib.resources
 import json
 import os
 import time
@@ -46,8 +47,8 @@ FRAME_SIZE = 320
 #: Frames per second of the performance.
 FPS = 25.0
 
-_DATA = Path(__file__).resolve().parent / "data"
-BASE_PTS = _DATA / "astronaut_ibug68.pts"
+#: The photo's 68 iBUG points, placed by hand (package data, also the ibug68 scheme's template).
+BASE_PTS = Path(str(importlib.resources.files("facedisk.capture") / "data" / "astronaut_ibug68.pts"))
 
 # Photo -> frame: c = (p - _CROP_ORIGIN) * _CROP_SCALE  (a 232 x 232 photo window).
 _CROP_ORIGIN = np.array([108.0, -14.0])

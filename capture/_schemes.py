@@ -16,12 +16,18 @@ Custom schemes come from a small TOML or JSON file::
 
 Groups may also be given as chains: ``[chains] left_eye = {points = [0, 1], closed = false}``
 adds the group and the edges of the chain.
+
+A scheme also says how its points look before anyone annotates a face
+(:attr:`LandmarkScheme.template_shape`) and how they are coloured
+(:meth:`LandmarkScheme.point_colours`, :meth:`LandmarkScheme.point_rgba`).
 """
 
 from __future__ import annotations
 
+import importlib.resources
 import json
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +111,45 @@ class LandmarkScheme:
                 for i in idx:
                     out[i] = c
         return out
+
+    def point_rgba(self, *, default="#ffff00") -> np.ndarray:
+        """:meth:`point_colours` as numbers.
+
+        Returns
+        -------
+        rgba : (n_points, 4) ndarray of float64
+            Red, green, blue in [0, 1] and an opacity of 1.
+        """
+        rgb = [[int(c[i:i + 2], 16) / 255.0 for i in (1, 3, 5)] for c in self.point_colours(default=default)]
+        return np.column_stack([np.asarray(rgb, dtype=np.float64), np.ones(self.n_points)])
+
+    @cached_property
+    def template_shape(self) -> np.ndarray:
+        """The scheme's reference shape: where its points start before a face is annotated.
+
+        ``ibug68`` uses the sample actor's base face (the package data file
+        ``facedisk/capture/data/astronaut_ibug68.pts``); any other scheme puts its points on an
+        upright ellipse (width 0.8 of its height), in point order clockwise from the top, to be
+        dragged into place.
+
+        Returns
+        -------
+        shape : (n_points, 2) ndarray of float64, read-only
+            ``(x, y)`` with y down (image axes), centred on the origin (each column's mean is 0)
+            and of unit size (Frobenius norm 1): a similarity away from any placement of it.
+        """
+        data = _TEMPLATE_FILES.get(self.name)
+        if data is not None and self.n_points == data[1]:
+            shape = _read_data_pts(data[0], n_points=data[1])
+        else:
+            t = np.linspace(0.0, 2.0 * np.pi, self.n_points, endpoint=False)
+            shape = np.column_stack([0.8 * np.sin(t), -np.cos(t)])
+        shape = shape - shape.mean(axis=0)
+        norm = np.linalg.norm(shape)
+        if norm > 0:
+            shape /= norm
+        shape.setflags(write=False)
+        return shape
 
     def group_of(self) -> list:
         """Name of the first group of each point (``""`` when none)."""
@@ -202,6 +247,19 @@ class LandmarkScheme:
 
     def __hash__(self):
         return hash((self.name, self.point_names))
+
+
+#: Reference shapes of the built-in schemes: scheme name -> (file in ``capture/data``, points).
+_TEMPLATE_FILES = {"ibug68": ("astronaut_ibug68.pts", 68)}
+
+
+def _read_data_pts(name: str, *, n_points: int) -> np.ndarray:
+    """A ``.pts`` file of the package data (``facedisk.capture``'s ``data`` folder), ``(n_points, 2)``."""
+    from ._landmark_io import read_pts
+
+    resource = importlib.resources.files("facedisk.capture") / "data" / name
+    with importlib.resources.as_file(resource) as path:
+        return np.asarray(read_pts(path, n_points=n_points), dtype=np.float64)
 
 
 def _to_toml(d: dict) -> str:

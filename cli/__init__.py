@@ -9,4 +9,6 @@ and nothing imports it.
 
 import lazy_loader as _lazy
 
-__getattr__, __dir__, __all__ = _lazy.attach(__name__, submod_attrs={"_main": ["main", "build_parser"]})
+# The public names and the private module defining each are listed once, in __init__.pyi
+# (scikit-image's mechanism): they load on first use, and IDEs see them.
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)

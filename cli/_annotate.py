@@ -7,6 +7,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ._args import nonnegative_int
+from ._gui import add_screenshot_option
+
 
 def register(subparsers):
     """Add ``annotate`` to ``subparsers``."""
@@ -20,46 +23,34 @@ def register(subparsers):
         ),
     )
     p.add_argument("session", type=Path, help="session file (.h5)")
-    p.add_argument("--frame", type=int, default=None, help="frame to show first")
+    p.add_argument("--frame", type=nonnegative_int, default=None, help="frame to show first")
     p.add_argument("--user", default=None, help="name recorded with each edit (default: login name)")
-    p.add_argument(
-        "--screenshot",
-        type=Path,
-        default=None,
-        help="write a PNG of the window and exit instead of running the GUI",
-    )
+    add_screenshot_option(p)
     p.set_defaults(func=_run)
 
 
 def _run(args) -> int:
+    from facedisk.annotate import is_session_file, open_workstation
+    from facedisk.capture import Session
+
+    from ._gui import check_screenshot_path, import_napari, show
+
     path = args.session
     if not path.is_file():
         raise OSError(f"{path}: no such session file")
-    from facedisk.annotate import is_session_file
-
     if not is_session_file(path):
         raise ValueError(f"{path}: not a facedisk session (cannot be opened as one)")
-    from facedisk.capture import Session
-
+    check_screenshot_path(args.screenshot)
     Session.open(path, "r+").close()  # OSError now, before any window, when another process writes it
-    from ._gui import import_napari, window_screenshot
-
     napari = import_napari()
+    viewer, widget = open_workstation(path, show=True, user=args.user)
 
-    from facedisk.annotate._viewer import _open_viewer
-
-    viewer, widget = _open_viewer(path, show=True, user=args.user)
-    try:
+    def first_frame():
         if args.frame is not None:
             n = viewer.dims.nsteps[0]
             if not 0 <= args.frame < n:
                 raise ValueError(f"--frame: expected 0 <= frame < {n}, got {args.frame}")
             widget.set_frame(args.frame)
-        if args.screenshot is not None:
-            window_screenshot(viewer, args.screenshot, size=(1400, 860))
-            return 0
-        napari.run()
-    finally:
-        widget.close_session()
-        viewer.close()
-    return 0
+
+    return show(napari, viewer, setup=first_frame, screenshot=args.screenshot, size=(1400, 860),
+                close=widget.close_session)

@@ -1,18 +1,152 @@
-"""Arguments as people type them: the value types the command modules share.
+"""Arguments as people type them: the parser and the value types the command modules share.
 
-Each type raises ``ValueError`` (or argparse's ``ArgumentTypeError``) naming the option, what
-was expected and what came, so :func:`facedisk.cli.main` prints one line.
+- :class:`Parser` prints a bad argument as one line (``facedisk synth: error: argument --size:
+  expected a positive integer, got 0``), never a usage block or a traceback;
+- :func:`normalise_argv` lets disk points with negative coordinates follow their option
+  (``--at -0.5,0.5``, ``--path -0.9,0:0,0.9``), which argparse alone takes for options;
+- the ``type=`` functions refuse 0, negatives, NaN and infinities where they are meaningless,
+  naming what was expected and what came;
+- :func:`default_of` reads a default from the library function that owns it, so each default
+  has one home and ``--help`` shows it with ``%(default)s``.
 """
 
 from __future__ import annotations
 
+import argparse
+import inspect
+import math
+import re
+
+#: A number, or a list of numbers separated by ``,`` ``:`` ``;`` that starts with a minus sign:
+#: a value (a disk point, a path), never an option.
+_NEGATIVE_VALUE = re.compile(r"^-(\d+\.?\d*|\.\d+)(e[-+]?\d+)?([,:;]\s*-?(\d+\.?\d*|\.\d+)(e[-+]?\d+)?)*$", re.I)
+
+
+class Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line on stderr (exit status 2)."""
+
+    def error(self, message):  # noqa: D401 - argparse's hook
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def normalise_argv(argv: list[str]) -> list[str]:
+    """``[..., "--at", "-0.5,0.5"]`` -> ``[..., "--at=-0.5,0.5"]`` for every negative-number value.
+
+    Parameters
+    ----------
+    argv : list of str
+        The arguments after the program name.
+
+    Returns
+    -------
+    argv : list of str
+        The same arguments, each ``--option`` followed by a value that starts with a minus sign
+        and is made only of numbers (``-0.5,0.5``, ``-1e-3``, ``-0.9,0:0,0.9``) joined to it with
+        ``=``, so argparse does not take the value for an option. Nothing after ``--`` changes.
+    """
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--":
+            return out + argv[i:]
+        nxt = argv[i + 1] if i + 1 < len(argv) else None
+        if a.startswith("--") and "=" not in a and nxt is not None and _NEGATIVE_VALUE.match(nxt):
+            out.append(f"{a}={nxt}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
+def _number(text: str, kind, what: str):
+    try:
+        value = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if isinstance(value, float) and not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """An integer >= 1."""
+    value = _number(text, int, "a positive integer")
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def nonnegative_int(text: str) -> int:
+    """An integer >= 0."""
+    value = _number(text, int, "a non-negative integer")
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return value
+
+
+def finite_float(text: str) -> float:
+    """Any finite number (not NaN, not infinite)."""
+    return _number(text, float, "a finite number")
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0."""
+    value = _number(text, float, "a positive number")
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def image_size(text: str) -> int:
+    """A side in pixels, 16 to 4096."""
+    value = _number(text, int, "a size in pixels (16 to 4096)")
+    if not 16 <= value <= 4096:
+        raise argparse.ArgumentTypeError(f"expected a size in pixels from 16 to 4096, got {text!r}")
+    return value
+
+
+def default_of(function, name: str):
+    """The default of keyword ``name`` in ``function``'s signature (the default's one home)."""
+    param = inspect.signature(function).parameters.get(name)
+    if param is None or param.default is inspect.Parameter.empty:
+        raise TypeError(f"{function.__qualname__} has no default for {name!r}")
+    return param.default
+
+
+def disk_point(text: str):
+    """``type=`` for one disk point ``X,Y`` (negative coordinates too: ``-0.5,0.5``)."""
+    try:
+        return parse_point(text, "")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix(": ")) from None
+
+
+def disk_path(text: str):
+    """``type=`` for a path of at least two disk points ``X1,Y1:X2,Y2:...``."""
+    try:
+        return parse_points(text, "")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix(": ")) from None
+
+
+def disk_waypoints(text: str):
+    """``type=`` for one or more disk points ``X1,Y1:X2,Y2:...``."""
+    try:
+        return parse_points(text, "", min_points=1)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix(": ")) from None
+
 
 def parse_point(text: str, name: str = "--at"):
-    """``"X,Y"`` -> ``(x, y)`` floats; a ValueError naming the option otherwise."""
+    """``"X,Y"`` -> ``(x, y)`` finite floats; a ValueError naming the option otherwise."""
     try:
         x, y = (float(v) for v in text.split(","))
     except ValueError:
-        raise ValueError(f"{name}: expected a disk point X,Y (e.g. 0.6,0.2), got {text!r}") from None
+        raise ValueError(f"{name}: expected a disk point X,Y (e.g. 0.6,0.2 or -0.5,0.5), got {text!r}") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ValueError(f"{name}: expected finite coordinates X,Y, got {text!r}")
     return x, y
 
 
@@ -23,3 +157,4 @@ def parse_points(text: str, name: str = "--path", *, min_points: int = 2):
         count = {1: "one point", 2: "two points"}.get(min_points, f"{min_points} points")
         raise ValueError(f"{name}: expected at least {count} X1,Y1:X2,Y2, got {text!r}")
     return pts
+

@@ -1,15 +1,26 @@
 """``facedisk build | inspect``: the control disk and model bundle from sessions, and its figures.
 
-Heavy imports (numpy, h5py, OpenCV, matplotlib) happen inside the handlers.
+``build`` joins the two rooms: the sessions' usable frames
+(:class:`facedisk.capture.TrainingSamples`) go into
+:func:`facedisk.model.build_bundle`, whose bundle is reported on
+(:func:`facedisk.model.write_build_report`) and saved once.
+
+Heavy imports (h5py, OpenCV, matplotlib) happen inside the handlers.
 """
 
 from __future__ import annotations
 
+import json
+import time
 from pathlib import Path
+
+from ._args import nonnegative_int, positive_float, positive_int
 
 
 def register(subparsers):
     """Add ``build`` and ``inspect`` to ``subparsers``."""
+    from facedisk.model import BuildOptions
+
     p = subparsers.add_parser(
         "build",
         help="build the control disk and model bundle from sessions",
@@ -23,17 +34,22 @@ def register(subparsers):
     p.add_argument("--out", type=Path, required=True, metavar="BUNDLE.h5",
                    help="bundle to write (an existing bundle is replaced; any other file is never overwritten)")
     p.add_argument("--report", type=Path, default=None, metavar="DIR", help="write the report into this folder")
-    p.add_argument("--neutral-frame", type=int, default=None, metavar="N",
+    p.add_argument("--neutral-frame", type=nonnegative_int, default=None, metavar="N",
                    help="frame of the first session showing the neutral face (default: the densest sample)")
-    p.add_argument("--k", type=int, default=8, help="appearance dimensions of the hull (default 8)")
-    p.add_argument("--size", type=int, default=96, help="reference frame size of the appearance model (default 96)")
-    p.add_argument("--grey", action="store_true", help="grey textures (default: colour)")
-    p.add_argument("--n-key", type=int, default=27, help="number of key expressions (default 27)")
-    p.add_argument("--bandwidth", type=float, default=None, help="mean-shift bandwidth in radians (default: data rule)")
+    p.add_argument("--k", type=positive_int, default=BuildOptions.k,
+                   help="appearance dimensions of the hull (default %(default)s)")
+    p.add_argument("--size", type=positive_int, default=BuildOptions.size,
+                   help="reference frame size of the appearance model (default %(default)s)")
+    p.add_argument("--grey", dest="color", action="store_const", const="grey", default=BuildOptions.color,
+                   help="grey textures (default: %(default)s)")
+    p.add_argument("--n-key", type=positive_int, default=BuildOptions.n_key,
+                   help="number of key expressions (default %(default)s)")
+    p.add_argument("--bandwidth", type=positive_float, default=BuildOptions.bandwidth,
+                   help="mean-shift bandwidth in radians (default: the data rule)")
     p.add_argument("--truth", type=Path, default=None, metavar="NPZ",
                    help="known activations of the first session's frames, for the report (default: "
                         "<video>_truth.npz beside the video when present)")
-    p.add_argument("--no-claim", action="store_true",
+    p.add_argument("--no-claim", dest="claim", action="store_false", default=BuildOptions.claim,
                    help="skip measuring the key-expression claim on images (two small extra models)")
     p.set_defaults(func=_build)
 
@@ -46,23 +62,109 @@ def register(subparsers):
 
 
 def _build(args) -> int:
-    from facedisk.capture._build import build_bundle, summary_text
+    from facedisk.model import build_bundle, prepare_bundle_path
 
-    res = build_bundle(args.sessions, args.out, report=args.report, neutral_frame=args.neutral_frame, k=args.k,
-                       size=args.size, color="grey" if args.grey else "rgb", n_key=args.n_key,
-                       bandwidth=args.bandwidth, truth=args.truth, claim=not args.no_claim)
-    print(summary_text(res["summary"]))
-    print(f"wrote {res['bundle']}")
-    if res["report"]:
-        print(f"report: {res['report']}")
+    t_all = time.perf_counter()
+    out = prepare_bundle_path(args.out)  # before the work, not after it
+    t0 = time.perf_counter()
+    samples, neutral = _samples(args.sessions, args.neutral_frame)
+    truth = samples.truth(args.truth) if args.report is not None else None
+    provenance = samples.provenance(neutral_frame=args.neutral_frame)
+    provenance["timings"] = {"collect_s": time.perf_counter() - t0}
+    bundle = build_bundle(samples.images, samples.landmarks, neutral=neutral, k=args.k, size=args.size,
+                          color=args.color, n_key=args.n_key, bandwidth=args.bandwidth, claim=args.claim,
+                          provenance=provenance)
+    index = None
+    if args.report is not None:
+        index = _report(args.report, bundle, samples, truth, out)
+    bundle.metadata["timings"]["total_s"] = time.perf_counter() - t_all
+    bundle.save(out)  # once, after the report, so that its timings are in the file
+    print(summary_text(bundle.summary()))
+    print(f"wrote {out}")
+    if index:
+        print(f"report: {index}")
     return 0
+
+
+def _samples(sessions, neutral_frame):
+    """The sessions' usable frames (enough for a disk) and the row of the neutral frame (or None)."""
+    from facedisk.capture import TrainingSamples
+    from facedisk.model import MIN_SAMPLES
+
+    samples = TrainingSamples.from_sessions(sessions)
+    if len(samples) < MIN_SAMPLES:
+        raise ValueError(f"{', '.join(map(str, samples.paths))}: only {len(samples)} frame(s) with landmarks; a "
+                         f"control disk needs at least {MIN_SAMPLES} (track the video first: 'facedisk track')")
+    if neutral_frame is None:
+        return samples, None
+    row = samples.find(neutral_frame)
+    if row is None:
+        raise ValueError(f"{samples.paths[0]}: --neutral-frame {neutral_frame} has no usable landmarks")
+    return samples, row
+
+
+def _report(directory, bundle, samples, truth, out):
+    """Write the report; its time joins the bundle's timings."""
+    from facedisk.model import write_build_report
+
+    t0 = time.perf_counter()
+    index = write_build_report(directory, bundle, samples.images, samples.landmarks,
+                               activations=truth.activations, expression_names=truth.names, truth=truth.path,
+                               bundle_path=out)
+    bundle.metadata["timings"]["report_s"] = time.perf_counter() - t0
+    return index
 
 
 def _inspect(args) -> int:
     from facedisk.model import load_bundle
 
-    from facedisk.capture._build import dumps, summary_text
-
     s = load_bundle(args.bundle).summary()
-    print(dumps(s) if args.json else summary_text(s))
+    print(json.dumps(s, indent=2) if args.json else summary_text(s))
     return 0
+
+
+# --------------------------------------------------------------------------- presentation
+def summary_text(summary: dict) -> str:
+    """Human-readable lines of a bundle summary (:meth:`facedisk.model.Bundle.summary`)."""
+    s = summary
+    lines = [f"bundle: {s.get('path')}  (schema {s['schema_version']})",
+             f"samples: {s['n_samples']}  appearance dims: {s['n_params']}  neutral: sample {s['neutral_index']}"]
+    lines += _variance_lines(s)
+    lines.append(f"hull: {s['hull_size']} samples in {s['hull_dims']} dims;  directions: {s['n_directions']} "
+                 f"(support {s['direction_support']})")
+    lines.append(f"tour: {' '.join(map(str, s['tour']))}  cost {s['tour_cost_rad']:.4f} rad  lower bound "
+                 f"{s['tour_lower_bound_rad']:.4f}  gap {s['tour_gap']:.2e}  ({s['tour_method']}, proven optimal: "
+                 f"{s['tour_proven_optimal']})")
+    lines.append("angles (deg): " + " ".join(f"{a:.0f}" for a in s["angles_deg"]))
+    lines.append(f"key expressions: {s['n_key_expressions']};  TPS smoothing {s['smoothing']:g};  samples placed "
+                 f"in the disk {100 * s['placed_fraction']:.0f}%")
+    lines += _claim_lines(s.get("key_expression_claim"))
+    t = dict(s.get("build_timings_s") or {})
+    if t:
+        lines.append("build timings (s): " + ", ".join(f"{k[:-2]} {v:.1f}" for k, v in t.items()))
+    lines.append("disk timings (s): " + ", ".join(f"{k[:-2]} {v:.3f}" for k, v in s["timings_s"].items()))
+    lines += [f"note: {note}" for note in s.get("notes", [])]
+    return "\n".join(lines)
+
+
+def _variance_lines(s: dict) -> list[str]:
+    vr = list((s.get("appearance_model") or {}).get("variance_ratio") or [])
+    if not vr:
+        return []
+    head = " ".join(f"{100 * v:.1f}" for v in vr[:10])
+    return [f"variance shares (%): {head}{' ...' if len(vr) > 10 else ''}  total {100 * sum(vr):.1f}%, first "
+            f"{s['hull_dims']}: {100 * sum(vr[: s['hull_dims']]):.1f}%"]
+
+
+def _claim_lines(kc) -> list[str]:
+    if not kc:
+        return []
+    lines = [f"key-expression model loses {100 * kc['key_unexplained']:.2f}% of the modelled variance "
+             f"(best {kc['rank']}-mode PCA {100 * kc['pca_unexplained']:.2f}%, random "
+             f"{100 * (kc.get('random_unexplained') or 0):.2f}%)"]
+    im = kc.get("images")
+    if im and "full" in im:
+        lines.append("  on images (shape px / texture grey): " + ", ".join(
+            f"{k} {im[k]['n_params']} modes {im[k]['shape_rms_px']:.2f}/{im[k]['texture_rms']:.2f}"
+            for k in ("full", "key", "random") if k in im))
+    return lines

@@ -21,6 +21,8 @@ import json
 import time
 from pathlib import Path
 
+from ._args import positive_int
+
 
 def shipped_sample() -> Path:
     """The sample actor's folder inside the installed package (``facedisk/sample_videos``)."""
@@ -40,22 +42,29 @@ def register(subparsers):
             "animation. Everything is written under --out."
         ),
     )
-    p.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default: demo_out)")
+    p.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default: %(default)s)")
     p.add_argument("--sample", type=Path, default=None,
                    help="sample actor folder (default: the one shipped in the package)")
-    p.add_argument("--workers", type=int, default=None, help="tracking processes (default: all cores)")
+    p.add_argument("--workers", type=positive_int, default=None,
+                   help="tracking processes (default: as 'facedisk track')")
     p.add_argument("--force", action="store_true", help="replace an existing session in --out")
     p.set_defaults(func=_run)
 
 
 def _step(title: str, argv: list[str]) -> None:
-    from ._main import main
+    """Run ``facedisk ARGV``; its failure is re-raised naming the step (one line from ``main``)."""
+    from ._main import parse, run
 
     print(f"\n== {title}\n$ facedisk {' '.join(argv)}", flush=True)
     t0 = time.perf_counter()
-    rc = main(argv)
-    if rc:
-        raise RuntimeError(f"step {title!r} failed (exit {rc}): facedisk {' '.join(argv)}")
+    try:
+        run(parse(argv))
+    except FileNotFoundError as exc:
+        raise FileNotFoundError(f"step '{title}' (facedisk {argv[0]}): {exc}") from None
+    except OSError as exc:
+        raise OSError(f"step '{title}' (facedisk {argv[0]}): {exc}") from None
+    except ValueError as exc:
+        raise ValueError(f"step '{title}' (facedisk {argv[0]}): {exc}") from None
     print(f"   ({time.perf_counter() - t0:.1f} s)", flush=True)
 
 

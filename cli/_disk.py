@@ -7,6 +7,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ._args import disk_point, disk_waypoints
+from ._gui import add_screenshot_option
+
 
 def register(subparsers):
     """Add ``disk`` to ``subparsers``."""
@@ -20,47 +23,35 @@ def register(subparsers):
         ),
     )
     p.add_argument("bundle", type=Path, help="model bundle (.h5, from 'facedisk build')")
-    p.add_argument("--at", default=None, metavar="X,Y", help="point to show first (default: the centre)")
+    p.add_argument("--at", default=None, type=disk_point, metavar="X,Y",
+                   help="point to show first (default: the centre)")
     p.add_argument(
         "--path",
         default=None,
+        type=disk_waypoints,
         metavar="X1,Y1:X2,Y2:...",
         help="waypoints to start with (as for 'facedisk animate --path'; ';' also separates)",
     )
-    p.add_argument(
-        "--screenshot",
-        type=Path,
-        default=None,
-        help="write a PNG of the window and exit instead of running the GUI",
-    )
+    add_screenshot_option(p)
     p.set_defaults(func=_run)
 
 
 def _run(args) -> int:
+    from facedisk.annotate import open_disk
+
+    from ._gui import check_screenshot_path, import_napari, show
+
     path = args.bundle
     if not path.is_file():
         raise OSError(f"{path}: no such bundle file")
-    from ._args import parse_point, parse_points
-
-    at = parse_point(args.at) if args.at else None
-    waypoints = parse_points(args.path, min_points=1) if args.path else []
-    from ._gui import import_napari, window_screenshot
-
+    check_screenshot_path(args.screenshot)
     napari = import_napari()
+    viewer, widget = open_disk(path, show=True)
 
-    from facedisk.annotate._disk_viewer import _open_disk
-
-    viewer, widget = _open_disk(path, show=True)
-    try:
-        for w in waypoints:
+    def first_point():
+        for w in args.path or []:
             widget.add_waypoint(w)
-        if at is not None:
-            widget.set_point(at)
-        if args.screenshot is not None:
-            window_screenshot(viewer, args.screenshot, size=(1400, 780))
-            return 0
-        napari.run()
-    finally:
-        widget.stop()
-        viewer.close()
-    return 0
+        if args.at is not None:
+            widget.set_point(args.at)
+
+    return show(napari, viewer, setup=first_point, screenshot=args.screenshot, size=(1400, 780), close=widget.stop)

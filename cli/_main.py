@@ -12,6 +12,7 @@ import os
 import sys
 
 from . import _annotate, _build, _demo, _disk, _sample, _session, _synth, _track
+from ._args import Parser, normalise_argv
 
 #: Modules that contribute subcommands, in the order ``--help`` lists them.
 COMMAND_MODULES = (
@@ -27,7 +28,8 @@ COMMAND_MODULES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    """The ``facedisk`` parser with every command module's subcommands."""
+    parser = Parser(
         prog="facedisk",
         description=(
             "facedisk: from video of an actor's face to a 2-D control disk "
@@ -54,23 +56,36 @@ def _quiet_video_libraries() -> None:
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``facedisk`` console script."""
-    _quiet_video_libraries()
-    parser = build_parser()
-    args = parser.parse_args(argv)
+def parse(argv: list[str] | None = None) -> argparse.Namespace:
+    """The parsed arguments (``sys.argv[1:]`` by default); a bad argument exits with one line."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return build_parser().parse_args(normalise_argv(argv))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run a parsed command, letting its exceptions through (``main`` turns them into one line)."""
     if getattr(args, "func", None) is None:
-        parser.print_help()
+        build_parser().print_help()
         return 0
+    return int(args.func(args) or 0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``facedisk`` console script and of ``python -m facedisk``."""
+    _quiet_video_libraries()
     try:
-        rc = args.func(args)
+        args = parse(argv)
+    except SystemExit as exc:  # --help, --version, or a bad argument (already said in one line)
+        return exc.code if isinstance(exc.code, int) else 2
+    try:
+        rc = run(args)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
     except (ValueError, OSError) as exc:  # bad input: a clear message, no traceback
         print(f"facedisk {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    return int(rc or 0)
+    return rc
 
 
 if __name__ == "__main__":  # pragma: no cover

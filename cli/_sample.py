@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from ._args import default_of, nonnegative_int, positive_int
+
 
 def register(subparsers):
     """Add the ``sample-actor`` subcommand to ``subparsers``."""
+    from facedisk.capture import render_sample_actor
+
     p = subparsers.add_parser(
         "sample-actor",
         help="regenerate the synthetic sample actor (video, ground truth, bootstrap .pts)",
@@ -14,12 +18,14 @@ def register(subparsers):
             "ground truth. Deterministic from --seed."
         ),
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the performance (default 0)")
+    p.add_argument("--seed", type=nonnegative_int, default=default_of(render_sample_actor, "seed"),
+                   help="seed of the performance (default %(default)s)")
     p.add_argument(
-        "--out", default="sample_videos", help="output folder (default sample_videos)"
+        "--out", default="sample_videos", help="output folder (default %(default)s)"
     )
     p.add_argument(
-        "--frames", type=int, default=3000, help="number of frames, >= 24 (default 3000)"
+        "--frames", type=positive_int, default=default_of(render_sample_actor, "n_frames"),
+        help="number of frames, >= 24 (default %(default)s)"
     )
     p.set_defaults(func=_run)
 

@@ -7,9 +7,17 @@ from __future__ import annotations
 
 import sys
 
+from ._args import default_of, finite_float, positive_float, positive_int
+
+_PTS_ORIGIN_HELP = ("coordinate of the top-left pixel centre in the .pts files: 0 (default) takes the numbers as "
+                    "they are, 1 converts 1-based iBUG/menpo files")
+
 
 def register(subparsers):
     """Add ``devices``, ``record``, ``import`` and ``landmarks`` to ``subparsers``."""
+    from facedisk.capture import Session
+
+    scheme = default_of(Session.create, "scheme")
     p = subparsers.add_parser("devices", help="list V4L2 capture devices and their formats",
                               description="List the V4L2 capture devices (/dev/video*) and the "
                                           "pixel formats, sizes and rates they offer.")
@@ -22,13 +30,13 @@ def register(subparsers):
                     "dropped-frame count. Ctrl-C or SIGTERM stops cleanly.")
     p.add_argument("--device", default="/dev/video0", help="device (default /dev/video0)")
     p.add_argument("--size", default=None, help="WxH to ask for, e.g. 640x480")
-    p.add_argument("--fps", type=float, default=None, help="rate to ask for")
+    p.add_argument("--fps", type=positive_float, default=None, help="rate to ask for")
     p.add_argument("--fourcc", default=None, help="pixel format to ask for: MJPG, YUYV, ...")
     p.add_argument("--codec", choices=("auto", "ffv1", "mjpg"), default="auto",
                    help="video file codec (auto: FFV1 .mkv, else MJPG .avi)")
-    p.add_argument("--frames", type=int, default=None, help="stop after this many frames")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    p.add_argument("--scheme", default="ibug68", help="landmark scheme (default ibug68)")
+    p.add_argument("--frames", type=positive_int, default=None, help="stop after this many frames")
+    p.add_argument("--duration", type=positive_float, default=None, help="stop after this many seconds")
+    p.add_argument("--scheme", default=scheme, help="landmark scheme (default %(default)s)")
     p.add_argument("--force", action="store_true", help="replace an existing session")
     p.add_argument("--out", required=True, help="the session file to write (SESSION.h5)")
     p.set_defaults(func=_record)
@@ -40,9 +48,9 @@ def register(subparsers):
                     "counted by decoding and the video is referenced with its sha256.")
     p.add_argument("video", help="video file (mp4, avi, mkv, webm, mov) or image folder")
     p.add_argument("session", help="the session file to write (.h5)")
-    p.add_argument("--scheme", default="ibug68",
-                   help="landmark scheme: ibug68, fgnet68, imm58 or a .toml/.json file")
-    p.add_argument("--fps", type=float, default=None, help="rate of an image folder (default 25)")
+    p.add_argument("--scheme", default=scheme,
+                   help="landmark scheme: ibug68, fgnet68, imm58 or a .toml/.json file (default %(default)s)")
+    p.add_argument("--fps", type=positive_float, default=None, help="rate of an image folder (default 25)")
     p.add_argument("--force", action="store_true", help="replace an existing session")
     p.add_argument("--allow-truncated", action="store_true",
                    help="accept a video that decodes to fewer frames than its container claims")
@@ -64,8 +72,7 @@ def register(subparsers):
     src.add_argument("--csv", metavar="FILE", help="a landmark CSV (frame,x0,y0,...)")
     pi.add_argument("--scheme", default=None,
                     help="scheme of the files (sets the session's while it has no landmarks)")
-    pi.add_argument("--pts-origin", type=float, default=0.0,
-                    help="coordinate of the top-left pixel centre in the .pts files: 0 (default) takes the numbers as they are, 1 converts 1-based iBUG/menpo files")
+    pi.add_argument("--pts-origin", type=finite_float, default=0.0, help=_PTS_ORIGIN_HELP)
     pi.add_argument("--source", default=None, help="who made them (default import:DIR)")
     pi.add_argument("--force", action="store_true", help="overwrite manual/corrected frames")
     pi.set_defaults(func=_landmarks_import)
@@ -80,8 +87,7 @@ def register(subparsers):
     dst.add_argument("--csv", metavar="FILE", help="CSV file to write")
     pe.add_argument("--status", default=None,
                     help="only frames with these statuses, comma separated (e.g. manual,corrected)")
-    pe.add_argument("--pts-origin", type=float, default=0.0,
-                    help="coordinate of the top-left pixel centre in the .pts files: 0 (default) takes the numbers as they are, 1 converts 1-based iBUG/menpo files")
+    pe.add_argument("--pts-origin", type=finite_float, default=0.0, help=_PTS_ORIGIN_HELP)
     pe.set_defaults(func=_landmarks_export)
 
 

@@ -7,28 +7,37 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._args import parse_point, parse_points
+from ._args import default_of, disk_path, disk_point, image_size, positive_float, positive_int
+
+#: Side of the synthesized images when --size is not given.
+SIZE = 256
 
 
 def register(subparsers):
     """Add ``synth`` and ``animate`` to ``subparsers``."""
+    from facedisk.model import Bundle
+
     p = subparsers.add_parser("synth", help="synthesize the face at a disk point",
                               description="Synthesize the face at a point (x, y) of the unit disk.")
     p.add_argument("bundle", type=Path, metavar="BUNDLE.h5")
-    p.add_argument("--at", required=True, metavar="X,Y", help="disk point, e.g. 0.6,0.2")
+    p.add_argument("--at", required=True, type=disk_point, metavar="X,Y", help="disk point, e.g. 0.6,0.2 or -0.5,0.5")
     p.add_argument("--out", type=Path, required=True, metavar="FACE.png", help="image to write (.png, .jpg)")
-    p.add_argument("--size", type=int, default=256, help="output height and width in pixels (default 256)")
+    p.add_argument("--size", type=image_size, default=SIZE,
+                   help="output height and width in pixels (default %(default)s)")
     p.set_defaults(func=_synth)
 
     p = subparsers.add_parser("animate", help="synthesize frames along a path through the disk",
                               description="Synthesize frames along straight segments between disk points and "
                                           "write an mp4 or a gif.")
     p.add_argument("bundle", type=Path, metavar="BUNDLE.h5")
-    p.add_argument("--path", required=True, metavar="X1,Y1:X2,Y2:...", help="waypoints")
+    p.add_argument("--path", required=True, type=disk_path, metavar="X1,Y1:X2,Y2:...",
+                   help="waypoints, e.g. 0,0:0.9,0:-0.5,0.5")
     p.add_argument("--out", type=Path, required=True, metavar="CLIP.mp4", help=".mp4 or .gif")
-    p.add_argument("--fps", type=float, default=25.0, help="frames per second (default 25)")
-    p.add_argument("--frames-per-segment", type=int, default=25, help="frames per segment (default 25)")
-    p.add_argument("--size", type=int, default=256, help="frame height and width in pixels (default 256)")
+    p.add_argument("--fps", type=positive_float, default=default_of(Bundle.animate, "fps"),
+                   help="frames per second (default %(default)s)")
+    p.add_argument("--frames-per-segment", type=positive_int, default=default_of(Bundle.animate, "frames_per_segment"),
+                   help="frames per segment (default %(default)s)")
+    p.add_argument("--size", type=image_size, default=SIZE, help="frame height and width in pixels (default %(default)s)")
     p.set_defaults(func=_animate)
 
 
@@ -37,9 +46,7 @@ def _synth(args) -> int:
 
     from facedisk.model import load_bundle
 
-    x, y = parse_point(args.at)
-    if args.size < 16:
-        raise ValueError(f"--size: expected at least 16 pixels, got {args.size}")
+    x, y = args.at
     b = load_bundle(args.bundle)
     face = b.synthesize([x, y], size=(args.size, args.size))[0]
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -53,11 +60,7 @@ def _synth(args) -> int:
 def _animate(args) -> int:
     from facedisk.model import load_bundle
 
-    pts = parse_points(args.path)
-    if args.frames_per_segment < 1:
-        raise ValueError(f"--frames-per-segment: expected a positive integer, got {args.frames_per_segment}")
-    if args.size < 16:
-        raise ValueError(f"--size: expected at least 16 pixels, got {args.size}")
+    pts = args.path
     b = load_bundle(args.bundle)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     b.animate(pts, args.out, fps=args.fps, frames_per_segment=args.frames_per_segment, size=(args.size, args.size))

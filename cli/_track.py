@@ -6,9 +6,21 @@ Heavy imports happen inside the handlers.
 
 from __future__ import annotations
 
+from ._args import default_of, nonnegative_int, positive_int
+
+
+def _defaults():
+    """The library's defaults of the options below (their one home is each function's signature)."""
+    from facedisk.annotate import suggest_frames, track_session, write_track_report
+
+    return {"n": default_of(suggest_frames, "n"), "seed": default_of(suggest_frames, "seed"),
+            "workers": default_of(track_session, "workers"), "review": default_of(track_session, "n_review"),
+            "thumbnails": default_of(write_track_report, "n_thumbnails")}
+
 
 def register(subparsers):
     """Add ``suggest``, ``track`` and ``report-track`` to ``subparsers``."""
+    d = _defaults()
     p = subparsers.add_parser(
         "suggest", help="pick the frames to annotate first (diverse, by k-means)",
         description="Decode the session's video once, cluster downsampled frames by k-means and "
@@ -16,8 +28,8 @@ def register(subparsers):
                     "already holding a manual/corrected frame skipped). The frames are also marked "
                     "'to review' in the session (reason 'suggest: annotate') unless --no-mark.")
     p.add_argument("session", help="the session file (.h5)")
-    p.add_argument("--n", type=int, default=20, help="number of frames (default 20)")
-    p.add_argument("--seed", type=int, default=0, help="k-means seed (default 0)")
+    p.add_argument("--n", type=positive_int, default=d["n"], help="number of frames (default %(default)s)")
+    p.add_argument("--seed", type=nonnegative_int, default=d["seed"], help="k-means seed (default %(default)s)")
     p.add_argument("--no-mark", action="store_true", help="only print, do not mark them in the session")
     p.set_defaults(func=_suggest)
 
@@ -31,10 +43,11 @@ def register(subparsers):
                     "review' and record the iteration. Manual and corrected landmarks are never "
                     "overwritten. Run it again after correcting frames: it retrains with them.")
     p.add_argument("session", nargs="+", help="the session file(s) (.h5)")
-    p.add_argument("--workers", type=int, default=1,
-                   help="processes in parallel (default 1): one session's gaps between annotated "
+    p.add_argument("--workers", type=positive_int, default=d["workers"],
+                   help="processes in parallel (default %(default)s): one session's gaps between annotated "
                         "frames, or, with several sessions, one session each")
-    p.add_argument("--review", type=int, default=20, help="frames to mark 'to review' (default 20)")
+    p.add_argument("--review", type=nonnegative_int, default=d["review"],
+                   help="frames to mark 'to review' (default %(default)s)")
     p.add_argument("--report", default=None, metavar="DIR",
                    help="write the tracking report (index.html, PNG figures, report.json) into this folder "
                         "after tracking; with several sessions, one sub-folder per session")
@@ -54,7 +67,8 @@ def register(subparsers):
     p.add_argument("--truth", default=None, metavar="FILE.npz",
                    help="ground-truth landmarks: an .npz with a 'landmarks' array (n_frames, n_points, 2), "
                         "e.g. sample_videos/sample_actor_truth.npz, or an .npy")
-    p.add_argument("--thumbnails", type=int, default=12, help="frames drawn with their landmarks (default 12)")
+    p.add_argument("--thumbnails", type=nonnegative_int, default=d["thumbnails"],
+                   help="frames drawn with their landmarks (default %(default)s)")
     p.set_defaults(func=_report_track)
 
 

@@ -5,6 +5,10 @@
 - :class:`TextureModel`: photometric normalisation and PCA of the shape-free textures sampled in a
   :class:`~model._warp.ReferenceFrame`, ``t = t_mean + Phi_t^T b_t``; exact or randomized, the
   textures streamed in chunks (from memory or an HDF5 dataset).
+- both share their PCA plumbing (mean, modes, eigenvalues, parameters, HDF5 group) in a private
+  base class; both estimates can leave directions out (``orthogonal_to``) and keep an exact number
+  of modes (``n_components``), and the shape one can align onto a given ``mean``, as the fitter's
+  per-level models (:mod:`model._fit`) do.
 - :class:`AppearanceModel`: the combined PCA of ``b = [W_s b_s | b_t]`` with
   ``W_s = sqrt(sum texture eigenvalues / sum shape eigenvalues)``, ``b = Phi^T c``; projection of
   (image, landmarks) to ``c``, reconstruction, rendering, HDF5 persistence.
@@ -18,10 +22,11 @@ from __future__ import annotations
 import os
 import tempfile
 from collections.abc import Iterable, Sequence
+from contextlib import contextmanager
 
 import numpy as np
 
-from ._pca import n_components_for, pca_exact, pca_streaming, thin_pca
+from ._pca import _basis, _remove, n_components_for, pca_exact, pca_streaming, thin_pca
 from ._procrustes import _similarity_batch, apply_similarity, compose_similarity, generalized_procrustes, invert_similarity
 from ._warp import ReferenceFrame, warp_from_reference, warp_to_reference
 
@@ -59,10 +64,27 @@ def _read(group, key: str):
         raise ValueError(f"{_where(group)}: missing dataset {key!r}") from None
 
 
+def _dataset_dtype(group, key: str):
+    return group[key].dtype if key in group else np.float32
+
+
 def _write(group, key: str, value) -> None:
     if key in group:
         del group[key]
     group.create_dataset(key, data=np.asarray(value))
+
+
+@contextmanager
+def _errors_renamed(**names):
+    """Re-raise a ``ValueError`` about argument ``old`` (``"old: ..."``) as one about ``names[old]``."""
+    try:
+        yield
+    except ValueError as exc:
+        msg = str(exc)
+        old = msg.split(":", 1)[0]
+        if old in names:
+            raise ValueError(names[old] + msg[len(old):]) from None
+        raise
 
 
 def _check_landmarks(landmarks, name: str = "landmarks", *, n_points: int | None = None) -> np.ndarray:
@@ -100,8 +122,125 @@ def _check_inside(shape: np.ndarray, image: np.ndarray, i: int, name: str = "lan
                          f"(point {j} at ({shape[j, 0]:.1f}, {shape[j, 1]:.1f}))")
 
 
+# =========================================================================== shared PCA-model plumbing
+def _check_modes(n: int, what: str, *, variance, max_components, n_components, least: int = 1) -> None:
+    """Check the sample count and the mode options of a ``what`` ("shape", "texture") PCA model."""
+    need = 3 if n_components is None else 2
+    if n < need:
+        raise ValueError(f"{what}s: need at least {need} samples for a {what} model, got {n}")
+    if n_components is not None:
+        if max_components is not None:
+            raise ValueError("max_components: give n_components or max_components, not both")
+        if int(n_components) < least:
+            raise ValueError(f"n_components: expected at least {least} {what} modes, got {n_components}")
+        return
+    if max_components is not None and (int(max_components) < 1 or int(max_components) > n - 1):
+        raise ValueError(f"max_components: {max_components} {what} modes need at least {int(max_components) + 1} "
+                         f"samples and at least 1 mode, got {n} samples")
+    if not 0 < variance <= 1:
+        raise ValueError(f"variance: expected a share in (0, 1], got {variance}")
+
+
+def _n_kept(eigenvalues, total_variance, *, variance, max_components, n_components) -> int:
+    """Modes kept: ``n_components`` (or all there are), else those holding ``variance``."""
+    if n_components is not None:
+        return min(int(n_components), len(eigenvalues))
+    return n_components_for(eigenvalues, total_variance, variance, max_components=max_components)
+
+
+class _LinearModel:
+    """What the shape and texture models share: a PCA ``x = mean + components.T @ b`` and its HDF5 group.
+
+    A subclass names its group ``_KIND``, its parameters ``_WHAT`` (messages), the per-sample arrays
+    saved when present ``_OPTIONAL``; it adds its attributes with :meth:`_attrs` /
+    :meth:`_load_attrs` and checks its array shapes with :meth:`_inconsistent`.
+    """
+
+    _KIND = ""
+    _WHAT = ""
+    _OPTIONAL = ("params",)
+
+    def __init__(self, mean, components, eigenvalues, total_variance, *, dtype, params=None):
+        self.mean = np.asarray(mean, dtype)
+        self.components = np.ascontiguousarray(components, dtype)
+        self.eigenvalues = np.asarray(eigenvalues, np.float64)
+        self.total_variance = float(total_variance)
+        self.params = None if params is None else np.asarray(params, np.float64)
+
+    @property
+    def n_components(self) -> int:
+        return int(self.components.shape[0])
+
+    @property
+    def variance_ratio(self) -> np.ndarray:
+        return self.eigenvalues / self.total_variance
+
+    def _coefficients(self, x) -> np.ndarray:
+        """Parameters ``(N, k)`` float64 of flattened samples ``x (N, D)``."""
+        return ((x - self.mean.ravel()) @ self.components.T).astype(np.float64, copy=False)
+
+    def _synthesise(self, params) -> np.ndarray:
+        """Flattened samples ``(..., D)`` of parameters ``(..., k)``."""
+        b = np.asarray(params, np.float64)
+        if b.shape[-1:] != (self.n_components,):
+            raise ValueError(f"params: expected {self.n_components} {self._WHAT} parameters, got shape {b.shape}")
+        return self.mean.ravel() + b.astype(self.components.dtype, copy=False) @ self.components
+
+    # -- persistence
+    def _attrs(self) -> dict:
+        return {}
+
+    @classmethod
+    def _load_attrs(cls, group) -> dict:
+        return {}
+
+    def _inconsistent(self) -> str:
+        """What is wrong with the array shapes ("" when nothing)."""
+        return ""
+
+    def save(self, group) -> None:
+        """Write the model into an h5py group (``kind`` and ``schema_version`` attributes; no pickle)."""
+        group.attrs["kind"] = self._KIND
+        group.attrs["schema_version"] = SCHEMA_VERSION
+        group.attrs["total_variance"] = self.total_variance
+        for key, value in self._attrs().items():
+            group.attrs[key] = value
+        for key in ("mean", "components", "eigenvalues") + self._OPTIONAL:
+            if getattr(self, key) is not None:
+                _write(group, key, getattr(self, key))
+
+    @classmethod
+    def load(cls, group):
+        """Read a model written by :meth:`save`; checks the schema and the array shapes."""
+        _check_group(group, cls._KIND)
+        optional = {k: (group[k][()] if k in group else None) for k in cls._OPTIONAL}
+        m = cls(_read(group, "mean"), _read(group, "components"), _read(group, "eigenvalues"),
+                float(group.attrs["total_variance"]), **cls._load_attrs(group), **optional)
+        problem = m._inconsistent()
+        if problem:
+            raise ValueError(f"{_where(group)}: inconsistent {cls._KIND} arrays ({problem})")
+        return m
+
+
 # =========================================================================== shape
-class ShapeModel:
+def _aligned(shapes: np.ndarray, mean: np.ndarray):
+    """Shapes ``(N, P, 2)`` aligned onto ``mean`` by a similarity each, and the similarities ``(N, 2, 3)``."""
+    T = _similarity_batch(shapes, np.broadcast_to(mean, shapes.shape))
+    return apply_similarity(T, shapes), T
+
+
+def _unit_mean(mean, n_points: int) -> np.ndarray:
+    m = np.asarray(mean, np.float64)
+    if m.shape != (n_points, 2) or not np.all(np.isfinite(m)):
+        raise ValueError(f"mean: expected a finite ({n_points}, 2) shape like the samples', got shape {m.shape}")
+    m = m - m.mean(axis=0)
+    norm = float(np.linalg.norm(m))
+    if norm <= 1e-12:
+        raise ValueError("mean: has all its points at one place (zero spread)")
+    return m / norm
+
+
+class ShapeModel(_LinearModel):
     """Procrustes-aligned shape PCA: ``s = mean + components.T @ b`` (unit-norm model space).
 
     Attributes
@@ -118,24 +257,15 @@ class ShapeModel:
         ``b_s`` of the training shapes.
     """
 
+    _KIND = "ShapeModel"
+    _WHAT = "shape"
+
     def __init__(self, mean, components, eigenvalues, total_variance, params=None):
-        self.mean = np.asarray(mean, np.float64)
-        self.components = np.asarray(components, np.float64)
-        self.eigenvalues = np.asarray(eigenvalues, np.float64)
-        self.total_variance = float(total_variance)
-        self.params = None if params is None else np.asarray(params, np.float64)
+        super().__init__(mean, components, eigenvalues, total_variance, dtype=np.float64, params=params)
 
     @property
     def n_points(self) -> int:
         return int(self.mean.shape[0])
-
-    @property
-    def n_components(self) -> int:
-        return int(self.components.shape[0])
-
-    @property
-    def variance_ratio(self) -> np.ndarray:
-        return self.eigenvalues / self.total_variance
 
     def __repr__(self):
         return (f"ShapeModel({self.n_points} points, {self.n_components} modes, "
@@ -143,44 +273,57 @@ class ShapeModel:
 
     @classmethod
     def from_estimate(cls, shapes, *, variance: float = 0.98, max_components: int | None = None,
-                      max_iter: int = 100, tol: float = 1e-7) -> "ShapeModel":
+                      n_components: int | None = None, mean=None, orthogonal_to=None, max_iter: int = 100,
+                      tol: float = 1e-7) -> "ShapeModel":
         """Align the shapes (generalized Procrustes) and keep the modes holding ``variance``.
 
         Parameters
         ----------
         shapes : (N, P, 2) array_like
-            Training landmarks, ``(x, y)``; N >= 3, all finite.
+            Training landmarks, ``(x, y)``; N >= 3 (N >= 2 with ``n_components``), all finite.
         variance : float
             Share of the shape variance to keep (0 < variance <= 1).
         max_components : int, optional
             Upper bound on the number of modes (needs ``N > max_components``).
+        n_components : int, optional
+            Keep exactly this many modes (all there are when fewer), whatever their share of the
+            variance; replaces ``variance`` and ``max_components``.
+        mean : (P, 2) array_like, optional
+            A given mean shape (centred and scaled to unit norm here): each shape is aligned onto it
+            by one similarity, without generalized Procrustes, and the modes are those of the
+            deviations from it (not from the aligned shapes' average).
+        orthogonal_to : (K, 2P) array_like, optional
+            Shape directions left out (e.g. the similarity motions of ``mean``): the deviations are
+            projected off their span, so the modes are orthogonal to them and ``total_variance`` is
+            what remains.
+        max_iter, tol : int, float
+            Generalized Procrustes iterations and tolerance.
         """
         X = _check_landmarks(shapes, "shapes")
         n = X.shape[0]
-        if n < 3:
-            raise ValueError(f"shapes: need at least 3 samples for a shape model, got {n}")
-        if max_components is not None and (int(max_components) < 1 or int(max_components) > n - 1):
-            raise ValueError(f"max_components: {max_components} shape modes need at least {int(max_components) + 1} "
-                             f"samples and at least 1 mode, got {n} samples")
-        if not 0 < variance <= 1:
-            raise ValueError(f"variance: expected a share in (0, 1], got {variance}")
-        gpa = generalized_procrustes(X, max_iter=max_iter, tol=tol)
-        D = gpa.aligned.reshape(n, -1) - gpa.mean.ravel()
+        _check_modes(n, "shape", variance=variance, max_components=max_components, n_components=n_components)
+        if mean is None:
+            gpa = generalized_procrustes(X, max_iter=max_iter, tol=tol)
+            ref, aligned = gpa.mean, gpa.aligned
+        else:
+            ref = _unit_mean(mean, X.shape[1])
+            aligned = _aligned(X, ref)[0]
+        D = aligned.reshape(n, -1) - ref.ravel()
+        Q = _basis(orthogonal_to, D.shape[1])
+        _remove(D, Q)
         total = float(np.sum(D * D)) / (n - 1)
         if total <= 1e-20:
             raise ValueError("shapes: zero shape variance (all shapes are the same up to a similarity)")
         w, Vt, scores = thin_pca(D)
         ev = w / (n - 1)
-        k = n_components_for(ev, total, variance, max_components=max_components)
-        return cls(gpa.mean, Vt[:k], ev[:k], total, scores[:, :k])
+        k = _n_kept(ev, total, variance=variance, max_components=max_components, n_components=n_components)
+        comps = _remove(Vt[:k], Q)  # already orthogonal to the left-out directions: numerical clean-up
+        return cls(ref, comps, ev[:k], total, scores[:, :k])
 
     def instance(self, params) -> np.ndarray:
         """Shape(s) ``(P, 2)`` / ``(N, P, 2)`` in model space from ``b_s`` ``(k,)`` / ``(N, k)``."""
-        b = np.asarray(params, np.float64)
-        if b.shape[-1] != self.n_components:
-            raise ValueError(f"params: expected {self.n_components} shape parameters, got shape {b.shape}")
-        s = self.mean.ravel() + b @ self.components
-        return s.reshape(b.shape[:-1] + (self.n_points, 2))
+        s = self._synthesise(params)
+        return s.reshape(s.shape[:-1] + (self.n_points, 2))
 
     def project(self, shapes):
         """Shape parameters and pose of shape(s) in an image.
@@ -198,34 +341,21 @@ class ShapeModel:
         s = np.asarray(shapes, np.float64)
         single = s.ndim == 2
         s = _check_landmarks(s[None] if single else s, "shapes", n_points=self.n_points)
-        T = _similarity_batch(s, np.broadcast_to(self.mean, s.shape))
-        aligned = apply_similarity(T, s)
-        b = (aligned.reshape(s.shape[0], -1) - self.mean.ravel()) @ self.components.T
+        aligned, T = _aligned(s, self.mean)
+        b = self._coefficients(aligned.reshape(s.shape[0], -1))
         pose = invert_similarity(T)
         return (b[0], pose[0]) if single else (b, pose)
 
-    def save(self, group) -> None:
-        group.attrs["kind"] = "ShapeModel"
-        group.attrs["schema_version"] = SCHEMA_VERSION
-        group.attrs["total_variance"] = self.total_variance
-        for key in ("mean", "components", "eigenvalues"):
-            _write(group, key, getattr(self, key))
-        if self.params is not None:
-            _write(group, "params", self.params)
-
-    @classmethod
-    def load(cls, group) -> "ShapeModel":
-        _check_group(group, "ShapeModel")
-        m = cls(_read(group, "mean"), _read(group, "components"), _read(group, "eigenvalues"),
-                float(group.attrs["total_variance"]), group["params"][()] if "params" in group else None)
-        if m.mean.ndim != 2 or m.mean.shape[1] != 2 or m.components.shape != (m.eigenvalues.size, m.mean.size):
-            raise ValueError(f"{_where(group)}: inconsistent ShapeModel arrays (mean {m.mean.shape}, "
-                             f"components {m.components.shape}, eigenvalues {m.eigenvalues.shape})")
-        return m
+    def _inconsistent(self) -> str:
+        if self.mean.ndim != 2 or self.mean.shape[1] != 2 or self.components.shape != (self.eigenvalues.size,
+                                                                                        self.mean.size):
+            return (f"mean {self.mean.shape}, components {self.components.shape}, "
+                    f"eigenvalues {self.eigenvalues.shape}")
+        return ""
 
 
 # =========================================================================== texture
-class TextureModel:
+class TextureModel(_LinearModel):
     """Photometrically normalised texture PCA: ``t_norm = mean + components.T @ b``.
 
     Attributes
@@ -236,8 +366,8 @@ class TextureModel:
         Per sample: subtract the mean and divide by the standard deviation of each channel
         (``channel``), of all channels together (``global``), subtract the channel means only
         (``mean``), or nothing.
-    mean : (D,) ndarray of float32
-    components : (k, D) ndarray of float32
+    mean : (D,) ndarray of float32 (or float64)
+    components : (k, D) ndarray of float32 (or float64)
     eigenvalues : (k,) ndarray
     variance_ratio : (k,) ndarray
     total_variance : float
@@ -247,32 +377,24 @@ class TextureModel:
         Photometric normalisation of each training texture (``t = t_norm * scale + offset``).
     """
 
+    _KIND = "TextureModel"
+    _WHAT = "texture"
+    _OPTIONAL = ("params", "offsets", "scales")
+
     def __init__(self, mean, components, eigenvalues, total_variance, *, n_pixels, n_channels, normalise,
-                 params=None, offsets=None, scales=None):
-        self.mean = np.asarray(mean, np.float32)
-        self.components = np.ascontiguousarray(components, np.float32)
-        self.eigenvalues = np.asarray(eigenvalues, np.float64)
-        self.total_variance = float(total_variance)
+                 params=None, offsets=None, scales=None, dtype=np.float32):
+        super().__init__(mean, components, eigenvalues, total_variance, dtype=dtype, params=params)
         self.n_pixels = int(n_pixels)
         self.n_channels = int(n_channels)
         if normalise not in _NORMALISE:
             raise ValueError(f"normalise: expected one of {_NORMALISE}, got {normalise!r}")
         self.normalise = normalise
-        self.params = None if params is None else np.asarray(params, np.float64)
         self.offsets = None if offsets is None else np.asarray(offsets, np.float64)
         self.scales = None if scales is None else np.asarray(scales, np.float64)
 
     @property
-    def n_components(self) -> int:
-        return int(self.components.shape[0])
-
-    @property
     def n_features(self) -> int:
         return self.n_pixels * self.n_channels
-
-    @property
-    def variance_ratio(self) -> np.ndarray:
-        return self.eigenvalues / self.total_variance
 
     @property
     def mean_photometric(self):
@@ -359,42 +481,49 @@ class TextureModel:
         t = np.asarray(textures, np.float32)
         single = t.ndim == (1 if self.n_channels == 1 else 2)
         x, off, sc = self.normalise_textures(t[None] if single else t)
-        b = (x - self.mean) @ self.components.T
-        b = b.astype(np.float64)
+        b = self._coefficients(x)
         if single:
             b, off, sc = b[0], off[0], sc[0]
         return (b, off, sc) if return_photometric else b
 
     def instance(self, params, *, offsets=None, scales=None) -> np.ndarray:
         """Texture(s) in grey levels from ``b_t`` ``(k,)`` / ``(N, k)``."""
-        b = np.asarray(params, np.float64)
-        if b.shape[-1] != self.n_components:
-            raise ValueError(f"params: expected {self.n_components} texture parameters, got shape {b.shape}")
-        x = self.mean + b.astype(np.float32) @ self.components
-        return self.denormalise(x, offsets, scales)
+        return self.denormalise(self._synthesise(params), offsets, scales)
 
     # -- estimation
     @classmethod
     def from_estimate(cls, textures, *, variance: float = 0.98, normalise: str = "channel", svd: str = "auto",
-                      max_components: int | None = None, chunk_size: int = 512, memory_limit: float = 2 * 2**30,
-                      n_iter: int = 3, random_state=0, progress: bool = False) -> "TextureModel":
+                      max_components: int | None = None, n_components: int | None = None, orthogonal_to=None,
+                      dtype=np.float32, chunk_size: int = 512, memory_limit: float = 2 * 2**30, n_iter: int = 3,
+                      random_state=0, progress: bool = False) -> "TextureModel":
         """Texture PCA from ``(N, M)`` / ``(N, M, C)`` textures, streamed in chunks.
 
         Parameters
         ----------
         textures : (N, M) or (N, M, C) array_like or h5py.Dataset
             Shape-free textures in grey levels (``warp_to_reference`` output); an HDF5 dataset (or
-            anything sliceable with ``.shape``) is read ``chunk_size`` rows at a time.
+            anything sliceable with ``.shape``) is read ``chunk_size`` rows at a time. N >= 3 (N >= 2
+            with ``n_components``).
         variance : float
             Share of the (normalised) texture variance to keep.
         normalise : {"channel", "global", "mean", "none"}
         svd : {"auto", "exact", "randomized"}
-            ``exact``: in memory (Gram or covariance eigendecomposition) when ``N * D * 4`` bytes fit
-            in ``memory_limit``, else a streamed ``D x D`` covariance. ``randomized``: streamed
+            ``exact``: in memory (Gram or covariance eigendecomposition) when the ``N x D`` textures
+            fit in ``memory_limit``, else a streamed ``D x D`` covariance. ``randomized``: streamed
             subspace iteration keeping at most ``max_components`` modes (default
             ``min(N - 1, D, 300)``). ``auto``: exact when in memory and ``min(N, D) <= 6000``,
             else randomized.
         max_components : int, optional
+        n_components : int, optional
+            Keep exactly this many modes (all there are when fewer; 0: the mean alone), whatever
+            their share of the variance; replaces ``variance`` and ``max_components``.
+        orthogonal_to : (K, D) array_like, optional
+            Texture directions left out (e.g. the constant texture and the mean texture, for a model
+            invariant to brightness and contrast): the normalised, centred textures are projected off
+            their span, so the modes are orthogonal to them and ``total_variance`` is what remains.
+        dtype : {numpy.float32, numpy.float64}
+            Precision of the model's arrays and of the in-memory exact decomposition (float64 for
+            small models that are differentiated, as the fitter's).
         chunk_size : int
         memory_limit : float
             Bytes the textures may take in memory.
@@ -408,21 +537,14 @@ class TextureModel:
             raise ValueError(f"normalise: expected one of {_NORMALISE}, got {normalise!r}")
         if svd not in _SVD:
             raise ValueError(f"svd: expected one of {_SVD}, got {svd!r}")
-        if not 0 < variance <= 1:
-            raise ValueError(f"variance: expected a share in (0, 1], got {variance}")
         shape = tuple(getattr(textures, "shape", np.shape(textures)))
         if len(shape) not in (2, 3):
             raise ValueError(f"textures: expected (N, M) or (N, M, C) textures, got shape {shape}")
         n, m = shape[0], shape[1]
         c = 1 if len(shape) == 2 else shape[2]
-        d = m * c
-        if n < 3:
-            raise ValueError(f"textures: need at least 3 samples for a texture model, got {n}")
-        if max_components is not None and (int(max_components) < 1 or int(max_components) > n - 1):
-            raise ValueError(f"max_components: {max_components} texture modes need at least "
-                             f"{int(max_components) + 1} samples, got {n}")
-        offsets = np.zeros((n, c))
-        scales = np.ones((n, c))
+        _check_modes(n, "texture", variance=variance, max_components=max_components, n_components=n_components,
+                     least=0)
+        offsets, scales = np.zeros((n, c)), np.ones((n, c))
 
         def read(a, b):
             t = np.asarray(textures[a:b], np.float32)
@@ -434,56 +556,66 @@ class TextureModel:
             offsets[a:b], scales[a:b] = off, sc
             return x
 
-        fits = n * d * 4 <= memory_limit
+        res = cls._pca(read, n, m * c, svd=svd, n_components=n_components, max_components=max_components,
+                       orthogonal_to=orthogonal_to, dtype=dtype, chunk_size=chunk_size, memory_limit=memory_limit,
+                       n_iter=n_iter, random_state=random_state, progress=progress)
+        k = _n_kept(res.eigenvalues, res.total_variance, variance=variance, max_components=None,
+                    n_components=n_components)  # the modes are already capped by max_components
+        return cls(res.mean, res.components[:k], res.eigenvalues[:k], res.total_variance, n_pixels=m,
+                   n_channels=c, normalise=normalise, params=res.params[:, :k], offsets=offsets, scales=scales,
+                   dtype=dtype)
+
+    @staticmethod
+    def _pca(read, n, d, *, svd, n_components, max_components, orthogonal_to, dtype, chunk_size, memory_limit,
+             n_iter, random_state, progress):
+        """The PCA of :meth:`from_estimate` (method chosen by ``svd``), checked for variance."""
+        size = n * d * np.dtype(dtype).itemsize
+        fits = size <= memory_limit
         method = svd
         if svd == "auto":
             method = "exact" if fits and min(n, d) <= 6000 else "randomized"
         if method == "exact" and not fits and d > 16384:
-            raise ValueError(f"svd: 'exact' needs the {n}x{d} textures in memory ({n * d * 4 / 2**30:.1f} GiB > "
+            raise ValueError(f"svd: 'exact' needs the {n}x{d} textures in memory ({size / 2**30:.1f} GiB > "
                              f"memory_limit) or a covariance of {d}x{d}; use svd='randomized'")
-        if max_components is not None:
+        if n_components is not None:
+            kmax = int(n_components)
+        elif max_components is not None:
             kmax = int(max_components)
         else:
             kmax = min(n - 1, d) if method == "exact" else min(n - 1, d, 300)
         bar = _tqdm(None, "texture PCA", progress)
         try:
             if method == "exact":
-                res = pca_exact(read, n, d, chunk_size=chunk_size, in_memory=fits, progress=bar)
+                res = pca_exact(read, n, d, chunk_size=chunk_size, in_memory=fits, progress=bar, dtype=dtype,
+                                orthogonal_to=orthogonal_to)
             else:
                 res = pca_streaming(read, n, d, n_components=kmax, n_iter=n_iter, chunk_size=chunk_size,
-                                    random_state=random_state, progress=bar)
+                                    random_state=random_state, progress=bar, orthogonal_to=orthogonal_to)
         finally:
             bar.close()
-        if res.total_variance <= 1e-12 or res.eigenvalues.size == 0 or res.eigenvalues[0] <= 1e-12 * max(
-                res.total_variance, 1e-300):
+        if kmax and (res.total_variance <= 1e-12 or res.eigenvalues.size == 0 or res.eigenvalues[0] <= 1e-12 * max(
+                res.total_variance, 1e-300)):
             raise ValueError("textures: zero texture variance (all training textures are the same after "
                              "normalisation)")
-        k = n_components_for(res.eigenvalues, res.total_variance, variance, max_components=kmax)
-        return cls(res.mean, res.components[:k], res.eigenvalues[:k], res.total_variance, n_pixels=m,
-                   n_channels=c, normalise=normalise, params=res.params[:, :k], offsets=offsets, scales=scales)
+        return res._replace(components=res.components[:kmax], eigenvalues=res.eigenvalues[:kmax],
+                            params=res.params[:, :kmax])
 
-    def save(self, group) -> None:
-        group.attrs["kind"] = "TextureModel"
-        group.attrs["schema_version"] = SCHEMA_VERSION
-        group.attrs["total_variance"] = self.total_variance
-        group.attrs["n_pixels"] = self.n_pixels
-        group.attrs["n_channels"] = self.n_channels
-        group.attrs["normalise"] = self.normalise
-        for key in ("mean", "components", "eigenvalues", "params", "offsets", "scales"):
-            if getattr(self, key) is not None:
-                _write(group, key, getattr(self, key))
+    # -- persistence
+    def _attrs(self) -> dict:
+        return {"n_pixels": self.n_pixels, "n_channels": self.n_channels, "normalise": self.normalise}
 
     @classmethod
-    def load(cls, group) -> "TextureModel":
-        _check_group(group, "TextureModel")
-        opt = {k: (group[k][()] if k in group else None) for k in ("params", "offsets", "scales")}
-        m = cls(_read(group, "mean"), _read(group, "components"), _read(group, "eigenvalues"),
-                float(group.attrs["total_variance"]), n_pixels=int(group.attrs["n_pixels"]),
-                n_channels=int(group.attrs["n_channels"]), normalise=str(group.attrs["normalise"]), **opt)
-        if m.mean.shape != (m.n_features,) or m.components.shape != (m.eigenvalues.size, m.n_features):
-            raise ValueError(f"{_where(group)}: inconsistent TextureModel arrays (mean {m.mean.shape}, components "
-                             f"{m.components.shape}, {m.n_pixels} pixels x {m.n_channels} channels)")
-        return m
+    def _load_attrs(cls, group) -> dict:
+        return {"n_pixels": int(group.attrs["n_pixels"]), "n_channels": int(group.attrs["n_channels"]),
+                "normalise": str(group.attrs["normalise"]),
+                "dtype": np.result_type(_dataset_dtype(group, "components"), np.float32)}
+
+    def _inconsistent(self) -> str:
+        if self.mean.shape != (self.n_features,) or self.components.shape != (self.eigenvalues.size,
+                                                                               self.n_features):
+            return (f"mean {self.mean.shape}, components {self.components.shape}, {self.n_pixels} pixels x "
+                    f"{self.n_channels} channels")
+        return ""
 
 
 # =========================================================================== appearance
@@ -679,16 +811,11 @@ class AppearanceModel:
         try:
             cls._sample_textures(images, L, frame, store, color=color, backend=backend, device=device,
                                  chunk_size=chunk_size, progress=progress)
-            try:
+            with _errors_renamed(textures="images"):
                 texture_model = TextureModel.from_estimate(
                     store, variance=texture_variance, normalise=normalise, svd=svd,
                     max_components=max_texture_components, chunk_size=max(chunk_size, 512),
                     memory_limit=memory_limit, random_state=random_state, progress=progress)
-            except ValueError as exc:
-                msg = str(exc)
-                if msg.startswith("textures:"):
-                    raise ValueError("images:" + msg[len("textures:"):]) from None
-                raise
         finally:
             if h5 is not None:
                 h5.close()
@@ -859,9 +986,9 @@ class AppearanceModel:
         if not return_details:
             return out
         tex = np.concatenate(tex_all)
-        bt = (self.texture_model.normalise_textures(tex)[0] - self.texture_model.mean) @ self.texture_model.components.T
+        bt = self.texture_model._coefficients(self.texture_model.normalise_textures(tex)[0])
         pose = compose_similarity(pose_model, frame_to_model)
-        return out, {"shape_params": bs, "texture_params": bt.astype(np.float64), "pose": pose, "offsets": offs,
+        return out, {"shape_params": bs, "texture_params": bt, "pose": pose, "offsets": offs,
                      "scales": scs, "texture": tex}
 
     def reconstruction_errors(self, images, landmarks, *, backend: str = "opencv") -> dict:

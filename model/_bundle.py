@@ -28,7 +28,7 @@ import numpy as np
 
 from ._disk import ControlDisk
 
-__all__ = ["Bundle", "save_bundle", "load_bundle", "SCHEMA_VERSION", "package_versions", "sha256_file"]
+__all__ = ["Bundle", "save_bundle", "load_bundle", "prepare_bundle_path", "SCHEMA_VERSION", "package_versions"]
 
 SCHEMA_VERSION = 1
 FORMAT = "facedisk-bundle"
@@ -51,23 +51,13 @@ def package_versions() -> dict:
     return out
 
 
-def sha256_file(path, *, chunk: int = 1 << 20) -> str:
-    """Hex sha256 of a file's bytes."""
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while True:
-            b = f.read(chunk)
-            if not b:
-                break
-            h.update(b)
-    return h.hexdigest()
-
-
 @dataclass
 class Bundle:
-    """A loaded (or about to be saved) model bundle.
+    """A model bundle: loaded from a file (:func:`load_bundle`) or built in memory.
+
+    A bundle built in memory (``Bundle(disk, model, metadata)``, as
+    :func:`facedisk.model.build_bundle` returns it) is written with :meth:`save`;
+    its :meth:`summary` is the one :func:`load_bundle` gives of the saved file.
 
     Attributes
     ----------
@@ -76,15 +66,45 @@ class Bundle:
     model : AppearanceModel or None
         The human appearance model (``None`` in a bundle saved without one).
     metadata : dict
-        Package versions, input hashes, parameters, timings.
+        Package versions, input hashes, parameters, timings (JSON-able).
     path : Path or None
-        Where it was loaded from.
+        The file it was loaded from or last saved to (``None`` while only in memory).
     """
 
     disk: ControlDisk
     model: object = None
     metadata: dict = field(default_factory=dict)
     path: Path | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.disk, ControlDisk):
+            raise ValueError(f"disk: expected a ControlDisk, got {type(self.disk).__name__}")
+        m = self.model
+        if m is not None and int(getattr(m, "n_params", self.disk.n_params)) != self.disk.n_params:
+            raise ValueError(f"model: has {m.n_params} appearance parameters, the disk {self.disk.n_params}")
+
+    def save(self, path) -> Path:
+        """Write the bundle to ``path`` (an existing bundle there is replaced atomically).
+
+        Package versions are added to :attr:`metadata` under ``"versions"`` when
+        absent, and :attr:`path` becomes ``path``.
+
+        Parameters
+        ----------
+        path : str or Path
+            The ``.h5`` file. An existing file that is not a facedisk bundle is
+            never overwritten (``FileExistsError``).
+
+        Returns
+        -------
+        path : Path
+        """
+        path = Path(path)
+        _refuse_other_file(path)
+        self.metadata.setdefault("versions", package_versions())
+        _write(path, self.disk, self.model, _jsonable(self.metadata))
+        self.path = path
+        return path
 
     def synthesize(self, xy, *, size=None) -> list[np.ndarray]:
         """Faces at disk points ``xy`` ((M, 2) or (2,)); needs the appearance model."""
@@ -136,7 +156,7 @@ class Bundle:
                 "variance_explained": float(vr.sum()) if vr.size else None,
                 "variance_first_k": float(vr[: d.k].sum()) if vr.size else None,
             }
-        md = dict(self.metadata)
+        md = _jsonable(self.metadata)  # as a saved and loaded bundle has it
         if "timings" in md:
             out["build_timings_s"] = md["timings"]
         for key in ("inputs", "parameters", "versions", "key_expression_claim"):
@@ -180,19 +200,42 @@ def save_bundle(path, disk: ControlDisk, *, model=None, metadata: dict | None = 
     Returns
     -------
     path : Path
-    """
-    import h5py
 
-    if not isinstance(disk, ControlDisk):
-        raise ValueError(f"disk: expected a ControlDisk, got {type(disk).__name__}")
-    if model is not None and int(getattr(model, "n_params", disk.n_params)) != disk.n_params:
-        raise ValueError(f"model: has {model.n_params} appearance parameters, the disk {disk.n_params}")
+    See Also
+    --------
+    Bundle.save : the same for a bundle built in memory.
+    """
+    return Bundle(disk=disk, model=model, metadata=dict(metadata or {})).save(path)
+
+
+def prepare_bundle_path(path) -> Path:
+    """Check, before any work, that a bundle may be written to ``path``, and create its folder.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.h5`` file to be written: absent, or a facedisk bundle (to be
+        replaced); any other file raises ``FileExistsError``.
+
+    Returns
+    -------
+    path : Path
+    """
     path = Path(path)
+    _refuse_other_file(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _refuse_other_file(path: Path) -> None:
     if path.exists() and not _is_bundle(path):
         raise FileExistsError(f"{path}: exists and is not a facedisk bundle; refusing to overwrite it")
-    md = dict(metadata or {})
-    md.setdefault("versions", package_versions())
-    md = _jsonable(md)
+
+
+def _write(path: Path, disk: ControlDisk, model, metadata: dict) -> None:
+    """Write to a temporary name beside ``path``, then rename it into place."""
+    import h5py
+
     arrays, attrs = disk.to_arrays()
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
@@ -207,7 +250,7 @@ def save_bundle(path, disk: ControlDisk, *, model=None, metadata: dict | None = 
                 g.create_dataset(name, data=a)
             mg = f.create_group("metadata")
             mg.attrs["schema_version"] = SCHEMA_VERSION
-            mg.attrs["json"] = json.dumps(md)
+            mg.attrs["json"] = json.dumps(metadata)
             if model is not None:
                 am = f.create_group("appearance_model")
                 model.save(am)
@@ -216,7 +259,6 @@ def save_bundle(path, disk: ControlDisk, *, model=None, metadata: dict | None = 
     finally:
         if tmp.exists():
             tmp.unlink()
-    return path
 
 
 def _is_bundle(path: Path) -> bool:

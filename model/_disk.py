@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -388,6 +389,271 @@ def _fit_tps(anchor_xy, anchor_c, data_xy, data_c, s, anchor_factor):
     return _TPS(pts, vals, sm)
 
 
+# --------------------------------------------------------------------------- construction stages
+@contextmanager
+def _timed(timings: dict, key: str):
+    """Time the ``with`` block into ``timings[key]`` (seconds; left unset when the block raises)."""
+    t0 = time.perf_counter()
+    yield
+    timings[key] = time.perf_counter() - t0
+
+
+def _build_inputs(params, *, k, n_key, radii) -> tuple[np.ndarray, int, np.ndarray]:
+    """Validate :meth:`ControlDisk.from_estimate`'s data and sizes.
+
+    Returns
+    -------
+    X : (N, n_c) ndarray
+        The parameters, ``N >= MIN_SAMPLES``.
+    k : int
+        The hull's dimensions, at most ``n_c``.
+    radii : (R,) ndarray
+        The anchor radii, each in (0, 1].
+    """
+    X = _as_params(params)
+    n, n_c = X.shape
+    if n < MIN_SAMPLES:
+        raise ValueError(f"params: expected at least {MIN_SAMPLES} samples to build a control disk, got {n}")
+    if int(k) < 2:
+        raise ValueError(f"k: expected at least 2 hull dimensions, got {k}")
+    k = min(int(k), n_c)
+    if int(n_key) < 2:
+        raise ValueError(f"n_key: expected at least 2 key expressions, got {n_key}")
+    radii = np.asarray(radii, dtype=np.float64)
+    if radii.ndim != 1 or len(radii) == 0 or (radii <= 0).any() or (radii > 1).any():
+        raise ValueError(f"radii: expected radii in (0, 1], got {radii}")
+    return X, k, radii
+
+
+def _neutral_sample(X, neutral, *, k, seed, notes) -> tuple[int, np.ndarray]:
+    """Stage 1: the neutral sample, given (an index or a vector) or the densest one.
+
+    Parameters
+    ----------
+    X : (N, n_c) ndarray
+    neutral : None, int or (n_c,) array_like
+        As :meth:`ControlDisk.from_estimate`'s ``neutral``.
+    k, seed : int
+        The density's dimensions and seed (:func:`estimate_neutral`).
+    notes : list of str
+        Appended with how neutral was found.
+
+    Returns
+    -------
+    neutral_index : int
+        Its row (-1 for a vector).
+    c0 : (n_c,) ndarray
+        The neutral appearance.
+    """
+    n, n_c = X.shape
+    if neutral is None:
+        neutral_index = estimate_neutral(X, k=k, seed=seed)
+        notes.append(f"neutral estimated: sample {neutral_index}, the mode of a Gaussian KDE in the first {k} dims")
+        return neutral_index, X[neutral_index].copy()
+    if np.ndim(neutral) == 0:
+        neutral_index = int(neutral)
+        if not 0 <= neutral_index < n:
+            raise ValueError(f"neutral: expected a sample index in [0, {n}), got {neutral}")
+        notes.append(f"neutral given: sample {neutral_index}")
+        return neutral_index, X[neutral_index].copy()
+    c0 = np.asarray(neutral, dtype=np.float64)
+    if c0.shape != (n_c,) or not np.isfinite(c0).all():
+        raise ValueError(f"neutral: expected an index or a finite ({n_c},) vector, got shape {c0.shape}")
+    notes.append("neutral given as a vector")
+    return -1, c0
+
+
+def _hull_samples(X, *, k, neutral_index, hull_tol, notes) -> tuple[np.ndarray, int]:
+    """Stage 2: the convex-hull vertices in the first ``k`` dims (in their spanned subspace when degenerate).
+
+    Returns
+    -------
+    hull : (H,) ndarray of int
+        Hull rows of ``X``, neutral left out.
+    rank : int
+        Dimension the samples span in the first ``k`` (``>= 2``; a note when below ``k``).
+    """
+    from ._hull import extreme_points
+
+    Y = X[:, :k] - X[:, :k].mean(0)
+    sv = np.linalg.svd(Y, compute_uv=False)
+    rank = int((sv > 1e-9 * max(sv[0], 1e-300)).sum())
+    if rank < 2:
+        raise ValueError(f"params: the samples span {rank} dimension(s) of the first {k}; "
+                         "a control disk needs a cloud of at least 2 dimensions")
+    if rank < k:
+        _, _, vt = np.linalg.svd(Y, full_matrices=False)
+        Y = Y @ vt[:rank].T
+        notes.append(f"degenerate hull: the samples span {rank} of the first {k} dimensions; "
+                     f"hull computed in that {rank}-D subspace")
+    hull = np.asarray(extreme_points(Y, tol=hull_tol), dtype=np.int64)
+    return hull[hull != neutral_index], rank
+
+
+@dataclass
+class _Directions:
+    """Stage 3's result: the dominant directions, and the sample geometry later stages use."""
+
+    dims: int  # direction_dims: the leading dimensions the directions live in
+    hull: np.ndarray  # (H,) hull rows away from neutral
+    norms: np.ndarray  # (N,) every sample's distance from neutral in the first `dims` dims
+    modes: np.ndarray  # (K, dims) mean-shift modes, unit rows
+    extreme_indices: np.ndarray  # (K,) rows of the directions' extremes
+    bandwidth: float  # the mean-shift bandwidth that gave them (radians)
+    offsets: np.ndarray  # (K, n_c) extreme - neutral
+    extents: np.ndarray  # (K,) their norms
+    directions: np.ndarray  # (K, n_c) unit offsets
+    directions_d: np.ndarray  # (K, dims) unit offsets in the first `dims` dims
+    hull_labels: np.ndarray  # (H,) nearest direction of each hull sample
+    support: np.ndarray  # (K,) supporting samples of each direction
+
+
+def _dominant_directions(X, c0, hull, *, k, direction_dims, bandwidth, bandwidth_scales, min_support, min_angle,
+                         min_extent, mixture_tol, max_directions, notes) -> _Directions:
+    """Stage 3: the dominant directions from neutral to the hull, in the first ``direction_dims`` dims.
+
+    Parameters
+    ----------
+    X : (N, n_c) ndarray
+    c0 : (n_c,) ndarray
+        Neutral.
+    hull : (H,) ndarray of int
+        The hull rows (stage 2).
+    k, direction_dims, bandwidth, bandwidth_scales, min_support, min_angle, min_extent, mixture_tol, \
+max_directions
+        As :meth:`ControlDisk.from_estimate`'s.
+    notes : list of str
+
+    Returns
+    -------
+    directions : _Directions
+    """
+    n, n_c = X.shape
+    dd = k if direction_dims is None else int(direction_dims)
+    if not 2 <= dd <= n_c:
+        raise ValueError(f"direction_dims: expected 2..{n_c} dimensions, got {direction_dims}")
+    V = X - c0
+    Vd = V[:, :dd]
+    norms = np.linalg.norm(Vd, axis=1)
+    scale = float(np.median(norms[hull])) if len(hull) else 0.0
+    hull = hull[norms[hull] > 1e-9 * max(scale, 1e-300)]
+    if len(hull) < 3:
+        raise ValueError(f"params: only {len(hull)} hull samples away from neutral; need at least 3")
+    U = Vd[hull] / norms[hull, None]
+    if min_support is None:
+        min_support = max(3, int(math.ceil(0.02 * n)))
+    bw = _mean_shift_bandwidth(U, bandwidth)
+    scales = tuple(float(f) for f in bandwidth_scales)
+    if not scales or min(scales) <= 0:
+        raise ValueError(f"bandwidth_scales: expected positive factors, got {bandwidth_scales!r}")
+    modes, extreme_idx, bw = _modes_with_retries(U, Vd, norms, hull, bw=bw, scales=scales, scale=scale,
+                                                 min_angle=min_angle, min_support=min_support,
+                                                 max_directions=max_directions, min_extent=min_extent,
+                                                 mixture_tol=mixture_tol, notes=notes)
+    ext_vec = V[extreme_idx]
+    extents = np.linalg.norm(ext_vec, axis=1)
+    dirs_d = Vd[extreme_idx] / norms[extreme_idx, None]
+    return _Directions(dims=dd, hull=hull, norms=norms, modes=modes, extreme_indices=extreme_idx,
+                       bandwidth=float(bw), offsets=ext_vec, extents=extents, directions=ext_vec / extents[:, None],
+                       directions_d=dirs_d, hull_labels=np.argmax(U @ dirs_d.T, axis=1),
+                       support=_population(dirs_d, Vd, norms, scale, norms[extreme_idx]))
+
+
+def _mean_shift_bandwidth(U, bandwidth) -> float:
+    """The given bandwidth (validated), or the mean-shift's data rule on the unit rows ``U``, capped."""
+    if bandwidth is None:
+        from ._meanshift import default_bandwidth
+
+        return min(float(default_bandwidth(U)), MAX_DEFAULT_BANDWIDTH)
+    bw = float(bandwidth)
+    if not (np.isfinite(bw) and bw > 0):
+        raise ValueError(f"bandwidth: expected a positive number of radians, got {bandwidth!r}")
+    return bw
+
+
+def _modes_with_retries(U, Vd, norms, hull, *, bw, scales, scale, min_angle, min_support, max_directions,
+                        min_extent, mixture_tol, notes) -> tuple[np.ndarray, np.ndarray, float]:
+    """Mean-shift the hull directions ``U`` (H, dims) and keep the usable modes; halve ``bw`` (twice at most).
+
+    Returns
+    -------
+    modes : (K, dims) ndarray
+    extreme_indices : (K,) ndarray of int
+    bandwidth : float
+        The bandwidth of the run that gave ``K >= 3`` directions.
+    """
+    from ._meanshift import spherical_mean_shift
+
+    for _ in range(3):
+        # modes at every scale, pooled: the duplicate merge in _select_directions keeps one per direction
+        modes = np.concatenate([_unit(np.asarray(spherical_mean_shift(U, bandwidth=bw * f).modes, np.float64))
+                                for f in scales])
+        modes, extreme_idx = _select_directions(modes, Vd, norms, hull, U, scale=scale, min_angle=min_angle,
+                                                min_support=min_support, max_directions=max_directions,
+                                                min_extent=min_extent, mixture_tol=mixture_tol,
+                                                cone_angle=max(bw, 0.05), notes=notes)
+        if len(modes) >= 3:
+            return modes, extreme_idx, bw
+        bw = 0.5 * bw
+        notes.append(f"mean-shift gave {len(modes)} usable directions; retried with bandwidth {bw:.4g}")
+    raise ValueError(f"params: found only {len(modes)} dominant direction(s); a control disk needs at least 3 "
+                     "(the expressions vary too little, or pass a smaller bandwidth)")
+
+
+def _embed_directions(dirs_d, *, tsp_method):
+    """Stage 5: the angle matrix, its optimal tour and the directions' angles on the circle (equation 4).
+
+    Parameters
+    ----------
+    dirs_d : (K, dims) ndarray
+        Unit directions.
+    tsp_method : str
+
+    Returns
+    -------
+    angle_matrix : (K, K) ndarray
+    tsp : TSPResult
+    tour : (K,) ndarray of int
+    angles : (K,) ndarray
+        The tour's first direction at 0, the tour counter-clockwise.
+    """
+    from ._tsp import angle_matrix, embed_tour, solve_tsp
+
+    A = angle_matrix(dirs_d)
+    tsp = solve_tsp(A, method=tsp_method)
+    tour = np.asarray(tsp.tour, dtype=np.int64)
+    angles = np.asarray(embed_tour(A, tour), dtype=np.float64)
+    return A, tsp, tour, _normalise_angles(angles, tour)
+
+
+def _cm2_smoothing(anchor_xy, anchor_c, data_xy, data_c, *, smoothing, place_samples, anchor_smoothing, cv_folds,
+                   seed, notes) -> tuple[np.ndarray, np.ndarray, float]:
+    """The TPS smoothing of the placed cells: given, cross-validated, or 1e-3 with too few cells.
+
+    Returns
+    -------
+    grid : (G,) ndarray
+        The candidates tried (empty unless cross-validated).
+    error : (G,) ndarray
+        Their held-out error.
+    smoothing : float
+        The smoothest candidate within 10% of the best held-out error (navigation wants smoothness).
+    """
+    if smoothing is not None:
+        s = float(smoothing)
+        if not s >= 0:
+            raise ValueError(f"smoothing: expected a non-negative number, got {smoothing}")
+        return np.zeros(0), np.zeros(0), s
+    if len(data_xy) < 2 * cv_folds:
+        s = 1e-3
+        if place_samples:
+            notes.append(f"only {len(data_xy)} placed cells: smoothing not cross-validated, set to {s:g}")
+        return np.zeros(0), np.zeros(0), s
+    grid = np.asarray(SMOOTHING_GRID)
+    err = _cv_smoothing(anchor_xy, anchor_c, data_xy, data_c, grid, anchor_smoothing, cv_folds, seed)
+    return grid, err, float(grid[np.flatnonzero(err <= 1.1 * err.min())].max())
+
+
 # --------------------------------------------------------------------------- the disk
 class ControlDisk:
     """The 2-D control disk and its mapping CM2 to the human appearance space.
@@ -518,165 +784,37 @@ class ControlDisk:
         -------
         disk : ControlDisk
         """
-        from ._hull import extreme_points
-        from ._meanshift import spherical_mean_shift
-        from ._tsp import angle_matrix, embed_tour, solve_tsp
-
         timings: dict[str, float] = {}
         notes: list[str] = []
-        X = _as_params(params)
-        n, n_c = X.shape
-        if n < MIN_SAMPLES:
-            raise ValueError(f"params: expected at least {MIN_SAMPLES} samples to build a control disk, got {n}")
-        if int(k) < 2:
-            raise ValueError(f"k: expected at least 2 hull dimensions, got {k}")
-        k = min(int(k), n_c)
-        if int(n_key) < 2:
-            raise ValueError(f"n_key: expected at least 2 key expressions, got {n_key}")
-        radii = np.asarray(radii, dtype=np.float64)
-        if radii.ndim != 1 or len(radii) == 0 or (radii <= 0).any() or (radii > 1).any():
-            raise ValueError(f"radii: expected radii in (0, 1], got {radii}")
-
-        # 1. neutral
-        t0 = time.perf_counter()
-        if neutral is None:
-            neutral_index = estimate_neutral(X, k=k, seed=seed)
-            c0 = X[neutral_index].copy()
-            notes.append(f"neutral estimated: sample {neutral_index}, the mode of a Gaussian KDE in the first {k} dims")
-        elif np.ndim(neutral) == 0:
-            neutral_index = int(neutral)
-            if not 0 <= neutral_index < n:
-                raise ValueError(f"neutral: expected a sample index in [0, {n}), got {neutral}")
-            c0 = X[neutral_index].copy()
-            notes.append(f"neutral given: sample {neutral_index}")
-        else:
-            c0 = np.asarray(neutral, dtype=np.float64)
-            if c0.shape != (n_c,) or not np.isfinite(c0).all():
-                raise ValueError(f"neutral: expected an index or a finite ({n_c},) vector, got shape {c0.shape}")
-            neutral_index = -1
-            notes.append("neutral given as a vector")
-        timings["neutral_s"] = time.perf_counter() - t0
-
-        # 2. hull in the first k dims (in the spanned subspace when degenerate)
-        t0 = time.perf_counter()
-        Y = X[:, :k] - X[:, :k].mean(0)
-        sv = np.linalg.svd(Y, compute_uv=False)
-        rank = int((sv > 1e-9 * max(sv[0], 1e-300)).sum())
-        if rank < 2:
-            raise ValueError(f"params: the samples span {rank} dimension(s) of the first {k}; "
-                             "a control disk needs a cloud of at least 2 dimensions")
-        if rank < k:
-            _, _, vt = np.linalg.svd(Y, full_matrices=False)
-            Y = Y @ vt[:rank].T
-            notes.append(f"degenerate hull: the samples span {rank} of the first {k} dimensions; "
-                         f"hull computed in that {rank}-D subspace")
-        hull = np.asarray(extreme_points(Y, tol=hull_tol), dtype=np.int64)
-        hull = hull[hull != neutral_index]
-        timings["hull_s"] = time.perf_counter() - t0
-
-        # 3. dominant directions (in the first direction_dims dimensions)
-        t0 = time.perf_counter()
-        dd = k if direction_dims is None else int(direction_dims)
-        if not 2 <= dd <= n_c:
-            raise ValueError(f"direction_dims: expected 2..{n_c} dimensions, got {direction_dims}")
-        V = X - c0
-        Vd = V[:, :dd]
-        norms = np.linalg.norm(Vd, axis=1)
-        scale = float(np.median(norms[hull])) if len(hull) else 0.0
-        hull = hull[norms[hull] > 1e-9 * max(scale, 1e-300)]
-        if len(hull) < 3:
-            raise ValueError(f"params: only {len(hull)} hull samples away from neutral; need at least 3")
-        U = Vd[hull] / norms[hull, None]
-        if min_support is None:
-            min_support = max(3, int(math.ceil(0.02 * n)))
-        if bandwidth is None:
-            from ._meanshift import default_bandwidth
-
-            bw = min(float(default_bandwidth(U)), MAX_DEFAULT_BANDWIDTH)
-        else:
-            bw = float(bandwidth)
-            if not (np.isfinite(bw) and bw > 0):
-                raise ValueError(f"bandwidth: expected a positive number of radians, got {bandwidth!r}")
-        scales = tuple(float(f) for f in bandwidth_scales)
-        if not scales or min(scales) <= 0:
-            raise ValueError(f"bandwidth_scales: expected positive factors, got {bandwidth_scales!r}")
-        for attempt in range(3):
-            # modes at every scale, pooled: the duplicate merge below keeps one per direction
-            modes = np.concatenate([_unit(np.asarray(spherical_mean_shift(U, bandwidth=bw * f).modes, np.float64))
-                                    for f in scales])
-            modes, extreme_idx = _select_directions(modes, Vd, norms, hull, U, scale=scale, min_angle=min_angle,
-                                                    min_support=min_support, max_directions=max_directions,
-                                                    min_extent=min_extent, mixture_tol=mixture_tol,
-                                                    cone_angle=max(bw, 0.05), notes=notes)
-            if len(modes) >= 3:
-                break
-            bw = 0.5 * bw
-            notes.append(f"mean-shift gave {len(modes)} usable directions; retried with bandwidth {bw:.4g}")
-        else:
-            raise ValueError(f"params: found only {len(modes)} dominant direction(s); a control disk needs at least 3 "
-                             "(the expressions vary too little, or pass a smaller bandwidth)")
-        used_bandwidth = float(bw)
-        ext_vec = V[extreme_idx]
-        extents = np.linalg.norm(ext_vec, axis=1)
-        dirs = ext_vec / extents[:, None]
-        dirs_d = Vd[extreme_idx] / norms[extreme_idx, None]
-        hull_labels = np.argmax(U @ dirs_d.T, axis=1)
-        support = _population(dirs_d, Vd, norms, scale, norms[extreme_idx])
-        timings["directions_s"] = time.perf_counter() - t0
-
-        # 4. embedding
-        t0 = time.perf_counter()
-        A = angle_matrix(dirs_d)
-        tsp = solve_tsp(A, method=tsp_method)
-        tour = np.asarray(tsp.tour, dtype=np.int64)
-        angles = np.asarray(embed_tour(A, tour), dtype=np.float64)
-        angles = _normalise_angles(angles, tour)
-        timings["tsp_s"] = time.perf_counter() - t0
-
-        # 5. key expressions
-        t0 = time.perf_counter()
-        key_neutral = neutral_index if neutral_index >= 0 else int(np.argmin(norms))
-        key = select_key_expressions(X, key_neutral, hull, required=extreme_idx[np.argsort(-support)], n_key=n_key)
-        timings["key_expressions_s"] = time.perf_counter() - t0
-
-        disk = cls(params=X, neutral=c0, neutral_index=neutral_index, k=k, hull_rank=rank, hull_indices=hull,
-                   hull_labels=hull_labels, modes=modes, extreme_indices=extreme_idx, directions=dirs,
-                   extents=extents, support=support, angle_matrix=A, tour=tour, tour_cost=float(tsp.cost),
-                   tour_lower_bound=float(tsp.lower_bound), tour_gap=float(tsp.gap), tour_method=str(tsp.method),
-                   tour_proven_optimal=bool(tsp.proven_optimal), angles=angles, key_indices=key,
-                   bandwidth=used_bandwidth, direction_dims=dd, radii=radii, anchor_smoothing=float(anchor_smoothing),
-                   cm2_points=np.zeros((0, 2)), cm2_values=np.zeros((0, n_c)), cm2_smoothing=np.zeros(0),
-                   cm2_n_anchors=0, cv_smoothing=np.zeros(0), cv_error=np.zeros(0), smoothing=np.nan,
-                   placed_fraction=0.0, notes=notes, timings=timings)
-
-        # 6. CM2
-        t0 = time.perf_counter()
-        anchor_xy, anchor_c = disk._anchors(c0, ext_vec)
-        if place_samples:
-            data_xy, data_c, placed = disk._placed_cells(X, max_residual=max_residual, n_rings=n_rings)
-        else:
-            data_xy, data_c, placed = np.zeros((0, 2)), np.zeros((0, n_c)), 0.0
-        if smoothing is None:
-            if len(data_xy) >= 2 * cv_folds:
-                grid = np.asarray(SMOOTHING_GRID)
-                err = _cv_smoothing(anchor_xy, anchor_c, data_xy, data_c, grid, anchor_smoothing, cv_folds, seed)
-                # the smoothest candidate within 10% of the best held-out error (navigation wants smoothness)
-                s = float(grid[np.flatnonzero(err <= 1.1 * err.min())].max())
-            else:
-                grid, err, s = np.zeros(0), np.zeros(0), 1e-3
-                if place_samples:
-                    notes.append(f"only {len(data_xy)} placed cells: smoothing not cross-validated, set to {s:g}")
-        else:
-            s = float(smoothing)
-            if not s >= 0:
-                raise ValueError(f"smoothing: expected a non-negative number, got {smoothing}")
-            grid, err = np.zeros(0), np.zeros(0)
-        tps = _fit_tps(anchor_xy, anchor_c, data_xy, data_c, s, anchor_smoothing)
-        disk._set(dict(cm2_points=tps.points, cm2_values=tps.values, cm2_smoothing=tps.smoothing,
-                       cm2_n_anchors=len(anchor_xy), cv_smoothing=grid, cv_error=err, smoothing=s,
-                       placed_fraction=float(placed)))
-        disk._cm2 = tps
-        timings["cm2_s"] = time.perf_counter() - t0
+        X, k, radii = _build_inputs(params, k=k, n_key=n_key, radii=radii)
+        with _timed(timings, "neutral_s"):
+            neutral_index, c0 = _neutral_sample(X, neutral, k=k, seed=seed, notes=notes)
+        with _timed(timings, "hull_s"):
+            hull, rank = _hull_samples(X, k=k, neutral_index=neutral_index, hull_tol=hull_tol, notes=notes)
+        with _timed(timings, "directions_s"):
+            found = _dominant_directions(X, c0, hull, k=k, direction_dims=direction_dims, bandwidth=bandwidth,
+                                         bandwidth_scales=bandwidth_scales, min_support=min_support,
+                                         min_angle=min_angle, min_extent=min_extent, mixture_tol=mixture_tol,
+                                         max_directions=max_directions, notes=notes)
+        with _timed(timings, "tsp_s"):
+            A, tsp, tour, angles = _embed_directions(found.directions_d, tsp_method=tsp_method)
+        with _timed(timings, "key_expressions_s"):
+            key_neutral = neutral_index if neutral_index >= 0 else int(np.argmin(found.norms))
+            key = select_key_expressions(X, key_neutral, found.hull,
+                                         required=found.extreme_indices[np.argsort(-found.support)], n_key=n_key)
+        disk = cls(params=X, neutral=c0, neutral_index=neutral_index, k=k, hull_rank=rank, hull_indices=found.hull,
+                   hull_labels=found.hull_labels, modes=found.modes, extreme_indices=found.extreme_indices,
+                   directions=found.directions, extents=found.extents, support=found.support, angle_matrix=A,
+                   tour=tour, tour_cost=float(tsp.cost), tour_lower_bound=float(tsp.lower_bound),
+                   tour_gap=float(tsp.gap), tour_method=str(tsp.method), tour_proven_optimal=bool(tsp.proven_optimal),
+                   angles=angles, key_indices=key, bandwidth=found.bandwidth, direction_dims=found.dims, radii=radii,
+                   anchor_smoothing=float(anchor_smoothing), cm2_points=np.zeros((0, 2)),
+                   cm2_values=np.zeros((0, X.shape[1])), cm2_smoothing=np.zeros(0), cm2_n_anchors=0,
+                   cv_smoothing=np.zeros(0), cv_error=np.zeros(0), smoothing=np.nan, placed_fraction=0.0,
+                   notes=notes, timings=timings)
+        with _timed(timings, "cm2_s"):
+            disk._fit_cm2(found.offsets, place_samples=place_samples, max_residual=max_residual, n_rings=n_rings,
+                          smoothing=smoothing, anchor_smoothing=anchor_smoothing, cv_folds=cv_folds, seed=seed)
         return disk
 
     # ------------------------------------------------------------------ state
@@ -897,6 +1035,32 @@ class ControlDisk:
             xy.append(self.radii[:, None] * u[None])
             vals.append(c0[None] + self.radii[:, None] * v[None])
         return np.concatenate(xy), np.concatenate(vals)
+
+    def _fit_cm2(self, ext_vec, *, place_samples, max_residual, n_rings, smoothing, anchor_smoothing, cv_folds,
+                 seed) -> None:
+        """Stage 6: fit CM2 on the anchors and the placed cells of :attr:`params` and store it.
+
+        Parameters
+        ----------
+        ext_vec : (K, n_c) ndarray
+            The directions' extremes minus neutral.
+        place_samples, max_residual, n_rings, smoothing, anchor_smoothing, cv_folds, seed
+            As :meth:`from_estimate`'s.
+        """
+        X = self.params
+        anchor_xy, anchor_c = self._anchors(self.neutral, ext_vec)
+        if place_samples:
+            data_xy, data_c, placed = self._placed_cells(X, max_residual=max_residual, n_rings=n_rings)
+        else:
+            data_xy, data_c, placed = np.zeros((0, 2)), np.zeros((0, X.shape[1])), 0.0
+        grid, err, s = _cm2_smoothing(anchor_xy, anchor_c, data_xy, data_c, smoothing=smoothing,
+                                      place_samples=place_samples, anchor_smoothing=anchor_smoothing,
+                                      cv_folds=cv_folds, seed=seed, notes=self.notes)
+        tps = _fit_tps(anchor_xy, anchor_c, data_xy, data_c, s, anchor_smoothing)
+        self._set(dict(cm2_points=tps.points, cm2_values=tps.values, cm2_smoothing=tps.smoothing,
+                       cm2_n_anchors=len(anchor_xy), cv_smoothing=grid, cv_error=err, smoothing=s,
+                       placed_fraction=float(placed)))
+        self._cm2 = tps
 
     def _placed_cells(self, X, *, max_residual, n_rings):
         V = X - self.neutral
@@ -1145,16 +1309,64 @@ def _population(dirs, V, norms, scale, extents=None):
 def _select_directions(modes, V, norms, hull, U, *, scale, min_angle, min_support, max_directions, min_extent,
                        mixture_tol, cone_angle, notes):
     """Merge near-duplicate modes, pick each mode's extreme, drop weak ones; returns (modes, extreme rows)."""
-    pop = _population(modes, V, norms, scale)
+    modes, ext, pop = _merge_duplicates(modes, V, norms, hull, U, scale=scale, min_angle=min_angle,
+                                        cone_angle=cone_angle, notes=notes)
+    modes, ext = _drop_weak(modes, ext, pop, V, norms, scale=scale, min_support=min_support, min_extent=min_extent,
+                            mixture_tol=mixture_tol, notes=notes)
+    pop = _extreme_population(ext, V, norms, scale)
+    order = np.argsort(-pop, kind="stable")
+    if len(order) > max_directions:
+        notes.append(f"{len(order) - max_directions} least-populated direction(s) dropped (max_directions)")
+    keep = np.sort(order[:max_directions])
+    return modes[keep], ext[keep]
+
+
+def _extreme_population(ext, V, norms, scale):
+    """:func:`_population` of the directions to the extreme rows ``ext``, counted up to half their extent."""
+    return _population(V[ext] / norms[ext, None], V, norms, scale, norms[ext])
+
+
+def _distinct(units, pop, min_angle) -> np.ndarray:
+    """Sorted indices of the unit rows kept greedily, most populated first, each ``min_angle`` from those kept."""
     kept = []
     for i in np.argsort(-pop, kind="stable"):
-        if all(math.acos(min(1.0, float(modes[i] @ modes[j]))) >= min_angle for j in kept):
+        if all(math.acos(min(1.0, float(units[i] @ units[j]))) >= min_angle for j in kept):
             kept.append(i)
-    if len(kept) < len(modes):
-        notes.append(f"{len(modes) - len(kept)} near-duplicate mode(s) merged (closer than {min_angle} rad)")
-    modes = modes[np.sort(kept)]
-    # extreme of each mode: the most intense hull sample on its axis (within cone_angle of the mode),
-    # so that a wide mode is not represented by an off-axis mixture
+    return np.sort(kept)
+
+
+def _merge_duplicates(modes, V, norms, hull, U, *, scale, min_angle, cone_angle, notes):
+    """Merge modes closer than ``min_angle``, give each its extreme, merge those sharing or near an extreme.
+
+    Returns
+    -------
+    modes : (K, dims) ndarray
+    extremes : (K,) ndarray of int
+    support : (K,) ndarray of int
+        Each one's population among the directions before the last merge.
+    """
+    keep = _distinct(modes, _population(modes, V, norms, scale), min_angle)
+    if len(keep) < len(modes):
+        notes.append(f"{len(modes) - len(keep)} near-duplicate mode(s) merged (closer than {min_angle} rad)")
+    modes = modes[keep]
+    ext = _mode_extremes(modes, V, hull, U, cone_angle=cone_angle)
+    _, first = np.unique(ext, return_index=True)
+    keep = np.sort(first)
+    if len(keep) < len(ext):
+        notes.append(f"{len(ext) - len(keep)} mode(s) shared an extreme with another; merged")
+    modes, ext = modes[keep], ext[keep]
+    pop = _extreme_population(ext, V, norms, scale)
+    keep = _distinct(V[ext] / norms[ext, None], pop, min_angle)
+    if len(keep) < len(ext):
+        notes.append(f"{len(ext) - len(keep)} duplicate direction(s) merged (extremes closer than {min_angle} rad)")
+    return modes[keep], ext[keep], pop[keep]
+
+
+def _mode_extremes(modes, V, hull, U, *, cone_angle) -> np.ndarray:
+    """(K,) the most intense hull sample on each mode's axis (within ``cone_angle`` of it).
+
+    So that a wide mode is not represented by an off-axis mixture; the nearest hull direction when none is that close.
+    """
     cos = U @ modes.T
     ext = np.empty(len(modes), dtype=np.int64)
     for j, m in enumerate(modes):
@@ -1162,20 +1374,11 @@ def _select_directions(modes, V, norms, hull, U, *, scale, min_angle, min_suppor
         if len(cone) == 0:
             cone = np.array([int(np.argmax(cos[:, j]))])
         ext[j] = hull[cone[int(np.argmax(V[hull[cone]] @ m))]]
-    _, first = np.unique(ext, return_index=True)
-    keep = np.sort(first)
-    if len(keep) < len(ext):
-        notes.append(f"{len(ext) - len(keep)} mode(s) shared an extreme with another; merged")
-    modes, ext = modes[keep], ext[keep]
-    pop = _population(V[ext] / norms[ext, None], V, norms, scale, norms[ext])
-    D = V[ext] / norms[ext, None]
-    kept = []
-    for i in np.argsort(-pop, kind="stable"):
-        if all(math.acos(min(1.0, float(D[i] @ D[j]))) >= min_angle for j in kept):
-            kept.append(i)
-    if len(kept) < len(ext):
-        notes.append(f"{len(ext) - len(kept)} duplicate direction(s) merged (extremes closer than {min_angle} rad)")
-    modes, ext, pop = modes[np.sort(kept)], ext[np.sort(kept)], pop[np.sort(kept)]
+    return ext
+
+
+def _drop_weak(modes, ext, pop, V, norms, *, scale, min_support, min_extent, mixture_tol, notes):
+    """Drop directions with fewer than ``min_support`` in ``pop``, too short, or (``mixture_tol > 0``) transitional."""
     weak = pop < min_support
     if weak.any():
         notes.append(f"{int(weak.sum())} direction(s) with fewer than {min_support} supporting samples dropped")
@@ -1187,18 +1390,12 @@ def _select_directions(modes, V, norms, hull, U, *, scale, min_angle, min_suppor
                      "(variation around neutral: noise, lighting, small head motion)")
     modes, ext = modes[strong], ext[strong]
     if mixture_tol > 0 and len(ext) > 3:
-        keep = _drop_transitional(V[ext], _population(V[ext] / norms[ext, None], V, norms, scale, norms[ext]),
-                                  mixture_tol)
+        keep = _drop_transitional(V[ext], _extreme_population(ext, V, norms, scale), mixture_tol)
         if len(keep) < len(ext):
             notes.append(f"{len(ext) - len(keep)} transitional direction(s) dropped (their extreme lies inside the "
                          "triangle of neutral and two other extremes: a mix reached between them)")
         modes, ext = modes[keep], ext[keep]
-    pop = _population(V[ext] / norms[ext, None], V, norms, scale, norms[ext])
-    order = np.argsort(-pop, kind="stable")
-    if len(order) > max_directions:
-        notes.append(f"{len(order) - max_directions} least-populated direction(s) dropped (max_directions)")
-    keep = np.sort(order[:max_directions])
-    return modes[keep], ext[keep]
+    return modes, ext
 
 
 def _drop_transitional(E, pop, tol):

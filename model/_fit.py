@@ -4,11 +4,13 @@ The fitter is person-specific and built for tracking speed:
 
 * shape model ``s = A(q) (s0 + S p) + t(q)``: a global similarity ``q = (a, b, tx, ty)``
   (``A = [[1 + a, -b], [b, 1 + a]]``) over a PCA shape model orthogonal to the similarity
-  directions of the mean, so that the pose and the deformation separate exactly;
-* appearance: mean texture ``A0`` and a few PCA modes, plus the constant texture (brightness) and
-  ``A0`` itself (contrast), all *projected out*: the error image is measured orthogonally to that
-  subspace, so the fit is invariant to lighting gain and bias and to the modelled appearance
-  changes;
+  directions of the mean, so that the pose and the deformation separate exactly (a
+  :class:`model.ShapeModel` per level, aligned onto the level's reference shape);
+* appearance: mean texture ``A0`` and a few PCA modes orthogonal to the constant texture
+  (brightness) and to ``A0`` itself (contrast) (a :class:`model.TextureModel` per level, in
+  float64, of the unnormalised grey levels), that whole subspace *projected out*: the error image is
+  measured orthogonally to it, so the fit is invariant to lighting gain and bias and to the
+  modelled appearance changes;
 * inverse-compositional updates: the steepest-descent images ``grad(A0) dW/d(q, p)``, projected out,
   and the inverse of their Hessian are precomputed once per level, so that an iteration costs one
   sparse ``(M, P)`` product (the image positions of the M reference pixels), one ``cv2.remap`` of
@@ -19,7 +21,13 @@ The fitter is person-specific and built for tracking speed:
   that image scale, and an optional ring of pixels just outside the face outline so that the
   contrast of the face against the background pins the outline points;
 * an optional robust (Huber) reweighting at the finest level and an optional simultaneous
-  (appearance-aware) refinement.
+  (appearance-aware) refinement;
+* the options and their defaults (those of tracking): :class:`FitterOptions`.
+
+The fitter is trained from images and landmarks, not from an :class:`model.AppearanceModel`: its
+levels need their own reference frames (one per octave, with the ring) and textures sampled there
+without photometric normalisation, which a single-frame appearance model does not hold; the two
+share the model classes instead.
 
 References: Matthews & Baker, "Active Appearance Models Revisited", IJCV 60(2), 2004;
 Tzimiropoulos & Pantic, "Optimization problems for fast AAM fitting in-the-wild", ICCV 2013.
@@ -27,18 +35,87 @@ Tzimiropoulos & Pantic, "Optimization problems for fast AAM fitting in-the-wild"
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 import scipy.sparse
 
-from ._procrustes import generalized_procrustes, similarity_align
+from ._aam import ShapeModel, TextureModel, _errors_renamed
+from ._pca import orthonormal_columns
+from ._procrustes import generalized_procrustes
 from ._warp import ReferenceFrame, triangulate
 
-__all__ = ["AAMFitter", "FitResult"]
+__all__ = ["AAMFitter", "FitResult", "FitterOptions"]
 
 SCHEMA_VERSION = 1
+
+
+@dataclass(frozen=True)
+class FitterOptions:
+    """Training and fitting options of :class:`AAMFitter`; the defaults are those of tracking.
+
+    Change some with :meth:`replace` (or ``AAMFitter.from_estimate(..., n_shape=5)``).
+
+    Attributes
+    ----------
+    levels : tuple of (int, float)
+        Pyramid levels ``(octave, detail)``, coarse to fine: the image is downsampled by
+        ``2**octave`` and the reference frame is ``detail`` times the face's size at that octave.
+    n_shape : int
+        Maximum number of shape PCA modes (at least 1; at most ``N - 1`` are found).
+    n_appearance : int
+        Maximum number of appearance PCA modes (0: the mean texture alone).
+    ring : int
+        Width in reference pixels of the band outside the face outline that is fitted too.
+    blur : float
+        Gaussian sigma (pixels) applied to each image before its pyramid is built.
+    gradient_sigma : float
+        Gaussian sigma smoothing the template before its gradient (0: none).
+    max_iter : tuple of int
+        Iteration caps, one per level (an int is repeated for every level).
+    tol : float
+        Stop a level when no vertex moves more than this (image pixels of its octave).
+    clamp : float
+        Shape parameters are clipped to ``+- clamp`` standard deviations.
+    robust : bool
+        Huber reweighting of the residual at the finest level (slower).
+    """
+
+    levels: tuple = ((2, 1.0), (1, 1.0), (0, 0.6))
+    n_shape: int = 10
+    n_appearance: int = 18
+    ring: int = 2
+    blur: float = 0.7
+    gradient_sigma: float = 0.0
+    max_iter: tuple = (8, 4, 3)
+    tol: float = 0.05
+    clamp: float = 3.0
+    robust: bool = False
+
+    def __post_init__(self):
+        levels = tuple((int(o), float(d)) for o, d in self.levels)
+        if not levels or any(o < 0 or d <= 0 for o, d in levels):
+            raise ValueError(f"levels: expected (octave >= 0, detail > 0) pairs, got {list(levels)}")
+        caps = self.max_iter
+        caps = (int(caps),) * len(levels) if np.isscalar(caps) else tuple(int(m) for m in caps)
+        if len(caps) != len(levels) or min(caps) < 1:
+            raise ValueError(f"max_iter: expected {len(levels)} positive caps (one per level), got {list(caps)}")
+        if int(self.n_shape) < 1:
+            raise ValueError(f"n_shape: expected at least 1 shape mode, got {self.n_shape}")
+        if int(self.n_appearance) < 0:
+            raise ValueError(f"n_appearance: expected 0 or more appearance modes, got {self.n_appearance}")
+        object.__setattr__(self, "levels", levels)
+        object.__setattr__(self, "max_iter", caps)
+
+    def replace(self, **changes) -> "FitterOptions":
+        """A copy with some options changed (``TypeError`` for a name that is not an option)."""
+        return dataclasses.replace(self, **changes)
+
+    def as_dict(self) -> dict:
+        """``{option: value}`` of every option."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
 
 @dataclass(frozen=True)
@@ -106,24 +183,6 @@ def _similarity_basis(s0: np.ndarray) -> np.ndarray:
     return q
 
 
-def _orthonormal(X: np.ndarray) -> np.ndarray:
-    """Orthonormal basis (M, k) of the span of the columns of a tall X (M, k), via its Gram matrix."""
-    w, V = np.linalg.eigh(X.T @ X)
-    keep = w > 1e-10 * w.max()
-    return (X @ V[:, keep]) / np.sqrt(w[keep])
-
-
-def _wide_svd(R: np.ndarray):
-    """Singular values and right vectors of a wide R (N, M), N << M, via R R^T (descending)."""
-    w, V = np.linalg.eigh(R @ R.T)
-    order = np.argsort(w)[::-1]
-    w, V = np.clip(w[order], 0, None), V[:, order]
-    sv = np.sqrt(w)
-    keep = sv > 1e-8 * max(sv.max(initial=0), 1e-30)
-    Vt = (V[:, keep].T @ R) / sv[keep, None]
-    return sv[keep], Vt
-
-
 def _extrapolated_barycentric(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray):
     """Triangle (the one the point is least outside of) and barycentric weights (may be < 0)."""
     p = vertices[triangles]  # (T, 3, 2)
@@ -147,12 +206,23 @@ class _Pyramid(list):
 
 
 class _Level:
-    """One pyramid level: reference frame, shape and appearance models, precomputed IC update."""
+    """One pyramid level: reference frame, shape and appearance models, precomputed IC update.
+
+    Attributes
+    ----------
+    shape_model : ShapeModel
+        Aligned onto the level's reference shape ``s0``, orthogonal to its similarity motions (unit
+        norm: ``S = shape_model.components.T``, ``sigma = sqrt(eigenvalues) * scale`` in frame pixels).
+    texture_model : TextureModel
+        Of the grey levels of the fitted pixels (no normalisation, float64), orthogonal to the
+        constant texture and to its mean ``A0``; ``U`` spans the constant, ``A0`` and its modes.
+    S, sigma, U, R : ndarray
+        What the Lucas-Kanade update reads of the models (besides the warp tables).
+    """
 
     _GEOMETRY = ("frame", "s0", "scale", "n_points", "B", "B_ext", "n_pixels", "u", "_ext", "_grid")
 
-    def __init__(self, images, shapes, *, octave, detail, s0_unit, triangles, n_shape, n_appearance,
-                 ring, gradient_sigma, geometry=None):
+    def __init__(self, images, shapes, *, octave, detail, s0_unit, triangles, options, geometry=None):
         self.octave = int(octave)
         f = 2.0 ** -self.octave
         shapes = shapes * f  # image coordinates at this pyramid octave
@@ -160,9 +230,12 @@ class _Level:
             for name in self._GEOMETRY:
                 setattr(self, name, getattr(geometry, name))
         else:
-            self._build_geometry(shapes, detail=detail, s0_unit=s0_unit, triangles=triangles, ring=ring)
-        self._build_models(images, shapes, n_shape=n_shape, n_appearance=n_appearance,
-                           gradient_sigma=gradient_sigma)
+            self._build_geometry(shapes, detail=detail, s0_unit=s0_unit, triangles=triangles, ring=options.ring)
+        tex = self._training_textures(images, shapes)
+        self._build_models(shapes, tex, n_shape=options.n_shape, n_appearance=options.n_appearance)
+        grad = self._template_gradient(tex.mean(axis=0), options.gradient_sigma)
+        self._precompute_update(grad)
+        self._precompute_composition()
 
     def _build_geometry(self, shapes, *, detail, s0_unit, triangles, ring):
         # face scale: the norm of the centred shapes (Procrustes mean has unit norm)
@@ -215,54 +288,40 @@ class _Level:
         self._ext = (H, W, ext_mask, ys, xs, is_fit)
         self._grid = grid
 
-    def _build_models(self, images, shapes, *, n_shape, n_appearance, gradient_sigma):
-        s0, B, B_ext, u, frame = self.s0, self.B, self.B_ext, self.u, self.frame
-        P = self.n_points
-        H, W, ext_mask, ys, xs, is_fit = self._ext
-
-        # ---- shape model at this level (orthogonal to the similarity of s0)
-        aligned = np.empty_like(shapes)
-        for i, s in enumerate(shapes):
-            T = similarity_align(s, s0)
-            aligned[i] = s @ T[:, :2].T + T[:, 2]
-        Q = _similarity_basis(s0)
-        D = (aligned - s0).reshape(len(shapes), -1)
-        D = D - (D @ Q) @ Q.T
-        _, sv, Vt = np.linalg.svd(D, full_matrices=False)
-        var = sv ** 2 / max(len(shapes) - 1, 1)
-        keep = var > 1e-9 * max(var.max(initial=0), 1e-30)
-        n_s = int(min(n_shape, keep.sum()))
-        if n_s < 1:
-            raise ValueError("landmarks: the training shapes do not vary beyond a similarity")
-        S = Vt[:n_s].T
-        S = S - Q @ (Q.T @ S)  # (already orthonormal and orthogonal to the similarity; numerical clean-up)
-        self.S = S  # (2P, k)
-        self.sigma = np.sqrt(var[:n_s])
-        self.n_shape = n_s
-
-        # ---- training textures (exact warps of the training shapes)
-        tex = np.empty((len(images), B_ext.shape[0]), np.float32)
+    def _training_textures(self, images, shapes) -> np.ndarray:
+        """Grey levels ``(N, M_ext)`` float32 of the training images at the extended pixels (exact warps)."""
+        tex = np.empty((len(images), self.B_ext.shape[0]), np.float32)
         for i, (img, s) in enumerate(zip(images, shapes)):
-            pts = np.asarray(B_ext @ s, np.float32)
+            pts = np.asarray(self.B_ext @ s, np.float32)
             tex[i] = cv2.remap(img, pts[:, 0:1], pts[:, 1:2], cv2.INTER_LINEAR,
                                borderMode=cv2.BORDER_REPLICATE)[:, 0]
-        a0_ext = tex.mean(axis=0)
-        T_fit = tex[:, is_fit].astype(np.float64)
-        A0 = T_fit.mean(axis=0)
-        self.A0 = A0
-        M = self.n_pixels
-        base = np.stack([np.ones(M), A0], axis=1)
-        R = T_fit - A0
-        Qb = _orthonormal(base)
-        R = R - (R @ Qb) @ Qb.T
-        asv, aVt = _wide_svd(R)
-        n_a = int(min(n_appearance, int((asv > 1e-6 * max(asv.max(initial=0), 1e-30)).sum())))
-        U = _orthonormal(np.concatenate([base, aVt[:n_a].T], axis=1))
-        self.U = U  # (M, 2 + n_a) orthonormal
-        self._a0_std = float(A0.std())
-        self.n_appearance = n_a
+        return tex
 
-        # ---- template gradient in the reference frame
+    def _build_models(self, shapes, tex, *, n_shape, n_appearance):
+        """The level's :class:`ShapeModel` and :class:`TextureModel`, and what the fit reads of them."""
+        s0 = self.s0
+        with _errors_renamed(shapes="landmarks"):
+            self.shape_model = ShapeModel.from_estimate(shapes, mean=s0, orthogonal_to=_similarity_basis(s0).T,
+                                                        n_components=n_shape)
+        fit_tex = np.ascontiguousarray(tex[:, self._ext[5]])
+        a0 = fit_tex.astype(np.float64).mean(axis=0)
+        with _errors_renamed(textures="images"):
+            self.texture_model = TextureModel.from_estimate(
+                fit_tex, normalise="none", svd="exact", n_components=n_appearance,
+                orthogonal_to=np.stack([np.ones(self.n_pixels), a0]), dtype=np.float64, memory_limit=np.inf)
+        self.S = self.shape_model.components.T  # (2P, k) orthonormal, orthogonal to the similarity
+        self.sigma = np.sqrt(self.shape_model.eigenvalues) * self.scale  # frame pixels
+        self.n_shape = self.shape_model.n_components
+        tm = self.texture_model
+        self.A0 = tm.mean
+        base = np.stack([np.ones(self.n_pixels), tm.mean], axis=1)
+        self.U = orthonormal_columns(np.concatenate([base, tm.components.T], axis=1))  # (M, 2 + n_a)
+        self._a0_std = float(self.A0.std())
+        self.n_appearance = tm.n_components
+
+    def _template_gradient(self, a0_ext, gradient_sigma) -> np.ndarray:
+        """Gradient ``(M, 2)`` of the mean texture in the reference frame, at the fitted pixels."""
+        H, W, ext_mask, ys, xs, is_fit = self._ext
         img = np.zeros((H, W), np.float32)
         img[ys, xs] = a0_ext
         if gradient_sigma > 0:
@@ -271,24 +330,31 @@ class _Level:
             img[~ext_mask] = 0
         gy, gx = np.gradient(img.astype(np.float64))
         fy, fx = ys[is_fit], xs[is_fit]
-        grad = np.stack([gx[fy, fx], gy[fy, fx]], axis=1)  # (M, 2)
+        return np.stack([gx[fy, fx], gy[fy, fx]], axis=1)
 
-        # ---- steepest-descent images: dW/dq at u, dW/dp = B S
-        JS = (B @ S.reshape(P, 2, n_s).reshape(P, 2 * n_s)).reshape(M, 2, n_s)
+    def _precompute_update(self, grad) -> None:
+        """Steepest-descent images ``grad(A0) dW/d(q, p)`` projected out, Hessian and update matrix."""
+        P, M, n_s, u = self.n_points, self.n_pixels, self.n_shape, self.u
+        JS = (self.B @ self.S.reshape(P, 2, n_s).reshape(P, 2 * n_s)).reshape(M, 2, n_s)  # dW/dp = B S
         Jq = np.zeros((M, 2, 4))
         Jq[:, 0, 0], Jq[:, 0, 1], Jq[:, 0, 2] = u[:, 0], -u[:, 1], 1
         Jq[:, 1, 0], Jq[:, 1, 1], Jq[:, 1, 3] = u[:, 1], u[:, 0], 1
         J = np.concatenate([Jq, JS], axis=2)  # (M, 2, 4 + k)
         SD = np.einsum("mc,mcn->mn", grad, J)
-        SD = SD - U @ (U.T @ SD)
+        SD = SD - self.U @ (self.U.T @ SD)
         self.SD = SD
-        Hm = SD.T @ SD
-        self.H = Hm
-        self.R = np.linalg.solve(Hm, SD.T)  # (4 + k, M)
+        self.H = SD.T @ SD
+        self.R = np.linalg.solve(self.H, SD.T)  # (4 + k, M)
         self.R32 = self.R.astype(np.float32)
+        # pixel positions in the reference frame are linear in p: u + G p (B reproduces affine maps)
+        G = np.concatenate([JS[:, 0, :], JS[:, 1, :]], axis=0)  # (2M, k)
+        self._G = np.ascontiguousarray(G, np.float32)
+        self._u = np.ascontiguousarray(np.concatenate([u[:, 0], u[:, 1]]), np.float32)
 
-        # ---- composition data: per-triangle inverse edge matrices, vertex <- triangle averaging
-        tri = frame.triangles
+    def _precompute_composition(self) -> None:
+        """Per-triangle inverse edge matrices, vertex <- triangle averaging, vertex Jacobians."""
+        s0, P, n_s, S = self.s0, self.n_points, self.n_shape, self.S
+        tri = self.frame.triangles
         self.tri = tri
         E0 = np.stack([s0[tri[:, 1]] - s0[tri[:, 0]], s0[tri[:, 2]] - s0[tri[:, 0]]], axis=-1)  # (T, 2, 2)
         self.E0inv = np.linalg.inv(E0)
@@ -308,10 +374,6 @@ class _Level:
         self._KS = K @ S  # (4P, k): Jacobians at s0 + S p are I + (KS p)
         self._s0f = s0.ravel()
         self._s0r = np.stack([-s0[:, 1], s0[:, 0]], axis=1).ravel()  # s0 rotated by 90 degrees
-        # pixel positions in the reference frame are linear in p: u + G p (B reproduces affine maps)
-        G = np.concatenate([JS[:, 0, :], JS[:, 1, :]], axis=0)  # (2M, k)
-        self._G = np.ascontiguousarray(G, np.float32)
-        self._u = np.ascontiguousarray(np.concatenate([u[:, 0], u[:, 1]]), np.float32)
 
     def _vertex_jacobians(self, shape):
         """(P, 2, 2) mean affine map (s0 -> shape) of the triangles around each vertex."""
@@ -404,26 +466,26 @@ class AAMFitter:
     Attributes
     ----------
     levels : list
-        The pyramid levels, coarse to fine (reference frame, models, precomputed update).
+        The pyramid levels, coarse to fine (reference frame, shape and texture models, precomputed
+        update).
     mean_shape : (P, 2) ndarray
         The Procrustes mean of the training shapes (centred, unit norm); ``FitResult.pose`` maps it
         into the image.
     triangles : (T, 3) ndarray of int
-    options : dict
+    options : FitterOptions
         The training options.
     """
 
-    def __init__(self, levels, *, mean_shape, triangles, options):
+    def __init__(self, levels, *, mean_shape, triangles, options: FitterOptions):
         self.levels = levels
         self.mean_shape = mean_shape
         self.triangles = triangles
-        self.options = dict(options)
+        self.options = options
         self.n_points = int(mean_shape.shape[0])
 
     @classmethod
-    def from_estimate(cls, images, landmarks, *, levels=((2, 1.0), (1, 1.0), (0, 0.6)), n_shape=10,
-                      n_appearance=18, ring=2, blur=0.7, gradient_sigma=0.0, max_iter=(8, 4, 3), tol=0.05,
-                      clamp=3.0, robust=False, triangles=None, _like=None) -> "AAMFitter":
+    def from_estimate(cls, images, landmarks, *, options: FitterOptions | None = None, triangles=None,
+                      like: "AAMFitter | None" = None, **changes) -> "AAMFitter":
         """Train the fitter from annotated images.
 
         Parameters
@@ -431,28 +493,19 @@ class AAMFitter:
         images : sequence of (H, W) or (H, W, 3) uint8 arrays
             Training images (grey, or BGR).
         landmarks : (N, P, 2) array_like
-            Their landmarks, ``(x, y)`` pixels; all finite.
-        levels : sequence of (octave, detail)
-            Pyramid levels, coarse to fine: the image is downsampled by ``2**octave`` and the
-            reference frame is ``detail`` times the face's size at that octave.
-        n_shape, n_appearance : int
-            Maximum number of shape and appearance PCA modes (at most ``N - 1``).
-        ring : int
-            Width in reference pixels of the band outside the face outline that is fitted too.
-        blur : float
-            Gaussian sigma (pixels) applied to each image before its pyramid is built.
-        gradient_sigma : float
-            Gaussian sigma smoothing the template before its gradient (0: none).
-        max_iter : int or sequence of int
-            Iteration caps, per level.
-        tol : float
-            Stop a level when no vertex moves more than this (image pixels of its octave).
-        clamp : float
-            Shape parameters are clipped to ``+- clamp`` standard deviations.
-        robust : bool
-            Huber reweighting of the residual at the finest level (slower).
+            Their landmarks, ``(x, y)`` pixels; all finite; N >= 2.
+        options : FitterOptions, optional
+            Pyramid levels, numbers of modes, iteration caps... (default: ``FitterOptions()``).
         triangles : (T, 3) array_like of int, optional
             Triangulation of the mean shape (default: Delaunay without slivers).
+        like : AAMFitter, optional
+            Reuse this fitter's mean shape, triangulation and per-level reference frames and warp
+            tables (same levels): models of the same face from other frames, e.g. the held-out folds
+            of a calibration.
+        **changes
+            Options changed from ``options`` (the fields of :class:`FitterOptions`: ``levels``,
+            ``n_shape``, ``n_appearance``, ``ring``, ``blur``, ``gradient_sigma``, ``max_iter``,
+            ``tol``, ``clamp``, ``robust``).
 
         Returns
         -------
@@ -468,29 +521,19 @@ class AAMFitter:
             raise ValueError(f"images: expected {L.shape[0]} images (one per shape), got {len(imgs)}")
         if L.shape[0] < 2:
             raise ValueError(f"landmarks: expected at least 2 annotated images, got {L.shape[0]}")
-        levels = [(int(o), float(d)) for o, d in levels]
-        if not levels or any(o < 0 or d <= 0 for o, d in levels):
-            raise ValueError(f"levels: expected (octave >= 0, detail > 0) pairs, got {levels}")
-        if np.isscalar(max_iter):
-            max_iter = [int(max_iter)] * len(levels)
-        max_iter = [int(m) for m in max_iter]
-        if len(max_iter) != len(levels) or min(max_iter) < 1:
-            raise ValueError(f"max_iter: expected {len(levels)} positive caps (one per level), got {max_iter}")
-        if _like is not None:  # same reference frames as another fitter (held-out calibration folds)
-            s0_unit, tris = _like.mean_shape, _like.triangles
+        opts = (FitterOptions() if options is None else options).replace(**changes)
+        if like is not None:
+            s0_unit, tris = like.mean_shape, like.triangles
         else:
             s0_unit = generalized_procrustes(L).mean
             tris = triangulate(s0_unit) if triangles is None else np.asarray(triangles, np.int32)
-        n_oct = max(o for o, _ in levels) + 1
-        pyrs = [_pyramid(_to_grey_float(im, "images"), n_oct, blur) for im in imgs]
+        n_oct = max(o for o, _ in opts.levels) + 1
+        pyrs = [_pyramid(_to_grey_float(im, "images"), n_oct, opts.blur) for im in imgs]
         built = [
-            _Level([p[o] for p in pyrs], L, octave=o, detail=d, s0_unit=s0_unit, triangles=tris, n_shape=n_shape,
-                   n_appearance=n_appearance, ring=ring, gradient_sigma=gradient_sigma,
-                   geometry=None if _like is None else _like.levels[i])
-            for i, (o, d) in enumerate(levels)
+            _Level([p[o] for p in pyrs], L, octave=o, detail=d, s0_unit=s0_unit, triangles=tris, options=opts,
+                   geometry=None if like is None else like.levels[i])
+            for i, (o, d) in enumerate(opts.levels)
         ]
-        opts = dict(levels=levels, n_shape=n_shape, n_appearance=n_appearance, ring=ring, blur=blur,
-                    gradient_sigma=gradient_sigma, max_iter=max_iter, tol=tol, clamp=clamp, robust=robust)
         return cls(built, mean_shape=s0_unit, triangles=tris, options=opts)
 
     def __repr__(self) -> str:
@@ -534,7 +577,7 @@ class AAMFitter:
             if x1 - x0 >= 4 * step and y1 - y0 >= 4 * step:
                 img = img[y0:y1, x0:x1]
                 ox, oy = x0, y0
-        return _Pyramid(_pyramid(_to_grey_float(img), self.n_octaves, self.options["blur"]), (ox, oy))
+        return _Pyramid(_pyramid(_to_grey_float(img), self.n_octaves, self.options.blur), (ox, oy))
 
     def __call__(self, image, initial_shape, *, max_iter=None, start_level=0, pyramid=None,
                  robust=None) -> FitResult:
@@ -567,8 +610,9 @@ class AAMFitter:
         pyr = self.prepare(image) if pyramid is None else pyramid
         off = getattr(pyr, "offset", np.zeros(2))
         s = s - off
-        robust_fine = robust
-        caps = self.options["max_iter"] if max_iter is None else list(max_iter)
+        o = self.options
+        robust_fine = o.robust if robust is None else bool(robust)
+        caps = o.max_iter if max_iter is None else list(max_iter)
         n_total = 0
         converged = False
         last = len(self.levels) - 1
@@ -576,9 +620,8 @@ class AAMFitter:
         for li in range(int(start_level), len(self.levels)):
             lv = self.levels[li]
             f = 2.0 ** lv.octave
-            robust = (self.options["robust"] if robust_fine is None else bool(robust_fine)) and li == last
-            shape_l, A, t, p, n, converged, tex = lv.fit(pyr[lv.octave], s / f, max_iter=caps[li], tol=self.options["tol"],
-                                                    clamp=self.options["clamp"], robust=robust)
+            shape_l, A, t, p, n, converged, tex = lv.fit(pyr[lv.octave], s / f, max_iter=caps[li], tol=o.tol,
+                                                         clamp=o.clamp, robust=robust_fine and li == last)
             s = shape_l * f
             n_total += n
         lv = self.levels[last]

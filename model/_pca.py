@@ -2,7 +2,8 @@
 
 All routines see the data as ``N`` rows of ``D`` values that can be read in chunks
 (``read(start, stop) -> (n, D) float32``), so a data set on disk (HDF5) never has to be in
-memory at once.
+memory at once. Each can leave out of the analysis a subspace given by its orthonormal basis
+(``orthogonal_to``): the centred rows are projected onto its orthogonal complement first.
 """
 
 from __future__ import annotations
@@ -11,7 +12,8 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-__all__ = ["PCAResult", "n_components_for", "pca_exact", "pca_streaming", "cumulative_dims", "thin_pca"]
+__all__ = ["PCAResult", "n_components_for", "pca_exact", "pca_streaming", "cumulative_dims", "thin_pca",
+           "orthonormal_columns"]
 
 Reader = Callable[[int, int], np.ndarray]
 
@@ -53,6 +55,25 @@ def cumulative_dims(variance_ratio, thresholds=(0.75, 0.90, 0.98)) -> dict:
     return out
 
 
+def orthonormal_columns(X) -> np.ndarray:
+    """Orthonormal basis ``(M, r)`` of the span of the columns of a tall ``X (M, k)``, via its Gram matrix.
+
+    Directions whose Gram eigenvalue is below ``1e-10`` of the largest (dependent columns) are dropped.
+    """
+    X = np.asarray(X, np.float64)
+    w, V = np.linalg.eigh(X.T @ X)
+    keep = w > 1e-10 * w.max()
+    return (X @ V[:, keep]) / np.sqrt(w[keep])
+
+
+def _remove(x: np.ndarray, Q) -> np.ndarray:
+    """Rows ``x (n, D)`` minus their projection onto the orthonormal columns ``Q (D, K)`` (in place)."""
+    if Q is not None:
+        q = Q.astype(x.dtype, copy=False)
+        x -= (x @ q) @ q.T
+    return x
+
+
 def _chunks(n: int, size: int):
     for start in range(0, n, size):
         yield start, min(n, start + size)
@@ -72,53 +93,83 @@ def thin_pca(D: np.ndarray, *, rtol: float = 1e-12):
     return w, V.T.copy(), D @ V
 
 
-def _eigh_desc(S: np.ndarray, *, rtol: float):
-    """Eigenvalues (descending, > rtol * largest) and eigenvectors of a symmetric float matrix.
+def _eigh(S: np.ndarray):
+    """Ascending eigenvalues and eigenvectors of a symmetric matrix, in its precision.
 
-    The matrices here are float32 Gram/covariance products, so the decomposition runs in float32,
-    through torch (MKL's LAPACK: about 3x faster than numpy's float64 ``eigh`` on 3000 x 3000);
-    numpy float64 when torch is not importable.
+    A float32 Gram/covariance product is decomposed in float32 through torch (MKL's LAPACK: about
+    3x faster than numpy's float64 ``eigh`` on 3000 x 3000); a float64 one (or any, when torch is
+    not importable) by numpy in float64.
     """
-    try:
-        import torch
+    if S.dtype != np.float64:
+        try:
+            import torch
+        except ImportError:  # pragma: no cover - torch is a dependency
+            pass
+        else:
+            w, V = torch.linalg.eigh(torch.from_numpy(np.ascontiguousarray(S, np.float32)))
+            return w.numpy().astype(np.float64), V.numpy()
+    return np.linalg.eigh(np.asarray(S, np.float64))
 
-        w, V = torch.linalg.eigh(torch.from_numpy(np.ascontiguousarray(S, np.float32)))
-        w, V = w.numpy().astype(np.float64), V.numpy()
-    except ImportError:  # pragma: no cover - torch is a dependency
-        w, V = np.linalg.eigh(np.asarray(S, np.float64))
+
+def _eigh_desc(S: np.ndarray, *, rtol: float):
+    """Eigenvalues (descending, > rtol * largest) and eigenvectors of a symmetric float matrix."""
+    w, V = _eigh(S)
     w, V = w[::-1], V[:, ::-1]
     w = np.maximum(w, 0.0)
     keep = w > w[0] * rtol if w[0] > 0 else np.zeros(w.size, bool)
     return w[keep], np.ascontiguousarray(V[:, keep])
 
 
+def _basis(orthogonal_to, d: int):
+    """Orthonormal columns ``(d, K)`` of the rows ``orthogonal_to (K, d)`` (None stays None)."""
+    if orthogonal_to is None:
+        return None
+    B = np.asarray(orthogonal_to, np.float64)
+    if B.ndim != 2 or B.shape[1] != d or not np.all(np.isfinite(B)):
+        raise ValueError(f"orthogonal_to: expected finite (K, {d}) directions (rows), got shape {B.shape}")
+    return orthonormal_columns(B.T)
+
+
 def pca_exact(read: Reader, n: int, d: int, *, chunk_size: int = 1024, in_memory: bool = True,
-              progress=None) -> PCAResult:
+              progress=None, dtype=np.float32, orthogonal_to=None) -> PCAResult:
     """Exact PCA.
 
-    In memory (``in_memory``): the rows are read once into an ``(N, D)`` float32 array and the
-    smaller of the Gram (N x N) and covariance (D x D) matrices is diagonalised. Otherwise the
-    covariance ``D x D`` is accumulated over chunks (one pass; needs ``8 D^2`` bytes).
+    In memory (``in_memory``): the rows are read once into an ``(N, D)`` array of ``dtype`` and the
+    smaller of the Gram (N x N) and covariance (D x D) matrices is diagonalised in that precision;
+    modes below ``1e-6`` (float32) or ``1e-12`` (float64) of the largest eigenvalue are dropped.
+    Otherwise the covariance ``D x D`` is accumulated over chunks in float64 (one pass; needs
+    ``8 D^2`` bytes).
+
+    ``orthogonal_to`` : (K, D) array_like, optional
+        Directions left out: the centred rows are projected off their span before the analysis (the
+        total variance is what remains, the modes are orthogonal to them).
     """
-    if in_memory:
-        X = np.empty((n, d), np.float32)
-        for a, b in _chunks(n, chunk_size):
-            X[a:b] = read(a, b)
-            if progress is not None:
-                progress.update(b - a)
-        mean = X.mean(axis=0, dtype=np.float64).astype(np.float32)
-        X -= mean
-        total = float(np.einsum("ij,ij->", X, X, dtype=np.float64)) / (n - 1)
-        if n <= d:
-            w, U = _eigh_desc(X @ X.T, rtol=1e-6)
-            comps = (U.T.astype(np.float32) @ X) / np.sqrt(w)[:, None].astype(np.float32)
-            params = U.astype(np.float64) * np.sqrt(w)[None]
-        else:
-            w, V = _eigh_desc(X.T @ X, rtol=1e-6)
-            comps = V.T.astype(np.float32)
-            params = (X @ V.astype(np.float32)).astype(np.float64)
-        return PCAResult(mean.astype(np.float64), comps.astype(np.float64), w / (n - 1), total, params)
-    # streaming exact: covariance accumulated in float64
+    Q = _basis(orthogonal_to, d)
+    if not in_memory:
+        return _pca_covariance(read, n, d, chunk_size=chunk_size, progress=progress, Q=Q)
+    X = np.empty((n, d), dtype)
+    for a, b in _chunks(n, chunk_size):
+        X[a:b] = read(a, b)
+        if progress is not None:
+            progress.update(b - a)
+    mean = X.mean(axis=0, dtype=np.float64).astype(dtype)
+    X -= mean
+    _remove(X, Q)
+    total = float(np.einsum("ij,ij->", X, X, dtype=np.float64)) / (n - 1)
+    rtol = 1e-12 if X.dtype == np.float64 else 1e-6
+    if n <= d:
+        w, U = _eigh_desc(X @ X.T, rtol=rtol)
+        comps = (U.T.astype(dtype) @ X) / np.sqrt(w)[:, None].astype(dtype)
+        params = U.astype(np.float64) * np.sqrt(w)[None]
+    else:
+        w, V = _eigh_desc(X.T @ X, rtol=rtol)
+        comps = V.T.astype(dtype)
+        params = (X @ V.astype(dtype)).astype(np.float64)
+    return PCAResult(mean.astype(np.float64), comps.astype(np.float64), w / (n - 1), total, params)
+
+
+def _pca_covariance(read: Reader, n: int, d: int, *, chunk_size, progress, Q) -> PCAResult:
+    """Exact PCA from the ``D x D`` covariance accumulated in float64 over chunks (see :func:`pca_exact`)."""
     s = np.zeros(d)
     C = np.zeros((d, d))
     for a, b in _chunks(n, chunk_size):
@@ -129,23 +180,27 @@ def pca_exact(read: Reader, n: int, d: int, *, chunk_size: int = 1024, in_memory
             progress.update(b - a)
     mean = s / n
     C -= n * np.outer(mean, mean)
+    if Q is not None:
+        C -= (C @ Q) @ Q.T
+        C -= Q @ (Q.T @ C)
     total = float(np.trace(C)) / (n - 1)
     w, V = np.linalg.eigh(C)
     order = np.argsort(w)[::-1][: n - 1]
     w, V = np.maximum(w[order], 0.0), V[:, order]
     params = np.empty((n, V.shape[1]))
     for a, b in _chunks(n, chunk_size):
-        params[a:b] = (read(a, b).astype(np.float64) - mean) @ V
+        params[a:b] = _remove(read(a, b).astype(np.float64) - mean, Q) @ V
     return PCAResult(mean, V.T.copy(), w / (n - 1), total, params)
 
 
 def pca_streaming(read: Reader, n: int, d: int, *, n_components: int, n_iter: int = 2, oversample: int = 10,
-                  chunk_size: int = 1024, random_state=0, progress=None) -> PCAResult:
+                  chunk_size: int = 1024, random_state=0, progress=None, orthogonal_to=None) -> PCAResult:
     """Randomized PCA (subspace iteration, Halko et al. 2011) with the data read in chunks.
 
     ``n_iter + 3`` passes over the rows; memory ``O((N + D) (k + oversample))``. The mean and the
-    total variance are exact.
+    total variance are exact. ``orthogonal_to``: as in :func:`pca_exact`.
     """
+    Q0 = _basis(orthogonal_to, d)
     rng = np.random.default_rng(random_state)
     l = int(min(n_components + oversample, n, d))
     s = np.zeros(d)
@@ -157,20 +212,28 @@ def pca_streaming(read: Reader, n: int, d: int, *, n_components: int, n_iter: in
         if progress is not None:
             progress.update(b - a)
     mean = s / n
-    total = (ss - n * float(mean @ mean)) / (n - 1)
     mean32 = mean.astype(np.float32)
+
+    def centred(a, b):
+        return _remove(read(a, b) - mean32, Q0)
+
+    if Q0 is None:
+        total = (ss - n * float(mean @ mean)) / (n - 1)
+    else:  # the variance left outside the removed directions, one more pass
+        total = sum(float(np.einsum("ij,ij->", x, x, dtype=np.float64))
+                    for x in (centred(a, b) for a, b in _chunks(n, chunk_size))) / (n - 1)
     Q = np.linalg.qr(rng.standard_normal((d, l)))[0].astype(np.float32)
     for _ in range(n_iter + 1):
         Y = np.zeros((d, l), np.float64)
         for a, b in _chunks(n, chunk_size):
-            x = read(a, b) - mean32
+            x = centred(a, b)
             Y += x.T @ (x @ Q)
             if progress is not None:
                 progress.update(b - a)
         Q = np.linalg.qr(Y)[0].astype(np.float32)
     B = np.empty((n, l), np.float64)
     for a, b in _chunks(n, chunk_size):
-        B[a:b] = (read(a, b) - mean32) @ Q
+        B[a:b] = centred(a, b) @ Q
         if progress is not None:
             progress.update(b - a)
     w, Vt, scores = thin_pca(B)

@@ -2,7 +2,7 @@
 
 Usage::
 
-    from facedisk.model._report import Report, new_figure
+    from facedisk.model import Report, new_figure
 
     rep = Report("out/report", "Appearance model")
     fig, ax = new_figure()

@@ -62,9 +62,19 @@ def write_aam_report(model, directory, *, errors=None, title: str = "Appearance 
         The ``index.html`` written.
     """
     rep = Report(directory, title)
-    sm, tm = model.shape_model, model.texture_model
-    curves = {"shape": sm.variance_ratio, "texture": tm.variance_ratio, "combined": model.variance_ratio}
+    curves = {"shape": model.shape_model.variance_ratio, "texture": model.texture_model.variance_ratio,
+              "combined": model.variance_ratio}
     dims = {k: cumulative_dims(v, THRESHOLDS) for k, v in curves.items()}
+    _add_summary(rep, model, dims)
+    _add_variance(rep, curves, dims)
+    _add_mean_face_and_modes(rep, model, n_modes=n_modes, sigmas=sigmas)
+    if errors:
+        _add_errors(rep, errors)
+    return rep.write()
+
+
+def _add_summary(rep, model, dims) -> None:
+    """The model's one-line description and its sizes, in the page and report.json."""
     rep.add_text(f"{model!r}")
     rep.add_json("n_params", model.n_params)
     rep.add_json("n_samples", model.n_samples)
@@ -74,7 +84,18 @@ def write_aam_report(model, directory, *, errors=None, title: str = "Appearance 
     rep.add_json("shape_weight", model.shape_weight)
     rep.add_json("dims_for_variance", {k: {f"{t:.2f}": d for t, d in v.items()} for k, v in dims.items()})
 
-    # -- variance curves
+
+def _add_variance(rep, curves, dims) -> None:
+    """The cumulative variance of each PCA, with the modes needed for each of :data:`THRESHOLDS`.
+
+    Parameters
+    ----------
+    rep : Report
+    curves : dict of str to (n,) ndarray
+        Variance ratios of the shape, texture and combined PCAs.
+    dims : dict of str to dict
+        ``cumulative_dims`` of each curve at :data:`THRESHOLDS`.
+    """
     rep.add_heading("Variance")
     fig, axes = new_figure(1, 3, figsize=(12, 3.6))
     for ax, (name, vr) in zip(axes, curves.items()):
@@ -100,7 +121,9 @@ def write_aam_report(model, directory, *, errors=None, title: str = "Appearance 
     rep.add_table("dims", [[k, dims[k][0.75], dims[k][0.90], dims[k][0.98], curves[k].size] for k in curves],
                   header=["model", "75%", "90%", "98%", "kept"], caption="Modes needed for a share of variance")
 
-    # -- mean face and modes
+
+def _add_mean_face_and_modes(rep, model, *, n_modes, sigmas) -> None:
+    """The mean face and a grid of the first ``n_modes`` modes at ``sigmas`` standard deviations."""
     rep.add_heading("Mean face and appearance modes")
     hw = (2 * model.frame.height, 2 * model.frame.width)
     mean_face = model.render(np.zeros(model.n_params), size=hw)
@@ -122,29 +145,29 @@ def write_aam_report(model, directory, *, errors=None, title: str = "Appearance 
                    data={"sigmas": list(sigmas), "sd": np.sqrt(model.eigenvalues[: len(rows)]),
                          "variance_ratio": model.variance_ratio[: len(rows)]})
 
-    # -- reconstruction errors
-    if errors:
-        rep.add_heading("Reconstruction errors")
-        keys = [k for k, v in errors.items() if np.ndim(v) == 1]
-        fig, axes = new_figure(1, len(keys), figsize=(4.2 * len(keys), 3.4), squeeze=False)
-        summary = {}
-        for ax, k in zip(axes[0], keys):
-            v = np.asarray(errors[k], np.float64)
-            v = v[np.isfinite(v)]
-            ax.hist(v, bins=min(40, max(5, v.size // 3)), color="tab:blue", alpha=0.8)
-            med = float(np.median(v))
-            ax.axvline(med, color="k", ls="--", lw=1)
-            unit = "px" if "shape" in k else "grey levels"
-            ax.set_title(f"{k}: median {med:.2f} {unit}", fontsize=9)
-            ax.set_xlabel(unit)
-            ax.set_ylabel("samples")
-            summary[k] = {"n": int(v.size), "mean": float(v.mean()), "median": med,
-                          "p90": float(np.percentile(v, 90)), "max": float(v.max()),
-                          "rms": float(np.sqrt(np.mean(v**2)))}
-        rep.add_figure("errors", fig, "Distribution of the per-sample reconstruction errors.",
-                       data={k: np.asarray(errors[k], np.float64) for k in keys})
-        rep.add_json("errors", summary)
-        rep.add_table("error_summary", [[k, s["n"], s["mean"], s["median"], s["p90"], s["max"]]
-                                        for k, s in summary.items()],
-                      header=["error", "n", "mean", "median", "p90", "max"])
-    return rep.write()
+
+def _add_errors(rep, errors) -> None:
+    """A histogram of each per-sample error of ``errors`` (its 1-D arrays) and their summary."""
+    rep.add_heading("Reconstruction errors")
+    keys = [k for k, v in errors.items() if np.ndim(v) == 1]
+    fig, axes = new_figure(1, len(keys), figsize=(4.2 * len(keys), 3.4), squeeze=False)
+    summary = {}
+    for ax, k in zip(axes[0], keys):
+        v = np.asarray(errors[k], np.float64)
+        v = v[np.isfinite(v)]
+        ax.hist(v, bins=min(40, max(5, v.size // 3)), color="tab:blue", alpha=0.8)
+        med = float(np.median(v))
+        ax.axvline(med, color="k", ls="--", lw=1)
+        unit = "px" if "shape" in k else "grey levels"
+        ax.set_title(f"{k}: median {med:.2f} {unit}", fontsize=9)
+        ax.set_xlabel(unit)
+        ax.set_ylabel("samples")
+        summary[k] = {"n": int(v.size), "mean": float(v.mean()), "median": med,
+                      "p90": float(np.percentile(v, 90)), "max": float(v.max()),
+                      "rms": float(np.sqrt(np.mean(v**2)))}
+    rep.add_figure("errors", fig, "Distribution of the per-sample reconstruction errors.",
+                   data={k: np.asarray(errors[k], np.float64) for k in keys})
+    rep.add_json("errors", summary)
+    rep.add_table("error_summary", [[k, s["n"], s["mean"], s["median"], s["p90"], s["max"]]
+                                    for k, s in summary.items()],
+                  header=["error", "n", "mean", "median", "p90", "max"])

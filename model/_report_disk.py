@@ -104,14 +104,43 @@ def mixture_betweenness(disk: ControlDisk, activations, *, names=None, min_share
     Returns
     -------
     rows : list of dict
-        ``a``, ``b``, ``n`` samples, ``between`` share, ``arc_deg``.
+        Per pair: ``a``, ``b``, ``n`` samples, ``between`` share, ``in_component_sector`` (share placed in
+        a sector both of whose directions are made of ``a`` and ``b``), ``between_any`` (share between
+        any direction of ``a`` and any of ``b``), ``arc_deg`` and ``adjacent`` (no direction inside the arc).
     """
     act = np.asarray(activations, dtype=np.float64)
     names = list(names) if names is not None else [str(i) for i in range(act.shape[1])]
     pur = direction_purity(disk, act, names=names)
-    # an expression's direction: among the directions it dominates, the one whose extreme is purest in it
+    angle_of = _expression_angles(disk, act, names, pur)
+    tot = act.sum(1)
+    share = act / np.maximum(tot, 1e-300)[:, None]
+    tol = np.radians(tol_deg)
+    rows = []
+    for ia in range(act.shape[1]):
+        for ib in range(ia + 1, act.shape[1]):
+            a, b = names[ia], names[ib]
+            if a not in angle_of or b not in angle_of:
+                continue
+            sel = _two_expression_samples(share, tot, ia, ib, min_share=min_share, min_total=min_total)
+            if sel.sum() < 3:
+                continue
+            xy, _ = disk.locate(disk.params[sel])
+            phi = np.mod(np.arctan2(xy[:, 1], xy[:, 0]), 2 * np.pi)
+            lo, width = _shorter_arc(angle_of[a], angle_of[b])
+            # expressions may own several directions
+            angs_a = [float(disk.angles[r["direction"]]) for r in pur if r["expression"] == a]
+            angs_b = [float(disk.angles[r["direction"]]) for r in pur if r["expression"] == b]
+            rows.append({"a": a, "b": b, "n": int(sel.sum()), "between": float(_on_arc(phi, lo, width, tol).mean()),
+                         "in_component_sector": float(_in_component_sector(disk, act, phi, ia, ib, tol).mean()),
+                         "between_any": float(_between_any(phi, angs_a, angs_b, tol).mean()),
+                         "arc_deg": float(np.degrees(width)), "adjacent": _arc_is_free(disk.angles, lo, width)})
+    return rows
+
+
+def _expression_angles(disk, act, names, purity) -> dict:
+    """``{expression: disk angle}``: among the directions it dominates, the one whose extreme is purest in it."""
     angle_of, best = {}, {}
-    for r in pur:
+    for r in purity:
         e = r["expression"]
         if e is None:
             continue
@@ -120,52 +149,57 @@ def mixture_betweenness(disk: ControlDisk, activations, *, names=None, min_share
         if e not in best or score > best[e]:
             best[e] = score
             angle_of[e] = float(disk.angles[r["direction"]])
-    tot = act.sum(1)
-    share = act / np.maximum(tot, 1e-300)[:, None]
-    rows = []
-    for ia in range(act.shape[1]):
-        for ib in range(ia + 1, act.shape[1]):
-            a, b = names[ia], names[ib]
-            if a not in angle_of or b not in angle_of:
-                continue
-            others = np.delete(share, [ia, ib], axis=1).max(1) if act.shape[1] > 2 else np.zeros(len(act))
-            sel = (share[:, ia] >= min_share) & (share[:, ib] >= min_share) & (tot >= min_total) & (others < min_share)
-            if sel.sum() < 3:
-                continue
-            xy, _ = disk.locate(disk.params[sel])
-            phi = np.mod(np.arctan2(xy[:, 1], xy[:, 0]), 2 * np.pi)
-            pa, pb = angle_of[a], angle_of[b]
-            d = np.mod(pb - pa, 2 * np.pi)
-            lo, width = (pa, d) if d <= np.pi else (pb, 2 * np.pi - d)
-            tol = np.radians(tol_deg)
-            inside = np.mod(phi - lo + tol, 2 * np.pi) <= width + 2 * tol
-            # the sector the sample is placed in: are both bounding directions made of a or b?
-            ext_act = act[disk.extreme_indices]
-            ext_share = ext_act / np.maximum(ext_act.sum(1, keepdims=True), 1e-12)
-            comp = (ext_share[:, ia] + ext_share[:, ib]) >= 0.5
-            order, starts, widths = disk._sectors()
-            rel = np.mod(phi[:, None] - starts[None], 2 * np.pi)
-            sec = np.argmin(np.where(rel < widths[None] + 1e-12, rel, np.inf), axis=1)
-            lo_dir, hi_dir = order[sec], order[(sec + 1) % len(order)]
-            near_end = np.where(np.mod(phi - starts[sec], 2 * np.pi) <= widths[sec] / 2, lo_dir, hi_dir)
-            in_sector = (comp[lo_dir] & comp[hi_dir]) | (comp[near_end] & (np.minimum(
-                np.mod(phi - starts[sec], 2 * np.pi), np.mod(starts[sec] + widths[sec] - phi, 2 * np.pi)) <= tol))
-            # between any direction of a and any direction of b (expressions may own several directions)
-            angs_a = [float(disk.angles[r["direction"]]) for r in pur if r["expression"] == a]
-            angs_b = [float(disk.angles[r["direction"]]) for r in pur if r["expression"] == b]
-            any_between = np.zeros(len(phi), dtype=bool)
-            for qa in angs_a:
-                for qb in angs_b:
-                    dd = np.mod(qb - qa, 2 * np.pi)
-                    l2, w2 = (qa, dd) if dd <= np.pi else (qb, 2 * np.pi - dd)
-                    any_between |= np.mod(phi - l2 + tol, 2 * np.pi) <= w2 + 2 * tol
-            others_on_arc = np.mod(np.mod(disk.angles, 2 * np.pi) - lo, 2 * np.pi)
-            adjacent = not ((others_on_arc > 1e-9) & (others_on_arc < width - 1e-9)).any()
-            rows.append({"a": a, "b": b, "n": int(sel.sum()), "between": float(inside.mean()),
-                         "in_component_sector": float(in_sector.mean()),
-                         "between_any": float(any_between.mean()),
-                         "arc_deg": float(np.degrees(width)), "adjacent": bool(adjacent)})
-    return rows
+    return angle_of
+
+
+def _two_expression_samples(share, tot, ia, ib, *, min_share, min_total) -> np.ndarray:
+    """(N,) bool: samples mixing expressions ``ia`` and ``ib`` (each >= ``min_share``), no other >= ``min_share``."""
+    others = np.delete(share, [ia, ib], axis=1).max(1) if share.shape[1] > 2 else np.zeros(len(share))
+    return (share[:, ia] >= min_share) & (share[:, ib] >= min_share) & (tot >= min_total) & (others < min_share)
+
+
+def _shorter_arc(pa, pb) -> tuple[float, float]:
+    """``(start, width)`` of the shorter arc between the angles ``pa`` and ``pb`` (radians)."""
+    d = np.mod(pb - pa, 2 * np.pi)
+    return (pa, d) if d <= np.pi else (pb, 2 * np.pi - d)
+
+
+def _on_arc(phi, lo, width, tol) -> np.ndarray:
+    """(M,) bool: angles ``phi`` on the arc ``[lo, lo + width]``, widened by ``tol`` at both ends."""
+    return np.mod(phi - lo + tol, 2 * np.pi) <= width + 2 * tol
+
+
+def _between_any(phi, angles_a, angles_b, tol) -> np.ndarray:
+    """(M,) bool: ``phi`` on the shorter arc between any angle of ``angles_a`` and any of ``angles_b``."""
+    out = np.zeros(len(phi), dtype=bool)
+    for qa in angles_a:
+        for qb in angles_b:
+            out |= _on_arc(phi, *_shorter_arc(qa, qb), tol)
+    return out
+
+
+def _in_component_sector(disk, act, phi, ia, ib, tol) -> np.ndarray:
+    """(M,) bool: the sector ``phi`` is placed in has both bounding directions made of expressions ``ia``, ``ib``.
+
+    A direction is made of them when they hold at least half its extreme's activation; within ``tol`` of a
+    direction, that direction alone decides.
+    """
+    ext_act = act[disk.extreme_indices]
+    ext_share = ext_act / np.maximum(ext_act.sum(1, keepdims=True), 1e-12)
+    comp = (ext_share[:, ia] + ext_share[:, ib]) >= 0.5
+    order, starts, widths = disk._sectors()
+    rel = np.mod(phi[:, None] - starts[None], 2 * np.pi)
+    sec = np.argmin(np.where(rel < widths[None] + 1e-12, rel, np.inf), axis=1)
+    lo_dir, hi_dir = order[sec], order[(sec + 1) % len(order)]
+    near_end = np.where(np.mod(phi - starts[sec], 2 * np.pi) <= widths[sec] / 2, lo_dir, hi_dir)
+    return (comp[lo_dir] & comp[hi_dir]) | (comp[near_end] & (np.minimum(
+        np.mod(phi - starts[sec], 2 * np.pi), np.mod(starts[sec] + widths[sec] - phi, 2 * np.pi)) <= tol))
+
+
+def _arc_is_free(angles, lo, width) -> bool:
+    """No direction of ``angles`` strictly inside the arc ``[lo, lo + width]``: its ends are neighbours."""
+    on_arc = np.mod(np.mod(angles, 2 * np.pi) - lo, 2 * np.pi)
+    return bool(not ((on_arc > 1e-9) & (on_arc < width - 1e-9)).any())
 
 
 def mixture_summary(rows) -> dict:
@@ -474,54 +508,108 @@ def write_disk_report(directory, disk: ControlDisk, *, model=None, activations=N
     rep = Report(directory, title)
     for text, href in (links or {}).items():
         rep.add_link(text, href)
-    labels = None
-    names = list(expression_names) if expression_names is not None else None
-    purity = mixtures = None
-    if activations is not None:
-        act = np.asarray(activations, dtype=float)
-        labels = np.where(act.max(1) > 0.15, act.argmax(1), -1)
-        names = names or [str(i) for i in range(act.shape[1])]
-        purity = direction_purity(disk, act, names=names)
-        mixtures = mixture_betweenness(disk, act, names=names)
-    dir_names = [r["expression"] for r in purity] if purity else None
+    labels, names, purity, mixtures = _known_expressions(disk, activations, expression_names)
+    _add_space(rep, disk, labels=labels, names=names)
+    if model is not None:
+        _add_neutral(rep, disk, model)
+    _add_hull(rep, disk)
+    _add_tour(rep, disk, model, face_size=face_size,
+              direction_names=[r["expression"] for r in purity] if purity else None)
+    if model is not None:
+        _add_faces(rep, disk, model, grid=grid, face_size=face_size, path_waypoints=path_waypoints)
+    _add_continuity(rep, disk)
+    res = disk.residuals()
+    cont = disk.continuity()
+    _add_disk_tables(rep, disk, res, cont, purity)
+    if mixtures:
+        _add_mixture_tables(rep, mixtures)
+    if extra and "key_expression_claim" in extra:
+        _add_key_expression_tables(rep, extra["key_expression_claim"])
+    _table(rep, "notes", "Notes", [{"note": n} for n in disk.notes] or [{"note": "none"}])
+    rep.add_json("report", _report_json(disk, res, cont, purity, mixtures, summary=summary, extra=extra))
+    out = rep.write()
+    return Path(out) if out is not None else directory / "index.html"
 
+
+def _known_expressions(disk, activations, expression_names):
+    """The sample actor's labels and the purity and mixture rows (all None without ``activations``).
+
+    Returns
+    -------
+    labels : (N,) ndarray of int or None
+        Each sample's dominant expression, -1 below 0.15 (neutral).
+    names : list of str or None
+    purity : list of dict or None
+        :func:`direction_purity`.
+    mixtures : list of dict or None
+        :func:`mixture_betweenness`.
+    """
+    names = list(expression_names) if expression_names is not None else None
+    if activations is None:
+        return None, names, None, None
+    act = np.asarray(activations, dtype=float)
+    labels = np.where(act.max(1) > 0.15, act.argmax(1), -1)
+    names = names or [str(i) for i in range(act.shape[1])]
+    return labels, names, direction_purity(disk, act, names=names), mixture_betweenness(disk, act, names=names)
+
+
+def _add_space(rep, disk, *, labels, names):
+    """Figure 3, coloured by the known expressions when ``labels`` are given."""
     neutral_txt = (f"sample {disk.neutral_index}" if disk.neutral_index >= 0 else "a given vector")
     rep.add_figure("fig3_space", fig_space(disk, labels=labels, label_names=names),
                    f"Figure 3. Samples in the first three appearance dimensions; neutral ({neutral_txt}; "
                    f"{disk.notes[0] if disk.notes else ''}) marked by the star."
                    + (" Colours: dominant known expression (grey: neutral)." if labels is not None else
                       " Colour: distance from neutral."))
-    if model is not None:
-        rule = disk.notes[0] if disk.notes and disk.notes[0].startswith("neutral") else "neutral"
-        rep.add_image("neutral", np.asarray(model.render(disk.neutral, size=(192, 192))),
-                      f"The neutral face (the disk's centre): {rule}.")
+
+
+def _add_neutral(rep, disk, model):
+    """The neutral face, rendered by ``model``."""
+    rule = disk.notes[0] if disk.notes and disk.notes[0].startswith("neutral") else "neutral"
+    rep.add_image("neutral", np.asarray(model.render(disk.neutral, size=(192, 192))),
+                  f"The neutral face (the disk's centre): {rule}.")
+
+
+def _add_hull(rep, disk):
+    """Figure 4."""
     rep.add_figure("fig4_hull", fig_hull(disk),
                    f"Figure 4. Left: the {len(disk.hull_indices)} samples on the convex hull of the first {disk.k} "
                    f"dimensions. Right: the {disk.n_directions} dominant directions (mean-shift modes over the hull "
                    f"samples' directions, bandwidth {disk.bandwidth:.3f} rad), neutral -> extreme.")
+
+
+def _add_tour(rep, disk, model, *, face_size, direction_names):
+    """Figure 5, with a face at each extreme when ``model`` is given."""
     thumbs = disk.synthesize(model, disk.direction_xy, size=face_size) if model is not None else None
-    rep.add_figure("fig5_tour", fig_tour(disk, thumbs, direction_names=dir_names),
+    rep.add_figure("fig5_tour", fig_tour(disk, thumbs, direction_names=direction_names),
                    f"Figure 5. Left: the optimal travelling-salesman tour over the directions' angles (cost "
                    f"{disk.tour_cost:.4f} rad, lower bound {disk.tour_lower_bound:.4f}, gap {disk.tour_gap:.2e}, "
                    f"{disk.tour_method}, proven optimal: {disk.tour_proven_optimal}). Right: the directions on the "
                    "disk in tour order" + (", each with the face synthesized at its extreme (radius 1)."
                                            if thumbs is not None else "."))
-    strip_faces = None
-    if model is not None:
-        rep.add_figure("fig6_grid", fig_grid(disk, model, n=grid, size=face_size),
-                       "Figure 6. Faces synthesized over the disk: every grid point inside the unit disk through CM2 "
-                       "and the appearance model. Centre: neutral; rim: full intensity.")
-        wp = default_path(disk) if path_waypoints is None else np.asarray(path_waypoints, float)
-        fig7, strip_faces = fig_strip(disk, model, wp, size=(face_size[0] + 16, face_size[1] + 16))
-        rep.add_figure("fig7_strip", fig7, "Figure 7. Frames along a path through the disk (left: the path).")
+
+
+def _add_faces(rep, disk, model, *, grid, face_size, path_waypoints):
+    """Figures 6 (faces over the disk) and 7 (frames along a path)."""
+    rep.add_figure("fig6_grid", fig_grid(disk, model, n=grid, size=face_size),
+                   "Figure 6. Faces synthesized over the disk: every grid point inside the unit disk through CM2 "
+                   "and the appearance model. Centre: neutral; rim: full intensity.")
+    wp = default_path(disk) if path_waypoints is None else np.asarray(path_waypoints, float)
+    fig7, _ = fig_strip(disk, model, wp, size=(face_size[0] + 16, face_size[1] + 16))
+    rep.add_figure("fig7_strip", fig7, "Figure 7. Frames along a path through the disk (left: the path).")
+
+
+def _add_continuity(rep, disk):
+    """The continuity figure: TPS against piecewise linear, and the smoothing's cross-validation."""
     rep.add_figure("continuity", fig_continuity(disk),
                    "Continuity: the rate of change of the appearance along circles of the disk for the TPS (CM2) "
                    "and a piecewise-linear mapping (linear in polar coordinates between neighbouring directions, "
                    "exact at the anchors); the piecewise-linear one jumps at every direction (a kink in the "
                    "expression's motion), the TPS varies smoothly. Right: the smoothing's cross-validation.")
 
-    res = disk.residuals()
-    cont = disk.continuity()
+
+def _add_disk_tables(rep, disk, res, cont, purity):
+    """The tour, directions, residuals and continuity tables, and purity when known."""
     _table(rep, "tour", "Tour", [
         {"directions": disk.n_directions, "tour": " ".join(map(str, disk.tour)), "cost_rad": round(disk.tour_cost, 5),
          "lower_bound_rad": round(disk.tour_lower_bound, 5), "gap": f"{disk.tour_gap:.2e}",
@@ -538,30 +626,36 @@ def write_disk_report(directory, disk: ControlDisk, *, model=None, activations=N
                                                        for k, v in cont.items()])
     if purity:
         _table(rep, "purity", "Purity: dominant known expression among each direction's 30 nearest samples", purity)
-    if mixtures:
-        ms = mixture_summary(mixtures)
-        _table(rep, "mixture_summary", "Mixtures placed between their two components (sample-weighted); a circle "
-               "makes each direction the neighbour of two others only, so pairs with other directions between them "
-               "cannot all be between", [{"pairs": k, **v} for k, v in ms.items()])
-        _table(rep, "mixtures", "Mixtures: share of two-expression samples placed between the two directions", mixtures)
-    if extra and "key_expression_claim" in extra:
-        kc = dict(extra["key_expression_claim"])
-        images = kc.pop("images", None)
-        _table(rep, "key_expressions", "Key expressions (A-database): share of the database's modelled variance "
-               "that the span of the key expressions misses (key), against the best linear model of the same rank "
-               "(pca) and as many random samples (random)", [kc])
-        if images and "full" in images:
-            _table(rep, "key_expressions_images",
-                   f"The claim on images: appearance models trained on the {images['n_key']} key frames, on as many "
-                   f"random frames, and on all frames, projecting the same {images['n_eval']} frames (RMS shape "
-                   "error in pixels, RMS texture error in grey levels)",
-                   [{"model": k, **images[k]} for k in ("full", "key", "random") if k in images])
-    _table(rep, "notes", "Notes", [{"note": n} for n in disk.notes] or [{"note": "none"}])
-    figures = {"summary": summary, "residuals": res, "continuity": cont, "purity": purity, "mixtures": mixtures,
-               "mixture_summary": mixture_summary(mixtures) if mixtures else None,
-               "smoothing": {"chosen": disk.smoothing, "grid": list(map(float, disk.cv_smoothing)),
-                             "cv_error": list(map(float, disk.cv_error))},
-               "placed_fraction": disk.placed_fraction, "notes": disk.notes, **(extra or {})}
-    rep.add_json("report", figures)
-    out = rep.write()
-    return Path(out) if out is not None else directory / "index.html"
+
+
+def _add_mixture_tables(rep, mixtures):
+    """The mixture summary and the per-pair mixture table."""
+    ms = mixture_summary(mixtures)
+    _table(rep, "mixture_summary", "Mixtures placed between their two components (sample-weighted); a circle "
+           "makes each direction the neighbour of two others only, so pairs with other directions between them "
+           "cannot all be between", [{"pairs": k, **v} for k, v in ms.items()])
+    _table(rep, "mixtures", "Mixtures: share of two-expression samples placed between the two directions", mixtures)
+
+
+def _add_key_expression_tables(rep, claim):
+    """The key-expression claim (:func:`model._disk.key_expression_reconstruction`), and on images when measured."""
+    kc = dict(claim)
+    images = kc.pop("images", None)
+    _table(rep, "key_expressions", "Key expressions (A-database): share of the database's modelled variance "
+           "that the span of the key expressions misses (key), against the best linear model of the same rank "
+           "(pca) and as many random samples (random)", [kc])
+    if images and "full" in images:
+        _table(rep, "key_expressions_images",
+               f"The claim on images: appearance models trained on the {images['n_key']} key frames, on as many "
+               f"random frames, and on all frames, projecting the same {images['n_eval']} frames (RMS shape "
+               "error in pixels, RMS texture error in grey levels)",
+               [{"model": k, **images[k]} for k in ("full", "key", "random") if k in images])
+
+
+def _report_json(disk, res, cont, purity, mixtures, *, summary, extra) -> dict:
+    """The ``report`` entry of report.json: the summary, every figure's numbers, then ``extra``."""
+    return {"summary": summary, "residuals": res, "continuity": cont, "purity": purity, "mixtures": mixtures,
+            "mixture_summary": mixture_summary(mixtures) if mixtures else None,
+            "smoothing": {"chosen": disk.smoothing, "grid": list(map(float, disk.cv_smoothing)),
+                          "cv_error": list(map(float, disk.cv_error))},
+            "placed_fraction": disk.placed_fraction, "notes": disk.notes, **(extra or {})}

@@ -21,10 +21,9 @@ def frame_image(k: int) -> np.ndarray:
 
 def base_shape() -> np.ndarray:
     """A 68-point (x, y) shape inside the 80x60 frames (the sample actor's base face, scaled)."""
-    from facedisk.annotate._edit import template_shape
     from facedisk.capture import get_scheme
 
-    t = template_shape(get_scheme("ibug68"), 68)
+    t = get_scheme("ibug68").template_shape
     t = (t - t.min(0)) / np.ptp(t, axis=0)
     return t * [40.0, 40.0] + [20.0, 10.0]
 

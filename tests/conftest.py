@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -28,6 +30,53 @@ def sample_dir() -> Path:
     if not (SAMPLE_DIR / "sample_actor.mp4").is_file():
         pytest.skip(f"sample actor not found in {SAMPLE_DIR}")
     return SAMPLE_DIR
+
+
+SHORT_SAMPLE_FRAMES = 640  # holds 7 of the 20 bootstrap frames
+
+
+@pytest.fixture(scope="session")
+def short_sample(sample_dir, tmp_path_factory):
+    """A copy of the sample actor's first frames (video, truth, the bootstrap .pts among them)."""
+    import cv2
+
+    out = tmp_path_factory.mktemp("sample")
+    cap = cv2.VideoCapture(str(sample_dir / "sample_actor.mp4"))
+    writer = None
+    for _ in range(SHORT_SAMPLE_FRAMES):
+        ok, frame = cap.read()
+        assert ok
+        if writer is None:
+            h, w = frame.shape[:2]
+            writer = cv2.VideoWriter(str(out / "sample_actor.mp4"), cv2.VideoWriter_fourcc(*"MJPG"), 25, (w, h))
+        writer.write(frame)
+    writer.release()
+    cap.release()
+    with np.load(sample_dir / "sample_actor_truth.npz") as z:
+        truth = {k: z[k] for k in z.files}
+    for k in ("landmarks", "activations", "pose"):
+        truth[k] = truth[k][:SHORT_SAMPLE_FRAMES]
+    np.savez(out / "sample_actor_truth.npz", **truth)
+    (out / "bootstrap").mkdir()
+    for pts in sorted((sample_dir / "bootstrap").glob("frame_*.pts")):
+        if int(pts.stem.split("_")[1]) < SHORT_SAMPLE_FRAMES:
+            shutil.copy(pts, out / "bootstrap" / pts.name)
+    return out
+
+
+@pytest.fixture(scope="session")
+def drawn_bundle(tmp_path_factory) -> Path:
+    """A small bundle built from the drawn-face session of test_cli_build (a few seconds)."""
+    from test_cli_build import make_session
+
+    from facedisk.cli import main
+
+    d = tmp_path_factory.mktemp("drawn_bundle")
+    session, _ = make_session(d, n=160)
+    out = d / "bundle.h5"
+    assert main(["build", str(session), "--out", str(out), "--size", "48", "--no-claim",
+                 "--neutral-frame", "3"]) == 0
+    return out
 
 
 _PROBE = "from qtpy.QtWidgets import QApplication; app = QApplication([]); print('ok')"

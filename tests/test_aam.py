@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from facedisk.model import AppearanceModel, ReferenceFrame, ShapeModel, TextureModel, warp_from_reference
+from facedisk.model import (AppearanceModel, ReferenceFrame, ShapeModel, TextureModel, similarity_align,
+                            warp_from_reference)
 from facedisk.model._procrustes import apply_similarity
 
 from _aam_data import talking_face
@@ -331,3 +332,94 @@ def test_pca_helpers():
     s = np.linalg.svd(D, compute_uv=False)
     assert_allclose(w, s**2, rtol=1e-10)
     assert_allclose(scores @ Vt, D, atol=1e-10)
+
+
+def _similarity_rows(mean):
+    """(4, 2P) similarity motions of a (P, 2) shape: scale, rotation, x and y translation."""
+    P = mean.shape[0]
+    rot = np.stack([-mean[:, 1], mean[:, 0]], axis=1)
+    return np.stack([mean.ravel(), rot.ravel(), np.tile([1.0, 0.0], P), np.tile([0.0, 1.0], P)])
+
+
+def test_shape_model_given_mean_orthogonal_and_exact_count():
+    rng = np.random.default_rng(3)
+    base = rng.normal(size=(12, 2)) * 40
+    modes = rng.normal(size=(3, 24))
+    shapes = []
+    for i in range(9):
+        s = base + (rng.normal(size=3) * [3.0, 2.0, 1.0] @ modes).reshape(12, 2)
+        a = rng.uniform(-0.2, 0.2)
+        R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]) * rng.uniform(0.8, 1.2)
+        shapes.append(s @ R.T + rng.uniform(-20, 20, 2))
+    shapes = np.asarray(shapes)
+    ref = base * 3.0 + 7.0  # any scale and place: the model centres it and scales it to unit norm
+    unit = (ref - ref.mean(axis=0)) / np.linalg.norm(ref - ref.mean(axis=0))
+    sim = _similarity_rows(unit)
+    m = ShapeModel.from_estimate(shapes, mean=ref, orthogonal_to=sim, n_components=5)
+    assert_allclose(m.mean, unit, atol=1e-12)
+    assert m.n_components == 5  # exactly the count asked for, whatever the share of variance
+    assert_allclose(m.components @ m.components.T, np.eye(5), atol=1e-10)
+    assert np.abs(m.components @ sim.T).max() < 1e-10  # no similarity motion in the modes
+    assert np.all(np.diff(m.eigenvalues) <= 0)
+    # the deviations are measured from the given mean, after one similarity per shape
+    T = [similarity_align(s, unit) for s in shapes]
+    D = np.stack([s @ t[:, :2].T + t[:, 2] for s, t in zip(shapes, T)]).reshape(9, -1) - unit.ravel()
+    Q = np.linalg.qr(sim.T)[0]
+    D -= (D @ Q) @ Q.T
+    assert_allclose(m.total_variance, np.sum(D * D) / 8, rtol=1e-10)
+    sv = np.linalg.svd(D, compute_uv=False)
+    assert_allclose(m.eigenvalues, sv[:5] ** 2 / 8, rtol=1e-8)
+    # more modes asked than the data holds: all there are; two samples are enough with n_components
+    assert ShapeModel.from_estimate(shapes[:4], mean=ref, n_components=10).n_components == 4
+    assert ShapeModel.from_estimate(shapes[:2], mean=ref, n_components=3).n_components == 2
+    with pytest.raises(ValueError, match="shapes: need at least 3"):
+        ShapeModel.from_estimate(shapes[:2], mean=ref)
+    with pytest.raises(ValueError, match="n_components: expected at least 1"):
+        ShapeModel.from_estimate(shapes, n_components=0)
+    with pytest.raises(ValueError, match="max_components: give n_components or max_components"):
+        ShapeModel.from_estimate(shapes, n_components=2, max_components=2)
+    with pytest.raises(ValueError, match=r"mean: expected a finite \(12, 2\)"):
+        ShapeModel.from_estimate(shapes, mean=ref[:5])
+    with pytest.raises(ValueError, match=r"orthogonal_to: expected finite \(K, 24\)"):
+        ShapeModel.from_estimate(shapes, orthogonal_to=sim[:, :10])
+
+
+def test_texture_model_orthogonal_float64_and_exact_count(tmp_path):
+    rng = np.random.default_rng(4)
+    n, M = 15, 200
+    mean = rng.uniform(50, 200, M)
+    modes = np.linalg.qr(rng.normal(size=(M, 4)))[0].T
+    gain, bias = rng.uniform(0.7, 1.3, n), rng.uniform(-20, 20, n)
+    tex = (gain[:, None] * (mean + (rng.normal(size=(n, 4)) * [30, 20, 10, 5]) @ modes) + bias[:, None])
+    tex = tex.astype(np.float32)
+    a0 = tex.astype(np.float64).mean(axis=0)
+    left_out = np.stack([np.ones(M), a0])
+    m = TextureModel.from_estimate(tex, normalise="none", n_components=3, orthogonal_to=left_out,
+                                   dtype=np.float64)
+    assert m.mean.dtype == np.float64 and m.components.dtype == np.float64
+    assert_allclose(m.mean, a0, rtol=1e-12)
+    assert m.n_components == 3
+    assert np.abs(m.components @ np.linalg.qr(left_out.T)[0]).max() < 1e-10
+    # float64 PCA of the centred textures projected off the left-out span, as an SVD gives it
+    Q = np.linalg.qr(left_out.T)[0]
+    R = tex.astype(np.float64) - a0
+    R -= (R @ Q) @ Q.T
+    sv = np.linalg.svd(R, compute_uv=False)
+    assert_allclose(m.total_variance, np.sum(R * R) / (n - 1), rtol=1e-10)
+    assert_allclose(m.eigenvalues, sv[:3] ** 2 / (n - 1), rtol=1e-9)
+    assert_allclose(m.params, R @ m.components.T, atol=1e-8 * sv[0])
+    # randomized PCA and the streamed covariance leave out the same span
+    for kw in ({"svd": "randomized"}, {"svd": "exact", "memory_limit": 1}):
+        r = TextureModel.from_estimate(tex, normalise="none", n_components=3, orthogonal_to=left_out, **kw)
+        assert_allclose(r.total_variance, m.total_variance, rtol=1e-5)
+        assert_allclose(r.eigenvalues, m.eigenvalues, rtol=1e-4)
+        assert np.abs(r.components.astype(np.float64) @ Q).max() < 1e-5
+    assert TextureModel.from_estimate(tex, normalise="none", n_components=0).n_components == 0
+    with h5py.File(tmp_path / "t.h5", "w") as f:
+        m.save(f.create_group("t"))
+    with h5py.File(tmp_path / "t.h5", "r") as f:
+        back = TextureModel.load(f["t"])
+    assert back.components.dtype == np.float64
+    assert_allclose(back.components, m.components, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="n_components: expected at least 0"):
+        TextureModel.from_estimate(tex, n_components=-1)

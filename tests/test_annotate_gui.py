@@ -20,7 +20,7 @@ pytestmark = GUI_MARKS
 @pytest.fixture
 def workstation(qt_display, tmp_path):
     """``(viewer, widget, path, shapes, asked)`` on the planted session; closed afterwards."""
-    from facedisk.annotate._viewer import _open_viewer
+    from facedisk.annotate import open_workstation
 
     path, shapes = make_session(tmp_path)
     asked = []
@@ -30,7 +30,7 @@ def workstation(qt_display, tmp_path):
         asked.append(msg)
         return answers.pop(0) if answers else False
 
-    viewer, widget = _open_viewer(path, show=False, user="carol", confirm=confirm)
+    viewer, widget = open_workstation(path, show=False, user="carol", confirm=confirm)
     widget._answers = answers
     try:
         yield viewer, widget, path, shapes, asked
@@ -306,7 +306,7 @@ def test_correct_retrain_and_track_on_the_sample_actor(qt_display, sample_dir, t
     retrain and track again; the correction is kept and becomes training data."""
     import cv2
 
-    from facedisk.annotate._viewer import _open_viewer
+    from facedisk.annotate import open_workstation
     from facedisk.capture import Session, Status
 
     truth = np.load(sample_dir / "sample_actor_truth.npz", allow_pickle=False)["landmarks"]
@@ -325,7 +325,7 @@ def test_correct_retrain_and_track_on_the_sample_actor(qt_display, sample_dir, t
     anchors = [0, 80, 160, 239]
     with Session.create(path, video=clip, scheme="ibug68") as s:
         s.set_landmarks(anchors, truth[anchors], status=Status.MANUAL, source="user:test")
-    viewer, widget = _open_viewer(path, show=False, user="carol", confirm=lambda m: False)
+    viewer, widget = open_workstation(path, show=False, user="carol", confirm=lambda m: False)
     try:
         widget.track_btn.click()
         _wait(widget)

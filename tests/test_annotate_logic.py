@@ -1,5 +1,6 @@
-"""annotate's Qt-free logic: conversions, navigation, colours, edits and undo, the lazy video,
-the reader and the CLI wiring. No viewer, no Qt."""
+"""annotate's Qt-free logic: the layers (conversions, colours, edges, the lazy video), navigation,
+the edit controller (edits and undo, the mean shape, the panel's texts, the tracking and suggestion
+jobs), the reader and the CLI wiring. No viewer, no Qt."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
 from _annotate_helpers import N_FRAMES, SIZE, base_shape, frame_image, make_session
-from facedisk.annotate import _edit as _logic
+from facedisk.annotate import _edit, _layers
 from facedisk.capture import Session, Status, get_scheme
 
 # ------------------------------------------------------------------ landmarks <-> Points
@@ -21,28 +22,28 @@ def test_points_round_trip_swaps_xy_and_skips_nan():
     lm = np.full((4, 3, 2), np.nan)
     lm[1] = [[10.0, 20.0], [11.0, 21.0], [12.0, 22.0]]
     lm[3, 2] = [5.5, 7.25]  # a frame with one point only
-    data, frames, points = _logic.landmarks_to_points(lm)
+    data, frames, points = _layers.landmarks_to_points(lm)
     assert data.shape == (4, 3)
     assert_array_equal(frames, [1, 1, 1, 3])
     assert_array_equal(points, [0, 1, 2, 2])
     assert_allclose(data[0], [1, 20.0, 10.0])  # (frame, y, x)
     assert_allclose(data[3], [3, 7.25, 5.5])
-    back = _logic.points_to_landmarks(data, frames, points, n_frames=4, n_points=3)
+    back = _layers.points_to_landmarks(data, frames, points, n_frames=4, n_points=3)
     assert_allclose(back, lm, equal_nan=True)
 
 
 def test_points_to_landmarks_rejects_bad_rows():
     with pytest.raises(ValueError, match="frames, points"):
-        _logic.points_to_landmarks(np.zeros((2, 3)), [0], [0, 1], n_frames=2, n_points=2)
+        _layers.points_to_landmarks(np.zeros((2, 3)), [0], [0, 1], n_frames=2, n_points=2)
     with pytest.raises(ValueError, match="points in"):
-        _logic.points_to_landmarks(np.zeros((1, 3)), [0], [5], n_frames=2, n_points=2)
+        _layers.points_to_landmarks(np.zeros((1, 3)), [0], [5], n_frames=2, n_points=2)
     with pytest.raises(ValueError, match="landmarks"):
-        _logic.landmarks_to_points(np.zeros((3, 2)))
+        _layers.landmarks_to_points(np.zeros((3, 2)))
 
 
 def test_frame_rows():
-    assert_array_equal(_logic.frame_rows([0, 0, 2, 2, 2, 5], 2), [2, 3, 4])
-    assert _logic.frame_rows([0, 1], 7).size == 0
+    assert_array_equal(_layers.frame_rows([0, 0, 2, 2, 2, 5], 2), [2, 3, 4])
+    assert _layers.frame_rows([0, 1], 7).size == 0
 
 
 # ------------------------------------------------------------------ navigation
@@ -58,31 +59,31 @@ def _statuses():
 def test_navigation_masks():
     st, conf = _statuses()
     review = [0, 2, 6, 7]  # 0 is manual: already checked by a person, so not "flagged"
-    assert_array_equal(np.flatnonzero(_logic.navigation_mask(st, kind="flagged", review=review)), [2, 6, 7])
+    assert_array_equal(np.flatnonzero(_edit.navigation_mask(st, kind="flagged", review=review)), [2, 6, 7])
     mask = np.zeros(8, bool)
     mask[[2, 6]] = True
-    assert_array_equal(np.flatnonzero(_logic.navigation_mask(st, kind="flagged", review=mask)), [2, 6])
-    assert_array_equal(np.flatnonzero(_logic.navigation_mask(st, kind="unannotated")), [3, 7])
-    assert_array_equal(np.flatnonzero(_logic.navigation_mask(st, kind="annotated")), [0, 4])
-    low = _logic.navigation_mask(st, kind="low_confidence", confidence=conf, threshold=0.5)
+    assert_array_equal(np.flatnonzero(_edit.navigation_mask(st, kind="flagged", review=mask)), [2, 6])
+    assert_array_equal(np.flatnonzero(_edit.navigation_mask(st, kind="unannotated")), [3, 7])
+    assert_array_equal(np.flatnonzero(_edit.navigation_mask(st, kind="annotated")), [0, 4])
+    low = _edit.navigation_mask(st, kind="low_confidence", confidence=conf, threshold=0.5)
     assert_array_equal(np.flatnonzero(low), [2, 5])
     with pytest.raises(ValueError, match="kind"):
-        _logic.navigation_mask(st, kind="nope")
+        _edit.navigation_mask(st, kind="nope")
     with pytest.raises(ValueError, match="review"):
-        _logic.navigation_mask(st, kind="flagged", review=[9])
+        _edit.navigation_mask(st, kind="flagged", review=[9])
 
 
 def test_next_frame_wraps_and_goes_back():
     mask = np.zeros(10, bool)
     mask[[2, 5, 8]] = True
-    assert _logic.next_frame(2, mask) == 5
-    assert _logic.next_frame(8, mask) == 2  # wraps
-    assert _logic.next_frame(8, mask, wrap=False) is None
-    assert _logic.next_frame(5, mask, direction=-1) == 2
-    assert _logic.next_frame(1, mask, direction=-1) == 8
-    assert _logic.next_frame(0, np.zeros(10, bool)) is None
+    assert _edit.next_frame(2, mask) == 5
+    assert _edit.next_frame(8, mask) == 2  # wraps
+    assert _edit.next_frame(8, mask, wrap=False) is None
+    assert _edit.next_frame(5, mask, direction=-1) == 2
+    assert _edit.next_frame(1, mask, direction=-1) == 8
+    assert _edit.next_frame(0, np.zeros(10, bool)) is None
     with pytest.raises(ValueError, match="direction"):
-        _logic.next_frame(0, mask, direction=2)
+        _edit.next_frame(0, mask, direction=2)
 
 
 # ------------------------------------------------------------------ colours and edges
@@ -90,13 +91,13 @@ def test_next_frame_wraps_and_goes_back():
 
 def test_scheme_colours_follow_groups():
     sch = get_scheme("ibug68")
-    rgba = _logic.scheme_colours(sch, 68)
+    rgba = _layers.scheme_colours(sch, 68)
     assert rgba.shape == (68, 4)
     want = sch.point_colours()
     for i in (0, 20, 30, 40, 50, 65):
         h = want[i]
         assert_allclose(rgba[i, :3], [int(h[1:3], 16) / 255, int(h[3:5], 16) / 255, int(h[5:7], 16) / 255])
-    assert_allclose(_logic.scheme_colours(None, 5)[:, 3], 1.0)
+    assert_allclose(_layers.scheme_colours(None, 5)[:, 3], 1.0)
 
 
 def test_point_colours_by_status():
@@ -105,7 +106,7 @@ def test_point_colours_by_status():
     status = np.array([Status.MANUAL, Status.TRACKED, Status.CORRECTED, Status.REJECTED, Status.NONE])
     frames = np.array([0, 1, 1, 2, 3, 4])
     points = np.array([0, 1, 2, 0, 2, 1])
-    face, border = _logic.point_colours(rgba, status, frames, points)
+    face, border = _layers.point_colours(rgba, status, frames, points)
     assert_allclose(face[:, :3], rgba[points, :3])  # the scheme's hue is kept
     alpha = {Status.MANUAL: 1.0, Status.TRACKED: 0.7, Status.CORRECTED: 1.0, Status.REJECTED: 0.5, Status.NONE: 0.35}
     assert_allclose(face[:, 3], [alpha[Status(int(status[f]))] for f in frames])
@@ -118,19 +119,19 @@ def test_point_colours_by_status():
 def test_edge_vectors_reach_their_endpoints():
     xy = np.array([[1.0, 2.0], [4.0, 6.0], [np.nan, np.nan], [10.0, 1.0]])
     edges = np.array([[0, 1], [1, 2], [1, 3]])
-    v = _logic.edge_vectors(xy, edges, 7)
+    v = _layers.edge_vectors(xy, edges, 7)
     assert v.shape == (2, 2, 3)  # the edge touching the missing point is dropped
     assert_allclose(v[:, 0, 0], 7)
     assert_allclose(v[:, 1, 0], 0)  # stays in its frame
     ends = v[:, 0, 1:] + v[:, 1, 1:]  # (y, x)
     assert_allclose(v[0, 0, 1:], [2.0, 1.0])
     assert_allclose(ends, [[6.0, 4.0], [1.0, 10.0]])
-    v2, kept = _logic.edge_vectors(xy, edges, 7, return_index=True)
+    v2, kept = _layers.edge_vectors(xy, edges, 7, return_index=True)
     assert_allclose(v2, v) and kept.tolist() == [0, 2]
     sch = get_scheme("ibug68")
-    e = _logic.scheme_edges(sch, 68)
+    e = _layers.scheme_edges(sch, 68)
     assert e.shape[1] == 2 and len(e) > 60
-    assert _logic.scheme_edges(None, 68).shape == (0, 2)
+    assert _layers.scheme_edges(None, 68).shape == (0, 2)
 
 
 # ------------------------------------------------------------------ mean shape
@@ -152,16 +153,16 @@ def test_mean_shape_recovers_the_planted_shape_and_places_it_on_the_neighbour():
         status[k] = Status.MANUAL
     lm[8] = base + [3.0, 4.0]
     status[8] = Status.TRACKED  # tracked frames do not enter the mean, but do position it
-    mean = _logic.mean_shape(lm, status)
+    mean = _edit.mean_shape(lm, status)
     c = base - base.mean(0)
     c /= np.linalg.norm(c)
-    from facedisk.model._procrustes import apply_similarity, similarity_align
+    from facedisk.model import apply_similarity, similarity_align
 
     assert_allclose(apply_similarity(similarity_align(mean, c), mean), c, atol=2e-3)
-    placed = _logic.place_shape(mean, lm, status, 9, image_size=SIZE)
+    placed = _edit.place_shape(mean, lm, status, 9, image_size=SIZE)
     assert_allclose(placed, lm[8], atol=0.1)  # nearest frame with landmarks: 8
     empty = np.full((3, 68, 2), np.nan)
-    placed = _logic.place_shape(mean, empty, np.zeros(3, int), 1, image_size=(200, 100))
+    placed = _edit.place_shape(mean, empty, np.zeros(3, int), 1, image_size=(200, 100))
     assert_allclose(placed.mean(0), [100, 50], atol=1e-6)
     assert_allclose(np.ptp(placed[:, 1]), 50, atol=1e-6)
 
@@ -169,13 +170,13 @@ def test_mean_shape_recovers_the_planted_shape_and_places_it_on_the_neighbour():
 def test_mean_shape_without_annotation_uses_the_template():
     lm = np.full((3, 68, 2), np.nan)
     with pytest.raises(ValueError, match="no frame is annotated"):
-        _logic.mean_shape(lm, np.zeros(3, int))
-    t = _logic.template_shape(get_scheme("ibug68"), 68)
-    m = _logic.mean_shape(lm, np.zeros(3, int), template=t)
+        _edit.mean_shape(lm, np.zeros(3, int))
+    t = get_scheme("ibug68").template_shape
+    m = _edit.mean_shape(lm, np.zeros(3, int), template=t)
     assert_allclose(np.linalg.norm(m), 1.0)
-    assert_allclose(m, (t - t.mean(0)) / np.linalg.norm(t - t.mean(0)))
-    ell = _logic.template_shape(get_scheme("imm58"), 58)
-    assert ell.shape == (58, 2) and np.all(np.isfinite(ell))
+    assert_allclose(m, t, atol=1e-12)  # the template is centred and of unit size already
+    with pytest.raises(ValueError, match="template: expected shape"):
+        _edit.mean_shape(lm, np.zeros(3, int), template=get_scheme("imm58").template_shape)
 
 
 # ------------------------------------------------------------------ edits on a real session
@@ -191,7 +192,7 @@ def test_edit_on_empty_frame_is_manual_and_on_tracked_is_corrected(tmp_path):
     path, shapes = make_session(tmp_path)
     new = base_shape() + [0.25, -1.5]
     with Session.open(path, "r+") as s:
-        c = _logic.EditController(s, user="bob")
+        c = _edit.EditController(s, user="bob")
         e = c.apply_edit(8, new)  # frame 8 had nothing
         assert e.status_after == Status.MANUAL and e.who == "bob"
         e = c.apply_edit(2, new + 1)  # tracked and flagged for review
@@ -211,11 +212,11 @@ def test_manual_frame_is_never_overwritten_without_confirmation(tmp_path):
     path, shapes = make_session(tmp_path)
     asked = []
     with Session.open(path, "r+") as s:
-        c = _logic.EditController(s, user="bob")
+        c = _edit.EditController(s, user="bob")
         assert c.needs_confirmation(0) and not c.needs_confirmation(1)
-        with pytest.raises(_logic.ConfirmationRequired, match="frame 0 has manual landmarks set by user:alice"):
+        with pytest.raises(_edit.ConfirmationRequired, match="frame 0 has manual landmarks set by user:alice"):
             c.apply_edit(0, shapes[0] + 3)
-        with pytest.raises(_logic.ConfirmationRequired):
+        with pytest.raises(_edit.ConfirmationRequired):
             c.apply_edit(0, shapes[0] + 3, confirm=lambda m: asked.append(m) or False)
         assert len(asked) == 1 and "user:alice" in asked[0]
         assert not c.can_undo
@@ -223,7 +224,7 @@ def test_manual_frame_is_never_overwritten_without_confirmation(tmp_path):
     assert_allclose(lm[0], shapes[0], atol=1e-4)
     assert st[0] == Status.MANUAL
     with Session.open(path, "r+") as s:
-        c = _logic.EditController(s, user="bob")
+        c = _edit.EditController(s, user="bob")
         e = c.apply_edit(0, shapes[0] + 3, confirm=lambda m: True)
         assert e.status_after == Status.MANUAL
     lm, st, _, _, by = _reopen(path)
@@ -235,7 +236,7 @@ def test_accept_and_undo_restore_everything(tmp_path):
     path, shapes = make_session(tmp_path)
     before = _reopen(path)
     with Session.open(path, "r+") as s:
-        c = _logic.EditController(s, user="bob")
+        c = _edit.EditController(s, user="bob")
         assert c.accept(5).status_after == Status.CORRECTED  # tracked + flagged
         assert c.accept(0) is None  # already manual
         with pytest.raises(ValueError, match="no complete set"):
@@ -247,12 +248,12 @@ def test_accept_and_undo_restore_everything(tmp_path):
     assert_allclose(lm[5], shapes[5], atol=1e-4)  # accepted as they were
     assert_allclose(conf[5], 0.5, atol=1e-6)
     with Session.open(path, "r+") as s:
-        c = _logic.EditController(s, user="bob")
+        c = _edit.EditController(s, user="bob")
         assert not c.can_undo  # undo is per editing session
         assert c.undo() is None
     # undo within one controller, in reverse order, back to the planted state
     with Session.open(path, "r+") as s:
-        c = _logic.EditController(s, user="bob")
+        c = _edit.EditController(s, user="bob")
         c.accept(1)
         c.apply_edit(1, shapes[1] + 5, confirm=lambda m: True)
         c.apply_edit(10, base_shape())
@@ -278,7 +279,7 @@ def test_accept_and_undo_restore_everything(tmp_path):
 def test_undo_of_a_flagged_frame_restores_the_flag(tmp_path):
     path, shapes = make_session(tmp_path)
     with Session.open(path, "r+") as s:
-        c = _logic.EditController(s, user="bob")
+        c = _edit.EditController(s, user="bob")
         c.apply_edit(2, shapes[2] + 1)
         c.undo()
         assert c.review[2] and c.reasons[2] == "tracker: jump"
@@ -290,7 +291,7 @@ def test_undo_of_a_flagged_frame_restores_the_flag(tmp_path):
 def test_apply_edit_validates(tmp_path):
     path, _ = make_session(tmp_path)
     with Session.open(path, "r+") as s:
-        c = _logic.EditController(s, user="bob")
+        c = _edit.EditController(s, user="bob")
         with pytest.raises(ValueError, match="points"):
             c.apply_edit(8, np.zeros((5, 2)))
         bad = base_shape()
@@ -301,11 +302,128 @@ def test_apply_edit_validates(tmp_path):
             c.apply_edit(99, base_shape())
 
 
+def test_commit_frame_writes_only_what_moved(tmp_path):
+    path, shapes = make_session(tmp_path)
+    with Session.open(path, "r+") as s:
+        c = _edit.EditController(s, user="bob")
+        assert c.commit_frame(3, shapes[3].copy()) is None  # nothing moved
+        assert not c.can_undo
+        part = shapes[3].copy()
+        part[7] = np.nan
+        with pytest.raises(ValueError, match="frame 3: some points are missing"):
+            c.commit_frame(3, part)
+        e = c.commit_frame(3, shapes[3] + [0.0, 2.0])
+        assert e.status_after == Status.CORRECTED and c.status[3] == Status.CORRECTED
+        with pytest.raises(_edit.ConfirmationRequired):
+            c.commit_frame(0, shapes[0] + 1, confirm=lambda m: False)
+    lm, st, *_ = _reopen(path)
+    assert_allclose(lm[3], shapes[3] + [0.0, 2.0], atol=1e-4)
+    assert st[0] == Status.MANUAL
+
+
+def test_place_mean_shape_changes_the_working_copy_only(tmp_path):
+    path, shapes = make_session(tmp_path)
+    with Session.open(path, "r+") as s:
+        c = _edit.EditController(s, user="bob")
+        xy = c.place_mean_shape(7, image_size=SIZE)
+        assert_allclose(xy, shapes[6], atol=1e-3)  # the mean on the nearest frame's face
+        assert_allclose(c.landmarks[7], xy) and c.status[7] == Status.NONE
+        with pytest.raises(ValueError, match="frame 7 already has landmarks"):
+            c.place_mean_shape(7, image_size=SIZE)
+        assert c.accept(7).status_after == Status.MANUAL
+    lm, st, *_ = _reopen(path)
+    assert st[7] == Status.MANUAL
+    assert_allclose(lm[7], xy, atol=1e-4)
+
+
+def test_first_mean_shape_is_the_schemes_template(tmp_path):
+    path, _ = make_session(tmp_path, manual=(), tracked=(), review=())
+    with Session.open(path, "r+") as s:
+        c = _edit.EditController(s, user="bob")
+        w, h = SIZE
+        xy = c.place_mean_shape(0, image_size=SIZE)
+    t = get_scheme("ibug68").template_shape
+    assert_allclose(xy.mean(0), [w / 2, h / 2], atol=1e-9)  # centred in the image, half its height
+    assert_allclose(np.ptp(xy[:, 1]), h / 2, atol=1e-9)
+    assert_allclose((xy - xy.mean(0)) / np.linalg.norm(xy - xy.mean(0)), t, atol=1e-12)
+
+
+def test_controller_navigation_and_texts(tmp_path):
+    path, _ = make_session(tmp_path)
+    with Session.open(path, "r+") as s:
+        c = _edit.EditController(s, user="bob")
+        assert c.find_frame(0, kind="flagged") == 2
+        assert c.find_frame(2, kind="flagged", direction=-1) == 5  # wraps
+        assert c.find_frame(0, kind="low_confidence", threshold=0.35) == 1
+        assert c.find_frame(0, kind="low_confidence", threshold=0.05) is None
+        assert c.no_frame_message("low_confidence", threshold=0.05) == (
+            "no frame low confidence (below 0.05); the lowest is 0.10, at frame 1")
+        assert c.no_frame_message("flagged") == "no frame flagged for review"
+        assert c.lowest_confidence() == (1, pytest.approx(0.1))
+        assert c.frame_info(2) == "status: tracked   confidence: 0.20\nto review (tracker: jump)"
+        assert c.frame_info(8) == "status: none   confidence: -"
+        assert c.summary() == "5 none, 2 manual, 5 tracked; 2 flagged to review"
+        assert _edit.status_name(Status.CORRECTED) == "corrected"
+
+
+def test_suggest_flags_the_frames_not_annotated(tmp_path, monkeypatch):
+    from facedisk import annotate
+
+    path, _ = make_session(tmp_path)
+    seen = []
+    monkeypatch.setattr(annotate, "suggest_frames", lambda session, n=20: seen.append(n) or np.array([0, 3, 8]))
+    with Session.open(path, "r+") as s:
+        c = _edit.EditController(s, user="bob")
+        assert_array_equal(c.suggest(n=3), [3, 8])  # 0 is manual: not suggested again
+        assert seen == [3] and c.review[8] and c.reasons[3] == "suggest: annotate"
+    assert _reopen(path)[3][8] == "suggest: annotate"
+
+
+def test_track_closes_the_session_and_reopens_it(tmp_path, monkeypatch):
+    from facedisk import annotate
+
+    path, _ = make_session(tmp_path)
+    calls = []
+
+    def fake_track(session_path, **kwargs):
+        calls.append((session_path, kwargs))
+        with Session.open(session_path, "r+") as s:  # the controller released the file
+            s.set_landmarks([8], base_shape()[None], status=Status.TRACKED, source="tracker:fake",
+                            confidence=np.float32(0.9))
+        return "tracked 1 frame"
+
+    monkeypatch.setattr(annotate, "track_session", fake_track)
+    c = _edit.EditController.open(path, user="bob")
+    try:
+        c.accept(5)
+        assert c.track(workers=1) == "tracked 1 frame"
+        assert calls == [(path, {"workers": 1})]
+        assert c.is_open and c.status[8] == Status.TRACKED and not c.can_undo  # re-read, undo afresh
+        assert c.describe_tracking("tracked 1 frame") == "tracked 1 frame"
+        monkeypatch.setattr(annotate, "track_session", lambda p, **kw: 1 / 0)
+        with pytest.raises(ZeroDivisionError):
+            c.track()
+        assert c.is_open  # reopened even when tracking fails
+        c.save()
+        assert path.with_name(path.name + ".journal").stat().st_size < 100  # folded into the .h5
+    finally:
+        c.close()
+    assert not c.is_open
+    Session.open(path, "r+").close()  # released
+
+
+def test_describe_tracking_prefers_the_recorded_iteration():
+    it = {"iteration": 2, "n_tracked": 230, "n_rejected": 3, "frames_per_second": 41.2, "review": [1, 2]}
+    assert _edit._describe_iteration(it) == (
+        "iteration 2: 230 frames tracked, 3 rejected at 41 frames/s, 2 flagged to review")
+    assert _edit._describe_result(None) == "ok"
+
+
 # ------------------------------------------------------------------ the lazy video and the reader
 
 
 def test_video_frames_decode_on_demand_exactly(tmp_path):
-    from facedisk.annotate._viewer import VideoFrames
+    from facedisk.annotate import VideoFrames
 
     path, _ = make_session(tmp_path)
     with Session.open(path, "r") as s:
@@ -359,7 +477,7 @@ def test_reader_accepts_sessions_only(tmp_path):
     pts, pkw, _ = layers[2]
     n_lm = int(np.isfinite(shapes[..., 0]).sum())
     assert pts.shape == (n_lm, 3)
-    back = _logic.points_to_landmarks(
+    back = _layers.points_to_landmarks(
         pts, pkw["features"]["frame"], pkw["features"]["point"], n_frames=N_FRAMES, n_points=68
     )
     assert_allclose(back, shapes, atol=1e-4, equal_nan=True)
@@ -420,3 +538,56 @@ def test_cli_annotate_bad_files(tmp_path, capsys):
     with Session.open(path, "r+"):  # another process (here: this one) is writing it
         assert main(["annotate", str(path)]) == 2
     assert "open for writing in another process" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ headless modules, no import circle
+
+_GUI_MODULES = ("napari", "qtpy", "PyQt5", "PyQt6", "PySide2", "PySide6", "vispy", "magicgui")
+_QT_BLOCKER = (
+    "import sys\n"
+    "class _Block:\n"
+    "    def find_spec(self, name, path=None, target=None):\n"
+    f"        if name.split('.')[0] in {_GUI_MODULES!r}:\n"
+    "            raise ImportError('blocked in test: ' + name)\n"
+    "sys.meta_path.insert(0, _Block())\n"
+)
+
+
+def test_layers_edit_reader_and_viewer_import_without_qt(tmp_path):
+    """The Qt-free modules import (and build a session's layers) with napari and Qt blocked."""
+    path, _ = make_session(tmp_path)
+    code = _QT_BLOCKER + (
+        "import facedisk.annotate._layers as L, facedisk.annotate._edit, facedisk.annotate._reader\n"
+        "import facedisk.annotate._viewer, facedisk.annotate._disk_viewer, facedisk.annotate._disk_logic\n"
+        f"kinds = [k for _, _, k in L.session_layer_data({str(path)!r})]\n"
+        "assert 'facedisk.annotate._widget' not in sys.modules\n"
+        "print(kinds)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "['image', 'vectors', 'points']"
+
+
+def _imported_modules(name: str) -> set:
+    """The sibling modules ``annotate/<name>.py`` imports, anywhere in it (``from ._x import ...``)."""
+    import ast
+    from pathlib import Path
+
+    from facedisk import annotate
+
+    tree = ast.parse((Path(annotate.__file__).with_name(f"{name}.py")).read_text())
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level == 1:
+            out |= {node.module} if node.module else {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("facedisk.annotate."):
+            out.add(node.module.rsplit(".", 1)[1])
+    return out
+
+
+def test_viewer_and_widget_depend_on_layers_not_on_each_other():
+    assert "_viewer" not in _imported_modules("_widget")
+    assert {"_layers", "_edit"} <= _imported_modules("_widget")
+    assert "_layers" in _imported_modules("_viewer")
+    assert not {"_viewer", "_widget", "_edit"} & _imported_modules("_layers")
+    assert not {"_viewer", "_widget", "_layers"} & _imported_modules("_edit") - {"track_session", "suggest_frames"}

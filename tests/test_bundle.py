@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from facedisk.model._bundle import SCHEMA_VERSION, Bundle, load_bundle, save_bundle
-from facedisk.model._disk import ControlDisk
+from facedisk.model import (MIN_SAMPLES, BuildOptions, Bundle, ControlDisk, build_bundle, load_bundle,
+                            prepare_bundle_path, save_bundle)
+from facedisk.model._bundle import SCHEMA_VERSION
 from facedisk.model._disk_synthetic import planted_space
 
 
@@ -94,3 +95,87 @@ def test_load_missing_and_not_hdf5(tmp_path):
     junk.write_bytes(b"not hdf5 at all")
     with pytest.raises(ValueError, match="not an HDF5 file"):
         load_bundle(junk)
+
+
+def test_in_memory_bundle_saves_once_and_summarises_as_loaded(disk, tmp_path):
+    md = {"inputs": [{"path": "x.h5"}], "parameters": {"k": 6, "shape": (1, 2)}, "timings": {"total_s": np.float64(2)},
+          "key_expression_claim": {"key_unexplained": np.float32(0.25), "random_unexplained": float("nan")}}
+    b = Bundle(disk, metadata=md)
+    assert b.path is None
+    path = b.save(tmp_path / "b.h5")
+    assert b.path == path and "versions" in b.metadata
+    loaded = load_bundle(path)
+    assert b.summary() == loaded.summary()  # JSON-normalised like the file's (tuples, numpy scalars, NaN)
+    json.dumps(b.summary())
+    assert sorted(p.name for p in path.parent.iterdir()) == ["b.h5"]
+
+
+def test_bundle_checks_its_parts(disk):
+    with pytest.raises(ValueError, match="disk: expected a ControlDisk, got str"):
+        Bundle("disk")
+
+    class Model:
+        n_params = disk.n_params + 1
+
+    with pytest.raises(ValueError, match="model: has"):
+        Bundle(disk, model=Model())
+
+
+def test_prepare_bundle_path(disk, tmp_path):
+    out = prepare_bundle_path(tmp_path / "a" / "b" / "bundle.h5")
+    assert out.parent.is_dir() and not out.exists()
+    save_bundle(out, disk)
+    assert prepare_bundle_path(out) == out  # a bundle may be replaced
+    other = tmp_path / "notes.h5"
+    other.write_bytes(b"keep me")
+    with pytest.raises(FileExistsError, match="not a facedisk bundle"):
+        prepare_bundle_path(other)
+    assert other.read_bytes() == b"keep me"
+
+
+@pytest.mark.parametrize("kw,match", [
+    ({"k": 0}, "k: expected a positive integer, got 0"),
+    ({"size": -4}, "size: expected a positive integer, got -4"),
+    ({"n_key": 2.5}, "n_key: expected a positive integer, got 2.5"),
+    ({"k": True}, "k: expected a positive integer, got True"),
+    ({"color": "bgr"}, "color: expected 'rgb' or 'grey', got 'bgr'"),
+    ({"bandwidth": float("nan")}, "bandwidth: expected a positive number"),
+    ({"bandwidth": 0.0}, "bandwidth: expected a positive number"),
+])
+def test_build_options_refuse_meaningless_values(kw, match):
+    with pytest.raises(ValueError, match=match):
+        BuildOptions(**kw)
+    with pytest.raises(ValueError, match=match):  # before any image is read
+        build_bundle(_no_images, np.zeros((MIN_SAMPLES, 3, 2)), **kw)
+
+
+def test_build_options_are_the_defaults_of_build_bundle():
+    import inspect
+
+    params = inspect.signature(build_bundle).parameters
+    for name, value in vars(BuildOptions()).items():
+        assert params[name].default == value, name
+    assert BuildOptions().parameters() == {"k": 8, "size": 96, "color": "rgb", "n_key": 27, "bandwidth": None}
+
+
+def _no_images(rows):
+    raise AssertionError("no image may be read when the inputs are refused")
+
+
+@pytest.mark.parametrize("args,kw,match", [
+    ((np.zeros((20, 3)),), {}, r"landmarks: expected an \(N, P, 2\) array, got shape \(20, 3\)"),
+    ((np.full((20, 3, 2), np.nan),), {}, "landmarks: expected finite coordinates"),
+    ((np.zeros((MIN_SAMPLES - 1, 3, 2)),), {}, f"at least {MIN_SAMPLES} samples .*got {MIN_SAMPLES - 1}"),
+    ((np.zeros((20, 3, 2)),), {"neutral": 20}, r"neutral: expected a sample row in \[0, 20\), got 20"),
+    ((np.zeros((20, 3, 2)),), {"provenance": {"input": []}}, "provenance: expected keys among .* got input"),
+    ((np.zeros((20, 3, 2)),), {"provenance": {"samples": {"frame": np.arange(3)}}},
+     r"samples\['frame'\] expected shape \(20,\)"),
+])
+def test_build_bundle_refuses_bad_inputs_before_reading_images(args, kw, match):
+    with pytest.raises(ValueError, match=match):
+        build_bundle(_no_images, *args, **kw)
+
+
+def test_build_bundle_counts_a_sequence_of_images():
+    with pytest.raises(ValueError, match="images: expected 20 images .* got 3"):
+        build_bundle([np.zeros((8, 8, 3), np.uint8)] * 3, np.zeros((20, 3, 2)))

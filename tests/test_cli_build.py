@@ -189,6 +189,87 @@ def test_too_few_frames_and_bad_neutral(tmp_path, capsys):
     assert not (tmp_path / "b.h5").exists()
 
 
+@pytest.mark.parametrize("option,value,expected", [
+    ("--k", "0", "a positive integer"),
+    ("--size", "-3", "a positive integer"),
+    ("--n-key", "0", "a positive integer"),
+    ("--bandwidth", "nan", "a positive number"),
+    ("--bandwidth", "0", "a positive number"),
+    ("--neutral-frame", "-1", "a non-negative integer"),
+])
+def test_numeric_options_refuse_meaningless_values(built, tmp_path, capsys, option, value, expected):
+    d, session, bundle, act = built
+    capsys.readouterr()
+    out = tmp_path / "b.h5"
+    assert main(["build", str(session), "--out", str(out), f"{option}={value}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and option in err and expected in err and value in err
+    assert not out.exists()
+
+
+def test_help_shows_the_defaults_from_their_one_home(capsys):
+    from facedisk.model import BuildOptions
+
+    assert main(["build", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    for option, value in (("--k K", BuildOptions.k), ("--size SIZE", BuildOptions.size),
+                          ("--n-key N_KEY", BuildOptions.n_key)):
+        assert f"{option} " in text and f"(default {value})" in text
+    assert f"(default: {BuildOptions.color})" in text
+
+
+def test_training_samples(built, tmp_path):
+    from facedisk.capture import TrainingSamples
+    from facedisk.capture._session import Session, Status
+
+    d, session, bundle, act = built
+    s = TrainingSamples.from_sessions([session])
+    assert len(s) == 240 and s.landmarks.shape == (240, 68, 2) and s.find(7) == 7 and s.find(999) is None
+    assert s.inputs()[0]["frames_used"] == 240 and s.provenance(neutral_frame=3)["parameters"] == {
+        "neutral_frame": 3, "statuses": ["MANUAL", "TRACKED", "CORRECTED"]}
+    ordered = list(s.images([2, 5, 9]))
+    shuffled = list(s.images([9, 2, 5, 2]))
+    for got, want in zip(shuffled, [ordered[2], ordered[0], ordered[1], ordered[0]]):
+        np.testing.assert_array_equal(got, want)
+    dense = list(s.images(np.arange(60)))  # decoded through, not by seeking: the same frames
+    np.testing.assert_array_equal(dense[9], ordered[2])
+    truth = s.truth()
+    assert truth.path.name == "drawn_truth.npz" and truth.activations.shape == (240, len(truth.names))
+    with pytest.raises(ValueError, match=r"rows: expected rows in \[0, 240\)"):
+        s.images([240])
+    import shutil
+
+    partial = tmp_path / "partial.h5"  # a copy with rejected frames: those are no samples
+    shutil.copy(session, partial)
+    with Session.open(partial, mode="r+") as p:
+        p.set_status(np.arange(10, 20), Status.REJECTED, source="test", force=True)
+    two = TrainingSamples.from_sessions([session, partial])
+    assert len(two) == 470 and two.find(15, session=1) is None and two.find(25, session=1) == 240 + 15
+    assert two.truth().activations is None  # the truth describes the first session only
+    with pytest.raises(FileNotFoundError, match="no such session file"):
+        TrainingSamples.from_sessions([tmp_path / "none.h5"])
+
+
+def test_in_memory_build_equals_the_saved_one(built, tmp_path):
+    """The model stage on arrays and an image provider gives the CLI's bundle; saved once, it loads the same."""
+    from facedisk.capture import TrainingSamples
+    from facedisk.model import build_bundle, load_bundle
+
+    d, session, bundle, act = built
+    samples = TrainingSamples.from_sessions([session])
+    b = build_bundle(samples.images, samples.landmarks, neutral=samples.find(3), size=48, claim=False,
+                     provenance=samples.provenance(neutral_frame=3), progress=False)
+    assert b.path is None
+    mine, cli = b.summary(), load_bundle(bundle).summary()
+    for s in (mine, cli):
+        for key in ("path", "build_timings_s", "timings_s"):
+            s.pop(key)
+    assert mine == cli
+    assert b.metadata["neutral"] == {"session": 0, "frame": 3}
+    out = b.save(tmp_path / "again.h5")
+    assert b.summary() == load_bundle(out).summary()
+
+
 @pytest.mark.slow
 def test_build_with_report_and_claim(tmp_path):
     session, act = make_session(tmp_path, n=200)
@@ -210,6 +291,13 @@ def test_build_with_report_and_claim(tmp_path):
     for name in ("variance.png", "mean_face.png", "modes.png", "errors.png"):
         assert (rep / "appearance" / name).is_file(), name
     assert claim["key_unexplained"] >= claim["pca_unexplained"] - 1e-12
+    # one save, after the report: the bundle's timings hold the report's
+    from facedisk.model import load_bundle
+
+    timings = load_bundle(bundle).metadata["timings"]
+    assert {"collect_s", "appearance_model_s", "control_disk_s", "claim_s", "report_s", "total_s"} <= set(timings)
+    assert r["summary"]["path"] == str(bundle)
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []  # no temporary left
 
 
 def test_cm1_drives_a_second_appearance_model(built):

@@ -3,42 +3,13 @@
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import pytest
 
 from facedisk.cli import main
 
-N_FRAMES = 640  # holds 7 of the 20 bootstrap frames
-
-
-@pytest.fixture(scope="module")
-def short_sample(sample_dir, tmp_path_factory):
-    import cv2
-
-    out = tmp_path_factory.mktemp("sample")
-    cap = cv2.VideoCapture(str(sample_dir / "sample_actor.mp4"))
-    writer = None
-    for _ in range(N_FRAMES):
-        ok, frame = cap.read()
-        assert ok
-        if writer is None:
-            h, w = frame.shape[:2]
-            writer = cv2.VideoWriter(str(out / "sample_actor.mp4"), cv2.VideoWriter_fourcc(*"MJPG"), 25, (w, h))
-        writer.write(frame)
-    writer.release()
-    cap.release()
-    with np.load(sample_dir / "sample_actor_truth.npz") as z:
-        truth = {k: z[k] for k in z.files}
-    for k in ("landmarks", "activations", "pose"):
-        truth[k] = truth[k][:N_FRAMES]
-    np.savez(out / "sample_actor_truth.npz", **truth)
-    (out / "bootstrap").mkdir()
-    for pts in sorted((sample_dir / "bootstrap").glob("frame_*.pts")):
-        if int(pts.stem.split("_")[1]) < N_FRAMES:
-            shutil.copy(pts, out / "bootstrap" / pts.name)
-    return out
+from conftest import SHORT_SAMPLE_FRAMES as N_FRAMES
 
 
 @pytest.mark.slow

@@ -18,25 +18,11 @@ from _gui import GUI_MARKS, process_events
 pytestmark = GUI_MARKS
 
 
-@pytest.fixture(scope="module")
-def bundle_path(tmp_path_factory):
-    """A small bundle built from the drawn-face session of test_cli_build (a few seconds)."""
-    from facedisk.cli import main
-    from test_cli_build import make_session
-
-    d = tmp_path_factory.mktemp("disk_gui")
-    session, _ = make_session(d, n=160)
-    out = d / "bundle.h5"
-    assert main(["build", str(session), "--out", str(out), "--size", "48", "--no-claim",
-                 "--neutral-frame", "3"]) == 0
-    return out
-
-
 @pytest.fixture
-def disk_view(qt_display, bundle_path):
-    from facedisk.annotate._disk_viewer import _open_disk
+def disk_view(qt_display, drawn_bundle):
+    from facedisk.annotate import open_disk
 
-    viewer, widget = _open_disk(bundle_path, show=False)
+    viewer, widget = open_disk(drawn_bundle, show=False)
     try:
         yield viewer, widget
     finally:
@@ -53,13 +39,13 @@ class _Event:
         self.position = tuple(position)
 
 
-def test_layers_and_panel(disk_view, bundle_path):
+def test_layers_and_panel(disk_view, drawn_bundle):
     from facedisk.model import load_bundle
 
     viewer, widget = disk_view
     names = [layer.name for layer in viewer.layers]
     assert names == ["disk", "path", "waypoints", "point", "face"]
-    b = load_bundle(bundle_path)
+    b = load_bundle(drawn_bundle)
     S = widget.geometry.size
     assert viewer.layers["disk"].data.shape == (S, S, 3)
     assert viewer.layers["face"].translate[1] >= S  # beside the disk
@@ -141,10 +127,10 @@ def test_waypoints_play_and_export(disk_view, tmp_path):
         widget.export(tmp_path / "none.mp4")
 
 
-def test_cli_screenshot(qt_display, bundle_path, tmp_path):
+def test_cli_screenshot(qt_display, drawn_bundle, tmp_path):
     out = tmp_path / "shot.png"
     env = dict(os.environ, QT_QPA_PLATFORM=os.environ.get("QT_QPA_PLATFORM", "xcb"))
-    r = subprocess.run([sys.executable, "-m", "facedisk", "disk", str(bundle_path), "--at", "0.5,0.3",
+    r = subprocess.run([sys.executable, "-m", "facedisk", "disk", str(drawn_bundle), "--at", "0.5,0.3",
                         "--path", "0,0;0.5,0.3", "--screenshot", str(out)], capture_output=True, text=True,
                        timeout=120, env=env)
     assert r.returncode == 0, r.stderr[-2000:]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from facedisk.model import AAMFitter, FitResult
+from facedisk.model import AAMFitter, FitResult, FitterOptions, ShapeModel, TextureModel
 
 from _track_data import TRAIN, half_res, nme
 
@@ -107,3 +107,54 @@ def test_residual_separates_face_from_background(real):
     assert good.residual < 0.05
     assert bad.residual > 4 * good.residual
     assert good.converged or good.n_iter > 0
+
+
+def test_fitter_options_defaults_and_checks():
+    o = FitterOptions()
+    assert o.levels == ((2, 1.0), (1, 1.0), (0, 0.6)) and o.max_iter == (8, 4, 3)
+    assert (o.n_shape, o.n_appearance, o.ring, o.blur, o.tol, o.clamp, o.robust) == (10, 18, 2, 0.7, 0.05, 3.0, False)
+    two = o.replace(levels=[(1, 1.0), (0, 0.5)], max_iter=5)
+    assert two.levels == ((1, 1.0), (0, 0.5)) and two.max_iter == (5, 5)
+    assert o.levels == ((2, 1.0), (1, 1.0), (0, 0.6))  # unchanged (frozen)
+    assert set(o.as_dict()) == {"levels", "n_shape", "n_appearance", "ring", "blur", "gradient_sigma", "max_iter",
+                                "tol", "clamp", "robust"}
+    with pytest.raises(ValueError, match="max_iter: expected 2 positive caps"):
+        o.replace(levels=((1, 1.0), (0, 1.0)))
+    with pytest.raises(ValueError, match="levels"):
+        FitterOptions(levels=())
+    with pytest.raises(ValueError, match="n_shape"):
+        o.replace(n_shape=0)
+    with pytest.raises(ValueError, match="n_appearance"):
+        o.replace(n_appearance=-1)
+    with pytest.raises(TypeError):
+        o.replace(shape_modes=3)
+
+
+def test_levels_hold_shape_and_texture_models():
+    imgs, shapes, *_ = _planted(n=8)
+    opts = FitterOptions(levels=((1, 1.0), (0, 1.0)), n_shape=3, n_appearance=4, max_iter=(5, 5))
+    fit = AAMFitter.from_estimate(imgs, shapes, options=opts, ring=1)
+    assert fit.options == opts.replace(ring=1)
+    for lv in fit.levels:
+        sm, tm = lv.shape_model, lv.texture_model
+        assert isinstance(sm, ShapeModel) and isinstance(tm, TextureModel)
+        assert sm.n_components == lv.n_shape == 3 and tm.n_components == lv.n_appearance == 4
+        # the fitter's shape basis and deviations are the model's, in frame pixels
+        assert_allclose(lv.S, sm.components.T)
+        assert_allclose(lv.sigma, np.sqrt(sm.eigenvalues) * np.linalg.norm(lv.s0))
+        assert_allclose(sm.mean, lv.s0 / np.linalg.norm(lv.s0), atol=1e-12)
+        assert_allclose(sm.components @ sm.components.T, np.eye(3), atol=1e-10)
+        sim = np.stack([lv.s0.ravel(), np.stack([-lv.s0[:, 1], lv.s0[:, 0]], 1).ravel(),
+                        np.tile([1.0, 0.0], fit.n_points), np.tile([0.0, 1.0], fit.n_points)])
+        assert np.abs(sm.components @ sim.T).max() < 1e-8
+        # appearance: float64 modes orthogonal to the constant and the mean texture, all projected out
+        assert tm.components.dtype == np.float64 and tm.mean.shape == (lv.n_pixels,)
+        assert np.abs(tm.components @ np.ones(lv.n_pixels)).max() < 1e-6 * np.sqrt(lv.n_pixels)
+        assert np.abs(tm.components @ tm.mean).max() < 1e-8 * np.linalg.norm(tm.mean)
+        assert lv.U.shape == (lv.n_pixels, 2 + 4)
+        span = np.concatenate([np.ones((lv.n_pixels, 1)), tm.mean[:, None], tm.components.T], axis=1)
+        assert_allclose(lv.U @ (lv.U.T @ span), span, atol=1e-8 * np.abs(span).max())
+    # another fitter like this one: the same reference frames, models of other frames
+    other = AAMFitter.from_estimate(imgs[:5], shapes[:5], options=fit.options, like=fit)
+    assert all(a.frame is b.frame for a, b in zip(other.levels, fit.levels))
+    assert not np.allclose(other.levels[-1].texture_model.mean, fit.levels[-1].texture_model.mean)

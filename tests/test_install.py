@@ -1,9 +1,11 @@
-"""Install smoke tests: the packages import, and the CLI runs without Qt or napari."""
+"""Install tests: one ``facedisk`` namespace, a regular (wheel) install that runs the demo from any
+folder, and a command line that runs without Qt or napari."""
 
 from __future__ import annotations
 
 import importlib
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -19,18 +21,23 @@ ROOT = Path(__file__).resolve().parents[1]
 GUI_MODULES = ("napari", "PyQt6", "PyQt5", "PySide6", "PySide2", "qtpy", "vispy", "magicgui")
 
 
-@pytest.mark.parametrize("name", ["model", "capture", "annotate"])
+@pytest.mark.parametrize("name", ["facedisk", "facedisk.model", "facedisk.capture", "facedisk.annotate",
+                                  "facedisk.cli"])
 def test_packages_import(name):
     module = importlib.import_module(name)
     assert module.__doc__
+    assert module.__file__ is not None
 
 
 def test_public_names_resolve_without_heavy_imports():
     """Every name in ``__all__`` exists; none of them pulls in torch or Qt by being imported."""
     code = textwrap.dedent(
         """
-        import sys, model, capture, annotate
-        for pkg in (model, capture, annotate):
+        import sys
+        import facedisk
+        from facedisk import annotate, capture, cli, model
+        assert set(facedisk.__all__) >= {"model", "capture", "annotate", "cli", "__version__"}
+        for pkg in (model, capture, annotate, cli):
             assert pkg.__all__, pkg.__name__
             for name in pkg.__all__:
                 getattr(pkg, name)
@@ -109,3 +116,139 @@ def test_cli_error_is_one_clear_line(tmp_path):
     assert len(lines) == 1, run.stderr
     assert lines[0].startswith("facedisk import: error: ") and str(bad) in lines[0]
     assert not (tmp_path / "s.h5").exists()
+
+
+def test_python_m_facedisk_and_version():
+    """``python -m facedisk`` is the console script; ``--version`` comes from the package metadata."""
+    from importlib.metadata import version
+
+    run = subprocess.run([sys.executable, "-m", "facedisk", "--version"], capture_output=True, text=True,
+                         timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == f"facedisk {version('facedisk')}"
+
+
+# --------------------------------------------------------------------------- a regular install
+
+def _tracked_tree(dest: Path) -> Path:
+    """A copy of the files git tracks or would track (what a clone has), to build the wheel from."""
+    listing = ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"]
+    files = subprocess.run(listing, cwd=ROOT, capture_output=True, check=True).stdout
+    for name in filter(None, files.decode().split("\0")):
+        src = ROOT / name
+        if src.is_file():
+            (dest / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / name)
+    return dest
+
+
+def _fresh_venv(path: Path) -> Path:
+    """A new virtual environment that sees this one's third-party packages but not its facedisk.
+
+    The dependencies (torch, OpenCV, napari...) are made importable through a ``.pth`` line
+    naming this environment's site-packages; ``.pth`` files inside that folder (the editable
+    install's finder) are not processed from there, so only the wheel's facedisk is importable.
+    """
+    import sysconfig
+
+    subprocess.run([sys.executable, "-m", "venv", str(path)], check=True, timeout=300)
+    py = path / "bin" / "python"
+    site = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    (Path(site) / "_facedisk_test_deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    return py
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory):
+    """(wheel, python) of facedisk built as a wheel and installed non-editably into a fresh venv."""
+    if shutil.which("git") is None or not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout: the wheel is built from the tracked files")
+    base = tmp_path_factory.mktemp("install")
+    tree = _tracked_tree(base / "tree")
+    wheels = base / "wheels"
+    build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels), str(tree)],
+                           capture_output=True, text=True, timeout=900)
+    assert build.returncode == 0, build.stderr[-3000:]
+    (wheel,) = wheels.glob("facedisk-*.whl")
+    py = _fresh_venv(base / "venv")
+    inst = subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheel)],
+                          capture_output=True, text=True, timeout=600)
+    assert inst.returncode == 0, inst.stderr[-3000:]
+    return wheel, py
+
+
+def _clean_env() -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
+    env.pop("DISPLAY", None)
+    return env
+
+
+@pytest.mark.slow
+def test_wheel_installs_one_package_with_its_data(installed):
+    import zipfile
+
+    wheel, _ = installed
+    names = zipfile.ZipFile(wheel).namelist()
+    top = {n.split("/")[0] for n in names}
+    name, version = wheel.name.split("-")[:2]
+    assert top == {"facedisk", f"{name}-{version}.dist-info"}, top
+    for need in ("facedisk/__init__.py", "facedisk/__main__.py", "facedisk/model/__init__.py",
+                 "facedisk/model/__init__.pyi", "facedisk/cli/__init__.pyi",
+                 "facedisk/capture/data/astronaut_ibug68.pts", "facedisk/annotate/napari.yaml",
+                 "facedisk/sample_videos/sample_actor.mp4", "facedisk/sample_videos/sample_actor_truth.npz",
+                 "facedisk/sample_videos/bootstrap/frame_00000.pts"):
+        assert need in names, need
+    assert not any(n.startswith(("facedisk/tests/", "facedisk/bench/", "facedisk/.venv")) for n in names)
+
+
+@pytest.mark.slow
+def test_installed_package_imports_and_old_names_do_not(installed, tmp_path):
+    _, py = installed
+    code = textwrap.dedent(
+        """
+        import importlib.metadata as md, pathlib, sys
+        import facedisk, facedisk.model, facedisk.capture, facedisk.annotate
+        assert "site-packages" in facedisk.__file__, facedisk.__file__
+        from facedisk.cli._demo import shipped_sample
+        assert (shipped_sample() / "sample_actor.mp4").is_file(), shipped_sample()
+        (ep,) = [e for e in md.entry_points(group="napari.manifest") if e.name == "facedisk"]
+        from importlib.resources import files
+        pkg, _, name = ep.value.partition(":")
+        assert (files(pkg) / name).is_file(), ep.value
+        from facedisk.capture import get_scheme
+        assert get_scheme("ibug68").n_points == 68
+        for old in ("model", "capture", "annotate"):
+            try:
+                __import__(old)
+            except ModuleNotFoundError:
+                continue
+            sys.exit(f"import {old} should fail outside a checkout")
+        print("ok", facedisk.__version__)
+        """
+    )
+    run = subprocess.run([str(py), "-c", code], cwd=tmp_path, env=_clean_env(), capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert run.stdout.startswith("ok ")
+
+
+@pytest.mark.slow
+def test_installed_demo_runs_from_another_folder(installed, short_sample, tmp_path):
+    """``facedisk demo`` from a regular install, in a folder that is not the checkout, then a synth at a
+    point with a negative coordinate, the way a person types it."""
+    _, py = installed
+    exe = py.with_name("facedisk")
+    env = _clean_env()
+    run = subprocess.run([str(exe), "demo", "--out", "out", "--sample", str(short_sample)], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=1200)
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-3000:]
+    for name in ("session.h5", "bundle.h5", "face.png", "clip.mp4", "report/index.html"):
+        assert (tmp_path / "out" / name).is_file(), name
+    run = subprocess.run([str(py), "-m", "facedisk", "synth", "out/bundle.h5", "--at", "-0.5,0.5", "--out", "neg.png"],
+                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    import cv2
+
+    face = cv2.imread(str(tmp_path / "neg.png"))
+    assert face is not None and face.shape == (256, 256, 3) and face.std() > 5

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
-from numpy.testing import assert_array_equal
+from numpy.testing import assert_allclose, assert_array_equal
 
-from facedisk.capture import LandmarkScheme, get_scheme, read_asf, read_ljson, read_pts
-from facedisk.capture._schemes import available_schemes
+from facedisk.capture import LandmarkScheme, available_schemes, get_scheme, read_asf, read_ljson, read_pts
 
 
 def test_builtins():
@@ -100,6 +100,46 @@ def test_custom_toml_and_json(tmp_path):
     # a scheme survives its dict
     ib = get_scheme("ibug68")
     assert LandmarkScheme.from_dict(ib.to_dict()) == ib
+
+
+def test_point_rgba_is_point_colours_as_numbers(tmp_path):
+    s = get_scheme("ibug68")
+    rgba = s.point_rgba()
+    assert rgba.shape == (68, 4) and rgba.dtype == np.float64
+    assert_allclose(rgba[0], [1.0, 0xd4 / 255, 0.0, 1.0])  # jaw "#ffd400"
+    assert_allclose(rgba[50], [0xd6 / 255, 0x27 / 255, 0x28 / 255, 1.0])  # outer lip "#d62728"
+    plain = LandmarkScheme(name="three", point_names=("a", "b", "c"), groups={"g": (0, 1)},
+                           colours={"g": "#0000ff"})
+    assert_allclose(plain.point_rgba(), [[0, 0, 1, 1], [0, 0, 1, 1], [1, 1, 0, 1]])  # c: the default
+
+
+def test_template_shape_is_centred_unit_size_and_read_only():
+    from importlib.resources import as_file, files
+
+    for name in available_schemes():
+        t = get_scheme(name).template_shape
+        assert t.shape == (get_scheme(name).n_points, 2) and np.all(np.isfinite(t)), name
+        assert_allclose(t.mean(axis=0), 0.0, atol=1e-12)
+        assert_allclose(np.linalg.norm(t), 1.0)
+        assert not t.flags.writeable
+        assert get_scheme(name).template_shape is t  # computed once per scheme
+    with as_file(files("facedisk.capture") / "data" / "astronaut_ibug68.pts") as path:
+        face = read_pts(path)
+    t = get_scheme("ibug68").template_shape
+    c = face - face.mean(0)
+    assert_allclose(t, c / np.linalg.norm(c))  # the sample actor's base face, not moved or turned
+    le, re = t[list(get_scheme("ibug68").groups["left_eye"])].mean(0), t[42:48].mean(0)
+    assert le[0] < re[0] and t[8, 1] > le[1]  # image left eye on the left, chin below the eyes (y down)
+
+
+def test_template_of_other_schemes_is_an_ellipse_from_the_top():
+    s = LandmarkScheme(name="four", point_names=("n", "e", "s", "w"))
+    t = s.template_shape
+    k = 1 / np.linalg.norm([[0, -1], [0.8, 0], [0, 1], [-0.8, 0]])
+    assert_allclose(t, k * np.array([[0, -1], [0.8, 0], [0, 1], [-0.8, 0]]), atol=1e-12)
+    assert_allclose(LandmarkScheme(name="one", point_names=("p",)).template_shape, [[0.0, 0.0]])
+    custom = LandmarkScheme.from_dict({"name": "ibug68", "n_points": 5})  # not the built-in's 68 points
+    assert custom.template_shape.shape == (5, 2)
 
 
 @pytest.mark.parametrize("content,message", [

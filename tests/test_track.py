@@ -197,3 +197,19 @@ def test_track_session_needs_annotations(tmp_path, shared_data):
     with pytest.raises(ValueError, match="at least 3"):
         track_session(s)
     s.close()
+
+
+def test_fitter_options_of_the_tracker(shared_data):
+    from facedisk.annotate._track import _fitter_options
+    from facedisk.model import FitterOptions
+
+    imgs, shapes = half_res(shared_data, TRAIN[:6])
+    t = Tracker.from_estimate(list(imgs), shapes, fitter_options={"n_shape": 4, "n_appearance": 5}, calibrate=False)
+    assert t.fitter.options == FitterOptions(n_shape=4, n_appearance=5)
+    assert all(lv.n_shape == 4 and lv.n_appearance == 5 for lv in t.fitter.levels)
+    # faces over ~140 px: the default levels one octave up per doubling, unless levels are given
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])[None]
+    assert _fitter_options(None, square * 100).levels == FitterOptions().levels
+    assert _fitter_options(None, square * 560).levels == ((4, 1.0), (3, 1.0), (2, 0.6))
+    given = _fitter_options({"levels": ((0, 1.0),), "max_iter": 3}, square * 560)
+    assert given.levels == ((0, 1.0),) and given.max_iter == (3,)

@@ -14,7 +14,6 @@ pytestmark = GUI_MARKS
 
 def test_retrain_and_track_progress_is_determinate(qt_display, tmp_path, monkeypatch):
     from facedisk import annotate
-    from facedisk.annotate._viewer import _open_viewer
 
     path, _ = make_session(tmp_path)
     seen = []
@@ -26,7 +25,7 @@ def test_retrain_and_track_progress_is_determinate(qt_display, tmp_path, monkeyp
         return "tracked 100 frames"
 
     monkeypatch.setattr(annotate, "track_session", fake_track)
-    viewer, widget = _open_viewer(path, show=False, user="carol", confirm=lambda m: False)
+    viewer, widget = annotate.open_workstation(path, show=False, user="carol", confirm=lambda m: False)
     try:
         widget.retrain_and_track()
         relay = widget.track_progress

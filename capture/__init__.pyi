@@ -1,0 +1,91 @@
+"""Public names of facedisk.capture (read by lazy_loader.attach_stub, and by IDEs and type checkers)."""
+
+from ._sources import (
+    open_source,
+    FrameSource,
+    VideoFileSource,
+    ImageFolderSource,
+    V4L2Source,
+    list_devices,
+    count_dropped,
+    estimate_period,
+)
+from ._record import (
+    record_session,
+    record_device,
+)
+from ._session import (
+    Session,
+    Status,
+)
+from ._samples import (
+    TrainingSamples,
+    Truth,
+    USABLE_STATUSES,
+)
+from ._landmark_io import (
+    read_pts,
+    write_pts,
+    read_ljson,
+    write_ljson,
+    read_asf,
+    write_asf,
+    read_csv,
+    write_csv,
+    read_landmarks,
+    write_landmarks,
+)
+from ._landmark_import import (
+    read_landmark_files,
+    import_landmarks,
+    manual_clashes,
+)
+from ._schemes import (
+    LandmarkScheme,
+    get_scheme,
+    available_schemes,
+)
+from ._sample_actor import (
+    ExpressionRig,
+    SampleActor,
+    sample_performance,
+    render_sample_actor,
+)
+
+__all__ = [
+    "open_source",
+    "FrameSource",
+    "VideoFileSource",
+    "ImageFolderSource",
+    "V4L2Source",
+    "list_devices",
+    "count_dropped",
+    "estimate_period",
+    "record_session",
+    "record_device",
+    "Session",
+    "Status",
+    "TrainingSamples",
+    "Truth",
+    "USABLE_STATUSES",
+    "read_pts",
+    "write_pts",
+    "read_ljson",
+    "write_ljson",
+    "read_asf",
+    "write_asf",
+    "read_csv",
+    "write_csv",
+    "read_landmarks",
+    "write_landmarks",
+    "read_landmark_files",
+    "import_landmarks",
+    "manual_clashes",
+    "LandmarkScheme",
+    "get_scheme",
+    "available_schemes",
+    "ExpressionRig",
+    "SampleActor",
+    "sample_performance",
+    "render_sample_actor",
+]
