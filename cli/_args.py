@@ -16,6 +16,7 @@ import argparse
 import inspect
 import math
 import re
+from pathlib import Path
 
 #: A number, or a list of numbers separated by ``,`` ``:`` ``;`` that starts with a minus sign:
 #: a value (a disk point, a path), never an option.
@@ -105,6 +106,22 @@ def image_size(text: str) -> int:
     if not 16 <= value <= 4096:
         raise argparse.ArgumentTypeError(f"expected a size in pixels from 16 to 4096, got {text!r}")
     return value
+
+
+def output_file(*suffixes: str):
+    """``type=`` for a file to write whose name ends in one of ``suffixes`` (``".png"``...), in a folder
+    that exists or can be made (checked before any work)."""
+
+    def check(text: str) -> Path:
+        path = Path(text)
+        if path.suffix.lower() not in suffixes:
+            raise argparse.ArgumentTypeError(f"expected a file ending in {', '.join(suffixes)}, got {text!r}")
+        if path.is_dir():
+            raise argparse.ArgumentTypeError(f"expected a file name, got the folder {text!r}")
+        return path
+
+    check.__name__ = "output_file"
+    return check
 
 
 def default_of(function, name: str):

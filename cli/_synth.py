@@ -7,10 +7,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._args import default_of, disk_path, disk_point, image_size, positive_float, positive_int
+from ._args import default_of, disk_path, disk_point, image_size, output_file, positive_float, positive_int
 
 #: Side of the synthesized images when --size is not given.
 SIZE = 256
+#: What ``synth --out`` writes (OpenCV's encoders).
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
 
 def register(subparsers):
@@ -21,7 +23,8 @@ def register(subparsers):
                               description="Synthesize the face at a point (x, y) of the unit disk.")
     p.add_argument("bundle", type=Path, metavar="BUNDLE.h5")
     p.add_argument("--at", required=True, type=disk_point, metavar="X,Y", help="disk point, e.g. 0.6,0.2 or -0.5,0.5")
-    p.add_argument("--out", type=Path, required=True, metavar="FACE.png", help="image to write (.png, .jpg)")
+    p.add_argument("--out", type=output_file(*IMAGE_SUFFIXES), required=True, metavar="FACE.png",
+                   help=f"image to write ({', '.join(IMAGE_SUFFIXES)})")
     p.add_argument("--size", type=image_size, default=SIZE,
                    help="output height and width in pixels (default %(default)s)")
     p.set_defaults(func=_synth)
@@ -32,7 +35,8 @@ def register(subparsers):
     p.add_argument("bundle", type=Path, metavar="BUNDLE.h5")
     p.add_argument("--path", required=True, type=disk_path, metavar="X1,Y1:X2,Y2:...",
                    help="waypoints, e.g. 0,0:0.9,0:-0.5,0.5")
-    p.add_argument("--out", type=Path, required=True, metavar="CLIP.mp4", help=".mp4 or .gif")
+    p.add_argument("--out", type=output_file(".mp4", ".avi", ".mov", ".gif"), required=True, metavar="CLIP.mp4",
+                   help=".mp4, .avi, .mov or .gif")
     p.add_argument("--fps", type=positive_float, default=default_of(Bundle.animate, "fps"),
                    help="frames per second (default %(default)s)")
     p.add_argument("--frames-per-segment", type=positive_int, default=default_of(Bundle.animate, "frames_per_segment"),

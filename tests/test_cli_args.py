@@ -45,6 +45,8 @@ def test_negative_coordinates_parse_for_synth_animate_and_disk():
     (["animate", "B.h5", "--path", "0,0:1,0", "--out", "c.gif", "--frames-per-segment", "0"],
      "--frames-per-segment"),
     (["animate", "B.h5", "--path", "0,0", "--out", "c.gif"], "--path"),
+    (["synth", "B.h5", "--at", "0.1,0.2", "--out", "face.txt"], "--out"),
+    (["animate", "B.h5", "--path", "0,0:1,0", "--out", "clip"], "--out"),
     (["track", "S.h5", "--workers", "0"], "--workers"),
     (["track", "S.h5", "--review", "-1"], "--review"),
     (["suggest", "S.h5", "--n", "0"], "--n"),

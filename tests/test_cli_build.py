@@ -167,7 +167,7 @@ def test_errors_are_clear(built, tmp_path, capsys):
     assert main(["animate", str(bundle), "--path", "0,0", "--out", str(tmp_path / "x.mp4")]) == 2
     assert "at least two points" in capsys.readouterr().err
     assert main(["animate", str(bundle), "--path", "0,0:1,0", "--out", str(tmp_path / "x.avi2")]) == 2
-    assert "suffix" in capsys.readouterr().err
+    assert "expected a file ending in .mp4, .avi, .mov, .gif" in capsys.readouterr().err
     assert main(["inspect", str(tmp_path / "none.h5")]) == 2
     assert "no such bundle" in capsys.readouterr().err
     # --out must never clobber a session
