@@ -6,7 +6,7 @@ every other frame is tracked from the previous one and scored by the point-to-po
 normalised by the pupil distance (FGNet points 31 and 36): mean and median NME, failures (NME > 8%).
 
 Rows:
-* ours, session protocol: :func:`capture.track_frames` (forward and backward from every annotated
+* ours, session protocol: :func:`facedisk.annotate.track_frames` (forward and backward from every annotated
   frame, failure detection and re-initialisation), one process;
 * ours, forward only: the same tracker, each frame from the previous one, frames 1..999 in order;
 * ours from the video file: decoding included (the session path);

@@ -1,7 +1,7 @@
 """Benchmark: the exact TSP ordering of directions (model.solve_tsp) against brute force and
 against simulated annealing (the paper's method, section 3.3.3), in the same run.
 
-Instances are angle matrices (``model.angle_matrix``) of directions: ``random`` (Gaussian
+Instances are angle matrices (``facedisk.model.angle_matrix``) of directions: ``random`` (Gaussian
 unit vectors in 30-D) and ``clustered`` (6 groups of nearby directions in 30-D, like the
 dominant directions of an appearance space, where many tours are nearly as short).
 

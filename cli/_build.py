@@ -66,9 +66,11 @@ def _build(args) -> int:
 
     t_all = time.perf_counter()
     out = prepare_bundle_path(args.out)  # before the work, not after it
+    if args.report is not None and args.report.exists() and not args.report.is_dir():
+        raise FileExistsError(f"{args.report}: exists and is not a folder (--report)")
     t0 = time.perf_counter()
     samples, neutral = _samples(args.sessions, args.neutral_frame)
-    truth = samples.truth(args.truth) if args.report is not None else None
+    truth = samples.truth(args.truth) if args.report is not None or args.truth is not None else None
     provenance = samples.provenance(neutral_frame=args.neutral_frame)
     provenance["timings"] = {"collect_s": time.perf_counter() - t0}
     bundle = build_bundle(samples.images, samples.landmarks, neutral=neutral, k=args.k, size=args.size,
