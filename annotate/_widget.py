@@ -66,6 +66,29 @@ class _TrackProgress(QObject):
             self.bar = None
 
 
+#: The key to the landmarks' border colours, under the buttons.
+_LEGEND = (
+    "point borders: <b style='color:#ffffff'>manual</b>, <b style='color:#33ff33'>corrected</b>, "
+    "<b style='color:#999999'>tracked</b> (dark, translucent), <b style='color:#ff3333'>rejected</b>; "
+    "faint: placed, not saved yet"
+)
+
+
+def _wrapped_label(text: str = "") -> QLabel:
+    label = QLabel(text)
+    label.setWordWrap(True)
+    return label
+
+
+def _button(text: str, slot, tip: str | None = None) -> QPushButton:
+    """A push button that calls ``slot`` when clicked."""
+    b = QPushButton(text)
+    if tip is not None:
+        b.setToolTip(tip)
+    b.clicked.connect(slot)
+    return b
+
+
 class AnnotateWidget(QWidget):
     """Dock widget that edits one session shown in ``napari_viewer``.
 
@@ -103,11 +126,29 @@ class AnnotateWidget(QWidget):
     # UI
     # ---------------------------------------------------------------------------------------
     def _build_ui(self) -> None:
+        """The panel, top to bottom: title, frame slider, frame info, navigation, edit buttons,
+        legend, summary and messages; disabled until a session is attached."""
         lay = QVBoxLayout(self)
         self.title = QLabel("facedisk")
         self.title.setStyleSheet("font-weight: bold")
         lay.addWidget(self.title)
+        lay.addLayout(self._frame_row())
+        self.info = _wrapped_label()
+        lay.addWidget(self.info)
+        lay.addLayout(self._navigation_grid())
+        lay.addLayout(self._edit_grid())
+        self.summary, self.message = _wrapped_label(), _wrapped_label()
+        for label in (_wrapped_label(_LEGEND), self.summary, self.message):
+            lay.addWidget(label)
+        lay.addStretch(1)
+        self._buttons = [
+            self.prev_btn, self.next_btn, self.accept_btn, self.mean_btn,
+            self.undo_btn, self.save_btn, self.track_btn, self.suggest_btn, self.slider,
+        ]  # fmt: skip
+        self._enable(False)
 
+    def _frame_row(self) -> QHBoxLayout:
+        """The frame slider (synced with the viewer's frame axis) and the frame number."""
         self.slider = QSlider(Qt.Orientation.Horizontal)
         self.slider.setMinimum(0)
         self.slider.valueChanged.connect(self._on_slider)
@@ -115,13 +156,10 @@ class AnnotateWidget(QWidget):
         row = QHBoxLayout()
         row.addWidget(self.slider, 1)
         row.addWidget(self.frame_label)
-        lay.addLayout(row)
+        return row
 
-        self.info = QLabel("")
-        self.info.setWordWrap(True)
-        lay.addWidget(self.info)
-
-        nav = QGridLayout()
+    def _navigation_grid(self) -> QGridLayout:
+        """'go to' a kind of frame (with its confidence threshold), previous / next."""
         self.kind = QComboBox()
         for k in NAVIGATION_KINDS:
             self.kind.addItem(NAVIGATION_LABELS[k], k)
@@ -130,62 +168,36 @@ class AnnotateWidget(QWidget):
         self.threshold.setSingleStep(0.05)
         self.threshold.setValue(0.5)
         self.threshold.setToolTip("confidence below which a tracked frame counts as low")
-        self.prev_btn = QPushButton("< previous")
-        self.next_btn = QPushButton("next >")
-        self.prev_btn.clicked.connect(lambda: self.go_next(direction=-1))
-        self.next_btn.clicked.connect(lambda: self.go_next(direction=1))
+        self.prev_btn = _button("< previous", lambda: self.go_next(direction=-1))
+        self.next_btn = _button("next >", lambda: self.go_next(direction=1))
+        nav = QGridLayout()
         nav.addWidget(QLabel("go to"), 0, 0)
         nav.addWidget(self.kind, 0, 1, 1, 2)
         nav.addWidget(QLabel("threshold"), 1, 0)
         nav.addWidget(self.threshold, 1, 1, 1, 2)
         nav.addWidget(self.prev_btn, 2, 1)
         nav.addWidget(self.next_btn, 2, 2)
-        lay.addLayout(nav)
+        return nav
 
+    def _edit_grid(self) -> QGridLayout:
+        """The edit and job buttons, two a row."""
+        self.accept_btn = _button("accept frame", self.accept_frame,
+                                  "keep this frame's tracked landmarks as correct (status: corrected)")
+        self.mean_btn = _button("place mean shape", self.place_mean_shape,
+                                "start this frame from the mean of the annotated shapes")
+        self.undo_btn = _button("undo", self.undo)
+        self.save_btn = _button("save", self.save)
+        self.suggest_btn = _button("suggest frames", lambda: self.suggest(),
+                                   "pick diverse frames to annotate first and flag them for review")
+        self.track_btn = _button("retrain and track", lambda: self.retrain_and_track(),
+                                 "retrain the tracker on the manual and corrected frames, then track the video")
         grid = QGridLayout()
-        self.accept_btn = QPushButton("accept frame")
-        self.accept_btn.setToolTip("keep this frame's tracked landmarks as correct (status: corrected)")
-        self.mean_btn = QPushButton("place mean shape")
-        self.mean_btn.setToolTip("start this frame from the mean of the annotated shapes")
-        self.undo_btn = QPushButton("undo")
-        self.save_btn = QPushButton("save")
-        self.suggest_btn = QPushButton("suggest frames")
-        self.suggest_btn.setToolTip("pick diverse frames to annotate first and flag them for review")
-        self.track_btn = QPushButton("retrain and track")
-        self.track_btn.setToolTip("retrain the tracker on the manual and corrected frames, then track the video")
-        self.accept_btn.clicked.connect(self.accept_frame)
-        self.mean_btn.clicked.connect(self.place_mean_shape)
-        self.undo_btn.clicked.connect(self.undo)
-        self.save_btn.clicked.connect(self.save)
-        self.track_btn.clicked.connect(lambda: self.retrain_and_track())
-        self.suggest_btn.clicked.connect(lambda: self.suggest())
-        grid.addWidget(self.mean_btn, 0, 0)
-        grid.addWidget(self.accept_btn, 0, 1)
-        grid.addWidget(self.undo_btn, 1, 0)
-        grid.addWidget(self.save_btn, 1, 1)
-        grid.addWidget(self.suggest_btn, 2, 0)
-        grid.addWidget(self.track_btn, 2, 1)
-        lay.addLayout(grid)
-
-        legend = QLabel(
-            "point borders: <b style='color:#ffffff'>manual</b>, <b style='color:#33ff33'>corrected</b>, "
-            "<b style='color:#999999'>tracked</b> (dark, translucent), <b style='color:#ff3333'>rejected</b>; "
-            "faint: placed, not saved yet"
-        )
-        legend.setWordWrap(True)
-        lay.addWidget(legend)
-        self.summary = QLabel("")
-        self.summary.setWordWrap(True)
-        lay.addWidget(self.summary)
-        self.message = QLabel("")
-        self.message.setWordWrap(True)
-        lay.addWidget(self.message)
-        lay.addStretch(1)
-        self._buttons = [
-            self.prev_btn, self.next_btn, self.accept_btn, self.mean_btn,
-            self.undo_btn, self.save_btn, self.track_btn, self.suggest_btn, self.slider,
-        ]  # fmt: skip
-        self._enable(False)
+        rows = ((self.mean_btn, self.accept_btn), (self.undo_btn, self.save_btn),
+                (self.suggest_btn, self.track_btn))
+        for r, pair in enumerate(rows):
+            for col, b in enumerate(pair):
+                grid.addWidget(b, r, col)
+        return grid
 
     def _enable(self, on: bool) -> None:
         for b in self._buttons:

@@ -126,11 +126,33 @@ def record_session(source, out, *, codec="auto", max_frames=None, duration=None,
         ``session``, ``video``, ``codec``, ``n_frames``, ``dropped``, ``period``,
         ``stopped_by`` (``"end"``, ``"frames"``, ``"duration"``, ``"signal"``, ``"stop"``).
     """
-    from tqdm import tqdm
-
     from ._session import Session
-    from ._sources import count_dropped, estimate_period
 
+    out = _checked_out(out, overwrite=overwrite, max_frames=max_frames)
+    fps = float(getattr(source, "fps", 0) or 0) or 30.0
+    writer, video, used = open_writer(out, source.size, fps, codec=codec, overwrite=overwrite)
+    ts, mono, stopped_by = _record_frames(source, writer, max_frames=max_frames,
+                                          duration=duration, progress=progress, stop=stop)
+    if not ts:
+        with contextlib.suppress(OSError):
+            video.unlink()
+        raise OSError(f"{_name(source)}: no frames captured")
+    t = np.asarray(ts)
+    rec = _recording_metadata(source, t, fps, codec=used, video=video, stopped_by=stopped_by)
+    session = Session.create(out, video=video, scheme=scheme, fps=1.0 / rec["period_s"],
+                             timestamps=t - t[0], monotonic=np.asarray(mono),
+                             metadata={"recording": rec}, overwrite=overwrite)
+    session.close()
+    return {"session": out, "video": video, "codec": used, "n_frames": len(t),
+            "dropped": rec["dropped"], "period": rec["period_s"], "stopped_by": stopped_by}
+
+
+def _name(source) -> str:
+    return getattr(source, "name", "source")
+
+
+def _checked_out(out, *, overwrite, max_frames) -> Path:
+    """The session path ``out``, refused before anything is written when it cannot be used."""
     out = Path(out)
     if out.suffix.lower() not in (".h5", ".hdf5"):
         raise ValueError(f"out: expected a session file name ending in .h5, got {out}")
@@ -138,8 +160,17 @@ def record_session(source, out, *, codec="auto", max_frames=None, duration=None,
         raise FileExistsError(f"{out}: the session file exists (use --force)")
     if max_frames is not None and int(max_frames) <= 0:
         raise ValueError(f"max_frames: expected a positive count, got {max_frames}")
-    fps = float(getattr(source, "fps", 0) or 0) or 30.0
-    writer, video, used = open_writer(out, source.size, fps, codec=codec, overwrite=overwrite)
+    return out
+
+
+def _record_frames(source, writer, *, max_frames, duration, progress, stop):
+    """Write frames of ``source`` until it ends or a stop; ``(timestamps, monotonic, stopped_by)``.
+
+    SIGTERM and Ctrl-C end the loop like any other stop; the writer is released (the video
+    flushed) however the loop ends.
+    """
+    from tqdm import tqdm
+
     ts, mono = [], []
     stopped_by = "end"
     t_start = time.monotonic()
@@ -153,50 +184,68 @@ def record_session(source, out, *, codec="auto", max_frames=None, duration=None,
                     if r is None:
                         break
                     t, m, img = r
-                    if img.shape[:2] != (source.size[1], source.size[0]):
-                        raise OSError(f"{getattr(source, 'name', 'source')}: frame {len(ts)} is "
-                                      f"{img.shape[1]}x{img.shape[0]}, expected "
-                                      f"{source.size[0]}x{source.size[1]}")
+                    _check_frame(source, img, len(ts))
                     writer.write(img)
                     ts.append(float(t))
                     mono.append(float(m))
                     bar.update(1)
-                    if stopper.stopped:
-                        stopped_by = "signal"
-                        break
-                    if max_frames is not None and len(ts) >= max_frames:
-                        stopped_by = "frames"
-                        break
-                    if duration is not None and time.monotonic() - t_start >= duration:
-                        stopped_by = "duration"
-                        break
-                    if stop is not None and stop():
-                        stopped_by = "stop"
+                    reason = _stop_reason(stopper, len(ts), t_start, max_frames=max_frames,
+                                          duration=duration, stop=stop)
+                    if reason is not None:
+                        stopped_by = reason
                         break
             except KeyboardInterrupt:
                 stopped_by = "signal"
     finally:
         bar.close()
         writer.release()
-    if not ts:
-        with contextlib.suppress(OSError):
-            video.unlink()
-        raise OSError(f"{getattr(source, 'name', 'source')}: no frames captured")
-    t = np.asarray(ts)
+    return ts, mono, stopped_by
+
+
+def _check_frame(source, img, k) -> None:
+    """Refuse frame ``k`` when its size is not the source's."""
+    if img.shape[:2] != (source.size[1], source.size[0]):
+        raise OSError(f"{_name(source)}: frame {k} is {img.shape[1]}x{img.shape[0]}, expected "
+                      f"{source.size[0]}x{source.size[1]}")
+
+
+def _stop_reason(stopper, n_frames, t_start, *, max_frames, duration, stop):
+    """Why the recording stops after this frame (``"signal"``, ``"frames"``, ...), else None."""
+    if stopper.stopped:
+        return "signal"
+    if max_frames is not None and n_frames >= max_frames:
+        return "frames"
+    if duration is not None and time.monotonic() - t_start >= duration:
+        return "duration"
+    if stop is not None and stop():
+        return "stop"
+    return None
+
+
+def _recording_period(t, fps):
+    """``(period, note)``: the granted period, or the measured one (with a note) when they disagree."""
+    from ._sources import estimate_period
+
     claimed = 1.0 / fps
-    period = claimed
-    note = ""
     if len(t) >= 3:
         est = estimate_period(t)
         if not 0.67 < est / claimed < 1.5:
-            period, note = est, (f"granted rate {fps:g} fps disagrees with the timestamps "
-                                 f"({1 / est:.3g} fps): drops counted against the measured period")
+            return est, (f"granted rate {fps:g} fps disagrees with the timestamps "
+                         f"({1 / est:.3g} fps): drops counted against the measured period")
+    return claimed, ""
+
+
+def _recording_metadata(source, t, fps, *, codec, video, stopped_by) -> dict:
+    """The session's ``recording`` metadata: source, settings, period and the dropped frames."""
+    from ._sources import count_dropped
+
+    period, note = _recording_period(t, fps)
     dropped, drops = count_dropped(t, period)
-    rec = {
+    return {
         "source": str(getattr(source, "name", "")),
         "asked": dict(getattr(source, "asked", {}) or {}),
         "granted": dict(getattr(source, "granted", {}) or {}),
-        "codec": used,
+        "codec": codec,
         "video_file": video.name,
         "n_frames": len(t),
         "t0": float(t[0]),
@@ -207,12 +256,6 @@ def record_session(source, out, *, codec="auto", max_frames=None, duration=None,
         "stopped_by": stopped_by,
         "note": note,
     }
-    session = Session.create(out, video=video, scheme=scheme, fps=1.0 / period,
-                             timestamps=t - t[0], monotonic=np.asarray(mono),
-                             metadata={"recording": rec}, overwrite=overwrite)
-    session.close()
-    return {"session": out, "video": video, "codec": used, "n_frames": len(t),
-            "dropped": dropped, "period": period, "stopped_by": stopped_by}
 
 
 def record_device(device, out, *, size=None, fps=None, fourcc=None, codec="auto",

@@ -231,6 +231,93 @@ def _basis_matrices(A: np.ndarray, basis: np.ndarray, s: np.ndarray) -> np.ndarr
     return cols
 
 
+def _artificial_start(b):
+    """The all-artificial start of each problem: row signs ``s`` that make it feasible, ``|b|``,
+    the basic solution, the basis inverses, the basic costs and the basis (negative: the
+    artificial of that row)."""
+    B, D1 = b.shape
+    s = np.where(b < 0, -1.0, 1.0)
+    bp = np.abs(b)
+    return (s, bp, bp.copy(), np.tile(np.eye(D1), (B, 1, 1)), np.ones((B, D1)),
+            np.tile(-1 - np.arange(D1), (B, 1)))
+
+
+def _refactorise(A, basis, s, bp):
+    """Basis inverses and basic solutions computed afresh (raises ``LinAlgError`` when singular)."""
+    Bi = np.linalg.inv(_basis_matrices(A, basis, s))
+    return Bi, np.maximum(np.matmul(Bi, bp[:, :, None])[:, :, 0], 0.0)
+
+
+def _warm_start(A, start, s, bp, Bi, x, basis, cB) -> None:
+    """Start the problems given a basis in ``start`` from it where it is invertible and feasible
+    (in place); the others keep the artificial basis."""
+    warm = np.flatnonzero((start >= 0).any(axis=1))
+    if warm.size == 0:
+        return
+    try:
+        Bw = np.linalg.inv(_basis_matrices(A, start[warm], s[warm]))
+        xw = np.matmul(Bw, bp[warm][:, :, None])[:, :, 0]
+        ok = np.all(xw >= -1e-9, axis=1) & np.all(np.isfinite(xw), axis=1)
+    except np.linalg.LinAlgError:
+        ok = np.zeros(warm.size, dtype=bool)
+    w = warm[ok]
+    if w.size:
+        Bi[w] = Bw[ok]
+        x[w] = np.maximum(xw[ok], 0.0)
+        basis[w] = start[w]
+        cB[w] = (start[w] < 0).astype(float)
+
+
+def _price(A, inv_norm, cB, Bi, s):
+    """The phase-1 duals ``yt``, the entering column ``q`` of each problem and whether none enters."""
+    yt = np.matmul(cB[:, None, :], Bi)[:, 0, :] * s
+    # y . A'_j / |A_j|: a column enters while this is positive (Dantzig's rule on normalised
+    # columns, a static steepest edge: far fewer pivots on heavy-tailed clouds)
+    R = yt @ A
+    R *= inv_norm
+    q = R.argmax(axis=1)
+    done = R[np.arange(q.size), q] <= 1e-12 * np.maximum(1.0, np.abs(yt).sum(axis=1))
+    return yt, q, done
+
+
+def _ratio_test(A, q, s, Bi, x):
+    """The entering column in the basis ``d``, the leaving row ``r`` and the step ``theta``
+    (infinite when unbounded)."""
+    col = A[:, q].T * s
+    d = np.matmul(Bi, col[:, :, None])[:, :, 0]
+    pos = d > 1e-11
+    ratio = np.where(pos, x / np.where(pos, d, 1.0), np.inf)
+    r = ratio.argmin(axis=1)
+    return d, r, ratio[np.arange(r.size), r]
+
+
+def _finished_status(A, basis, s, bp, x, cB, tol):
+    """Status of problems at their phase-1 optimum: 0 inside (certified: the basic solution
+    reproduces ``b``, the artificials' share is at most ``tol``), 1 outside, 2 uncertified."""
+    obj = (cB * x).sum(axis=1)
+    inside = obj <= tol
+    uncertified = np.zeros(obj.size, dtype=bool)
+    if inside.any():
+        cols = _basis_matrices(A, basis[inside], s[inside])
+        resid = np.abs(bp[inside] - np.matmul(cols, x[inside][:, :, None])[:, :, 0]).sum(axis=1)
+        uncertified[np.flatnonzero(inside)[resid > tol]] = True
+    return np.where(uncertified, 2, np.where(inside, 0, 1))
+
+
+def _pivot(x, Bi, cB, basis, q, d, r, theta) -> None:
+    """Column ``q`` enters at row ``r`` with step ``theta``: update the solution and the basis
+    inverse by an eta pivot (in place)."""
+    ar = np.arange(x.shape[0])
+    x -= theta[:, None] * d
+    np.maximum(x, 0.0, out=x)
+    x[ar, r] = theta
+    row = Bi[ar, r, :] / d[ar, r][:, None]
+    Bi -= d[:, :, None] * row[:, None, :]
+    Bi[ar, r, :] = row
+    cB[ar, r] = 0.0
+    basis[ar, r] = q
+
+
 def _batch_phase1(A: np.ndarray, b: np.ndarray, *, tol: float, max_iter: int, start=None):
     """Phase-1 simplex for ``A lam = b_i, lam >= 0`` for many right-hand sides ``b_i`` at once.
 
@@ -245,89 +332,39 @@ def _batch_phase1(A: np.ndarray, b: np.ndarray, *, tol: float, max_iter: int, st
     columns can start (``start (B, D + 1)``: such bases, rows without a column index start
     from the artificials).
     """
-    D1, m = A.shape
+    D1 = A.shape[0]
     B = b.shape[0]
     inv_norm = 1.0 / np.sqrt((A * A).sum(axis=0))
     status = np.full(B, 2)
     duals = np.zeros((B, D1))
     # working arrays of the problems still running (compacted as they finish)
     ids = np.arange(B)
-    s = np.where(b < 0, -1.0, 1.0)  # row signs that make the artificial start feasible
-    bp = np.abs(b)
-    x = bp.copy()
-    Bi = np.tile(np.eye(D1), (B, 1, 1))
-    cB = np.ones((B, D1))
-    basis = np.tile(-1 - np.arange(D1), (B, 1))  # negative: the artificial of that row
+    s, bp, x, Bi, cB, basis = _artificial_start(b)
     final_basis = basis.copy()
     if start is not None:
-        warm = np.flatnonzero((start >= 0).any(axis=1))
-        if warm.size:
-            try:
-                Bw = np.linalg.inv(_basis_matrices(A, start[warm], s[warm]))
-                xw = np.matmul(Bw, bp[warm][:, :, None])[:, :, 0]
-                ok = np.all(xw >= -1e-9, axis=1) & np.all(np.isfinite(xw), axis=1)
-            except np.linalg.LinAlgError:
-                ok = np.zeros(warm.size, dtype=bool)
-            w = warm[ok]
-            if w.size:
-                Bi[w] = Bw[ok]
-                x[w] = np.maximum(xw[ok], 0.0)
-                basis[w] = start[w]
-                cB[w] = (start[w] < 0).astype(float)
-    refactor = 2 * D1
+        _warm_start(A, start, s, bp, Bi, x, basis, cB)
     for it in range(max_iter):
         if ids.size == 0:
             break
-        if it and it % refactor == 0:
+        if it and it % (2 * D1) == 0:
             try:
-                Bi = np.linalg.inv(_basis_matrices(A, basis, s))
+                Bi, x = _refactorise(A, basis, s, bp)
             except np.linalg.LinAlgError:
                 break  # all left unresolved: the exact fallback takes them
-            x = np.maximum(np.matmul(Bi, bp[:, :, None])[:, :, 0], 0.0)
-        yt = np.matmul(cB[:, None, :], Bi)[:, 0, :] * s
-        # y . A'_j / |A_j|: a column enters while this is positive (Dantzig's rule on normalised
-        # columns, a static steepest edge: far fewer pivots on heavy-tailed clouds)
-        R = yt @ A
-        R *= inv_norm
-        q = R.argmax(axis=1)
-        ar = np.arange(ids.size)
-        done = R[ar, q] <= 1e-12 * np.maximum(1.0, np.abs(yt).sum(axis=1))
-        col = A[:, q].T * s
-        d = np.matmul(Bi, col[:, :, None])[:, :, 0]
-        pos = d > 1e-11
-        ratio = np.where(pos, x / np.where(pos, d, 1.0), np.inf)
-        r = ratio.argmin(axis=1)
-        theta = ratio[ar, r]
-        bad = ~done & ~np.isfinite(theta)
-        stop = done | bad
+        yt, q, done = _price(A, inv_norm, cB, Bi, s)
+        d, r, theta = _ratio_test(A, q, s, Bi, x)
+        stop = done | ~np.isfinite(theta)  # optimal, or unbounded (numerically): unresolved
         if stop.any():
             fin = np.flatnonzero(done)
             duals[ids[fin]] = yt[fin]
-            obj = (cB[fin] * x[fin]).sum(axis=1)
-            inside = obj <= tol
-            uncertified = np.zeros(fin.size, dtype=bool)
-            if inside.any():
-                # certify: the basic solution reproduces b (the artificials' share is obj <= tol)
-                f = fin[inside]
-                cols = _basis_matrices(A, basis[f], s[f])
-                resid = np.abs(bp[f] - np.matmul(cols, x[f][:, :, None])[:, :, 0]).sum(axis=1)
-                uncertified[np.flatnonzero(inside)[resid > tol]] = True
-            status[ids[fin]] = np.where(uncertified, 2, np.where(inside, 0, 1))
+            status[ids[fin]] = _finished_status(A, basis[fin], s[fin], bp[fin], x[fin], cB[fin], tol)
             final_basis[ids[fin]] = basis[fin]
             keep = ~stop
-            ids, s, bp, x, Bi, cB, basis = ids[keep], s[keep], bp[keep], x[keep], Bi[keep], cB[keep], basis[keep]
-            q, d, r, theta = q[keep], d[keep], r[keep], theta[keep]
-            ar = np.arange(ids.size)
+            ids, s, bp, x, Bi, cB, basis, q, d, r, theta = (
+                a[keep] for a in (ids, s, bp, x, Bi, cB, basis, q, d, r, theta))
             if ids.size == 0:
                 break
-        x -= theta[:, None] * d
-        np.maximum(x, 0.0, out=x)
-        x[ar, r] = theta
-        row = Bi[ar, r, :] / d[ar, r][:, None]
-        Bi -= d[:, :, None] * row[:, None, :]
-        Bi[ar, r, :] = row
-        cB[ar, r] = 0.0
-        basis[ar, r] = q
+        _pivot(x, Bi, cB, basis, q, d, r, theta)
     return status, duals, final_basis
 
 

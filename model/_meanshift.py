@@ -149,6 +149,126 @@ def _fuse_trajectories(M, owner, alive, active, radius) -> None:
     np.logical_or.at(active, target, active[live])
 
 
+def _check_options(X, bandwidth, weights, max_iter, tol, merge):
+    """Validate the options; return the weights and the bandwidth."""
+    N = X.shape[0]
+    if weights is None:
+        w = np.ones(N)
+    else:
+        w = np.asarray(weights, dtype=np.float64)
+        if w.shape != (N,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+            raise ValueError(f"weights: expected ({N},) finite non-negative values with a positive sum, "
+                             f"got shape {w.shape}")
+    if bandwidth is None:
+        h = default_bandwidth(X)
+    else:
+        h = float(bandwidth)
+        if not (np.isfinite(h) and h > 0):
+            raise ValueError(f"bandwidth: expected a positive number of radians, got {bandwidth!r}")
+    if tol is not None and not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol: expected a positive fraction of the bandwidth, got {tol!r}")
+    if not (int(max_iter) >= 1):
+        raise ValueError(f"max_iter: expected a positive integer, got {max_iter!r}")
+    if not (np.isfinite(merge) and merge > 0):
+        raise ValueError(f"merge: expected a positive fraction of the bandwidth, got {merge!r}")
+    return w, h
+
+
+def _kernel(M, X, w, inv_h2):
+    """Weighted kernel values ``(len(M), N)`` between the points ``M`` and the directions ``X``."""
+    return np.exp((M @ X.T - 1.0) * inv_h2) * w
+
+
+def _shift_rows(M, rows, X, w, inv_h2, tol_rad, active) -> None:
+    """One mean-shift step of the trajectories ``rows`` (in place); those moving less than
+    ``tol_rad`` become inactive."""
+    new = _kernel(M[rows], X, w, inv_h2) @ X
+    norm = np.linalg.norm(new, axis=1)
+    ok = norm > 1e-300
+    new[ok] /= norm[ok, None]
+    new[~ok] = M[rows][~ok]
+    moved = np.arccos(np.clip(np.einsum("ij,ij->i", new, M[rows]), -1.0, 1.0))
+    M[rows] = new
+    active[rows] = moved >= tol_rad
+
+
+def _shift(X, w, h, inv_h2, tol_rad, max_iter, chunk):
+    """Run every trajectory to convergence; return the end point of each direction's trajectory,
+    the iterations run and whether all converged."""
+    N = X.shape[0]
+    fuse = 1e-2 * h  # trajectories this close follow the same path: keep one
+    M = X.copy()
+    owner = np.arange(N)  # the trajectory each input direction follows
+    alive = np.ones(N, dtype=bool)  # trajectories still computed (not fused into another)
+    active = np.ones(N, dtype=bool)  # ... and not yet converged
+    n_iter = 0
+    for n_iter in range(1, int(max_iter) + 1):
+        idx = np.flatnonzero(active & alive)
+        if idx.size == 0:
+            n_iter -= 1
+            break
+        for s in range(0, idx.size, chunk):
+            _shift_rows(M, idx[s:s + chunk], X, w, inv_h2, tol_rad, active)
+        if n_iter % 5 == 0:
+            _fuse_trajectories(M, owner, alive, active, fuse)
+    converged = not (active & alive).any()
+    return M[owner], n_iter, converged
+
+
+def _density(M, X, w, inv_h2, chunk):
+    """The kernel density at each point of ``M`` (to merge into the densest modes first)."""
+    return np.concatenate([_kernel(M[s:s + chunk], X, w, inv_h2).sum(axis=1) for s in range(0, M.shape[0], chunk)])
+
+
+def _merge_points(M, dens, radius):
+    """Greedy merge, densest first: each point joins the nearest centre within ``radius`` or
+    starts a new one. Returns the labels and the centres."""
+    labels = np.full(M.shape[0], -1, dtype=np.intp)
+    centres = []
+    for i in np.argsort(-dens, kind="stable"):
+        if centres:
+            C = np.asarray(centres)
+            ang = np.arccos(np.clip(C @ M[i], -1.0, 1.0))
+            j = int(ang.argmin())
+            if ang[j] < radius:
+                labels[i] = j
+                continue
+        centres.append(M[i])
+        labels[i] = len(centres) - 1
+    return labels, centres
+
+
+def _mode_means(M, w, labels, centres):
+    """Each mode: the normalised weighted mean of its members' end points (its centre if that is 0)."""
+    modes = np.zeros((len(centres), M.shape[1]))
+    for j in range(len(centres)):
+        members = labels == j
+        m = (w[members, None] * M[members]).sum(axis=0)
+        nm = np.linalg.norm(m)
+        modes[j] = m / nm if nm > 1e-300 else centres[j]
+    return modes
+
+
+def _order_by_support(modes, labels, w):
+    """Reorder the modes by decreasing total weight (then count); return modes, labels, counts."""
+    K_modes = modes.shape[0]
+    support = np.bincount(labels, weights=w, minlength=K_modes)
+    counts = np.bincount(labels, minlength=K_modes)
+    perm = np.lexsort((-counts, -support))
+    relabel = np.empty(K_modes, dtype=np.intp)
+    relabel[perm] = np.arange(K_modes)
+    return modes[perm], relabel[labels], counts[perm]
+
+
+def _representatives(X, modes, labels):
+    """For each mode, the member direction closest to it."""
+    reps = np.empty(modes.shape[0], dtype=np.intp)
+    for j in range(modes.shape[0]):
+        members = np.flatnonzero(labels == j)
+        reps[j] = members[int(np.argmax(X[members] @ modes[j]))]
+    return reps
+
+
 def spherical_mean_shift(directions, *, bandwidth=None, weights=None, max_iter=500, tol=None,
                          merge=0.5):
     """Modes of the directions' kernel density on the unit hypersphere.
@@ -184,91 +304,14 @@ def spherical_mean_shift(directions, *, bandwidth=None, weights=None, max_iter=5
         On bad input (zero vectors, NaN, negative weights, non-positive bandwidth).
     """
     X = _validate_directions(directions)
-    N, D = X.shape
-    if weights is None:
-        w = np.ones(N)
-    else:
-        w = np.asarray(weights, dtype=np.float64)
-        if w.shape != (N,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
-            raise ValueError(f"weights: expected ({N},) finite non-negative values with a positive sum, "
-                             f"got shape {w.shape}")
-    if bandwidth is None:
-        h = default_bandwidth(X)
-    else:
-        h = float(bandwidth)
-        if not (np.isfinite(h) and h > 0):
-            raise ValueError(f"bandwidth: expected a positive number of radians, got {bandwidth!r}")
-    if tol is not None and not (np.isfinite(tol) and tol > 0):
-        raise ValueError(f"tol: expected a positive fraction of the bandwidth, got {tol!r}")
-    if not (int(max_iter) >= 1):
-        raise ValueError(f"max_iter: expected a positive integer, got {max_iter!r}")
-    if not (np.isfinite(merge) and merge > 0):
-        raise ValueError(f"merge: expected a positive fraction of the bandwidth, got {merge!r}")
+    w, h = _check_options(X, bandwidth, weights, max_iter, tol, merge)
     inv_h2 = 1.0 / (h * h)
     tol_rad = float(tol) * h if tol is not None else 1e-3 * h
-    fuse = 1e-2 * h  # trajectories this close follow the same path: keep one
-    M = X.copy()
-    owner = np.arange(N)  # the trajectory each input direction follows
-    alive = np.ones(N, dtype=bool)  # trajectories still computed (not fused into another)
-    active = np.ones(N, dtype=bool)  # ... and not yet converged
-    n_iter = 0
+    N = X.shape[0]
     chunk = max(1, int(2_000_000 // N))
-    for n_iter in range(1, int(max_iter) + 1):
-        idx = np.flatnonzero(active & alive)
-        if idx.size == 0:
-            n_iter -= 1
-            break
-        for s in range(0, idx.size, chunk):
-            rows = idx[s:s + chunk]
-            K = np.exp((M[rows] @ X.T - 1.0) * inv_h2) * w
-            new = K @ X
-            norm = np.linalg.norm(new, axis=1)
-            ok = norm > 1e-300
-            new[ok] /= norm[ok, None]
-            new[~ok] = M[rows][~ok]
-            moved = np.arccos(np.clip(np.einsum("ij,ij->i", new, M[rows]), -1.0, 1.0))
-            M[rows] = new
-            active[rows] = moved >= tol_rad
-        if n_iter % 5 == 0:
-            _fuse_trajectories(M, owner, alive, active, fuse)
-    converged = not (active & alive).any()
-    M = M[owner]  # every input direction at the end of its trajectory
-    # density at each converged point, to merge into the densest modes first
-    dens = np.concatenate([(np.exp((M[s:s + chunk] @ X.T - 1.0) * inv_h2) * w).sum(axis=1)
-                           for s in range(0, N, chunk)])
-    order = np.argsort(-dens, kind="stable")
-    radius = merge * h
-    labels = np.full(N, -1, dtype=np.intp)
-    centres = []
-    for i in order:
-        if centres:
-            C = np.asarray(centres)
-            ang = np.arccos(np.clip(C @ M[i], -1.0, 1.0))
-            j = int(ang.argmin())
-            if ang[j] < radius:
-                labels[i] = j
-                continue
-        centres.append(M[i])
-        labels[i] = len(centres) - 1
-    K_modes = len(centres)
-    modes = np.zeros((K_modes, D))
-    for j in range(K_modes):
-        members = labels == j
-        m = (w[members, None] * M[members]).sum(axis=0)
-        nm = np.linalg.norm(m)
-        modes[j] = m / nm if nm > 1e-300 else centres[j]
-    # order modes by decreasing support (total weight), then relabel
-    support = np.bincount(labels, weights=w, minlength=K_modes)
-    counts = np.bincount(labels, minlength=K_modes)
-    perm = np.lexsort((-counts, -support))
-    modes = modes[perm]
-    relabel = np.empty(K_modes, dtype=np.intp)
-    relabel[perm] = np.arange(K_modes)
-    labels = relabel[labels]
-    counts = counts[perm]
-    reps = np.empty(K_modes, dtype=np.intp)
-    for j in range(K_modes):
-        members = np.flatnonzero(labels == j)
-        reps[j] = members[int(np.argmax(X[members] @ modes[j]))]
+    M, n_iter, converged = _shift(X, w, h, inv_h2, tol_rad, max_iter, chunk)
+    labels, centres = _merge_points(M, _density(M, X, w, inv_h2, chunk), merge * h)
+    modes, labels, counts = _order_by_support(_mode_means(M, w, labels, centres), labels, w)
+    reps = _representatives(X, modes, labels)
     return MeanShiftResult(modes=modes, labels=labels, bandwidth=h, representatives=reps, counts=counts,
                            n_iter=n_iter, converged=bool(converged))

@@ -371,46 +371,96 @@ class _HighsTSP:
         return x, optimal, bound
 
 
-def _milp(D: np.ndarray, time_limit, t0):
-    """Subtour polytope by LP cutting planes, then branch and bound with lazy subtour cuts.
+class _ScipyTSP:
+    """The edge formulation through scipy's public linprog and milp (when the HiGHS bindings
+    cannot be used): the same interface as :class:`_HighsTSP`, a fresh model for every solve."""
 
-    On one HiGHS model through scipy's bundled bindings (private to scipy, so any failure
-    to use them -- a scipy without them, or with another interface -- falls back to the
-    same algorithm on the public ``linprog``/``milp``)."""
-    try:
-        return _milp_highs(D, time_limit, t0)
-    except (ImportError, AttributeError, TypeError):
-        return _milp_scipy(D, time_limit, t0)
+    def __init__(self, cost: np.ndarray, deg_csr):
+        self.cost, self.deg, self.n_e = cost, deg_csr, cost.size
+        self.cuts: list = []  # rows of x(delta(S)) >= 2
+
+    def add_cut(self, cols: np.ndarray) -> None:
+        from scipy.sparse import csr_matrix
+
+        self.cuts.append(csr_matrix((np.ones(cols.size), (np.zeros(cols.size, dtype=np.int64), cols)),
+                                    shape=(1, self.n_e)))
+
+    def solve(self, *, integer: bool, time_limit):
+        res = self._milp(time_limit) if integer else self._linprog(time_limit)
+        optimal = res.status == 0
+        if integer:
+            dual = getattr(res, "mip_dual_bound", None)
+            bound = float(dual) if dual is not None else -math.inf
+        else:
+            bound = float(res.fun) if optimal else -math.inf
+        return res.x, optimal, bound
+
+    def _linprog(self, time_limit):
+        from scipy.optimize import linprog
+        from scipy.sparse import vstack
+
+        cuts, n = self.cuts, self.deg.shape[0]
+        A_ub = -vstack(cuts, format="csr") if cuts else None
+        return linprog(self.cost, A_ub=A_ub, b_ub=np.full(len(cuts), -2.0) if cuts else None, A_eq=self.deg,
+                       b_eq=np.full(n, 2.0), bounds=(0, 1), method="highs",
+                       options={} if time_limit is None else {"time_limit": time_limit})
+
+    def _milp(self, time_limit):
+        from scipy.optimize import Bounds, LinearConstraint, milp
+        from scipy.sparse import vstack
+
+        cuts, n = self.cuts, self.deg.shape[0]
+        opts = {"disp": False, "mip_rel_gap": 0.0}
+        if time_limit is not None:
+            opts["time_limit"] = time_limit
+        A = vstack([self.deg, *cuts], format="csr")
+        lo = np.r_[np.full(n, 2.0), np.full(len(cuts), 2.0)]
+        hi = np.r_[np.full(n, 2.0), np.full(len(cuts), np.inf)]
+        return milp(self.cost, integrality=np.ones(self.n_e), bounds=Bounds(0, 1),
+                    constraints=LinearConstraint(A, lo, hi), options=opts)
 
 
-def _milp_highs(D: np.ndarray, time_limit, t0):
+class _SubtourCuts:
+    """The subtour cuts of a model, each added once; ``count`` of them so far."""
+
+    def __init__(self, model, n: int, iu: np.ndarray, ju: np.ndarray):
+        self.model, self.n, self.iu, self.ju = model, n, iu, ju
+        self.seen: set = set()
+        self.count = 0
+
+    def add(self, S) -> bool:
+        """Cut the city set ``S`` off; False when that cut is trivial or already in."""
+        cross = _new_cut(S, self.n, self.iu, self.ju, self.seen)
+        if cross is None:
+            return False
+        self.model.add_cut(cross)
+        self.count += 1
+        return True
+
+
+def _time_left(time_limit, t0):
+    """Seconds left of ``time_limit`` counted from ``t0`` (None: no limit)."""
+    return None if time_limit is None else time_limit - (time.perf_counter() - t0)
+
+
+def _edge_formulation(D: np.ndarray):
+    """The edges ``iu < ju`` of the complete graph, their costs and the degree matrix ``(n, n_e)``."""
     from scipy.sparse import coo_matrix, csr_matrix
 
     n = D.shape[0]
     iu, ju = np.triu_indices(n, 1)
     n_e = iu.size
-    cost = D[iu, ju]
     e_ids = np.arange(n_e)
     deg = csr_matrix(coo_matrix((np.ones(2 * n_e), (np.r_[iu, ju], np.r_[e_ids, e_ids])), shape=(n, n_e)))
-    model = _HighsTSP(cost, deg)
-    seen: set = set()
-    n_cuts = n_solves = 0
-    lb = 0.0
+    return iu, ju, D[iu, ju], deg
 
-    def add_cut(S) -> bool:
-        nonlocal n_cuts
-        cross = _new_cut(S, n, iu, ju, seen)
-        if cross is None:
-            return False
-        model.add_cut(cross)
-        n_cuts += 1
-        return True
 
-    def left():
-        return None if time_limit is None else time_limit - (time.perf_counter() - t0)
-
-    for _ in range(10 * n):
-        rem = left()
+def _root_bound(model, cuts: _SubtourCuts, time_limit, t0):
+    """The LP relaxation tightened to the subtour polytope by exact separation (connected
+    components of the support, then Stoer-Wagner minimum cuts); returns (lower bound, LPs solved)."""
+    lb, n_solves = 0.0, 0
+    for _ in range(10 * cuts.n):
+        rem = _time_left(time_limit, t0)
         if rem is not None and rem <= 0:
             break
         x, optimal, bound = model.solve(integer=False, time_limit=rem)
@@ -418,11 +468,18 @@ def _milp_highs(D: np.ndarray, time_limit, t0):
         if not optimal or x is None:
             break
         lb = max(lb, bound - 1e-9 * max(1.0, abs(bound)))
-        if not _separate(n, iu, ju, x, add_cut):
+        if not _separate(cuts.n, cuts.iu, cuts.ju, x, cuts.add):
             break
-    ub_tour, ub = None, math.inf
+    return lb, n_solves
+
+
+def _branch_and_cut(D: np.ndarray, model, cuts: _SubtourCuts, lb: float, time_limit, t0):
+    """Branch and bound, the subtours of each integer optimum added as cuts, until the optimum is
+    one tour; returns (tour or None, its cost, lower bound, proven optimal, MIPs solved)."""
+    n, iu, ju = cuts.n, cuts.iu, cuts.ju
+    n_solves = 0
     while True:
-        rem = left()
+        rem = _time_left(time_limit, t0)
         if rem is not None and rem <= 0:
             break
         x, optimal, bound = model.solve(integer=True, time_limit=rem)
@@ -436,104 +493,64 @@ def _milp_highs(D: np.ndarray, time_limit, t0):
         comps = _components(n, edges)
         if len(comps) == 1:
             tour = _tour_from_edges(n, edges)
-            c = tour_cost(D, tour)
-            if optimal:
-                return tour, c, max(min(lb, c), c - 1e-6), True, n_cuts, n_solves
-            ub_tour, ub = tour, c
-            break
+            return tour, tour_cost(D, tour), lb, optimal, n_solves
         for S in comps:
-            add_cut(S)
+            cuts.add(S)
         if not optimal:
             break
-    if ub_tour is None:
-        ub_tour = _heuristic(D, deadline=None if time_limit is None else t0 + time_limit)
-        ub = tour_cost(D, ub_tour)
-    return ub_tour, ub, min(lb, ub), False, n_cuts, n_solves
+    return None, math.inf, lb, False, n_solves
+
+
+def _milp_search(D: np.ndarray, make_model, time_limit, t0, fallback):
+    """Root cutting planes, then branch and cut, on ``make_model(cost, deg)``; when no tour is proven
+    optimal, ``fallback(D, tour or None, cost, time_limit, t0)`` gives the tour returned."""
+    iu, ju, cost, deg = _edge_formulation(D)
+    model = make_model(cost, deg)
+    cuts = _SubtourCuts(model, D.shape[0], iu, ju)
+    lb, n_lp = _root_bound(model, cuts, time_limit, t0)
+    tour, c, lb, proven, n_mip = _branch_and_cut(D, model, cuts, lb, time_limit, t0)
+    if proven:
+        return tour, c, max(min(lb, c), c - 1e-6), True, cuts.count, n_lp + n_mip
+    tour, c = fallback(D, tour, c, time_limit, t0)
+    return tour, c, min(lb, c), False, cuts.count, n_lp + n_mip
+
+
+def _heuristic_if_none(D: np.ndarray, tour, cost, time_limit, t0):
+    """The tour found, else the heuristic's (no new start after the deadline)."""
+    if tour is None:
+        tour = _heuristic(D, deadline=None if time_limit is None else t0 + time_limit)
+        cost = tour_cost(D, tour)
+    return tour, cost
+
+
+def _shorter_of_heuristic(D: np.ndarray, tour, cost, time_limit, t0):
+    """The heuristic's tour (all its starts) when shorter than the tour found, or none was found."""
+    heur = _heuristic(D)
+    if tour is None or tour_cost(D, heur) < cost:
+        tour, cost = heur, tour_cost(D, heur)
+    return tour, cost
+
+
+def _milp(D: np.ndarray, time_limit, t0):
+    """Subtour polytope by LP cutting planes, then branch and bound with lazy subtour cuts.
+
+    On one HiGHS model through scipy's bundled bindings (private to scipy, so any failure
+    to use them -- a scipy without them, or with another interface -- falls back to the
+    same algorithm on the public ``linprog``/``milp``)."""
+    try:
+        return _milp_highs(D, time_limit, t0)
+    except (ImportError, AttributeError, TypeError):
+        return _milp_scipy(D, time_limit, t0)
+
+
+def _milp_highs(D: np.ndarray, time_limit, t0):
+    """The search on one warm-started HiGHS model."""
+    return _milp_search(D, _HighsTSP, time_limit, t0, _heuristic_if_none)
 
 
 def _milp_scipy(D: np.ndarray, time_limit, t0):
-    """The same algorithm through scipy's public linprog and milp (used when the HiGHS
-    bindings cannot be imported): a fresh model for every solve."""
-    from scipy.optimize import Bounds, LinearConstraint, linprog, milp
-    from scipy.sparse import coo_matrix, csr_matrix, vstack
-
-    n = D.shape[0]
-    iu, ju = np.triu_indices(n, 1)
-    n_e = iu.size
-    cost = D[iu, ju]
-    e_ids = np.arange(n_e)
-    deg = csr_matrix(coo_matrix((np.ones(2 * n_e), (np.r_[iu, ju], np.r_[e_ids, e_ids])), shape=(n, n_e)))
-    cuts: list = []  # rows of x(delta(S)) >= 2
-    seen: set = set()
-    lb = 0.0
-    n_solves = 0
-
-    def add_cut(S) -> bool:
-        cross = _new_cut(S, n, iu, ju, seen)
-        if cross is None:
-            return False
-        cuts.append(csr_matrix((np.ones(cross.size), (np.zeros(cross.size, dtype=np.int64), cross)),
-                               shape=(1, n_e)))
-        return True
-
-    def left():
-        return None if time_limit is None else time_limit - (time.perf_counter() - t0)
-
-    # 1. Root: the LP relaxation tightened to the subtour polytope by exact separation
-    #    (connected components of the support, then Stoer-Wagner minimum cuts).
-    for _ in range(10 * n):
-        rem = left()
-        if rem is not None and rem <= 0:
-            break
-        A_ub = -vstack(cuts, format="csr") if cuts else None
-        res = linprog(cost, A_ub=A_ub, b_ub=np.full(len(cuts), -2.0) if cuts else None, A_eq=deg,
-                      b_eq=np.full(n, 2.0), bounds=(0, 1), method="highs",
-                      options={} if rem is None else {"time_limit": rem})
-        n_solves += 1
-        if res.status != 0:
-            break
-        lb = max(lb, float(res.fun) - 1e-9 * max(1.0, abs(res.fun)))
-        x = res.x
-        if not _separate(n, iu, ju, x, add_cut):
-            break
-    # 2. Branch and bound on milp, adding the subtours of each integer optimum as cuts.
-    ub_tour, ub = None, math.inf
-    while True:
-        rem = left()
-        if rem is not None and rem <= 0:
-            break
-        opts = {"disp": False, "mip_rel_gap": 0.0}
-        if rem is not None:
-            opts["time_limit"] = rem
-        A = vstack([deg, *cuts], format="csr")
-        lo = np.r_[np.full(n, 2.0), np.full(len(cuts), 2.0)]
-        hi = np.r_[np.full(n, 2.0), np.full(len(cuts), np.inf)]
-        res = milp(cost, integrality=np.ones(n_e), bounds=Bounds(0, 1),
-                   constraints=LinearConstraint(A, lo, hi), options=opts)
-        n_solves += 1
-        dual = getattr(res, "mip_dual_bound", None)
-        if dual is not None and np.isfinite(dual):
-            lb = max(lb, float(dual))
-        if res.x is None:
-            break
-        chosen = res.x > 0.5
-        edges = np.c_[iu[chosen], ju[chosen]]
-        comps = _components(n, edges)
-        if len(comps) == 1:
-            tour = _tour_from_edges(n, edges)
-            c = tour_cost(D, tour)
-            if res.status == 0:
-                return tour, c, max(min(lb, c), c - 1e-6), True, len(cuts), n_solves
-            ub_tour, ub = tour, c
-            break
-        for S in comps:
-            add_cut(S)
-        if res.status != 0:
-            break
-    heur = _heuristic(D)
-    if ub_tour is None or tour_cost(D, heur) < ub:
-        ub_tour, ub = heur, tour_cost(D, heur)
-    return ub_tour, ub, min(lb, ub), False, len(cuts), n_solves
+    """The search through scipy's public linprog and milp: a fresh model for every solve."""
+    return _milp_search(D, _ScipyTSP, time_limit, t0, _shorter_of_heuristic)
 
 
 def solve_tsp(distances, *, method="auto", time_limit=None):
