@@ -15,7 +15,6 @@ Run: ``.venv/bin/python bench/bench_disk.py`` (writes ``bench/results/disk.md``)
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 

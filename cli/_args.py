@@ -109,8 +109,8 @@ def image_size(text: str) -> int:
 
 
 def output_file(*suffixes: str):
-    """``type=`` for a file to write whose name ends in one of ``suffixes`` (``".png"``...), in a folder
-    that exists or can be made (checked before any work)."""
+    """``type=`` for a file to write whose name ends in one of ``suffixes`` (``".png"``...) and that is
+    not a folder (checked while parsing, before any work)."""
 
     def check(text: str) -> Path:
         path = Path(text)
@@ -133,45 +133,30 @@ def default_of(function, name: str):
 
 
 def disk_point(text: str):
-    """``type=`` for one disk point ``X,Y`` (negative coordinates too: ``-0.5,0.5``)."""
+    """``type=`` for one disk point ``X,Y`` of finite numbers (negative coordinates too: ``-0.5,0.5``)."""
     try:
-        return parse_point(text, "")
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc).removeprefix(": ")) from None
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a disk point X,Y (e.g. 0.6,0.2 or -0.5,0.5), got {text!r}") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise argparse.ArgumentTypeError(f"expected finite coordinates X,Y, got {text!r}")
+    return x, y
+
+
+def _disk_points(text: str, *, min_points: int):
+    """``"X1,Y1:X2,Y2:..."`` (``;`` also separates) -> a list of at least ``min_points`` ``(x, y)``."""
+    pts = [disk_point(p) for p in text.replace(";", ":").split(":") if p.strip()]
+    if len(pts) < min_points:
+        count = {1: "one point", 2: "two points"}[min_points]
+        raise argparse.ArgumentTypeError(f"expected at least {count} X1,Y1:X2,Y2, got {text!r}")
+    return pts
 
 
 def disk_path(text: str):
     """``type=`` for a path of at least two disk points ``X1,Y1:X2,Y2:...``."""
-    try:
-        return parse_points(text, "")
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc).removeprefix(": ")) from None
+    return _disk_points(text, min_points=2)
 
 
 def disk_waypoints(text: str):
     """``type=`` for one or more disk points ``X1,Y1:X2,Y2:...``."""
-    try:
-        return parse_points(text, "", min_points=1)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc).removeprefix(": ")) from None
-
-
-def parse_point(text: str, name: str = "--at"):
-    """``"X,Y"`` -> ``(x, y)`` finite floats; a ValueError naming the option otherwise."""
-    try:
-        x, y = (float(v) for v in text.split(","))
-    except ValueError:
-        raise ValueError(f"{name}: expected a disk point X,Y (e.g. 0.6,0.2 or -0.5,0.5), got {text!r}") from None
-    if not (math.isfinite(x) and math.isfinite(y)):
-        raise ValueError(f"{name}: expected finite coordinates X,Y, got {text!r}")
-    return x, y
-
-
-def parse_points(text: str, name: str = "--path", *, min_points: int = 2):
-    """``"X1,Y1:X2,Y2:..."`` (``;`` also separates) -> a list of ``(x, y)``."""
-    pts = [parse_point(p, name) for p in text.replace(";", ":").split(":") if p.strip()]
-    if len(pts) < min_points:
-        count = {1: "one point", 2: "two points"}.get(min_points, f"{min_points} points")
-        raise ValueError(f"{name}: expected at least {count} X1,Y1:X2,Y2, got {text!r}")
-    return pts
-
+    return _disk_points(text, min_points=1)

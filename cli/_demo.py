@@ -59,12 +59,9 @@ def _step(title: str, argv: list[str]) -> None:
     t0 = time.perf_counter()
     try:
         run(parse(argv))
-    except FileNotFoundError as exc:
-        raise FileNotFoundError(f"step '{title}' (facedisk {argv[0]}): {exc}") from None
-    except OSError as exc:
-        raise OSError(f"step '{title}' (facedisk {argv[0]}): {exc}") from None
-    except ValueError as exc:
-        raise ValueError(f"step '{title}' (facedisk {argv[0]}): {exc}") from None
+    except (OSError, ValueError) as exc:  # main prints either as one line; keep which it was
+        kind = OSError if isinstance(exc, OSError) else ValueError
+        raise kind(f"step '{title}' (facedisk {argv[0]}): {exc}") from None
     print(f"   ({time.perf_counter() - t0:.1f} s)", flush=True)
 
 

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import math
 import operator
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -149,13 +148,6 @@ def _check_provenance(provenance, n: int) -> dict:
     return prov
 
 
-def _timed(timings: dict, key: str, fn, *args, **kw):
-    t0 = time.perf_counter()
-    out = fn(*args, **kw)
-    timings[key] = time.perf_counter() - t0
-    return out
-
-
 # --------------------------------------------------------------------------- build
 def build_bundle(images, landmarks, *, neutral=None, k: int = BuildOptions.k, size: int = BuildOptions.size,
                  color: str = BuildOptions.color, n_key: int = BuildOptions.n_key,
@@ -210,29 +202,30 @@ def build_bundle(images, landmarks, *, neutral=None, k: int = BuildOptions.k, si
 def _estimate(read, landmarks, neutral, opts: BuildOptions, timings: dict, *, progress: bool):
     """The appearance model of every sample, and the control disk of its parameters."""
     from ._aam import AppearanceModel
-    from ._disk import ControlDisk
+    from ._disk import ControlDisk, _timed
 
-    model = _timed(timings, "appearance_model_s", AppearanceModel.from_estimate, read(None), landmarks,
-                   size=opts.size, color=opts.color, progress=progress)
-    disk = _timed(timings, "control_disk_s", ControlDisk.from_estimate, model.params, neutral=neutral, k=opts.k,
-                  n_key=opts.n_key, bandwidth=opts.bandwidth)
+    with _timed(timings, "appearance_model_s"):
+        model = AppearanceModel.from_estimate(read(None), landmarks, size=opts.size, color=opts.color,
+                                              progress=progress)
+    with _timed(timings, "control_disk_s"):
+        disk = ControlDisk.from_estimate(model.params, neutral=neutral, k=opts.k, n_key=opts.n_key,
+                                         bandwidth=opts.bandwidth)
     return model, disk
 
 
 def _key_expression_claim(read, landmarks, model, disk, opts: BuildOptions, timings: dict) -> dict:
     """The claim in the appearance space and, when asked and there are frames enough, on the images."""
-    from ._disk import key_expression_reconstruction
+    from ._disk import _timed, key_expression_reconstruction
 
     unexplained = float(1 - np.sum(model.variance_ratio))
     key = disk.key_indices
     out = key_expression_reconstruction(model.params, key, neutral_index=key[0], model_unexplained=unexplained)
     if opts.claim and len(landmarks) >= 3 * len(key):
-        t0 = time.perf_counter()
-        try:
-            out["images"] = _appearance_claim(read, landmarks, key, model, size=opts.size, color=opts.color)
-        except ValueError as exc:  # e.g. too few distinct key frames for a model
-            out["images"] = {"error": str(exc)}
-        timings["claim_s"] = time.perf_counter() - t0
+        with _timed(timings, "claim_s"):
+            try:
+                out["images"] = _appearance_claim(read, landmarks, key, model, size=opts.size, color=opts.color)
+            except ValueError as exc:  # e.g. too few distinct key frames for a model
+                out["images"] = {"error": str(exc)}
     return out
 
 
