@@ -10,7 +10,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	# torch is pinned (==2.13.0) in pyproject: the CPU wheel; an unpinned torch pulls CUDA builds.
-	$(PY) -m pip install -q -e ".[gui,test]"
+	$(PY) -m pip install -q -e ".[all,test]"
 	touch $(STAMP)
 
 setup: system-deps $(STAMP)

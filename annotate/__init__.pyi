@@ -1,13 +1,32 @@
 """Public names of facedisk.annotate (read by lazy_loader.attach_stub, and by IDEs and type checkers)."""
 
 from ._suggest import suggest_frames
+from ._review import (
+    review_frames,
+    review_session,
+)
 from ._track import (
     track_session,
     track_frames,
     Tracker,
     TrackResult,
+    process_pool,
 )
+from ._dask import ClusterMap, open_cluster, track_sessions
 from ._report_track import write_track_report
+from ._detect import (
+    FaceBox,
+    detect_faces,
+)
+from ._prelabel import (
+    Proposal,
+    PrelabelResult,
+    propose,
+    fit_scheme,
+    prelabel_session,
+    accept_proposals,
+    available_landmarkers,
+)
 from ._layers import (
     VideoFrames,
     session_layer_data,
@@ -19,6 +38,8 @@ from ._viewer import (
     open_workstation,
 )
 from ._disk_viewer import open_disk
+from ._db_viewer import open_database
+from ._db_logic import DatabaseReview
 from ._edit import (
     EditController,
     ConfirmationRequired,
@@ -32,11 +53,26 @@ from ._reader import (
 
 __all__ = [
     "suggest_frames",
+    "review_frames",
+    "review_session",
     "track_session",
     "track_frames",
     "Tracker",
     "TrackResult",
+    "process_pool",
+    "ClusterMap",
+    "open_cluster",
+    "track_sessions",
     "write_track_report",
+    "FaceBox",
+    "detect_faces",
+    "Proposal",
+    "PrelabelResult",
+    "propose",
+    "fit_scheme",
+    "prelabel_session",
+    "accept_proposals",
+    "available_landmarkers",
     "VideoFrames",
     "session_layer_data",
     "landmarks_to_points",
@@ -44,6 +80,8 @@ __all__ = [
     "open_session",
     "open_workstation",
     "open_disk",
+    "open_database",
+    "DatabaseReview",
     "EditController",
     "ConfirmationRequired",
     "navigation_mask",

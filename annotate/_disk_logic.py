@@ -15,9 +15,11 @@ __all__ = [
     "FaceCache",
     "clamp_to_disk",
     "disk_image",
+    "emotion_overlay",
     "nearest_direction",
     "polar",
     "resample_path",
+    "thumbnail_at",
 ]
 
 
@@ -135,6 +137,28 @@ def resample_path(waypoints, *, step: float = 0.02, closed: bool = False) -> np.
     return np.stack([np.interp(t, s, wp[:, 0]), np.interp(t, s, wp[:, 1])], axis=1)
 
 
+def faces_image(faces, xy, *, size) -> np.ndarray:
+    """Every face at disk point ``xy``, side by side (the actor's, then each avatar's: paper figure 6).
+
+    Parameters
+    ----------
+    faces : sequence of facedisk.model.Face
+    xy : (2,) array_like
+    size : (h, w)
+        Each face's size.
+
+    Returns
+    -------
+    image : (h, n * w + 4 * (n - 1), 3) uint8 ndarray
+        RGB (napari's order).
+    """
+    from facedisk.model import side_by_side
+
+    bgr = side_by_side([f.synthesize(np.asarray(xy, dtype=np.float64), size=tuple(size))[0] for f in faces],
+                       background=0)
+    return np.ascontiguousarray(bgr[..., ::-1])
+
+
 class FaceCache:
     """A small LRU cache of synthesized faces keyed by the point rounded to ``decimals``.
 
@@ -203,8 +227,60 @@ def thumbnail_centres(geometry: DiskGeometry, angles, *, thumb: int) -> np.ndarr
     return geometry.to_canvas(np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=1).reshape(-1, 2))
 
 
+def thumbnail_at(geometry: DiskGeometry, angles, rc, *, thumb: int) -> int | None:
+    """The direction whose thumbnail (:func:`thumbnail_centres`) is under canvas ``(row, col)``, or ``None``.
+
+    Where thumbnails overlap, the one whose centre is nearest wins.
+    """
+    cen = thumbnail_centres(geometry, angles, thumb=thumb)
+    d = np.abs(cen - np.asarray(rc, dtype=np.float64).reshape(1, 2)[:, -2:])
+    inside = np.flatnonzero((d <= thumb / 2.0).all(axis=1))
+    if inside.size == 0:
+        return None
+    return int(inside[np.argmin(np.linalg.norm(d[inside], axis=1))])
+
+
+def emotion_overlay(bundle) -> tuple[list | None, list | None]:
+    """What the disk image shows of a bundle's emotion labels: direction texts and sector wedges.
+
+    Returns
+    -------
+    labels : list of K str or None
+        ``"3 joy"`` for a labelled direction, ``"3"`` otherwise; ``None`` without labels.
+    sectors : list of (start, width, name, (r, g, b)) or None
+        Each sector (radians, counter-clockwise, y up) and its uint8 colour.
+    """
+    from facedisk.model import emotion_colour
+
+    sectors = bundle.sectors()
+    if not sectors:
+        return None, None
+    names = bundle.labels.names("direction", bundle.disk.n_directions)
+    texts = [f"{i} {n}" if n else str(i) for i, n in enumerate(names)]
+    return texts, [(s.start, s.width, s.name, tuple(int(round(255 * c)) for c in emotion_colour(s.name)))
+                   for s in sectors]
+
+
+def _draw_sectors(img, c: int, R: int, sectors, ss: int) -> None:
+    """Wedges of the sectors' colours over the disk (a third of the colour), the names at 0.62 of the radius."""
+    import cv2
+
+    for start, width, name, colour in sectors:
+        mix = tuple(int(round(0.35 * a + 0.65 * b)) for a, b in zip(colour, _DISK))
+        a0, a1 = -np.degrees(start + width), -np.degrees(start)  # OpenCV: clockwise, y down
+        cv2.ellipse(img, (c, c), (R, R), 0.0, a0, a1, mix, -1, cv2.LINE_AA)
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    for start, width, name, colour in sectors:
+        mid = start + width / 2
+        (tw, th), _ = cv2.getTextSize(name, font, 0.6 * ss, 2 * ss)
+        org = (int(round(c + 0.62 * R * np.cos(mid) - tw / 2)), int(round(c - 0.62 * R * np.sin(mid) + th / 2)))
+        light = tuple(int(round(0.45 * v + 0.55 * 255)) for v in colour)
+        cv2.putText(img, name, org, font, 0.6 * ss, _BG, 5 * ss, cv2.LINE_AA)
+        cv2.putText(img, name, org, font, 0.6 * ss, light, 2 * ss, cv2.LINE_AA)
+
+
 def disk_image(angles, *, geometry: DiskGeometry | None = None, thumbnails=None, thumb: int = 64,
-               labels=None) -> np.ndarray:
+               labels=None, sectors=None) -> np.ndarray:
     """The disk background: the unit circle, a ray and a number per direction, optional thumbnails.
 
     Parameters
@@ -219,6 +295,8 @@ def disk_image(angles, *, geometry: DiskGeometry | None = None, thumbnails=None,
         Thumbnail side, pixels.
     labels : sequence of K str, optional
         Default ``"0" ... "K-1"`` (the report's numbering).
+    sectors : sequence of (start, width, name, (r, g, b)), optional
+        Emotion sectors drawn under the rays (:func:`emotion_overlay`).
 
     Returns
     -------
@@ -242,6 +320,8 @@ def disk_image(angles, *, geometry: DiskGeometry | None = None, thumbnails=None,
     c = int(round(g.centre * ss + (ss - 1) / 2))
     R = int(round(g.radius * ss))
     cv2.circle(img, (c, c), R, _DISK, -1, cv2.LINE_AA)
+    if sectors:
+        _draw_sectors(img, c, R, sectors, ss)
     for frac in (0.25, 0.5, 0.75):
         cv2.circle(img, (c, c), int(round(R * frac)), (70, 72, 82), 1 * ss, cv2.LINE_AA)
     cv2.circle(img, (c, c), R, _RIM, 2 * ss, cv2.LINE_AA)

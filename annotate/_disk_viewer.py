@@ -1,8 +1,8 @@
 """Open a model bundle's control disk in napari: the disk, the current point, the face beside it.
 
 Layout (one canvas, side by side): the disk image (directions numbered as in the report, each
-extreme's thumbnail outside the rim) at the origin, the synthesized face to its right at the
-same height. The dock panel (:class:`annotate._disk_widget.DiskWidget`) shows the point's
+extreme's thumbnail outside the rim) at the origin, the synthesized faces to its right at the
+same height: the actor's, then every avatar's (the bundle's avatars, driven by CM1: paper figure 6). The dock panel (:class:`annotate._disk_widget.DiskWidget`) shows the point's
 ``(x, y)``, radius, angle and nearest direction, and plays and exports paths.
 """
 
@@ -29,7 +29,9 @@ def disk_layers(bundle, *, size: int = DISK_SIZE, thumb: int = THUMB):
     if bundle.model is not None:
         faces = bundle.synthesize(disk.direction_xy, size=(2 * thumb, 2 * thumb))
         thumbs = [f[..., ::-1] if f.ndim == 3 else f for f in faces]  # BGR -> RGB
-    return geometry, dl.disk_image(disk.angles, geometry=geometry, thumbnails=thumbs, thumb=thumb)
+    texts, sectors = dl.emotion_overlay(bundle)  # the emotion sectors under the rays, when labelled
+    return geometry, dl.disk_image(disk.angles, geometry=geometry, thumbnails=thumbs, thumb=thumb, labels=texts,
+                                   sectors=sectors)
 
 
 def open_disk(bundle_path, *, viewer=None, show: bool = True):
@@ -83,7 +85,9 @@ def open_disk(bundle_path, *, viewer=None, show: bool = True):
         viewer.add_points(geometry.to_canvas(np.zeros(2))[None], name=dw.POINT_LAYER, size=18,
                           face_color="#ff4060", border_color="white", border_width=0.15)
         scale = 2 * geometry.radius / FACE_SIZE[0]  # the face as tall as the disk, beside it
-        viewer.add_image(np.zeros(FACE_SIZE + (3,), np.uint8), name=dw.FACE_LAYER, rgb=True,
+        n = len(bundle.faces("both"))  # the actor and every avatar, side by side (figure 6)
+        viewer.add_image(np.zeros((FACE_SIZE[0], n * FACE_SIZE[1] + 4 * (n - 1), 3), np.uint8), name=dw.FACE_LAYER,
+                         rgb=True,
                          scale=(scale, scale), translate=(geometry.margin, S))
         widget = dw.DiskWidget(viewer, bundle, geometry, face_size=FACE_SIZE)
     except BaseException:

@@ -3,7 +3,9 @@
 Clicking or dragging in the disk moves the current point (the ``point`` layer) and the
 synthesized face (the ``face`` layer) follows at once, through a small cache of faces. Waypoints
 are added with a button or the ``w`` key; "play path" walks the face along the path (constant
-speed, a ``QTimer``); "export" writes it as mp4 or gif through ``Bundle.animate``.
+speed, a ``QTimer``); "export" writes it as mp4 or gif through ``Bundle.animate``. Clicking a
+direction's face outside the rim names it with an emotion (a menu; saved in the bundle's labels,
+``facedisk.model.save_labels``), and the disk redraws its emotion sectors.
 """
 
 from __future__ import annotations
@@ -12,17 +14,21 @@ from pathlib import Path
 
 import numpy as np
 from qtpy.QtCore import QTimer
+from qtpy.QtGui import QCursor
 from qtpy.QtWidgets import (
     QDoubleSpinBox,
     QFileDialog,
     QGridLayout,
+    QInputDialog,
     QLabel,
+    QMenu,
     QPushButton,
     QVBoxLayout,
     QWidget,
 )
 
 from . import _disk_logic as dl
+from ._disk_viewer import THUMB, disk_layers
 
 __all__ = ["DiskWidget"]
 
@@ -55,6 +61,7 @@ class DiskWidget(QWidget):
         self.geometry = geometry
         self.face_size = tuple(int(v) for v in face_size)
         self.angles = np.asarray(bundle.disk.angles, dtype=np.float64)
+        self.faces = bundle.faces("both")
         self.cache = dl.FaceCache(self._render, maxsize=512, decimals=2)
         self.xy = np.zeros(2)
         self.waypoints: list[np.ndarray] = []
@@ -98,6 +105,7 @@ class DiskWidget(QWidget):
         grid.addWidget(self.centre_btn, 3, 0, 1, 2)
         lay = QVBoxLayout(self)
         lay.addWidget(QLabel("<b>control disk</b>: click or drag in the disk"))
+        lay.addWidget(QLabel("faces, left to right: " + " | ".join(f.name for f in self.faces)))
         lay.addWidget(self.readout)
         lay.addLayout(grid)
         lay.addWidget(self.status)
@@ -106,8 +114,7 @@ class DiskWidget(QWidget):
 
     # ------------------------------------------------------------------ faces
     def _render(self, xy) -> np.ndarray:
-        bgr = self.bundle.synthesize(np.asarray(xy, dtype=np.float64), size=self.face_size)[0]
-        return np.ascontiguousarray(bgr[..., ::-1]) if bgr.ndim == 3 else bgr  # BGR -> RGB
+        return dl.faces_image(self.faces, xy, size=self.face_size)  # the actor and every avatar, side by side
 
     def face(self, xy) -> np.ndarray:
         return self.cache.get(xy)
@@ -123,10 +130,13 @@ class DiskWidget(QWidget):
         self.viewer.layers[FACE_LAYER].data = self.face(self.xy)
         r, phi = dl.polar(self.xy)
         k = dl.nearest_direction(self.angles, self.xy)
+        emotion = self.bundle.emotion_at(self.xy)
         self.readout.setText(
             f"x = {self.xy[0]:+.3f}, y = {self.xy[1]:+.3f}<br>"
             f"radius {r:.3f}, angle {np.degrees(phi):.1f}&deg;<br>"
-            f"nearest direction: <b>{k}</b> (at {np.degrees(self.angles[k]):.1f}&deg;)"
+            f"nearest direction: <b>{k}</b> (at {np.degrees(self.angles[k]):.1f}&deg;)<br>"
+            + (f"emotion: <b>{emotion[0]}</b> {emotion[1]:.2f}" if emotion else
+               "emotion: no labels (click a direction's face to name it)")
         )
         return self.xy
 
@@ -140,12 +150,57 @@ class DiskWidget(QWidget):
         pos = np.asarray(event.position, dtype=np.float64)[-2:]
         if pos[1] >= self.geometry.size:
             return  # on the face: not ours
+        k = dl.thumbnail_at(self.geometry, self.angles, pos, thumb=THUMB)
+        if k is not None:  # a direction's face: go to its extreme and name it
+            self.set_point((np.cos(self.angles[k]), np.sin(self.angles[k])))
+            self._label_menu(k)
+            return
         self.stop()
         self.set_point_canvas(pos)
         yield
         while event.type == "mouse_move":
             self.set_point_canvas(np.asarray(event.position, dtype=np.float64)[-2:])
             yield
+
+    # ------------------------------------------------------------------ emotion labels
+    def label_direction(self, index: int, name: str | None, *, free: bool = False) -> None:
+        """Name direction ``index`` (``None``: remove its label), save it in the bundle, redraw the sectors."""
+        from facedisk.model import EmotionLabels, save_labels
+
+        labels = self.bundle.labels or EmotionLabels()
+        labels = (labels.unlabelled("direction", index) if name is None
+                  else labels.labelled("direction", index, name, free=free))
+        save_labels(self.bundle.path, labels)
+        self.bundle.labels = labels
+        self._redraw_disk()
+        self.status.setText(f"direction {index}: {name or 'label removed'} (saved in {Path(self.bundle.path).name})")
+
+    def _redraw_disk(self) -> None:
+        self.viewer.layers[DISK_LAYER].data = disk_layers(self.bundle, size=self.geometry.size, thumb=THUMB)[1]
+        self.set_point(self.xy)
+
+    def _label_menu(self, index: int) -> None:
+        """The menu of names for direction ``index`` (Ekman's six, another name, remove)."""
+        from facedisk.model import EKMAN
+
+        menu = QMenu(self)
+        current = self.bundle.labels.directions.get(index) if self.bundle.labels else None
+        menu.addSection(f"direction {index}" + (f": {current.name}" if current else ""))
+        picks = {menu.addAction(name): name for name in EKMAN}
+        other = menu.addAction("other name...")
+        remove = menu.addAction("remove label") if current else None
+        chosen = menu.exec(QCursor.pos())
+        try:
+            if chosen in picks:
+                self.label_direction(index, picks[chosen])
+            elif chosen is other:
+                text, ok = QInputDialog.getText(self, "name the direction", f"direction {index}:")
+                if ok and text.strip():
+                    self.label_direction(index, text, free=True)
+            elif chosen is not None and chosen is remove:
+                self.label_direction(index, None)
+        except (ValueError, OSError) as exc:
+            self.status.setText(f"label not saved: {exc}")
 
     # ------------------------------------------------------------------ the path
     def add_waypoint(self, xy=None) -> int:
@@ -204,15 +259,17 @@ class DiskWidget(QWidget):
         self._play_i += 1
 
     def export(self, path, *, size=None) -> Path:
-        """Write the path as an animation (``.mp4``/``.gif``) through ``Bundle.animate``."""
+        """Write the path as an animation (``.mp4``/``.gif``) of every face, side by side."""
         if len(self.waypoints) < 2:
             raise ValueError("export: add at least 2 waypoints first")
         xy = dl.resample_path(np.array(self.waypoints), step=self._step_length())
         if len(xy) < 2:
             xy = np.vstack([xy, xy])
         # the resampled points are the frames: one frame per segment, constant speed
-        out = self.bundle.animate(xy, path, fps=FPS, frames_per_segment=1,
-                                  size=self.face_size if size is None else size)
+        from facedisk.model import animate_faces
+
+        out = animate_faces(self.faces, xy, path, fps=FPS, frames_per_segment=1,
+                            size=self.face_size if size is None else size)
         self.status.setText(f"wrote {out}")
         return out
 

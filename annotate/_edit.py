@@ -5,7 +5,10 @@ The widget (:mod:`annotate._widget`) talks to the session only through an
 
 - the order in which the user visits frames (next flagged / unannotated / low-confidence);
 - the mean shape placed on a new frame (the scheme's :attr:`~capture.LandmarkScheme.template_shape`
-  until a frame is annotated);
+  until a frame is annotated, put on the face a detector finds when no frame has landmarks);
+- proposals (status ``PROPOSED``, ``facedisk prelabel``): walked like any kind of frame, accepted one
+  by one or all those the user has looked at, and the person-specific AAM fitted on the shown
+  frame from its placed or proposed points (:meth:`EditController.fit_frame`);
 - :class:`EditController`: applying a user's edit to the session (``MANUAL`` on a frame that
   had no landmarks, ``CORRECTED`` otherwise) with who and when, never overwriting a human's
   landmarks without an explicit confirmation, undoing the last edits; saving, closing and
@@ -44,6 +47,7 @@ NAVIGATION_LABELS = {
     "unannotated": "without landmarks",
     "low_confidence": "low confidence",
     "annotated": "annotated by hand",
+    "proposed": "proposed (to check)",
 }
 NAVIGATION_KINDS = tuple(NAVIGATION_LABELS)
 
@@ -95,11 +99,11 @@ def navigation_mask(status, *, kind, review=None, confidence=None, threshold=0.5
     ----------
     status : (n_frames,) array_like of int
         :class:`capture.Status` codes.
-    kind : {"flagged", "unannotated", "low_confidence", "annotated"}
+    kind : {"flagged", "unannotated", "low_confidence", "annotated", "proposed"}
         ``flagged``: frames marked for review (``review``) and not yet checked by a human
         (not ``MANUAL``/``CORRECTED``); ``unannotated``: status ``NONE``; ``low_confidence``:
         tracked frames whose confidence is below ``threshold`` (or unknown);
-        ``annotated``: ``MANUAL`` or ``CORRECTED``.
+        ``annotated``: ``MANUAL`` or ``CORRECTED``; ``proposed``: ``PROPOSED``.
     review : (n_frames,) array_like of bool, or (K,) array_like of int, optional
         Frames flagged for review, as a mask or as frame indices.
     confidence : (n_frames,) array_like of float, optional
@@ -120,6 +124,8 @@ def navigation_mask(status, *, kind, review=None, confidence=None, threshold=0.5
         return st == int(S.NONE)
     if kind == "annotated":
         return _human(st)
+    if kind == "proposed":
+        return st == int(S.PROPOSED)
     if kind == "low_confidence":
         tracked = st == int(S.TRACKED)
         if confidence is None:
@@ -213,12 +219,13 @@ def mean_shape(landmarks, status, *, template=None):
     return c / np.linalg.norm(c)
 
 
-def place_shape(mean, landmarks, status, frame: int, *, image_size):
+def place_shape(mean, landmarks, status, frame: int, *, image_size, face=None):
     """Where to put the mean shape on ``frame``: aligned to the nearest frame with landmarks.
 
     The mean is mapped by the similarity that best fits it to the nearest frame (any status)
-    that has a full set of landmarks, so it starts near the face; with none, it is centred
-    in the image with a height of half the image's.
+    that has a full set of landmarks, so it starts near the face; with none, by the similarity
+    that fits it to ``face`` (the scheme's template put on the face a detector found on the frame);
+    without that either, it is centred in the image with a height of half the image's.
 
     Parameters
     ----------
@@ -229,6 +236,9 @@ def place_shape(mean, landmarks, status, frame: int, *, image_size):
     frame : int
     image_size : (int, int)
         ``(width, height)`` of the video.
+    face : (n_points, 2) array_like, optional
+        The frame's face, in the scheme's points (:func:`annotate._prelabel.propose` with the
+        ``"box"`` landmarker).
 
     Returns
     -------
@@ -243,6 +253,8 @@ def place_shape(mean, landmarks, status, frame: int, *, image_size):
     if full.size:
         near = int(full[np.argmin(np.abs(full - frame))])
         return apply_similarity(similarity_align(m, lm[near]), m)
+    if face is not None:
+        return apply_similarity(similarity_align(m, np.asarray(face, dtype=np.float64)), m)
     w, h = image_size
     span = np.ptp(m[:, 1]) or 1.0
     return m * (0.5 * h / span) + np.array([w / 2.0, h / 2.0])
@@ -322,6 +334,9 @@ class EditController:
         self.path = Path(session.path)
         self.user = user or _login()
         self.undo_stack: list[Edit] = []
+        self.seen: set[int] = set()  # frames shown to the user (accept_seen accepts their proposals)
+        self._frames = None  # the video, opened on first use (frame_image)
+        self._fitter = (None, None)  # (training frames key, person-specific AAM) of fit_frame
         self.reload()
 
     @classmethod
@@ -339,9 +354,11 @@ class EditController:
         self.landmarks = np.array(s.landmarks, dtype=np.float64)
         self.status = np.array(s.status).astype(np.int64)
         self.confidence = np.array(s.confidence, dtype=np.float64)
+        self.point_confidence = np.array(s.point_confidence, dtype=np.float64)  # (n_frames, n_points)
         self.review = np.zeros(len(self.status), dtype=bool)
         self.review[np.asarray(s.review_frames, dtype=np.int64)] = True
         self.reasons = {int(k): str(v) for k, v in s.review_reasons.items()}
+        self.occluded = np.array(s.occluded, dtype=bool)  # marked by a person: the occlusion gate's truth
 
     @property
     def is_open(self) -> bool:
@@ -351,6 +368,9 @@ class EditController:
     def close(self) -> None:
         """Close the session file (every edit is already written; closing folds the journal in)."""
         s, self.session = self.session, None
+        src, self._frames = self._frames, None
+        if src is not None:
+            src.close()
         if s is not None:
             s.close()
 
@@ -411,10 +431,27 @@ class EditController:
         conf = self.confidence[k]
         conf = f"{conf:.2f}" if np.isfinite(conf) else "-"
         text = f"status: {status_name(self.status[k])}   confidence: {conf}"
+        if int(self.status[k]) == int(_status_enum().PROPOSED):
+            who, _ = _frame_source(self.session, k) if self.is_open else ("", "")
+            text += f"\nPROPOSED{' by ' + who if who else ''}: check, fit or drag, then accept"
         if self.review[k]:
             why = self.reasons.get(k, "")
             text += "\nto review" + (f" ({why})" if why else "")
+        if self.occluded[k]:
+            text += "\nmarked occluded (kept out of a curated database)"
         return text
+
+    def toggle_occluded(self, frame: int) -> bool:
+        """Mark ``frame`` occluded (a hand, hair, an object in front of the face), or clear the mark.
+
+        Stored in the session (``Session.set_occluded``); the database's occlusion gate reads it
+        as the truth. Returns the frame's new mark.
+        """
+        k = self._check_frame(frame)
+        mark = not bool(self.occluded[k])
+        self.session.set_occluded([k], mark, source=self.source)
+        self.occluded[k] = mark
+        return mark
 
     def summary(self) -> str:
         """Frames per status and frames flagged to review (``"2 manual, 5 tracked; 2 flagged to review"``)."""
@@ -439,6 +476,13 @@ class EditController:
                 text += f"; the lowest is {lowest[1]:.2f}, at frame {lowest[0]}"
         return text
 
+    def review_list(self, *, n: int = 20) -> list:
+        """The frames to correct first, most useful first (:func:`annotate.review_session`: the list
+        ``facedisk review`` prints and ``facedisk track`` marks): ``[{"frame", "reason", "confidence"}]``."""
+        from . import review_session
+
+        return review_session(self.session, n=n)
+
     def lowest_confidence(self):
         """``(frame, confidence)`` of the tracked frame the tracker trusts least, or None."""
         tracked = np.flatnonzero((self.status == int(_status_enum().TRACKED)) & np.isfinite(self.confidence))
@@ -451,8 +495,8 @@ class EditController:
     def apply_edit(self, frame: int, points, *, confirm: Callable[[str], bool] | None = None) -> Edit:
         """Write the user's landmarks for one frame.
 
-        Status: ``MANUAL`` on a frame that had none (``NONE``), ``MANUAL`` stays ``MANUAL``,
-        anything else (tracked, rejected, corrected) becomes ``CORRECTED``.
+        Status: ``MANUAL`` on a frame that had none (``NONE``) or a proposal (``PROPOSED``),
+        ``MANUAL`` stays ``MANUAL``, anything else (tracked, rejected, corrected) becomes ``CORRECTED``.
 
         Parameters
         ----------
@@ -486,7 +530,7 @@ class EditController:
             msg = f"{self.describe(k)}. Replace them with your edit?"
             if confirm is None or not confirm(msg):
                 raise ConfirmationRequired(msg)
-        new = int(S.MANUAL) if old in (int(S.NONE), int(S.MANUAL)) else int(S.CORRECTED)
+        new = int(S.MANUAL) if old in (int(S.NONE), int(S.MANUAL), int(S.PROPOSED)) else int(S.CORRECTED)
         return self._write(k, xy, new, force=force)
 
     def commit_frame(self, frame: int, points, *, confirm: Callable[[str], bool] | None = None):
@@ -528,7 +572,8 @@ class EditController:
         Tracked or rejected landmarks become ``CORRECTED`` (kept as they are; they become
         training data for the next tracking); a frame already ``MANUAL``/``CORRECTED`` is
         left alone (returns None); landmarks placed on a frame without any (the mean
-        shape) are written as ``MANUAL``.
+        shape) and proposals are written as ``MANUAL``. Points moved by :meth:`fit_frame` and
+        not yet written are written with it.
 
         Returns
         -------
@@ -541,9 +586,76 @@ class EditController:
             raise ValueError(f"frame: {k} has no complete set of landmarks to accept")
         if self.needs_confirmation(k):
             return None
-        if int(self.status[k]) == int(S.NONE):
-            return self._write(k, xy.copy(), int(S.MANUAL), force=False)
-        return self._write(k, None, int(S.CORRECTED), force=False)
+        new = int(S.MANUAL) if int(self.status[k]) in (int(S.NONE), int(S.PROPOSED)) else int(S.CORRECTED)
+        unchanged = np.allclose(xy, self.session.landmarks[k], atol=1e-4)  # NaN (none saved): changed
+        return self._write(k, None if unchanged else xy.copy(), new, force=False)
+
+    def accept_seen(self, frames=None) -> list:
+        """Accept the proposals the user has looked at (:attr:`seen`; or those of ``frames``).
+
+        Each becomes ``MANUAL`` as one edit (undo reverts them one by one).
+
+        Returns
+        -------
+        list of Edit
+        """
+        S = _status_enum()
+        pool = sorted(self.seen) if frames is None else [self._check_frame(k) for k in frames]
+        todo = [k for k in pool if int(self.status[k]) == int(S.PROPOSED)]
+        with self.session.batch():
+            return [self.accept(k) for k in todo]
+
+    def show(self, frame: int) -> None:
+        """The user is looking at ``frame`` (what :meth:`accept_seen` accepts)."""
+        self.seen.add(self._check_frame(frame))
+
+    def frame_image(self, frame: int) -> np.ndarray:
+        """The video's frame ``frame`` (BGR uint8), from the session's frame-exact source."""
+        if self._frames is None:
+            self._frames = self.session.source()
+        return np.asarray(self._frames.read(self._check_frame(frame)))
+
+    def fit_frame(self, frame: int, *, min_frames: int = 3):
+        """Fit the person-specific AAM on ``frame``, from its points as they are (placed or proposed).
+
+        The model is trained on the complete manual and corrected frames (about a second, once
+        per set of them; the fit itself takes milliseconds). Only the working copy changes,
+        as :meth:`place_mean_shape` does: the first drag, or accepting the frame, writes it.
+
+        Returns
+        -------
+        shape : (n_points, 2) ndarray of (x, y)
+
+        Raises
+        ------
+        ValueError
+            Fewer than ``min_frames`` frames are annotated by hand, the frame has no points to start
+            from, or it holds a human's landmarks.
+        """
+        k = self._check_frame(frame)
+        start = self.landmarks[k]
+        if not np.all(np.isfinite(start)):
+            raise ValueError(f"frame {k} has no points to fit from: place the mean shape first")
+        if self.needs_confirmation(k):
+            raise ValueError(f"frame {k} is annotated by hand: drag its points instead")
+        fitter = self._person_model(min_frames)
+        r = fitter(self.frame_image(k), start)
+        if not np.all(np.isfinite(r.shape)):
+            raise ValueError(f"frame {k}: the fit diverged; place the points closer and fit again")
+        self.landmarks[k] = r.shape
+        return r.shape
+
+    def _person_model(self, min_frames: int):
+        """The person-specific AAM of the current manual/corrected frames (cached while they stay)."""
+        from ._prelabel import training_fitter
+
+        human = [int(k) for k in np.flatnonzero(_human(self.status)) if np.all(np.isfinite(self.landmarks[k]))]
+        if len(human) < min_frames:
+            raise ValueError(f"fitting needs {min_frames} frames annotated by hand, found {len(human)}")
+        key = (tuple(human), float(np.nansum(self.landmarks[human])))
+        if self._fitter[0] != key:
+            self._fitter = (key, training_fitter(self.session, human))
+        return self._fitter[1]
 
     def place_mean_shape(self, frame: int, *, image_size):
         """Put the mean annotated shape on ``frame`` (a frame without landmarks) to drag into place.
@@ -570,9 +682,21 @@ class EditController:
         if np.all(np.isfinite(self.landmarks[k])):
             raise ValueError(f"frame {k} already has landmarks: drag them, or undo")
         mean = mean_shape(self.landmarks, self.status, template=self._template())
-        xy = place_shape(mean, self.landmarks, self.status, k, image_size=image_size)
+        face = None if np.isfinite(self.landmarks).all(axis=(1, 2)).any() else self._detected_face(k)
+        xy = place_shape(mean, self.landmarks, self.status, k, image_size=image_size, face=face)
         self.landmarks[k] = xy
         return xy
+
+    def _detected_face(self, k: int):
+        """The scheme's template on the face found on frame ``k`` (None: no face, or no video)."""
+        from ._prelabel import propose
+
+        if self.scheme is None or self.scheme.n_points != self.n_points:
+            return None
+        try:
+            return propose(self.frame_image(k), self.scheme, landmarker="box").points
+        except (OSError, ValueError):  # no video, or a scheme without anchors: placed in the middle
+            return None
 
     def _template(self):
         """The scheme's reference shape, when it has the session's number of points."""
@@ -603,6 +727,7 @@ class EditController:
         self.status[k] = new_status
         if xy is not None:
             self.confidence[k] = np.nan  # a person's landmarks carry no tracker confidence
+            self.point_confidence[k] = np.nan
         self.review[k] = False
         self.reasons.pop(k, None)
         self.undo_stack.append(edit)

@@ -266,7 +266,13 @@ _STATUS_STYLE = {
     "TRACKED": (0.7, (0.1, 0.1, 0.1, 1.0)),
     "CORRECTED": (1.0, (0.2, 1.0, 0.2, 1.0)),
     "REJECTED": (0.5, (1.0, 0.0, 0.0, 1.0)),
+    "PROPOSED": (0.6, (1.0, 0.0, 1.0, 1.0)),  # a generic landmarker's proposal: magenta, to check
 }
+
+
+#: Points the tracker trusts less than this (``Session.point_confidence``) are drawn fainter, orange-bordered.
+LOW_POINT_CONFIDENCE = 0.5
+LOW_POINT_BORDER = (1.0, 0.55, 0.0, 1.0)
 
 
 def point_colours(point_rgba, frame_status, frames, points):
@@ -274,7 +280,8 @@ def point_colours(point_rgba, frame_status, frames, points):
 
     The face keeps the scheme's colour (so groups stay recognisable) with an opacity that
     says how much to trust it (tracked points are translucent); the border says the status
-    (white manual, green corrected, dark tracked, red rejected, grey placed-not-saved).
+    (white manual, green corrected, dark tracked, red rejected, magenta proposed, grey
+    placed-not-saved).
 
     Parameters
     ----------
@@ -380,7 +387,7 @@ def _extent(lm: np.ndarray) -> float:
     return float(max(np.ptp(finite[:, 0]), np.ptp(finite[:, 1]), 100.0))
 
 
-def points_layer_kwargs(landmarks, status, scheme, *, path=None) -> dict:
+def points_layer_kwargs(landmarks, status, scheme, *, path=None, point_confidence=None) -> dict:
     """Keyword arguments of the landmarks Points layer (data, features, colours).
 
     Parameters
@@ -390,6 +397,10 @@ def points_layer_kwargs(landmarks, status, scheme, *, path=None) -> dict:
     scheme : capture.LandmarkScheme or None
     path : str or Path, optional
         The session file, kept in the layer's metadata.
+    point_confidence : (n_frames, n_points) array_like, optional
+        The tracker's confidence in each point (``Session.point_confidence``): a feature of the layer,
+        and points below :data:`LOW_POINT_CONFIDENCE` are drawn fainter with an orange border
+        (something covers them).
 
     Returns
     -------
@@ -401,9 +412,18 @@ def points_layer_kwargs(landmarks, status, scheme, *, path=None) -> dict:
     data, frames, points = landmarks_to_points(lm)
     rgba = scheme_colours(scheme, n_points)
     face, border = point_colours(rgba, status, frames, points)
+    features = {"frame": frames, "point": points, "name": _point_names(scheme, n_points)[points]}
+    if point_confidence is not None:
+        pc = np.asarray(point_confidence, np.float64)[frames, points]
+        features["confidence"] = pc
+        low = pc < LOW_POINT_CONFIDENCE  # NaN (none) is not low
+        face[low, 3] *= np.clip(pc[low] / LOW_POINT_CONFIDENCE, 0.25, 1.0)
+        border[low] = LOW_POINT_BORDER
+    if not len(data):  # napari cannot take (0, 4) colour arrays (a session with no landmarks yet)
+        face, border = rgba[0], np.ones(4)
     return {
         "data": data,
-        "features": {"frame": frames, "point": points, "name": _point_names(scheme, n_points)[points]},
+        "features": features,
         "face_color": face,
         "border_color": border,
         "border_width": 0.2,
@@ -455,7 +475,8 @@ def _read_session(path):
         status = np.array(s.status).astype(np.int64)
         scheme = s.scheme
         source = s.source()
-    return landmarks, status, scheme, source
+        point_confidence = np.array(s.point_confidence)
+    return landmarks, status, scheme, source, point_confidence
 
 
 def session_layer_data(path):
@@ -472,11 +493,12 @@ def session_layer_data(path):
         ``image`` (a lazy :class:`VideoFrames`), ``vectors`` and ``points``, in drawing order.
     """
     path = Path(path)
-    landmarks, status, scheme, source = _read_session(path)
+    landmarks, status, scheme, source, point_confidence = _read_session(path)
     image_kwargs = {"name": IMAGE_LAYER, "rgb": True, "contrast_limits": (0, 255),
                     "metadata": {"facedisk_session": str(path)}, "multiscale": False}  # fmt: skip
     layers = [(VideoFrames(source), image_kwargs, "image")]
     for kwargs, kind in ((edges_layer_kwargs(landmarks, scheme, path=path), "vectors"),
-                         (points_layer_kwargs(landmarks, status, scheme, path=path), "points")):  # fmt: skip
+                         (points_layer_kwargs(landmarks, status, scheme, path=path,
+                                              point_confidence=point_confidence), "points")):  # fmt: skip
         layers.append((kwargs.pop("data"), kwargs, kind))
     return layers

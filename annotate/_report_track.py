@@ -19,7 +19,7 @@ import numpy as np
 __all__ = ["write_track_report", "ocular_points", "interocular_distance", "nme"]
 
 _STATUS_COLOURS = {"NONE": "#bbbbbb", "MANUAL": "#2ca02c", "TRACKED": "#1f77b4", "CORRECTED": "#9467bd",
-                   "REJECTED": "#d62728"}
+                   "REJECTED": "#d62728", "PROPOSED": "#e377c2"}
 
 
 # --------------------------------------------------------------------------- normaliser
@@ -383,8 +383,8 @@ def _add_status_counts(rep, d: _Track) -> None:
     ax.set_title(f"{n} frames; {d.review.size} to review")
     rep.add_figure("status_counts", fig, "Frames per landmark status (manual: annotated by a person; corrected: "
                    "a person's correction of a tracked frame; tracked; rejected: a failure the tracker did not "
-                   "recover; none: no landmarks).", data={"counts": counts, "n_frames": n,
-                                                          "n_review": int(d.review.size)})
+                   "recover; proposed: a generic landmarker's unchecked proposal; none: no landmarks).",
+                   data={"counts": counts, "n_frames": n, "n_review": int(d.review.size)})
     rep.add_table("status", [[k, counts[k], f"{100 * counts[k] / max(n, 1):.1f}%"] for k in names],
                   header=["status", "frames", "share"], caption="Frames per status")
 

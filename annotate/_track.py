@@ -12,10 +12,12 @@ The tracker's orchestration (the fitting math is :class:`model.AAMFitter`):
 * **confidence** per frame: a predicted error (in units of the face's RMS radius) from the fit
   residual and the shape's distance to the model, calibrated on held-out annotated frames, mapped
   to ``[0, 1]``;
+* **occlusion**: a residual far over the run's recent median gets a robust fit at every level
+  (``model.AAMFitter(robust="all")``), judged by its inlier pixels; every point keeps a confidence;
 * **failure detection**: a residual jump over the run's recent median, a shape outside the model's
   bounds, or a jump in scale; **re-initialisation**: fits from a grid of positions around the last
   good shape and from the Haar face detector's boxes (``cv2.data.haarcascades``), the best residual
-  wins;
+  wins; a run lost in both directions is **recovered** from several hypotheses (:mod:`._recover`);
 * **parallel**: the gaps are independent units of work, shared among ``workers`` processes, each
   opening its own frame source.
 """
@@ -57,6 +59,9 @@ class TrackResult:
     train_seconds : float
     n_fitted : int
         Frames fitted (both directions counted).
+    point_confidence : (n_frames, P) float32
+        Per point, in ``[0, 1]`` (see ``model.FitResult.point_confidence``: low where something covers
+        it); NaN where not tracked (and on annotated frames).
     """
 
     landmarks: np.ndarray
@@ -70,6 +75,7 @@ class TrackResult:
     train_seconds: float = 0.0
     n_fitted: int = 0
     info: dict = field(default_factory=dict)
+    point_confidence: np.ndarray = None
 
     @property
     def frames_per_second(self) -> float:
@@ -89,14 +95,20 @@ def _rms_radius(shape) -> float:
     return float(np.sqrt((c ** 2).sum(axis=1).mean()))
 
 
+def _haar_cascade():
+    """OpenCV's frontal-face Haar cascade (``cv2.data.haarcascades``)."""
+    path = os.path.join(cv2.data.haarcascades, "haarcascade_frontalface_default.xml")
+    cascade = cv2.CascadeClassifier(path)
+    if cascade.empty():  # pragma: no cover - broken OpenCV install
+        raise OSError(f"{path}: cannot load the Haar cascade")
+    return cascade
+
+
 class _Detector:
     """Haar face detector with a box -> shape placement learnt from the annotated frames."""
 
     def __init__(self, images, shapes, mean_shape):
-        path = os.path.join(cv2.data.haarcascades, "haarcascade_frontalface_default.xml")
-        self.cascade = cv2.CascadeClassifier(path)
-        if self.cascade.empty():  # pragma: no cover - broken OpenCV install
-            raise OSError(f"{path}: cannot load the Haar cascade")
+        self.cascade = _haar_cascade()
         rel = []
         step = max(1, len(images) // 8)  # a few frames are enough to learn the placement
         for img, s in list(zip(images, shapes))[::step]:
@@ -110,6 +122,13 @@ class _Detector:
             m = mean_shape - mean_shape.min(axis=0)
             self.template = 0.1 + 0.8 * m / m.max(axis=0)
         self.n_learnt = len(rel)
+
+    def __getstate__(self):  # an OpenCV cascade does not pickle (Dask workers): reloaded from OpenCV's file
+        return {k: v for k, v in self.__dict__.items() if k != "cascade"}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self.cascade = _haar_cascade()
 
     def detect(self, grey):
         g = _grey(grey)
@@ -141,17 +160,18 @@ class Tracker:
     Build with :meth:`from_estimate`; :meth:`run` tracks a sequence of frames from a start shape.
     """
 
-    def __init__(self, fitter, detector, calibration, *, n_train, options):
+    def __init__(self, fitter, detector, calibration, *, n_train, options, library=None):
         self.fitter = fitter
         self.detector = detector
+        self.library = library  # the training frames' patches: starting shapes for a recovery
         self.calibration = np.asarray(calibration, float)  # log err = c0 + c1 log res + c2 dist
         self.n_train = int(n_train)
         self.options = dict(options)
 
     @classmethod
-    def from_estimate(cls, images, landmarks, *, fitter_options=None, calibrate=True, seed=0,
+    def from_estimate(cls, images, landmarks, *, weights=None, fitter_options=None, calibrate=True, seed=0,
                       residual_jump=4.0, residual_floor=0.08, residual_lost=0.3, bounds=2.5,
-                      scale_jump=0.15) -> "Tracker":
+                      scale_jump=0.15, robust_trigger=4.0, robust_floor=0.05, recover=True) -> "Tracker":
         """Train the fitter on annotated frames and calibrate the confidence on them.
 
         Parameters
@@ -160,6 +180,8 @@ class Tracker:
             The annotated frames.
         landmarks : (N, P, 2) array_like
             Their landmarks (all finite), N >= 3.
+        weights : (N,) array_like, optional
+            Each frame's weight in the models (1: a person's; less: a frame the tracker added).
         fitter_options : dict, optional
             Fitter options changed from the defaults of :class:`model.FitterOptions` (its field names:
             ``n_shape``, ``levels``...). Without ``levels``, the default levels move one image octave
@@ -180,6 +202,13 @@ class Tracker:
             A fit fails when its shape's Mahalanobis distance exceeds ``bounds * sqrt(k)``.
         scale_jump : float
             A fit fails when its scale changes by more than this fraction from the previous frame.
+        robust_trigger, robust_floor : float
+            A frame whose residual exceeds ``max(robust_floor, robust_trigger * median)`` of the run's
+            recent plain fits is fitted again robustly at every level (an occluder, say), and judged
+            by the residual of its inlier pixels (``inf``: never, the plain tracker).
+        recover : bool
+            Re-initialise the runs a unit lost in both directions from several hypotheses
+            (:func:`recover_runs`).
         """
         from facedisk.model import AAMFitter
 
@@ -191,14 +220,17 @@ class Tracker:
             raise ValueError(f"landmarks: expected at least 3 annotated frames, got {L.shape[0]}")
         if not np.all(np.isfinite(L)):
             raise ValueError("landmarks: the annotated frames must have all their points placed")
-        fitter = AAMFitter.from_estimate(imgs, L, options=_fitter_options(fitter_options, L))
+        fitter = AAMFitter.from_estimate(imgs, L, options=_fitter_options(fitter_options, L), weights=weights)
         detector = _Detector(imgs, L, fitter.mean_shape)
         calib = np.array([np.log(0.02) - 0.5 * np.log(0.01), 0.5, 0.0])
         if calibrate and L.shape[0] >= 6:
             calib = _calibrate(imgs, L, fitter, seed=seed)
-        return cls(fitter, detector, calib, n_train=L.shape[0],
+        from ._recover import AppearanceLibrary
+
+        return cls(fitter, detector, calib, n_train=L.shape[0], library=AppearanceLibrary(imgs, L),
                    options=dict(residual_jump=residual_jump, residual_floor=residual_floor,
-                                residual_lost=residual_lost, bounds=bounds, scale_jump=scale_jump))
+                                residual_lost=residual_lost, bounds=bounds, scale_jump=scale_jump,
+                                robust_trigger=robust_trigger, robust_floor=robust_floor, recover=bool(recover)))
 
     # ------------------------------------------------------------------ quality
     def predicted_error(self, residual, distance):
@@ -211,12 +243,20 @@ class Tracker:
         e = self.predicted_error(residual, distance)
         return 1.0 / (1.0 + (e / 0.05) ** 2)
 
+    def _occluded(self, r, recent):
+        """Whether a fit may be partly covered: its residual well over the run's recent median and over
+        a floor (below it, what the model misses is a blink or an expression, better fitted plainly)."""
+        if len(recent) < 5 or not np.isfinite(r.residual):
+            return False
+        o = self.options
+        return bool(r.residual > max(o["robust_floor"], o["robust_trigger"] * float(np.median(recent))))
+
     def _failed(self, r, recent, prev_scale):
         o = self.options
         if not (np.isfinite(r.residual) and np.all(np.isfinite(r.shape))):
             return True
         med = float(np.median(recent)) if recent else 0.0  # first frame of a run: the floor alone
-        if r.residual > max(o["residual_floor"], o["residual_jump"] * med):
+        if _fit_residual(r) > max(o["residual_floor"], o["residual_jump"] * med):
             return True
         k = len(r.params)
         if r.shape_distance > o["bounds"] * np.sqrt(k):
@@ -227,18 +267,22 @@ class Tracker:
                 return True
         return False
 
-    def reinitialise(self, grey, last_good, *, pyramid=None, previous=None):
+    def reinitialise(self, grey, last_good, *, pyramid=None, previous=None, robust=False, extra=(),
+                     clean_residual=None):
         """Best fit (lowest residual) from positions around ``last_good`` and from face detections.
 
         With ``previous`` (the shape the failed fit started from), a robust (Huber) fit from it is
-        tried too, for partial occlusions.
+        tried too, for partial occlusions; with ``robust``, that fit is robust at every level (an occluded
+        face, judged by its inlier residual; ``clean_residual``: its inlier scale, see
+        ``model.AAMFitter.__call__``). ``extra``: more starting shapes (the hypotheses of a recovery).
         """
         fit = self.fitter
         pyr = fit.prepare(grey) if pyramid is None else pyramid
         best = None
         if previous is not None:
-            best = fit(None, previous, pyramid=pyr, start_level=1, robust=True)
-        starts = []
+            best = fit(None, previous, pyramid=pyr, start_level=1, robust="all" if robust else True,
+                       clean_residual=clean_residual)
+        starts = list(extra)
         if last_good is not None:
             rad = _rms_radius(last_good)
             for dx in (-0.3, 0.0, 0.3):
@@ -247,12 +291,12 @@ class Tracker:
         starts.extend(self.detector.shapes(grey))
         for s in starts:
             r = fit(None, s, pyramid=pyr)
-            if best is None or r.residual < best.residual:
+            if best is None or _fit_residual(r) < _fit_residual(best):
                 best = r
         return best
 
     # ------------------------------------------------------------------ one run
-    def run(self, frames, start_shape, *, stop=None):
+    def run(self, frames, start_shape, *, stop=None, with_points=False):
         """Track ``frames`` in order, the first one starting from ``start_shape``.
 
         Parameters
@@ -263,26 +307,35 @@ class Tracker:
         stop : callable, optional
             ``stop(i, shape, confidence) -> bool``, checked after each frame: end the run early.
 
+        with_points : bool
+            Also return each point's confidence (``model.FitResult.point_confidence``).
+
         Returns
         -------
-        shapes (n, P, 2), residual (n,), distance (n,), failed (n,), reinit (n,) arrays
+        shapes (n, P, 2), residual (n,), distance (n,), failed (n,), reinit (n,) arrays, and with
+        ``with_points`` the point confidence (n, P)
         """
         fit = self.fitter
         prev = np.asarray(start_shape, dtype=np.float64)
         good = prev
         prev_scale = None
         recent = deque(maxlen=25)
-        out_s, out_r, out_d, out_f, out_i = [], [], [], [], []
+        out_s, out_r, out_d, out_f, out_i, out_p = [], [], [], [], [], []
         for i, img in enumerate(frames):
             pyr = fit.prepare(img, around=prev)
             r = fit(None, prev, pyramid=pyr, start_level=1)
+            occluded = self._occluded(r, recent)
+            clean = float(np.median(recent)) if occluded else None
+            if occluded:  # something the model cannot explain covers part of the face: fit robustly
+                rr = fit(None, prev, pyramid=pyr, start_level=1, robust="all", clean_residual=clean)
+                r = rr
             failed = self._failed(r, recent, prev_scale)
             reinit = False
             if failed:
                 reinit = True
                 warm = r
-                r2 = self.reinitialise(_grey(img), good, previous=prev)
-                if r2 is not None and r2.residual < r.residual:
+                r2 = self.reinitialise(_grey(img), good, previous=prev, robust=occluded, clean_residual=clean)
+                if r2 is not None and _fit_residual(r2) < _fit_residual(r):
                     r = r2
                 failed = self._failed(r, recent, None)
                 if failed:
@@ -290,10 +343,11 @@ class Tracker:
                     # closed eyes), not a lost face; keep it (its confidence says how unusual)
                     rad = _rms_radius(r.shape)
                     moved = np.linalg.norm(r.shape - warm.shape, axis=1).mean() > 0.05 * rad
-                    failed = moved or r.residual > self.options["residual_lost"]
+                    failed = moved or _fit_residual(r) > self.options["residual_lost"]
             scale = float(np.hypot(r.pose[0, 0], r.pose[1, 0]))
-            if not failed:
+            if not failed and not occluded:  # the run's reference: its plain fits
                 recent.append(r.residual)
+            if not failed:
                 good = r.shape
                 prev_scale = scale
                 prev = r.shape
@@ -304,12 +358,19 @@ class Tracker:
             out_d.append(r.shape_distance)
             out_f.append(failed)
             out_i.append(reinit)
+            out_p.append(r.point_confidence)
             if stop is not None and stop(i, r.shape, float(self.confidence(r.residual, r.shape_distance))):
                 break
         n = len(out_s)
         P = prev.shape[0]
-        return (np.asarray(out_s, np.float64).reshape(n, P, 2), np.asarray(out_r), np.asarray(out_d),
-                np.asarray(out_f, bool), np.asarray(out_i, bool))
+        out = (np.asarray(out_s, np.float64).reshape(n, P, 2), np.asarray(out_r), np.asarray(out_d),
+               np.asarray(out_f, bool), np.asarray(out_i, bool))
+        return out + (np.asarray(out_p, np.float32).reshape(n, P),) if with_points else out
+
+
+def _fit_residual(r) -> float:
+    """The residual a fit is judged by: over its inlier pixels for a robust fit, else over all."""
+    return r.inlier_residual if np.isfinite(r.inlier_residual) else r.residual
 
 
 def _fitter_options(fitter_options, landmarks):
@@ -416,6 +477,27 @@ class _Frames:
         return _Range(self.frames, lo, hi)
 
 
+def _one_thread(fn):
+    """Run ``fn`` with one BLAS and one OpenCV thread: the per-frame systems and images are small, and
+    the results are then the same in every engine (threaded reductions, the Haar detector's candidate
+    order, vary from run to run)."""
+    import functools
+
+    from threadpoolctl import threadpool_limits
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        before = cv2.getNumThreads()
+        cv2.setNumThreads(1)
+        try:
+            with threadpool_limits(limits=1, user_api="blas"):
+                return fn(*args, **kwargs)
+        finally:
+            cv2.setNumThreads(before)
+
+    return wrapper
+
+
 def _units(n_frames, anchors):
     """Work units: (kind, a, b) with a, b anchors (or -1 / n for the ends)."""
     a = sorted(anchors)
@@ -430,24 +512,42 @@ def _units(n_frames, anchors):
     return units
 
 
+@_one_thread
 def _run_unit(tracker, frames, anchors, unit, *, agree_frames=3, agree_tol=0.02):
-    """Track one unit; returns (frames idx, shapes, residual, distance, failed, reinit, direction)."""
+    """Track one unit; returns (frames idx, shapes, residual, distance, failed, reinit, direction,
+    point confidence).
+
+    A gap is tracked forward over it all and backward until the backward run agrees with the forward
+    one; they meet at the one frame that keeps the more confident of the two on each side. Runs that
+    both lost are then recovered (:func:`recover_runs`).
+    """
+    from ._recover import recover_runs
+
     kind, a, b = unit
     if kind == "fwd":
         idx = np.arange(a + 1, b)
-        S, R, D, F, I = tracker.run(frames.range(a + 1, b), anchors[a])
-        return idx, S, R, D, F, I, np.ones(len(idx), np.int8)
-    if kind == "back":
+        out = tracker.run(frames.range(a + 1, b), anchors[a], with_points=True)
+        direction = np.ones(len(idx), np.int8)
+    elif kind == "back":
         idx = np.arange(b - 1, -1, -1)
-        S, R, D, F, I = tracker.run(reversed(frames.range(0, b)), anchors[b])
-        return idx, S, R, D, F, I, -np.ones(len(idx), np.int8)
-    # gap: forward over it all, backward until it agrees with the forward run
-    imgs = frames.range(a + 1, b)
-    idx = np.arange(a + 1, b)
-    S, R, D, F, I = tracker.run(imgs, anchors[a])
+        out = tracker.run(reversed(frames.range(0, b)), anchors[b], with_points=True)
+        direction = -np.ones(len(idx), np.int8)
+    else:
+        idx = np.arange(a + 1, b)
+        out, direction = _gap(tracker, frames.range(a + 1, b), anchors[a], anchors[b], agree_frames=agree_frames,
+                              agree_tol=agree_tol)
+    if tracker.options.get("recover", True):
+        out = recover_runs(tracker, frames, idx, out)
+    S, R, D, F, I, PC = out
+    return idx, S, R, D, F, I, direction, PC
+
+
+def _gap(tracker, imgs, first, last, *, agree_frames, agree_tol):
+    """Forward over the gap, backward until agreeing; the meeting frame where each is most confident."""
+    S, R, D, F, I, PC = tracker.run(imgs, first, with_points=True)
     conf_f = tracker.confidence(R, D)
     conf_f[F] = 0.0
-    n = len(idx)
+    n = len(S)
     agree = [0]
 
     def stop(i, shape, conf):
@@ -456,18 +556,24 @@ def _run_unit(tracker, frames, anchors, unit, *, agree_frames=3, agree_tol=0.02)
         agree[0] = agree[0] + 1 if d < agree_tol else 0
         return agree[0] >= agree_frames
 
-    Sb, Rb, Db, Fb, Ib = tracker.run(reversed(imgs), anchors[b], stop=stop)
+    Sb, Rb, Db, Fb, Ib, PCb = tracker.run(reversed(imgs), last, stop=stop, with_points=True)
     direction = np.ones(n, np.int8)
     m = len(Sb)
     if m:
-        j = n - 1 - np.arange(m)  # positions covered by the backward run
-        conf_b = tracker.confidence(Rb, Db)
-        conf_b[Fb] = 0.0
-        take = conf_b >= conf_f[j]
-        jj = j[take]
-        S[jj], R[jj], D[jj], F[jj], I[jj] = Sb[take], Rb[take], Db[take], Fb[take], Ib[take] | I[jj]
+        conf_b = tracker.confidence(Rb, Db)[::-1]  # positions n - m .. n - 1, in frame order
+        conf_b[Fb[::-1]] = 0.0
+        cut = _meeting(conf_f[n - m:], conf_b)
+        jj = np.arange(n - m + cut, n)
+        kb = n - 1 - jj  # their places in the backward run
+        S[jj], R[jj], D[jj], F[jj], I[jj], PC[jj] = Sb[kb], Rb[kb], Db[kb], Fb[kb], Ib[kb] | I[jj], PCb[kb]
         direction[jj] = -1
-    return idx, S, R, D, F, I, direction
+    return [S, R, D, F, I, PC], direction
+
+
+def _meeting(conf_f, conf_b) -> int:
+    """The cut ``c`` (forward before it, backward from it) with the most total confidence."""
+    total = np.concatenate([[0.0], np.cumsum(conf_f)]) + np.concatenate([np.cumsum(conf_b[::-1])[::-1], [0.0]])
+    return int(np.argmax(total))
 
 
 _WORKER = {}
@@ -478,6 +584,58 @@ def _worker_unit(unit):
     if "frames" not in w:
         w["frames"] = _Frames(w["open"]())
     return unit, _run_unit(w["tracker"], w["frames"], w["anchors"], unit)
+
+
+def _die_with_parent(parent: int) -> None:
+    """Pool initializer: the worker ends as soon as ``parent`` does, even by SIGKILL.
+
+    Linux: the kernel sends the worker SIGKILL when its parent dies (``PR_SET_PDEATHSIG``);
+    elsewhere, or when that is refused, a thread checks twice a second that the parent lives.
+    """
+    import signal
+    import sys
+    import threading
+
+    armed = False
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            armed = ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0) == 0
+        except (OSError, AttributeError):
+            armed = False
+    if os.getppid() != parent:  # the parent died before the worker got this far
+        os._exit(1)
+    if not armed:
+        threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+
+
+def _watch_parent(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os._exit(1)
+
+
+def process_pool(workers: int):
+    """A pool of ``workers`` forked processes that die with this one (SIGKILL and SIGTERM included).
+
+    Parameters
+    ----------
+    workers : int
+        Processes (>= 1).
+
+    Returns
+    -------
+    pool : multiprocessing.pool.Pool or None
+        None where ``fork`` is not available (the caller then works in this process).
+    """
+    import multiprocessing as mp
+
+    if int(workers) < 1:
+        raise ValueError(f"workers: expected a positive number of processes, got {workers}")
+    if "fork" not in mp.get_all_start_methods():
+        return None
+    return mp.get_context("fork").Pool(int(workers), initializer=_die_with_parent, initargs=(os.getpid(),))
 
 
 def _check_anchors(anchors, n, tracker) -> dict:
@@ -500,6 +658,7 @@ def _check_anchors(anchors, n, tracker) -> dict:
     return anchors
 
 
+@_one_thread
 def _train_on_anchors(src, anchors, fitter_options) -> Tracker:
     keys = sorted(anchors)
     return Tracker.from_estimate([src.one(k) for k in keys], np.stack([anchors[k] for k in keys]),
@@ -517,6 +676,7 @@ class _Outputs:
         self.failed = np.zeros(n, bool)
         self.reinitialised = np.zeros(n, bool)
         self.direction = np.full(n, -2, np.int8)
+        self.point_confidence = np.full((n, P), np.nan, np.float32)
         for k, v in anchors.items():
             self.landmarks[k] = v
             self.direction[k] = 0
@@ -524,8 +684,9 @@ class _Outputs:
 
     def add(self, out) -> int:
         """Store a :func:`_run_unit` result; returns the number of frames it fitted."""
-        idx, S, R, D, F, I, Dir = out
+        idx, S, R, D, F, I, Dir, PC = out
         self.landmarks[idx], self.residual[idx], self.distance[idx] = S, R, D
+        self.point_confidence[idx] = PC
         self.failed[idx], self.reinitialised[idx], self.direction[idx] = F, I, Dir
         self.n_fitted += len(idx)
         return len(idx)
@@ -542,7 +703,7 @@ class _Outputs:
         conf[self.direction == 0] = 1.0
         return TrackResult(landmarks=self.landmarks, confidence=conf, predicted_error=pred, residual=self.residual,
                            failed=self.failed, reinitialised=self.reinitialised, direction=self.direction,
-                           n_fitted=self.n_fitted, **kwargs)
+                           n_fitted=self.n_fitted, point_confidence=self.point_confidence, **kwargs)
 
 
 class _Progress:
@@ -576,22 +737,18 @@ class _Progress:
 
 def _run_units(tracker, src, anchors, units, store, *, workers, open_frames):
     """Track every unit, in this process or shared among ``workers`` forked ones; ``store(out)`` each."""
-    import multiprocessing as mp
-
-    ctx = None
-    if int(workers) > 1 and len(units) >= 2 and "fork" in mp.get_all_start_methods():
-        ctx = mp.get_context("fork")
-    if ctx is None:  # one process (or non-POSIX)
-        for u in units:
-            store(_run_unit(tracker, src, anchors, u))
-        return
     _WORKER.clear()
     _WORKER.update(tracker=tracker, anchors=anchors, open=(lambda: src.frames) if open_frames is None else open_frames)
     if src.is_array:
         _WORKER["frames"] = src
-    order = sorted(units, key=lambda u: -(u[2] - u[1]))  # longest units first, for balance
     try:
-        with ctx.Pool(int(workers)) as pool:
+        pool = process_pool(workers) if int(workers) > 1 and len(units) >= 2 else None
+        if pool is None:  # one process (or no fork)
+            for u in units:
+                store(_run_unit(tracker, src, anchors, u))
+            return
+        order = sorted(units, key=lambda u: -(u[2] - u[1]))  # longest units first, for balance
+        with pool:
             for _, out in pool.imap_unordered(_worker_unit, order):
                 store(out)
     finally:
@@ -599,7 +756,7 @@ def _run_units(tracker, src, anchors, units, store, *, workers, open_frames):
 
 
 def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fitter_options=None,
-                 open_frames=None, progress_callback=None) -> TrackResult:
+                 open_frames=None, progress_callback=None, grow_rounds=0) -> TrackResult:
     """Track a sequence from its annotated frames.
 
     Parameters
@@ -623,6 +780,11 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
     progress_callback : callable, optional
         ``progress_callback(frames_done, frames_total)``, called from this thread as work units
         finish (at most about 20 times a second, always once at the end).
+    grow_rounds : int
+        Rounds of coverage growth after the pass (:func:`grow_training`: confident frames that
+        extend the training set's coverage added to the model, weighted below a person's, and the
+        video tracked again with it). Off by default: on the development cases it did not help
+        (``bench/bench_track.py``).
 
     Returns
     -------
@@ -648,19 +810,43 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
         prog.close()
     prog.finish()
     info = {"units": len(units), "workers": int(workers), "calibration": [float(c) for c in tracker.calibration]}
-    return out.result(tracker, seconds=time.perf_counter() - t1, train_seconds=t_train, info=info)
+    result = out.result(tracker, seconds=time.perf_counter() - t1, train_seconds=t_train, info=info)
+    for r in range(int(grow_rounds)):
+        result = _grow_round(result, src, anchors, units, fitter_options, workers=workers, open_frames=open_frames)
+    return result
+
+
+def _grow_round(result, src, anchors, units, fitter_options, *, workers, open_frames) -> TrackResult:
+    """One round of coverage growth: retrain with confident tracked frames added, track again."""
+    from ._recover import grow_training
+
+    extra = grow_training(result, src, anchors)
+    if not extra:
+        return result
+    keys = sorted(anchors) + sorted(extra)
+    shapes = np.stack([anchors[k] for k in sorted(anchors)] + [extra[k][0] for k in sorted(extra)])
+    weights = [1.0] * len(anchors) + [extra[k][1] for k in sorted(extra)]
+    t0 = time.perf_counter()
+    tracker = Tracker.from_estimate([src.one(k) for k in keys], shapes, weights=weights, fitter_options=fitter_options)
+    t1 = time.perf_counter()
+    out = _Outputs(len(src), anchors)
+    _run_units(tracker, src, anchors, units, out.add, workers=workers, open_frames=open_frames)
+    info = dict(result.info, grown=sorted(extra) + list(result.info.get("grown", [])))
+    return out.result(tracker, seconds=result.seconds + time.perf_counter() - t1,
+                      train_seconds=result.train_seconds + t1 - t0, info=info)
 
 
 # ---------------------------------------------------------------------------- sessions
 def track_session(session, *, workers=1, progress=None, fitter_options=None, n_review=20,
-                  source="tracker:aam", progress_callback=None) -> TrackResult:
+                  source="tracker:aam", progress_callback=None, from_proposals=False) -> TrackResult:
     """Retrain from a session's manual and corrected frames and track every other frame.
 
     Manual and corrected landmarks are never overwritten. Tracked frames get status ``TRACKED``
     with their confidence; frames whose failure was not recovered get ``REJECTED`` (landmarks
-    kept, confidence 0). The lowest-confidence frames and the largest jumps, spread over the
-    video, are marked "to review" (replacing the tracker's earlier marks, keeping anyone else's),
-    and the iteration is recorded in the session.
+    kept, confidence 0); every point keeps its own confidence (``Session.point_confidence``). The
+    frames of :func:`review_session`'s list (one per failed or low-confidence run, then those that
+    would most reduce the error) are marked "to review" (replacing the tracker's earlier marks,
+    keeping anyone else's), and the iteration is recorded in the session.
 
     Parameters
     ----------
@@ -680,51 +866,86 @@ def track_session(session, *, workers=1, progress=None, fitter_options=None, n_r
     progress_callback : callable, optional
         ``progress_callback(frames_done, frames_total)`` as frames are tracked (see
         :func:`track_frames`; at most about 20 calls a second).
+    from_proposals : bool
+        Also train on the frames with status ``PROPOSED`` (``facedisk prelabel``'s), as they are:
+        the zero-click start. The proposals keep their status (the tracker never writes over them).
 
     Returns
     -------
     TrackResult
     """
-    from facedisk.capture import Session, Status
-    from facedisk.model import FitterOptions
-    from ._suggest import review_candidates
+    from facedisk.capture import Session
 
     if not isinstance(session, Session):
         with Session.open(session, mode="r+") as s:
             return track_session(s, workers=workers, progress=progress, fitter_options=fitter_options,
-                                 n_review=n_review, source=source, progress_callback=progress_callback)
-    if session.mode != "r+":
-        raise ValueError(f"session: {session.path} is open read-only; open it with mode='r+'")
-    status = session.status
-    lm = session.landmarks
-    protected = np.isin(status, [int(Status.MANUAL), int(Status.CORRECTED)])
-    complete = np.isfinite(lm).all(axis=(1, 2))
-    keys = np.flatnonzero(protected & complete)
-    if len(keys) < 3:
-        raise ValueError(f"{session.path}: tracking needs at least 3 frames with all their landmarks "
-                         f"manual or corrected, found {len(keys)} (import some with "
-                         "'facedisk landmarks import SESSION.h5 --pts DIR')")
-    anchors = {int(k): lm[k].astype(np.float64) for k in keys}
+                                 n_review=n_review, source=source, progress_callback=progress_callback,
+                                 from_proposals=from_proposals)
+    anchors, protected = _session_anchors(session, from_proposals=from_proposals)
     src = session.source()
     try:
         result = track_frames(src, anchors, workers=workers, progress=progress, fitter_options=fitter_options,
                               open_frames=session.source, progress_callback=progress_callback)
     finally:
         src.close()
+    _save_tracking(session, result, anchors, protected, workers=workers, fitter_options=fitter_options,
+                  n_review=n_review, source=source)
+    return result
+
+
+def _session_anchors(session, *, from_proposals=False):
+    """The annotated frames a writable session is tracked from, and which frames a person holds.
+
+    Returns
+    -------
+    anchors : dict {frame: (P, 2) float64 ndarray}
+        The manual and corrected frames with all their points (at least 3).
+    protected : (n_frames,) bool ndarray
+        Manual and corrected frames (never overwritten).
+    """
+    from facedisk.capture import Status
+
+    if session.mode != "r+":
+        raise ValueError(f"session: {session.path} is open read-only; open it with mode='r+'")
+    lm = session.landmarks
+    protected = np.isin(session.status, [int(Status.MANUAL), int(Status.CORRECTED)])
+    train = protected | (from_proposals & (session.status == int(Status.PROPOSED)))
+    keys = np.flatnonzero(train & np.isfinite(lm).all(axis=(1, 2)))
+    if len(keys) < 3:
+        raise ValueError(f"{session.path}: tracking needs at least 3 frames with all their landmarks "
+                         f"manual or corrected, found {len(keys)} (import some with "
+                         "'facedisk landmarks import SESSION.h5 --pts DIR')")
+    return {int(k): lm[k].astype(np.float64) for k in keys}, protected
+
+
+def _save_tracking(session, result, anchors, protected, *, workers, fitter_options, n_review, source):
+    """Store a :class:`TrackResult` in the session (one batch): landmarks, review marks, the iteration.
+
+    Manual and corrected (``protected``) frames are left as they are; see :func:`track_session`.
+    """
+    from facedisk.capture import Status
+    from facedisk.model import FitterOptions
+    from ._review import review_frames
+
+    keys = np.asarray(sorted(anchors))
     fitted = (result.direction != -2) & (result.direction != 0) & ~protected
     ok = fitted & ~result.failed
     bad = fitted & result.failed
-    review, reasons = review_candidates(result, n=n_review, exclude=protected)
+    # the list `facedisk review` gives of the session as it is about to be written
+    items = review_frames(result.landmarks, np.where(bad, 0.0, result.confidence), tracked=fitted, failed=bad,
+                          n=n_review)
+    review = np.asarray([it["frame"] for it in items], np.int64)
+    reasons = [it["reason"] for it in items]
     old = [f for f, why in session.review_reasons.items() if str(why).startswith("tracker")]
     with session.batch():
         if ok.any():
             f = np.flatnonzero(ok)
             session.set_landmarks(f, result.landmarks[f], status=Status.TRACKED, source=source,
-                                  confidence=result.confidence[f])
+                                  confidence=result.confidence[f], point_confidence=result.point_confidence[f])
         if bad.any():
             f = np.flatnonzero(bad)
             session.set_landmarks(f, result.landmarks[f], status=Status.REJECTED, source=source,
-                                  confidence=np.zeros(len(f), np.float32))
+                                  confidence=np.zeros(len(f), np.float32), point_confidence=result.point_confidence[f])
         if old:
             session.clear_review(np.asarray(sorted(old)), source=source)
         if len(review):
@@ -749,4 +970,3 @@ def track_session(session, *, workers=1, progress=None, fitter_options=None, n_r
             "fitter_options": {k: (list(v) if isinstance(v, tuple) else v)
                                for k, v in FitterOptions().replace(**(fitter_options or {})).as_dict().items()},
         }, source=source)
-    return result

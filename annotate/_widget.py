@@ -69,8 +69,8 @@ class _TrackProgress(QObject):
 #: The key to the landmarks' border colours, under the buttons.
 _LEGEND = (
     "point borders: <b style='color:#ffffff'>manual</b>, <b style='color:#33ff33'>corrected</b>, "
-    "<b style='color:#999999'>tracked</b> (dark, translucent), <b style='color:#ff3333'>rejected</b>; "
-    "faint: placed, not saved yet"
+    "<b style='color:#999999'>tracked</b> (dark, translucent), <b style='color:#ff3333'>rejected</b>, "
+    "<b style='color:#ff33ff'>proposed</b> (to check); faint: placed, not saved yet"
 )
 
 
@@ -144,6 +144,7 @@ class AnnotateWidget(QWidget):
         self._buttons = [
             self.prev_btn, self.next_btn, self.accept_btn, self.mean_btn,
             self.undo_btn, self.save_btn, self.track_btn, self.suggest_btn, self.slider,
+            self.fit_btn, self.accept_seen_btn, self.occluded_btn,
         ]  # fmt: skip
         self._enable(False)
 
@@ -191,9 +192,16 @@ class AnnotateWidget(QWidget):
                                    "pick diverse frames to annotate first and flag them for review")
         self.track_btn = _button("retrain and track", lambda: self.retrain_and_track(),
                                  "retrain the tracker on the manual and corrected frames, then track the video")
+        self.fit_btn = _button("fit model", self.fit_frame,
+                               "fit the person's AAM (from 3 annotated frames) from this frame's points")
+        self.accept_seen_btn = _button("accept seen proposals", self.accept_seen,
+                                       "accept every proposal shown since the last time (status: manual)")
+        self.occluded_btn = _button("occluded", self.toggle_occluded,
+                                    "mark this frame occluded (a hand, hair, an object in front of the face), "
+                                    "or clear the mark; a curated database leaves it out")
         grid = QGridLayout()
-        rows = ((self.mean_btn, self.accept_btn), (self.undo_btn, self.save_btn),
-                (self.suggest_btn, self.track_btn))
+        rows = ((self.mean_btn, self.accept_btn), (self.fit_btn, self.accept_seen_btn),
+                (self.undo_btn, self.save_btn), (self.suggest_btn, self.track_btn), (self.occluded_btn,))
         for r, pair in enumerate(rows):
             for col, b in enumerate(pair):
                 grid.addWidget(b, r, col)
@@ -271,7 +279,8 @@ class AnnotateWidget(QWidget):
         self.title.setText(f"facedisk - {c.path.name}")
         self.slider.setMaximum(c.n_frames - 1)
         if POINTS_LAYER not in self.viewer.layers:
-            kw = _layers.points_layer_kwargs(c.landmarks, c.status, c.scheme, path=c.path)
+            kw = _layers.points_layer_kwargs(c.landmarks, c.status, c.scheme, path=c.path,
+                                             point_confidence=c.point_confidence)
             self.viewer.add_points(kw.pop("data"), **kw)
         self.points.events.data.connect(self._on_points_data)
         self._bind_keys()
@@ -286,7 +295,9 @@ class AnnotateWidget(QWidget):
         "Shift-B": ("_key_previous", "previous"),
         "Shift-A": ("accept_frame", "accept frame"),
         "Shift-M": ("place_mean_shape", "place mean shape"),
+        "Shift-F": ("fit_frame", "fit model"),
         "Shift-U": ("undo", "undo"),
+        "Shift-O": ("toggle_occluded", "occluded"),
     }
 
     def _bind_keys(self) -> None:
@@ -294,7 +305,8 @@ class AnnotateWidget(QWidget):
             method = getattr(self, name)
             self.viewer.bind_key(key, lambda viewer, m=method: m(), overwrite=True)
         buttons = {"next": self.next_btn, "previous": self.prev_btn, "accept frame": self.accept_btn,
-                   "place mean shape": self.mean_btn, "undo": self.undo_btn}  # fmt: skip
+                   "place mean shape": self.mean_btn, "undo": self.undo_btn, "fit model": self.fit_btn,
+                   "occluded": self.occluded_btn}  # fmt: skip
         for key, (_, label) in self.SHORTCUTS.items():
             b = buttons[label]
             b.setToolTip((b.toolTip() + " " if b.toolTip() else "") + f"[{key}]")
@@ -428,24 +440,53 @@ class AnnotateWidget(QWidget):
         self._after_edit(f"frame {k}: accepted ({status_name(edit.status_after)})")
         return edit
 
+    def toggle_occluded(self):
+        """Mark the current frame occluded, or clear the mark (stored in the session)."""
+        if self._busy():
+            return None
+        k = self.frame
+        mark = self.controller.toggle_occluded(k)
+        self.refresh_frame()
+        self.say(f"frame {k}: {'marked occluded' if mark else 'occluded mark cleared'}")
+        return mark
+
     def place_mean_shape(self):
         """Put the mean annotated shape on the current frame, as points to drag into place.
 
         A frame that already has landmarks keeps them (drag them instead). The placed points
         are written to the session when they are first moved or the frame is accepted.
         """
+        return self._move_points(lambda k: self.controller.place_mean_shape(k, image_size=self._image_size()),
+                                 "mean shape placed; drag the points, then 'accept frame'")
+
+    def fit_frame(self):
+        """Fit the person-specific AAM on the current frame from its placed or proposed points."""
+        return self._move_points(lambda k: self.controller.fit_frame(k),
+                                 "model fitted; nudge the points, then 'accept frame'")
+
+    def _move_points(self, move, done: str):
+        """``move(frame)`` the current frame's points in the working copy, then show them and say ``done``."""
         if self._busy():
             return None
         k = self.frame
         try:
-            xy = self.controller.place_mean_shape(k, image_size=self._image_size())
+            xy = move(k)
         except ValueError as exc:
             self.say(str(exc))
             return None
         self.sync_points()
         self.refresh_frame()
-        self.say(f"frame {k}: mean shape placed; drag the points, then 'accept frame'")
+        self.say(f"frame {k}: {done}")
         return xy
+
+    def accept_seen(self):
+        """Accept every proposal shown since the last time (a stretch the user has checked)."""
+        if self._busy():
+            return []
+        edits = self.controller.accept_seen()
+        self.controller.seen.clear()
+        self._after_edit(f"accepted {len(edits)} proposals as manual" if edits else "no proposal shown to accept")
+        return edits
 
     def _image_size(self) -> tuple[int, int]:
         """``(width, height)`` of the video layer (640 x 480 without one)."""
@@ -550,7 +591,8 @@ class AnnotateWidget(QWidget):
     def sync_points(self) -> None:
         """Redraw the landmarks layer from the controller's working copy."""
         c = self.controller
-        kw = _layers.points_layer_kwargs(c.landmarks, c.status, c.scheme, path=c.path)
+        kw = _layers.points_layer_kwargs(c.landmarks, c.status, c.scheme, path=c.path,
+                                         point_confidence=c.point_confidence)
         lay = self.points
         self._syncing = True
         try:
@@ -586,6 +628,7 @@ class AnnotateWidget(QWidget):
         finally:
             self._syncing = False
         self.frame_label.setText(f"{k} / {c.n_frames - 1}")
+        c.show(k)
         self.info.setText(c.frame_info(k))
         if EDGES_LAYER in self.viewer.layers:
             lay = self.viewer.layers[EDGES_LAYER]

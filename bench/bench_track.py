@@ -223,6 +223,8 @@ def main(argv=None):
     ap.add_argument("--no-peers", action="store_true", help="skip menpofit")
     ap.add_argument("--peers-python", default="/work/peers-venv/bin/python", help="python of the peers' venv")
     ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--no-cases", action="store_true",
+                    help="skip the hard cases (unseen extremes, review round, the sample actor's dev cases)")
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
 
@@ -260,6 +262,16 @@ def main(argv=None):
           f"{res.n_fitted / ck.wall:.0f} frames/s wall, {res.n_fitted / ck.cpu:.0f} per CPU second, confidence "
           f"Spearman {rho:.3f}; re-initialised {int(res.reinitialised.sum())}, rejected {int(res.failed.sum())}",
           flush=True)
+
+    # the baseline path in the same run: the tracker without robust refits and run recovery (issue 14)
+    plain = Tracker(tracker.fitter, tracker.detector, tracker.calibration, n_train=tracker.n_train,
+                    options=dict(tracker.options, robust_trigger=np.inf, recover=False))
+    with _Clock() as ck:
+        res_p = track_frames(bgr, anchors, tracker=plain, progress=False)
+    s_p = _scores(res_p.landmarks, truth, scored)
+    rows.append(("ours, baseline path (no robust refits, no run recovery: before issue 14)", s_p,
+                 res_p.n_fitted / ck.wall, res_p.n_fitted / ck.cpu, t_train))
+    print(f"ours baseline path: {s_p['mean']:.3f}% mean, {res_p.n_fitted / ck.cpu:.0f} per CPU second", flush=True)
 
     pred_f, fps_f, cps_f = _forward_only(tracker, bgr, truth, train)
     s_f = _scores(pred_f, truth, scored)
@@ -331,6 +343,17 @@ def main(argv=None):
                  cps_b, 0.0))
     print(f"baseline: {s_b['mean']:.3f}% mean, {s_b['fail']:.2f}% failures, {fps_b:.0f} frames/s", flush=True)
 
+    case_lines, sample_lines = [], None
+    if not args.no_cases:
+        import _track_cases
+
+        case_rows, case_lines = _track_cases.unseen_extremes(bgr, truth, _scores, tfd.nme)
+        rows.extend(case_rows)
+        print("\n".join(case_lines), flush=True)
+        sample_lines = _track_cases.sample_cases(HERE.parent / "sample_videos")
+        if sample_lines:
+            print("\n".join(sample_lines), flush=True)
+
     sa = _sample_actor(tfd.CACHE / "sample_actor")
     if sa is not None:
         print(f"sample actor: {sa['mean']:.3f}% mean, {sa['fail']:.2f}% failures, {sa['fps']:.0f} frames/s", flush=True)
@@ -379,6 +402,12 @@ def main(argv=None):
     ]
     if peer_note:
         lines += ["", peer_note]
+    if case_lines:
+        lines += ["", *case_lines]
+    if sample_lines:
+        lines += ["", "The sample actor's development cases (`capture/_sample_cases.py`, exact truth, NME by the "
+                  "iBUG eye-centre distance; anchors 0, 60, 120, 180, 340, 400, 460 but for the missing "
+                  "expression, whose 20 anchors never show joy):", "", *sample_lines]
     if sa is not None:
         lines += ["", f"Sample actor (`sample_videos/`, {sa['n_frames']} frames, {sa['n_annotated']} bootstrap `.pts`), "
                   "the stable chain `facedisk import` / `landmarks import --pts` / `track` / `landmarks export --npy`, "
@@ -390,7 +419,11 @@ def main(argv=None):
         lines += ["", "Sample actor: not generated here (`facedisk sample-actor`), not measured."]
     lines += ["", f"`{png}` (outside the project, the data may not be copied into it): truth (red) and ours "
               f"(green) on frames {picks} (the median error, then the three worst)."]
-    lines += ["", "Goal (issue 6): mean NME <= 1.0%, failures <= 0.3%, >= 300 frames/s on one core."]
+    lines += ["", "Goal (issue 6): mean NME <= 1.0%, failures <= 0.3%, >= 300 frames/s on one core. Goal (issue 14), "
+              "on held-out real video: one pass from 20 annotated frames <= 1.0% and <= 0.3% failures; after one "
+              "round correcting the (<= 20) frames `facedisk review` lists and retracking <= 0.70% and <= 0.10%; "
+              ">= 300 frames per CPU second in the fitting loop at 360x288 (the session-protocol row, beside its "
+              "baseline path in the same run)."]
     lines += ["", NOTES]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")

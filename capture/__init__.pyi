@@ -17,6 +17,8 @@ from ._record import (
 from ._session import (
     Session,
     Status,
+    remove_stale_temp,
+    temp_path,
 )
 from ._samples import (
     TrainingSamples,
@@ -37,6 +39,7 @@ from ._landmark_io import (
 )
 from ._landmark_import import (
     read_landmark_files,
+    read_landmark_array,
     import_landmarks,
     manual_clashes,
 )
@@ -45,11 +48,27 @@ from ._schemes import (
     get_scheme,
     available_schemes,
 )
+from ._database import (
+    Database,
+    DatabaseChanged,
+    is_database,
+    parse_frames,
+)
+from ._report_database import write_database_report
+from ._sample_occluded import (
+    render_occluded_sample,
+    plant_faults,
+)
 from ._sample_actor import (
     ExpressionRig,
     SampleActor,
     sample_performance,
     render_sample_actor,
+)
+from ._sample_avatar import (
+    AvatarRig,
+    SampleAvatar,
+    write_a_database,
 )
 
 __all__ = [
@@ -65,6 +84,8 @@ __all__ = [
     "record_device",
     "Session",
     "Status",
+    "remove_stale_temp",
+    "temp_path",
     "TrainingSamples",
     "Truth",
     "USABLE_STATUSES",
@@ -79,13 +100,24 @@ __all__ = [
     "read_landmarks",
     "write_landmarks",
     "read_landmark_files",
+    "read_landmark_array",
     "import_landmarks",
     "manual_clashes",
     "LandmarkScheme",
     "get_scheme",
     "available_schemes",
+    "Database",
+    "DatabaseChanged",
+    "is_database",
+    "parse_frames",
+    "write_database_report",
+    "render_occluded_sample",
+    "plant_faults",
     "ExpressionRig",
     "SampleActor",
     "sample_performance",
     "render_sample_actor",
+    "AvatarRig",
+    "SampleAvatar",
+    "write_a_database",
 ]

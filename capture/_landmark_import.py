@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_landmark_files", "import_landmarks", "manual_clashes"]
+__all__ = ["read_landmark_files", "read_landmark_array", "import_landmarks", "manual_clashes"]
 
 #: File formats :func:`read_landmark_files` reads: a folder of .pts, a folder of .ljson, one CSV.
 FORMATS = ("pts", "ljson", "csv")
@@ -59,6 +59,40 @@ def read_landmark_files(path, *, n_points, format=None, pts_origin=0.0):
     else:
         points = [read_ljson(files[n], n_points=n_points) for n in numbers]
     return numbers, np.asarray(points, dtype=np.float64), [str(files[n]) for n in numbers]
+
+
+def read_landmark_array(path, *, n_frames, n_points):
+    """A ``.npy`` array of every frame's landmarks (what ``landmarks export --npy`` writes).
+
+    Parameters
+    ----------
+    path : str or Path
+        An ``(n_frames, n_points, 2)`` float array, row ``k`` the frame index ``k``, NaN where
+        a point (or the whole frame) has no landmark; read without pickles.
+    n_frames, n_points : int
+        The session's frames and points per frame, which the array must match.
+
+    Returns
+    -------
+    frames : (K,) int64 ndarray
+        The frame indices with at least one point, ascending.
+    points : (K, n_points, 2) float64 ndarray
+    """
+    path = Path(path)
+    try:
+        arr = np.load(path, mmap_mode="r", allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: not a .npy array ({exc})") from None
+    want = (int(n_frames), int(n_points), 2)
+    if arr.shape != want or arr.dtype.kind != "f":
+        raise ValueError(f"{path}: expected a float array of shape {want} (frames, points, x/y), got "
+                         f"{arr.dtype} {arr.shape}")
+    arr = np.asarray(arr, dtype=np.float64)
+    if np.isinf(arr).any():
+        raise ValueError(f"{path}: frames {np.flatnonzero(np.isinf(arr).any(axis=(1, 2)))[:20].tolist()} have "
+                         "infinite coordinates (NaN marks a missing point)")
+    frames = np.flatnonzero(~np.isnan(arr).all(axis=(1, 2)))
+    return frames.astype(np.int64), arr[frames]
 
 
 def _session_rows(session, numbers, names) -> np.ndarray:
@@ -135,14 +169,49 @@ def import_landmarks(session, numbers, points, *, names=None, scheme=None, sourc
     from ._session import Status
 
     numbers = np.asarray(numbers, dtype=np.int64)
+    points = np.asarray(points, dtype=np.float64)
     names = list(names) if names is not None else [f"frame {n}" for n in numbers]
     frames = _session_rows(session, numbers, names)
-    if scheme is not None and scheme != session.scheme:
-        session.set_scheme(scheme, source=source, force=force)
-    clash = manual_clashes(session, frames, points)
+    new_scheme = scheme is not None and scheme != session.scheme
+    if new_scheme:
+        _refuse_relabel(session, scheme)
+    _refuse_far_outside(session, points, names, numbers)
+    clash = np.zeros(0, np.int64) if new_scheme else manual_clashes(session, frames, points)
     if clash.size and not force:
         raise ValueError(f"{session.path}: frames {clash[:20].tolist()} already hold different "
                          "manual/corrected landmarks (use --force to replace them)")
     with session.batch():
+        if new_scheme:
+            session.set_scheme(scheme, source=source)
         session.set_landmarks(frames, points, status=Status.MANUAL, source=source, force=force)
     return frames
+
+
+#: Points farther than this many image sizes outside the image are refused at import.
+FAR_OUTSIDE = 1.0
+
+
+def _refuse_relabel(session, scheme) -> None:
+    """A session holding landmarks keeps its scheme, whatever ``force`` says (it replaces frames only)."""
+    held = np.flatnonzero(np.isfinite(session.landmarks).any(axis=(1, 2)))
+    if held.size:
+        raise ValueError(
+            f"{session.path}: holds landmarks of {held.size} frames in the {session.scheme.name} scheme; "
+            f"refusing to change it to {scheme.name} (--force only replaces manual frames, never the scheme): "
+            "import these files into a new session, or leave --scheme out")
+
+
+def _refuse_far_outside(session, points, names, numbers) -> None:
+    """Refuse points far outside the frame (a wrong origin, scale or file), naming the first file."""
+    w, h = session.frame_size
+    lo = -FAR_OUTSIDE * np.array([w, h], float)
+    hi = np.array([w, h], float) * (1 + FAR_OUTSIDE)
+    with np.errstate(invalid="ignore"):
+        bad = ((points < lo) | (points > hi)).any(axis=2)
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        x, y = points[i, j]
+        where = names[i] if names[i].endswith(")") else f"{names[i]} (frame {numbers[i]})"
+        raise ValueError(f"{where}: point {j} at ({x:g}, {y:g}) lies far outside the {w}x{h} frame "
+                         f"({int(bad.any(axis=1).sum())} file(s) have such points; check the file, its "
+                         "scheme or --pts-origin); nothing was imported")

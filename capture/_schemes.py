@@ -17,6 +17,11 @@ Custom schemes come from a small TOML or JSON file::
 Groups may also be given as chains: ``[chains] left_eye = {points = [0, 1], closed = false}``
 adds the group and the edges of the chain.
 
+Semantic anchors say where a scheme's points sit on a face, in words every scheme shares
+(:data:`ANCHOR_NAMES`: eye corners and centres, nose tip, mouth corners, chin...), each the mean of
+some of its points: ``[anchors] left_eye_outer = [0]``. They let a generic landmarker's points
+(iBUG 68) place any scheme's template (``annotate``'s prelabel).
+
 A scheme also says how its points look before anyone annotates a face
 (:attr:`LandmarkScheme.template_shape`) and how they are coloured
 (:meth:`LandmarkScheme.point_colours`, :meth:`LandmarkScheme.point_rgba`).
@@ -53,6 +58,8 @@ class LandmarkScheme:
         ``"#rrggbb"`` per group.
     description : str
         Free text.
+    anchors : dict of str to tuple of int
+        Semantic anchors (names from :data:`ANCHOR_NAMES`): each is the mean of these points.
     """
 
     name: str
@@ -61,6 +68,7 @@ class LandmarkScheme:
     edges: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
     colours: dict = field(default_factory=dict)
     description: str = ""
+    anchors: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
@@ -96,6 +104,7 @@ class LandmarkScheme:
                 raise ValueError(f"colours: expected '#rrggbb' for {g!r} in scheme {self.name!r}, got {c!r}")
             colours[str(g)] = c.lower()
         object.__setattr__(self, "colours", colours)
+        object.__setattr__(self, "anchors", _check_anchors(self.anchors, n, self.name))
 
     @property
     def n_points(self) -> int:
@@ -151,6 +160,33 @@ class LandmarkScheme:
         shape.setflags(write=False)
         return shape
 
+    def anchor_points(self, shape, names=None) -> np.ndarray:
+        """The semantic anchors of ``shape``: each anchor's points averaged.
+
+        Parameters
+        ----------
+        shape : (n_points, 2) or (N, n_points, 2) array_like
+        names : sequence of str, optional
+            Which anchors, in this order (default: the scheme's own, in its order).
+
+        Returns
+        -------
+        anchors : (A, 2) or (N, A, 2) ndarray
+        """
+        p = np.asarray(shape, dtype=np.float64)
+        if p.shape[-2:] != (self.n_points, 2):
+            raise ValueError(f"shape: expected (..., {self.n_points}, 2) for scheme {self.name!r}, got {p.shape}")
+        names = list(self.anchors) if names is None else list(names)
+        missing = [a for a in names if a not in self.anchors]
+        if missing:
+            raise ValueError(f"names: scheme {self.name!r} has no anchors {missing}")
+        return np.stack([p[..., list(self.anchors[a]), :].mean(axis=-2) for a in names], axis=-2)
+
+    def eye_distance(self, shape) -> float:
+        """Distance between the eye centres of ``shape`` (the ``left_eye``/``right_eye`` anchors)."""
+        a = self.anchor_points(shape, ["left_eye", "right_eye"])
+        return float(np.linalg.norm(a[0] - a[1]))
+
     def group_of(self) -> list:
         """Name of the first group of each point (``""`` when none)."""
         out = [""] * self.n_points
@@ -168,6 +204,7 @@ class LandmarkScheme:
             "groups": {g: list(v) for g, v in self.groups.items()},
             "edges": self.edges.tolist(),
             "colours": dict(self.colours),
+            "anchors": {a: list(v) for a, v in self.anchors.items()},
         }
 
     def to_json(self) -> str:
@@ -179,7 +216,7 @@ class LandmarkScheme:
         if not isinstance(d, dict):
             raise ValueError(f"{source}: expected a table/object, got {type(d).__name__}")
         known = {"name", "description", "point_names", "n_points", "groups", "edges",
-                 "colours", "colors", "chains"}
+                 "colours", "colors", "chains", "anchors"}
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"{source}: unknown keys {unknown} (expected some of {sorted(known)})")
@@ -205,7 +242,8 @@ class LandmarkScheme:
             return cls(name=str(name), point_names=tuple(names), groups=groups,
                        edges=np.asarray(edges, dtype=np.int64).reshape(-1, 2),
                        colours=dict(d.get("colours", d.get("colors", {}))),
-                       description=str(d.get("description", "")))
+                       description=str(d.get("description", "")),
+                       anchors=dict(d.get("anchors") or _builtin_anchors(str(name), names)))
         except (TypeError, KeyError, ValueError) as exc:
             raise ValueError(f"{source}: bad landmark scheme: {exc}") from None
 
@@ -250,7 +288,40 @@ class LandmarkScheme:
 
 
 #: Reference shapes of the built-in schemes: scheme name -> (file in ``capture/data``, points).
-_TEMPLATE_FILES = {"ibug68": ("astronaut_ibug68.pts", 68)}
+#: fgnet68 and imm58: generalized-Procrustes means of the hand-placed shapes of the talking-face
+#: sequence (200 frames) and of the IMM face database (240 faces), upright, at a 200-pixel height.
+_TEMPLATE_FILES = {"ibug68": ("astronaut_ibug68.pts", 68), "fgnet68": ("fgnet68_mean.pts", 68),
+                   "imm58": ("imm58_mean.pts", 58), "toon43": ("sample_avatar_toon43.pts", 43)}
+
+#: The semantic anchors schemes may declare ("left" is the image left, as in the group names;
+#: ``jaw_left``/``jaw_right``: the jaw line at the height of the mouth, iBUG-68 points 3 and 13).
+ANCHOR_NAMES = ("left_eye", "right_eye", "left_eye_outer", "left_eye_inner", "right_eye_inner",
+                "right_eye_outer", "left_eye_top", "left_eye_bottom", "right_eye_top", "right_eye_bottom",
+                "nose_tip", "nose_base", "mouth_left", "mouth_right", "upper_lip", "lower_lip",
+                "chin", "jaw_left", "jaw_right")
+
+
+def _check_anchors(anchors, n, scheme) -> dict:
+    out = {}
+    for a, idx in dict(anchors).items():
+        if a not in ANCHOR_NAMES:
+            raise ValueError(f"anchors: unknown anchor {a!r} in scheme {scheme!r}; expected names from "
+                             f"{list(ANCHOR_NAMES)}")
+        idx = tuple(int(i) for i in (idx if isinstance(idx, (list, tuple, range)) else [idx]))
+        if not idx or any(not 0 <= i < n for i in idx):
+            raise ValueError(f"anchors: anchor {a!r} of scheme {scheme!r} needs indices in 0..{n - 1}, "
+                             f"got {list(idx)}")
+        out[str(a)] = idx
+    return out
+
+
+def _builtin_anchors(name, point_names) -> dict:
+    """The anchors of a built-in scheme of this name and these points (a scheme saved before anchors)."""
+    key = _ALIASES.get(name.lower(), name.lower())
+    if key not in _BUILTIN:
+        return {}
+    builtin = get_scheme(key)
+    return dict(builtin.anchors) if tuple(point_names) == builtin.point_names else {}
 
 
 def _read_data_pts(name: str, *, n_points: int) -> np.ndarray:
@@ -280,7 +351,7 @@ def _chain(idx, *, closed=False):
     return e
 
 
-def _build(name, description, parts, colours, names=None):
+def _build(name, description, parts, colours, names=None, anchors=None):
     """parts: list of (group, indices, closed or None for no edges)."""
     n = 1 + max(max(ix) for _, ix, _ in parts)
     groups, edges = {}, []
@@ -296,7 +367,7 @@ def _build(name, description, parts, colours, names=None):
                     names[i] = f"{g}_{k}"
     return LandmarkScheme(name=name, point_names=tuple(names), groups=groups,
                           edges=np.asarray(edges, np.int64), colours=colours,
-                          description=description)
+                          description=description, anchors=anchors or {})
 
 
 _R = range
@@ -307,6 +378,29 @@ _COLOURS = {
     "nose": "#2ca02c", "nose_bridge": "#2ca02c", "nose_base": "#2ca02c", "nostrils": "#2ca02c",
     "left_eye": "#1f77b4", "right_eye": "#1f77b4", "pupils": "#17becf",
     "outer_lip": "#d62728", "inner_lip": "#e377c2", "mouth": "#d62728",
+}
+
+
+_IBUG68_ANCHORS = {
+    "left_eye": _R(36, 42), "right_eye": _R(42, 48), "left_eye_outer": (36,), "left_eye_inner": (39,),
+    "right_eye_inner": (42,), "right_eye_outer": (45,), "left_eye_top": (37, 38), "left_eye_bottom": (40, 41),
+    "right_eye_top": (43, 44), "right_eye_bottom": (46, 47), "nose_tip": (30,), "nose_base": (33,),
+    "mouth_left": (48,), "mouth_right": (54,), "upper_lip": (51,), "lower_lip": (57,), "chin": (8,),
+    "jaw_left": (3,), "jaw_right": (13,),
+}
+_FGNET68_ANCHORS = {
+    "left_eye": (31,), "right_eye": (36,), "left_eye_outer": (27,), "left_eye_inner": (29,),
+    "right_eye_inner": (34,), "right_eye_outer": (32,), "left_eye_top": (28,), "left_eye_bottom": (30,),
+    "right_eye_top": (33,), "right_eye_bottom": (35,), "nose_tip": (67,), "nose_base": (41,),
+    "mouth_left": (48,), "mouth_right": (54,), "upper_lip": (51,), "lower_lip": (57,), "chin": (7,),
+    "jaw_left": (3,), "jaw_right": (11,),
+}
+_IMM58_ANCHORS = {
+    "left_eye": _R(21, 29), "right_eye": _R(13, 21), "left_eye_outer": (21,), "left_eye_inner": (25,),
+    "right_eye_inner": (17,), "right_eye_outer": (13,), "left_eye_top": (23,), "left_eye_bottom": (27,),
+    "right_eye_top": (15,), "right_eye_bottom": (19,), "nose_base": (52,), "mouth_left": (39,),
+    "mouth_right": (43,), "upper_lip": (41,), "lower_lip": (45,), "chin": (6,), "jaw_left": (0, 1),
+    "jaw_right": (11, 12),
 }
 
 
@@ -325,7 +419,7 @@ def _ibug68():
     ]
     return _build("ibug68", "iBUG 300-W 68 points (menpo's 'face_ibug_68'); 0-based indices; "
                   "'left' is the image left (the subject's right).", parts,
-                  {g: _COLOURS[g] for g, _, _ in parts})
+                  {g: _COLOURS[g] for g, _, _ in parts}, anchors=_IBUG68_ANCHORS)
 
 
 def _fgnet68():
@@ -349,7 +443,7 @@ def _fgnet68():
     names[46], names[47], names[67] = "left_nostril", "right_nostril", "nose_tip"
     return _build("fgnet68", "FGNet/XM2VTS 68 points of the talking-face sequence (NOT iBUG 68); "
                   "0-based indices; 'left' is the image left. Pupils 31 and 36.", parts,
-                  {g: _COLOURS[g] for g, _, _ in parts}, names=names)
+                  {g: _COLOURS[g] for g, _, _ in parts}, names=names, anchors=_FGNET68_ANCHORS)
 
 
 def _imm58():
@@ -365,10 +459,34 @@ def _imm58():
     ]
     return _build("imm58", "IMM face database, 58 points in 7 paths (Stegmann et al. 2003); "
                   "0-based indices; 'left' is the image left.", parts,
-                  {g: _COLOURS[g] for g, _, _ in parts})
+                  {g: _COLOURS[g] for g, _, _ in parts}, anchors=_IMM58_ANCHORS)
 
 
-_BUILTIN = {"ibug68": _ibug68, "fgnet68": _fgnet68, "imm58": _imm58}
+_TOON43_ANCHORS = {
+    "left_eye": _R(22, 26), "right_eye": _R(26, 30), "left_eye_outer": (22,), "left_eye_inner": (24,),
+    "right_eye_inner": (26,), "right_eye_outer": (28,), "left_eye_top": (23,), "left_eye_bottom": (25,),
+    "right_eye_top": (27,), "right_eye_bottom": (29,), "nose_tip": (30,), "mouth_left": (33,),
+    "mouth_right": (37,), "upper_lip": (35,), "lower_lip": (39,), "chin": (8,), "jaw_left": (12,), "jaw_right": (4,),
+}
+
+
+def _toon43():
+    # The demo avatar's scheme (capture._sample_avatar): a drawn character, fewer points than a human face.
+    parts = [
+        ("outline", _R(0, 16), True),  # the head, clockwise from the crown
+        ("left_eyebrow", _R(16, 19), False),
+        ("right_eyebrow", _R(19, 22), False),
+        ("left_eye", _R(22, 26), True),  # outer corner, top, inner corner, bottom
+        ("right_eye", _R(26, 30), True),  # inner corner, top, outer corner, bottom
+        ("nose", (31, 30, 32), False),  # left wing, tip, right wing
+        ("outer_lip", _R(33, 41), True),  # from the left corner, over the top
+        ("inner_lip", (41, 42), False),  # middle of the upper and of the lower lip's inside
+    ]
+    return _build("toon43", "The demo avatar's 43 points (capture._sample_avatar); 0-based indices; 'left' is the "
+                  "image left.", parts, {g: _COLOURS[g] for g, _, _ in parts}, anchors=_TOON43_ANCHORS)
+
+
+_BUILTIN = {"ibug68": _ibug68, "fgnet68": _fgnet68, "imm58": _imm58, "toon43": _toon43}
 _ALIASES = {"ibug": "ibug68", "ibug_68": "ibug68", "300w": "ibug68", "face_ibug_68": "ibug68",
             "fgnet": "fgnet68", "xm2vts68": "fgnet68", "imm": "imm58"}
 _CACHE: dict = {}

@@ -30,27 +30,41 @@ import contextlib
 import enum
 import errno
 import hashlib
+import io
 import json
+import logging
 import os
+import re
 import struct
 import time
 import uuid
+import weakref
 import zlib
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Session", "Status", "SCHEMA_VERSION", "sha256_of"]
+__all__ = ["Session", "Status", "SCHEMA_VERSION", "sha256_of", "remove_stale_temp", "temp_path"]
 
 SCHEMA_VERSION = 1
 _JOURNAL_MAGIC = b"FDJ1"
 _JOURNAL_HEADER = struct.Struct("<4s16sQ")  # magic, session uuid, generation
 _RECORD = struct.Struct("<II")  # payload length, crc32
+#: After the HDF5 bytes of a session file: magic and the crc32 of everything before it (HDF5
+#: ignores bytes past its end), so that a damaged file is refused instead of read wrong.
+_TRAILER = struct.Struct("<4sI")
+_TRAILER_MAGIC = b"FDCK"
 #: Compact automatically when the journal grows past this many bytes.
 COMPACT_BYTES = 32 * 1024 * 1024
 #: Test hook: ``_crash_hook(point, **info)`` is called at the crash-critical points
 #: ("journal_write" with fd and data, "h5_written", "h5_replaced"); None in normal use.
 _crash_hook = None
+#: Notes for the person at the keyboard (a lock taken over, a quarantined journal record);
+#: the command line prints them as ``facedisk CMD: note: ...``.
+_log = logging.getLogger("facedisk.capture")
+#: Sessions this process holds open for writing (their lock and journal descriptors are
+#: closed in forked children, which must never keep a session locked after their parent died).
+_WRITERS: "weakref.WeakSet[Session]" = weakref.WeakSet()
 
 
 class Status(enum.IntEnum):
@@ -61,12 +75,15 @@ class Status(enum.IntEnum):
     TRACKED = 2
     CORRECTED = 3
     REJECTED = 4
+    #: A generic landmarker's proposal (``facedisk prelabel``): never training data, never
+    #: written over MANUAL/CORRECTED frames; accepting it makes the frame MANUAL.
+    PROPOSED = 5
 
 
 #: Statuses a person set: automatic writers may not overwrite them unless forced.
 PROTECTED = (Status.MANUAL, Status.CORRECTED)
 #: Statuses automatic writers set.
-AUTOMATIC = (Status.TRACKED, Status.REJECTED)
+AUTOMATIC = (Status.TRACKED, Status.REJECTED, Status.PROPOSED)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -100,12 +117,95 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+#: Temporary names of facedisk's atomic writers: ``.NAME.tmp-PID-HEX`` (sessions, journals),
+#: ``.NAME.tmp-PID`` (bundles), ``.NAME.tmpPID`` (landmark files), ``.NAME.tmp-PID.npy``
+#: (exports) and the PID-less ``.NAME.tmp.npy`` of older exports.
+_TEMP_NAME = re.compile(r"^\.(?P<target>.+)\.tmp(?:-?(?P<pid>\d+)(?:-[0-9a-z]{1,32})?(?:\.npy)?|\.npy)$")
+
+
+def temp_path(path, suffix: str = "") -> Path:
+    """A temporary name beside ``path`` that carries this process's PID (``.NAME.tmp-PID-HEX``).
+
+    :func:`remove_stale_temp` removes such files once their process has ended.
+    """
+    path = Path(path)
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}{suffix}")
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # exists, owned by someone else
+        return True
+    return True
+
+
+def _open_anywhere(path: Path) -> bool:
+    """Whether a process we can see has ``path`` open (Linux ``/proc``; elsewhere: assume so)."""
+    proc = Path("/proc")
+    if not (proc / "self" / "fd").is_dir():
+        return True
+    target = str(path.resolve())
+    for fd_dir in proc.glob("[0-9]*/fd"):
+        try:
+            if any(os.readlink(fd) == target for fd in fd_dir.iterdir()):
+                return True
+        except OSError:
+            continue
+    return False
+
+
+def remove_stale_temp(folder) -> list:
+    """Remove the temporary files that ended facedisk processes left in ``folder``.
+
+    A file named as facedisk's writers name their temporary files (``.S.h5.tmp-PID-HEX``,
+    ``.S.h5.journal.tmp-PID-HEX``, ``.B.h5.tmp-PID``, ``.X.npy.tmp-PID.npy``) is removed when
+    process PID no longer exists; one without a PID (``.X.npy.tmp.npy``) when no process has it
+    open. Files of live processes are left alone.
+
+    Parameters
+    ----------
+    folder : str or Path
+
+    Returns
+    -------
+    removed : list of Path
+    """
+    removed = []
+    try:
+        entries = list(Path(folder).iterdir())
+    except OSError:
+        return removed
+    for p in entries:
+        m = _TEMP_NAME.match(p.name)
+        if m is None or p.is_symlink() or not p.is_file():
+            continue
+        pid = m.group("pid")
+        if (_pid_alive(int(pid)) if pid is not None else _open_anywhere(p)):
+            continue
+        with contextlib.suppress(OSError):
+            p.unlink()
+            removed.append(p)
+    if removed:
+        _log.info("%s: removed %d temporary file(s) of ended processes: %s", folder, len(removed),
+                  ", ".join(p.name for p in removed))
+    return removed
+
+
 def _b64(a: np.ndarray) -> str:
     return base64.b64encode(np.ascontiguousarray(a).tobytes()).decode("ascii")
 
 
 def _unb64(s: str, dtype, shape) -> np.ndarray:
     return np.frombuffer(base64.b64decode(s), dtype=dtype).reshape(shape).copy()
+
+
+#: The metadata key of the frames a person marked occluded (:meth:`Session.set_occluded`).
+OCCLUDED_KEY = "occluded"
 
 
 def _ranges(frames: np.ndarray) -> list:
@@ -138,6 +238,83 @@ def _json_ok(obj, name):
         raise ValueError(f"{name}: expected JSON-serialisable data, got {exc}") from None
 
 
+def _replace_file(path: Path, data: bytes, *, hooks: bool) -> None:
+    """Write ``data`` to a temporary file beside ``path``, fsync it, rename it over ``path``."""
+    tmp = temp_path(path)
+    try:
+        fd = os.open(str(tmp), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        if hooks and _crash_hook is not None:
+            _crash_hook("h5_written")
+        os.replace(tmp, path)
+        _fsync_dir(path.parent)
+        if hooks and _crash_hook is not None:
+            _crash_hook("h5_replaced")
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+
+
+def _disk_full(exc: OSError, message: str) -> OSError:
+    """``exc`` itself, or, when the disk is full, an ``OSError`` saying ``message`` (its errno kept)."""
+    if exc.errno not in (errno.ENOSPC, errno.EDQUOT):
+        return exc
+    full = OSError(message)
+    full.errno = exc.errno
+    return full
+
+
+def _read_pid(fd: int):
+    """The PID written in a lock file, or None."""
+    try:
+        text = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+    except OSError:
+        return None
+    return int(text) if text.isdigit() else None
+
+
+def _holder_text(pid) -> str:
+    if pid is None:
+        return ""
+    if _pid_alive(pid):
+        return f" (process {pid}{_command_of(pid)})"
+    return (f" (process {pid} has ended, but a process it started still holds the lock; "
+            "the lock is free once that one ends)")
+
+
+def _command_of(pid: int) -> str:
+    """``": facedisk track S.h5"``: what process ``pid`` runs (Linux), or ``""``."""
+    try:
+        words = Path(f"/proc/{pid}/cmdline").read_bytes().decode("utf-8", "replace").split("\0")
+    except OSError:
+        return ""
+    words = [w for w in words if w]
+    names = [Path(w).name for w in words]
+    if "facedisk" in names:  # the console script, or python -m facedisk
+        words = words[names.index("facedisk"):]
+        words[0] = "facedisk"
+    elif words:
+        words[0] = names[0]
+    text = " ".join(words)
+    return f": {text[:80]}{'...' if len(text) > 80 else ''}" if text else ""
+
+
+def _forget_writers_in_child() -> None:
+    """After ``fork``: the child must not keep its parent's sessions locked or write to them."""
+    for s in list(_WRITERS):
+        s._release_in_child()
+
+
+if hasattr(os, "register_at_fork"):  # POSIX
+    os.register_at_fork(after_in_child=_forget_writers_in_child)
+
+
 # --------------------------------------------------------------------------- state
 
 
@@ -156,6 +333,7 @@ class _State:
         self.landmarks = np.zeros((0, 0, 2), np.float32)
         self.status = np.zeros(0, np.uint8)
         self.confidence = np.zeros(0, np.float32)
+        self.point_confidence = None  # (n_frames, n_points) float32 once a tracker stores any
         self.set_by = []
         self.set_at = np.zeros(0)
         self.history = []
@@ -163,6 +341,15 @@ class _State:
         self.metadata = {}
         self.iterations = []
         self.created = 0.0
+
+    def _set_point_confidence(self, frames, encoded) -> None:
+        """The per-point confidence of ``frames`` from a record (NaN where the record has none)."""
+        if encoded is None and self.point_confidence is None:
+            return
+        if self.point_confidence is None:
+            self.point_confidence = np.full(self.landmarks.shape[:2], np.nan, np.float32)
+        self.point_confidence[frames] = (np.nan if encoded is None else
+                                         _unb64(encoded, "<f4", (len(frames), self.landmarks.shape[1])))
 
     # -- records (one per edit; replayed from the journal)
     def apply(self, rec: dict) -> None:
@@ -177,12 +364,14 @@ class _State:
                 self.confidence[frames] = _unb64(rec["confidence"], "<f4", (len(frames),))
             else:
                 self.confidence[frames] = np.nan
+            self._set_point_confidence(frames, rec.get("point_confidence"))
         elif op == "status":
             self.status[frames] = rec["status"]
         elif op == "clear":
             self.landmarks[frames] = np.nan
             self.status[frames] = Status.NONE
             self.confidence[frames] = np.nan
+            self._set_point_confidence(frames, None)
         elif op == "review":
             for f, r in zip(frames.tolist(), rec["reasons"]):
                 self.review[f] = r
@@ -201,6 +390,7 @@ class _State:
             if n_p != self.landmarks.shape[1]:
                 n = self.landmarks.shape[0]
                 self.landmarks = np.full((n, n_p, 2), np.nan, np.float32)
+                self.point_confidence = None
         else:
             raise ValueError(f"unknown journal record {op!r}")
         if frames is not None and op in ("landmarks", "status", "clear"):
@@ -218,134 +408,238 @@ class _State:
         self.history.append(entry)
 
     # -- HDF5
-    def write_h5(self, path: Path) -> None:
+    def h5_image(self) -> bytes:
+        """The whole HDF5 file of this state, made in memory (HDF5 never writes to the disk)."""
+        import h5py
+
+        with h5py.File(f"facedisk-session-{uuid.uuid4().hex}.h5", "w", driver="core",
+                       backing_store=False, libver="earliest") as f:
+            self._write_into(f)
+            f.flush()
+            image = f.id.get_file_image()
+        return image + _TRAILER.pack(_TRAILER_MAGIC, zlib.crc32(image))
+
+    def _write_into(self, f) -> None:
         import h5py
 
         str_t = h5py.string_dtype("utf-8")
-        with h5py.File(path, "w", libver="earliest") as f:
-            f.attrs["schema_version"] = SCHEMA_VERSION
-            f.attrs["format"] = "facedisk-session"
-            f.attrs["uuid"] = self.uuid.hex()
-            f.attrs["generation"] = self.generation
-            f.attrs["created"] = self.created
-            f.attrs["modified"] = time.time()
-            v = f.create_group("video")
-            v.attrs["schema_version"] = SCHEMA_VERSION
-            for k, val in self.video.items():
-                v.attrs[k] = val
-            v.create_dataset("timestamps", data=self.timestamps.astype(np.float64))
-            if self.monotonic is not None:
-                v.create_dataset("monotonic", data=self.monotonic.astype(np.float64))
-            if self.pts is not None:
-                v.create_dataset("pts", data=self.pts.astype(np.float64))
-            if self.frame_numbers is not None:
-                v.create_dataset("frame_numbers", data=self.frame_numbers.astype(np.int64))
-            g = f.create_group("frames")
-            g.attrs["schema_version"] = SCHEMA_VERSION
-            g.create_dataset("scheme", data=self.scheme_json, dtype=str_t)
-            g.attrs["scheme_name"] = json.loads(self.scheme_json)["name"]
-            chunks = (min(256, max(1, len(self.status))),) + self.landmarks.shape[1:]
-            g.create_dataset("landmarks", data=self.landmarks, chunks=chunks,
+        f.attrs["schema_version"] = SCHEMA_VERSION
+        f.attrs["format"] = "facedisk-session"
+        f.attrs["uuid"] = self.uuid.hex()
+        f.attrs["generation"] = self.generation
+        f.attrs["created"] = self.created
+        f.attrs["modified"] = time.time()
+        v = f.create_group("video")
+        v.attrs["schema_version"] = SCHEMA_VERSION
+        for k, val in self.video.items():
+            v.attrs[k] = val
+        v.create_dataset("timestamps", data=self.timestamps.astype(np.float64))
+        if self.monotonic is not None:
+            v.create_dataset("monotonic", data=self.monotonic.astype(np.float64))
+        if self.pts is not None:
+            v.create_dataset("pts", data=self.pts.astype(np.float64))
+        if self.frame_numbers is not None:
+            v.create_dataset("frame_numbers", data=self.frame_numbers.astype(np.int64))
+        g = f.create_group("frames")
+        g.attrs["schema_version"] = SCHEMA_VERSION
+        g.create_dataset("scheme", data=self.scheme_json, dtype=str_t)
+        g.attrs["scheme_name"] = json.loads(self.scheme_json)["name"]
+        chunks = (min(256, max(1, len(self.status))),) + self.landmarks.shape[1:]
+        g.create_dataset("landmarks", data=self.landmarks, chunks=chunks,
+                         compression="gzip", compression_opts=1)
+        g.create_dataset("status", data=self.status)
+        g.create_dataset("confidence", data=self.confidence)
+        if self.point_confidence is not None:
+            g.create_dataset("point_confidence", data=self.point_confidence.astype(np.float16), chunks=chunks[:2],
                              compression="gzip", compression_opts=1)
-            g.create_dataset("status", data=self.status)
-            g.create_dataset("confidence", data=self.confidence)
-            g.create_dataset("set_by", data=np.array(self.set_by, dtype=object), dtype=str_t)
-            g.create_dataset("set_at", data=self.set_at)
-            h = f.create_group("history")
-            h.attrs["schema_version"] = SCHEMA_VERSION
-            h.create_dataset("entries", data=np.array([json.dumps(e) for e in self.history],
-                                                      dtype=object), dtype=str_t)
-            r = f.create_group("review")
-            r.attrs["schema_version"] = SCHEMA_VERSION
-            keys = sorted(self.review)
-            r.create_dataset("frames", data=np.array(keys, dtype=np.int64))
-            r.create_dataset("reasons", data=np.array([self.review[k] for k in keys], dtype=object),
-                             dtype=str_t)
-            m = f.create_group("metadata")
-            m.attrs["schema_version"] = SCHEMA_VERSION
-            m.create_dataset("json", data=json.dumps(self.metadata), dtype=str_t)
-            it = f.create_group("iterations")
-            it.attrs["schema_version"] = SCHEMA_VERSION
-            it.create_dataset("entries", data=np.array([json.dumps(e) for e in self.iterations],
-                                                       dtype=object), dtype=str_t)
+        g.create_dataset("set_by", data=np.array(self.set_by, dtype=object), dtype=str_t)
+        g.create_dataset("set_at", data=self.set_at)
+        h = f.create_group("history")
+        h.attrs["schema_version"] = SCHEMA_VERSION
+        h.create_dataset("entries", data=np.array([json.dumps(e) for e in self.history],
+                                                  dtype=object), dtype=str_t)
+        r = f.create_group("review")
+        r.attrs["schema_version"] = SCHEMA_VERSION
+        keys = sorted(self.review)
+        r.create_dataset("frames", data=np.array(keys, dtype=np.int64))
+        r.create_dataset("reasons", data=np.array([self.review[k] for k in keys], dtype=object),
+                         dtype=str_t)
+        m = f.create_group("metadata")
+        m.attrs["schema_version"] = SCHEMA_VERSION
+        m.create_dataset("json", data=json.dumps(self.metadata), dtype=str_t)
+        it = f.create_group("iterations")
+        it.attrs["schema_version"] = SCHEMA_VERSION
+        it.create_dataset("entries", data=np.array([json.dumps(e) for e in self.iterations],
+                                                   dtype=object), dtype=str_t)
 
     @classmethod
     def read_h5(cls, path: Path) -> "_State":
+        """The state saved in ``path``; a damaged or foreign file is a ``ValueError`` naming it."""
         import h5py
 
         s = cls()
         try:
-            f = h5py.File(path, "r")
+            f = h5py.File(io.BytesIO(_checked_bytes(path)), "r")
         except OSError as exc:
             raise ValueError(f"{path}: not a readable HDF5 session file ({exc})") from None
         with f:
+            _check_header(f, path)
             try:
-                if f.attrs.get("format") != "facedisk-session":
-                    raise ValueError(f"{path}: not a facedisk session (no 'format' attribute)")
-                ver = int(f.attrs["schema_version"])
-                if ver > SCHEMA_VERSION:
-                    raise ValueError(f"{path}: session schema_version {ver} is newer than this "
-                                     f"facedisk understands ({SCHEMA_VERSION})")
-                s.uuid = bytes.fromhex(str(f.attrs["uuid"]))
-                s.generation = int(f.attrs["generation"])
-                s.created = float(f.attrs["created"])
-                v = f["video"]
-                s.video = {k: (val.item() if hasattr(val, "item") else val)
-                           for k, val in v.attrs.items() if k != "schema_version"}
-                s.video = {k: (val.decode() if isinstance(val, bytes) else val)
-                           for k, val in s.video.items()}
-                s.timestamps = v["timestamps"][()]
-                s.frame_numbers = v["frame_numbers"][()] if "frame_numbers" in v else None
-                s.pts = v["pts"][()] if "pts" in v else None
-                s.monotonic = v["monotonic"][()] if "monotonic" in v else None
-                g = f["frames"]
-                s.scheme_json = (g["scheme"].asstr()[()] if "scheme" in g
-                                 else str(g.attrs["scheme"]))  # files of the first hour
-                s.landmarks = g["landmarks"][()].astype(np.float32)
-                s.status = g["status"][()].astype(np.uint8)
-                s.confidence = g["confidence"][()].astype(np.float32)
-                s.set_by = [b.decode() if isinstance(b, bytes) else str(b) for b in g["set_by"][()]]
-                s.set_at = g["set_at"][()].astype(np.float64)
-                s.history = [json.loads(e) for e in f["history/entries"].asstr()[()]]
-                keys = f["review/frames"][()].tolist()
-                reasons = f["review/reasons"].asstr()[()].tolist()
-                s.review = dict(zip(keys, reasons))
-                m = f["metadata"]
-                s.metadata = json.loads(m["json"].asstr()[()] if "json" in m else m.attrs["json"])
-                s.iterations = [json.loads(e) for e in f["iterations/entries"].asstr()[()]]
-            except (KeyError, TypeError) as exc:
+                s._read_from(f)
+            except Exception as exc:  # noqa: BLE001 - whatever a damaged file makes h5py or numpy raise
                 raise ValueError(f"{path}: damaged or incomplete session file ({exc})") from None
         n = len(s.status)
-        if s.landmarks.shape[0] != n or s.timestamps.shape != (n,) or len(s.set_by) != n:
+        if (s.landmarks.ndim != 3 or s.landmarks.shape[0] != n or s.timestamps.shape != (n,)
+                or len(s.set_by) != n or s.confidence.shape != (n,) or s.set_at.shape != (n,)
+                or int(s.video.get("n_frames", -1)) != n):
             raise ValueError(f"{path}: damaged session file: per-frame arrays disagree in length")
         return s
 
+    def _read_from(self, f) -> None:
+        s = self
+        s.uuid = bytes.fromhex(str(f.attrs["uuid"]))
+        s.generation = int(f.attrs["generation"])
+        s.created = float(f.attrs["created"])
+        v = f["video"]
+        s.video = {k: (val.item() if hasattr(val, "item") else val)
+                   for k, val in v.attrs.items() if k != "schema_version"}
+        s.video = {k: (val.decode() if isinstance(val, bytes) else val) for k, val in s.video.items()}
+        for key, kind in (("n_frames", int), ("fps", float), ("width", int), ("height", int),
+                          ("path", str), ("relpath", str), ("sha256", str), ("kind", str)):
+            kind(s.video[key])  # present and of the right kind
+        s.timestamps = v["timestamps"][()]
+        s.frame_numbers = v["frame_numbers"][()] if "frame_numbers" in v else None
+        s.pts = v["pts"][()] if "pts" in v else None
+        s.monotonic = v["monotonic"][()] if "monotonic" in v else None
+        g = f["frames"]
+        s.scheme_json = (g["scheme"].asstr()[()] if "scheme" in g
+                         else str(g.attrs["scheme"]))  # files of the first hour
+        json.loads(s.scheme_json)["point_names"]
+        s.landmarks = g["landmarks"][()].astype(np.float32)
+        s.status = g["status"][()].astype(np.uint8)
+        s.confidence = g["confidence"][()].astype(np.float32)
+        s.point_confidence = (g["point_confidence"][()].astype(np.float32) if "point_confidence" in g
+                              else None)  # sessions before per-point confidences
+        s.set_by = [b.decode() if isinstance(b, bytes) else str(b) for b in g["set_by"][()]]
+        s.set_at = g["set_at"][()].astype(np.float64)
+        s.history = [json.loads(e) for e in f["history/entries"].asstr()[()]]
+        keys = f["review/frames"][()].tolist()
+        reasons = f["review/reasons"].asstr()[()].tolist()
+        s.review = dict(zip(keys, reasons))
+        m = f["metadata"]
+        s.metadata = json.loads(m["json"].asstr()[()] if "json" in m else m.attrs["json"])
+        s.iterations = [json.loads(e) for e in f["iterations/entries"].asstr()[()]]
+
+
+def _checked_bytes(path: Path) -> bytes:
+    """The bytes of a session file, its checksum verified (files without one are taken as they are)."""
+    data = Path(path).read_bytes()
+    if len(data) > _TRAILER.size and data[-_TRAILER.size:-4] == _TRAILER_MAGIC:
+        (crc,) = struct.unpack_from("<I", data, len(data) - 4)
+        if zlib.crc32(memoryview(data)[:-_TRAILER.size]) != crc:
+            raise ValueError(f"{path}: damaged session file: its checksum does not match (the file changed "
+                             "after facedisk wrote it)")
+    return data
+
+
+def _check_header(f, path) -> None:
+    """Refuse a file that is not a facedisk session, or one of a newer schema."""
+    fmt = f.attrs.get("format")
+    if isinstance(fmt, bytes):
+        fmt = fmt.decode("utf-8", "replace")
+    if fmt != "facedisk-session":
+        raise ValueError(f"{path}: not a facedisk session (no 'format' attribute)")
+    raw = f.attrs.get("schema_version")
+    ver = np.asarray(raw).item() if np.ndim(raw) == 0 and raw is not None else None
+    if not isinstance(ver, int) or isinstance(ver, bool):
+        raise ValueError(f"{path}: damaged session file: schema_version is {raw!r}, expected an "
+                         "integer")
+    if ver > SCHEMA_VERSION:
+        raise ValueError(f"{path}: session schema_version {ver} is newer than this "
+                         f"facedisk understands ({SCHEMA_VERSION})")
+
+
+class _Journal:
+    """What a journal file holds: its header, the valid records, and where it is damaged.
+
+    ``end`` is the offset after the last valid record (what follows is a torn tail, never
+    acknowledged); ``damaged`` the byte ranges ``(start, stop)`` before ``end`` that are not
+    valid records (corruption: later valid records exist, so these were once acknowledged).
+    """
+
+    def __init__(self, header, records, spans, end, size):
+        self.header = header
+        magic, self.uid, self.generation = _JOURNAL_HEADER.unpack(header)
+        self.magic_ok = magic == _JOURNAL_MAGIC
+        self.records, self.spans, self.end, self.size = records, spans, end, size
+        self.header_damaged = False
+        self.damaged = [(a, b) for (_, a), (b, _) in zip(spans[:-1], spans[1:]) if b > a]
+        if spans and spans[0][0] > _JOURNAL_HEADER.size:
+            self.damaged.insert(0, (_JOURNAL_HEADER.size, spans[0][0]))
+
+
+def _record_at(data: bytes, pos: int):
+    """The record starting at ``pos`` and the offset after it, or None when none is there."""
+    if pos + _RECORD.size > len(data):
+        return None
+    length, crc = _RECORD.unpack_from(data, pos)
+    start = pos + _RECORD.size
+    payload = data[start:start + length]
+    if len(payload) != length or zlib.crc32(payload) != crc or not payload.startswith(b'{"op": '):
+        return None
+    try:
+        rec = json.loads(payload.decode("utf-8"))
+    except ValueError:
+        return None
+    return (rec, start + length) if isinstance(rec, dict) else None
+
+
+def _next_record(data: bytes, pos: int):
+    """The first valid record after a damaged one at ``pos``: ``(offset, record, end)`` or None."""
+    marker = b'{"op": '
+    q = data.find(marker, pos + _RECORD.size + 1)
+    while q != -1:
+        hit = _record_at(data, q - _RECORD.size)
+        if hit is not None:
+            return (q - _RECORD.size,) + hit
+        q = data.find(marker, q + 1)
+    return None
+
 
 def _read_journal(path: Path):
-    """``(uuid, generation, records, valid_length)`` or None when absent/unreadable."""
+    """The :class:`_Journal` of ``path``, or None when absent or not a journal."""
     try:
         data = path.read_bytes()
     except FileNotFoundError:
         return None
     if len(data) < _JOURNAL_HEADER.size:
         return None
-    magic, uid, gen = _JOURNAL_HEADER.unpack_from(data)
-    if magic != _JOURNAL_MAGIC:
-        return None
-    records = []
+    records, spans = [], []
     pos = _JOURNAL_HEADER.size
-    while pos + _RECORD.size <= len(data):
-        length, crc = _RECORD.unpack_from(data, pos)
-        start = pos + _RECORD.size
-        payload = data[start:start + length]
-        if len(payload) != length or zlib.crc32(payload) != crc:
-            break  # torn tail: never acknowledged
-        try:
-            records.append(json.loads(payload.decode("utf-8")))
-        except ValueError:
-            break
-        pos = start + length
-    return uid, gen, records, pos
+    while pos < len(data):
+        hit = _record_at(data, pos)
+        if hit is None:  # a torn tail, unless valid records follow (then: corruption)
+            found = _next_record(data, pos)
+            if found is None:
+                break
+            pos, *hit = found
+        rec, stop = hit
+        records.append(rec)
+        spans.append((pos, stop))
+        pos = stop
+    end = spans[-1][1] if spans else _JOURNAL_HEADER.size
+    journal = _Journal(data[:_JOURNAL_HEADER.size], records, spans, end, len(data))
+    return journal if journal.magic_ok or records else None
+
+
+def _header_damaged(journal: _Journal, state) -> bool:
+    """Whether a journal whose header is not its session's (``state``) is that session's journal with
+    one damaged header byte: its records are then not yet in the file (a stale journal's are)."""
+    expected = _JOURNAL_HEADER.pack(_JOURNAL_MAGIC, state.uuid, state.generation)
+    if sum(a != b for a, b in zip(journal.header, expected)) != 1 or not journal.records:
+        return False
+    saved = {(e.get("time"), e.get("op")) for e in state.history}
+    return any((r.get("time"), r.get("op")) not in saved for r in journal.records)
 
 
 # --------------------------------------------------------------------------- Session
@@ -377,8 +671,21 @@ class Session:
         self._closed = False
         self._broken = None
         self._scheme = None
+        self._file = self._real(self.path)  # what the lock, the journal and the replace act on
         if mode == "r+":
             self._open_journal_for_append()
+            _WRITERS.add(self)
+
+    def _release_in_child(self) -> None:
+        """In a forked child: close the inherited descriptors (the parent keeps its lock) and
+        refuse edits here."""
+        for name in ("_lock_fd", "_journal_fd"):
+            fd = getattr(self, name)
+            setattr(self, name, None)
+            if fd is not None:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._broken = "this process is a fork of the one that opened the session for writing"
 
     # ------------------------------------------------------------ opening / creating
     @staticmethod
@@ -389,43 +696,78 @@ class Session:
     def _lock_path(path: Path) -> Path:
         return path.with_name(path.name + ".lock")
 
+    @staticmethod
+    def _real(path) -> Path:
+        """The file itself, links resolved: the lock, the journal and the atomic replace are its."""
+        return Path(os.path.realpath(path))
+
     @classmethod
     def _lock(cls, path: Path):
+        """Lock ``path`` for writing (flock); the lock file names the holder's PID."""
         import fcntl
 
-        fd = os.open(str(cls._lock_path(path)), os.O_RDWR | os.O_CREAT, 0o644)
+        lp = cls._lock_path(path)
+        fd = os.open(str(lp), os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:
+            holder = _read_pid(fd)
             os.close(fd)
             if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise OSError(f"{path}: the session is open for writing in another process") from None
+                raise OSError(f"{path}: the session is open for writing in another process"
+                              f"{_holder_text(holder)}") from None
             raise
+        previous = _read_pid(fd)
+        if previous is not None and previous != os.getpid() and not _pid_alive(previous):
+            _log.warning("%s: took over the lock of process %d, which ended without closing the "
+                         "session; its journal is replayed (every acknowledged edit is kept)",
+                         path, previous)
+        with contextlib.suppress(OSError):
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         return fd
+
+    @staticmethod
+    def _unlock(fd) -> None:
+        """Release a lock taken by :meth:`_lock` (the PID is wiped: a clean close)."""
+        with contextlib.suppress(OSError):
+            os.ftruncate(fd, 0)
+        os.close(fd)
 
     @classmethod
     def _load(cls, path: Path):
-        """State from the .h5 file plus its journal; retries over a concurrent compaction."""
-        for _ in range(20):
+        """State from the .h5 file plus its journal (a :class:`_Journal`, or None when stale or
+        absent); retries over a concurrent compaction."""
+        for attempt in range(20):
             state = _State.read_h5(path)
             j = _read_journal(cls._journal_path(path))
             if j is None:
                 return state, None
-            uid, gen, records, length = j
-            if uid != state.uuid or gen < state.generation:
-                return state, None  # stale journal (compacted, or of an older file)
-            if gen > state.generation:
-                time.sleep(0.01)  # a writer compacted between our two reads
-                continue
-            for i, rec in enumerate(records):
-                try:
-                    state.apply(rec)
-                except (KeyError, TypeError, ValueError, IndexError) as exc:
-                    raise ValueError(f"{cls._journal_path(path)}: journal record {i} cannot be "
-                                     f"applied ({exc!r}); the file may come from a newer "
-                                     "facedisk") from None
-            return state, length
+            if not (j.magic_ok and j.uid == state.uuid and j.generation == state.generation):
+                newer = j.magic_ok and j.uid == state.uuid and j.generation > state.generation
+                if newer and attempt < 19:
+                    time.sleep(0.01)  # a writer compacted between our two reads
+                    continue
+                if not _header_damaged(j, state):
+                    if newer:
+                        break
+                    return state, None  # stale journal (compacted, or of an older file)
+                j.header_damaged = True
+                _log.warning("%s: the journal's header is damaged (one byte); its %d records are the "
+                             "session's and are kept", cls._journal_path(path), len(j.records))
+            cls._replay(path, state, j)
+            return state, j
         raise OSError(f"{path}: the session keeps changing under the reader; try again")
+
+    @classmethod
+    def _replay(cls, path: Path, state, journal) -> None:
+        for i, rec in enumerate(journal.records):
+            try:
+                state.apply(rec)
+            except (KeyError, TypeError, ValueError, IndexError) as exc:
+                raise ValueError(f"{cls._journal_path(path)}: journal record {i} cannot be "
+                                 f"applied ({exc!r}); the file may come from a newer "
+                                 "facedisk") from None
 
     @classmethod
     def open(cls, path, mode="r") -> "Session":
@@ -434,33 +776,97 @@ class Session:
         Parameters
         ----------
         path : str or Path
-            The ``.h5`` session file.
+            The ``.h5`` session file (a symbolic link is followed: the lock, the journal and
+            the saved file are those of the file it points to).
         mode : {"r", "r+"}
             Read only, or read and write (one writer at a time).
+
+        Raises
+        ------
+        OSError
+            ``"r+"`` while another process writes the session (the message names it), or when
+            the disk is full.
+        ValueError
+            A damaged file (its checksum, or its content), or ``"r+"`` on a file with several
+            hard links.
+
+        Notes
+        -----
+        A writer's opening takes over the lock of a process that ended without closing the
+        session, keeps the valid records of a damaged journal (the bad bytes are set aside) and
+        removes the temporary files of ended processes in the folder; each is said in a note
+        (logger ``facedisk``, which the command line prints).
         """
         if mode not in ("r", "r+"):
             raise ValueError(f"mode: expected 'r' or 'r+', got {mode!r}")
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such session file")
-        lock = cls._lock(path) if mode == "r+" else None
+        real = cls._real(path)
+        if mode == "r+":
+            cls._refuse_hard_links(path, real)
+        lock = cls._lock(real) if mode == "r+" else None
         try:
-            state, valid = cls._load(path)
+            state, journal = cls._load(real)
+            if journal is not None and journal.damaged:
+                cls._report_damage(real, journal, repair=mode == "r+")
             if mode == "r+":
-                cls._cleanup_tmp(path)
-                jp = cls._journal_path(path)
-                if valid is None:
-                    cls._write_journal_header(jp, state.uuid, state.generation)
-                elif valid < jp.stat().st_size:
-                    with open(jp, "r+b") as f:  # drop the torn tail
-                        f.truncate(valid)
-                        f.flush()
-                        os.fsync(f.fileno())
+                remove_stale_temp(real.parent)
+                try:
+                    cls._renew_journal(real, state, journal)
+                except OSError as exc:
+                    raise _disk_full(exc, f"{path}: no space left on the device to open the session "
+                                          "for writing (nothing was changed)") from None
             return cls(path, state, mode, lock)
         except BaseException:
             if lock is not None:
-                os.close(lock)
+                cls._unlock(lock)
             raise
+
+    @staticmethod
+    def _refuse_hard_links(path: Path, real: Path) -> None:
+        """Two hard-linked names would take two locks, and each save replaces only its own name."""
+        links = real.stat().st_nlink
+        if links > 1:
+            raise ValueError(f"{path}: the file has {links} hard links; a session is written through one name "
+                             "(saving replaces the file under that name only): copy it, or use a symbolic link")
+
+    @classmethod
+    def _renew_journal(cls, real: Path, state, journal) -> None:
+        """Leave the journal holding exactly its valid records (a writer's opening)."""
+        jp = cls._journal_path(real)
+        if journal is None:
+            cls._write_journal_header(jp, state.uuid, state.generation)
+        elif journal.damaged or journal.header_damaged:
+            data = jp.read_bytes()
+            body = b"".join(data[a:b] for a, b in journal.spans)
+            cls._write_journal_file(jp, _JOURNAL_HEADER.pack(_JOURNAL_MAGIC, state.uuid, state.generation)
+                                    + body)
+        elif journal.end < journal.size:
+            with open(jp, "r+b") as f:  # drop the torn tail: it was never acknowledged
+                f.truncate(journal.end)
+                f.flush()
+                os.fsync(f.fileno())
+
+    @classmethod
+    def _report_damage(cls, real: Path, journal, *, repair: bool) -> None:
+        """Say that the journal is damaged before valid records; a writer keeps the bad bytes aside."""
+        jp = cls._journal_path(real)
+        where = ", ".join(f"{a}-{b}" for a, b in journal.damaged[:5])
+        index = sum(1 for _, stop in journal.spans if stop <= journal.damaged[0][0])
+        later = sum(1 for start, _ in journal.spans if start >= journal.damaged[0][1])
+        kept = ""
+        if repair:
+            side = jp.with_name(f"{jp.name}.damaged-{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}")
+            data = jp.read_bytes()
+            with open(side, "wb") as f:
+                for a, b in journal.damaged:
+                    f.write(struct.pack("<QQ", a, b) + data[a:b])
+                f.flush()
+                os.fsync(f.fileno())
+            kept = f"; the damaged bytes are kept in {side}"
+        _log.warning("%s: damaged journal: bytes %s fail their checksum (record %d and maybe more "
+                     "lost); the %d valid records after them are kept%s", jp, where, index, later, kept)
 
     @classmethod
     def create(cls, path, *, video, scheme="ibug68", fps=None, timestamps=None, metadata=None,
@@ -516,6 +922,8 @@ class Session:
         if str(video).startswith("/dev/"):
             raise ValueError(f"video: expected a recorded file or folder, got the device {video}")
         with open_source(video, fps=fps, progress=progress, allow_truncated=allow_truncated) as src:
+            if isinstance(src, ImageFolderSource):
+                src.check_all(progress=progress)
             n = len(src)
             w, h = src.size
             rate = float(fps) if fps is not None else float(src.fps)
@@ -565,73 +973,48 @@ class Session:
         s.history = [{"time": s.created, "op": "create", "source": "facedisk",
                       "video": str(vabs), "n_frames": n}]
         path.parent.mkdir(parents=True, exist_ok=True)
-        lock = cls._lock(path)
+        real = cls._real(path)
+        remove_stale_temp(real.parent)
+        lock = cls._lock(real)
         try:
-            jp = cls._journal_path(path)
+            jp = cls._journal_path(real)
             if jp.exists():
                 jp.unlink()
-            cls._atomic_h5(path, s)
+            try:
+                cls._atomic_h5(real, s)
+            except OSError as exc:
+                raise _disk_full(exc, f"{path}: no space left on the device to create the session") from None
             return cls.open_locked(path, lock)
         except BaseException:
-            os.close(lock)
+            cls._unlock(lock)
             raise
 
     @classmethod
     def open_locked(cls, path, lock):
-        state, valid = cls._load(path)
-        if valid is None:
-            cls._write_journal_header(cls._journal_path(path), state.uuid, state.generation)
+        """Open ``path`` for writing with the lock ``lock`` already taken (see :meth:`create`)."""
+        state, journal = cls._load(cls._real(path))
+        cls._renew_journal(cls._real(path), state, journal)
         return cls(path, state, "r+", lock)
 
     # ------------------------------------------------------------ file plumbing
-    @staticmethod
-    def _tmp_name(path: Path) -> Path:
-        return path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-
-    @classmethod
-    def _cleanup_tmp(cls, path: Path) -> None:
-        for p in path.parent.glob(f".{path.name}.tmp-*"):
-            with contextlib.suppress(OSError):
-                p.unlink()
-
     @classmethod
     def _atomic_h5(cls, path: Path, state: _State) -> None:
-        tmp = cls._tmp_name(path)
-        try:
-            state.write_h5(tmp)
-            fd = os.open(str(tmp), os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-            if _crash_hook is not None:
-                _crash_hook("h5_written")
-            os.replace(tmp, path)
-            _fsync_dir(path.parent)
-            if _crash_hook is not None:
-                _crash_hook("h5_replaced")
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        """Replace ``path`` by the state's HDF5 file, made whole in memory first (so that a full
+        disk is a plain ``OSError`` from ``os.write``, never a failure inside HDF5)."""
+        _replace_file(path, state.h5_image(), hooks=True)
 
     @classmethod
     def _write_journal_header(cls, jp: Path, uid: bytes, gen: int) -> None:
-        tmp = cls._tmp_name(jp)
-        try:
-            with open(tmp, "wb") as f:
-                f.write(_JOURNAL_HEADER.pack(_JOURNAL_MAGIC, uid, gen))
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, jp)
-            _fsync_dir(jp.parent)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        cls._write_journal_file(jp, _JOURNAL_HEADER.pack(_JOURNAL_MAGIC, uid, gen))
+
+    @staticmethod
+    def _write_journal_file(jp: Path, data: bytes) -> None:
+        _replace_file(jp, data, hooks=False)
 
     def _open_journal_for_append(self):
         if self._journal_fd is not None:
             os.close(self._journal_fd)
-        self._journal_fd = os.open(str(self._journal_path(self.path)),
+        self._journal_fd = os.open(str(self._journal_path(self._file)),
                                    os.O_WRONLY | os.O_APPEND)
 
     def _commit(self, rec: dict) -> None:
@@ -665,6 +1048,9 @@ class Session:
                 os.fsync(fd)
             except OSError:
                 self._broken = f"the journal could not be repaired after a failed write ({exc})"
+            if isinstance(exc, OSError):
+                raise _disk_full(exc, f"{self._journal_path(self.path)}: no space left on the device: "
+                                      "this edit was not saved (every earlier one is)") from None
             raise
 
     def _maybe_compact(self):
@@ -710,7 +1096,7 @@ class Session:
         """Re-read the file and journal (a reader catching up with a writer)."""
         if self.mode != "r":
             raise ValueError(f"{self.path}: reload() is for sessions opened read-only")
-        self._s, _ = self._load(self.path)
+        self._s, _ = self._load(self._file)
 
     def flush(self) -> None:
         """Nothing to do outside a batch: every edit is already on disk."""
@@ -728,13 +1114,18 @@ class Session:
         s = self._s
         s.generation += 1
         try:
-            self._atomic_h5(self.path, s)
-        except BaseException:
+            self._atomic_h5(self._file, s)
+        except BaseException as exc:
             s.generation -= 1
+            if isinstance(exc, OSError):
+                raise _disk_full(exc, f"{self.path}: no space left on the device to save the session "
+                                      f"whole; nothing was lost: every edit is in "
+                                      f"{self._journal_path(self.path)}, and the session opens as "
+                                      "before once there is room") from None
             raise
         # Crash here: the new .h5 has generation g+1, the old journal g: it is ignored.
         try:
-            self._write_journal_header(self._journal_path(self.path), s.uuid, s.generation)
+            self._write_journal_header(self._journal_path(self._file), s.uuid, s.generation)
             self._open_journal_for_append()
         except BaseException:
             # Everything is in the new .h5, but edits appended to the old journal would be
@@ -755,7 +1146,7 @@ class Session:
                 os.close(self._journal_fd)
                 self._journal_fd = None
             if self._lock_fd is not None:
-                os.close(self._lock_fd)
+                self._unlock(self._lock_fd)
                 self._lock_fd = None
 
     def __enter__(self):
@@ -866,6 +1257,13 @@ class Session:
         return self._ro(self._s.confidence)
 
     @property
+    def point_confidence(self) -> np.ndarray:
+        """``(n_frames, n_points)`` float32: the tracker's confidence in each point (low where something
+        covers it), NaN where none. Read-only."""
+        pc = self._s.point_confidence
+        return self._ro(np.full(self._s.landmarks.shape[:2], np.nan, np.float32) if pc is None else pc)
+
+    @property
     def set_by(self) -> list:
         """Per frame, who or what set its landmarks/status last (``""``: never)."""
         return list(self._s.set_by)
@@ -898,6 +1296,14 @@ class Session:
     def metadata(self) -> dict:
         """Free-form JSON metadata (a copy; change it with :meth:`update_metadata`)."""
         return json.loads(json.dumps(self._s.metadata))
+
+    @property
+    def occluded(self) -> np.ndarray:
+        """(n_frames,) bool: frames a person marked occluded (kept as runs in ``metadata["occluded"]``)."""
+        out = np.zeros(self.n_frames, bool)
+        f = _unranges(self._s.metadata.get(OCCLUDED_KEY) or [])
+        out[f[(f >= 0) & (f < self.n_frames)]] = True
+        return out
 
     @property
     def iterations(self) -> list:
@@ -940,7 +1346,7 @@ class Session:
         try:
             return Status(int(status))
         except (ValueError, TypeError):
-            raise ValueError(f"status: expected a Status (NONE..REJECTED), got {status!r}") from None
+            raise ValueError(f"status: expected a Status (NONE..PROPOSED), got {status!r}") from None
 
     def _check_protected(self, f, new_status, force, what):
         if force or new_status in PROTECTED:
@@ -958,7 +1364,8 @@ class Session:
         return {Status(int(v)).name: int(c) for v, c in zip(vals, counts) if v != Status.NONE}
 
     # ------------------------------------------------------------ edits
-    def set_landmarks(self, frames, points, *, status, source, confidence=None, force=False):
+    def set_landmarks(self, frames, points, *, status, source, confidence=None, force=False,
+                      point_confidence=None):
         """Set the landmarks of some frames.
 
         Parameters
@@ -974,6 +1381,8 @@ class Session:
             NaN (none) by default.
         force : bool, optional
             Allow ``TRACKED``/``REJECTED`` landmarks to replace ``MANUAL``/``CORRECTED`` ones.
+        point_confidence : (K, n_points) array_like, optional
+            The tracker's confidence in each point (NaN, none, by default).
 
         Raises
         ------
@@ -997,6 +1406,10 @@ class Session:
             raise ValueError("points: infinite coordinates")
         if confidence is not None:
             c = np.broadcast_to(np.asarray(confidence, dtype=np.float32), (len(f),))
+        if point_confidence is not None:
+            pc = np.asarray(point_confidence, dtype=np.float32)
+            if pc.shape != want[:2]:
+                raise ValueError(f"point_confidence: expected shape {want[:2]}, got {pc.shape}")
         self._check_protected(f, st, force, "overwrite")
         if not f.size:
             return
@@ -1006,6 +1419,8 @@ class Session:
                "replaced": self._replaced(f)}
         if confidence is not None:
             rec["confidence"] = _b64(np.asarray(c)[order].astype("<f4"))
+        if point_confidence is not None:
+            rec["point_confidence"] = _b64(pc[order].astype("<f4"))
         self._commit(rec)
 
     def set_status(self, frames, status, *, source, force=False):
@@ -1068,6 +1483,16 @@ class Session:
         upd = _json_ok(upd, "update")
         self._commit({"op": "metadata", "time": time.time(), "update": upd,
                       "remove": [str(k) for k in remove], "source": self._source(source)})
+
+    def set_occluded(self, frames, occluded: bool = True, *, source="facedisk"):
+        """Mark ``frames`` occluded (a hand, hair, an object in front of the face), or clear the mark.
+
+        The marks are the truth the database's occlusion gate reads (:attr:`occluded`).
+        """
+        f = self._frames(frames)
+        marks = self.occluded
+        marks[f] = bool(occluded)
+        self.update_metadata({OCCLUDED_KEY: _ranges(np.flatnonzero(marks))}, source=source)
 
     def append_iteration(self, data: dict, *, source="tracker"):
         """Record one tracker iteration (any JSON-able dict: settings, errors, counts)."""

@@ -209,9 +209,16 @@ class VideoFileSource(FrameSource):
             n = len(ts)
             if n == 0:
                 raise ValueError(f"{self.path}: the video has no decodable frames")
-            # mp4/mov index every sample: a shortfall there means a cut file; other
-            # containers estimate the count from the duration, so allow slack.
+            # mp4/mov index every sample: a shortfall there means a cut file, once the edit
+            # list is applied as players apply it (a phone's file shows fewer frames than it
+            # holds); other containers estimate the count from the duration, so allow slack.
             exact = self.path.suffix.lower() in (".mp4", ".mov", ".m4v", ".3gp")
+            if exact:
+                from ._mp4 import presented_frame_count
+
+                presented = presented_frame_count(self.path)
+                if presented is not None:
+                    self._meta_count = presented
             slack = max(2, 0.01 * self._meta_count) if exact else 0.1 * self._meta_count + 2
             if not allow_truncated and self._meta_count > 0 and n < self._meta_count - slack:
                 raise ValueError(
@@ -281,7 +288,8 @@ class VideoFileSource(FrameSource):
 
     @property
     def metadata_frame_count(self) -> int:
-        """The frame count the container announces (often wrong; 0 when absent)."""
+        """The frame count the container announces (often wrong; 0 when absent); for mp4/mov, the
+        frames its edit list presents (as players count them), not the samples it holds."""
         return self._meta_count
 
     def _grab_to(self, k: int, *, keep_from=None) -> None:
@@ -482,6 +490,21 @@ class ImageFolderSource(FrameSource):
     @property
     def size(self) -> tuple[int, int]:
         return self._size
+
+    def check_all(self, *, progress=None) -> None:
+        """Decode every image once: a corrupt one, or one of another size, is a ``ValueError``
+        naming its file (so that it is found at import, not when a later command reaches it).
+
+        Parameters
+        ----------
+        progress : bool or None, optional
+            tqdm bar (``None``: only on a terminal).
+        """
+        from tqdm import tqdm
+
+        for k in tqdm(range(len(self.files)), desc=f"checking the images of {self.path.name}", unit="image",
+                      disable=None if progress is None else not progress, leave=False):
+            self.read(k)
 
     def read(self, index: int) -> np.ndarray:
         cv2 = _cv2()

@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import argparse
 import inspect
+import logging
 import math
 import re
+import sys
 from pathlib import Path
 
 #: A number, or a list of numbers separated by ``,`` ``:`` ``;`` that starts with a minus sign:
@@ -28,6 +30,35 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message):  # noqa: D401 - argparse's hook
         self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception's message on one line (libraries such as h5py put line breaks in theirs); an
+    ``OSError`` made of an errno and a text shows the text alone."""
+    text = str(exc)
+    if isinstance(exc, OSError) and exc.strerror:
+        text = f"{exc.filename}: {exc.strerror}" if exc.filename else exc.strerror
+    return " ".join(text.split())
+
+
+class _NoteHandler(logging.Handler):
+    """The library's notes as one line each on stderr: ``facedisk CMD: note: ...``."""
+
+    def __init__(self, command: str):
+        super().__init__(logging.WARNING)
+        self.command = command
+
+    def emit(self, record):
+        print(f"facedisk {self.command}: note: {record.getMessage()}", file=sys.stderr, flush=True)
+
+
+def show_notes(command: str | None) -> None:
+    """Print what the library says to the person (logger ``facedisk``, warnings and up) as notes of
+    ``command``, one line each (a lock taken over, a damaged journal record kept aside)."""
+    log = logging.getLogger("facedisk")
+    for h in [h for h in log.handlers if isinstance(h, _NoteHandler)]:
+        log.removeHandler(h)
+    log.addHandler(_NoteHandler(command or "facedisk"))
 
 
 def normalise_argv(argv: list[str]) -> list[str]:
@@ -106,6 +137,16 @@ def image_size(text: str) -> int:
     if not 16 <= value <= 4096:
         raise argparse.ArgumentTypeError(f"expected a size in pixels from 16 to 4096, got {text!r}")
     return value
+
+
+def even_video_size(size: int, out) -> int:
+    """``size`` for a video file ``out``: rounded up to even (codecs need even sides) with a note; a
+    ``.gif`` keeps any size."""
+    if size % 2 == 0 or Path(out).suffix.lower() == ".gif":
+        return size
+    print(f"note: --size {size} rounded to {size + 1}: video codecs need an even size (a .gif keeps {size})",
+          file=sys.stderr)
+    return size + 1
 
 
 def output_file(*suffixes: str):

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from ._args import nonnegative_int, positive_float, positive_int
+from ._cluster import add_cluster_options, cluster_map
 
 
 def register(subparsers):
@@ -30,7 +31,8 @@ def register(subparsers):
             "and write one bundle file and, with --report, an HTML report."
         ),
     )
-    p.add_argument("sessions", nargs="+", type=Path, metavar="SESSION.h5", help="session files")
+    p.add_argument("sessions", nargs="+", type=Path, metavar="SESSION.h5",
+                   help="session files, or one curated database (facedisk db create): its included frames")
     p.add_argument("--out", type=Path, required=True, metavar="BUNDLE.h5",
                    help="bundle to write (an existing bundle is replaced; any other file is never overwritten)")
     p.add_argument("--report", type=Path, default=None, metavar="DIR", help="write the report into this folder")
@@ -51,6 +53,7 @@ def register(subparsers):
                         "<video>_truth.npz beside the video when present)")
     p.add_argument("--no-claim", dest="claim", action="store_false", default=BuildOptions.claim,
                    help="skip measuring the key-expression claim on images (two small extra models)")
+    add_cluster_options(p, what="sample the textures")
     p.set_defaults(func=_build)
 
     p = subparsers.add_parser("inspect", help="print a bundle's figures",
@@ -62,10 +65,13 @@ def register(subparsers):
 
 
 def _build(args) -> int:
+    from facedisk.capture import remove_stale_temp
     from facedisk.model import build_bundle, prepare_bundle_path
 
     t_all = time.perf_counter()
+    _check_inputs(args.sessions, args.truth)
     out = prepare_bundle_path(args.out)  # before the work, not after it
+    remove_stale_temp(out.parent)
     if args.report is not None and args.report.exists() and not args.report.is_dir():
         raise FileExistsError(f"{args.report}: exists and is not a folder (--report)")
     t0 = time.perf_counter()
@@ -73,9 +79,10 @@ def _build(args) -> int:
     truth = samples.truth(args.truth) if args.report is not None or args.truth is not None else None
     provenance = samples.provenance(neutral_frame=args.neutral_frame)
     provenance["timings"] = {"collect_s": time.perf_counter() - t0}
-    bundle = build_bundle(samples.images, samples.landmarks, neutral=neutral, k=args.k, size=args.size,
-                          color=args.color, n_key=args.n_key, bandwidth=args.bandwidth, claim=args.claim,
-                          provenance=provenance)
+    with cluster_map(args) as map_chunks:
+        bundle = build_bundle(samples.images, samples.landmarks, neutral=neutral, k=args.k, size=args.size,
+                              color=args.color, n_key=args.n_key, bandwidth=args.bandwidth, claim=args.claim,
+                              provenance=provenance, map_chunks=map_chunks)
     index = None
     if args.report is not None:
         index = _report(args.report, bundle, samples, truth, out)
@@ -88,12 +95,31 @@ def _build(args) -> int:
     return 0
 
 
+def _check_inputs(sessions, truth) -> None:
+    """Every input file exists (and --truth is an .npz with activations) before anything is read or written."""
+    import numpy as np
+
+    for path in sessions:
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such session or database file")
+    if truth is None:
+        return
+    if not truth.is_file():
+        raise FileNotFoundError(f"{truth}: no such truth file (--truth)")
+    try:
+        with np.load(truth, allow_pickle=False) as z:
+            ok = "activations" in z.files
+    except (OSError, ValueError):
+        raise ValueError(f"{truth}: not a readable .npz truth file (--truth)") from None
+    if not ok:
+        raise ValueError(f"{truth}: holds no 'activations' array (--truth)")
+
+
 def _samples(sessions, neutral_frame):
     """The sessions' usable frames (enough for a disk) and the row of the neutral frame (or None)."""
-    from facedisk.capture import TrainingSamples
     from facedisk.model import MIN_SAMPLES
 
-    samples = TrainingSamples.from_sessions(sessions)
+    samples = _collect(sessions)
     if len(samples) < MIN_SAMPLES:
         raise ValueError(f"{', '.join(map(str, samples.paths))}: only {len(samples)} frame(s) with landmarks; a "
                          f"control disk needs at least {MIN_SAMPLES} (track the video first: 'facedisk track')")
@@ -103,6 +129,46 @@ def _samples(sessions, neutral_frame):
     if row is None:
         raise ValueError(f"{samples.paths[0]}: --neutral-frame {neutral_frame} has no usable landmarks")
     return samples, row
+
+
+def _collect(inputs):
+    """The training samples of one database (its included frames) or of sessions (the outside rule applied)."""
+    from facedisk.capture import Database, TrainingSamples, is_database
+
+    dbs = [p for p in inputs if is_database(p)]  # the files exist (_check_inputs)
+    if dbs:
+        if len(inputs) > 1:
+            raise ValueError(f"{dbs[0]}: a database is built alone (add sessions to it with 'facedisk db add')")
+        samples = Database.open(dbs[0]).training_samples()
+        print(f"database {dbs[0]}: {len(samples)} included frames")
+        return samples
+    return _outside_rule(TrainingSamples.from_sessions(inputs))
+
+
+def _outside_rule(samples):
+    """Clamp points a little outside the image, drop the frames whose face leaves it, and say so."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from facedisk.capture import Session
+    from facedisk.model import clamp_outside
+
+    keep = np.ones(len(samples), bool)
+    L = samples.landmarks.copy()
+    for i, path in enumerate(samples.paths):
+        rows = np.flatnonzero(samples.session == i)
+        with Session.open(path, mode="r") as s:
+            size = s.frame_size
+        L[rows], _dist, clamped, dropped = clamp_outside(L[rows], size)
+        keep[rows[dropped]] = False
+        if clamped.any():
+            print(f"note: {path}: {int(clamped.sum())} frame(s) with points a little outside the image, clamped")
+        if dropped.any():
+            f = samples.frame[rows[dropped]]
+            print(f"note: {path}: {int(dropped.sum())} frame(s) whose face leaves the image left out "
+                  f"(frames {', '.join(map(str, f[:10]))}{' ...' if len(f) > 10 else ''})")
+    return replace(samples, session=samples.session[keep], frame=samples.frame[keep], landmarks=L[keep])
 
 
 def _report(directory, bundle, samples, truth, out):
@@ -118,9 +184,10 @@ def _report(directory, bundle, samples, truth, out):
 
 
 def _inspect(args) -> int:
-    from facedisk.model import load_bundle
+    from facedisk.model import load_bundle, sample_sources
 
-    s = load_bundle(args.bundle).summary()
+    b = load_bundle(args.bundle)
+    s = {**b.summary(), **sample_sources(b)}
     print(json.dumps(s, indent=2) if args.json else summary_text(s))
     return 0
 
@@ -145,6 +212,10 @@ def summary_text(summary: dict) -> str:
     if t:
         lines.append("build timings (s): " + ", ".join(f"{k[:-2]} {v:.1f}" for k, v in t.items()))
     lines.append("disk timings (s): " + ", ".join(f"{k[:-2]} {v:.3f}" for k, v in s["timings_s"].items()))
+    sectors = (s.get("emotion_sectors") or {}).get("sectors") or []
+    if sectors:
+        lines.append("emotion sectors (deg): " + ", ".join(
+            f"{r['emotion']} {r['start_deg']:.0f}-{r['end_deg']:.0f}" for r in sectors))
     lines += [f"note: {note}" for note in s.get("notes", [])]
     return "\n".join(lines)
 

@@ -8,9 +8,13 @@ It runs the same stable command chain a user runs by hand::
     facedisk landmarks export OUT/session.h5 --npy OUT/tracked.npy
     facedisk report-track OUT/session.h5 --out OUT/report/tracking --truth TRUTH.npz
     facedisk build OUT/session.h5 --out OUT/bundle.h5 --report OUT/report
+    facedisk keysheet OUT/bundle.h5 --out OUT/keysheet
+    facedisk avatar sample OUT/keysheet --truth TRUTH.npz --out OUT/avatar_toon
+    facedisk avatar add OUT/bundle.h5 OUT/avatar_toon --name toon --scheme toon43 --report OUT/report/avatar_toon
     facedisk inspect OUT/bundle.h5 --json
     facedisk synth OUT/bundle.h5 --at X,Y --out OUT/face.png
-    facedisk animate OUT/bundle.h5 --path ... --out OUT/clip.mp4
+    facedisk synth OUT/bundle.h5 --at X,Y --face both --out OUT/faces.png
+    facedisk animate OUT/bundle.h5 --path ... --face both --out OUT/clip.mp4
 
 the tracking report scoring the tracked landmarks against the sample's exact ground truth.
 """
@@ -46,7 +50,7 @@ def register(subparsers):
     p.add_argument("--sample", type=Path, default=None,
                    help="sample actor folder (default: the one shipped in the package)")
     p.add_argument("--workers", type=positive_int, default=None,
-                   help="tracking processes (default: as 'facedisk track')")
+                   help="tracking processes, 1 or more: the meaning of 'facedisk track --workers' (default: its default)")
     p.add_argument("--force", action="store_true", help="replace an existing session in --out")
     p.set_defaults(func=_run)
 
@@ -79,6 +83,17 @@ def _tracking_figures(report_json: Path) -> dict:
     }
 
 
+def _avatar_steps(out: Path, bundle: Path, truth: Path) -> None:
+    """The avatar side: the key sheet, the demo cartoon's A-database drawn from the truth, the avatar added."""
+    keys, art = out / "keysheet", out / "avatar_toon"
+    _step("write the key sheet an artist redraws", ["keysheet", str(bundle), "--out", str(keys)])
+    _step("draw the demo avatar's A-database from the key frames' truth (standing in for the artist)",
+          ["avatar", "sample", str(keys), "--truth", str(truth), "--out", str(art)])
+    _step("add the avatar: its appearance model and CM1", ["avatar", "add", str(bundle), str(art), "--name", "toon",
+                                                            "--scheme", "toon43", "--report",
+                                                            str(out / "report" / "avatar_toon")])
+
+
 def _run(args) -> int:
     sample: Path = args.sample if args.sample is not None else shipped_sample()
     video = sample / "sample_actor.mp4"
@@ -109,10 +124,15 @@ def _run(args) -> int:
           json.dumps(_tracking_figures(tracking_report / "report.json")))
     bundle = out / "bundle.h5"
     _step("build the control disk", ["build", str(session), "--out", str(bundle), "--report", str(out / "report")])
+    _step("name the directions from the sample's truth (figure 8)", ["label", str(bundle), "--from-truth", str(truth)])
+    _avatar_steps(out, bundle, truth)
     _step("inspect the bundle", ["inspect", str(bundle), "--json"])
     _step("synthesize a still", ["synth", str(bundle), "--at", "0.6,0.2", "--out", str(out / "face.png")])
+    _step("synthesize both faces at one point (figure 6)", ["synth", str(bundle), "--at", "0.6,0.2", "--face", "both",
+                                                              "--out", str(out / "faces.png")])
     path = "0,0:0.9,0:0,0.9:-0.9,0:0,-0.9:0,0"
-    _step("animate a path across the disk", ["animate", str(bundle), "--path", path, "--out", str(out / "clip.mp4")])
+    _step("animate both faces along a path across the disk",
+          ["animate", str(bundle), "--path", path, "--face", "both", "--out", str(out / "clip.mp4")])
     print(f"\ndemo finished in {time.perf_counter() - t0:.0f} s; open {out / 'report' / 'index.html'} "
-          f"(and {tracking_report / 'index.html'})")
+          f"(and {tracking_report / 'index.html'}, {out / 'report' / 'avatar_toon' / 'index.html'})")
     return 0

@@ -11,15 +11,23 @@ import argparse
 import os
 import sys
 
-from . import _annotate, _build, _demo, _disk, _sample, _session, _synth, _track
-from ._args import Parser, normalise_argv
+from . import (_annotate, _avatar, _build, _db, _demo, _disk, _export, _keysheet, _label, _prelabel, _review,
+               _sample, _session, _synth, _track)
+from ._args import Parser, normalise_argv, one_line, show_notes
 
 #: Modules that contribute subcommands, in the order ``--help`` lists them.
 COMMAND_MODULES = (
     _session,  # devices, record, import, landmarks
     _track,  # suggest, track, report-track
+    _review,  # review: the tracked frames to correct first
+    _prelabel,  # prelabel: a generic landmarker's proposals (status proposed)
+    _db,  # db: the curated expression database (quality gates, overrides, report)
     _build,  # build, inspect
     _synth,  # synth, animate
+    _keysheet,  # keysheet: the key expressions an artist redraws (A-database)
+    _avatar,  # avatar add/list: an avatar's A-database into the bundle (CM1)
+    _label,  # label: emotion names of directions and key expressions (figure 8)
+    _export,  # export: a face as an ONNX synthesizer (mesh, web page) for engines
     _sample,  # sample-actor
     _annotate,  # annotate (napari, loaded lazily)
     _disk,  # disk: the interactive control disk (napari, loaded lazily)
@@ -77,14 +85,18 @@ def main(argv: list[str] | None = None) -> int:
         args = parse(argv)
     except SystemExit as exc:  # --help, --version, or a bad argument (already said in one line)
         return exc.code if isinstance(exc.code, int) else 2
+    show_notes(args.command)
     try:
         rc = run(args)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
     except (ValueError, OSError) as exc:  # bad input: a clear message, no traceback
-        print(f"facedisk {args.command}: error: {exc}", file=sys.stderr)
+        print(f"facedisk {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 2
+    except MemoryError:
+        print(f"facedisk {args.command}: error: out of memory (try smaller sizes or fewer frames)", file=sys.stderr)
+        return 1
     return rc
 
 

@@ -1,4 +1,4 @@
-"""Session commands: ``devices``, ``record``, ``import``, ``landmarks import|export``.
+"""Session commands: ``devices``, ``record``, ``import``, ``landmarks import|export|accept``.
 
 Heavy imports (numpy, cv2, h5py) happen inside the handlers.
 """
@@ -8,6 +8,7 @@ from __future__ import annotations
 import sys
 
 from ._args import default_of, finite_float, positive_float, positive_int
+from ._prelabel import frame_spec
 
 _PTS_ORIGIN_HELP = ("coordinate of the top-left pixel centre in the .pts files: 0 (default) takes the numbers as "
                     "they are, 1 converts 1-based iBUG/menpo files")
@@ -63,13 +64,16 @@ def register(subparsers):
     pi = lsub.add_parser(
         "import", help="import landmark files (status manual)",
         description="Import one landmark file per frame; the frame is the trailing integer of "
-                    "each file name. Imported frames get status manual. Frames that already "
+                    "each file name (or one CSV, or one .npy array whose row k is frame k). Imported frames "
+                    "get status manual. Frames that already "
                     "hold different manual/corrected landmarks are refused unless --force.")
     pi.add_argument("session", help="the session file (.h5)")
     src = pi.add_mutually_exclusive_group(required=True)
     src.add_argument("--pts", metavar="DIR", help="folder of iBUG .pts files")
     src.add_argument("--ljson", metavar="DIR", help="folder of menpo .ljson files")
     src.add_argument("--csv", metavar="FILE", help="a landmark CSV (frame,x0,y0,...)")
+    src.add_argument("--npy", metavar="FILE",
+                     help="a float [n_frames, n_points, 2] array, NaN where none (what 'export --npy' writes)")
     pi.add_argument("--scheme", default=None,
                     help="scheme of the files (sets the session's while it has no landmarks)")
     pi.add_argument("--pts-origin", type=finite_float, default=0.0, help=_PTS_ORIGIN_HELP)
@@ -89,6 +93,15 @@ def register(subparsers):
                     help="only frames with these statuses, comma separated (e.g. manual,corrected)")
     pe.add_argument("--pts-origin", type=finite_float, default=0.0, help=_PTS_ORIGIN_HELP)
     pe.set_defaults(func=_landmarks_export)
+    pa = lsub.add_parser(
+        "accept", help="accept proposed landmarks (status proposed -> manual)",
+        description="Mark the proposals of 'facedisk prelabel' on these frames as checked by a person: they "
+                    "become manual (training data). Frames that are not proposals are left alone.")
+    pa.add_argument("session", help="the session file (.h5)")
+    pa.add_argument("--frames", type=frame_spec, required=True, metavar="SPEC",
+                    help="'0-99:10,250,300-310' (inclusive ranges, optional step) or 'all'")
+    pa.add_argument("--user", default=None, help="who accepts (default: the login name)")
+    pa.set_defaults(func=_landmarks_accept)
 
 
 # --------------------------------------------------------------------------- handlers
@@ -162,11 +175,39 @@ def _landmarks_import(args):
     with Session.open(args.session, mode="r+") as s:
         scheme = get_scheme(args.scheme) if args.scheme else s.scheme
         fmt, where = ("csv", args.csv) if args.csv else ("pts", args.pts) if args.pts else ("ljson", args.ljson)
-        numbers, points, names = read_landmark_files(where, n_points=scheme.n_points, format=fmt,
-                                                     pts_origin=args.pts_origin)
+        if args.npy:
+            where = args.npy
+            numbers, points, names = _npy_landmarks(s, where, scheme)
+        else:
+            numbers, points, names = read_landmark_files(where, n_points=scheme.n_points, format=fmt,
+                                                         pts_origin=args.pts_origin)
         frames = import_landmarks(s, numbers, points, names=names, scheme=scheme,
                                   source=args.source or f"import:{where}", force=args.force)
         print(f"{args.session}: imported {len(frames)} frames of landmarks ({scheme.name}) from {where}")
+    return 0
+
+
+def _npy_landmarks(session, path, scheme):
+    """The frame numbers, points and names of the frames with landmarks in a ``--npy`` array."""
+    import numpy as np
+
+    from facedisk.capture import read_landmark_array
+
+    frames, points = read_landmark_array(path, n_frames=session.n_frames, n_points=scheme.n_points)
+    return np.asarray(session.frame_numbers)[frames], points, [f"{path} (row {k})" for k in frames]
+
+
+def _landmarks_accept(args):
+    import getpass
+
+    from facedisk.annotate import accept_proposals
+    from facedisk.capture import Session
+
+    with Session.open(args.session, mode="r+") as s:
+        asked = args.frames(s.n_frames)
+        done = accept_proposals(s, asked, source=f"user:{args.user or getpass.getuser()}")
+    print(f"{args.session}: accepted {len(done)} proposals as manual"
+          + (f" ({len(asked) - len(done)} of the frames asked were not proposals)" if len(done) < len(asked) else ""))
     return 0
 
 
@@ -175,7 +216,7 @@ def _landmarks_export(args):
 
     import numpy as np
 
-    from facedisk.capture import Session, Status, write_csv, write_pts
+    from facedisk.capture import Session, Status, remove_stale_temp, temp_path, write_csv, write_pts
 
     with Session.open(args.session, mode="r") as s:
         lm = np.array(s.landmarks, dtype=np.float32)
@@ -195,9 +236,13 @@ def _landmarks_export(args):
         out = np.full_like(lm, np.nan)
         out[keep] = lm[keep]
         path = Path(args.npy)
-        tmp = path.with_name(f".{path.name}.tmp.npy")
-        np.save(tmp, out, allow_pickle=False)
-        tmp.replace(path)
+        remove_stale_temp(path.parent)
+        tmp = temp_path(path, ".npy")
+        try:
+            np.save(tmp, out, allow_pickle=False)
+            tmp.replace(path)
+        finally:
+            tmp.unlink(missing_ok=True)
         print(f"{path}: {out.shape} float32, {int(keep.sum())} frames with landmarks")
         return 0
     frames = np.flatnonzero(keep)

@@ -45,12 +45,20 @@ def register(subparsers):
     p.add_argument("session", nargs="+", help="the session file(s) (.h5)")
     p.add_argument("--workers", type=positive_int, default=d["workers"],
                    help="processes in parallel (default %(default)s): one session's gaps between annotated "
-                        "frames, or, with several sessions, one session each")
+                        "frames in a process pool, or, with several sessions, a local Dask cluster sharing "
+                        "the gaps of all of them")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="send the work to a running Dask cluster ('dask scheduler', 'dask worker ADDRESS'; "
+                        "the workers open the videos by path, this process writes the sessions; --workers "
+                        "is then not used)")
     p.add_argument("--review", type=nonnegative_int, default=d["review"],
                    help="frames to mark 'to review' (default %(default)s)")
     p.add_argument("--report", default=None, metavar="DIR",
                    help="write the tracking report (index.html, PNG figures, report.json) into this folder "
                         "after tracking; with several sessions, one sub-folder per session")
+    p.add_argument("--from-proposals", action="store_true",
+                   help="also train on the frames 'facedisk prelabel' proposed, unchecked (the zero-click "
+                        "start; they stay proposed)")
     p.set_defaults(func=_track)
 
     p = subparsers.add_parser(
@@ -128,14 +136,55 @@ def _write_report(path, directory):
 def _one_session(job):
     from facedisk.annotate import track_session
 
-    path, workers, review, report = job
+    path, workers, review, report, from_proposals = job
     try:
-        line = _report(path, track_session(path, workers=workers, n_review=review, progress=False), workers)
+        res = track_session(path, workers=workers, n_review=review, progress=False, from_proposals=from_proposals)
+        line = _report(path, res, workers)
         if report is not None:
             line += "\n" + _write_report(path, report)
         return path, line, None
     except (ValueError, OSError) as exc:
         return path, None, str(exc)
+
+
+def _distinct_files(paths):
+    """``paths`` without repeats of one file (``M1.h5``, ``./M1.h5``, a link to it), in order."""
+    import os
+
+    seen, out = set(), []
+    for p in paths:
+        real = os.path.realpath(p)
+        if real not in seen:
+            seen.add(real)
+            out.append(p)
+    return out
+
+
+def _track_cluster(sessions, reports, args):
+    """The sessions on a Dask cluster (``--scheduler``, or a local one of ``--workers``); written here."""
+    import time
+    from pathlib import Path
+
+    from facedisk.annotate import track_sessions
+
+    t0 = time.perf_counter()
+    results = track_sessions(sessions, scheduler=args.scheduler, workers=args.workers, n_review=args.review,
+                             from_proposals=args.from_proposals)
+    errors = []
+    for path in sessions:
+        res = results[Path(path)]
+        if isinstance(res, Exception):
+            errors.append(f"{path}: {str(res).splitlines()[0] if str(res) else type(res).__name__}")
+            continue
+        print(_report(path, res, res.info["workers"]), flush=True)
+        if reports[path] is not None:
+            print(_write_report(path, reports[path]))
+    where = args.scheduler or f"a local Dask cluster of {args.workers} workers"
+    print(f"{len(sessions) - len(errors)} of {len(sessions)} sessions tracked on {where} in "
+          f"{time.perf_counter() - t0:.1f} s")
+    if errors:
+        raise ValueError("; ".join(errors))
+    return 0
 
 
 def _report_track(args):
@@ -157,36 +206,25 @@ def _track(args):
         raise ValueError(f"--workers: expected a positive number of processes, got {args.workers}")
     if args.review < 0:
         raise ValueError(f"--review: expected a non-negative number of frames, got {args.review}")
-    sessions = list(dict.fromkeys(args.session))
+    sessions = _distinct_files(args.session)
     reports = _report_dirs(sessions, args.report)
+    if args.scheduler is not None or (len(sessions) > 1 and args.workers > 1):
+        return _track_cluster(sessions, reports, args)
     if len(sessions) == 1:
-        res = track_session(sessions[0], workers=args.workers, n_review=args.review)
+        res = track_session(sessions[0], workers=args.workers, n_review=args.review,
+                            from_proposals=args.from_proposals)
         print(_report(sessions[0], res, args.workers))
         if reports[sessions[0]] is not None:
             print(_write_report(sessions[0], reports[sessions[0]]))
         return 0
-    import multiprocessing as mp
-
-    t0 = time.perf_counter()
-    jobs = [(p, 1, args.review, reports[p]) for p in sessions]
+    t0 = time.perf_counter()  # several sessions, one process: one after the other
+    jobs = [(p, 1, args.review, reports[p], args.from_proposals) for p in sessions]
     errors = []
-    if args.workers == 1:
-        results = map(_one_session, jobs)
-        pool = None
-    else:
-        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-        pool = ctx.Pool(min(args.workers, len(jobs)))
-        results = pool.imap_unordered(_one_session, jobs)
-    try:
-        for path, line, err in results:
-            if err:
-                errors.append(f"{path}: {err}")
-            else:
-                print(line, flush=True)
-    finally:
-        if pool is not None:
-            pool.close()
-            pool.join()
+    for path, line, err in map(_one_session, jobs):
+        if err:
+            errors.append(f"{path}: {err}")
+        else:
+            print(line, flush=True)
     print(f"{len(sessions) - len(errors)} of {len(sessions)} sessions tracked in {time.perf_counter() - t0:.1f} s")
     if errors:
         raise ValueError("; ".join(errors))

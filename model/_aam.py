@@ -19,6 +19,7 @@ video); a pose is a ``(2, 3)`` similarity from reference-frame pixels to image p
 
 from __future__ import annotations
 
+import functools
 import os
 import tempfile
 from collections.abc import Iterable, Sequence
@@ -36,6 +37,18 @@ SCHEMA_VERSION = 1
 _NORMALISE = ("channel", "global", "mean", "none")
 _SVD = ("auto", "exact", "randomized")
 _GREY_BGR = np.array([0.114, 0.587, 0.299], np.float32)  # cv2.COLOR_BGR2GRAY weights
+
+
+@functools.cache
+def _blas_controller():
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
+
+
+def _one_blas_thread():
+    """A context limiting BLAS to one thread (a cached controller: about 16 us, not threadpool_limits' 0.7 ms)."""
+    return _blas_controller().limit(limits=1, user_api="blas")
 
 
 def _tqdm(total, desc, progress):
@@ -618,6 +631,55 @@ class TextureModel(_LinearModel):
         return ""
 
 
+# =========================================================================== texture sampling
+def _checked_image(img, shape: np.ndarray, i: int) -> np.ndarray:
+    """Image ``i`` as an array, checked to be ``(H, W)`` / ``(H, W, C)`` and to hold its landmarks ``shape``."""
+    img = np.asarray(img)
+    if img.ndim not in (2, 3) or img.size == 0:
+        raise ValueError(f"images: image {i} should be (H, W) or (H, W, 3), got shape {img.shape}")
+    _check_inside(shape, img, i)
+    return img
+
+
+class _TextureChunk:
+    """``(start, stop, landmarks) -> textures (stop - start, M[, C])`` of the samples ``start:stop``.
+
+    Picklable, for workers: ``read(rows)`` gives the images (a provider as :func:`build_bundle`'s),
+    the textures are sampled in ``frame`` and cast to the store's ``dtype`` there.
+    """
+
+    def __init__(self, read, frame: ReferenceFrame, *, color: str, backend: str, dtype):
+        self.read, self.frame, self.color, self.backend, self.dtype = read, frame, color, backend, np.dtype(dtype)
+
+    def __call__(self, item):
+        start, stop, L = item
+        imgs = [_checked_image(img, L[i], start + i) for i, img in enumerate(self.read(np.arange(start, stop)))]
+        if len(imgs) != stop - start:
+            raise ValueError(f"images: expected {stop - start} images for samples {start}-{stop - 1}, got {len(imgs)}")
+        t = warp_to_reference(imgs, L, self.frame, backend=self.backend)
+        return AppearanceModel._convert_textures(t, self.color).astype(self.dtype, copy=False)
+
+
+def _sample_textures_mapped(read, L, frame, store, map_chunks, *, color, backend, chunk_size, progress):
+    """Fill ``store`` with the textures of every sample, chunks sampled by ``map_chunks`` (any order)."""
+    if not callable(read):
+        raise ValueError(f"images: map_chunks needs a callable images(rows), got {type(read).__name__}")
+    n = len(L)
+    fn = _TextureChunk(read, frame, color=color, backend=backend, dtype=store.dtype)
+    items = [(a, min(n, a + chunk_size), L[a : a + chunk_size]) for a in range(0, n, chunk_size)]
+    bar = _tqdm(n, "sampling textures", progress)
+    done = 0
+    try:
+        for (a, b, _), t in map_chunks(fn, items):
+            store[a:b] = t
+            done += b - a
+            bar.update(b - a)
+    finally:
+        bar.close()
+    if done != n:
+        raise ValueError(f"map_chunks: returned the textures of {done} of the {n} samples")
+
+
 # =========================================================================== appearance
 class AppearanceModel:
     """Combined shape and texture model (paper eq. 1-2): ``b = [W_s b_s | b_t] = Phi^T c``.
@@ -724,8 +786,8 @@ class AppearanceModel:
                       normalise: str = "channel", backend: str = "opencv", svd: str = "auto",
                       max_shape_components: int | None = None, max_texture_components: int | None = None,
                       max_appearance_components: int | None = None, triangles=None, margin: int = 2,
-                      chunk_size: int = 256, memory_limit: float = 2 * 2**30, random_state=0, device=None,
-                      progress: bool = True) -> "AppearanceModel":
+                      chunk_size: int = 256, memory_limit: float = 2**30, random_state=0, device=None,
+                      progress: bool = True, map_chunks=None) -> "AppearanceModel":
         """Fit the appearance model to images and their landmarks.
 
         Parameters
@@ -756,12 +818,19 @@ class AppearanceModel:
             Images warped together / texture rows per PCA chunk.
         memory_limit : float
             Bytes the sampled textures may take in memory; beyond, they go to a temporary HDF5 file
-            (float16) that is streamed.
+            (float16) that is streamed (1 GiB: about 14 000 RGB samples of a 96-pixel frame; the
+            build's peak memory stays near 1.5 GB whatever the number of samples).
         random_state : int
             Seed of the randomized SVD.
         device : torch device for the kornia back-end.
         progress : bool
             tqdm progress bars (silent off a terminal).
+        map_chunks : callable, optional
+            ``map_chunks(fn, items) -> iterable of (item, fn(item))``, in any order (e.g.
+            :class:`facedisk.annotate.ClusterMap` over a Dask cluster): the texture sampling runs as
+            ``fn`` over chunks of ``chunk_size`` samples, and ``images`` is then a picklable callable
+            ``images(rows)`` giving the images of the increasing ``(M,)`` int array ``rows``. The
+            textures are those of the serial sampling.
 
         Returns
         -------
@@ -809,8 +878,12 @@ class AppearanceModel:
             store = h5.create_dataset("textures", shape=tshape, dtype=np.float16,
                                       chunks=(max(1, min(chunk_size, n)),) + tshape[1:])
         try:
-            cls._sample_textures(images, L, frame, store, color=color, backend=backend, device=device,
-                                 chunk_size=chunk_size, progress=progress)
+            if map_chunks is None:
+                cls._sample_textures(images, L, frame, store, color=color, backend=backend, device=device,
+                                     chunk_size=chunk_size, progress=progress)
+            else:
+                _sample_textures_mapped(images, L, frame, store, map_chunks, color=color, backend=backend,
+                                        chunk_size=chunk_size, progress=progress)
             with _errors_renamed(textures="images"):
                 texture_model = TextureModel.from_estimate(
                     store, variance=texture_variance, normalise=normalise, svd=svd,
@@ -874,11 +947,7 @@ class AppearanceModel:
             for img in images:
                 if count >= n:
                     raise ValueError(f"images: got more images than the {n} landmark sets")
-                img = np.asarray(img)
-                if img.ndim not in (2, 3) or img.size == 0:
-                    raise ValueError(f"images: image {count} should be (H, W) or (H, W, 3), got shape {img.shape}")
-                _check_inside(L[count], img, count)
-                batch.append(img)
+                batch.append(_checked_image(img, L[count], count))
                 count += 1
                 if len(batch) >= chunk_size:
                     flush()
@@ -1095,8 +1164,9 @@ class AppearanceModel:
         P = self.default_pose(hw) if pose is None else np.asarray(pose, np.float64)
         if P.shape != (2, 3) or not np.all(np.isfinite(P)):
             raise ValueError(f"pose: expected a finite (2, 3) matrix, got shape {P.shape}")
-        shape = self.shape_instance(c, pose=P)
-        tex = self.texture_instance(c, offsets=offsets, scales=scales)
+        with _one_blas_thread():  # one face's products are tiny: BLAS threads would only wait on each other
+            shape = self.shape_instance(c, pose=P)
+            tex = self.texture_instance(c, offsets=offsets, scales=scales)
         if canvas is not None and canvas.ndim == 3 and tex.ndim == 1:
             tex = np.repeat(tex[:, None], canvas.shape[2], axis=1)
         return warp_from_reference(tex, shape, self.frame, canvas=canvas, size=None if canvas is not None else hw,

@@ -33,7 +33,7 @@ import numpy as np
 from ._bundle import Bundle, package_versions
 from ._disk import MIN_SAMPLES
 
-__all__ = ["BuildOptions", "build_bundle", "write_build_report", "MIN_SAMPLES"]
+__all__ = ["BuildOptions", "build_bundle", "write_build_report", "sample_sources", "MIN_SAMPLES"]
 
 #: Frames the key-expression claim projects with each of its three models.
 CLAIM_N_EVAL = 300
@@ -42,6 +42,9 @@ REPORT_N_EVAL = 200
 #: The disk report's link to the appearance model's report beside it.
 _APPEARANCE_LINK = {"The appearance model's report (variance curves, mean face and modes, "
                     "reconstruction errors)": "appearance/index.html"}
+#: The disk report's link to the emotion map's report (figure 8) beside it.
+_EMOTION_LINK = {"The emotion map (figure 8): sectors of the labelled directions, the faces of "
+                 "Bundle.point_for": "emotion/index.html"}
 _PROVENANCE_KEYS = ("inputs", "parameters", "samples", "timings")
 
 
@@ -152,7 +155,7 @@ def _check_provenance(provenance, n: int) -> dict:
 def build_bundle(images, landmarks, *, neutral=None, k: int = BuildOptions.k, size: int = BuildOptions.size,
                  color: str = BuildOptions.color, n_key: int = BuildOptions.n_key,
                  bandwidth: float | None = BuildOptions.bandwidth, claim: bool = BuildOptions.claim,
-                 provenance: dict | None = None, progress: bool = True) -> Bundle:
+                 provenance: dict | None = None, progress: bool = True, map_chunks=None) -> Bundle:
     """Build the appearance model and the control disk of the samples, in one bundle in memory.
 
     Parameters
@@ -176,6 +179,11 @@ def build_bundle(images, landmarks, *, neutral=None, k: int = BuildOptions.k, si
         and ``timings`` (seconds of earlier stages, kept first).
     progress : bool, optional
         Show the appearance model's progress bar.
+    map_chunks : callable, optional
+        ``map_chunks(fn, items) -> iterable of (item, fn(item))`` (any order), e.g.
+        :class:`facedisk.annotate.ClusterMap`: the texture sampling runs over chunks of samples
+        through it (on a Dask cluster's workers), ``images`` then a picklable ``images(rows)``; see
+        :meth:`AppearanceModel.from_estimate`.
 
     Returns
     -------
@@ -193,20 +201,20 @@ def build_bundle(images, landmarks, *, neutral=None, k: int = BuildOptions.k, si
     neutral = _check_neutral(neutral, n)
     prov = _check_provenance(provenance, n)
     timings = {str(key): float(v) for key, v in dict(prov.get("timings") or {}).items()}
-    model, disk = _estimate(read, L, neutral, opts, timings, progress=progress)
+    model, disk = _estimate(read, L, neutral, opts, timings, progress=progress, map_chunks=map_chunks)
     key_claim = _key_expression_claim(read, L, model, disk, opts, timings)
     metadata = _metadata(disk, opts, prov, key_claim, timings)
     return Bundle(disk=disk, model=model, metadata=metadata)
 
 
-def _estimate(read, landmarks, neutral, opts: BuildOptions, timings: dict, *, progress: bool):
+def _estimate(read, landmarks, neutral, opts: BuildOptions, timings: dict, *, progress: bool, map_chunks=None):
     """The appearance model of every sample, and the control disk of its parameters."""
     from ._aam import AppearanceModel
     from ._disk import ControlDisk, _timed
 
     with _timed(timings, "appearance_model_s"):
-        model = AppearanceModel.from_estimate(read(None), landmarks, size=opts.size, color=opts.color,
-                                              progress=progress)
+        model = AppearanceModel.from_estimate(read(None) if map_chunks is None else read, landmarks, size=opts.size,
+                                              color=opts.color, progress=progress, map_chunks=map_chunks)
     with _timed(timings, "control_disk_s"):
         disk = ControlDisk.from_estimate(model.params, neutral=neutral, k=opts.k, n_key=opts.n_key,
                                          bandwidth=opts.bandwidth)
@@ -283,6 +291,40 @@ def _metadata(disk, opts: BuildOptions, prov: dict, key_claim: dict, timings: di
     }
 
 
+def sample_sources(bundle: Bundle) -> dict:
+    """Where each direction's extreme and each key expression came from: ``{"session": path, "frame": int}``.
+
+    Parameters
+    ----------
+    bundle : Bundle
+        A built or loaded bundle (its metadata's ``inputs``, ``extremes`` and ``key_expressions``).
+
+    Returns
+    -------
+    sources : dict
+        ``directions``: one ``{"index", "angle_deg", "sample", "source"}`` per direction, in the
+        disk's order; ``key_expressions``: one ``{"index", "sample", "source"}`` per key
+        expression (the first is the neutral). ``source`` is ``None`` where the bundle does not
+        record the sample's session and frame.
+    """
+    md, d = bundle.metadata, bundle.disk
+    paths = [str(i.get("path")) for i in md.get("inputs") or []]
+
+    def source(where):
+        where = dict(where or {})
+        if "frame" not in where:
+            return None
+        s = int(where.get("session", 0))
+        return {"session": paths[s] if s < len(paths) else s, "frame": int(where["frame"])}
+
+    extremes, keys = list(md.get("extremes") or []), list(md.get("key_expressions") or [])
+    directions = [{"index": j, "angle_deg": float(np.degrees(d.angles[j])), "sample": int(d.extreme_indices[j]),
+                   "source": source(extremes[j] if j < len(extremes) else None)} for j in range(d.n_directions)]
+    key = [{"index": j, "sample": int(r), "source": source(keys[j] if j < len(keys) else None)}
+           for j, r in enumerate(d.key_indices)]
+    return {"directions": directions, "key_expressions": key}
+
+
 # --------------------------------------------------------------------------- report
 def write_build_report(directory, bundle: Bundle, images, landmarks, *, activations=None, expression_names=None,
                        truth=None, bundle_path=None) -> Path:
@@ -292,7 +334,9 @@ def write_build_report(directory, bundle: Bundle, images, landmarks, *, activati
     ``report.json`` with the bundle's summary, the key-expression claim and the
     build timings), linking to ``directory/appearance/index.html``, the
     appearance model's report with the reconstruction errors of up to
-    ``REPORT_N_EVAL`` training frames spread evenly.
+    ``REPORT_N_EVAL`` training frames spread evenly, and to ``directory/emotion/index.html``, the
+    emotion map (figure 8: :func:`model._report_emotion.write_emotion_report`) of the bundle's
+    labels, or of the known ``activations`` while it has none.
 
     Parameters
     ----------
@@ -338,9 +382,18 @@ def write_build_report(directory, bundle: Bundle, images, landmarks, *, activati
     summary = bundle.summary()
     if bundle_path is not None:
         summary["path"] = str(bundle_path)
+    _write_emotion_report(directory / "emotion", bundle, activations, expression_names)
     return write_disk_report(directory, bundle.disk, model=bundle.model, activations=activations,
                              expression_names=expression_names, summary=summary, extra=extra,
-                             links=_APPEARANCE_LINK, title="facedisk: control disk report")
+                             links={**_APPEARANCE_LINK, **_EMOTION_LINK}, title="facedisk: control disk report")
+
+
+def _write_emotion_report(directory, bundle, activations, expression_names):
+    """Figure 8: the emotion map of the bundle's labels, or of the known activations before any label."""
+    from ._report_emotion import write_emotion_report
+
+    return write_emotion_report(directory, bundle, activations=activations, expression_names=expression_names,
+                                links={"Back to the control disk's report": "../index.html"})
 
 
 def _write_appearance_report(directory, model, read, landmarks, *, n_eval: int = REPORT_N_EVAL):

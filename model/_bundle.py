@@ -11,6 +11,10 @@ Layout (``schema_version`` 1)::
         RBFInterpolator is rebuilt on load, nothing is pickled), cv_smoothing, cv_error
     /metadata              attrs: schema_version, json (package versions, sha256 of the
                            inputs, parameters, timings, anything the builder adds)
+    /labels                optional, attrs: schema_version; the emotion names of directions
+                           and key expressions (model._emotion.EmotionLabels.write)
+    /avatars               optional, attrs: schema_version; one group per avatar (its appearance
+                           model, CM1, A-database: model._avatar); since schema_version 2
 
 Files are written to a temporary name beside the target and renamed into place,
 so an interrupted save never leaves a half-written bundle under the target name.
@@ -18,6 +22,7 @@ so an interrupted save never leaves a half-written bundle under the target name.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import time
@@ -26,11 +31,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ._avatar import Face, load_avatars, save_avatars
 from ._disk import ControlDisk
+from ._emotion import EmotionLabels
 
-__all__ = ["Bundle", "save_bundle", "load_bundle", "prepare_bundle_path", "SCHEMA_VERSION", "package_versions"]
+__all__ = ["Bundle", "save_bundle", "load_bundle", "prepare_bundle_path", "save_labels", "SCHEMA_VERSION",
+           "package_versions"]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: optional /avatars (schema 1 bundles, without them, still load)
 FORMAT = "facedisk-bundle"
 
 
@@ -69,12 +77,18 @@ class Bundle:
         Package versions, input hashes, parameters, timings (JSON-able).
     path : Path or None
         The file it was loaded from or last saved to (``None`` while only in memory).
+    labels : EmotionLabels or None
+        The emotion names of directions and key expressions (``facedisk label``), ``None`` without.
+    avatars : dict of str to Avatar
+        The avatars the disk also drives (CM1), by name (``facedisk avatar add``); empty without.
     """
 
     disk: ControlDisk
     model: object = None
     metadata: dict = field(default_factory=dict)
     path: Path | None = None
+    labels: EmotionLabels | None = None
+    avatars: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if not isinstance(self.disk, ControlDisk):
@@ -102,7 +116,7 @@ class Bundle:
         path = Path(path)
         _refuse_other_file(path)
         self.metadata.setdefault("versions", package_versions())
-        _write(path, self.disk, self.model, _jsonable(self.metadata))
+        _write(path, self.disk, self.model, _jsonable(self.metadata), labels=self.labels, avatars=self.avatars)
         self.path = path
         return path
 
@@ -118,6 +132,84 @@ class Bundle:
             raise ValueError(f"{self.path or 'bundle'}: holds no appearance model, cannot synthesize faces")
         return self.disk.animate(self.model, waypoints, path, fps=fps, frames_per_segment=frames_per_segment,
                                  size=size)
+
+    def face(self, name: str = "actor") -> Face:
+        """The face ``name`` drives: ``"actor"`` (its model and CM2) or an avatar (its model and CM1)."""
+        if name == "actor":
+            if self.model is None:
+                raise ValueError(f"{self.path or 'bundle'}: holds no appearance model, cannot synthesize faces")
+            return Face("actor", self.model, self.disk.disk)
+        if name not in self.avatars:
+            have = ", ".join((["actor"] if self.model is not None else []) + list(self.avatars))
+            raise ValueError(f"{self.path or 'bundle'}: has no face {name!r} (it has: {have or 'none'})")
+        return self.avatars[name]
+
+    def faces(self, which: str = "both") -> list[Face]:
+        """``[face(which)]``, or for ``"both"`` the actor (when its model is kept) and every avatar."""
+        if which != "both":
+            return [self.face(which)]
+        return ([self.face("actor")] if self.model is not None else []) + list(self.avatars.values())
+
+    # ------------------------------------------------------------------ the emotion map (model._emotion)
+    def sectors(self) -> list:
+        """The emotion sectors of the labelled directions (:func:`model._emotion.emotion_sectors`); ``[]`` without."""
+        from ._emotion import emotion_sectors
+
+        names = self.labels.names("direction", self.disk.n_directions) if self.labels else []
+        return emotion_sectors(self.disk.angles, names) if names else []
+
+    def sector_table(self) -> dict | None:
+        """The sectors as JSON (:func:`model._emotion.sector_table`), ``None`` when no direction is labelled."""
+        from ._emotion import sector_table
+
+        return sector_table(self.sectors(), self.labels)
+
+    def point_for(self, emotion: str, intensity: float = 1.0):
+        """The disk point of ``emotion`` at ``intensity``: the emotion engine's call (paper figure 8).
+
+        Parameters
+        ----------
+        emotion : str
+            A name the bundle's labelled directions carry (``facedisk label``); ``"neutral"``
+            is the centre.
+        intensity : float, optional
+            In [0, 1]: the radius.
+
+        Returns
+        -------
+        xy : (2,) ndarray
+            At the centre angle of the emotion's sector (:meth:`sector_table`), radius
+            ``intensity``; feed it to :meth:`synthesize`.
+        """
+        from ._emotion import emotion_point
+
+        return emotion_point(self._labelled_sectors(), emotion, intensity)
+
+    def point_for_mixture(self, parts):
+        """The disk point ``(2,)`` of ``[(a, wa)]`` or ``[(a, wa), (b, wb)]`` (:func:`model._emotion.mixture_point`)."""
+        from ._emotion import mixture_point
+
+        return mixture_point(self._labelled_sectors(), parts)
+
+    def emotion_at(self, xy):
+        """``(name, intensity)`` at the disk point ``xy`` (2,): its sector's name, its radius; ``None`` unlabelled."""
+        from ._emotion import sector_index
+
+        sectors = self.sectors()
+        x, y = (float(v) for v in np.asarray(xy, dtype=np.float64).reshape(2))
+        if not sectors:
+            return None
+        r = min(float(np.hypot(x, y)), 1.0)
+        return (sectors[int(sector_index(sectors, np.arctan2(y, x))[0])].name, r) if r > 0 else ("neutral", 0.0)
+
+    def _labelled_sectors(self) -> list:
+        sectors = self.sectors()
+        if not sectors:
+            where = self.path or "B.h5"
+            raise ValueError(f"{self.path or 'bundle'}: no direction has an emotion label; add them with "
+                             f"'facedisk label {where} --direction I NAME' (or click a direction's face in "
+                             f"'facedisk disk')")
+        return sectors
 
     def summary(self) -> dict:
         """The figures ``facedisk inspect`` prints (JSON-able)."""
@@ -162,6 +254,8 @@ class Bundle:
         for key in ("inputs", "parameters", "versions", "key_expression_claim"):
             if key in md:
                 out[key] = md[key]
+        out["emotion_sectors"] = self.sector_table()
+        out["avatars"] = {name: a.summary() for name, a in self.avatars.items()}
         return out
 
 
@@ -232,7 +326,7 @@ def _refuse_other_file(path: Path) -> None:
         raise FileExistsError(f"{path}: exists and is not a facedisk bundle; refusing to overwrite it")
 
 
-def _write(path: Path, disk: ControlDisk, model, metadata: dict) -> None:
+def _write(path: Path, disk: ControlDisk, model, metadata: dict, *, labels=None, avatars=None) -> None:
     """Write to a temporary name beside ``path``, then rename it into place."""
     import h5py
 
@@ -255,7 +349,15 @@ def _write(path: Path, disk: ControlDisk, model, metadata: dict) -> None:
                 am = f.create_group("appearance_model")
                 model.save(am)
                 am.attrs.setdefault("schema_version", 1)
+            if labels:
+                labels.write(f.create_group("labels"))
+            save_avatars(f, avatars)
         os.replace(tmp, path)
+    except OSError as exc:
+        if exc.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        raise OSError(exc.errno, f"{path}: no space left on the device to write the bundle (a bundle already "
+                                 "there is untouched)") from None
     finally:
         if tmp.exists():
             tmp.unlink()
@@ -274,8 +376,9 @@ def _is_bundle(path: Path) -> bool:
 def load_bundle(path) -> Bundle:
     """Read and validate a bundle written by :func:`save_bundle`.
 
-    Every array's presence, dtype, shape and finiteness is checked; problems
-    raise ``ValueError`` naming the file and the array. Nothing is unpickled.
+    Every array's presence, dtype, shape and finiteness is checked, and every
+    attribute's type and every group's ``schema_version``; problems raise
+    ``ValueError`` naming the file and what is wrong. Nothing is unpickled.
 
     Parameters
     ----------
@@ -285,6 +388,55 @@ def load_bundle(path) -> Bundle:
     -------
     bundle : Bundle
     """
+    try:
+        return _load_bundle(path)
+    except (ValueError, OSError):
+        raise
+    except Exception as exc:  # noqa: BLE001 - whatever a damaged file makes h5py or numpy raise
+        raise ValueError(f"{path}: damaged bundle file ({type(exc).__name__}: {exc})") from None
+
+
+#: The newest ``schema_version`` this facedisk reads of the groups the bundle itself writes (the
+#: appearance model, labels and avatars check their own).
+GROUP_VERSIONS = {"disk": SCHEMA_VERSION, "metadata": SCHEMA_VERSION}
+
+
+def _attr_int(obj, name: str, where: str) -> int:
+    """A scalar integer attribute, or a ``ValueError`` naming ``where`` and what was found."""
+    raw = obj.attrs.get(name)
+    value = np.asarray(raw).item() if raw is not None and np.ndim(raw) == 0 else None
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise ValueError(f"{where}: attribute {name!r} is {raw!r}; expected an integer")
+    return value
+
+
+def _attr_json(obj, name: str, where: str) -> dict:
+    """A JSON object stored as a string attribute."""
+    raw = obj.attrs.get(name)
+    if isinstance(raw, bytes):
+        raw = raw.decode("utf-8", "replace")
+    if not isinstance(raw, str):
+        raise ValueError(f"{where}: attribute {name!r} is {type(raw).__name__} {raw!r:.40}; expected a JSON string")
+    try:
+        value = json.loads(raw)
+    except ValueError as exc:
+        raise ValueError(f"{where}: attribute {name!r} is not readable JSON ({exc})") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{where}: attribute {name!r} holds a JSON {type(value).__name__}; expected an object")
+    return value
+
+
+def _check_groups(f, path: Path) -> None:
+    """Refuse a group of ours whose ``schema_version`` is missing, not an integer or not understood."""
+    for name, newest in GROUP_VERSIONS.items():
+        if name in f:
+            version = _attr_int(f[name], "schema_version", f"{path}: /{name}")
+            if not 1 <= version <= newest:
+                raise ValueError(f"{path}: /{name} schema_version {version} is not supported (this facedisk "
+                                 f"reads 1..{newest}); rebuild the bundle with 'facedisk build'")
+
+
+def _load_bundle(path) -> Bundle:
     import h5py
 
     path = Path(path)
@@ -295,19 +447,19 @@ def load_bundle(path) -> Bundle:
     except OSError as exc:
         raise ValueError(f"{path}: not an HDF5 file ({exc})") from None
     with f:
-        if f.attrs.get("format") != FORMAT:
-            raise ValueError(f"{path}: not a facedisk bundle (format attribute {f.attrs.get('format')!r})")
-        version = int(f.attrs.get("schema_version", -1))
+        fmt = f.attrs.get("format")
+        if not isinstance(fmt, (str, bytes)) or (fmt.decode("utf-8", "replace") if isinstance(fmt, bytes)
+                                                 else fmt) != FORMAT:
+            raise ValueError(f"{path}: not a facedisk bundle (format attribute {fmt!r:.60})")
+        version = _attr_int(f, "schema_version", str(path))
         if not 1 <= version <= SCHEMA_VERSION:
             raise ValueError(f"{path}: bundle schema_version {version} is not supported (this facedisk reads 1.."
                              f"{SCHEMA_VERSION}); rebuild it with 'facedisk build'")
         if "disk" not in f:
             raise ValueError(f"{path}: missing group /disk")
+        _check_groups(f, path)
         g = f["disk"]
-        try:
-            attrs = json.loads(g.attrs["attributes"])
-        except (KeyError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{path}: /disk has no readable 'attributes' ({exc})") from None
+        attrs = _attr_json(g, "attributes", f"{path}: /disk")
         arrays = {}
         for name in ControlDisk._ARRAYS:
             if name not in g:
@@ -317,10 +469,7 @@ def load_bundle(path) -> Bundle:
                 raise ValueError(f"{path}: /disk/{name} is not a numeric array (dtype {getattr(ds, 'dtype', None)})")
             arrays[name] = ds[()]
         disk = ControlDisk.from_arrays(arrays, attrs, source=f"{path}: /disk")
-        try:
-            metadata = json.loads(f["metadata"].attrs["json"]) if "metadata" in f else {}
-        except (KeyError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{path}: /metadata has no readable 'json' ({exc})") from None
+        metadata = _attr_json(f["metadata"], "json", f"{path}: /metadata") if "metadata" in f else {}
         model = None
         if "appearance_model" in f:
             from ._aam import AppearanceModel
@@ -332,8 +481,57 @@ def load_bundle(path) -> Bundle:
             if int(model.n_params) != disk.n_params:
                 raise ValueError(f"{path}: the appearance model has {model.n_params} parameters, the disk "
                                  f"{disk.n_params}")
+        labels = _read_labels(f, path, disk)
+        avatars = load_avatars(f, disk, source=str(path))
     try:  # the TPS is rebuilt here, so that a broken mapping fails at load, not at first use
         disk.cm2
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise ValueError(f"{path}: /disk/cm2_* cannot be rebuilt into a thin-plate spline: {exc}") from None
-    return Bundle(disk=disk, model=model, metadata=metadata, path=path)
+    return Bundle(disk=disk, model=model, metadata=metadata, path=path, labels=labels, avatars=avatars)
+
+
+def _read_labels(f, path: Path, disk: ControlDisk):
+    """The ``/labels`` group (absent in older bundles: ``None``), checked against the disk."""
+    if "labels" not in f:
+        return None
+    labels = EmotionLabels.read(f["labels"], source=f"{path}: /labels")
+    return labels.check(n_directions=disk.n_directions, n_keys=len(disk.key_indices), source=f"{path}: /labels")
+
+
+def save_labels(path, labels: EmotionLabels) -> Path:
+    """Replace the ``/labels`` group of the bundle at ``path``, leaving every other group's data as it is.
+
+    The file is copied beside itself, the copy's ``/labels`` rewritten, and the copy renamed
+    into place: an interruption leaves the old bundle whole.
+
+    Parameters
+    ----------
+    path : str or Path
+        An existing bundle (:func:`load_bundle` must read it).
+    labels : EmotionLabels
+        Empty: the group is removed.
+
+    Returns
+    -------
+    path : Path
+    """
+    import shutil
+
+    import h5py
+
+    bundle = load_bundle(path)
+    labels.check(n_directions=bundle.disk.n_directions, n_keys=len(bundle.disk.key_indices), source="labels")
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        shutil.copy2(path, tmp)
+        with h5py.File(tmp, "r+") as f:
+            if "labels" in f:
+                del f["labels"]
+            if labels:
+                labels.write(f.create_group("labels"))
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path

@@ -20,8 +20,11 @@ The fitter is person-specific and built for tracking speed:
 * a pyramid of levels (coarse to fine), each with its own reference frame sized to the face at
   that image scale, and an optional ring of pixels just outside the face outline so that the
   contrast of the face against the background pins the outline points;
-* an optional robust (Huber) reweighting at the finest level and an optional simultaneous
-  (appearance-aware) refinement;
+* an optional robust (Huber) reweighting at the finest level, and an occlusion-robust fit at every
+  level (``robust="all"``: the appearance fitted by reweighted least squares with Cauchy weights of
+  each pixel's local error energy, so a hand is neither projected onto the modes nor spread over the
+  other pixels); per-point confidences (the pixel weights around each mesh vertex);
+* weighted training samples (``weights=``: e.g. tracked frames added below a person's);
 * the options and their defaults (those of tracking): :class:`FitterOptions`.
 
 The fitter is trained from images and landmarks, not from an :class:`model.AppearanceModel`: its
@@ -141,6 +144,13 @@ class FitResult:
     shape_distance : float
         Mahalanobis norm of the shape parameters (``sqrt(sum((p / sigma)**2))``); large values mean a
         shape outside the model's bounds.
+    point_confidence : (P,) ndarray
+        Per point, in ``[0, 1]``: the mean robust (Huber) weight of the finest level's pixels around it
+        (1: its texture is what the model expects; low: something the model cannot explain covers it,
+        e.g. an occluder).
+    inlier_residual : float
+        Of a fit with ``robust="all"``: the residual over the inlier pixels (their robust weights); NaN
+        otherwise.
     """
 
     shape: np.ndarray
@@ -150,6 +160,8 @@ class FitResult:
     n_iter: int
     converged: bool
     shape_distance: float
+    point_confidence: np.ndarray = None
+    inlier_residual: float = float("nan")
 
 
 def _to_grey_float(image, name="image") -> np.ndarray:
@@ -222,7 +234,7 @@ class _Level:
 
     _GEOMETRY = ("frame", "s0", "scale", "n_points", "B", "B_ext", "n_pixels", "u", "_ext", "_grid")
 
-    def __init__(self, images, shapes, *, octave, detail, s0_unit, triangles, options, geometry=None):
+    def __init__(self, images, shapes, *, octave, detail, s0_unit, triangles, options, geometry=None, weights=None):
         self.octave = int(octave)
         f = 2.0 ** -self.octave
         shapes = shapes * f  # image coordinates at this pyramid octave
@@ -232,6 +244,8 @@ class _Level:
         else:
             self._build_geometry(shapes, detail=detail, s0_unit=s0_unit, triangles=triangles, ring=options.ring)
         tex = self._training_textures(images, shapes)
+        if weights is not None:  # weighted samples: each one's deviation from the weighted mean scaled
+            shapes, tex = self._weighted(shapes, tex, np.asarray(weights, np.float64))
         self._build_models(shapes, tex, n_shape=options.n_shape, n_appearance=options.n_appearance)
         grad = self._template_gradient(tex.mean(axis=0), options.gradient_sigma)
         self._precompute_update(grad)
@@ -296,6 +310,19 @@ class _Level:
             tex[i] = cv2.remap(img, pts[:, 0:1], pts[:, 1:2], cv2.INTER_LINEAR,
                                borderMode=cv2.BORDER_REPLICATE)[:, 0]
         return tex
+
+    def _weighted(self, shapes, tex, weights):
+        """Shapes (aligned onto the level's mean) and textures whose deviations from their weighted
+        means are scaled by ``sqrt(w / mean(w))``: the PCA of these is the weighted PCA."""
+        from ._aam import _aligned
+
+        g = np.sqrt(weights / weights.mean())[:, None]
+        ref = self.s0 / np.linalg.norm(self.s0)
+        flat = _aligned(shapes, ref)[0].reshape(len(shapes), -1)
+        flat = ref.ravel() + g * (flat - ref.ravel())
+        t = tex.astype(np.float64)
+        mean = np.average(t, axis=0, weights=weights)
+        return flat.reshape(shapes.shape), (mean + g * (t - mean)).astype(np.float32)
 
     def _build_models(self, shapes, tex, *, n_shape, n_appearance):
         """The level's :class:`ShapeModel` and :class:`TextureModel`, and what the fit reads of them."""
@@ -420,18 +447,119 @@ class _Level:
         r2 = float(t @ t) - float(proj @ proj)
         return max(r2, 0.0) / cc
 
-    def fit(self, img, shape, *, max_iter, tol, clamp, robust):
+    def errors(self, tex):
+        """The texture's error ``(M,)`` float64 orthogonal to the appearance subspace."""
+        e = tex.astype(np.float64)
+        return e - self.U @ (self.U.T @ e)
+
+    @staticmethod
+    def huber_weights(e, k=1.5):
+        """Huber weights ``(M,)`` of errors ``e`` at ``k`` robust standard deviations (MAD)."""
+        a = np.abs(e)
+        sd = 1.4826 * float(np.median(a)) + 1e-6
+        return np.minimum(1.0, k * sd / np.maximum(a, 1e-12))
+
+    @staticmethod
+    def cauchy_weights(e, k=2.385, sd=None):
+        """Cauchy weights ``(M,)`` of errors ``e`` at ``k`` standard deviations ``sd`` (default: from the
+        lower quartile of ``|e|``, right with up to 3/4 outliers): an outlier's weight falls as the square
+        of its error (an occluder hardly counts)."""
+        if sd is None:
+            sd = float(np.quantile(np.abs(e), 0.25)) / 0.3186
+        return 1.0 / (1.0 + (e / (k * (sd + 1e-6))) ** 2)
+
+    def _neighbourhood(self):
+        """``(M, M)`` sparse mean over each fitted pixel's 5 x 5 neighbours in the reference frame."""
+        if not hasattr(self, "_nbr"):
+            u = np.round(self.u).astype(np.int64)
+            u -= u.min(axis=0)
+            W = int(u[:, 0].max()) + 1
+            lin = u[:, 1] * W + u[:, 0]
+            order = np.argsort(lin)
+            rows, cols = [], []
+            for dy in range(-2, 3):
+                for dx in range(-2, 3):
+                    q = lin + dy * W + dx
+                    j = np.searchsorted(lin[order], q)
+                    j = np.minimum(j, len(lin) - 1)
+                    hit = lin[order][j] == q
+                    rows.append(np.flatnonzero(hit))
+                    cols.append(order[j[hit]])
+            r, c = np.concatenate(rows), np.concatenate(cols)
+            A = scipy.sparse.csr_matrix((np.ones(len(r)), (r, c)), shape=(self.n_pixels, self.n_pixels))
+            self._nbr = scipy.sparse.diags(1.0 / np.asarray(A.sum(axis=1)).ravel()) @ A
+        return self._nbr
+
+    def occlusion_weights(self, e, *, sd=None, k=2.385):
+        """Cauchy weights ``(M,)`` of the errors' local RMS (5 x 5 neighbourhoods): an occluder is a
+        blob of large errors, so its pixels are rejected together where single noisy pixels are not.
+        ``sd``: the error of a clean fit (default: from the errors themselves)."""
+        local = np.sqrt(self._neighbourhood() @ (e * e))
+        return self.cauchy_weights(local, k=k, sd=sd)
+
+    def robust_errors(self, tex, *, clean=None, weights=None, n_iter=2):
+        """Errors and weights ``(M,)``: the appearance fitted by reweighted least squares, so an
+        occluder is neither projected onto the modes nor spread over the other pixels
+        (:meth:`occlusion_weights`).
+
+        ``clean``: the residual of a clean fit of this face (the inliers' error scale: ``sqrt(clean)``
+        times the texture's standard deviation). ``weights``: a previous iteration's, to start from
+        (one reweighting then).
+        """
+        t = tex.astype(np.float64)
+        sd = None if clean is None else float(np.sqrt(max(clean, 1e-6)) * t.std())
+        U = self.U
+        if weights is None:
+            w = self.occlusion_weights(t - U @ (U.T @ t), sd=sd)
+        else:
+            w, n_iter = weights, 1
+        for _ in range(int(n_iter)):
+            Uw = U * w[:, None]
+            e = t - U @ np.linalg.solve(Uw.T @ U + 1e-9 * np.eye(U.shape[1]), Uw.T @ t)
+            w = self.occlusion_weights(e, sd=sd)
+        return e, w
+
+    def inlier_residual(self, tex, e, w):
+        """:meth:`residual` over the inlier pixels: errors ``e`` and weights ``w`` of :meth:`robust_errors`."""
+        t = tex.astype(np.float64)
+        c = t - np.average(t, weights=w)
+        cc = float(w @ (c * c))
+        if cc < (0.25 * self._a0_std) ** 2 * float(w.sum()):
+            return 1.0
+        return float(w @ (e * e)) / cc
+
+    def point_confidence(self, tex, weights=None):
+        """Per mesh vertex ``(P,)`` in ``[0, 1]``: the mean pixel weight around it.
+
+        ``weights``: a robust fit's (:meth:`robust_errors`); otherwise the Cauchy weights of the plain
+        errors' local energy at the scale of their RMS (cheap: no median).
+        """
+        if not hasattr(self, "_Bt"):
+            self._Bt = self.B.T.tocsr()
+            self._Bt_sum = np.maximum(np.asarray(self._Bt.sum(axis=1)).ravel(), 1e-12)
+        if weights is not None:
+            return (self._Bt @ weights) / self._Bt_sum
+        e2 = self.errors(tex) ** 2
+        local = (self._Bt @ e2) / self._Bt_sum  # mean squared error around each vertex
+        k2 = 2.385 ** 2 * float(e2.mean()) + 1e-12
+        return np.minimum(1.0, (1.0 + float(e2.mean()) / k2) / (1.0 + local / k2))  # 1 at the mean error
+
+    def fit(self, img, shape, *, max_iter, tol, clamp, robust, clean=None):
+        """Lucas-Kanade iterations at this level; returns (shape, A, t, p, n_iter, converged, texture,
+        robust weights or None)."""
         A, t, p = self.project(shape)
         n = 0
         converged = False
         lim = clamp * self.sigma
+        w = None
         for n in range(1, max_iter + 1):
             tex = self.sample(img, A, t, p)
             if robust:
-                e = tex.astype(np.float64)
-                e = e - self.U @ (self.U.T @ e)
-                sd = 1.4826 * np.median(np.abs(e)) + 1e-6
-                w = np.minimum(1.0, 1.5 * sd / np.maximum(np.abs(e), 1e-12))
+                if robust == "all":  # robust appearance, occluder weights carried over the iterations
+                    e, w = self.robust_errors(tex, clean=clean, weights=w)
+                else:
+                    e = self.errors(tex)
+                    w = self.huber_weights(e)
                 SDw = self.SD * w[:, None]
                 dpq = np.linalg.solve(self.SD.T @ SDw, SDw.T @ e)
             else:
@@ -454,7 +582,7 @@ class _Level:
             if step < tol:
                 converged = True
                 break
-        return self.shape_ref(p) @ A.T + t, A, t, p, n, converged, tex
+        return self.shape_ref(p) @ A.T + t, A, t, p, n, converged, tex, (w if robust == "all" else None)
 
 
 class AAMFitter:
@@ -485,7 +613,7 @@ class AAMFitter:
 
     @classmethod
     def from_estimate(cls, images, landmarks, *, options: FitterOptions | None = None, triangles=None,
-                      like: "AAMFitter | None" = None, **changes) -> "AAMFitter":
+                      like: "AAMFitter | None" = None, weights=None, **changes) -> "AAMFitter":
         """Train the fitter from annotated images.
 
         Parameters
@@ -502,6 +630,9 @@ class AAMFitter:
             Reuse this fitter's mean shape, triangulation and per-level reference frames and warp
             tables (same levels): models of the same face from other frames, e.g. the held-out folds
             of a calibration.
+        weights : (N,) array_like, optional
+            Positive weight of each training image in the shape and appearance models (default: all
+            alike), e.g. frames a tracker added below a person's.
         **changes
             Options changed from ``options`` (the fields of :class:`FitterOptions`: ``levels``,
             ``n_shape``, ``n_appearance``, ``ring``, ``blur``, ``gradient_sigma``, ``max_iter``,
@@ -522,6 +653,11 @@ class AAMFitter:
         if L.shape[0] < 2:
             raise ValueError(f"landmarks: expected at least 2 annotated images, got {L.shape[0]}")
         opts = (FitterOptions() if options is None else options).replace(**changes)
+        if weights is not None:
+            weights = np.asarray(weights, np.float64)
+            if weights.shape != (L.shape[0],) or not np.all(np.isfinite(weights) & (weights > 0)):
+                raise ValueError(f"weights: expected {L.shape[0]} positive weights (one per image), got "
+                                 f"shape {weights.shape}")
         if like is not None:
             s0_unit, tris = like.mean_shape, like.triangles
         else:
@@ -531,7 +667,7 @@ class AAMFitter:
         pyrs = [_pyramid(_to_grey_float(im, "images"), n_oct, opts.blur) for im in imgs]
         built = [
             _Level([p[o] for p in pyrs], L, octave=o, detail=d, s0_unit=s0_unit, triangles=tris, options=opts,
-                   geometry=None if like is None else like.levels[i])
+                   geometry=None if like is None else like.levels[i], weights=weights)
             for i, (o, d) in enumerate(opts.levels)
         ]
         return cls(built, mean_shape=s0_unit, triangles=tris, options=opts)
@@ -579,8 +715,27 @@ class AAMFitter:
                 ox, oy = x0, y0
         return _Pyramid(_pyramid(_to_grey_float(img), self.n_octaves, self.options.blur), (ox, oy))
 
+    def inlier_residual(self, shape, *, pyramid, clean_residual=None) -> float:
+        """The residual over the inlier pixels (as a ``robust="all"`` fit measures it) of ``shape`` as it
+        is, at the finest level: to compare a plain fit with a robust one on the same terms.
+
+        Parameters
+        ----------
+        shape : (P, 2) array_like
+        pyramid : _Pyramid
+            The result of :meth:`prepare` for the image.
+        clean_residual : float, optional
+            See :meth:`__call__`.
+        """
+        lv = self.levels[-1]
+        f = 2.0 ** lv.octave
+        A, t, p = lv.project((np.asarray(shape, np.float64) - pyramid.offset) / f)
+        tex = lv.sample(pyramid[lv.octave], A, t, p)
+        e, w = lv.robust_errors(tex, clean=clean_residual)
+        return lv.inlier_residual(tex, e, w)
+
     def __call__(self, image, initial_shape, *, max_iter=None, start_level=0, pyramid=None,
-                 robust=None) -> FitResult:
+                 robust=None, clean_residual=None) -> FitResult:
         """Fit the model to ``image`` starting from ``initial_shape``.
 
         Parameters
@@ -595,8 +750,14 @@ class AAMFitter:
             Skip the first (coarsest) levels, e.g. when tracking from a close start.
         pyramid : list of arrays, optional
             The result of :meth:`prepare` for this image.
-        robust : bool, optional
-            Huber-reweighted residual at the finest level (default: the trained option).
+        robust : bool or "all", optional
+            Huber-reweighted residual at the finest level (default: the trained option); ``"all"``: at
+            every level fitted, the appearance itself fitted robustly (Cauchy weights), the
+            ``point_confidence`` and ``inlier_residual`` of those weights (an occluder then drags none
+            of the levels).
+        clean_residual : float, optional
+            With ``robust="all"``: the residual of a clean fit of this face (a tracker's recent median),
+            the scale that tells an occluder's errors from the inliers' (default: from each texture).
 
         Returns
         -------
@@ -611,6 +772,7 @@ class AAMFitter:
         off = getattr(pyr, "offset", np.zeros(2))
         s = s - off
         o = self.options
+        robust_all = isinstance(robust, str) and robust == "all"
         robust_fine = o.robust if robust is None else bool(robust)
         caps = o.max_iter if max_iter is None else list(max_iter)
         n_total = 0
@@ -620,15 +782,22 @@ class AAMFitter:
         for li in range(int(start_level), len(self.levels)):
             lv = self.levels[li]
             f = 2.0 ** lv.octave
-            shape_l, A, t, p, n, converged, tex = lv.fit(pyr[lv.octave], s / f, max_iter=caps[li], tol=o.tol,
-                                                         clamp=o.clamp, robust=robust_fine and li == last)
+            shape_l, A, t, p, n, converged, tex, w = lv.fit(pyr[lv.octave], s / f, max_iter=caps[li], tol=o.tol,
+                                                         clamp=o.clamp, clean=clean_residual,
+                                                         robust="all" if robust_all else robust_fine and li == last)
             s = shape_l * f
             n_total += n
         lv = self.levels[last]
         f = 2.0 ** lv.octave
         res = lv.residual(tex)  # of the last iteration's texture (the final update is below tol)
+        inlier = float("nan")
+        if robust_all:
+            e, w = lv.robust_errors(tex, clean=clean_residual, weights=w)
+            inlier = lv.inlier_residual(tex, e, w)
         s = s + off
         pose = np.concatenate([A * (lv.scale * f), (t * f + off)[:, None]], axis=1)
         sp = p / lv.sigma
         return FitResult(shape=s, params=sp, pose=pose, residual=res, n_iter=n_total, converged=bool(converged),
-                         shape_distance=float(np.sqrt(sp @ sp)))
+                         shape_distance=float(np.sqrt(sp @ sp)),
+                         point_confidence=lv.point_confidence(tex, w if robust_all else None),
+                         inlier_residual=inlier)

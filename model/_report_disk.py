@@ -224,6 +224,20 @@ def default_path(disk: ControlDisk) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- figures
+#: Points a scatter plot draws at most (more do not show on a figure; a large database is subsampled evenly).
+PLOT_MAX_POINTS = 6000
+
+
+def _shown(n: int, limit: int = PLOT_MAX_POINTS) -> np.ndarray:
+    """Rows ``(M,)`` of ``n`` samples a scatter plot draws: all of them, or ``limit`` spread evenly."""
+    return np.arange(n) if n <= limit else np.unique(np.linspace(0, n - 1, limit).round().astype(np.int64))
+
+
+def _drawn(n: int, shown: int, what: str) -> str:
+    """``"N what"``, or ``"N what, M drawn evenly"`` when a plot subsamples them."""
+    return f"{n} {what}" + (f", {shown} drawn evenly" if shown < n else "")
+
+
 def _sample_colors(disk, labels, label_names):
     if labels is not None:
         labels = np.asarray(labels)
@@ -241,6 +255,8 @@ def fig_space(disk: ControlDisk, *, labels=None, label_names=None):
     fig = Figure(figsize=(11, 5), layout="constrained")
     P = disk.params[:, :3] if disk.n_params >= 3 else np.pad(disk.params, ((0, 0), (0, 3 - disk.n_params)))
     c, clabel = _sample_colors(disk, labels, label_names)
+    rows, n = _shown(len(P)), len(P)
+    P, c = P[rows], c[rows]
     n0 = disk.neutral[:3]
     for i, (elev, azim) in enumerate(((25, -60), (10, 30))):
         ax = fig.add_subplot(1, 2, i + 1, projection="3d")
@@ -260,7 +276,8 @@ def fig_space(disk: ControlDisk, *, labels=None, label_names=None):
         cols = _colors(len(label_names) + 1)
         fig.legend([Line2D([], [], ls="", marker="o", color=cols[i]) for i in range(len(label_names))],
                    label_names, loc="lower center", ncol=min(len(label_names), 8))
-    fig.suptitle("Figure 3: database samples in the first three appearance dimensions")
+    fig.suptitle(f"Figure 3: database samples in the first three appearance dimensions "
+                 f"({_drawn(n, len(rows), 'samples')})")
     return fig
 
 
@@ -270,7 +287,8 @@ def fig_hull(disk: ControlDisk):
 
     fig = Figure(figsize=(11, 5), layout="constrained")
     P = disk.params[:, :3]
-    H = P[disk.hull_indices]
+    H = P[disk.hull_indices[_shown(len(disk.hull_indices))]]
+    P = P[_shown(len(P))]
     E = disk.extremes[:, :3]
     n0 = disk.neutral[:3]
     cols = _colors(disk.n_directions)
@@ -278,7 +296,7 @@ def fig_hull(disk: ControlDisk):
         ax = fig.add_subplot(1, 2, i + 1, projection="3d")
         ax.scatter(P[:, 0], P[:, 1], P[:, 2], c="0.8", s=2, alpha=0.4, depthshade=False)
         if i == 0:
-            ax.scatter(H[:, 0], H[:, 1], H[:, 2], c="k", s=8, depthshade=False, label=f"{len(H)} hull samples")
+            ax.scatter(H[:, 0], H[:, 1], H[:, 2], c="k", s=8, depthshade=False, label=_drawn(len(disk.hull_indices), len(H), "hull samples"))
             ax.legend(loc="upper left")
         else:
             for j, e in enumerate(E):

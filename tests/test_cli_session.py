@@ -105,7 +105,7 @@ def test_talking_face_folder_with_fgnet_scheme(shared_data, tmp_path, capsys):
 
 def test_scheme_option_on_import_sets_an_empty_session(tmp_path, shared_data):
     video = tmp_path / "clip.mp4"
-    make_video(video, n=5)
+    make_video(video, n=5, size=(360, 288))  # the points of a 720x576 video lie within a frame of it
     sess = tmp_path / "s.h5"
     assert main(["import", str(video), str(sess)]) == 0
     d = tmp_path / "pts"
@@ -254,7 +254,7 @@ def test_landmarks_import_ljson_and_csv(tmp_path, shared_data):
     from facedisk.capture import read_ljson, write_csv
 
     video = tmp_path / "clip.mp4"
-    make_video(video, n=8)
+    make_video(video, n=8, size=(256, 256))  # lenna's points (a 512x512 image) lie within a frame of it
     sess = tmp_path / "s.h5"
     assert main(["import", str(video), str(sess)]) == 0
     d = tmp_path / "lj"

@@ -87,6 +87,8 @@ DRIVER = textwrap.dedent(r"""
             os.close(r)
             try:
                 child(it, w, planted)
+            except BaseException as e:  # reported to the parent: a child must die by the signal
+                os.write(w, (json.dumps({"error": repr(e)}) + "\n").encode())
             finally:
                 os._exit(0)
         os.close(w)
@@ -135,7 +137,7 @@ def _check(snapdirs):
     n_acked = 0
     for d in snapdirs:
         log = json.loads((d / "log.json").read_text())
-        assert log["signal"] == 9, f"{d.name}: the child was not killed"
+        assert log["signal"] == 9, f"{d.name}: the child was not killed: {log['lines'][-3:]}"
         kinds[log["planted"] or "random"] += 1
         msgs = [json.loads(ln) for ln in log["lines"]]
         inflight = []

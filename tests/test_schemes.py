@@ -12,8 +12,8 @@ from facedisk.capture import LandmarkScheme, available_schemes, get_scheme, read
 
 
 def test_builtins():
-    assert available_schemes() == ["fgnet68", "ibug68", "imm58"]
-    for name, n in [("ibug68", 68), ("fgnet68", 68), ("imm58", 58)]:
+    assert available_schemes() == ["fgnet68", "ibug68", "imm58", "toon43"]
+    for name, n in [("ibug68", 68), ("fgnet68", 68), ("imm58", 58), ("toon43", 43)]:
         s = get_scheme(name)
         assert s.n_points == n and s.name == name
         covered = sorted(i for g in s.groups.values() for i in g)

@@ -257,7 +257,7 @@ def test_failed_journal_write_is_rolled_back(tmp_path, session, monkeypatch):
             raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(cs, "_crash_hook", fail)
-    with pytest.raises(OSError, match="No space left"):
+    with pytest.raises(OSError, match="(?i)no space left"):
         s.set_landmarks(2, _pts(2), status=Status.MANUAL, source="u")
     assert s.status[2] == Status.NONE  # not acknowledged, not applied
     monkeypatch.setattr(cs, "_crash_hook", None)

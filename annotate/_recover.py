@@ -1,0 +1,213 @@
+"""Recovering the tracker's lost runs, and growing its coverage from its own confident frames.
+
+* :func:`recover_runs`: a run of frames the tracker lost (failed in both directions) is
+  re-initialised from several hypotheses at the middle of the run (where the two runs from its ends
+  would meet): the shapes of the nearest confident frames before and after it, the training shapes
+  whose frames look most like this one (:class:`AppearanceLibrary`), the face detector's boxes and the
+  tracker's own grid of starts; the best-fitting start is kept if it passes the failure tests, and
+  the run is tracked again from it in both directions, each frame keeping the more confident result;
+* :func:`grow_training`: the confidently tracked frames that extend the training set's coverage
+  (their texture the least like the training frames') to add to the model, weighted below a person's.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import cv2
+import numpy as np
+
+__all__ = ["AppearanceLibrary", "recover_runs", "grow_training"]
+
+
+def _box(shape, grow=1.2):
+    """``(x0, y0, side)`` of the square box around ``shape`` grown by ``grow``."""
+    lo, hi = shape.min(axis=0), shape.max(axis=0)
+    side = float((hi - lo).max()) * grow
+    c = (lo + hi) / 2
+    return c[0] - side / 2, c[1] - side / 2, max(side, 4.0)
+
+
+def _patch(grey, box, size):
+    """The box's content resized to ``size x size``, zero mean and unit norm (a feature row)."""
+    x0, y0, side = box
+    f = size / side
+    m = np.array([[f, 0, -x0 * f], [0, f, -y0 * f]], np.float32)
+    p = cv2.warpAffine(np.asarray(grey), m, (size, size), flags=cv2.INTER_AREA,
+                       borderMode=cv2.BORDER_REPLICATE).astype(np.float32).ravel()
+    p -= p.mean()
+    return p / max(float(np.linalg.norm(p)), 1e-6)
+
+
+class AppearanceLibrary:
+    """The training frames' face patches, to find the training shapes a new frame looks most like.
+
+    Parameters
+    ----------
+    images : sequence of (H, W) uint8
+        Grey training frames.
+    shapes : (N, P, 2) array_like
+        Their landmarks.
+    size : int
+        Side of the patches compared.
+    """
+
+    def __init__(self, images, shapes, *, size=24):
+        self.size = int(size)
+        self.shapes = np.asarray(shapes, np.float64)
+        boxes = [_box(s) for s in self.shapes]
+        self.features = np.stack([_patch(im, b, self.size) for im, b in zip(images, boxes)])
+        # each shape in its box's unit coordinates
+        self.unit = np.stack([(s - (b[0], b[1])) / b[2] for s, b in zip(self.shapes, boxes)])
+
+    def __len__(self):
+        return len(self.shapes)
+
+    def hypotheses(self, grey, near, *, k=3):
+        """The ``k`` training shapes most like ``grey`` in the box of ``near``, placed in that box.
+
+        Parameters
+        ----------
+        grey : (H, W) uint8
+        near : (P, 2) array_like
+            A shape close to where the face is (the last confident frame's).
+        k : int
+
+        Returns
+        -------
+        list of (P, 2) ndarray
+        """
+        box = _box(np.asarray(near, np.float64))
+        sim = self.features @ _patch(grey, box, self.size)
+        return [self.unit[i] * box[2] + (box[0], box[1]) for i in np.argsort(-sim)[:int(k)]]
+
+
+def _runs(mask):
+    d = np.diff(np.concatenate([[0], np.asarray(mask, np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
+
+
+def _probe(tracker, frames, frame, hypotheses, near, reference):
+    """The best fit at ``frame`` from the hypotheses (and the tracker's own starts), or None if it fails."""
+    grey = frames.one(frame)
+    extra = list(hypotheses)
+    if getattr(tracker, "library", None) is not None:
+        extra += tracker.library.hypotheses(grey, near)
+    r = tracker.reinitialise(grey, near, extra=extra)
+    if r is None or tracker._failed(r, reference, None):
+        return None
+    return r
+
+
+def recover_runs(tracker, frames, idx, out, *, max_probes=6):
+    """Recover the failed runs of one tracked unit.
+
+    Parameters
+    ----------
+    tracker : Tracker
+    frames : _Frames
+        The video (``one(k)``, ``range(lo, hi)``).
+    idx : (n,) ndarray of int
+        The unit's frames, consecutive, in run order (ascending or descending).
+    out : list
+        ``[shapes, residual, distance, failed, reinit, point confidence]`` of those frames.
+    max_probes : int
+        At most this many re-initialisations over the unit.
+
+    Returns
+    -------
+    list
+        ``out`` with the recovered frames replaced.
+    """
+    S, R, D, F, I, PC = [np.array(a, copy=True) for a in out]
+    if not F.any() or (F.all() and len(F) < 3):
+        return [S, R, D, F, I, PC]
+    order = np.argsort(idx)  # positions in frame order
+    reference = deque(R[~F][-25:], maxlen=25) if (~F).any() else deque(maxlen=25)
+    probed = set()
+    for _ in range(int(max_probes)):
+        runs = [(a, b) for a, b in _runs(F[order]) if (a + b) // 2 not in probed]
+        if not runs:
+            break
+        a, b = max(runs, key=lambda r: r[1] - r[0])  # the longest first
+        m = (a + b) // 2
+        probed.add(m)
+        near = [S[order[j]] for j in (a - 1, b) if 0 <= j < len(order) and not F[order[j]]]
+        start = near[0] if near else S[order[m]]
+        r = _probe(tracker, frames, int(idx[order[m]]), near, start, reference)
+        if r is None:
+            continue
+        _retrack(tracker, frames, idx, order, (a, m, b), r, [S, R, D, F, I, PC])
+    return [S, R, D, F, I, PC]
+
+
+def _retrack(tracker, frames, idx, order, span, r, arrays):
+    """Track from the recovered fit ``r`` at position ``m`` to both ends of the run ``a .. b - 1``."""
+    a, m, b = span
+    S, R, D, F, I, PC = arrays
+    f_m = int(idx[order[m]])
+    new = {f_m: (r.shape, r.residual, r.shape_distance, False, True, r.point_confidence)}
+    lo, hi = int(idx[order[a]]), int(idx[order[b - 1]])
+    if hi > f_m:
+        fwd = tracker.run(frames.range(f_m + 1, hi + 1), r.shape, with_points=True)
+        new.update(zip(range(f_m + 1, hi + 1), zip(*fwd)))
+    if lo < f_m:
+        bwd = tracker.run(reversed(frames.range(lo, f_m)), r.shape, with_points=True)
+        new.update(zip(range(f_m - 1, lo - 1, -1), zip(*bwd)))
+    pos = {int(f): j for j, f in enumerate(idx)}
+    for k, (s, res, dist, failed, _, pc) in new.items():
+        j = pos[k]
+        old_conf = 0.0 if F[j] else float(tracker.confidence(R[j], D[j]))
+        if failed or float(tracker.confidence(res, dist)) <= old_conf:
+            continue
+        S[j], R[j], D[j], F[j], I[j], PC[j] = s, res, dist, False, True, pc
+
+
+def grow_training(result, frames, anchors, *, n=20, min_confidence=0.9, min_gap=10, weight=0.5):
+    """Confident tracked frames that extend the training set's coverage, to add as training data.
+
+    Candidates are tracked frames (not failed, not annotated) of confidence at least
+    ``min_confidence``, at least ``min_gap`` frames from an annotated or already chosen frame; they are
+    taken greedily by how unlike the training frames their face patch is (farthest first).
+
+    Parameters
+    ----------
+    result : TrackResult
+    frames : _Frames
+    anchors : dict {int: (P, 2) ndarray}
+        The annotated frames (a person's).
+    n : int
+        At most this many frames.
+    min_confidence : float
+    min_gap : int
+    weight : float
+        The weight of a tracked frame relative to a person's (1), times its confidence.
+
+    Returns
+    -------
+    dict {int: ((P, 2) ndarray, float)}
+        ``{frame: (shape, weight)}``.
+    """
+    conf = np.nan_to_num(np.asarray(result.confidence, np.float64), nan=0.0)
+    ok = (conf >= min_confidence) & ~np.asarray(result.failed) & (np.asarray(result.direction) != 0)
+    cand = np.flatnonzero(ok)
+    taken = np.zeros(len(conf), bool)
+    taken[list(anchors)] = True
+    if not len(cand):
+        return {}
+    lib = AppearanceLibrary([frames.one(k) for k in sorted(anchors)], [anchors[k] for k in sorted(anchors)])
+    step = max(1, len(cand) // 400)  # a few hundred candidates are enough to cover the video
+    cand = cand[::step]
+    feats = np.stack([_patch(frames.one(k), _box(result.landmarks[k].astype(np.float64)), lib.size) for k in cand])
+    dist = 1.0 - (feats @ lib.features.T).max(axis=1)
+    out = {}
+    for _ in range(int(n)):
+        free = np.array([not taken[max(0, k - min_gap):k + min_gap + 1].any() for k in cand])
+        if not free.any():
+            break
+        j = int(np.argmax(np.where(free, dist, -np.inf)))
+        k = int(cand[j])
+        out[k] = (result.landmarks[k].astype(np.float64), float(weight * conf[k]))
+        taken[k] = True
+        dist = np.minimum(dist, 1.0 - feats @ feats[j])
+    return out

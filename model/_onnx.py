@@ -1,0 +1,765 @@
+"""The ONNX synthesizer: one graph from disk points to faces, for engines that run ONNX.
+
+:func:`export_onnx` writes one standard-opset graph (no custom operators) that does what
+``Face.synthesize`` does with numpy and OpenCV, for a batch of points at once:
+
+1. ``disk_xy`` ``[N, 2]`` -> projected on the unit disk -> the thin-plate spline (CM2 for the
+   actor, CM1 for an avatar; evaluated in float64) -> ``c`` ``[N, n_c]``;
+2. ``c`` -> ``landmarks`` ``[N, P, 2]`` (image pixels at the default pose) and the texture,
+   rounded to grey levels as the numpy path rounds it, laid out as the reference frame's image
+   (``texture`` ``[N, Hf, Wf, 3]`` uint8 RGB: what a host that rasterises the mesh itself draws);
+3. the piecewise-affine warp into the shape, in a ``Loop`` over the faces (one face's tensors stay in
+   the CPU's cache): the inverse map (image -> frame) is evaluated exactly on a coarse grid of image
+   points by walking the triangles (each step applies the inverse affine map of the triangle the
+   point is believed in, then reads the frame's triangle-id raster where it landed), interpolated to
+   every pixel by two matrix products (the map is continuous and affine inside triangles), and the
+   four texels around each pixel's frame point are read (``GatherElements``) and blended bilinearly;
+   pixels outside the face (a signed distance to its outline, read at the grid points and
+   interpolated alike) read black texels;
+4. ``image`` ``[N, S, S, 3]`` uint8 RGB (left out with ``image=False``: the light graph for hosts that
+   draw the mesh, :func:`write_mesh`, themselves).
+
+A non-finite ``disk_xy`` row gives a black image and NaN ``landmarks`` and ``c`` (the graph has no
+way to raise); :class:`OnnxSynthesizer` refuses such input with a ``ValueError`` before running.
+The metadata (``metadata_props``) names the bundle, its sha256, the face, the opset, the sizes and,
+when the bundle has labelled directions, its emotion sectors (JSON, key ``"sectors"``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+from ._disk import ControlDisk
+
+__all__ = ["OPSET", "OnnxFace", "OnnxSynthesizer", "bundle_metadata", "export_onnx", "onnx_graph", "write_mesh"]
+
+#: The ai.onnx opset of the exported graphs (GridSample needs 16; 17 runs on onnxruntime >= 1.12,
+#: onnxruntime-web, Unity Sentis and Unreal NNE).
+OPSET = 17
+#: Image pixels between the points of the coarse grid on which the inverse warp is evaluated exactly,
+#: and the fewest points per side (small images: the step shrinks).
+GRID_STEP = 4
+GRID_MIN_NODES = 65
+#: Steps of the triangle walk at each grid point: jumps by the frame's raster, then across edges.
+RASTER_STEPS = 2
+WALK_STEPS = 3
+#: Resolution (cells per frame pixel) of the frame's triangle-id raster the walk reads.
+RASTER_SCALE = 4
+#: Frame pixels of replicated border around the frame image (bilinear taps never leave it).
+PAD = 2
+#: A pixel is drawn when its frame point is at most this far (image pixels) outside the face: OpenCV's
+#: fillConvexPoly, which decides it in the numpy path, also fills the pixels its edges pass through (the
+#: value that matches its pixels best; it cannot match them all: see docs/onnx.md).
+MASK_OUTSET = 0.5
+
+
+# --------------------------------------------------------------------------- what a face needs
+@dataclass(frozen=True)
+class _FaceArrays:
+    """Everything the graph bakes in for one face, as arrays (float64 unless said)."""
+
+    name: str
+    tps_points: np.ndarray  # (K, 2)
+    tps_kernel: np.ndarray  # (K, n_c) weights of r^2 log r
+    tps_linear: np.ndarray  # (2, n_c) weights of x, y
+    tps_constant: np.ndarray  # (n_c,)
+    epsilon: float
+    shape0: np.ndarray  # (2P,) landmarks of c = 0, image pixels
+    shape_c: np.ndarray  # (n_c, 2P)
+    tex0: np.ndarray  # (C * Hp * Wp,) float32, frame image (padded, channel-first, RGB order)
+    tex_c: np.ndarray  # (n_c, C * Hp * Wp) float32
+    channels: int
+    frame: object  # ReferenceFrame
+    frame_scale: float  # image pixels per frame pixel
+    frame_offset: np.ndarray  # (2,) image = frame * scale + offset
+
+
+def _tps_of(face):
+    """The thin-plate spline (points, values, smoothing) behind ``face.mapping``."""
+    m = face.mapping
+    owner = getattr(m, "__self__", None)
+    if isinstance(owner, ControlDisk):
+        m = owner.cm2
+    if not all(hasattr(m, a) for a in ("points", "values", "smoothing")):
+        raise ValueError(f"face {face.name!r}: its disk mapping is not a thin-plate spline; ONNX export cannot "
+                         "express it")
+    return m
+
+
+def _tps_weights(tps):
+    """(points, kernel weights, linear weights, constant, epsilon) of the spline, as scipy evaluates it."""
+    from scipy.interpolate import RBFInterpolator
+
+    rbf = RBFInterpolator(tps.points, tps.values, kernel="thin_plate_spline", smoothing=tps.smoothing)
+    powers = np.asarray(rbf.powers)
+    if rbf.kernel != "thin_plate_spline" or rbf.neighbors is not None:
+        raise ValueError(f"the spline uses kernel {rbf.kernel!r} with neighbors={rbf.neighbors}; ONNX export "
+                         "expresses a global thin-plate spline only")
+    if powers.shape[0] > 3 or (powers.sum(axis=1) > 1).any():
+        raise ValueError(f"the spline's polynomial has degree {int(powers.sum(axis=1).max())}; ONNX export "
+                         "expresses degree 1 at most")
+    K = len(rbf.y)
+    coeffs = np.asarray(rbf._coeffs, np.float64)
+    linear = np.zeros((2, coeffs.shape[1]))
+    constant = np.zeros(coeffs.shape[1])
+    for row, p in zip(coeffs[K:], powers):  # monomials of (x - shift) / scale
+        if p.sum() == 0:
+            constant += row
+        else:
+            axis = int(np.argmax(p))
+            linear[axis] += row / rbf._scale[axis]
+            constant -= row * rbf._shift[axis] / rbf._scale[axis]
+    return np.asarray(rbf.y, np.float64), coeffs[:K], linear, constant, float(rbf.epsilon)
+
+
+def _padded_fill(frame) -> np.ndarray:
+    """Texture index (Hp * Wp,) of the nearest masked pixel for every pixel of the padded frame image."""
+    from scipy import ndimage
+
+    mask = np.pad(frame.mask, PAD)
+    lin = np.full(mask.shape, -1, np.int64)
+    ys, xs = np.nonzero(mask)
+    lin[ys, xs] = np.arange(len(ys))
+    _, (iy, ix) = ndimage.distance_transform_edt(~mask, return_indices=True)
+    return lin[iy, ix].ravel()
+
+
+def _face_arrays(face, size: int) -> _FaceArrays:
+    model = face.model
+    frame = model.frame
+    pose = model.default_pose((size, size))
+    if abs(pose[0, 1]) > 0 or abs(pose[1, 0]) > 0:
+        raise ValueError("the default pose rotates the face; ONNX export expects a scale and a shift")
+    s, off = float(pose[0, 0]), pose[:, 2]
+    points, kernel, linear, constant, eps = _tps_weights(_tps_of(face))
+    shape0 = (model._shape0.reshape(-1, 2) * s + off).ravel()
+    shape_c = model._shape_c * s
+    C = model.n_channels
+    fill = _padded_fill(frame)
+    order = [2, 1, 0] if C == 3 else [0]  # BGR (OpenCV's order) -> RGB
+    cols = (fill[None, :] * C + np.asarray(order)[:, None]).ravel()  # channel-first
+    tex0 = np.asarray(model._tex0_phot, np.float32)[cols]
+    tex_c = np.ascontiguousarray(np.asarray(model._tex_c_phot, np.float32)[:, cols])
+    return _FaceArrays(face.name, points, kernel, linear, constant, eps, shape0, shape_c, tex0, tex_c, C, frame, s,
+                       np.asarray(off, np.float64))
+
+
+# --------------------------------------------------------------------------- the frame's rasters
+def _triangle_raster(frame) -> np.ndarray:
+    """Triangle id (Hr, Wr) int64 at every raster cell of the padded frame; outside: the nearest triangle."""
+    from scipy import ndimage
+
+    from ._warp import _rasterise_exact
+
+    r = RASTER_SCALE
+    h, w = (frame.height + 2 * PAD) * r, (frame.width + 2 * PAD) * r
+    verts = (frame.shape + PAD) * r
+    index, _ = _rasterise_exact(verts, frame.triangles, h, w)
+    _, (iy, ix) = ndimage.distance_transform_edt(index < 0, return_indices=True)
+    return index[iy, ix].astype(np.int64)
+
+
+def _boundary_edges(triangles: np.ndarray) -> np.ndarray:
+    e = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
+    uniq, counts = np.unique(e, axis=0, return_counts=True)
+    return uniq[counts == 1]
+
+
+def _signed_distance(frame, scale: float) -> np.ndarray:
+    """Signed distance (Hp, Wp) float32 in image pixels to the face's outline, positive inside, plus MASK_OUTSET."""
+    from ._warp import _rasterise_exact
+
+    hp, wp = frame.height + 2 * PAD, frame.width + 2 * PAD
+    verts = frame.shape + PAD
+    inside = _rasterise_exact(verts, frame.triangles, hp, wp)[0] >= 0
+    ys, xs = np.mgrid[0:hp, 0:wp]
+    q = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float64)
+    edges = verts[_boundary_edges(frame.triangles)]  # (E, 2, 2)
+    a, d = edges[:, 0], edges[:, 1] - edges[:, 0]
+    t = np.clip(np.einsum("qed,ed->qe", q[:, None] - a[None], d) / np.maximum((d * d).sum(1), 1e-12), 0, 1)
+    dist = np.linalg.norm(q[:, None] - (a[None] + t[..., None] * d[None]), axis=2).min(axis=1).reshape(hp, wp)
+    return (np.where(inside, dist, -dist) * scale + MASK_OUTSET).astype(np.float32)
+
+
+def _interpolation_matrix(n_out: int, n_in: int) -> np.ndarray:
+    """(n_out, n_in) linear interpolation from n_in nodes spanning the same interval as n_out pixels."""
+    pos = np.linspace(0, n_in - 1, n_out)
+    lo = np.minimum(np.floor(pos).astype(int), n_in - 2)
+    f = pos - lo
+    B = np.zeros((n_out, n_in))
+    B[np.arange(n_out), lo] = 1 - f
+    B[np.arange(n_out), lo + 1] = f
+    return B
+
+
+# --------------------------------------------------------------------------- graph building
+class _Graph:
+    """Nodes and initializers of an ONNX graph, with generated names."""
+
+    def __init__(self, scope: str = ""):
+        self.nodes, self.initializers, self._n, self.scope = [], [], 0, scope
+
+    def _name(self, prefix: str) -> str:
+        self._n += 1
+        return f"{self.scope}{prefix}_{self._n}"
+
+    def const(self, value, dtype=np.float32) -> str:
+        from onnx import numpy_helper
+
+        name = self._name("k")
+        self.initializers.append(numpy_helper.from_array(np.asarray(value, dtype), name))
+        return name
+
+    def op(self, op_type: str, *inputs, outputs=None, n_out: int = 1, **attrs):
+        from onnx import helper
+
+        outs = list(outputs) if outputs else [self._name(op_type.lower()) for _ in range(n_out)]
+        self.nodes.append(helper.make_node(op_type, list(inputs), outs, **attrs))
+        return outs[0] if len(outs) == 1 else outs
+
+    def ints(self, *values) -> str:
+        return self.const(values, np.int64)
+
+
+def _stage_input(g: _Graph, xy: str):
+    """(points on the disk [N, 2], row is non-finite [N, 1] bool)."""
+    bad2 = g.op("IsNaN", g.op("Sub", xy, xy))  # NaN for NaN and +-inf
+    bad = g.op("Cast", g.op("ReduceMax", g.op("Cast", bad2, to=1), axes=[1], keepdims=1), to=9)
+    x0 = g.op("Where", bad2, g.const(0.0), xy)
+    r = g.op("Sqrt", g.op("ReduceSum", g.op("Mul", x0, x0), g.ints(1), keepdims=1))
+    return g.op("Div", x0, g.op("Max", r, g.const(1.0))), bad
+
+
+def _stage_tps(g: _Graph, xy: str, f: _FaceArrays) -> str:
+    """c [N, n_c] float32: the thin-plate spline in float64."""
+    x = g.op("Cast", xy, to=11)
+    diff = g.op("Sub", g.op("Unsqueeze", x, g.ints(1)), g.const(f.tps_points[None], np.float64))
+    r2 = g.op("Mul", g.op("ReduceSum", g.op("Mul", diff, diff), g.ints(2), keepdims=0),
+              g.const(f.epsilon**2, np.float64))
+    log = g.op("Log", g.op("Max", r2, g.const(1e-300, np.float64)))  # r^2 log r = r2 log(r2) / 2; 0 at r = 0
+    phi = g.op("Mul", g.op("Mul", r2, g.const(0.5, np.float64)), log)
+    c = g.op("Add", g.op("MatMul", phi, g.const(f.tps_kernel, np.float64)),
+             g.op("MatMul", x, g.const(f.tps_linear, np.float64)))
+    return g.op("Cast", g.op("Add", c, g.const(f.tps_constant, np.float64)), to=1)
+
+
+def _stage_texture(g: _Graph, c: str, f: _FaceArrays):
+    """(frame image [N, C, Hp, Wp] in grey levels, rounded as the numpy path rounds its texture)."""
+    hp, wp = f.frame.height + 2 * PAD, f.frame.width + 2 * PAD
+    t = g.op("Add", g.op("MatMul", c, g.const(f.tex_c)), g.const(f.tex0))
+    t = g.op("Floor", g.op("Add", g.op("Clip", t, g.const(0.0), g.const(255.0)), g.const(0.5)))
+    return g.op("Reshape", t, g.ints(-1, f.channels, hp, wp))
+
+
+def _stage_texture_output(g: _Graph, ref: str, f: _FaceArrays) -> None:
+    """``texture`` [N, Hf, Wf, 3] uint8 RGB: the frame image without its padding."""
+    h, w = f.frame.height, f.frame.width
+    t = g.op("Slice", ref, g.ints(PAD, PAD), g.ints(PAD + h, PAD + w), g.ints(2, 3))
+    t = g.op("Transpose", g.op("Cast", t, to=2), perm=[0, 2, 3, 1])
+    if f.channels == 1:
+        t = g.op("Expand", t, g.ints(1, 1, 1, 3))
+    g.op("Identity", t, outputs=["texture"])
+
+
+def _stage_affines(g: _Graph, lm: str, f: _FaceArrays) -> str:
+    """Per-triangle maps of image pixels [N, T * 12]: rows of the inverse affine map to padded frame pixels
+    (2 x 3), then of the barycentric coordinates 1 and 2 (2 x 3)."""
+    fr = f.frame
+    tri = fr.triangles
+    T = len(tri)
+    v = g.op("Reshape", g.op("Gather", lm, g.ints(*tri.ravel()), axis=1), g.ints(-1, T, 3, 2))
+    p0, p1, p2 = g.op("Split", v, g.ints(1, 1, 1), axis=2, n_out=3)  # [N, T, 1, 2]
+    e = g.op("Concat", g.op("Sub", p1, p0), g.op("Sub", p2, p0), axis=2)  # [N, T, 2, 2] rows e1, e2
+    inv = _inverse_2x2(g, g.op("Transpose", e, perm=[0, 1, 3, 2]))  # barycentric 1, 2 of an offset from p0
+    p0c = g.op("Transpose", p0, perm=[0, 1, 3, 2])  # [N, T, 2, 1]
+    bary = g.op("Concat", inv, g.op("Neg", g.op("MatMul", inv, p0c)), axis=3)  # [N, T, 2, 3]
+    q = fr.shape[tri] + PAD  # (T, 3, 2)
+    Q = np.stack([q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]], axis=-1)  # (T, 2, 2) columns
+    # frame point = q0 + Q @ (barycentric 1, 2)
+    A = g.op("Add", g.op("MatMul", g.const(Q), bary), g.const(np.concatenate([np.zeros((T, 2, 2)), q[:, 0, :, None]],
+                                                                               axis=2)))
+    return g.op("Reshape", g.op("Concat", A, bary, axis=2), g.ints(-1, T * 12))
+
+
+def _neighbours(triangles: np.ndarray) -> np.ndarray:
+    """(T, 3) the triangle across the edge opposite each vertex (the triangle itself on the outline)."""
+    T = len(triangles)
+    out = np.repeat(np.arange(T)[:, None], 3, axis=1)
+    owner = {}
+    for t, tri in enumerate(triangles):
+        for k in range(3):
+            edge = tuple(sorted((int(tri[(k + 1) % 3]), int(tri[(k + 2) % 3]))))
+            if edge in owner:
+                u, j = owner[edge]
+                out[t, k], out[u, j] = u, t
+            else:
+                owner[edge] = (t, k)
+    return out
+
+
+def _inverse_2x2(g: _Graph, M: str) -> str:
+    """Inverse of [N, T, 2, 2] matrices (degenerate ones: a huge finite inverse)."""
+    a, b, c, d = (g.op("Slice", M, g.ints(i, j), g.ints(i + 1, j + 1), g.ints(2, 3))
+                  for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)))
+    det = g.op("Sub", g.op("Mul", a, d), g.op("Mul", b, c))
+    tiny = g.const(1e-9)
+    det = g.op("Where", g.op("Less", g.op("Abs", det), tiny), tiny, det)
+    row0 = g.op("Concat", d, g.op("Neg", b), axis=3)
+    row1 = g.op("Concat", g.op("Neg", c), a, axis=3)
+    return g.op("Div", g.op("Concat", row0, row1, axis=2), det)
+
+
+def grid_nodes(size: int) -> int:
+    """Points per side of the coarse grid for ``size`` x ``size`` images (about GRID_STEP pixels apart)."""
+    return min(max(-(-(int(size) - 1) // GRID_STEP) + 1, GRID_MIN_NODES), int(size))
+
+
+def _grid_nodes(size: int) -> np.ndarray:
+    """(G, 3) homogeneous image points of the coarse grid, rows then columns."""
+    t = np.linspace(0, size - 1, grid_nodes(size))
+    ys, xs = np.meshgrid(t, t, indexing="ij")
+    return np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)], axis=1)
+
+
+def _start_triangles(f: _FaceArrays, nodes: np.ndarray, raster: np.ndarray) -> np.ndarray:
+    """The triangle each grid node lies in (or is nearest) under the mean shape."""
+    frame_xy = (nodes[:, :2] - f.frame_offset) / f.frame_scale + PAD
+    r = np.clip(np.rint(frame_xy * RASTER_SCALE).astype(int), 0, np.array(raster.shape[::-1]) - 1)
+    return raster[r[:, 1], r[:, 0]]
+
+
+def _stage_walk(g: _Graph, A: str, f: _FaceArrays, size: int) -> str:
+    """Frame points [N, G, 2] (padded frame pixels) of the coarse grid's image points (the image graph walks
+    each face inside its ``Loop``: N = 1).
+
+    Each step evaluates the current triangle's maps at the point; while a barycentric coordinate is
+    negative the point moves: first by where the frame point landed (the triangle-id raster: long
+    jumps), then across the edge of the most negative coordinate (exact, also for triangles thinner
+    than a raster cell, e.g. the inner mouth of a closed-mouth mean shape). Tensors keep the grid
+    points on the last axis, so that every broadcast runs along long contiguous spans.
+
+    Where the shape folds (eyelids crossing near the disk's rim) the numpy path draws the last of the
+    overlapping triangles and its map jumps; interpolated between grid points, pixels within a grid
+    cell of the fold then differ from it (the one known departure from its pixels).
+    """
+    raster = _triangle_raster(f.frame)
+    nodes = _grid_nodes(size)
+    G = len(nodes)
+    n = g.op("Slice", g.op("Shape", A), g.ints(0), g.ints(1))
+    idx = g.op("Expand", g.const(_start_triangles(f, nodes, raster)[None], np.int64),
+               g.op("Concat", n, g.ints(G), axis=0))
+    hi = g.const([[raster.shape[1] - 1.0], [raster.shape[0] - 1.0]])
+    flat_w = g.const([[1.0], [float(raster.shape[1])]])
+    table = g.const(raster.ravel(), np.int64)
+    across = g.const(_neighbours(f.frame.triangles).ravel(), np.int64)
+    at = partial(_evaluate, g, A, g.const(nodes[:, 0]), g.const(nodes[:, 1]), G)
+    for step in range(RASTER_STEPS + WALK_STEPS):
+        p, lam = at(idx)
+        outside = g.op("Less", g.op("ReduceMin", lam, axes=[1], keepdims=0), g.const(-1e-5))
+        if step < RASTER_STEPS:
+            cell = g.op("Min", g.op("Max", g.op("Round", g.op("Mul", p, g.const(float(RASTER_SCALE)))),
+                                    g.const(0.0)), hi)
+            flat = g.op("Cast", g.op("ReduceSum", g.op("Mul", cell, flat_w), g.ints(1), keepdims=0), to=7)
+            nxt = g.op("Gather", table, flat, axis=0)
+        else:
+            k = g.op("ArgMin", lam, axis=1, keepdims=0)
+            nxt = g.op("Gather", across, g.op("Add", g.op("Mul", idx, g.const(3, np.int64)), k), axis=0)
+        idx = g.op("Where", outside, nxt, idx)
+    return g.op("Transpose", at(idx)[0], perm=[0, 2, 1])
+
+
+def _evaluate(g: _Graph, A: str, gx: str, gy: str, G: int, idx: str) -> tuple[str, str]:
+    """The maps of triangles ``idx`` [N, G] at the grid points: (frame point [N, 2, G], barycentrics [N, 3, G])."""
+    entry = g.const((np.arange(4)[None, :] * 3 + np.arange(3)[:, None]).reshape(1, 12, 1), np.int64)  # [col, row]
+    gi = g.op("Add", g.op("Mul", g.op("Unsqueeze", idx, g.ints(1)), g.const(12, np.int64)), entry)  # [N, 12, G]
+    a = g.op("GatherElements", A, g.op("Reshape", gi, g.ints(0, -1)), axis=1)
+    c0, c1, c2 = g.op("Split", g.op("Reshape", a, g.ints(0, 3, 4, G)), g.ints(1, 1, 1), axis=1, n_out=3)
+    m = g.op("Squeeze", g.op("Add", g.op("Add", g.op("Mul", c0, gx), g.op("Mul", c1, gy)), c2), g.ints(1))
+    p, l12 = g.op("Split", m, g.ints(2, 2), axis=1, n_out=2)  # [N, 2, G]: frame x, y; barycentric 1, 2
+    lam = g.op("Concat", g.op("Sub", g.const(1.0), g.op("ReduceSum", l12, g.ints(1), keepdims=1)), l12, axis=1)
+    return p, lam
+
+
+def _padded_size(f: _FaceArrays) -> tuple[int, int]:
+    return f.frame.height + 2 * PAD, f.frame.width + 2 * PAD
+
+
+def _stage_planes(g: _Graph, ref: str, f: _FaceArrays) -> str:
+    """The frame image + 0.5 as channel planes [N, C * L] of L = Hp * Wp + Wp + 2 texels (black ones after)."""
+    hp, wp = _padded_size(f)
+    t = g.op("Reshape", g.op("Add", ref, g.const(0.5)), g.ints(0, f.channels, hp * wp))
+    return g.op("Reshape", g.op("Pad", t, g.ints(0, 0, 0, 0, 0, wp + 2)), g.ints(0, -1))
+
+
+def _body_coarse(b: _Graph, p: str, bad: str, f: _FaceArrays, size: int) -> str:
+    """[3, n, n] at one face's coarse nodes (walk result ``p`` [1, G, 2]): the frame point (x, y; clipped
+    inside the padded frame, NaN -> 0) and the signed distance to the outline (-1 for a bad row)."""
+    hp, wp = _padded_size(f)
+    n = grid_nodes(size)
+    p = b.op("Where", b.op("IsNaN", p), b.const(0.0), p)
+    p = b.op("Min", b.op("Max", p, b.const(0.0)), b.const([wp - 1.001, hp - 1.001]))
+    norm = b.op("Sub", b.op("Mul", p, b.const([2.0 / (wp - 1), 2.0 / (hp - 1)])), b.const(1.0))
+    sdf = b.const(_signed_distance(f.frame, f.frame_scale)[None, None])
+    dist = b.op("GridSample", sdf, b.op("Reshape", norm, b.ints(1, n, n, 2)), mode="bilinear", padding_mode="border",
+                align_corners=1)  # [1, 1, n, n]
+    dist = b.op("Reshape", b.op("Where", bad, b.const(-1.0), dist), b.ints(1, n, n))
+    return b.op("Concat", b.op("Reshape", b.op("Transpose", p, perm=[0, 2, 1]), b.ints(2, n, n)), dist, axis=0)
+
+
+def _body_warp(b: _Graph, X: str, tex: str, f: _FaceArrays, size: int) -> str:
+    """One face [S, S, 3] uint8 from its coarse planes ``X`` [3, n, n] and texture planes ``tex`` [C * L].
+
+    The planes are interpolated to every pixel (two matrix products); the four texels around the frame
+    point are read (``GatherElements``: about a nanosecond each, ``GridSample`` takes twenty per channel)
+    and blended bilinearly; the cast truncates (the planes hold texture + 0.5, so it rounds). Pixels
+    outside the outline read black texels.
+    """
+    hp, wp = _padded_size(f)
+    L, SS = hp * wp + wp + 2, size * size
+    B = _interpolation_matrix(size, grid_nodes(size))
+    Y = b.op("MatMul", b.const(B), b.op("MatMul", X, b.const(B.T)))  # [3, S, S]
+    q, dist = b.op("Split", Y, b.ints(2, 1), axis=0, n_out=2)
+    whole = b.op("Floor", q)
+    frac = b.op("Sub", q, whole)
+    flat = b.op("ReduceSum", b.op("Mul", whole, b.const(np.array([1.0, wp]).reshape(2, 1, 1))), b.ints(0), keepdims=1)
+    flat = b.op("Where", b.op("Greater", dist, b.const(0.0)), flat, b.const(float(hp * wp)))
+    flat = b.op("Cast", b.op("Reshape", flat, b.ints(1, 1, SS)), to=6)  # int32
+    chan = np.arange(3) * L if f.channels == 3 else np.zeros(3, int)  # grey: three reads of one plane
+    offs = (np.array([0, 1, wp, wp + 1])[None, :] + chan[:, None]).reshape(3, 4, 1)
+    taps = b.op("Add", flat, b.const(offs, np.int32))  # [3, 4, SS]
+    vals = b.op("GatherElements", b.op("Unsqueeze", tex, b.ints(0)), b.op("Reshape", taps, b.ints(1, -1)), axis=1)
+    w = b.op("Reshape", b.op("Concat", b.op("Sub", b.const(1.0), frac), frac, axis=0), b.ints(2, 2, SS))
+    wx, wy = b.op("Split", w, b.ints(1, 1), axis=1, n_out=2)  # [2, 1, SS]: (1 - f, f) along x and along y
+    W = b.op("Reshape", b.op("Mul", wy, b.op("Reshape", wx, b.ints(1, 2, SS))), b.ints(1, 4, SS))
+    acc = b.op("ReduceSum", b.op("Mul", b.op("Reshape", vals, b.ints(3, 4, SS)), W), b.ints(1), keepdims=0)
+    return b.op("Reshape", b.op("Transpose", b.op("Cast", acc, to=2), perm=[1, 0]), b.ints(size, size, 3))
+
+
+def _stage_faces(g: _Graph, A: str, bad: str, tex: str, f: _FaceArrays, size: int) -> None:
+    """``image`` [N, S, S, 3] uint8: a ``Loop`` over the faces, each walked and warped on its own.
+
+    One face's tensors (a few MB) stay in the CPU's cache from op to op: about five times faster per
+    element than the same ops over the whole batch, which go through memory.
+    """
+    from onnx import TensorProto, helper
+
+    b = _Graph(scope="face_")
+    i = b.op("Unsqueeze", "i", b.ints(0))
+    p = _stage_walk(b, b.op("Gather", A, i, axis=0), f, size)  # [1, G, 2]
+    bad_i = b.op("Unsqueeze", b.op("Gather", bad, i, axis=0), b.ints(2, 3))
+    img = _body_warp(b, _body_coarse(b, p, bad_i, f, size), b.op("Gather", tex, "i", axis=0), f, size)
+    b.op("Identity", "cond", outputs=["cond_out"])
+    b.op("Identity", img, outputs=["face"])
+    value = helper.make_tensor_value_info
+    body = helper.make_graph(b.nodes, "one_face", [value("i", TensorProto.INT64, []), value("cond", TensorProto.BOOL, [])],
+                             [value("cond_out", TensorProto.BOOL, []), value("face", TensorProto.UINT8, [size, size, 3])],
+                             initializer=b.initializers)
+    n = g.op("Squeeze", g.op("Slice", g.op("Shape", A), g.ints(0), g.ints(1)), g.ints(0))
+    g.op("Loop", n, "", outputs=["image"], body=body)
+
+
+def onnx_graph(face, *, size: int = 256, image: bool = True, metadata: dict | None = None):
+    """The ONNX model (an ``onnx.ModelProto``) of ``face`` at ``size`` x ``size`` pixels.
+
+    Parameters
+    ----------
+    face : Face
+        ``bundle.face("actor")`` or an avatar: an appearance model and its thin-plate-spline mapping.
+    size : int
+        Height and width of the ``image`` output (``landmarks`` are in its pixels).
+    image : bool
+        With the ``image`` output; without, the graph is the light one hosts that draw the mesh
+        themselves want (``landmarks``, ``texture``, ``c``: no warp).
+    metadata : dict, optional
+        String-valued ``metadata_props`` to add.
+
+    Returns
+    -------
+    model : onnx.ModelProto
+    """
+    if int(size) < 8:
+        raise ValueError(f"size: expected at least 8 pixels, got {size}")
+    size = int(size)
+    f = _face_arrays(face, size)
+    g = _Graph()
+    xy, bad = _stage_input(g, "disk_xy")
+    c = _stage_tps(g, xy, f)
+    nan = g.const(np.nan)
+    g.op("Where", bad, nan, c, outputs=["c"])
+    lm = g.op("Reshape", g.op("Add", g.op("MatMul", c, g.const(f.shape_c)), g.const(f.shape0)), g.ints(0, -1, 2))
+    g.op("Where", g.op("Unsqueeze", bad, g.ints(2)), nan, lm, outputs=["landmarks"])
+    ref = _stage_texture(g, c, f)
+    _stage_texture_output(g, ref, f)
+    if image:
+        _stage_faces(g, _stage_affines(g, lm, f), bad, _stage_planes(g, ref, f), f, size)
+    return _model(g, f, size, image=image, metadata=metadata)
+
+
+def _model(g: _Graph, f: _FaceArrays, size: int, *, image: bool, metadata: dict | None):
+    """The checked ModelProto of the graph ``g`` built for face ``f``, with its metadata."""
+    import onnx
+    from onnx import TensorProto, helper
+
+    P, n_c = f.frame.n_points, f.shape_c.shape[0]
+    outputs = [helper.make_tensor_value_info("image", TensorProto.UINT8, ["N", size, size, 3])] if image else []
+    outputs += [helper.make_tensor_value_info("landmarks", TensorProto.FLOAT, ["N", P, 2]),
+                helper.make_tensor_value_info("c", TensorProto.FLOAT, ["N", n_c]),
+                helper.make_tensor_value_info("texture", TensorProto.UINT8, ["N", f.frame.height, f.frame.width, 3])]
+    graph = helper.make_graph(g.nodes, f"facedisk_{f.name}", [helper.make_tensor_value_info(
+        "disk_xy", TensorProto.FLOAT, ["N", 2])], outputs, initializer=g.initializers)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="facedisk",
+                              doc_string=f"facedisk synthesizer: disk point -> face ({f.name})")
+    model.ir_version = min(model.ir_version, 8)  # onnxruntime-web and older runtimes
+    props = {"face": f.name, "opset": str(OPSET), "size": str(size), "colour": "RGB",
+             "frame": json.dumps({"width": f.frame.width, "height": f.frame.height}), **(metadata or {})}
+    onnx.helper.set_model_props(model, {k: str(v) for k, v in props.items()})
+    onnx.checker.check_model(model)
+    return model
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def bundle_metadata(bundle) -> dict:
+    """The ONNX metadata of a bundle: its file name and sha256, and its emotion sectors when labelled."""
+    out = {}
+    if bundle.path is not None and Path(bundle.path).is_file():
+        out["bundle"] = Path(bundle.path).name
+        out["sha256"] = _sha256(Path(bundle.path))
+    table = getattr(bundle, "sector_table", lambda: None)()
+    if table is not None:
+        out["sectors"] = json.dumps(table)
+    return out
+
+
+def export_onnx(bundle, path, *, face: str = "actor", size: int = 256, image: bool = True) -> Path:
+    """Write the ONNX synthesizer of one face of ``bundle`` to ``path``.
+
+    Parameters
+    ----------
+    bundle : Bundle
+    path : str or Path
+        The ``.onnx`` file (replaced atomically when it exists).
+    face : str
+        ``"actor"`` or the name of one of the bundle's avatars.
+    size : int
+        Height and width of the faces.
+    image : bool
+        With the ``image`` output (see :func:`onnx_graph`).
+
+    Returns
+    -------
+    path : Path
+    """
+    import os
+
+    path = Path(path)
+    model = onnx_graph(bundle.face(face), size=size, image=image, metadata=bundle_metadata(bundle))
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        tmp.write_bytes(model.SerializeToString())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+# --------------------------------------------------------------------------- running it
+class OnnxSynthesizer:
+    """An exported synthesizer run by onnxruntime.
+
+    Parameters
+    ----------
+    model : str, Path, bytes or onnx.ModelProto
+        The ``.onnx`` file (or its bytes) :func:`export_onnx` wrote.
+    threads : int, optional
+        onnxruntime's intra-op threads (``None`` or 0: all cores).
+
+    Attributes
+    ----------
+    metadata : dict
+        The graph's ``metadata_props`` (bundle, sha256, face, opset, size, ...).
+    size : int
+    """
+
+    def __init__(self, model, *, threads: int | None = None):
+        import onnxruntime as ort
+
+        if hasattr(model, "SerializeToString"):
+            model = model.SerializeToString()
+        elif not isinstance(model, (bytes, bytearray)):
+            p = Path(model)
+            if not p.is_file():
+                raise FileNotFoundError(f"{p}: no such ONNX file")
+            model = p.read_bytes()
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = int(threads or 0)
+        so.inter_op_num_threads = 1
+        try:
+            self.session = ort.InferenceSession(model, so, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own exception types
+            raise ValueError(f"not a model onnxruntime can run ({str(exc).splitlines()[0]})") from None
+        self.metadata = dict(self.session.get_modelmeta().custom_metadata_map)
+        self.size = int(self.metadata.get("size", 0))
+
+    def __call__(self, xy) -> dict:
+        """Run the graph at disk points ``xy`` ((N, 2) or (2,)).
+
+        Returns
+        -------
+        outputs : dict
+            ``image`` (N, S, S, 3) uint8 RGB, ``landmarks`` (N, P, 2), ``c`` (N, n_c), ``texture``
+            (N, Hf, Wf, 3) uint8 RGB.
+        """
+        pts = np.asarray(xy, np.float32)
+        if pts.ndim == 1:
+            pts = pts[None]
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            raise ValueError(f"xy: expected (N, 2) disk points, got shape {np.shape(xy)}")
+        if not np.isfinite(pts).all():
+            raise ValueError("xy: expected finite disk coordinates")
+        names = [o.name for o in self.session.get_outputs()]
+        return dict(zip(names, self.session.run(names, {"disk_xy": pts})))
+
+    def synthesize(self, xy) -> list[np.ndarray]:
+        """Faces at disk points ``xy`` as ``Bundle.synthesize`` returns them (BGR uint8, OpenCV's order)."""
+        out = self(xy)
+        if "image" not in out:
+            raise ValueError("the graph has no image output (exported without it, for hosts that draw the mesh)")
+        return [np.ascontiguousarray(im[..., ::-1]) for im in out["image"]]
+
+
+class OnnxFace:
+    """A face (``Face``'s synthesis interface) whose faces come from its ONNX graph, run by onnxruntime.
+
+    The graph is built in memory for each image size asked for and kept.
+
+    Parameters
+    ----------
+    face : Face
+        ``bundle.face("actor")`` or an avatar.
+    metadata : dict, optional
+        The graphs' metadata (:func:`bundle_metadata`).
+    threads : int, optional
+        onnxruntime's intra-op threads (``None``: all cores).
+    """
+
+    def __init__(self, face, *, metadata: dict | None = None, threads: int | None = None):
+        self.face = face
+        self.name = face.name
+        self.model = face.model
+        self._metadata = dict(metadata or {})
+        self._threads = threads
+        self._runs: dict[int, OnnxSynthesizer] = {}
+
+    def __repr__(self):
+        return f"OnnxFace({self.name!r})"
+
+    def synthesizer(self, size: int = 256) -> OnnxSynthesizer:
+        """The onnxruntime session of the graph at ``size`` x ``size`` (built on first use)."""
+        size = int(size)
+        if size not in self._runs:
+            graph = onnx_graph(self.face, size=size, metadata=self._metadata)
+            self._runs[size] = OnnxSynthesizer(graph, threads=self._threads)
+        return self._runs[size]
+
+    @staticmethod
+    def _side(size) -> int:
+        h, w = (256, 256) if size is None else (int(v) for v in size)
+        if h != w:
+            raise ValueError(f"size: the ONNX synthesizer makes square images, got {h}x{w}")
+        return h
+
+    def synthesize(self, xy, *, size=None) -> list[np.ndarray]:
+        """The faces at disk points ``xy`` ((M, 2) or (2,)), BGR uint8 as ``Face.synthesize`` gives them."""
+        return self.synthesizer(self._side(size)).synthesize(xy)
+
+    def landmarks(self, xy, *, size) -> np.ndarray:
+        """(M, P, 2) landmarks, image pixels of the faces :meth:`synthesize` makes at ``size``."""
+        return self.synthesizer(self._side(size))(xy)["landmarks"].astype(np.float64)
+
+
+# --------------------------------------------------------------------------- the mesh
+def _mesh_arrays(face, size: int) -> dict:
+    model = face.model
+    fr = model.frame
+    pose = model.default_pose((size, size))
+    mean = fr.shape * pose[0, 0] + pose[:, 2]
+    uv = (fr.shape + 0.5) / np.array([fr.width, fr.height])
+    return {"positions": mean, "uv": uv, "triangles": fr.triangles.astype(np.int64),
+            "texture_size": [fr.width, fr.height]}
+
+
+def write_mesh(face, path, *, size: int = 256) -> Path:
+    """Write the reference-frame mesh of ``face`` (``.json`` or ``.glb``) for hosts that rasterise it.
+
+    Vertex ``i`` is landmark ``i`` of the graph's ``landmarks`` output (image pixels, y down); its UV
+    addresses the graph's ``texture`` output (origin top-left, pixel centres at ``(i + 0.5) / W``).
+    The positions stored are the mean face's at ``size``.
+
+    Parameters
+    ----------
+    face : Face
+    path : str or Path
+        ``.json`` (readable arrays) or ``.glb`` (glTF 2.0 binary: POSITION (x, -y, 0), TEXCOORD_0, indices).
+    size : int
+
+    Returns
+    -------
+    path : Path
+    """
+    path = Path(path)
+    m = _mesh_arrays(face, size)
+    if path.suffix.lower() == ".json":
+        doc = {"face": face.name, "image_size": [size, size], "landmarks_output": "landmarks",
+               "texture_output": "texture", "uv_origin": "top-left", "texture_size": m["texture_size"],
+               "positions": np.round(m["positions"], 4).tolist(), "uv": np.round(m["uv"], 6).tolist(),
+               "triangles": m["triangles"].tolist()}
+        path.write_text(json.dumps(doc, indent=1))
+    elif path.suffix.lower() == ".glb":
+        path.write_bytes(_glb(m, face.name))
+    else:
+        raise ValueError(f"{path}: expected a .json or .glb mesh file, got suffix {path.suffix!r}")
+    return path
+
+
+def _glb(m: dict, name: str) -> bytes:
+    """A glTF 2.0 binary holding one indexed triangle mesh."""
+    import struct
+
+    pos = np.zeros((len(m["positions"]), 3), np.float32)
+    pos[:, 0], pos[:, 1] = m["positions"][:, 0], -m["positions"][:, 1]  # glTF: y up
+    uv = m["uv"].astype(np.float32)
+    idx = m["triangles"].astype(np.uint32).ravel()
+    blobs = [pos.tobytes(), uv.tobytes(), idx.tobytes()]
+    offsets = np.cumsum([0] + [len(b) for b in blobs])
+    views = [{"buffer": 0, "byteOffset": int(o), "byteLength": len(b)} for o, b in zip(offsets, blobs)]
+    accessors = [
+        {"bufferView": 0, "componentType": 5126, "count": len(pos), "type": "VEC3",
+         "min": pos.min(0).tolist(), "max": pos.max(0).tolist()},
+        {"bufferView": 1, "componentType": 5126, "count": len(uv), "type": "VEC2"},
+        {"bufferView": 2, "componentType": 5125, "count": len(idx), "type": "SCALAR"},
+    ]
+    doc = {"asset": {"version": "2.0", "generator": "facedisk"}, "scene": 0, "scenes": [{"nodes": [0]}],
+           "nodes": [{"mesh": 0, "name": name}],
+           "meshes": [{"name": name, "primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1}, "indices": 2}]}],
+           "buffers": [{"byteLength": int(offsets[-1])}], "bufferViews": views, "accessors": accessors}
+    js = json.dumps(doc).encode()
+    js += b" " * (-len(js) % 4)
+    binary = b"".join(blobs)
+    binary += b"\0" * (-len(binary) % 4)
+    total = 12 + 8 + len(js) + 8 + len(binary)
+    return (struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<I4s", len(js), b"JSON") + js
+            + struct.pack("<I4s", len(binary), b"BIN\0") + binary)

@@ -1,0 +1,74 @@
+"""CM1 on a planted appearance space (fast, no video): a linear avatar is recovered exactly by the transfer,
+at the anchors by both methods; the A-database's working order; the faces' interface; avatar names."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from facedisk.model import ControlDisk, a_database_entries, fit_cm1
+from facedisk.model._disk import disk_path
+from facedisk.model._disk_synthetic import planted_space
+
+
+@pytest.fixture(scope="module")
+def disk():
+    space = planted_space(n_directions=6, dim=10, seed=1)
+    return ControlDisk.from_estimate(space.params, k=6, mixture_tol=0.25)
+
+
+@pytest.fixture(scope="module")
+def linear_avatar(disk):
+    """The avatar's key expressions: a planted linear map of the actor's (its appearance space has 7 dims)."""
+    rng = np.random.default_rng(3)
+    M = rng.standard_normal((disk.n_params, 7))
+    off = rng.standard_normal(7)
+    return M, off, disk.params[disk.key_indices] @ M + off
+
+
+def test_transfer_recovers_a_linear_avatar_everywhere(disk, linear_avatar):
+    M, off, A = linear_avatar
+    cm1, s, grid, err = fit_cm1(disk, A)
+    assert s == disk.smoothing and len(cm1.points) == len(disk.cm2_points)
+    xy = np.vstack([disk_path([[0.3, 0.2], [-0.4, 0.5], [0.1, -0.7], [0.9, 0.1]], frames_per_segment=15),
+                    disk.direction_xy])
+    scale = np.linalg.norm(A - A[0], axis=1).mean()
+    # CM1 = the avatar's version of CM2's face at every point (the planted map is linear in the key span)
+    assert_allclose(cm1(xy), disk.disk(xy) @ M + off, atol=1e-6 * scale)
+    assert len(grid) == len(err)
+
+
+def test_keys_reproduce_the_anchors(disk, linear_avatar):
+    M, off, A = linear_avatar
+    cm1, s, _, _ = fit_cm1(disk, A, method="keys")
+    pts = np.concatenate([np.zeros((1, 2)), 0.5 * disk.direction_xy, disk.direction_xy])
+    scale = np.linalg.norm(A - A[0], axis=1).mean()
+    assert np.linalg.norm(cm1(pts) - disk.piecewise_linear(pts) @ M - off, axis=1).max() < 0.05 * scale
+    with pytest.raises(ValueError, match="one row per key expression"):
+        fit_cm1(disk, A[:-1])
+    with pytest.raises(ValueError, match="method: expected one of"):
+        fit_cm1(disk, A, method="linear")
+
+
+def test_working_order_of_the_a_database(disk):
+    entries = a_database_entries(disk)
+    assert [e["key"] for e in entries][0] == 0 and entries[0]["xy"] == [0.0, 0.0]
+    k = disk.n_directions
+    rims = entries[1:k + 1]
+    assert [e["kind"] for e in rims] == ["direction"] * k
+    assert sorted(e["direction"] for e in rims) == list(range(k))
+    assert np.all(np.diff([e["angle_deg"] for e in rims]) > 0)  # round the disk
+    assert sorted(e["key"] for e in entries) == list(range(len(disk.key_indices)))
+    assert [e["id"] for e in entries] == [f"{e['kind']}_{i:02d}" for i, e in enumerate(entries)]
+    for e in rims:
+        assert_allclose(e["xy"], disk.direction_xy[e["direction"]])
+
+
+def test_avatar_names():
+    from facedisk.model import Avatar
+
+    assert Avatar.check_name("toon_2.b") == "toon_2.b"
+    for bad in ("actor", "both", "2toon", "a b", "", "x" * 70):
+        with pytest.raises(ValueError, match="name: expected a letter"):
+            Avatar.check_name(bad)
