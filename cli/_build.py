@@ -216,6 +216,10 @@ def summary_text(summary: dict) -> str:
     if sectors:
         lines.append("emotion sectors (deg): " + ", ".join(
             f"{r['emotion']} {r['start_deg']:.0f}-{r['end_deg']:.0f}" for r in sectors))
+    for name, a in (s.get("avatars") or {}).items():
+        lines.append(f"avatar {name}: scheme {a['scheme']} ({a['n_points']} points), {a['n_samples']} A-database "
+                     f"samples, {a['n_params']} appearance dims; CM1 {a['cm1']} on {a['cm1_points']} points, "
+                     f"smoothing {a['cm1_smoothing']:g} ({a['cm1_smoothing_from']})")
     lines += [f"note: {note}" for note in s.get("notes", [])]
     return "\n".join(lines)
 

@@ -231,6 +231,8 @@ def test_synth_both_faces_with_landmarks(built, tmp_path, capsys):
     assert main(["synth", str(built["with_avatar"]), "--at", "0.6,0.2", "--face", "nobody",
                  "--out", str(out)]) == 2
     assert "has no face 'nobody' (it has: actor, toon)" in capsys.readouterr().err
+    assert main(["inspect", str(built["with_avatar"])]) == 0  # the text lists the bundle's avatars
+    assert "avatar toon: scheme toon43 (43 points)" in capsys.readouterr().out
     # the avatar's page, for an avatar added without --report
     assert main(["avatar", "report", str(built["with_avatar"]), "--name", "toon", "--out", str(tmp_path / "rep")]) == 0
     page = json.loads((tmp_path / "rep" / "report.json").read_text())

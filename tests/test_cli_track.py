@@ -61,7 +61,7 @@ def test_cli_chain(tmp_path, shared_data, capsys):
     picked = [int(v) for v in capsys.readouterr().out.split()]
     assert len(picked) == 4 and not set(picked) & set(manual)
     assert main(["track", s, "--workers", "0"]) == 2
-    # several sessions, one process each
+    # several sessions, one Dask task each
     s2 = str(tmp_path / "s2.h5")
     assert main(["import", str(video), s2, "--scheme", "fgnet68"]) == 0
     assert main(["landmarks", "import", s2, "--pts", str(pts)]) == 0
