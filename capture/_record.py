@@ -75,23 +75,32 @@ def open_writer(base, size, fps, *, codec="auto", overwrite=False):
 
 
 class _Stopper:
-    """SIGTERM sets a flag (main thread only); SIGINT raises KeyboardInterrupt as usual."""
+    """SIGTERM and a first SIGINT set a flag (main thread only), read after each frame.
+
+    No exception is raised into the loop or its clean-up, so a stop can never leave a lock held
+    or the writer half-released; a second SIGINT (the previous handler, back in place) interrupts
+    a source whose read has stalled.
+    """
+
+    _SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
     def __init__(self):
         self.stopped = False
-        self._old = None
+        self._old = {}
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGTERM, self._handle)
+            self._old = {sig: signal.signal(sig, self._handle) for sig in self._SIGNALS}
         return self
 
     def _handle(self, signum, frame):
         self.stopped = True
+        if signum == signal.SIGINT:
+            signal.signal(signal.SIGINT, self._old[signal.SIGINT])
 
     def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGTERM, self._old)
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
 
 
 def record_session(source, out, *, codec="auto", max_frames=None, duration=None,

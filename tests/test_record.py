@@ -140,8 +140,9 @@ def test_signal_stops_cleanly_with_everything_flushed(tmp_path, sig):
         p.send_signal(sig)
         stdout, stderr = p.communicate(timeout=30)
     finally:
-        if p.poll() is None:
+        if p.poll() is None:  # a hung recorder fails this test alone, not the next one's warnings
             p.kill()
+            p.communicate()
     assert p.returncode == 0, stderr[-2000:]
     word, how, n = stdout.split()
     assert word == "stopped" and how == "signal" and int(n) > 10
