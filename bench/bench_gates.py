@@ -11,8 +11,10 @@ Figures:
   (``run_gates``), against decoding alone (the floor) in the same run;
 - a 5000-frame database (the sample actor's 3000 frames and a 2000-frame dev case) created
   with ``Database.create``, end to end (goal: under 30 s on 2 cores);
-- real clear video (talking-face-dev, 1000 frames with their true landmarks, no occlusion):
-  the share of frames each gate calls out (the false-positive rate on clear frames).
+- real video (talking-face-dev, 1000 frames with their true landmarks): the share of the clear
+  frames each gate calls out (the false-positive rate), and the occlusion gate on the one
+  stretch with a hand (frames 193-212: a finger on the jaw and chin, seen on the frames; the
+  transitions 186-192 and 213-224 are not scored).
 Writes bench/results/gates.md.
 """
 
@@ -35,6 +37,8 @@ from _database_data import make_dev_case, other_faults, precision_recall  # noqa
 from facedisk.capture import Database, Session, Status, read_pts  # noqa: E402
 
 TALKING = ROOT.parent / "shared" / "data" / "talking-face-dev"
+#: talking-face-dev's frames with a hand in front of the face (by eye), and the frames around them not scored.
+TALKING_HAND, TALKING_UNSCORED = np.r_[193:213], np.r_[186:225]
 GATES_SCORED = ("occlusion", "blur", "pose", "lighting", "outside", "status", "confidence")
 
 
@@ -72,9 +76,9 @@ def speed(tmp: Path, lines: list, *, n_frames: int) -> None:
             for _ in src:
                 total += 1
     decode = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu()
     db = Database.create(tmp / "big.h5", sessions, progress=False)
-    create = time.perf_counter() - t0
+    create, create_cpu = time.perf_counter() - t0, _cpu() - c0
     a = db.arrays
     t0 = time.perf_counter()
     run_gates(a["features"], a["landmarks"], a["status"], a["confidence"], (320, 320), layout=db.layout(),
@@ -85,10 +89,20 @@ def speed(tmp: Path, lines: list, *, n_frames: int) -> None:
               "| stage | seconds | per 1000 frames |", "|---|---|---|",
               f"| decode only (the floor) | {decode:.1f} | {decode * k:.2f} |",
               f"| gates on arrays (`run_gates`) | {gates:.1f} | {gates * k:.2f} |",
-              f"| `Database.create` end to end | {create:.1f} | {create * k:.2f} |", "",
+              f"| `Database.create` end to end | {create:.1f} | {create * k:.2f} |",
+              f"| `Database.create`, CPU seconds (this process and its measuring processes) | {create_cpu:.1f} | "
+              f"{create_cpu * k:.2f} |", "",
               f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared); "
               f"create / decode: {create / decode:.1f}x; goal for 5000 frames: under 30 s "
               f"({'met' if create * 5000 / total < 30 else 'NOT met'})", ""]
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and of its finished children."""
+    import resource
+
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def _truth_session(video: Path, truth: Path, out: Path) -> Path:
@@ -112,11 +126,15 @@ def clear_real(tmp: Path, lines: list) -> None:
     t0 = time.perf_counter()
     db = Database.create(tmp / "talk_db.h5", [tmp / "talk.h5"], progress=False)
     secs = time.perf_counter() - t0
-    lines += ["## Real clear video: talking-face-dev (1000 frames, true landmarks, no occlusion)", "",
-              "| gate | share of clear frames called out |", "|---|---|"]
+    clear = ~np.isin(np.arange(len(L)), TALKING_UNSCORED)
+    lines += ["## Real video: talking-face-dev (1000 frames, true landmarks; a hand in frames 193-212)", "",
+              f"| gate | share of the {int(clear.sum())} clear frames called out |", "|---|---|"]
     for g in ("occlusion", "blur", "pose", "lighting", "outside"):
-        lines.append(f"| {g} | {100 * db.failed[g].mean():.1f}% |")
-    lines += ["", f"included: {int(db.arrays['included'].sum())} of {len(L)} (duplicates thinned: "
+        lines.append(f"| {g} | {100 * db.failed[g][clear].mean():.1f}% |")
+    hand = db.failed["occlusion"][TALKING_HAND]
+    lines += ["", f"the hand (frames 193-212): {int(hand.sum())} of {len(hand)} called occlusion; all frames called "
+              f"occlusion: {int(db.failed['occlusion'].sum())}", "",
+              f"included: {int(db.arrays['included'].sum())} of {len(L)} (duplicates thinned: "
               f"{int(db.failed['duplicate'].sum())}); created in {secs:.1f} s (720x576 JPEG)", ""]
 
 

@@ -31,8 +31,15 @@ DB_FORMAT = "facedisk-database"
 SCHEMA_VERSION = 1
 #: Override codes of ``/frames/override``.
 _INCLUDE, _NONE, _EXCLUDE = 1, 0, -1
-#: Frames measured by one task when a ``map_chunks`` spreads the measurements (a Dask cluster).
+#: Frames measured by one task when a ``map_chunks`` spreads the measurements (a Dask cluster, local processes).
 _CHUNK_FRAMES = 256
+#: Sessions with at least this many frames to measure are measured by local processes, one per core (up to
+#: :data:`_MAX_PROCESSES`): the measurements hold the GIL most of the time, so threads would not share them.
+_PROCESS_FRAMES = 1024
+_MAX_PROCESSES = 4
+#: The occlusion thresholds' defaults while the measurements had 12 regions (another score scale): a database
+#: measured then that kept them gets today's defaults when it is re-measured.
+_OCCLUSION_DEFAULTS_12_REGIONS = (4.0, 3.0)
 _ARRAYS = ("session", "frame", "landmarks", "status", "confidence", "set_at", "occluded_mark", "features", "override",
            "override_at", "clamped", "included")
 
@@ -143,7 +150,9 @@ class Database:
             ``map_chunks(fn, items) -> iterable of (item, fn(item))``, in any order (e.g.
             :class:`facedisk.annotate.ClusterMap` over a Dask cluster): the frames are measured by
             ``fn`` over chunks of frames of a session, each opening the session's video by path;
-            this process writes the database alone. The measurements are the serial ones.
+            this process writes the database alone. The measurements are the serial ones. Without
+            it, a session with 1024 frames or more to measure is measured by local processes, one
+            per core (up to 4), a shorter one here on two threads.
         """
         from facedisk.model import GateOptions
 
@@ -194,18 +203,25 @@ class Database:
         for c in changed:
             if c["why"].startswith("missing"):
                 raise FileNotFoundError(f"{c['path']}: the database's session is missing ({self.path})")
+        if self._stale_measurements():
+            self._renew_measurements()
         for c in changed:
             self._replace(c["index"], progress=progress, map_chunks=map_chunks)
         self.apply_gates()
         return changed
 
     def changed_sessions(self) -> list:
-        """Sessions whose file is gone or whose content the gates read differs from the database's."""
+        """Sessions whose file is gone, whose content the gates read differs from the database's, or that were
+        measured by an earlier facedisk (other measurements)."""
         out = []
+        stale = self._stale_measurements()
         for i, s in enumerate(self.sessions):
             p = Path(s["path"])
             if not p.is_file():
                 out.append({"index": i, "path": str(p), "why": "missing"})
+                continue
+            if stale:
+                out.append({"index": i, "path": str(p), "why": "measured by an earlier facedisk (other measurements)"})
                 continue
             if sha256_of(p) == s["sha256"]:
                 continue
@@ -215,6 +231,23 @@ class Database:
                 out.append({"index": i, "path": str(p), "why": "its landmarks, statuses or marks changed "
                                                                "(sha256 differs)"})
         return out
+
+    def _stale_measurements(self) -> bool:
+        """Whether the frames were measured by an earlier facedisk (another length of ``frame_features``)."""
+        from facedisk.model import feature_size
+
+        return bool(self.sessions) and self.arrays["features"].shape[1] != feature_size(self.layout())
+
+    def _renew_measurements(self) -> None:
+        """Forget the earlier measurements (every session is then re-measured) and their occlusion defaults."""
+        from dataclasses import replace
+
+        from facedisk.model import GateOptions, feature_size
+
+        self.arrays["features"] = np.full((len(self.arrays["frame"]), feature_size(self.layout())), np.nan, np.float32)
+        if (self.options.occlusion, self.options.occlusion_low) == _OCCLUSION_DEFAULTS_12_REGIONS:
+            self.options = replace(self.options, occlusion=GateOptions.occlusion,
+                                   occlusion_low=GateOptions.occlusion_low)
 
     def _append(self, path: Path, *, progress=None, map_chunks=None) -> None:
         info, rows = _measure_session(path, len(self.sessions), progress=progress, map_chunks=map_chunks)
@@ -437,6 +470,9 @@ def _measure_session(path: Path, number: int, *, progress=None, map_chunks=None)
                 "override_by": [""] * n, "clamped": np.zeros(n, bool), "included": np.zeros(n, bool)}
         rows["features"] = np.full((n, feature_size(layout)), np.nan, np.float32)
         want = np.flatnonzero(np.isfinite(L).all(axis=(1, 2)))
+        cores = _cores()
+        if map_chunks is None and len(want) >= _PROCESS_FRAMES and cores > 1:
+            map_chunks = _LocalProcesses(min(cores, _MAX_PROCESSES))
         if map_chunks is None:
             _features_into(rows["features"], s, L, want, layout, progress=progress, name=path.name)
         else:
@@ -445,7 +481,9 @@ def _measure_session(path: Path, number: int, *, progress=None, map_chunks=None)
 
 
 def _features_into(out, session: Session, L, want, layout, *, progress, name: str) -> None:
-    """Decode ``want`` frames in order and measure them on two threads (OpenCV releases the GIL)."""
+    """Decode ``want`` frames in order and measure them on two threads (OpenCV releases the GIL); the oldest
+    measurements are collected as the decoding goes on, so that neither side waits for the other."""
+    from collections import deque
     from concurrent.futures import ThreadPoolExecutor
 
     from tqdm.auto import tqdm
@@ -464,13 +502,13 @@ def _features_into(out, session: Session, L, want, layout, *, progress, name: st
     bar = tqdm(total=len(want), desc=f"measuring {name}", unit="frame", disable=True if progress is False else None)
     try:
         with ThreadPoolExecutor(max_workers=2) as pool:
-            pending = []
+            pending = deque()
             for index, _t, image in src:
                 if not wanted[index]:
                     continue
                 pending.append((index, pool.submit(frame_features, image, L[index], layout)))
                 if len(pending) >= 64:
-                    _drain(out, pending, bar)
+                    _drain(out, pending, bar, keep=32)
             _drain(out, pending, bar)
     finally:
         bar.close()
@@ -503,6 +541,30 @@ class _FeatureChunk:
             cv2.setNumThreads(threads)
 
 
+def _cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+class _LocalProcesses:
+    """A ``map_chunks`` over local processes (spawned: no state of this process is shared)."""
+
+    def __init__(self, workers: int):
+        self.workers = int(workers)
+
+    def __call__(self, fn, items):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(fn, item): item for item in items}
+            for fut in as_completed(futures):
+                yield futures[fut], fut.result()
+
+
 def _features_mapped(out, path: Path, L, want, layout, map_chunks, *, progress) -> None:
     """Measure the ``want`` frames by ``map_chunks`` over chunks of :data:`_CHUNK_FRAMES` (any order)."""
     from tqdm.auto import tqdm
@@ -520,11 +582,13 @@ def _features_mapped(out, path: Path, L, want, layout, map_chunks, *, progress) 
         raise ValueError(f"map_chunks: returned the measurements of {done} of the {len(want)} frames of {path}")
 
 
-def _drain(out, pending: list, bar) -> None:
-    for index, fut in pending:
+def _drain(out, pending, bar, *, keep: int = 0) -> None:
+    """Collect the oldest measurements of the deque ``pending`` until ``keep`` are left."""
+    n = len(pending) - keep
+    for _ in range(n):
+        index, fut = pending.popleft()
         out[index] = fut.result()
-    bar.update(len(pending))
-    pending.clear()
+    bar.update(n)
 
 
 def _concat(a: dict, b: dict) -> dict:

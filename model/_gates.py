@@ -13,11 +13,12 @@ Gates (names in :data:`GATES`; the reason a frame is excluded is the gate's name
 ``confidence``  the tracker's confidence below :attr:`GateOptions.min_confidence`.
 ``outside``     points outside the image: up to :attr:`GateOptions.outside_margin` inter-ocular
                 distances they are clamped (with a note), beyond it the frame is dropped.
-``occlusion``   something in front of the face: the texture of each face region *not explained
-                by the shape* (a ridge regression of the region's colour/edge statistics on the
-                aligned shape, fitted robustly over the session), as a robust Mahalanobis score per
-                region; the frame's value is the largest; hysteresis over consecutive frames; frames
-                a person marked "occluded" are occluded whatever the score.
+``occlusion``   something in front of the face: the texture of each face region (and of the neck
+                below the chin) *not explained by the shape* (predicted by the frames of the session
+                whose shapes are nearest, spread over time so that a long occlusion does not predict
+                itself), as a robust Mahalanobis score per region; the frame's value is the largest;
+                hysteresis over consecutive frames; frames a person marked "occluded" are occluded
+                whatever the score (:func:`occlusion_scores`).
 ``blur``        the face's high-frequency energy (Laplacian over gradient energy) and the
                 directional imbalance of its gradients (motion blur), against the session.
 ``pose``        roll, scale and two out-of-plane proxies (nose offset between the eyes, nose
@@ -49,13 +50,17 @@ REASONS = ("status", "confidence", "outside", "occlusion", "blur", "pose", "dupl
 #: Regions of the face whose texture the occlusion gate watches: (name, half-width, half-height) in iod.
 REGIONS = (("mouth", 0.55, 0.30), ("nose", 0.30, 0.28), ("eye_l", 0.25, 0.16), ("eye_r", 0.25, 0.16),
            ("cheek_l", 0.22, 0.22), ("cheek_r", 0.22, 0.22), ("jaw_l", 0.2, 0.22), ("jaw_r", 0.2, 0.22),
-           ("chin", 0.35, 0.18), ("chin_tip", 0.3, 0.12), ("under_chin", 0.3, 0.12), ("brows", 0.65, 0.14))
+           ("chin", 0.35, 0.18), ("chin_tip", 0.3, 0.12), ("under_chin", 0.3, 0.12), ("brows", 0.65, 0.14),
+           ("neck", 0.4, 0.3))
 #: Features per region: Lab mean (3) and spread (3), log gradient energy, 4 orientation shares, 4x4 structure.
 _PER_REGION = 3 + 3 + 1 + 4 + 16
 #: Global features: lighting (L mean, L spread, a mean, b mean), blur (2), pose (4), a coarse face (8x8).
 _N_LIGHT, _N_BLUR, _N_POSE, _THUMB = 4, 2, 4, 8
-#: The canonical face frame (iod units, eye midpoint at 0, eyes on the x axis): x and y extents.
-_CANVAS = ((-1.25, 1.25), (-0.85, 2.3))
+#: The canonical face frame (iod units, eye midpoint at 0, eyes on the x axis): x and y extents (down to the
+#: neck below the chin, where a hand under the chin shows).
+_CANVAS = ((-1.25, 1.25), (-0.85, 3.0))
+#: Lowest y (iod) of the part of the canvas the lighting and the coarse face are measured on (the face).
+_FACE_BOTTOM = 2.3
 _MAD = 1.4826
 #: RMS radius of a face's landmarks in inter-ocular distances (iBUG 68: 0.75, FGNet 68: 0.86).
 _RADIUS_PER_IOD = 0.8
@@ -86,7 +91,9 @@ class GateOptions:
         Points outside the image by up to this many inter-ocular distances are clamped (noted);
         beyond, the frame is out.
     occlusion : float
-        Robust score (1 is typical of a clear frame) above which a frame is occluded.
+        Robust score (1 is the 90th percentile of a session's clear frames) above which a frame is
+        occluded. The dev case's clear frames called fall from 9% at 6 to 4.5% at 7 and level off
+        (4.1% at 8, 3.8% at 9-10): 8 is one above that knee (docs/database.md).
     occlusion_low : float
         Hysteresis: neighbours of occluded frames above this score are occluded too.
     blur, lighting : float
@@ -106,8 +113,8 @@ class GateOptions:
 
     min_confidence: float = 0.25
     outside_margin: float = 0.05
-    occlusion: float = 4.0
-    occlusion_low: float = 3.0
+    occlusion: float = 8.0
+    occlusion_low: float = 6.0
     blur: float = 5.0
     pose: float = 1.0
     lighting: float = 5.0
@@ -235,14 +242,13 @@ def frame_features(image, landmarks, layout: FaceLayout, *, res: int = 32) -> np
     s = _slices()
     canvas, to_canvas = _canonical_face(image, fp, res)
     lab = cv2.cvtColor(canvas, cv2.COLOR_BGR2Lab).astype(np.float32)
-    chan = _channels(lab)
     centres = _region_centres({k: to_canvas(v) for k, v in fp.items() if k in ("el", "er", "nose", "mouth")},
                               to_canvas(L[list(layout.jaw)]) if layout.jaw else None)
-    for r, (name, hw, hh) in enumerate(REGIONS):
-        box = _box(centres[name], hw, hh, res, lab.shape[:2])
-        out[r * _PER_REGION:(r + 1) * _PER_REGION] = _region_stats(chan[box], lab[box + (0,)])
-    Lc = lab[..., 0]
-    out[s["light"]] = (Lc.mean(), Lc.std(), lab[..., 1].mean(), lab[..., 2].mean())
+    out[s["regions"]] = _region_stats(cv2.integral(_channels(lab), sdepth=cv2.CV_64F),
+                                      _boxes([centres[name] for name, _, _ in REGIONS], res, lab.shape[:2])).ravel()
+    face = lab[:round((_FACE_BOTTOM - _CANVAS[1][0]) * res)]
+    Lc = face[..., 0]
+    out[s["light"]] = (Lc.mean(), Lc.std(), face[..., 1].mean(), face[..., 2].mean())
     out[s["blur"]] = _sharpness(image, L)
     out[s["pose"]] = _pose_proxies(fp)
     thumb = cv2.resize(Lc, (_THUMB, _THUMB), interpolation=cv2.INTER_AREA).ravel()
@@ -286,19 +292,22 @@ def _region_centres(cp: dict, jaw=None) -> dict:
     """Centres (iod units, canonical frame) of :data:`REGIONS` from the eye, nose and mouth centres.
 
     With the outline's points ``jaw`` ((J, 2), canonical), the jaw regions straddle the outline
-    a little below the mouth and the chin tip straddles its lowest point (where a hand under the
-    chin or on the jaw shows first); without, they sit at fixed offsets from the mouth.
+    a little below the mouth, the chin tip straddles its lowest point (where a hand under the
+    chin or on the jaw shows first) and the neck lies below it (where a fist under the chin
+    shows); without, they sit at fixed offsets from the mouth.
     """
     el, er, nose, mouth = cp["el"], cp["er"], cp["nose"], cp["mouth"]
     corner_l, corner_r = mouth + (-0.45, 0.0), mouth + (0.45, 0.0)
     out = {"mouth": mouth, "nose": nose, "eye_l": el, "eye_r": er,
            "cheek_l": (el + corner_l) / 2 + (-0.12, 0.05), "cheek_r": (er + corner_r) / 2 + (0.12, 0.05),
            "jaw_l": mouth + (-0.5, 0.32), "jaw_r": mouth + (0.5, 0.32), "chin": mouth + (0.0, 0.45),
-           "chin_tip": mouth + (0.0, 0.66), "under_chin": mouth + (0.0, 0.95), "brows": (el + er) / 2 + (0.0, -0.4)}
+           "chin_tip": mouth + (0.0, 0.66), "under_chin": mouth + (0.0, 0.95), "brows": (el + er) / 2 + (0.0, -0.4),
+           "neck": mouth + (0.0, 1.25)}
     if jaw is not None and len(jaw) >= 3:
         J = np.asarray(jaw, np.float64)
         out["chin_tip"] = J[np.argmax(J[:, 1])] + (0.0, -0.1)
         out["under_chin"] = J[np.argmax(J[:, 1])] + (0.0, 0.15)
+        out["neck"] = J[np.argmax(J[:, 1])] + (0.0, 0.45)
         level = mouth[1] + 0.3
         for name, side in (("jaw_l", J[:, 0] < mouth[0]), ("jaw_r", J[:, 0] >= mouth[0])):
             if side.any():
@@ -307,40 +316,57 @@ def _region_centres(cp: dict, jaw=None) -> dict:
     return out
 
 
-def _box(centre, hw: float, hh: float, res: int, shape_hw) -> tuple:
-    """Slices of a region box (canonical iod units) in the canvas, at least 4x4 pixels, inside it."""
+def _boxes(centres, res: int, shape_hw) -> np.ndarray:
+    """(R, 4) ``x, y, w, h`` (canvas pixels) of the :data:`REGIONS` boxes about ``centres`` (R, 2) (canonical
+    iod units): at least 4x4 pixels, inside the canvas."""
     (x0, _), (y0, _) = _CANVAS
     H, W = shape_hw
-    cx, cy = (float(centre[0]) - x0) * res, (float(centre[1]) - y0) * res
-    w, h = max(4, round(2 * hw * res)), max(4, round(2 * hh * res))
-    a = min(max(round(cx - w / 2), 0), W - w)  # plain ints: this runs 12 times a frame
-    b = min(max(round(cy - h / 2), 0), H - h)
-    return slice(b, b + h), slice(a, a + w)
+    half = np.array([(hw, hh) for _, hw, hh in REGIONS])
+    size = np.maximum(4, np.round(2 * half * res)).astype(np.int64)
+    corner = np.round((np.asarray(centres, np.float64) - (x0, y0)) * res - size / 2).astype(np.int64)
+    corner = np.minimum(np.maximum(corner, 0), np.array([W, H]) - size)
+    return np.hstack([corner, size])
 
 
 def _channels(lab) -> np.ndarray:
-    """(H, W, 11) per-pixel sums of the region statistics: Lab, Lab squared, gradient energy, its 4 orientations."""
+    """(H, W, 11) per-pixel sums of the region statistics: Lab, Lab squared, gradient energy, its 4 orientations
+    (the gradient's direction modulo 180 degrees in bins of 45)."""
     import cv2
 
     gx = cv2.Sobel(lab[..., 0], cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(lab[..., 0], cv2.CV_32F, 0, 1, ksize=3)
     mag2 = gx * gx + gy * gy
-    bins = np.minimum(((np.arctan2(gy, gx) % np.pi) / (np.pi / 4)).astype(np.intp), 3)
-    orient = np.zeros(lab.shape[:2] + (4,), np.float32)
-    np.put_along_axis(orient, bins[..., None], mag2[..., None], axis=2)
-    return np.concatenate([lab, lab * lab, mag2[..., None], orient], axis=2)
+    bins = (cv2.phase(gx, gy) * np.float32(4 / np.pi)).astype(np.int32) & 3  # [0, 360) degrees in 8 bins, mod 4
+    out = np.empty(lab.shape[:2] + (11,), np.float32)
+    out[..., :3] = lab
+    np.multiply(lab, lab, out=out[..., 3:6])
+    out[..., 6] = mag2
+    for j in range(4):
+        np.multiply(mag2, bins == j, out=out[..., 7 + j])
+    return out
 
 
-def _region_stats(chan, light) -> np.ndarray:
-    """Colour mean and spread, log gradient energy, orientation shares and 4x4 structure of one region."""
-    import cv2
+def _box_sums(integral, x, y, w, h) -> np.ndarray:
+    """Sums of boxes ``[y, y + h) x [x, x + w)`` (arrays of one shape S) of an (H + 1, W + 1, C) integral image:
+    (S..., C)."""
+    return integral[y + h, x + w] - integral[y, x + w] - integral[y + h, x] + integral[y, x]
 
-    m = np.add.reduce(chan.reshape(-1, chan.shape[2]), axis=0) / (chan.shape[0] * chan.shape[1])
-    mean, sd = m[:3], np.sqrt(np.maximum(m[3:6] - m[:3] ** 2, 0))
-    hist = m[7:11] / (m[6] + 1e-6)
-    small = cv2.resize(light, (4, 4), interpolation=cv2.INTER_AREA).ravel()
-    small = (small - small.mean()) / (sd[0] + 2.0)
-    return np.concatenate([mean, sd, [np.log(m[6] + 1.0)], hist, small])
+
+def _region_stats(integral, boxes) -> np.ndarray:
+    """(R, 27) colour mean and spread, log gradient energy, orientation shares and 4x4 structure (the L mean
+    of 4x4 cells, less their mean, over the L spread + 2) of each box (R, 4) from the channels' integral."""
+    x, y, w, h = boxes.T
+    m = _box_sums(integral, x, y, w, h) / (w * h)[:, None]
+    mean, sd = m[:, :3], np.sqrt(np.maximum(m[:, 3:6] - m[:, :3] ** 2, 0))
+    hist = m[:, 7:11] / (m[:, 6:7] + 1e-6)
+    cut = np.arange(5) / 4
+    cx = x[:, None] + np.round(w[:, None] * cut).astype(np.int64)  # the 4x4 cells' edges
+    cy = y[:, None] + np.round(h[:, None] * cut).astype(np.int64)
+    X0, Y0 = cx[:, None, :-1], cy[:, :-1, None]
+    W4, H4 = cx[:, None, 1:] - X0, cy[:, 1:, None] - Y0
+    small = (_box_sums(integral[..., :1], X0, Y0, W4, H4)[..., 0] / (W4 * H4)).reshape(len(boxes), 16)
+    small = (small - small.mean(1, keepdims=True)) / (sd[:, :1] + 2.0)
+    return np.hstack([mean, sd, np.log(m[:, 6:7] + 1.0), hist, small])
 
 
 def _sharpness(image, landmarks) -> tuple:
@@ -626,19 +652,23 @@ def _hysteresis(score, high: float, low: float) -> np.ndarray:
 
 
 def occlusion_scores(region_features, landmarks, *, times=None, pose=None, exclude=None, k: int = 15,
-                     gap: int = 12, n_iter: int = 2, trim: float = 0.8) -> np.ndarray:
+                     gap: int = 12, window: int = 50, n_iter: int = 2, trim: float = 0.8) -> np.ndarray:
     """Per-frame occlusion score: the largest robust Mahalanobis residual over the face regions.
 
     Each frame's region statistics are predicted from its shape: the median over the ``k``
     frames of the session whose aligned shapes are nearest (whitened PCA modes), at least
-    ``gap`` frames away in time (so a stretch of occlusion does not predict itself), taken
-    from the frames that look clear (``n_iter`` rounds, each keeping the ``trim`` share of the
-    pool that scores lowest). The residual's robust Mahalanobis distance per region is divided
-    by its 90th percentile over the pool, so that a region that varies with expression (eyes,
-    chin) weighs less than one that should not (nose, cheeks): a clear frame scores ~1 or
-    less. A shape the session rarely shows (its neighbours ``rarity`` times farther than a
-    typical frame's) is predicted less well: its score is divided by ``sqrt(rarity)``. A hand, a cup or hair over a region makes it large even when the person's own
-    appearance model has learnt it, because the shape does not predict it.
+    ``gap`` frames away in time and at most one from each ``window`` frames (so a long stretch
+    of occlusion, a hand held under the chin for seconds, does not predict itself: its own
+    frames are the nearest shapes), taken from the frames that look clear (``n_iter`` rounds,
+    each keeping the ``trim`` share of the pool that scores lowest). The residual's Mahalanobis
+    distance per region (its covariance winsorised at 3 MADs per statistic, so that the
+    occluded frames do not widen it) is divided by its 90th percentile over the pool, so that
+    a region that varies with expression (eyes, chin) weighs less than one that should not
+    (nose, cheeks): a clear frame scores ~1 or less. A shape the session rarely shows (its
+    neighbours ``rarity`` times farther than a typical frame's) is predicted less well: its
+    score is divided by ``sqrt(rarity)``. A hand, a cup or hair over a region makes it large
+    even when the person's own appearance model has learnt it, because the shape does not
+    predict it.
 
     Parameters
     ----------
@@ -654,8 +684,9 @@ def occlusion_scores(region_features, landmarks, *, times=None, pose=None, exclu
         sharpness of a small face).
     exclude : (N,) bool array_like, optional
         Frames never in the pool (marked occluded, blurred...).
-    k, gap, n_iter, trim : optional
-        Neighbours, their least distance in frames, pool rounds, the share of the pool kept each round.
+    k, gap, window, n_iter, trim : optional
+        Neighbours, their least distance in frames, the frames of a window giving one neighbour at
+        most (0: no limit), pool rounds, the share of the pool kept each round.
 
     Returns
     -------
@@ -675,7 +706,7 @@ def occlusion_scores(region_features, landmarks, *, times=None, pose=None, exclu
     for _ in range(n_iter + 1):
         if pool.sum() < k + 2:
             break
-        pred, dist = _neighbour_median(S, X, t, pool, k=k, gap=gap)
+        pred, dist = _neighbour_median(S, X, t, pool, k=k, gap=gap, window=window)
         per_region = _region_mahalanobis(X - pred, pool, R)
         score = (per_region / np.quantile(per_region[pool], _REGION_QUANTILE, axis=0)).max(1)
         pool = pool & (score <= np.quantile(score[pool], trim))
@@ -683,9 +714,9 @@ def occlusion_scores(region_features, landmarks, *, times=None, pose=None, exclu
     return score / np.sqrt(np.maximum(rarity, 1.0))
 
 
-def _neighbour_median(S, X, t, pool, *, k: int, gap: int, block: int = 512) -> np.ndarray:
-    """Per row, the median of ``X`` over its ``k`` nearest pool rows in ``S`` at least ``gap`` away in ``t``,
-    and the mean distance to them."""
+def _neighbour_median(S, X, t, pool, *, k: int, gap: int, window: int = 0, block: int = 512) -> np.ndarray:
+    """Per row, the median of ``X`` over its ``k`` nearest pool rows in ``S`` at least ``gap`` away in ``t``
+    (one per ``window`` of ``t`` while there are enough), and the mean distance to them."""
     P = np.flatnonzero(pool)
     if len(P) > _MAX_POOL:  # evenly over time: the cost stays linear in the frames
         P = P[np.linspace(0, len(P) - 1, _MAX_POOL).round().astype(int)]
@@ -696,15 +727,36 @@ def _neighbour_median(S, X, t, pool, *, k: int, gap: int, block: int = 512) -> n
         q = S[a:a + block]
         d = np.maximum((q * q).sum(1)[:, None] + (Sp * Sp).sum(1)[None] - 2 * q @ Sp.T, 0.0)
         d[np.abs(t[a:a + block, None] - tp[None]) < gap] = np.inf
-        nn = np.argpartition(d, k, axis=1)[:, :k]
+        nn = _nearest_spread(d, tp // window, k) if window else np.argpartition(d, k, axis=1)[:, :k]
         near = XpT[:, nn]  # (D, block, k): the median (the middle one) along the last, contiguous axis
         out[a:a + block] = np.partition(near, k // 2, axis=2)[:, :, k // 2].T
         dist[a:a + block] = np.sqrt(np.take_along_axis(d, nn, axis=1)).mean(1)
     return out, np.nan_to_num(dist, nan=0.0, posinf=0.0)
 
 
-def _region_mahalanobis(resid, keep, n_regions: int) -> np.ndarray:
-    """(N, R) robust Mahalanobis distances of each region's residuals, ~1 for a typical frame."""
+def _nearest_spread(d, group, k: int, *, candidates: int = 4):
+    """(B, k) columns of the ``k`` smallest of each row of ``d`` (B, M), the first of each ``group`` (M,) before
+    any second one (among the ``candidates * k`` nearest)."""
+    m = min(candidates * k, d.shape[1] - 1)
+    near = np.argpartition(d, m, axis=1)[:, :m]
+    near = np.take_along_axis(near, np.argsort(np.take_along_axis(d, near, axis=1), axis=1), axis=1)
+    g = group[near]  # (B, m), nearest first: rank each among the earlier ones of its group
+    order = np.argsort(g, axis=1, kind="stable")
+    gs = np.take_along_axis(g, order, axis=1)
+    pos = np.arange(m)
+    start = np.maximum.accumulate(np.where(np.c_[np.ones(len(g), bool), gs[:, 1:] != gs[:, :-1]], pos, 0), axis=1)
+    repeat = np.empty_like(order)
+    np.put_along_axis(repeat, order, pos - start, axis=1)
+    pick = np.argsort(repeat * m + pos, axis=1)[:, :k]
+    return np.take_along_axis(near, pick, axis=1)
+
+
+def _region_mahalanobis(resid, keep, n_regions: int, *, clip: float = 3.0) -> np.ndarray:
+    """(N, R) robust Mahalanobis distances of each region's residuals, ~1 for a typical frame.
+
+    Each statistic is scaled by its MAD and the covariance taken over the ``keep`` rows winsorised
+    at ``clip`` (a long occluded stretch would otherwise widen it and hide itself).
+    """
     n, d_all = resid.shape
     d = d_all // n_regions
     out = np.zeros((n, n_regions))
@@ -712,7 +764,8 @@ def _region_mahalanobis(resid, keep, n_regions: int) -> np.ndarray:
         E = resid[:, r * d:(r + 1) * d]
         med = np.median(E[keep], axis=0)
         Z = E - med
-        C = np.cov(Z[keep], rowvar=False) + 1e-6 * np.eye(d)
+        Z = Z / np.maximum(_MAD * np.median(np.abs(Z[keep]), axis=0), 1e-6)
+        C = np.cov(np.clip(Z[keep], -clip, clip), rowvar=False) + 1e-6 * np.eye(d)
         C = 0.9 * C + 0.1 * np.diag(np.diag(C))  # shrink towards the diagonal
         m2 = np.einsum("ij,jk,ik->i", Z, np.linalg.inv(C), Z)
         out[:, r] = np.sqrt(m2 / np.median(m2[keep]))

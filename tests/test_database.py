@@ -86,6 +86,29 @@ def test_overrides_win_and_survive_a_refresh_after_the_session_changed(db_path, 
     assert reasons[rows[0]] == ["manual"] and "status" in reasons[rows[4]]
 
 
+def test_a_database_measured_by_an_earlier_facedisk_is_refused_then_refreshed(db_path, capsys):
+    """Twelve regions' measurements and that time's occlusion defaults: refused with the way out; the refresh
+    re-measures every frame, keeps the overrides and gives the occlusion gate today's defaults."""
+    from dataclasses import replace
+
+    from facedisk.capture import Database, DatabaseChanged
+    from facedisk.model import GateOptions
+
+    db = Database.open(db_path)
+    db.set_override(db.rows_of([20]), False)
+    fresh = db.arrays["features"].copy()
+    db.arrays["features"] = fresh[:, 27:]  # one region fewer, as before the neck region
+    db.options = replace(db.options, occlusion=4.0, occlusion_low=3.0)
+    db.save()
+    with pytest.raises(DatabaseChanged, match="measured by an earlier facedisk.*facedisk db refresh"):
+        Database.open(db_path)
+    assert main(["db", "refresh", str(db_path)]) == 0
+    db = Database.open(db_path)
+    assert_array_equal(db.arrays["features"], fresh)
+    assert (db.options.occlusion, db.options.occlusion_low) == (GateOptions.occlusion, GateOptions.occlusion_low)
+    assert db.reasons()[db.rows_of([20])[0]] == ["manual"]
+
+
 def test_occluded_mark_in_the_session_is_the_gate_truth(db_path):
     from facedisk.capture import Database, Session
 

@@ -80,6 +80,23 @@ def test_a_map_that_drops_chunks_is_refused(sessions, tmp_path):
     assert not (tmp_path / "db.h5").exists()
 
 
+def test_a_long_session_measured_by_local_processes_gives_the_serial_database(sessions, serial, tmp_path,
+                                                                             monkeypatch):
+    """Sessions of _PROCESS_FRAMES frames or more are measured by spawned processes: the same numbers."""
+    import facedisk.capture._database as database
+    from facedisk.capture import Database
+
+    if database._cores() < 2:
+        pytest.skip("one core: long sessions are measured in this process")
+    spawned = []
+    monkeypatch.setattr(database, "_PROCESS_FRAMES", 100)  # the dev case's 500 frames count as long here
+    monkeypatch.setattr(database._LocalProcesses, "__init__",
+                        lambda self, workers: (spawned.append(workers), setattr(self, "workers", workers))[0])
+    db = Database.create(tmp_path / "db.h5", sessions, progress=False)
+    assert spawned == [min(database._cores(), database._MAX_PROCESSES)] * 2
+    _assert_same(db, serial)
+
+
 def test_db_create_and_add_on_a_local_cluster_give_the_serial_database(dask, sessions, serial, tmp_path, capsys):
     from facedisk.annotate import open_cluster
     from facedisk.capture import Database

@@ -121,6 +121,28 @@ def test_marked_occluded_frames_are_occluded_whatever_their_score():
     assert r.failed["occlusion"][[3, 40]].all()
 
 
+def test_occlusion_held_with_an_expression_does_not_predict_itself():
+    """A hand held on one region for 50 frames while the face holds one expression (a fist under the chin):
+    its own frames are the nearest shapes. Neighbours one per 50-frame window at most see it; without
+    the window the stretch predicts itself and scores like a clear frame."""
+    from facedisk.model import occlusion_scores
+    from facedisk.model._gates import _PER_REGION, REGIONS
+
+    rng = np.random.default_rng(0)
+    n, held = 600, np.r_[400:450]
+    modes = rng.normal(0, 1, (3, 68, 2))
+    a = rng.normal(0, 1, (n, 3))
+    a[held] = (1.5, 0.0, 0.0) + rng.normal(0, 0.3, (len(held), 3))  # an expression the session shows, held
+    L = _face() + np.einsum("nk,kpd->npd", a, modes)
+    X = a @ rng.normal(0, 1, (3, len(REGIONS) * _PER_REGION)) + rng.normal(0, 0.3, (n, len(REGIONS) * _PER_REGION))
+    X[held, 10 * _PER_REGION:11 * _PER_REGION] += 2.0 * rng.normal(0, 1, _PER_REGION)  # the hand, on one region
+    clear = np.setdiff1d(np.arange(n), np.r_[395:455])
+    score = occlusion_scores(X, L)
+    assert score[held].min() > 2 * np.quantile(score[clear], 0.99)
+    alone = occlusion_scores(X, L, window=0)
+    assert np.median(alone[held]) < 1.5 * np.quantile(alone[clear], 0.99)
+
+
 def test_frame_features_shape_and_a_degenerate_face():
     lay = _layout()
     img = np.random.default_rng(4).integers(0, 255, (240, 320, 3), dtype=np.uint8)
