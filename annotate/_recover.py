@@ -1,11 +1,13 @@
 """Recovering the tracker's lost runs, and growing its coverage from its own confident frames.
 
-* :func:`recover_runs`: a run of frames the tracker lost (failed in both directions) is
-  re-initialised from several hypotheses at the middle of the run (where the two runs from its ends
-  would meet): the shapes of the nearest confident frames before and after it, the training shapes
-  whose frames look most like this one (:class:`AppearanceLibrary`), the face detector's boxes and the
-  tracker's own grid of starts; the best-fitting start is kept if it passes the failure tests, and
-  the run is tracked again from it in both directions, each frame keeping the more confident result;
+* :func:`recover_runs`: a run of frames the tracker lost (failed in both directions, or tracked on
+  at a confidence near 0 into a wrong local minimum: an expression or a tilt no annotated frame shows)
+  is re-initialised from several hypotheses at its worst fit (the highest residual; the middle of a
+  failed run, where the two runs from its ends would meet): the shapes of the nearest confident frames
+  before and after it, the training shapes whose frames look most like this one
+  (:class:`AppearanceLibrary`), the face detector's boxes and the tracker's own grid of starts; the
+  best-fitting start is kept if it passes the residual test and beats the tracked fit, and the run is
+  tracked again from it in both directions, each frame keeping the more confident result;
 * :func:`grow_training`: the confidently tracked frames that extend the training set's coverage
   (their texture the least like the training frames') to add to the model, weighted below a person's.
 """
@@ -16,6 +18,8 @@ from collections import deque
 
 import cv2
 import numpy as np
+
+from ._track import _fit_residual
 
 __all__ = ["AppearanceLibrary", "recover_runs", "grow_training"]
 
@@ -87,20 +91,39 @@ def _runs(mask):
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
 
 
-def _probe(tracker, frames, frame, hypotheses, near, reference):
-    """The best fit at ``frame`` from the hypotheses (and the tracker's own starts), or None if it fails."""
+def _probe(tracker, frames, frame, hypotheses, near, reference, *, old, slack=1.25):
+    """The best fit at ``frame`` from the hypotheses (and the tracker's own starts), or None.
+
+    ``old``: ``(confidence, shape distance)`` of the frame's tracked fit (confidence 0 where it failed).
+    The probe must pass the residual test against the run's ``reference`` residuals and beat the old
+    fit: more confident, and no farther outside the shape model's bounds than the old fit or ``slack``
+    times the bounds (the unseen shape a recovery is for lies outside them by definition).
+    """
     grey = frames.one(frame)
     extra = list(hypotheses)
     if getattr(tracker, "library", None) is not None:
         extra += tracker.library.hypotheses(grey, near)
     r = tracker.reinitialise(grey, near, extra=extra)
-    if r is None or tracker._failed(r, reference, None):
+    if r is None or not (np.isfinite(r.residual) and np.all(np.isfinite(r.shape))):
         return None
-    return r
+    o = tracker.options
+    med = float(np.median(reference)) if len(reference) else 0.0
+    if _fit_residual(r) > max(o["residual_floor"], o["residual_jump"] * med):
+        return None
+    bound = o["bounds"] * np.sqrt(len(r.params))
+    bound = max(slack * bound, old[1]) if old[0] > 0 else slack * bound
+    better = float(tracker.confidence(r.residual, r.shape_distance)) > old[0] and r.shape_distance <= bound
+    return r if better else None
 
 
-def recover_runs(tracker, frames, idx, out, *, max_probes=6):
-    """Recover the failed runs of one tracked unit.
+def recover_runs(tracker, frames, idx, out, *, max_probes=6, low=0.0, min_low=3):
+    """Recover the lost runs of one tracked unit: failed ones, and long stretches of low confidence.
+
+    A run that kept a plausible shape but lost the face's detail (an expression or a tilt the model
+    was not trained on, tracked into a wrong local minimum from the frame before: confidence near 0,
+    no failure flagged) is probed as a failed one; a probe's fit starts at the coarsest level, so it
+    can leave the minimum the run was tracked into. Frames keep the more confident of the old and
+    the new result.
 
     Parameters
     ----------
@@ -113,6 +136,11 @@ def recover_runs(tracker, frames, idx, out, *, max_probes=6):
         ``[shapes, residual, distance, failed, reinit, point confidence]`` of those frames.
     max_probes : int
         At most this many re-initialisations over the unit.
+    low : float
+        Frames below this confidence are lost too (0: only failed frames; the tracker passes its
+        ``recover_below``).
+    min_low : int
+        Shortest stretch of low frames probed (failed runs are probed at any length).
 
     Returns
     -------
@@ -120,47 +148,91 @@ def recover_runs(tracker, frames, idx, out, *, max_probes=6):
         ``out`` with the recovered frames replaced.
     """
     S, R, D, F, I, PC = [np.array(a, copy=True) for a in out]
-    if not F.any() or (F.all() and len(F) < 3):
+    conf = _confidence(tracker, R, D, F)
+    if not (conf < low).any() and not F.any() or (F.all() and len(F) < 3):
         return [S, R, D, F, I, PC]
     order = np.argsort(idx)  # positions in frame order
-    reference = deque(R[~F][-25:], maxlen=25) if (~F).any() else deque(maxlen=25)
-    probed = set()
+    sure = conf >= low if (conf >= low).any() else ~F  # the run's reference: its confident frames' residuals
+    reference = deque(R[sure & np.isfinite(R)][-25:], maxlen=25)
+    probed = []
     for _ in range(int(max_probes)):
-        runs = [(a, b) for a, b in _runs(F[order]) if (a + b) // 2 not in probed]
+        runs = _lost_runs(F[order], conf[order], R[order], low=low, min_low=min_low, probed=probed)
         if not runs:
             break
-        a, b = max(runs, key=lambda r: r[1] - r[0])  # the longest first
-        m = (a + b) // 2
-        probed.add(m)
-        near = [S[order[j]] for j in (a - 1, b) if 0 <= j < len(order) and not F[order[j]]]
+        a, b, m = max(runs, key=lambda r: r[1] - r[0])  # the longest first
+        probed.append(m)
+        near = [S[order[j]] for j in (a - 1, b) if 0 <= j < len(order) and conf[order[j]] >= low]
         start = near[0] if near else S[order[m]]
-        r = _probe(tracker, frames, int(idx[order[m]]), near, start, reference)
+        j = order[m]
+        r = _probe(tracker, frames, int(idx[j]), near, start, reference, old=(conf[j], D[j]))
         if r is None:
             continue
-        _retrack(tracker, frames, idx, order, (a, m, b), r, [S, R, D, F, I, PC])
+        _retrack(tracker, frames, idx, order, (a, m, b), r, [S, R, D, F, I, PC], reference=reference)
+        conf = _confidence(tracker, R, D, F)
     return [S, R, D, F, I, PC]
 
 
-def _retrack(tracker, frames, idx, order, span, r, arrays):
-    """Track from the recovered fit ``r`` at position ``m`` to both ends of the run ``a .. b - 1``."""
+def _confidence(tracker, R, D, F):
+    """Each frame's confidence, 0 where it failed."""
+    return np.where(F, 0.0, np.nan_to_num(tracker.confidence(np.asarray(R), np.asarray(D)), nan=0.0))
+
+
+def _lost_runs(failed, conf, residual, *, low, min_low, probed=(), spacing=5):
+    """``(first, stop, probe)`` of the stretches that failed or stayed below ``low`` (in frame order).
+
+    The probe is the frame of the highest residual (the worst fit: the tracker's failure flags and
+    its confidence do not say which of a lost run's frames is farthest off), the middle one among
+    ties (a failed stretch: where the two runs from its ends would meet), at least ``spacing`` frames
+    from the frames ``probed`` already; a stretch without such a frame is left out.
+    """
+    out = []
+    done = np.asarray(list(probed), np.float64)
+    for a, b in _runs(failed | (conf < low)):
+        if b - a < min_low and not failed[a:b].any():
+            continue
+        k = np.arange(a, b)
+        free = np.all(np.abs(k[:, None] - done[None]) >= spacing, axis=1) if done.size else np.ones(b - a, bool)
+        if not free.any():
+            continue
+        worst = np.where(free, np.nan_to_num(np.asarray(residual[a:b], np.float64), nan=np.inf), -np.inf)
+        key = np.lexsort((np.abs(k - (a + (b - a - 1) / 2.0)), -worst))
+        out.append((a, b, a + int(key[0])))
+    return out
+
+
+def _retrack(tracker, frames, idx, order, span, r, arrays, *, reference=(), patience=3):
+    """Track from the recovered fit ``r`` at position ``m`` towards both ends of the run ``a .. b - 1``
+    (the failure tests' ``reference``: the residuals of the unit's confident frames), each way until
+    ``patience`` frames in a row are no more confident than before (the run has fallen back)."""
     a, m, b = span
     S, R, D, F, I, PC = arrays
+    pos = {int(f): j for j, f in enumerate(idx)}
+    old = _confidence(tracker, R, D, F)
     f_m = int(idx[order[m]])
     new = {f_m: (r.shape, r.residual, r.shape_distance, False, True, r.point_confidence)}
     lo, hi = int(idx[order[a]]), int(idx[order[b - 1]])
-    if hi > f_m:
-        fwd = tracker.run(frames.range(f_m + 1, hi + 1), r.shape, with_points=True)
-        new.update(zip(range(f_m + 1, hi + 1), zip(*fwd)))
-    if lo < f_m:
-        bwd = tracker.run(reversed(frames.range(lo, f_m)), r.shape, with_points=True)
-        new.update(zip(range(f_m - 1, lo - 1, -1), zip(*bwd)))
-    pos = {int(f): j for j, f in enumerate(idx)}
+    for ks, imgs in ((range(f_m + 1, hi + 1), frames.range(f_m + 1, hi + 1)),
+                     (range(f_m - 1, lo - 1, -1), reversed(frames.range(lo, f_m)))):
+        if len(ks):
+            out = tracker.run(imgs, r.shape, with_points=True, reference=reference,
+                              stop=_no_better(old, [pos[k] for k in ks], patience))
+            new.update(zip(ks, zip(*out)))
     for k, (s, res, dist, failed, _, pc) in new.items():
         j = pos[k]
-        old_conf = 0.0 if F[j] else float(tracker.confidence(R[j], D[j]))
-        if failed or float(tracker.confidence(res, dist)) <= old_conf:
+        if failed or float(tracker.confidence(res, dist)) <= old[j]:
             continue
         S[j], R[j], D[j], F[j], I[j], PC[j] = s, res, dist, False, True, pc
+
+
+def _no_better(old, positions, patience):
+    """A run's ``stop``: ``patience`` frames in a row no more confident than ``old`` at ``positions``."""
+    worse = [0]
+
+    def stop(i, shape, conf):
+        worse[0] = worse[0] + 1 if conf <= old[positions[i]] else 0
+        return worse[0] >= patience
+
+    return stop
 
 
 def grow_training(result, frames, anchors, *, n=20, min_confidence=0.9, min_gap=10, weight=0.5):

@@ -17,7 +17,8 @@ The tracker's orchestration (the fitting math is :class:`model.AAMFitter`):
 * **failure detection**: a residual jump over the run's recent median, a shape outside the model's
   bounds, or a jump in scale; **re-initialisation**: fits from a grid of positions around the last
   good shape and from the Haar face detector's boxes (``cv2.data.haarcascades``), the best residual
-  wins; a run lost in both directions is **recovered** from several hypotheses (:mod:`._recover`);
+  wins; a run lost in both directions, or tracked on at a confidence near 0 (an unseen expression or
+  tilt held in a wrong minimum), is **recovered** from several hypotheses (:mod:`._recover`);
 * **parallel**: the gaps are independent units of work, shared among ``workers`` processes, each
   opening its own frame source.
 """
@@ -171,7 +172,8 @@ class Tracker:
     @classmethod
     def from_estimate(cls, images, landmarks, *, weights=None, fitter_options=None, calibrate=True, seed=0,
                       residual_jump=4.0, residual_floor=0.08, residual_lost=0.3, bounds=2.5,
-                      scale_jump=0.15, robust_trigger=4.0, robust_floor=0.05, recover=True) -> "Tracker":
+                      scale_jump=0.15, robust_trigger=4.0, robust_floor=0.05, recover=True,
+                      recover_below=0.2) -> "Tracker":
         """Train the fitter on annotated frames and calibrate the confidence on them.
 
         Parameters
@@ -209,6 +211,9 @@ class Tracker:
         recover : bool
             Re-initialise the runs a unit lost in both directions from several hypotheses
             (:func:`recover_runs`).
+        recover_below : float
+            Stretches tracked at a confidence below this are recovered as lost runs too (an unseen
+            expression or tilt tracked into a wrong minimum; 0: only the failed runs).
         """
         from facedisk.model import AAMFitter
 
@@ -230,7 +235,8 @@ class Tracker:
         return cls(fitter, detector, calib, n_train=L.shape[0], library=AppearanceLibrary(imgs, L),
                    options=dict(residual_jump=residual_jump, residual_floor=residual_floor,
                                 residual_lost=residual_lost, bounds=bounds, scale_jump=scale_jump,
-                                robust_trigger=robust_trigger, robust_floor=robust_floor, recover=bool(recover)))
+                                robust_trigger=robust_trigger, robust_floor=robust_floor, recover=bool(recover),
+                                recover_below=float(recover_below)))
 
     # ------------------------------------------------------------------ quality
     def predicted_error(self, residual, distance):
@@ -296,7 +302,7 @@ class Tracker:
         return best
 
     # ------------------------------------------------------------------ one run
-    def run(self, frames, start_shape, *, stop=None, with_points=False):
+    def run(self, frames, start_shape, *, stop=None, with_points=False, reference=()):
         """Track ``frames`` in order, the first one starting from ``start_shape``.
 
         Parameters
@@ -309,6 +315,9 @@ class Tracker:
 
         with_points : bool
             Also return each point's confidence (``model.FitResult.point_confidence``).
+        reference : sequence of float
+            Residuals of the frames before (the run this one resumes): the failure and occlusion
+            tests' reference from the first frame on (empty: the floors alone at first).
 
         Returns
         -------
@@ -319,7 +328,7 @@ class Tracker:
         prev = np.asarray(start_shape, dtype=np.float64)
         good = prev
         prev_scale = None
-        recent = deque(maxlen=25)
+        recent = deque(reference, maxlen=25)
         out_s, out_r, out_d, out_f, out_i, out_p = [], [], [], [], [], []
         for i, img in enumerate(frames):
             pyr = fit.prepare(img, around=prev)
@@ -537,7 +546,7 @@ def _run_unit(tracker, frames, anchors, unit, *, agree_frames=3, agree_tol=0.02)
         out, direction = _gap(tracker, frames.range(a + 1, b), anchors[a], anchors[b], agree_frames=agree_frames,
                               agree_tol=agree_tol)
     if tracker.options.get("recover", True):
-        out = recover_runs(tracker, frames, idx, out)
+        out = recover_runs(tracker, frames, idx, out, low=tracker.options.get("recover_below", 0.0))
     S, R, D, F, I, PC = out
     return idx, S, R, D, F, I, direction, PC
 

@@ -1,5 +1,7 @@
 """The tracker's hard cases for bench_track.py (issue 14): unseen extremes on talking-face-dev, one review
-round, coverage growth, and the sample actor's development cases (missing expression, occluder, fast motion).
+round, coverage growth; a held-out head-tilt cluster at twice the motion (the protocol that loses runs: the
+failure rate, the failed runs the review list hits, what a review round leaves); and the sample actor's
+development cases (missing expression, occluder, fast motion).
 
 Each function returns ``(rows, lines)``: rows for the benchmark's table, ``(label, scores, fps_wall,
 fps_cpu, train_s)``, and lines of text for the report.
@@ -16,23 +18,41 @@ def _Clock():
     return clock()
 
 
-def unseen_extremes_anchors(truth, *, n=20, keep_percentile=60):
-    """``n`` annotation frames that avoid the video's most extreme shapes.
+def head_roll(truth):
+    """The head's roll in degrees: the angle of the line through the pupils (FGNet points 31, 36)."""
+    eye = np.asarray(truth, np.float64)[:, 36] - np.asarray(truth, np.float64)[:, 31]
+    return np.degrees(np.arctan2(eye[:, 1], eye[:, 0]))
+
+
+def unseen_extremes_anchors(truth, *, n=20, keep_percentile=60, tilt_percentile=None):
+    """``n`` annotation frames that avoid the video's most extreme shapes (and, optionally, its tilts).
 
     The frames whose pose-free shape is farthest from the median shape (above ``keep_percentile``)
-    are never annotated: each of the frames ``0, 50, ...`` is replaced by the nearest ordinary frame
-    (the held-out video's failure: a laugh and a head tilt that no annotated frame shows).
+    are never annotated, nor, with ``tilt_percentile``, those whose head roll is below that
+    percentile (the video's strongest tilts, one way): each of the frames ``0, 50, ...`` is replaced by
+    the nearest ordinary frame (the held-out video's failure: a laugh and a head tilt that no
+    annotated frame shows).
+
+    Returns
+    -------
+    anchors : list of int
+    held_out : (n_frames,) bool ndarray
+        The frames no anchor may be.
     """
     from facedisk.annotate._review import _shape_features
 
     f = _shape_features(truth)
     ext = np.linalg.norm(f - np.median(f, axis=0), axis=1)
-    ok = np.flatnonzero(ext <= np.percentile(ext, keep_percentile))
+    held_out = ext > np.percentile(ext, keep_percentile)
+    if tilt_percentile is not None:
+        roll = head_roll(truth)
+        held_out |= roll < np.percentile(roll, tilt_percentile)
+    ok = np.flatnonzero(~held_out)
     picks = []
     for k in np.linspace(0, len(truth) - 1, n).round().astype(int):
         free = np.setdiff1d(ok, picks)
         picks.append(int(free[np.argmin(np.abs(free - k))]))
-    return sorted(picks), ext > np.percentile(ext, keep_percentile)
+    return sorted(picks), held_out
 
 
 def unseen_extremes(bgr, truth, scores, nme, *, n_review=20):
@@ -44,7 +64,7 @@ def unseen_extremes(bgr, truth, scores, nme, *, n_review=20):
     the same frames as the pass (the corrected ones included, as a held-out check counts every frame)
     and apart without them.
     """
-    from facedisk.annotate import review_frames, track_frames
+    from facedisk.annotate import track_frames
 
     train, extreme = unseen_extremes_anchors(truth)
     scored = np.ones(len(truth), bool)
@@ -60,10 +80,7 @@ def unseen_extremes(bgr, truth, scores, nme, *, n_review=20):
         rows.append((label, s, res.n_fitted / ck.wall, res.n_fitted / ck.cpu, res.train_seconds))
         out[g] = res
     res = out[0]
-    tracked = (res.direction != 0) & (res.direction != -2)
-    items = review_frames(res.landmarks, np.where(res.failed, 0, res.confidence), tracked=tracked,
-                          failed=res.failed, n=n_review)
-    listed = [it["frame"] for it in items]
+    listed = _review(res, n_review)
     fixed = {**anchors, **{k: truth[k] for k in listed}}
     with _Clock() as ck:
         res2 = track_frames(bgr, fixed, progress=False)
@@ -87,6 +104,93 @@ def unseen_extremes(bgr, truth, scores, nme, *, n_review=20):
         f"({s3['mean']:.3f}% without the corrected ones).",
     ]
     return rows, lines
+
+
+def _review(res, n_review):
+    """The frames :func:`review_frames` lists after a pass (as ``facedisk review`` would give them)."""
+    from facedisk.annotate import review_frames
+
+    tracked = (res.direction != 0) & (res.direction != -2)
+    items = review_frames(res.landmarks, np.where(res.failed, 0, res.confidence), tracked=tracked,
+                          failed=res.failed, n=n_review)
+    return [it["frame"] for it in items]
+
+
+def failure_runs(errors, scored, *, threshold=8.0, merge_gap=3):
+    """``[(first, stop), ...]``: the stretches of scored frames whose NME exceeds ``threshold`` (%), those
+    ``merge_gap`` frames apart or less one run (as the review list joins its runs)."""
+    from facedisk.annotate._review import _runs
+
+    return _runs(np.asarray(scored, bool) & ~(np.asarray(errors) <= threshold), merge_gap=merge_gap)
+
+
+def _hits(runs, listed):
+    listed = np.asarray(listed, int)
+    return sum(bool(np.any((listed >= a) & (listed < b))) for a, b in runs)
+
+
+def tilt_held_out(bgr, truth, scores, nme, *, step=2, n_review=20, keep_percentile=60, tilt_percentile=50):
+    """The hard protocol that loses runs: a head-tilt cluster no anchor shows, at ``step`` x the motion.
+
+    Every ``step``-th frame of the video (faster motion between frames); the 20 anchors avoid the 40%
+    most extreme pose-free shapes and every frame whose head roll is below the median (the tilted
+    half, the first 500 frames or so of talking-face-dev), each the allowed frame nearest to an evenly
+    spaced one. Rows: the pass with only failed runs recovered (``recover_below=0``, the tracker before
+    this protocol), the default pass (low-confidence runs recovered too), the default pass with 2
+    rounds of coverage growth, and after one review round of each pass (the listed frames corrected
+    with their truth and the video tracked again). A failed run: consecutive scored frames over 8%.
+
+    Returns
+    -------
+    rows, lines
+    """
+    from facedisk.annotate import Tracker, track_frames
+
+    keep = np.arange(0, len(truth), int(step))
+    frames, t = np.ascontiguousarray(bgr[keep]), np.asarray(truth[keep], np.float64)
+    train, held = unseen_extremes_anchors(t, keep_percentile=keep_percentile, tilt_percentile=tilt_percentile)
+    scored = np.ones(len(t), bool)
+    scored[train] = False
+    anchors = {k: t[k] for k in train}
+    with _Clock() as ck:
+        tracker = Tracker.from_estimate([frames[k] for k in train], np.stack([t[k] for k in train]))
+    before = Tracker(tracker.fitter, tracker.detector, tracker.calibration, n_train=tracker.n_train,
+                     library=tracker.library, options=dict(tracker.options, recover_below=0.0))
+    name = (f"ours, tilt below p{tilt_percentile:.0f} held out, every {int(step)}"
+            f"{ {2: 'nd', 3: 'rd'}.get(int(step), 'th')} frame")
+    rows, lines, passes = [], [], {}
+    for key, label, trk, g in (("before", "one pass, failed runs recovered only (recover_below=0)", before, 0),
+                               ("default", "one pass (default: low-confidence runs recovered too)", tracker, 0),
+                               ("grown", "one pass + 2 rounds of coverage growth", tracker, 2)):
+        with _Clock() as cp:
+            res = track_frames(frames, anchors, tracker=trk, grow_rounds=g, progress=False)
+        passes[key] = (label, res)
+        rows.append((f"{name}: {label}", scores(res.landmarks, t, scored), res.n_fitted / cp.wall,
+                     res.n_fitted / cp.cpu, ck.wall + res.train_seconds))
+    for key in ("before", "default"):
+        label, res = passes[key]
+        e = nme(res.landmarks, t)
+        runs = failure_runs(e, scored)
+        listed = _review(res, n_review)
+        fixed = {**anchors, **{k: t[k] for k in listed}}
+        with _Clock() as cp:
+            res2 = track_frames(frames, fixed, progress=False)
+        e2 = nme(res2.landmarks, t)
+        runs2 = failure_runs(e2, scored)
+        s2 = scores(res2.landmarks, t, scored)
+        rows.append((f"{name}: the {key} pass's {len(listed)} review frames corrected, retracked", s2,
+                     res2.n_fitted / cp.wall, res2.n_fitted / cp.cpu, res2.train_seconds))
+        lines.append(f"- {label}: failed runs (frames of this {len(t)}-frame video) {runs or 'none'}; the "
+                     f"{len(listed)} review frames {sorted(listed)} hit {_hits(runs, listed)} of {len(runs)}; "
+                     f"after correcting them and retracking: failed runs {runs2 or 'none'}.")
+    e_pass = nme(passes["default"][1].landmarks, t)
+    head = [f"Tilt below p{tilt_percentile:.0f} held out at {int(step)}x the motion (the held-out video's failure "
+            f"on talking-face-dev): frames 0, {int(step)}, ... ({len(t)} frames); the 20 anchors avoid the "
+            f"{100 - keep_percentile:.0f}% most extreme pose-free shapes and the frames whose head roll is below "
+            f"the {tilt_percentile:.0f}th percentile ({int(held.sum())} frames held out; anchors, in this video's "
+            f"frames: {train}). "
+            f"Held-out frames in the default pass: {float(np.mean(e_pass[held & scored])):.3f}% mean."]
+    return rows, head + lines
 
 
 def _iod_nme(pred, truth):

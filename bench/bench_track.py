@@ -12,7 +12,10 @@ Rows:
 * ours from the video file: decoding included (the session path);
 * menpofit 0.7.1 HolisticAAM + Wiberg / ProjectOut (separate venv, ``bench/setup_peers.sh``), same
   training frames, forward only, run in a subprocess on the first ``--peer-frames`` frames;
-* baseline: the mean shape placed in the Haar face detector's box (placement learnt on the 20 frames).
+* baseline: the mean shape placed in the Haar face detector's box (placement learnt on the 20 frames);
+* the hard cases (``bench/_track_cases.py``): anchors without the most extreme shapes; anchors without a
+  head-tilt cluster on every 2nd frame (the protocol that loses runs), one pass, coverage growth and
+  one review round; the sample actor's development cases.
 
 Speed is the frames fitted per second of tracking (training excluded, shown apart) and its ratio
 to plain decoding of the same 360x288 video (MJPG AVI written from the frames) in the same run.
@@ -74,6 +77,25 @@ iterations at the finest level whose Jacobian uses the gradient of the current a
 reconstruction instead of the mean texture's, still projected out): 0.644, worse than plain
 project-out (0.605), so not kept. Much of the remaining error is the ground truth's own jitter:
 frame 0 -> 1 of the truth jumps 2.2 px on average, 10.7 px at most, and frames 1-4 are our worst.
+
+The protocol that loses runs (issue 14; `_track_cases.tilt_held_out`): no protocol above fails a frame,
+so the anchors also avoid a cluster of head tilts (eye-line roll below the 50th or 60th percentile: the
+first half of the video, one backward run of ~250 frames from the first anchor) and only every 2nd frame
+is tracked (2x the motion). There the tracker loses runs the way the held-out video did, but mostly
+without flagging a failure: it tracks on into a wrong minimum at a confidence near 0.1 (the unseen shape
+is beyond the shape model's bounds on every frame, so the failure tests cannot tell the lost frames from
+the merely unusual ones). Recovery therefore also takes runs of confidence below `recover_below` (0.2)
+as lost: a probe at the run's worst residual, fitted from every level of the pyramid from the hypotheses,
+must beat the tracked fit (more confident, no farther outside the bounds than it or 1.25 times them),
+and the run is tracked again from it each way (the unit's confident residuals as the failure tests'
+reference: without it a fresh run failed every frame on the residual floor) until 3 frames in a row are no
+better. At p50 this removes both failed runs (2.50% -> 0.00%); at p60 it does not remove the ~17-frame
+run: even a multi-start refit of each of its frames from the recovered neighbour lands at 9-11% (the
+model cannot represent them), so only a correction does (the review list hits it, and the retrack after
+correcting its 20 frames has no failure). Coverage growth (2 rounds) lowers the mean there (1.47 -> 1.32,
+2.39 -> 2.10) but brings failures back at p50 (0 -> 1.88%; the retrained tracker's confidence no longer
+marks those runs low): still off by default. Tried and not kept: the probe at the least confident frame
+(the failure flags and confidence do not say which frame of a lost run is farthest off; the residual does).
 """
 
 
@@ -350,6 +372,11 @@ def main(argv=None):
         case_rows, case_lines = _track_cases.unseen_extremes(bgr, truth, _scores, tfd.nme)
         rows.extend(case_rows)
         print("\n".join(case_lines), flush=True)
+        for tilt in (50, 60):  # the protocol that loses runs: a head-tilt cluster no anchor shows, 2x the motion
+            tilt_rows, tilt_lines = _track_cases.tilt_held_out(bgr, truth, _scores, tfd.nme, tilt_percentile=tilt)
+            rows.extend(tilt_rows)
+            case_lines += ["", *tilt_lines]
+            print("\n".join(tilt_lines), flush=True)
         sample_lines = _track_cases.sample_cases(HERE.parent / "sample_videos")
         if sample_lines:
             print("\n".join(sample_lines), flush=True)

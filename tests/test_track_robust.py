@@ -1,5 +1,6 @@
 """The tracker on its hard development cases (capture/_sample_cases.py), each against its exact truth:
-an expression the bootstrap frames lack, a hand over the mouth, fast head shake; recovery of lost runs."""
+an expression the bootstrap frames lack, a hand over the mouth, fast head shake; recovery of lost runs,
+planted and on real video (talking-face-dev with a head-tilt cluster no anchor shows)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,9 @@ from facedisk.annotate import review_frames, track_frames
 from facedisk.annotate._recover import AppearanceLibrary, recover_runs
 from facedisk.annotate._track import Tracker, _Frames, _meeting
 from facedisk.capture._sample_cases import fast_motion_case, load_sample_frames, missing_expression_case, occluder_case
+
+from _track_data import half_res
+from _track_data import nme as pupil_nme
 
 ANCHORS = (0, 60, 120, 180, 340, 400, 460)
 
@@ -111,6 +115,92 @@ def test_lost_run_recovered_from_hypotheses(sample):
     # the hypotheses from appearance: the training shape most like frame 120 is its own
     hyp = tracker.library.hypotheses(frames[120], truth[119], k=1)[0]
     assert _nme(hyp[None], truth[120][None])[0] < 3.0
+
+
+def test_low_confidence_run_recovered(sample):
+    """A run tracked on into a wrong minimum (no failure flagged, confidence near 0: an unseen tilt or
+    expression) is re-initialised from hypotheses too, where ``low`` asks for it."""
+    frames, truth = sample[0][:200], sample[1][:200]
+    keys = [0, 40, 80, 120, 160, 199]
+    tracker = Tracker.from_estimate([frames[k] for k in keys], np.stack([truth[k] for k in keys]))
+    idx = np.arange(159, 119, -1)  # a backward run, in run order
+    S, R, D, F, I, PC = tracker.run((frames[k] for k in idx), truth[160], with_points=True)
+    assert not F.any() and _nme(S, truth[idx]).max() < 1.5
+    lost = slice(12, 30)
+    S2, R2 = S.copy(), R.copy()
+    radius = np.sqrt(((S[lost] - S[lost].mean(axis=1, keepdims=True)) ** 2).sum(axis=2).mean(axis=1))
+    S2[lost] += 0.3 * radius[:, None, None]  # off by a third of the face's radius
+    R2[lost] = 0.6
+    assert tracker.confidence(R2[lost], D[lost]).max() < 0.2 < tracker.confidence(R2[:12], D[:12]).min()
+    arrays = [S2, R2, D.copy(), F.copy(), I.copy(), PC.copy()]
+    same = recover_runs(tracker, _Frames(frames), idx, arrays, low=0.0)  # failed runs only: left as it is
+    assert_allclose(same[0], S2)
+    out = recover_runs(tracker, _Frames(frames), idx, arrays, low=0.2)
+    S3, R3, F3, I3 = out[0], out[1], out[3], out[4]
+    assert not F3.any() and I3[lost].all() and not I3[:12].any()
+    assert _nme(S2[lost], truth[idx][lost]).min() > 5.0 and _nme(S3[lost], truth[idx][lost]).max() < 1.5
+    assert tracker.confidence(R3[lost], out[2][lost]).min() > 0.5
+    assert_allclose(S3[:12], S[:12])  # frames that were fine are left alone
+
+
+#: bench/_track_cases.py tilt_held_out's anchors on every 2nd frame of talking-face-dev (frame k there is
+#: frame 2k of the video): none of the 40% most extreme shapes, none of the frames tilted below the median.
+TILT_ANCHORS = (251, 252, 253, 254, 255, 256, 257, 258, 268, 269, 270, 289, 315, 341, 368, 394, 420, 446, 473, 499)
+
+
+def _runs_over(e, threshold=8.0):
+    d = np.diff(np.concatenate([[0], (e > threshold).astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def test_real_lost_runs_recovered_and_listed(shared_data):
+    """Real video that loses runs: the tilted half of talking-face-dev, which no anchor shows, at twice
+    the motion. Tracked on at a confidence near 0 (no failure flagged), its lost runs come back when
+    recovery takes low-confidence runs too; without that, the review list hits each of them."""
+    frames, truth = half_res(shared_data, range(0, 1000, 2))
+    anchors = {k: truth[k] for k in TILT_ANCHORS}
+    tracker = Tracker.from_estimate([frames[k] for k in TILT_ANCHORS], truth[list(TILT_ANCHORS)])
+    before = Tracker(tracker.fitter, tracker.detector, tracker.calibration, n_train=tracker.n_train,
+                     library=tracker.library, options=dict(tracker.options, recover_below=0.0))
+    old = track_frames(frames, anchors, tracker=before, progress=False)
+    e_old = pupil_nme(old.landmarks, truth)
+    runs = _runs_over(e_old)
+    assert len(runs) >= 2 and sum(b - a for a, b in runs) >= 8  # the protocol loses runs
+    assert all(old.confidence[a:b].max() < 0.25 for a, b in runs)  # and the tracker knew
+    listed = np.array([it["frame"] for it in review_frames(old.landmarks, old.confidence, tracked=_tracked(old),
+                                                            failed=old.failed, n=20)])
+    assert all(np.any((listed >= a) & (listed < b)) for a, b in runs), (runs, listed)
+    res = track_frames(frames, anchors, tracker=tracker, progress=False)
+    e = pupil_nme(res.landmarks, truth)
+    assert e.max() < 8.0 and e[np.concatenate([np.arange(a, b) for a, b in runs])].mean() < 7.5
+    assert res.reinitialised[np.concatenate([np.arange(a, b) for a, b in runs])].all()
+    assert e[_tracked(res)].mean() <= e_old[_tracked(old)].mean()
+    # one review round: the listed frames corrected (their truth) and the video tracked again
+    fixed = track_frames(frames, {**anchors, **{int(k): truth[k] for k in listed}}, progress=False)
+    e_fixed = pupil_nme(fixed.landmarks, truth)
+    assert e_fixed.max() < 8.0 and e_fixed.mean() < 0.7
+
+
+def test_lost_runs_probe_the_worst_fit():
+    from facedisk.annotate._recover import _lost_runs
+
+    failed = np.zeros(20, bool)
+    failed[2:6] = True
+    conf = np.full(20, 0.9)
+    conf[10:16] = 0.1
+    res = np.full(20, 0.1)
+    res[10:16] = [0.3, 0.4, 0.5, 0.45, 0.3, 0.3]
+    res[2:6] = np.nan  # a failed fit's residual says nothing: the middle of the failed run
+    runs = _lost_runs(failed, conf, res, low=0.2, min_low=3)
+    assert runs == [(2, 6, 3), (10, 16, 12)]
+    assert _lost_runs(failed, conf, res, low=0.0, min_low=3) == [(2, 6, 3)]
+    # the next probe of a run: at least `spacing` frames from the earlier ones, else the run is done
+    assert _lost_runs(failed, conf, res, low=0.2, min_low=3, probed=[3, 12], spacing=3) == [(10, 16, 15)]
+    assert _lost_runs(failed, conf, res, low=0.2, min_low=3, probed=[3, 12], spacing=5) == []
+    short = conf.copy()
+    short[10:16] = 0.9
+    short[10:12] = 0.1  # two low frames: a dip, not a lost run
+    assert _lost_runs(np.zeros(20, bool), short, res, low=0.2, min_low=3) == []
 
 
 def test_runs_meet_where_each_is_most_confident():
