@@ -108,14 +108,14 @@ def op_costs(threads: int = 1) -> list[str]:
 
 # --------------------------------------------------------------------------- the torch path
 def torch_synthesizer(face, size: int):
-    """The graph's algorithm in torch: ``run(xy (N, 2) float32 tensor) -> images (N, S, S, 3) uint8``."""
+    """The graph's algorithm in torch, sampling bilinearly (``grid_sample``, as the numpy path does) where the
+    graph reads the nearest upsampled sample: ``run(xy (N, 2) float32 tensor) -> images (N, S, S, 3) uint8``."""
     import torch
     import torch.nn.functional as F
 
     f = O._face_arrays(face, size)
     fr = f.frame
     raster = O._triangle_raster(fr)
-    nodes = O._grid_nodes(size)
     B = torch.tensor(O._interpolation_matrix(size, O.grid_nodes(size)), dtype=torch.float32)
     t32 = partial_tensor(torch.float32)
     t64 = partial_tensor(torch.float64)
@@ -126,9 +126,9 @@ def torch_synthesizer(face, size: int):
     Q = t32(np.stack([q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]], axis=-1))
     q0 = t32(q[:, 0])
     table = torch.tensor(raster.ravel(), dtype=torch.long)
-    across = torch.tensor(O._neighbours(fr.triangles), dtype=torch.long)
-    start = torch.tensor(O._start_triangles(f, nodes, raster), dtype=torch.long)
-    g3 = t32(nodes)  # [G, 3]
+    start = torch.tensor(O._disk_table(f, size).astype(np.int64))  # [D * D, G]
+    D = O.DISK_CELLS
+    g3 = t32(O._grid_nodes(size))  # [G, 3]
     sdf = t32(O._signed_distance(fr, f.frame_scale))[None, None]
     hp, wp = fr.height + 2 * O.PAD, fr.width + 2 * O.PAD
     scale = t32([2.0 / (wp - 1), 2.0 / (hp - 1)])
@@ -138,30 +138,21 @@ def torch_synthesizer(face, size: int):
         v = lm[:, tri]  # [N, T, 3, 2]
         E = torch.stack([v[:, :, 1] - v[:, :, 0], v[:, :, 2] - v[:, :, 0]], dim=-1)  # columns e1, e2
         inv = torch.linalg.inv(E)
-        bary = torch.cat([inv, -(inv @ v[:, :, 0, :, None])], dim=-1)  # [N, T, 2, 3]
-        A = Q @ bary
+        A = Q @ torch.cat([inv, -(inv @ v[:, :, 0, :, None])], dim=-1)  # [N, T, 2, 3]
         A[..., 2] += q0
-        return torch.cat([A, bary], dim=2)  # [N, T, 4, 3]
+        return A
 
-    def evaluate(M, idx):
-        rows = torch.gather(M, 1, idx[:, :, None, None].expand(-1, -1, 4, 3))  # [N, G, 4, 3]
-        m = (rows * g3[None, :, None, :]).sum(-1)
-        lam = torch.cat([1 - m[..., 2:].sum(-1, keepdim=True), m[..., 2:]], dim=-1)
-        return m[..., :2], lam
+    def evaluate(A, idx):
+        rows = torch.gather(A, 1, idx[:, :, None, None].expand(-1, -1, 2, 3))  # [N, G, 2, 3]
+        return (rows * g3[None, :, None, :]).sum(-1)
 
-    def walk(M):
-        idx = start[None].expand(M.shape[0], -1)
-        for step in range(O.RASTER_STEPS + O.WALK_STEPS):
-            p, lam = evaluate(M, idx)
-            if step < O.RASTER_STEPS:
-                cell = torch.round(p * O.RASTER_SCALE)
-                cx = cell[..., 0].clamp(0, raster.shape[1] - 1)
-                cy = cell[..., 1].clamp(0, raster.shape[0] - 1)
-                nxt = table[(cy * raster.shape[1] + cx).long()]
-            else:
-                nxt = across[idx, lam.argmin(-1)]
-            idx = torch.where(lam.min(-1).values < -1e-5, nxt, idx)
-        return evaluate(M, idx)[0]
+    def frame_points(A, x):
+        cell = torch.round((x + 1) * 0.5 * (D - 1)).long()
+        p = evaluate(A, start[cell[:, 1] * D + cell[:, 0]])
+        cell = torch.round(p * O.RASTER_SCALE)
+        cx = cell[..., 0].clamp(0, raster.shape[1] - 1)
+        cy = cell[..., 1].clamp(0, raster.shape[0] - 1)
+        return evaluate(A, table[(cy * raster.shape[1] + cx).long()])
 
     @torch.no_grad()
     def run(xy):
@@ -172,7 +163,7 @@ def torch_synthesizer(face, size: int):
         c = (0.5 * d2 * torch.log(d2.clamp(min=1e-300)) @ K + x @ L + c0).float()
         lm = (c @ shape_c + shape0).view(N, -1, 2)
         ref = torch.floor((c @ tex_c + tex0).clamp(0, 255) + 0.5).view(N, C, hp, wp)
-        coarse = walk(maps(lm)) * scale - 1  # [N, G, 2]
+        coarse = frame_points(maps(lm), x.float()) * scale - 1  # [N, G, 2]
         grid = B @ coarse.view(N, n, n, 2).permute(0, 3, 1, 2) @ B.T  # [N, 2, S, S]
         grid = grid.permute(0, 2, 3, 1)
         dist = F.grid_sample(sdf.expand(N, -1, -1, -1), coarse.view(N, n, n, 2), align_corners=True,
@@ -183,6 +174,25 @@ def torch_synthesizer(face, size: int):
         return img.expand(-1, -1, -1, 3) if C == 1 else img
 
     return run
+
+
+def _mean_abs(rgb, bgr) -> np.ndarray:
+    """Mean abs (per image) of RGB images against the numpy path's BGR ones."""
+    return np.array([np.abs(o[..., ::-1].astype(int) - np.atleast_3d(r).astype(int)).mean() for o, r in zip(rgb, bgr)])
+
+
+def _parity(face, xy) -> list[str]:
+    """Lines: each sampling's image mean abs (mean, worst) vs the numpy path, at 256 and 128, and landmarks."""
+    lines = []
+    for size in (SIZE, SIZE // 2):
+        ref = face.synthesize(xy, size=(size, size))
+        for sampling in O.SAMPLINGS:
+            res = OnnxSynthesizer(onnx_graph(face, size=size, sampling=sampling), threads=0)(xy)
+            err = _mean_abs(res["image"], ref)
+            lm = np.abs(res["landmarks"] - face.landmarks(xy, size=(size, size))).max()
+            lines.append(f"- {size}x{size}, {sampling}: image mean abs {err.mean():.3f} grey levels (worst "
+                         f"{err.max():.3f}), landmarks max {lm:.4f} px")
+    return lines
 
 
 def _numpy_rates(face, one, batch):
@@ -203,6 +213,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bundle", type=Path, default=ROOT / "demo_out" / "bundle.h5",
                     help="a bundle with an appearance model (default demo_out/bundle.h5, from make demo)")
+    ap.add_argument("--parity", type=Path, action="append", default=[], metavar="BUNDLE.h5",
+                    help="another bundle (e.g. built from real video) whose parity is printed too (repeatable)")
     args = ap.parse_args()
     if not args.bundle.is_file():
         raise SystemExit(f"bench_onnx: error: {args.bundle}: no such bundle (run make demo, or pass --bundle)")
@@ -243,6 +255,8 @@ def main():
     for threads, name in ((1, "1 thread"), (0, "all threads")):
         s = OnnxSynthesizer(graph, threads=threads)
         rates[f"onnxruntime, {name}"] = (best_rate(lambda: s(one), 1), best_rate(lambda: s(xy), BATCH))
+    s = OnnxSynthesizer(onnx_graph(face, size=SIZE, sampling="bilinear"), threads=1)
+    rates["onnxruntime, 1 thread, --sampling bilinear"] = (best_rate(lambda: s(one), 1), best_rate(lambda: s(xy), BATCH))
     s = OnnxSynthesizer(onnx_graph(face, size=SIZE, image=False), threads=1)
     rates["onnxruntime, 1 thread, no image (landmarks + texture for mesh hosts)"] = (best_rate(lambda: s(one), 1),
                                                                                       best_rate(lambda: s(xy), BATCH))
@@ -271,16 +285,14 @@ def main():
     for line in op_costs():
         out(line)
     out("")
-    s = OnnxSynthesizer(graph, threads=0)
-    res = s(xy[:32])
     ref = face.synthesize(xy[:32], size=(SIZE, SIZE))
-    err = np.array([np.abs(o[..., ::-1].astype(int) - np.atleast_3d(r).astype(int)).mean()
-                    for o, r in zip(res["image"], ref)])
-    lm = np.abs(res["landmarks"] - face.landmarks(xy[:32], size=(SIZE, SIZE))).max()
     timg = run(torch.from_numpy(xy[:32])).numpy()
-    terr = np.abs(timg.astype(int) - res["image"].astype(int)).mean()
-    out(f"parity on 32 points: image mean abs vs numpy {err.mean():.3f} grey levels (worst {err.max():.3f}), "
-        f"landmarks max {lm:.4f} px; torch vs onnxruntime {terr:.4f}")
+    out(f"parity on 32 points (image mean abs vs numpy, grey levels): torch (bilinear) {_mean_abs(timg, ref).mean():.3f}")
+    for path in [args.bundle, *args.parity]:
+        out("")
+        out(f"parity on 32 points, {path.name if path == args.bundle else path} ({load_bundle(path).model}):")
+        for line in _parity(load_bundle(path).face("actor"), xy[:32]):
+            out(line)
     (ROOT / "bench" / "results").mkdir(exist_ok=True)
     (ROOT / "bench" / "results" / "onnx.md").write_text("\n".join(lines) + "\n")
 

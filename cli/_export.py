@@ -50,23 +50,34 @@ def register(subparsers):
     p.add_argument("--no-image", dest="image", action="store_false",
                    help="leave the image output (and its warp) out: the light graph for hosts that draw the mesh "
                         "with landmarks and texture")
+    _add_sampling(p)
     p.set_defaults(func=_export)
+
+
+def _add_sampling(parser) -> None:
+    from facedisk.model import SAMPLINGS, export_onnx
+
+    parser.add_argument("--sampling", choices=SAMPLINGS, default=default_of(export_onnx, "sampling"),
+                        help="how the graph's image reads the texture: the nearest of 4 x 4 bilinear samples per "
+                             "texel (about three times faster) or bilinearly, as synth does (default %(default)s)")
 
 
 def add_engine_option(parser) -> None:
     """``--engine numpy|onnx`` on ``synth``."""
     parser.add_argument("--engine", choices=ENGINES, default="numpy",
                         help="numpy/OpenCV (default) or the exported ONNX graph run by onnxruntime")
+    _add_sampling(parser)
 
 
-def engine_faces(bundle, faces, engine: str) -> list:
+def engine_faces(bundle, faces, engine: str, *, sampling: str | None = None) -> list:
     """``faces`` as ``--engine`` makes them: themselves, or their ONNX graphs run by onnxruntime."""
     if engine == "numpy":
         return faces
     from facedisk.model import OnnxFace, bundle_metadata
 
     meta = bundle_metadata(bundle)
-    return [OnnxFace(f, metadata=meta) for f in faces]
+    kw = {} if sampling is None else {"sampling": sampling}
+    return [OnnxFace(f, metadata=meta, **kw) for f in faces]
 
 
 def _export(args) -> int:
@@ -77,8 +88,9 @@ def _export(args) -> int:
     b = load_bundle(args.bundle)
     face = b.face(args.face)
     args.onnx.parent.mkdir(parents=True, exist_ok=True)
-    export_onnx(b, args.onnx, face=face.name, size=args.size, image=args.image)
-    print(f"wrote {args.onnx} (face {face.name!r}, {args.size}x{args.size}{'' if args.image else ', no image'}, "
+    export_onnx(b, args.onnx, face=face.name, size=args.size, image=args.image, sampling=args.sampling)
+    what = f"{args.sampling} sampling" if args.image else "no image"
+    print(f"wrote {args.onnx} (face {face.name!r}, {args.size}x{args.size}, {what}, "
           f"{args.onnx.stat().st_size / 1e6:.1f} MB)")
     if args.mesh is not None:
         args.mesh.parent.mkdir(parents=True, exist_ok=True)

@@ -66,7 +66,7 @@ def _synth(args) -> int:
 
     b = load_bundle(args.bundle)
     x, y = args.at if args.emotion is None else b.point_for_mixture(args.emotion)
-    faces = engine_faces(b, faces_of(b, args.face), args.engine)
+    faces = engine_faces(b, faces_of(b, args.face), args.engine, sampling=args.sampling)
     write_faces(faces, [x, y], args.out, size=args.size, pts=args.pts)
     r = (x * x + y * y) ** 0.5
     print(f"wrote {args.out} (disk point {x:g},{y:g}{', projected on the rim' if r > 1 else ''}"

@@ -69,6 +69,7 @@ from ._bundle import (
     save_labels,
 )
 from ._onnx import (
+    SAMPLINGS,
     OnnxFace,
     OnnxSynthesizer,
     bundle_metadata,
@@ -163,6 +164,7 @@ __all__ = [
     "load_bundle",
     "prepare_bundle_path",
     "save_labels",
+    "SAMPLINGS",
     "OnnxFace",
     "OnnxSynthesizer",
     "bundle_metadata",

@@ -10,12 +10,15 @@
    (``texture`` ``[N, Hf, Wf, 3]`` uint8 RGB: what a host that rasterises the mesh itself draws);
 3. the piecewise-affine warp into the shape, in a ``Loop`` over the faces (one face's tensors stay in
    the CPU's cache): the inverse map (image -> frame) is evaluated exactly on a coarse grid of image
-   points by walking the triangles (each step applies the inverse affine map of the triangle the
-   point is believed in, then reads the frame's triangle-id raster where it landed), interpolated to
-   every pixel by two matrix products (the map is continuous and affine inside triangles), and the
-   four texels around each pixel's frame point are read (``GatherElements``) and blended bilinearly;
-   pixels outside the face (a signed distance to its outline, read at the grid points and
-   interpolated alike) read black texels;
+   points (8 pixels apart at 256): each point starts from the triangle a table gives it for the nearest
+   of 32 x 32 disk cells, whose map sends it into the frame, where the frame's triangle-id raster
+   names the triangle it is in for this face, whose map is applied; the map is interpolated to every
+   pixel by two matrix products (it is continuous and affine inside triangles); with ``sampling=
+   "nearest"`` (the default) the frame image is upsampled 4 x 4 per texel by one matrix product (exact
+   bilinear samples) and each pixel reads the sample nearest its frame point (one ``GatherElements`` a
+   channel), with ``"bilinear"`` it reads the four texels around it and blends them as the numpy path
+   does (three times the reads); pixels outside the face (a signed distance to its outline, read at
+   the grid points and interpolated alike) read black;
 4. ``image`` ``[N, S, S, 3]`` uint8 RGB (left out with ``image=False``: the light graph for hosts that
    draw the mesh, :func:`write_mesh`, themselves).
 
@@ -37,20 +40,26 @@ import numpy as np
 
 from ._disk import ControlDisk
 
-__all__ = ["OPSET", "OnnxFace", "OnnxSynthesizer", "bundle_metadata", "export_onnx", "onnx_graph", "write_mesh"]
+__all__ = ["OPSET", "SAMPLINGS", "OnnxFace", "OnnxSynthesizer", "bundle_metadata", "export_onnx", "onnx_graph", "write_mesh"]
 
 #: The ai.onnx opset of the exported graphs (GridSample needs 16; 17 runs on onnxruntime >= 1.12,
 #: onnxruntime-web, Unity Sentis and Unreal NNE).
 OPSET = 17
 #: Image pixels between the points of the coarse grid on which the inverse warp is evaluated exactly,
 #: and the fewest points per side (small images: the step shrinks).
-GRID_STEP = 4
-GRID_MIN_NODES = 65
-#: Steps of the triangle walk at each grid point: jumps by the frame's raster, then across edges.
-RASTER_STEPS = 2
-WALK_STEPS = 3
-#: Resolution (cells per frame pixel) of the frame's triangle-id raster the walk reads.
+GRID_STEP = 8
+GRID_MIN_NODES = 33
+#: Cells per side of the table of each grid point's triangle over the disk (the triangle the point
+#: lies in for the face at the cell's centre: where the point's search starts).
+DISK_CELLS = 32
+#: Resolution (cells per frame pixel) of the frame's triangle-id raster that corrects the start.
 RASTER_SCALE = 4
+#: Texture samples per frame pixel and axis: the frame image is upsampled (bilinearly, exactly) by
+#: this factor and each image pixel reads the sample nearest its frame point.
+PHASES = 4
+#: How the image reads the texture (see :func:`onnx_graph`), and the default.
+SAMPLINGS = ("nearest", "bilinear")
+SAMPLING = "nearest"
 #: Frame pixels of replicated border around the frame image (bilinear taps never leave it).
 PAD = 2
 #: A pixel is drawn when its frame point is at most this far (image pixels) outside the face: OpenCV's
@@ -249,27 +258,29 @@ def _stage_tps(g: _Graph, xy: str, f: _FaceArrays) -> str:
     return g.op("Cast", g.op("Add", c, g.const(f.tps_constant, np.float64)), to=1)
 
 
-def _stage_texture(g: _Graph, c: str, f: _FaceArrays):
-    """(frame image [N, C, Hp, Wp] in grey levels, rounded as the numpy path rounds its texture)."""
-    hp, wp = f.frame.height + 2 * PAD, f.frame.width + 2 * PAD
-    t = g.op("Add", g.op("MatMul", c, g.const(f.tex_c)), g.const(f.tex0))
+def _stage_texture(g: _Graph, c: str, f: _FaceArrays) -> str:
+    """The frame images [N, C * Hp * Wp] in grey levels, not yet rounded."""
+    return g.op("Add", g.op("MatMul", c, g.const(f.tex_c)), g.const(f.tex0))
+
+
+def _rounded(g: _Graph, t: str, f: _FaceArrays) -> str:
+    """Frame images ``t`` [..., C * Hp * Wp] as [..., C, Hp, Wp], rounded as the numpy path rounds its texture."""
     t = g.op("Floor", g.op("Add", g.op("Clip", t, g.const(0.0), g.const(255.0)), g.const(0.5)))
-    return g.op("Reshape", t, g.ints(-1, f.channels, hp, wp))
+    return g.op("Reshape", t, g.ints(-1, f.channels, *_padded_size(f)))
 
 
-def _stage_texture_output(g: _Graph, ref: str, f: _FaceArrays) -> None:
-    """``texture`` [N, Hf, Wf, 3] uint8 RGB: the frame image without its padding."""
+def _texture_output(g: _Graph, ref: str, f: _FaceArrays, *, output: str | None = "texture") -> str:
+    """[N, Hf, Wf, 3] uint8 RGB from rounded frame images ``ref`` [N, C, Hp, Wp]: without their padding."""
     h, w = f.frame.height, f.frame.width
     t = g.op("Slice", ref, g.ints(PAD, PAD), g.ints(PAD + h, PAD + w), g.ints(2, 3))
     t = g.op("Transpose", g.op("Cast", t, to=2), perm=[0, 2, 3, 1])
     if f.channels == 1:
         t = g.op("Expand", t, g.ints(1, 1, 1, 3))
-    g.op("Identity", t, outputs=["texture"])
+    return g.op("Identity", t, outputs=[output] if output else None)
 
 
 def _stage_affines(g: _Graph, lm: str, f: _FaceArrays) -> str:
-    """Per-triangle maps of image pixels [N, T * 12]: rows of the inverse affine map to padded frame pixels
-    (2 x 3), then of the barycentric coordinates 1 and 2 (2 x 3)."""
+    """Per-triangle inverse affine maps [N, T * 6] (rows of 2 x 3) of image pixels to padded frame pixels."""
     fr = f.frame
     tri = fr.triangles
     T = len(tri)
@@ -284,23 +295,7 @@ def _stage_affines(g: _Graph, lm: str, f: _FaceArrays) -> str:
     # frame point = q0 + Q @ (barycentric 1, 2)
     A = g.op("Add", g.op("MatMul", g.const(Q), bary), g.const(np.concatenate([np.zeros((T, 2, 2)), q[:, 0, :, None]],
                                                                                axis=2)))
-    return g.op("Reshape", g.op("Concat", A, bary, axis=2), g.ints(-1, T * 12))
-
-
-def _neighbours(triangles: np.ndarray) -> np.ndarray:
-    """(T, 3) the triangle across the edge opposite each vertex (the triangle itself on the outline)."""
-    T = len(triangles)
-    out = np.repeat(np.arange(T)[:, None], 3, axis=1)
-    owner = {}
-    for t, tri in enumerate(triangles):
-        for k in range(3):
-            edge = tuple(sorted((int(tri[(k + 1) % 3]), int(tri[(k + 2) % 3]))))
-            if edge in owner:
-                u, j = owner[edge]
-                out[t, k], out[u, j] = u, t
-            else:
-                owner[edge] = (t, k)
-    return out
+    return g.op("Reshape", A, g.ints(-1, T * 6))
 
 
 def _inverse_2x2(g: _Graph, M: str) -> str:
@@ -327,122 +322,195 @@ def _grid_nodes(size: int) -> np.ndarray:
     return np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)], axis=1)
 
 
-def _start_triangles(f: _FaceArrays, nodes: np.ndarray, raster: np.ndarray) -> np.ndarray:
-    """The triangle each grid node lies in (or is nearest) under the mean shape."""
-    frame_xy = (nodes[:, :2] - f.frame_offset) / f.frame_scale + PAD
-    r = np.clip(np.rint(frame_xy * RASTER_SCALE).astype(int), 0, np.array(raster.shape[::-1]) - 1)
-    return raster[r[:, 1], r[:, 0]]
+def _tps_numpy(f: _FaceArrays, xy: np.ndarray) -> np.ndarray:
+    """c (M, n_c) at disk points ``xy`` (M, 2): the spline :func:`_stage_tps` puts in the graph."""
+    r2 = ((xy[:, None] - f.tps_points[None]) ** 2).sum(-1) * f.epsilon**2
+    phi = 0.5 * r2 * np.log(np.maximum(r2, 1e-300))
+    return phi @ f.tps_kernel + xy @ f.tps_linear + f.tps_constant
 
 
-def _stage_walk(g: _Graph, A: str, f: _FaceArrays, size: int) -> str:
-    """Frame points [N, G, 2] (padded frame pixels) of the coarse grid's image points (the image graph walks
-    each face inside its ``Loop``: N = 1).
+def _disk_cells() -> np.ndarray:
+    """(D * D, 2) centres of the disk table's cells over [-1, 1]^2, projected on the unit disk, rows then columns."""
+    t = np.linspace(-1.0, 1.0, DISK_CELLS)
+    ys, xs = np.meshgrid(t, t, indexing="ij")
+    xy = np.stack([xs.ravel(), ys.ravel()], axis=1)
+    return xy / np.maximum(np.linalg.norm(xy, axis=1, keepdims=True), 1.0)
 
-    Each step evaluates the current triangle's maps at the point; while a barycentric coordinate is
-    negative the point moves: first by where the frame point landed (the triangle-id raster: long
-    jumps), then across the edge of the most negative coordinate (exact, also for triangles thinner
-    than a raster cell, e.g. the inner mouth of a closed-mouth mean shape). Tensors keep the grid
-    points on the last axis, so that every broadcast runs along long contiguous spans.
 
-    Where the shape folds (eyelids crossing near the disk's rim) the numpy path draws the last of the
-    overlapping triangles and its map jumps; interpolated between grid points, pixels within a grid
-    cell of the fold then differ from it (the one known departure from its pixels).
+def _triangles_at(shape: np.ndarray, triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(G,) the triangle of ``shape`` each of ``points`` (G, 2) lies in: the last one drawn where they overlap
+    (as the numpy path draws them), the least outside one for points outside the face."""
+    p = shape[triangles]  # (T, 3, 2)
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    det = e1[:, 0] * e2[:, 1] - e2[:, 0] * e1[:, 1]
+    det = np.where(np.abs(det) < 1e-12, 1e-12, det)
+    d = points[:, None, :] - p[None, :, 0]  # (G, T, 2)
+    l1 = (d[..., 0] * e2[:, 1] - d[..., 1] * e2[:, 0]) / det
+    l2 = (e1[:, 0] * d[..., 1] - e1[:, 1] * d[..., 0]) / det
+    low = np.minimum(np.minimum(l1, l2), 1.0 - l1 - l2)
+    T = len(triangles)
+    return np.argmax(np.where(low >= -1e-9, 2.0 + np.arange(T) / T, low), axis=1)
+
+
+def _disk_table(f: _FaceArrays, size: int) -> np.ndarray:
+    """(D * D, G) uint8 (int32 past 255 triangles): the triangle each grid point lies in, per disk cell."""
+    lm = (f.shape0 + _tps_numpy(f, _disk_cells()) @ f.shape_c).reshape(DISK_CELLS**2, -1, 2)
+    nodes = _grid_nodes(size)[:, :2]
+    table = np.stack([_triangles_at(shape, f.frame.triangles, nodes) for shape in lm])
+    return table.astype(np.uint8 if f.frame.n_triangles < 256 else np.int32)
+
+
+def _stage_start(g: _Graph, xy: str, f: _FaceArrays, size: int) -> str:
+    """[N, G] int64: each grid point's triangle for the disk cell nearest each point ``xy`` (on the unit disk)."""
+    cell = g.op("Round", g.op("Mul", g.op("Add", xy, g.const(1.0)), g.const(0.5 * (DISK_CELLS - 1))))
+    flat = g.op("ReduceSum", g.op("Mul", cell, g.const([1.0, float(DISK_CELLS)])), g.ints(1), keepdims=0)
+    rows = g.op("Gather", g.const(_disk_table(f, size), None), g.op("Cast", flat, to=7), axis=0)
+    return g.op("Cast", rows, to=7)
+
+
+def _body_map(b: _Graph, A: str, start: str, f: _FaceArrays, size: int) -> str:
+    """Frame points [1, G, 2] (padded frame pixels) of one face's grid points, from its maps ``A`` [1, T * 6] and
+    start triangles ``start`` [1, G].
+
+    The start triangle (the table's, for a nearby face) maps the point into the frame; the frame's
+    triangle-id raster there names the triangle the point is in for this face (the start's neighbour
+    when the start was wrong: faces of one disk cell differ by a pixel or two), whose map is applied.
+    Near an edge either map gives nearly the same point (the warp is continuous). Where the shape folds
+    (eyelids crossing near the disk's rim) the numpy path draws the last of the overlapping triangles and
+    its map jumps; interpolated between grid points, pixels within a grid cell of the fold then differ
+    from it (the one known departure from its pixels besides the sampling, see docs/onnx.md).
     """
     raster = _triangle_raster(f.frame)
     nodes = _grid_nodes(size)
-    G = len(nodes)
-    n = g.op("Slice", g.op("Shape", A), g.ints(0), g.ints(1))
-    idx = g.op("Expand", g.const(_start_triangles(f, nodes, raster)[None], np.int64),
-               g.op("Concat", n, g.ints(G), axis=0))
-    hi = g.const([[raster.shape[1] - 1.0], [raster.shape[0] - 1.0]])
-    flat_w = g.const([[1.0], [float(raster.shape[1])]])
-    table = g.const(raster.ravel(), np.int64)
-    across = g.const(_neighbours(f.frame.triangles).ravel(), np.int64)
-    at = partial(_evaluate, g, A, g.const(nodes[:, 0]), g.const(nodes[:, 1]), G)
-    for step in range(RASTER_STEPS + WALK_STEPS):
-        p, lam = at(idx)
-        outside = g.op("Less", g.op("ReduceMin", lam, axes=[1], keepdims=0), g.const(-1e-5))
-        if step < RASTER_STEPS:
-            cell = g.op("Min", g.op("Max", g.op("Round", g.op("Mul", p, g.const(float(RASTER_SCALE)))),
-                                    g.const(0.0)), hi)
-            flat = g.op("Cast", g.op("ReduceSum", g.op("Mul", cell, flat_w), g.ints(1), keepdims=0), to=7)
-            nxt = g.op("Gather", table, flat, axis=0)
-        else:
-            k = g.op("ArgMin", lam, axis=1, keepdims=0)
-            nxt = g.op("Gather", across, g.op("Add", g.op("Mul", idx, g.const(3, np.int64)), k), axis=0)
-        idx = g.op("Where", outside, nxt, idx)
-    return g.op("Transpose", at(idx)[0], perm=[0, 2, 1])
+    at = partial(_evaluate, b, A, b.const(nodes[:, 0]), b.const(nodes[:, 1]), len(nodes))
+    cell = b.op("Min", b.op("Max", b.op("Round", b.op("Mul", at(start), b.const(float(RASTER_SCALE)))), b.const(0.0)),
+                b.const([[raster.shape[1] - 1.0], [raster.shape[0] - 1.0]]))
+    flat = b.op("ReduceSum", b.op("Mul", cell, b.const([[1.0], [float(raster.shape[1])]])), b.ints(1), keepdims=0)
+    idx = b.op("GatherElements", b.const(raster.ravel()[None], np.int64), b.op("Cast", flat, to=7), axis=1)
+    return b.op("Transpose", at(idx), perm=[0, 2, 1])
 
 
-def _evaluate(g: _Graph, A: str, gx: str, gy: str, G: int, idx: str) -> tuple[str, str]:
-    """The maps of triangles ``idx`` [N, G] at the grid points: (frame point [N, 2, G], barycentrics [N, 3, G])."""
-    entry = g.const((np.arange(4)[None, :] * 3 + np.arange(3)[:, None]).reshape(1, 12, 1), np.int64)  # [col, row]
-    gi = g.op("Add", g.op("Mul", g.op("Unsqueeze", idx, g.ints(1)), g.const(12, np.int64)), entry)  # [N, 12, G]
+def _evaluate(g: _Graph, A: str, gx: str, gy: str, G: int, idx: str) -> str:
+    """The maps of triangles ``idx`` [1, G] applied to the grid points: frame points [1, 2, G]."""
+    entry = g.const((np.arange(2)[None, :] * 3 + np.arange(3)[:, None]).reshape(1, 6, 1), np.int64)  # [col, row]
+    gi = g.op("Add", g.op("Mul", g.op("Unsqueeze", idx, g.ints(1)), g.const(6, np.int64)), entry)  # [1, 6, G]
     a = g.op("GatherElements", A, g.op("Reshape", gi, g.ints(0, -1)), axis=1)
-    c0, c1, c2 = g.op("Split", g.op("Reshape", a, g.ints(0, 3, 4, G)), g.ints(1, 1, 1), axis=1, n_out=3)
-    m = g.op("Squeeze", g.op("Add", g.op("Add", g.op("Mul", c0, gx), g.op("Mul", c1, gy)), c2), g.ints(1))
-    p, l12 = g.op("Split", m, g.ints(2, 2), axis=1, n_out=2)  # [N, 2, G]: frame x, y; barycentric 1, 2
-    lam = g.op("Concat", g.op("Sub", g.const(1.0), g.op("ReduceSum", l12, g.ints(1), keepdims=1)), l12, axis=1)
-    return p, lam
+    c0, c1, c2 = g.op("Split", g.op("Reshape", a, g.ints(0, 3, 2, G)), g.ints(1, 1, 1), axis=1, n_out=3)
+    return g.op("Squeeze", g.op("Add", g.op("Add", g.op("Mul", c0, gx), g.op("Mul", c1, gy)), c2), g.ints(1))
 
 
 def _padded_size(f: _FaceArrays) -> tuple[int, int]:
     return f.frame.height + 2 * PAD, f.frame.width + 2 * PAD
 
 
-def _stage_planes(g: _Graph, ref: str, f: _FaceArrays) -> str:
-    """The frame image + 0.5 as channel planes [N, C * L] of L = Hp * Wp + Wp + 2 texels (black ones after)."""
+def _phase_weights() -> np.ndarray:
+    """(F * F + 1, 4) bilinear weights of the taps (y, x), (y, x + 1), (y + 1, x), (y + 1, x + 1) at the
+    sub-texel offsets (k_y / F, k_x / F), row k_y * F + k_x; the last row is zero (the black samples)."""
+    k = np.arange(PHASES) / PHASES
+    ky, kx = (a.ravel() for a in np.meshgrid(k, k, indexing="ij"))
+    w = np.stack([(1 - ky) * (1 - kx), (1 - ky) * kx, ky * (1 - kx), ky * kx], axis=1)
+    return np.concatenate([w, np.zeros((1, 4))])
+
+
+def _body_samples(b: _Graph, planes: str, f: _FaceArrays) -> str:
+    """One face's frame image upsampled PHASES times per axis, [(F * F + 1) * C * M] with M = (Hp - 1) * (Wp - 1):
+    F * F phase images (each the bilinear samples at one sub-texel offset, channel-planar), then M * C black
+    samples. One matrix product of the four shifted frame images: exact bilinear values, not a resampling."""
     hp, wp = _padded_size(f)
-    t = g.op("Reshape", g.op("Add", ref, g.const(0.5)), g.ints(0, f.channels, hp * wp))
-    return g.op("Reshape", g.op("Pad", t, g.ints(0, 0, 0, 0, 0, wp + 2)), g.ints(0, -1))
+    taps = [b.op("Slice", planes, b.ints(dy, dx), b.ints(hp - 1 + dy, wp - 1 + dx), b.ints(1, 2))
+            for dy in (0, 1) for dx in (0, 1)]
+    taps = b.op("Reshape", b.op("Concat", *taps, axis=0), b.ints(4, -1))  # [4, C * M]
+    return b.op("Reshape", b.op("MatMul", b.const(_phase_weights()), taps), b.ints(-1))
 
 
-def _body_coarse(b: _Graph, p: str, bad: str, f: _FaceArrays, size: int) -> str:
-    """[3, n, n] at one face's coarse nodes (walk result ``p`` [1, G, 2]): the frame point (x, y; clipped
-    inside the padded frame, NaN -> 0) and the signed distance to the outline (-1 for a bad row)."""
+def _body_coarse(b: _Graph, p: str, bad: str, f: _FaceArrays, size: int, sampling: str) -> str:
+    """[3, n, n] at one face's grid points (frame points ``p`` [1, G, 2]): the frame point (NaN -> 0; for
+    ``"nearest"`` in samples, x, y times PHASES + 0.5, floored: the nearest sample), clipped inside what
+    is read, and the signed distance to the outline (-1 for a bad row)."""
     hp, wp = _padded_size(f)
     n = grid_nodes(size)
     p = b.op("Where", b.op("IsNaN", p), b.const(0.0), p)
-    p = b.op("Min", b.op("Max", p, b.const(0.0)), b.const([wp - 1.001, hp - 1.001]))
+    top = 1.0 - 0.5 / PHASES - 1e-3 if sampling == "nearest" else 0.001  # nearest: the last sample is at Wp - 1 - 1 / F
+    p = b.op("Min", b.op("Max", p, b.const(0.0)), b.const([wp - 1 - top, hp - 1 - top]))
     norm = b.op("Sub", b.op("Mul", p, b.const([2.0 / (wp - 1), 2.0 / (hp - 1)])), b.const(1.0))
     sdf = b.const(_signed_distance(f.frame, f.frame_scale)[None, None])
     dist = b.op("GridSample", sdf, b.op("Reshape", norm, b.ints(1, n, n, 2)), mode="bilinear", padding_mode="border",
                 align_corners=1)  # [1, 1, n, n]
     dist = b.op("Reshape", b.op("Where", bad, b.const(-1.0), dist), b.ints(1, n, n))
+    if sampling == "nearest":
+        p = b.op("Add", b.op("Mul", p, b.const(float(PHASES))), b.const(0.5))
     return b.op("Concat", b.op("Reshape", b.op("Transpose", p, perm=[0, 2, 1]), b.ints(2, n, n)), dist, axis=0)
 
 
-def _body_warp(b: _Graph, X: str, tex: str, f: _FaceArrays, size: int) -> str:
-    """One face [S, S, 3] uint8 from its coarse planes ``X`` [3, n, n] and texture planes ``tex`` [C * L].
+def _interpolated(b: _Graph, X: str, size: int) -> tuple[str, str]:
+    """The coarse planes ``X`` [3, n, n] at every pixel: (frame point [2, S * S], signed distance [1, S * S]), by
+    two matrix products (the map is continuous and affine inside triangles)."""
+    B = _interpolation_matrix(size, grid_nodes(size))
+    rows = b.op("Split", b.op("MatMul", X, b.const(B.T)), b.ints(2, 1), axis=0, n_out=2)  # along x: [k, n, S]
+    return tuple(b.op("Reshape", b.op("MatMul", b.const(B), r), b.ints(k, size * size)) for r, k in zip(rows, (2, 1)))
 
-    The planes are interpolated to every pixel (two matrix products); the four texels around the frame
-    point are read (``GatherElements``: about a nanosecond each, ``GridSample`` takes twenty per channel)
-    and blended bilinearly; the cast truncates (the planes hold texture + 0.5, so it rounds). Pixels
-    outside the outline read black texels.
-    """
+
+def _as_image(b: _Graph, planes: str, size: int) -> str:
+    """[S, S, 3] uint8 from channel planes [3 * S * S] float (truncated: they hold value + 0.5)."""
+    vals = b.op("Reshape", b.op("Cast", planes, to=2), b.ints(3, size * size))
+    return b.op("Reshape", b.op("Transpose", vals, perm=[1, 0]), b.ints(size, size, 3))
+
+
+def _outside_reads(b: _Graph, flat: str, dist: str, black: float) -> str:
+    """Read indices ``flat`` [1, S * S] with the pixels outside the outline (``dist`` <= 0) sent to ``black``
+    (past every index inside; ``Max`` of a clipped ramp: a ``Where`` costs ten times more)."""
+    return b.op("Max", flat, b.op("Clip", b.op("Mul", dist, b.const(-1e9)), b.const(0.0), b.const(black)))
+
+
+def _body_warp_bilinear(b: _Graph, X: str, planes: str, f: _FaceArrays, size: int) -> str:
+    """One face [S, S, 3] uint8 from its coarse planes ``X`` [3, n, n] and frame image ``planes`` [C, Hp, Wp]:
+    the four texels around each pixel's frame point are read (``GatherElements``) and blended bilinearly,
+    as the numpy path does; pixels outside the outline read black texels (after each channel's plane)."""
     hp, wp = _padded_size(f)
     L, SS = hp * wp + wp + 2, size * size
-    B = _interpolation_matrix(size, grid_nodes(size))
-    Y = b.op("MatMul", b.const(B), b.op("MatMul", X, b.const(B.T)))  # [3, S, S]
-    q, dist = b.op("Split", Y, b.ints(2, 1), axis=0, n_out=2)
+    tex = b.op("Reshape", b.op("Pad", b.op("Reshape", planes, b.ints(f.channels, hp * wp)), b.ints(0, 0, 0, wp + 2)),
+               b.ints(1, -1))
+    q, dist = _interpolated(b, X, size)
     whole = b.op("Floor", q)
     frac = b.op("Sub", q, whole)
-    flat = b.op("ReduceSum", b.op("Mul", whole, b.const(np.array([1.0, wp]).reshape(2, 1, 1))), b.ints(0), keepdims=1)
-    flat = b.op("Where", b.op("Greater", dist, b.const(0.0)), flat, b.const(float(hp * wp)))
+    flat = _outside_reads(b, b.op("MatMul", b.const([[1.0, wp]]), whole), dist, float(hp * wp))
     flat = b.op("Cast", b.op("Reshape", flat, b.ints(1, 1, SS)), to=6)  # int32
     chan = np.arange(3) * L if f.channels == 3 else np.zeros(3, int)  # grey: three reads of one plane
     offs = (np.array([0, 1, wp, wp + 1])[None, :] + chan[:, None]).reshape(3, 4, 1)
     taps = b.op("Add", flat, b.const(offs, np.int32))  # [3, 4, SS]
-    vals = b.op("GatherElements", b.op("Unsqueeze", tex, b.ints(0)), b.op("Reshape", taps, b.ints(1, -1)), axis=1)
+    vals = b.op("GatherElements", tex, b.op("Reshape", taps, b.ints(1, -1)), axis=1)
     w = b.op("Reshape", b.op("Concat", b.op("Sub", b.const(1.0), frac), frac, axis=0), b.ints(2, 2, SS))
     wx, wy = b.op("Split", w, b.ints(1, 1), axis=1, n_out=2)  # [2, 1, SS]: (1 - f, f) along x and along y
     W = b.op("Reshape", b.op("Mul", wy, b.op("Reshape", wx, b.ints(1, 2, SS))), b.ints(1, 4, SS))
-    acc = b.op("ReduceSum", b.op("Mul", b.op("Reshape", vals, b.ints(3, 4, SS)), W), b.ints(1), keepdims=0)
-    return b.op("Reshape", b.op("Transpose", b.op("Cast", acc, to=2), perm=[1, 0]), b.ints(size, size, 3))
+    return _as_image(b, b.op("ReduceSum", b.op("Mul", b.op("Reshape", vals, b.ints(3, 4, SS)), W), b.ints(1),
+                             keepdims=0), size)
 
 
-def _stage_faces(g: _Graph, A: str, bad: str, tex: str, f: _FaceArrays, size: int) -> None:
-    """``image`` [N, S, S, 3] uint8: a ``Loop`` over the faces, each walked and warped on its own.
+def _body_warp_nearest(b: _Graph, X: str, planes: str, f: _FaceArrays, size: int) -> str:
+    """One face [S, S, 3] uint8 from its coarse planes ``X`` [3, n, n] and frame image ``planes`` [C, Hp, Wp].
+
+    The coarse planes are interpolated to every pixel (two matrix products: the map is continuous and
+    affine inside triangles); each pixel reads, for each channel, the upsampled frame image's sample
+    nearest its frame point (one ``GatherElements``: about a nanosecond a read, where ``GridSample``
+    takes twenty). Pixels outside the outline read black samples.
+    """
+    hp, wp = _padded_size(f)
+    C, M, F = f.channels, (hp - 1) * (wp - 1), PHASES
+    samples = _body_samples(b, planes, f)
+    u, dist = _interpolated(b, X, size)
+    u = b.op("Floor", u)  # sample (x, y) = F * texel + phase
+    texel = b.op("Floor", b.op("Mul", u, b.const(1.0 / F)))  # F a power of two: exact
+    phase = b.op("Sub", u, b.op("Mul", texel, b.const(float(F))))
+    flat = b.op("MatMul", b.const([[1.0, wp - 1.0, C * M, C * M * F]]), b.op("Concat", texel, phase, axis=0))
+    flat = _outside_reads(b, flat, dist, float(F * F * C * M))
+    chan = (np.arange(3) * M if C == 3 else np.zeros(3)).reshape(3, 1)  # grey: three reads of one plane
+    idx = b.op("Reshape", b.op("Cast", b.op("Add", flat, b.const(chan)), to=6), b.ints(-1))  # int32 [3 * SS]
+    return _as_image(b, b.op("GatherElements", samples, idx, axis=0), size)
+
+
+def _stage_faces(g: _Graph, A: str, start: str, bad: str, t: str, f: _FaceArrays, size: int, sampling: str) -> None:
+    """``image`` [N, S, S, 3] and ``texture`` uint8 from the frame images ``t`` [N, C * Hp * Wp]: a ``Loop`` over
+    the faces, each rounded, mapped and warped on its own.
 
     One face's tensors (a few MB) stay in the CPU's cache from op to op: about five times faster per
     element than the same ops over the whole batch, which go through memory.
@@ -451,20 +519,26 @@ def _stage_faces(g: _Graph, A: str, bad: str, tex: str, f: _FaceArrays, size: in
 
     b = _Graph(scope="face_")
     i = b.op("Unsqueeze", "i", b.ints(0))
-    p = _stage_walk(b, b.op("Gather", A, i, axis=0), f, size)  # [1, G, 2]
+    p = _body_map(b, b.op("Gather", A, i, axis=0), b.op("Gather", start, i, axis=0), f, size)  # [1, G, 2]
     bad_i = b.op("Unsqueeze", b.op("Gather", bad, i, axis=0), b.ints(2, 3))
-    img = _body_warp(b, _body_coarse(b, p, bad_i, f, size), b.op("Gather", tex, "i", axis=0), f, size)
+    ref = _rounded(b, b.op("Gather", t, i, axis=0), f)  # [1, C, Hp, Wp]
+    tex = b.op("Squeeze", _texture_output(b, ref, f, output=None), b.ints(0))
+    planes = b.op("Add", b.op("Squeeze", ref, b.ints(0)), b.const(0.5))  # the cast truncates: + 0.5 rounds
+    warp = _body_warp_nearest if sampling == "nearest" else _body_warp_bilinear
+    img = warp(b, _body_coarse(b, p, bad_i, f, size, sampling), planes, f, size)
     b.op("Identity", "cond", outputs=["cond_out"])
     b.op("Identity", img, outputs=["face"])
+    b.op("Identity", tex, outputs=["face_texture"])
     value = helper.make_tensor_value_info
     body = helper.make_graph(b.nodes, "one_face", [value("i", TensorProto.INT64, []), value("cond", TensorProto.BOOL, [])],
-                             [value("cond_out", TensorProto.BOOL, []), value("face", TensorProto.UINT8, [size, size, 3])],
+                             [value("cond_out", TensorProto.BOOL, []), value("face", TensorProto.UINT8, [size, size, 3]),
+                              value("face_texture", TensorProto.UINT8, [f.frame.height, f.frame.width, 3])],
                              initializer=b.initializers)
     n = g.op("Squeeze", g.op("Slice", g.op("Shape", A), g.ints(0), g.ints(1)), g.ints(0))
-    g.op("Loop", n, "", outputs=["image"], body=body)
+    g.op("Loop", n, "", outputs=["image", "texture"], body=body)
 
 
-def onnx_graph(face, *, size: int = 256, image: bool = True, metadata: dict | None = None):
+def onnx_graph(face, *, size: int = 256, image: bool = True, sampling: str = SAMPLING, metadata: dict | None = None):
     """The ONNX model (an ``onnx.ModelProto``) of ``face`` at ``size`` x ``size`` pixels.
 
     Parameters
@@ -476,6 +550,10 @@ def onnx_graph(face, *, size: int = 256, image: bool = True, metadata: dict | No
     image : bool
         With the ``image`` output; without, the graph is the light one hosts that draw the mesh
         themselves want (``landmarks``, ``texture``, ``c``: no warp).
+    sampling : {"nearest", "bilinear"}
+        How ``image`` reads the texture: the nearest of PHASES x PHASES bilinear samples per texel (about
+        three times faster; 0.5-0.7 grey levels mean abs from the numpy path's pixels on real faces), or
+        bilinearly from the texels as the numpy path does (about 0.2).
     metadata : dict, optional
         String-valued ``metadata_props`` to add.
 
@@ -485,6 +563,8 @@ def onnx_graph(face, *, size: int = 256, image: bool = True, metadata: dict | No
     """
     if int(size) < 8:
         raise ValueError(f"size: expected at least 8 pixels, got {size}")
+    if sampling not in SAMPLINGS:
+        raise ValueError(f"sampling: expected one of {', '.join(SAMPLINGS)}, got {sampling!r}")
     size = int(size)
     f = _face_arrays(face, size)
     g = _Graph()
@@ -494,11 +574,12 @@ def onnx_graph(face, *, size: int = 256, image: bool = True, metadata: dict | No
     g.op("Where", bad, nan, c, outputs=["c"])
     lm = g.op("Reshape", g.op("Add", g.op("MatMul", c, g.const(f.shape_c)), g.const(f.shape0)), g.ints(0, -1, 2))
     g.op("Where", g.op("Unsqueeze", bad, g.ints(2)), nan, lm, outputs=["landmarks"])
-    ref = _stage_texture(g, c, f)
-    _stage_texture_output(g, ref, f)
+    t = _stage_texture(g, c, f)
     if image:
-        _stage_faces(g, _stage_affines(g, lm, f), bad, _stage_planes(g, ref, f), f, size)
-    return _model(g, f, size, image=image, metadata=metadata)
+        _stage_faces(g, _stage_affines(g, lm, f), _stage_start(g, xy, f, size), bad, t, f, size, sampling)
+    else:
+        _texture_output(g, _rounded(g, t, f), f)
+    return _model(g, f, size, image=image, metadata={"sampling": sampling if image else "none", **(metadata or {})})
 
 
 def _model(g: _Graph, f: _FaceArrays, size: int, *, image: bool, metadata: dict | None):
@@ -543,7 +624,8 @@ def bundle_metadata(bundle) -> dict:
     return out
 
 
-def export_onnx(bundle, path, *, face: str = "actor", size: int = 256, image: bool = True) -> Path:
+def export_onnx(bundle, path, *, face: str = "actor", size: int = 256, image: bool = True,
+                sampling: str = SAMPLING) -> Path:
     """Write the ONNX synthesizer of one face of ``bundle`` to ``path``.
 
     Parameters
@@ -557,6 +639,8 @@ def export_onnx(bundle, path, *, face: str = "actor", size: int = 256, image: bo
         Height and width of the faces.
     image : bool
         With the ``image`` output (see :func:`onnx_graph`).
+    sampling : {"nearest", "bilinear"}
+        How the image reads the texture (see :func:`onnx_graph`).
 
     Returns
     -------
@@ -565,7 +649,7 @@ def export_onnx(bundle, path, *, face: str = "actor", size: int = 256, image: bo
     import os
 
     path = Path(path)
-    model = onnx_graph(bundle.face(face), size=size, image=image, metadata=bundle_metadata(bundle))
+    model = onnx_graph(bundle.face(face), size=size, image=image, sampling=sampling, metadata=bundle_metadata(bundle))
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
         tmp.write_bytes(model.SerializeToString())
@@ -654,10 +738,13 @@ class OnnxFace:
         The graphs' metadata (:func:`bundle_metadata`).
     threads : int, optional
         onnxruntime's intra-op threads (``None``: all cores).
+    sampling : {"nearest", "bilinear"}
+        How the graphs' images read the texture (see :func:`onnx_graph`).
     """
 
-    def __init__(self, face, *, metadata: dict | None = None, threads: int | None = None):
+    def __init__(self, face, *, metadata: dict | None = None, threads: int | None = None, sampling: str = SAMPLING):
         self.face = face
+        self.sampling = sampling
         self.name = face.name
         self.model = face.model
         self._metadata = dict(metadata or {})
@@ -671,7 +758,7 @@ class OnnxFace:
         """The onnxruntime session of the graph at ``size`` x ``size`` (built on first use)."""
         size = int(size)
         if size not in self._runs:
-            graph = onnx_graph(self.face, size=size, metadata=self._metadata)
+            graph = onnx_graph(self.face, size=size, sampling=self.sampling, metadata=self._metadata)
             self._runs[size] = OnnxSynthesizer(graph, threads=self._threads)
         return self._runs[size]
 

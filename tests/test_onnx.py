@@ -51,11 +51,16 @@ def _check_faces(face, out, xy, *, size=SIZE):
     return np.array(err), float(lm)
 
 
-def test_faces_are_synths_at_several_points(bundle, actor):
-    out = actor(POINTS)
-    err, lm = _check_faces(bundle.face("actor"), out, POINTS)
-    assert out["image"].shape == (len(POINTS), SIZE, SIZE, 3) and out["image"].dtype == np.uint8
-    assert err.max() <= 1.0, err
+@pytest.mark.parametrize("sampling, size, bound", [("bilinear", SIZE, 1.0), ("nearest", 256, 1.0)])
+def test_faces_are_synths_at_several_points(bundle, sampling, size, bound):
+    """Both samplings within their bounds of the numpy path's pixels (nearest at the default size: at half of
+    it, on this drawn face's hard edges, one rim point reaches 1.1 grey levels; see docs/onnx.md)."""
+    from facedisk.model import OnnxSynthesizer, onnx_graph
+
+    out = OnnxSynthesizer(onnx_graph(bundle.face("actor"), size=size, sampling=sampling), threads=1)(POINTS)
+    err, lm = _check_faces(bundle.face("actor"), out, POINTS, size=size)
+    assert out["image"].shape == (len(POINTS), size, size, 3) and out["image"].dtype == np.uint8
+    assert err.max() <= bound, err
     assert lm <= 0.05
     np.testing.assert_allclose(out["c"], bundle.disk.disk(POINTS), atol=1e-3)
     assert (out["image"][0] > 0).mean() > 0.2  # a face, not a black square
@@ -153,6 +158,8 @@ def test_export_refuses_what_it_cannot_express(bundle, drawn_bundle, tmp_path, c
     err = capsys.readouterr().err.strip()
     assert "no face 'bob'" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "a.onnx").exists() and not (tmp_path / "b.onnx").exists()
+    with pytest.raises(ValueError, match="sampling: expected one of nearest, bilinear, got 'cubic'"):
+        onnx_graph(bundle.face("actor"), sampling="cubic")
 
 
 def test_metadata_names_the_bundle(bundle, drawn_bundle, actor, monkeypatch):
@@ -161,6 +168,7 @@ def test_metadata_names_the_bundle(bundle, drawn_bundle, actor, monkeypatch):
 
     m = actor.metadata
     assert m["bundle"] == drawn_bundle.name and m["face"] == "actor" and m["opset"] == str(OPSET)
+    assert m["sampling"] == "nearest"
     assert m["sha256"] == hashlib.sha256(drawn_bundle.read_bytes()).hexdigest()
     table = {"sectors": [{"name": "joy", "from_deg": 10.0, "to_deg": 80.0}]}
     monkeypatch.setattr(Bundle, "sector_table", lambda self: table, raising=False)
