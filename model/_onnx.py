@@ -40,7 +40,8 @@ import numpy as np
 
 from ._disk import ControlDisk
 
-__all__ = ["OPSET", "SAMPLINGS", "OnnxFace", "OnnxSynthesizer", "bundle_metadata", "export_onnx", "onnx_graph", "write_mesh"]
+__all__ = ["OPSET", "SAMPLINGS", "OnnxFace", "OnnxSynthesizer", "bundle_metadata", "export_onnx", "onnx_graph",
+           "write_mesh"]
 
 #: The ai.onnx opset of the exported graphs (GridSample needs 16; 17 runs on onnxruntime >= 1.12,
 #: onnxruntime-web, Unity Sentis and Unreal NNE).
@@ -530,10 +531,10 @@ def _stage_faces(g: _Graph, A: str, start: str, bad: str, t: str, f: _FaceArrays
     b.op("Identity", img, outputs=["face"])
     b.op("Identity", tex, outputs=["face_texture"])
     value = helper.make_tensor_value_info
-    body = helper.make_graph(b.nodes, "one_face", [value("i", TensorProto.INT64, []), value("cond", TensorProto.BOOL, [])],
-                             [value("cond_out", TensorProto.BOOL, []), value("face", TensorProto.UINT8, [size, size, 3]),
-                              value("face_texture", TensorProto.UINT8, [f.frame.height, f.frame.width, 3])],
-                             initializer=b.initializers)
+    inputs = [value("i", TensorProto.INT64, []), value("cond", TensorProto.BOOL, [])]
+    outputs = [value("cond_out", TensorProto.BOOL, []), value("face", TensorProto.UINT8, [size, size, 3]),
+               value("face_texture", TensorProto.UINT8, [f.frame.height, f.frame.width, 3])]
+    body = helper.make_graph(b.nodes, "one_face", inputs, outputs, initializer=b.initializers)
     n = g.op("Squeeze", g.op("Slice", g.op("Shape", A), g.ints(0), g.ints(1)), g.ints(0))
     g.op("Loop", n, "", outputs=["image", "texture"], body=body)
 
@@ -572,7 +573,8 @@ def onnx_graph(face, *, size: int = 256, image: bool = True, sampling: str = SAM
     c = _stage_tps(g, xy, f)
     nan = g.const(np.nan)
     g.op("Where", bad, nan, c, outputs=["c"])
-    lm = g.op("Reshape", g.op("Add", g.op("MatMul", c, g.const(f.shape_c)), g.const(f.shape0)), g.ints(0, -1, 2))
+    lm = g.op("Add", g.op("MatMul", c, g.const(f.shape_c)), g.const(f.shape0))
+    lm = g.op("Reshape", lm, g.ints(-1, f.frame.n_points, 2))  # explicit P: an empty batch reshapes too
     g.op("Where", g.op("Unsqueeze", bad, g.ints(2)), nan, lm, outputs=["landmarks"])
     t = _stage_texture(g, c, f)
     if image:

@@ -144,6 +144,8 @@ def test_bad_input_as_onnxruntime_reports_it(actor):
         actor(xy)
     with pytest.raises(ValueError, match=r"\(N, 2\)"):
         actor(np.zeros((2, 3)))
+    empty = actor(np.zeros((0, 2)))  # an empty batch: empty outputs, not an error
+    assert empty["image"].shape == (0, SIZE, SIZE, 3) and empty["landmarks"].shape[0] == 0
 
 
 def test_export_refuses_what_it_cannot_express(bundle, drawn_bundle, tmp_path, capsys):
