@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from _video_helpers import write_sample_clip
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "sample_videos"
@@ -96,24 +97,9 @@ class World:
 
 def make_world(root: Path) -> World:
     """The sample actor's first frames as a video, its bootstrap points among them, and a session of it."""
-    import cv2
-
     root.mkdir(parents=True, exist_ok=True)
-    video = root / "actor.avi"
-    cap = cv2.VideoCapture(str(SAMPLE / "sample_actor.mp4"))
-    writer = None
-    for _ in range(N_FRAMES):
-        ok, frame = cap.read()
-        if writer is None:
-            writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 25, frame.shape[1::-1])
-        writer.write(frame)
-    writer.release()
-    cap.release()
-    boot = root / "boot"
-    boot.mkdir()
-    for p in sorted((SAMPLE / "bootstrap").glob("frame_*.pts")):
-        if int(p.stem.split("_")[1]) < N_FRAMES:
-            shutil.copy(p, boot / p.name)
+    video, boot = root / "actor.avi", root / "boot"
+    write_sample_clip(SAMPLE, video, boot, N_FRAMES)
     session = root / "S.h5"
     for argv in (["import", video, session], ["landmarks", "import", session, "--pts", boot]):
         rc, _, err = facedisk(*argv)

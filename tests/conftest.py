@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -38,29 +37,15 @@ SHORT_SAMPLE_FRAMES = 640  # holds 7 of the 20 bootstrap frames
 @pytest.fixture(scope="session")
 def short_sample(sample_dir, tmp_path_factory):
     """A copy of the sample actor's first frames (video, truth, the bootstrap .pts among them)."""
-    import cv2
+    from _video_helpers import write_sample_clip
 
     out = tmp_path_factory.mktemp("sample")
-    cap = cv2.VideoCapture(str(sample_dir / "sample_actor.mp4"))
-    writer = None
-    for _ in range(SHORT_SAMPLE_FRAMES):
-        ok, frame = cap.read()
-        assert ok
-        if writer is None:
-            h, w = frame.shape[:2]
-            writer = cv2.VideoWriter(str(out / "sample_actor.mp4"), cv2.VideoWriter_fourcc(*"MJPG"), 25, (w, h))
-        writer.write(frame)
-    writer.release()
-    cap.release()
+    write_sample_clip(sample_dir, out / "sample_actor.mp4", out / "bootstrap", SHORT_SAMPLE_FRAMES)
     with np.load(sample_dir / "sample_actor_truth.npz") as z:
         truth = {k: z[k] for k in z.files}
     for k in ("landmarks", "activations", "pose"):
         truth[k] = truth[k][:SHORT_SAMPLE_FRAMES]
     np.savez(out / "sample_actor_truth.npz", **truth)
-    (out / "bootstrap").mkdir()
-    for pts in sorted((sample_dir / "bootstrap").glob("frame_*.pts")):
-        if int(pts.stem.split("_")[1]) < SHORT_SAMPLE_FRAMES:
-            shutil.copy(pts, out / "bootstrap" / pts.name)
     return out
 
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import json
 import shutil
 
-import cv2
 import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
+from _video_helpers import write_sample_clip
 from facedisk.cli import main
 from facedisk.capture import Session, Status, get_scheme
 from facedisk.annotate._report_track import interocular_distance, nme, ocular_points
@@ -22,19 +22,7 @@ def _short_session(sample_dir, d, name="s.h5", *, n_frames=N_FRAMES):
     """The first frames of the sample actor (MJPG) and a session with their bootstrap annotations."""
     video = d / "clip.avi"
     if not video.exists():
-        cap = cv2.VideoCapture(str(sample_dir / "sample_actor.mp4"))
-        wr = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 25, (320, 320))
-        for _ in range(n_frames):
-            ok, img = cap.read()
-            assert ok
-            wr.write(img)
-        wr.release()
-        cap.release()
-        pts = d / "pts"
-        pts.mkdir()
-        for p in sorted((sample_dir / "bootstrap").glob("frame_*.pts")):
-            if int(p.stem[-5:]) < n_frames:
-                shutil.copy(p, pts / p.name)
+        write_sample_clip(sample_dir, video, d / "pts", n_frames)
     s = d / name
     assert main(["import", str(video), str(s)]) == 0
     assert main(["landmarks", "import", str(s), "--pts", str(d / "pts")]) == 0
