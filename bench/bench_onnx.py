@@ -126,7 +126,7 @@ def torch_synthesizer(face, size: int):
     Q = t32(np.stack([q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]], axis=-1))
     q0 = t32(q[:, 0])
     table = torch.tensor(raster.ravel(), dtype=torch.long)
-    start = torch.tensor(O._disk_table(f, size).astype(np.int64))  # [D * D, G]
+    start = torch.tensor(O._disk_table(face, f, size).astype(np.int64))  # [D * D, G]
     D = O.DISK_CELLS
     g3 = t32(O._grid_nodes(size))  # [G, 3]
     sdf = t32(O._signed_distance(fr, f.frame_scale))[None, None]

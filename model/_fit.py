@@ -197,14 +197,9 @@ def _similarity_basis(s0: np.ndarray) -> np.ndarray:
 
 def _extrapolated_barycentric(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray):
     """Triangle (the one the point is least outside of) and barycentric weights (may be < 0)."""
-    p = vertices[triangles]  # (T, 3, 2)
-    e1 = p[:, 1] - p[:, 0]
-    e2 = p[:, 2] - p[:, 0]
-    det = e1[:, 0] * e2[:, 1] - e2[:, 0] * e1[:, 1]
-    d = points[:, None, :] - p[None, :, 0]  # (N, T, 2)
-    l1 = (d[..., 0] * e2[:, 1] - d[..., 1] * e2[:, 0]) / det
-    l2 = (e1[:, 0] * d[..., 1] - e1[:, 1] * d[..., 0]) / det
-    lam = np.stack([1 - l1 - l2, l1, l2], axis=-1)  # (N, T, 3)
+    from ._warp import _barycentric
+
+    lam = _barycentric(points, vertices, triangles)  # (N, T, 3)
     t = np.argmax(lam.min(axis=-1), axis=1)
     return t, lam[np.arange(len(points)), t]
 

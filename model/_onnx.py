@@ -323,13 +323,6 @@ def _grid_nodes(size: int) -> np.ndarray:
     return np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)], axis=1)
 
 
-def _tps_numpy(f: _FaceArrays, xy: np.ndarray) -> np.ndarray:
-    """c (M, n_c) at disk points ``xy`` (M, 2): the spline :func:`_stage_tps` puts in the graph."""
-    r2 = ((xy[:, None] - f.tps_points[None]) ** 2).sum(-1) * f.epsilon**2
-    phi = 0.5 * r2 * np.log(np.maximum(r2, 1e-300))
-    return phi @ f.tps_kernel + xy @ f.tps_linear + f.tps_constant
-
-
 def _disk_cells() -> np.ndarray:
     """(D * D, 2) centres of the disk table's cells over [-1, 1]^2, projected on the unit disk, rows then columns."""
     t = np.linspace(-1.0, 1.0, DISK_CELLS)
@@ -341,31 +334,26 @@ def _disk_cells() -> np.ndarray:
 def _triangles_at(shape: np.ndarray, triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(G,) the triangle of ``shape`` each of ``points`` (G, 2) lies in: the last one drawn where they overlap
     (as the numpy path draws them), the least outside one for points outside the face."""
-    p = shape[triangles]  # (T, 3, 2)
-    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-    det = e1[:, 0] * e2[:, 1] - e2[:, 0] * e1[:, 1]
-    det = np.where(np.abs(det) < 1e-12, 1e-12, det)
-    d = points[:, None, :] - p[None, :, 0]  # (G, T, 2)
-    l1 = (d[..., 0] * e2[:, 1] - d[..., 1] * e2[:, 0]) / det
-    l2 = (e1[:, 0] * d[..., 1] - e1[:, 1] * d[..., 0]) / det
-    low = np.minimum(np.minimum(l1, l2), 1.0 - l1 - l2)
+    from ._warp import _barycentric
+
+    low = _barycentric(points, shape, triangles).min(axis=-1)  # (G, T)
     T = len(triangles)
     return np.argmax(np.where(low >= -1e-9, 2.0 + np.arange(T) / T, low), axis=1)
 
 
-def _disk_table(f: _FaceArrays, size: int) -> np.ndarray:
-    """(D * D, G) uint8 (int32 past 255 triangles): the triangle each grid point lies in, per disk cell."""
-    lm = (f.shape0 + _tps_numpy(f, _disk_cells()) @ f.shape_c).reshape(DISK_CELLS**2, -1, 2)
+def _disk_table(face, f: _FaceArrays, size: int) -> np.ndarray:
+    """(D * D, G) uint8 (int32 past 255 triangles): the triangle each grid point of ``face`` lies in, per disk cell."""
+    lm = face.landmarks(_disk_cells(), size=(size, size))
     nodes = _grid_nodes(size)[:, :2]
     table = np.stack([_triangles_at(shape, f.frame.triangles, nodes) for shape in lm])
     return table.astype(np.uint8 if f.frame.n_triangles < 256 else np.int32)
 
 
-def _stage_start(g: _Graph, xy: str, f: _FaceArrays, size: int) -> str:
+def _stage_start(g: _Graph, xy: str, face, f: _FaceArrays, size: int) -> str:
     """[N, G] int64: each grid point's triangle for the disk cell nearest each point ``xy`` (on the unit disk)."""
     cell = g.op("Round", g.op("Mul", g.op("Add", xy, g.const(1.0)), g.const(0.5 * (DISK_CELLS - 1))))
     flat = g.op("ReduceSum", g.op("Mul", cell, g.const([1.0, float(DISK_CELLS)])), g.ints(1), keepdims=0)
-    rows = g.op("Gather", g.const(_disk_table(f, size), None), g.op("Cast", flat, to=7), axis=0)
+    rows = g.op("Gather", g.const(_disk_table(face, f, size), None), g.op("Cast", flat, to=7), axis=0)
     return g.op("Cast", rows, to=7)
 
 
@@ -578,7 +566,7 @@ def onnx_graph(face, *, size: int = 256, image: bool = True, sampling: str = SAM
     g.op("Where", g.op("Unsqueeze", bad, g.ints(2)), nan, lm, outputs=["landmarks"])
     t = _stage_texture(g, c, f)
     if image:
-        _stage_faces(g, _stage_affines(g, lm, f), _stage_start(g, xy, f, size), bad, t, f, size, sampling)
+        _stage_faces(g, _stage_affines(g, lm, f), _stage_start(g, xy, face, f, size), bad, t, f, size, sampling)
     else:
         _texture_output(g, _rounded(g, t, f), f)
     return _model(g, f, size, image=image, metadata={"sampling": sampling if image else "none", **(metadata or {})})

@@ -98,6 +98,20 @@ def triangulate(points, *, min_angle: float = 8.0, outline=None) -> np.ndarray:
     return np.ascontiguousarray(tris)
 
 
+def _barycentric(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(N, T, 3) barycentric coordinates of ``points`` (N, 2) in every triangle of ``vertices`` (may be < 0; a
+    degenerate triangle divides by 1e-12)."""
+    p = vertices[triangles]  # (T, 3, 2)
+    e1 = p[:, 1] - p[:, 0]
+    e2 = p[:, 2] - p[:, 0]
+    det = e1[:, 0] * e2[:, 1] - e2[:, 0] * e1[:, 1]
+    det = np.where(np.abs(det) < 1e-12, 1e-12, det)
+    d = points[:, None, :] - p[None, :, 0]  # (N, T, 2)
+    l1 = (d[..., 0] * e2[:, 1] - d[..., 1] * e2[:, 0]) / det
+    l2 = (e1[:, 0] * d[..., 1] - e1[:, 1] * d[..., 0]) / det
+    return np.stack([1 - l1 - l2, l1, l2], axis=-1)
+
+
 def _rasterise_exact(vertices: np.ndarray, triangles: np.ndarray, height: int, width: int):
     """Triangle index (H, W) (-1 outside) and barycentric weights (H, W, 3) of each pixel centre."""
     index = np.full((height, width), -1, np.int32)
