@@ -19,8 +19,6 @@ from collections import deque
 import cv2
 import numpy as np
 
-from ._track import _fit_residual
-
 __all__ = ["AppearanceLibrary", "recover_runs", "grow_training"]
 
 
@@ -104,16 +102,12 @@ def _probe(tracker, frames, frame, hypotheses, near, reference, *, old, slack=1.
     if getattr(tracker, "library", None) is not None:
         extra += tracker.library.hypotheses(grey, near)
     r = tracker.reinitialise(grey, near, extra=extra)
-    if r is None or not (np.isfinite(r.residual) and np.all(np.isfinite(r.shape))):
+    if r is None:
         return None
-    o = tracker.options
-    med = float(np.median(reference)) if len(reference) else 0.0
-    if _fit_residual(r) > max(o["residual_floor"], o["residual_jump"] * med):
+    bound = slack * tracker.options["bounds"] * np.sqrt(len(r.params))
+    if tracker._failed(r, reference, None, bound=max(bound, old[1]) if old[0] > 0 else bound):
         return None
-    bound = o["bounds"] * np.sqrt(len(r.params))
-    bound = max(slack * bound, old[1]) if old[0] > 0 else slack * bound
-    better = float(tracker.confidence(r.residual, r.shape_distance)) > old[0] and r.shape_distance <= bound
-    return r if better else None
+    return r if float(tracker.confidence(r.residual, r.shape_distance)) > old[0] else None
 
 
 def recover_runs(tracker, frames, idx, out, *, max_probes=6, low=0.0, min_low=3):

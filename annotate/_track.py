@@ -257,15 +257,16 @@ class Tracker:
         o = self.options
         return bool(r.residual > max(o["robust_floor"], o["robust_trigger"] * float(np.median(recent))))
 
-    def _failed(self, r, recent, prev_scale):
+    def _failed(self, r, recent, prev_scale, *, bound=None):
+        """Whether fit ``r`` failed: not finite, its residual over the ``recent`` residuals' jump, its shape
+        farther than ``bound`` (default: the options' bounds) outside the model, or a jump in scale."""
         o = self.options
         if not (np.isfinite(r.residual) and np.all(np.isfinite(r.shape))):
             return True
         med = float(np.median(recent)) if recent else 0.0  # first frame of a run: the floor alone
         if _fit_residual(r) > max(o["residual_floor"], o["residual_jump"] * med):
             return True
-        k = len(r.params)
-        if r.shape_distance > o["bounds"] * np.sqrt(k):
+        if r.shape_distance > (o["bounds"] * np.sqrt(len(r.params)) if bound is None else bound):
             return True
         if prev_scale is not None:
             scale = float(np.hypot(r.pose[0, 0], r.pose[1, 0]))
