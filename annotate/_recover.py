@@ -229,7 +229,7 @@ def _no_better(old, positions, patience):
     return stop
 
 
-def grow_training(result, frames, anchors, *, n=20, min_confidence=0.9, min_gap=10, weight=0.5):
+def grow_training(result, frames, anchors, *, grown=(), n=20, min_confidence=0.9, min_gap=10, weight=0.5):
     """Confident tracked frames that extend the training set's coverage, to add as training data.
 
     Candidates are tracked frames (not failed, not annotated) of confidence at least
@@ -242,6 +242,9 @@ def grow_training(result, frames, anchors, *, n=20, min_confidence=0.9, min_gap=
     frames : _Frames
     anchors : dict {int: (P, 2) ndarray}
         The annotated frames (a person's).
+    grown : iterable of int
+        Frames added in earlier rounds: part of the training set's coverage (with their shapes in
+        ``result``), never candidates again.
     n : int
         At most this many frames.
     min_confidence : float
@@ -257,11 +260,14 @@ def grow_training(result, frames, anchors, *, n=20, min_confidence=0.9, min_gap=
     conf = np.nan_to_num(np.asarray(result.confidence, np.float64), nan=0.0)
     ok = (conf >= min_confidence) & ~np.asarray(result.failed) & (np.asarray(result.direction) != 0)
     cand = np.flatnonzero(ok)
+    grown = sorted(int(k) for k in grown)
     taken = np.zeros(len(conf), bool)
-    taken[list(anchors)] = True
+    taken[list(anchors) + grown] = True
     if not len(cand):
         return {}
-    lib = AppearanceLibrary([frames.one(k) for k in sorted(anchors)], [anchors[k] for k in sorted(anchors)])
+    keys = sorted(anchors) + grown
+    lib = AppearanceLibrary([frames.one(k) for k in keys], [anchors[k] for k in sorted(anchors)]
+                            + [result.landmarks[k].astype(np.float64) for k in grown])
     step = max(1, len(cand) // 400)  # a few hundred candidates are enough to cover the video
     cand = cand[::step]
     feats = np.stack([_patch(frames.one(k), _box(result.landmarks[k].astype(np.float64)), lib.size) for k in cand])

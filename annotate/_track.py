@@ -15,10 +15,16 @@ The tracker's orchestration (the fitting math is :class:`model.AAMFitter`):
 * **occlusion**: a residual far over the run's recent median gets a robust fit at every level
   (``model.AAMFitter(robust="all")``), judged by its inlier pixels; every point keeps a confidence;
 * **failure detection**: a residual jump over the run's recent median, a shape outside the model's
-  bounds, or a jump in scale; **re-initialisation**: fits from a grid of positions around the last
-  good shape and from the Haar face detector's boxes (``cv2.data.haarcascades``), the best residual
-  wins; a run lost in both directions, or tracked on at a confidence near 0 (an unseen expression or
-  tilt held in a wrong minimum), is **recovered** from several hypotheses (:mod:`._recover`);
+  bounds, or a jump in scale; a **wide fit** first (the shape clipped at ``wide_clamp`` instead of the
+  fitter's clamp: a few annotated frames under-estimate the face's range, and an unseen tilt lies
+  beyond their bounds without the face being lost), then **re-initialisation**: fits from a grid of
+  positions around the last good shape and from the Haar face detector's boxes
+  (``cv2.data.haarcascades``), the best residual wins; a run lost in both directions, or tracked on
+  at a confidence near 0 (an unseen expression or tilt held in a wrong minimum), is **recovered**
+  from several hypotheses (:mod:`._recover`);
+* **coverage growth**: where failed or low-confidence runs remain, confident tracked frames that
+  extend the training set's coverage join the model (weighted below a person's) and the units
+  holding those runs are tracked again with it, for a few rounds (:func:`track_frames`);
 * **parallel**: the gaps are independent units of work, shared among ``workers`` processes, each
   opening its own frame source.
 """
@@ -173,7 +179,7 @@ class Tracker:
     def from_estimate(cls, images, landmarks, *, weights=None, fitter_options=None, calibrate=True, seed=0,
                       residual_jump=4.0, residual_floor=0.08, residual_lost=0.3, bounds=2.5,
                       scale_jump=0.15, robust_trigger=4.0, robust_floor=0.05, recover=True,
-                      recover_below=0.2) -> "Tracker":
+                      recover_below=0.2, wide_clamp=10.0, grow_below=0.5) -> "Tracker":
         """Train the fitter on annotated frames and calibrate the confidence on them.
 
         Parameters
@@ -183,7 +189,9 @@ class Tracker:
         landmarks : (N, P, 2) array_like
             Their landmarks (all finite), N >= 3.
         weights : (N,) array_like, optional
-            Each frame's weight in the models (1: a person's; less: a frame the tracker added).
+            Each frame's weight in the models (1: a person's; less: a frame the tracker added). The
+            confidence is then calibrated on the frames of weight 1 or more (a tracked frame is its own
+            label: its fit would look more accurate than the tracker is).
         fitter_options : dict, optional
             Fitter options changed from the defaults of :class:`model.FitterOptions` (its field names:
             ``n_shape``, ``levels``...). Without ``levels``, the default levels move one image octave
@@ -214,6 +222,16 @@ class Tracker:
         recover_below : float
             Stretches tracked at a confidence below this are recovered as lost runs too (an unseen
             expression or tilt tracked into a wrong minimum; 0: only the failed runs).
+        wide_clamp : float
+            A fit that fails is first fitted again from the previous shape with its shape parameters
+            clipped at this many standard deviations instead of the fitter's ``clamp`` (a few annotated
+            frames under-estimate how far a face varies: an unseen tilt or expression lies beyond their
+            bounds), judged against ``bounds`` scaled alike; the run fits that wide until a fit lies
+            inside the bounds again. Only if the wide fit fails too is the frame re-initialised (0, or
+            no more than ``clamp``: never, re-initialise at once).
+        grow_below : float
+            :func:`track_frames`' coverage growth takes place only where a unit holds a failed frame or a
+            stretch tracked below this confidence, and tracks again only those units.
         """
         from facedisk.model import AAMFitter
 
@@ -229,14 +247,15 @@ class Tracker:
         detector = _Detector(imgs, L, fitter.mean_shape)
         calib = np.array([np.log(0.02) - 0.5 * np.log(0.01), 0.5, 0.0])
         if calibrate and L.shape[0] >= 6:
-            calib = _calibrate(imgs, L, fitter, seed=seed)
+            calib = _calibrate(imgs, L, fitter, seed=seed, weights=weights)
         from ._recover import AppearanceLibrary
 
         return cls(fitter, detector, calib, n_train=L.shape[0], library=AppearanceLibrary(imgs, L),
                    options=dict(residual_jump=residual_jump, residual_floor=residual_floor,
                                 residual_lost=residual_lost, bounds=bounds, scale_jump=scale_jump,
                                 robust_trigger=robust_trigger, robust_floor=robust_floor, recover=bool(recover),
-                                recover_below=float(recover_below)))
+                                recover_below=float(recover_below), wide_clamp=float(wide_clamp),
+                                grow_below=float(grow_below)))
 
     # ------------------------------------------------------------------ quality
     def predicted_error(self, residual, distance):
@@ -273,6 +292,25 @@ class Tracker:
             if abs(scale / prev_scale - 1.0) > o["scale_jump"]:
                 return True
         return False
+
+    def _bound(self, r, clamp=None) -> float:
+        """The shape-distance bound of fit ``r``: the options' ``bounds * sqrt(k)``, scaled by ``clamp`` over
+        the trained clamp for a fit made with a wider one."""
+        b = self.options["bounds"] * np.sqrt(len(r.params))
+        return b if clamp is None else b * float(clamp) / self.fitter.options.clamp
+
+    def _wide_fit(self, r, prev, pyramid, recent, prev_scale):
+        """A failed fit ``r`` refitted from ``prev`` with the shape clipped at the options' ``wide_clamp``
+        standard deviations (an unseen tilt or expression lies beyond the bounds of a few annotated
+        frames); ``(fit, failed, clamp the run goes on with)``: the wide fit where it passes the failure
+        tests (the bound scaled alike), else ``(r, True, None)``."""
+        wide = float(self.options.get("wide_clamp", 0.0))
+        if wide <= self.fitter.options.clamp:
+            return r, True, None
+        rw = self.fitter(None, prev, pyramid=pyramid, start_level=1, clamp=wide)
+        if self._failed(rw, recent, prev_scale, bound=self._bound(rw, wide)):
+            return r, True, None
+        return rw, False, wide
 
     def reinitialise(self, grey, last_good, *, pyramid=None, previous=None, robust=False, extra=(),
                      clean_residual=None):
@@ -330,16 +368,21 @@ class Tracker:
         good = prev
         prev_scale = None
         recent = deque(reference, maxlen=25)
+        wide_now = None
         out_s, out_r, out_d, out_f, out_i, out_p = [], [], [], [], [], []
         for i, img in enumerate(frames):
             pyr = fit.prepare(img, around=prev)
-            r = fit(None, prev, pyramid=pyr, start_level=1)
+            r = fit(None, prev, pyramid=pyr, start_level=1, clamp=wide_now)
             occluded = self._occluded(r, recent)
             clean = float(np.median(recent)) if occluded else None
             if occluded:  # something the model cannot explain covers part of the face: fit robustly
-                rr = fit(None, prev, pyramid=pyr, start_level=1, robust="all", clean_residual=clean)
+                rr = fit(None, prev, pyramid=pyr, start_level=1, robust="all", clean_residual=clean, clamp=wide_now)
                 r = rr
-            failed = self._failed(r, recent, prev_scale)
+            failed = self._failed(r, recent, prev_scale, bound=self._bound(r, wide_now))
+            if failed and not wide_now:  # beyond the few annotated frames' bounds, say: fit wider first
+                r, failed, wide_now = self._wide_fit(r, prev, pyr, recent, prev_scale)
+            elif wide_now and not failed and r.shape_distance <= self._bound(r):
+                wide_now = None  # back inside the model's bounds: plain fits again
             reinit = False
             if failed:
                 reinit = True
@@ -401,23 +444,28 @@ def _fitter_options(fitter_options, landmarks):
     return opts.replace(levels=tuple((o + shift, d) for o, d in opts.levels))
 
 
-def _calibrate(imgs, L, fitter, *, seed=0, n_folds=4, n_starts=4):
+def _calibrate(imgs, L, fitter, *, seed=0, n_folds=4, n_starts=4, weights=None):
     """Fit ``log err = c0 + c1 log residual`` on held-out annotated frames (perturbed starts).
 
-    Each fold's fitter has the options and reference frames of ``fitter``.
+    Each fold's fitter has the options and reference frames of ``fitter``. With ``weights``, only a
+    person's frames (weight 1) are held out: a frame the tracker added is its own label, and a fit of
+    it would look more accurate than the tracker is.
     """
     from facedisk.model import AAMFitter
 
     rng = np.random.default_rng(seed)
     N = L.shape[0]
-    order = rng.permutation(N)
+    w = np.ones(N) if weights is None else np.asarray(weights, np.float64)
+    person = np.flatnonzero(w >= 1.0) if (w >= 1.0).sum() >= n_folds else np.arange(N)
+    order = rng.permutation(person)
     folds = np.array_split(order, n_folds)
     rows, errs = [], []
     for held in folds:
         keep = np.setdiff1d(np.arange(N), held)
         if len(keep) < 3:
             continue
-        f = AAMFitter.from_estimate([imgs[i] for i in keep], L[keep], options=fitter.options, like=fitter)
+        f = AAMFitter.from_estimate([imgs[i] for i in keep], L[keep], options=fitter.options, like=fitter,
+                                    weights=None if weights is None else w[keep])
         for i in held:
             pyr = f.prepare(imgs[i])
             rad = _rms_radius(L[i])
@@ -719,11 +767,11 @@ class _Outputs:
 class _Progress:
     """The tqdm bar over the frames to track and the throttled ``callback(frames_done, frames_total)``."""
 
-    def __init__(self, total, progress, callback):
+    def __init__(self, total, progress, callback, *, desc="tracking"):
         from tqdm import tqdm
 
         self.total, self.done, self.callback = int(total), 0, callback
-        self.bar = tqdm(total=total, desc="tracking", unit="frame", disable=None if progress is None else not progress)
+        self.bar = tqdm(total=total, desc=desc, unit="frame", disable=None if progress is None else not progress)
         self.last_call = -np.inf
 
     def update(self, k) -> None:
@@ -766,7 +814,7 @@ def _run_units(tracker, src, anchors, units, store, *, workers, open_frames):
 
 
 def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fitter_options=None,
-                 open_frames=None, progress_callback=None, grow_rounds=0) -> TrackResult:
+                 open_frames=None, progress_callback=None, grow_rounds=2) -> TrackResult:
     """Track a sequence from its annotated frames.
 
     Parameters
@@ -789,12 +837,14 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
         ``open_frames() -> FrameSource``, for workers (default: use ``frames``, an array or re-openable).
     progress_callback : callable, optional
         ``progress_callback(frames_done, frames_total)``, called from this thread as work units
-        finish (at most about 20 times a second, always once at the end).
+        finish (at most about 20 times a second, always once at the end of the pass; the rounds of
+        coverage growth after it show their own bars).
     grow_rounds : int
-        Rounds of coverage growth after the pass (:func:`grow_training`: confident frames that
-        extend the training set's coverage added to the model, weighted below a person's, and the
-        video tracked again with it). Off by default: on the development cases it did not help
-        (``bench/bench_track.py``).
+        Rounds of coverage growth after the pass, where it holds failed or low-confidence runs
+        (below the tracker's ``grow_below``; elsewhere nothing changes): confident frames that extend
+        the training set's coverage (:func:`grow_training`) are added to the model, weighted below a
+        person's and kept from round to round, and the work units holding those runs are tracked
+        again with it (both ends). 0: never.
 
     Returns
     -------
@@ -821,29 +871,81 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
     prog.finish()
     info = {"units": len(units), "workers": int(workers), "calibration": [float(c) for c in tracker.calibration]}
     result = out.result(tracker, seconds=time.perf_counter() - t1, train_seconds=t_train, info=info)
+    grown = {}
     for r in range(int(grow_rounds)):
-        result = _grow_round(result, src, anchors, units, fitter_options, workers=workers, open_frames=open_frames)
+        result, grown = _grow_round(result, src, anchors, units, fitter_options, grown, options=tracker.options,
+                                    workers=workers, open_frames=open_frames, progress=progress, index=r + 1)
     return result
 
 
-def _grow_round(result, src, anchors, units, fitter_options, *, workers, open_frames) -> TrackResult:
-    """One round of coverage growth: retrain with confident tracked frames added, track again."""
+def _grow_round(result, src, anchors, units, fitter_options, grown, *, options, workers, open_frames, progress=False,
+                index=1):
+    """One round of coverage growth: retrain with confident tracked frames added (those of earlier
+    rounds kept, with their shapes as ``result`` tracked them), track the lost units again; ``(result,
+    grown)``."""
     from ._recover import grow_training
 
-    extra = grow_training(result, src, anchors)
+    lost = _lost_units(result, units, below=options["grow_below"])
+    if not lost:
+        return result, grown
+    extra = grow_training(result, src, anchors, grown=grown)
     if not extra:
-        return result
-    keys = sorted(anchors) + sorted(extra)
-    shapes = np.stack([anchors[k] for k in sorted(anchors)] + [extra[k][0] for k in sorted(extra)])
-    weights = [1.0] * len(anchors) + [extra[k][1] for k in sorted(extra)]
+        return result, grown
+    grown = {k: (result.landmarks[k].astype(np.float64), w) for k, (_, w) in grown.items()} | extra
+    keys = sorted(anchors) + sorted(grown)
+    shapes = np.stack([anchors[k] for k in sorted(anchors)] + [grown[k][0] for k in sorted(grown)])
+    weights = [1.0] * len(anchors) + [grown[k][1] for k in sorted(grown)]
     t0 = time.perf_counter()
-    tracker = Tracker.from_estimate([src.one(k) for k in keys], shapes, weights=weights, fitter_options=fitter_options)
+    tracker = Tracker.from_estimate([src.one(k) for k in keys], shapes, weights=weights, fitter_options=fitter_options,
+                                    **options)
     t1 = time.perf_counter()
     out = _Outputs(len(src), anchors)
-    _run_units(tracker, src, anchors, units, out.add, workers=workers, open_frames=open_frames)
-    info = dict(result.info, grown=sorted(extra) + list(result.info.get("grown", [])))
-    return out.result(tracker, seconds=result.seconds + time.perf_counter() - t1,
-                      train_seconds=result.train_seconds + t1 - t0, info=info)
+    n = len(src)
+    prog = _Progress(sum(len(_unit_frames(u, n)) for u in lost), progress, None, desc=f"coverage growth {index}")
+    try:
+        _run_units(tracker, src, anchors, lost, lambda o: prog.update(out.add(o)), workers=workers,
+                   open_frames=open_frames)
+    finally:
+        prog.close()
+    new = out.result(tracker)
+    info = dict(result.info, grown=sorted(grown), regrown_units=len(lost) + result.info.get("regrown_units", 0))
+    return _merged(result, new, seconds=result.seconds + time.perf_counter() - t1,
+                   train_seconds=result.train_seconds + t1 - t0, info=info), grown
+
+
+def _unit_frames(unit, n) -> np.ndarray:
+    """The frames a work unit tracks."""
+    kind, a, b = unit
+    return np.arange(0, b) if kind == "back" else np.arange(a + 1, min(b, n))
+
+
+def _lost_units(result, units, *, below, min_length=3) -> list:
+    """The units holding a failed frame or ``min_length`` frames in a row below confidence ``below``."""
+    from ._recover import _runs
+
+    n = len(result.confidence)
+    conf = np.nan_to_num(np.asarray(result.confidence, np.float64), nan=1.0)
+    low = np.asarray(result.failed) | (conf < below)
+    lost = np.zeros(n, bool)
+    for a, b in _runs(low):
+        if b - a >= min_length or np.asarray(result.failed)[a:b].any():
+            lost[a:b] = True
+    return [u for u in units if lost[_unit_frames(u, n)].any()]
+
+
+def _merged(old, new, **kwargs) -> TrackResult:
+    """``old`` with the frames ``new`` tracked (its ``direction`` not -2) replaced by ``new``'s."""
+    m = (new.direction != -2) & (new.direction != 0)
+    fields = ("landmarks", "confidence", "predicted_error", "residual", "failed", "reinitialised", "direction",
+              "point_confidence")
+    arrays = {}
+    for name in fields:
+        a, b = getattr(old, name), getattr(new, name)
+        if a is not None and b is not None:  # (a result may come without point confidences)
+            a = np.array(a, copy=True)
+            a[m] = b[m]
+        arrays[name] = a
+    return TrackResult(**arrays, n_fitted=old.n_fitted + new.n_fitted, **kwargs)
 
 
 # ---------------------------------------------------------------------------- sessions

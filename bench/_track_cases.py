@@ -64,22 +64,24 @@ def unseen_extremes(bgr, truth, scores, nme, *, n_review=20):
     the same frames as the pass (the corrected ones included, as a held-out check counts every frame)
     and apart without them.
     """
-    from facedisk.annotate import track_frames
+    from facedisk.annotate import Tracker, track_frames
 
     train, extreme = unseen_extremes_anchors(truth)
     scored = np.ones(len(truth), bool)
     scored[train] = False
     anchors = {k: truth[k] for k in train}
+    with _Clock() as ck:
+        tracker = Tracker.from_estimate([bgr[k] for k in train], np.stack([truth[k] for k in train]))
     rows, out = [], {}
-    for g in (0, 2):
-        with _Clock() as ck:
-            res = track_frames(bgr, anchors, grow_rounds=g, progress=False)
+    for key, label, trk, g in (("last", _LAST_STOP, last_stop(tracker), 0),
+                               ("default", "one pass (default: wide fits, growth where runs are lost)", tracker, 2)):
+        with _Clock() as cp:
+            res = track_frames(bgr, anchors, tracker=trk, grow_rounds=g, progress=False)
         s = scores(res.landmarks, truth, scored)
-        label = ("ours, unseen extremes: one pass" if g == 0 else
-                 f"ours, unseen extremes: one pass + {g} rounds of coverage growth")
-        rows.append((label, s, res.n_fitted / ck.wall, res.n_fitted / ck.cpu, res.train_seconds))
-        out[g] = res
-    res = out[0]
+        rows.append((f"ours, unseen extremes: {label}", s, res.n_fitted / cp.wall, res.n_fitted / cp.cpu,
+                     ck.wall + res.train_seconds))
+        out[key] = res
+    res = out["default"]
     listed = _review(res, n_review)
     fixed = {**anchors, **{k: truth[k] for k in listed}}
     with _Clock() as ck:
@@ -104,6 +106,18 @@ def unseen_extremes(bgr, truth, scores, nme, *, n_review=20):
         f"({s3['mean']:.3f}% without the corrected ones).",
     ]
     return rows, lines
+
+
+_LAST_STOP = "one pass, the tracker of the last stop (no wide fits, no coverage growth)"
+
+
+def last_stop(tracker, **changes):
+    """``tracker`` as it was at the last stop: a failed fit re-initialised at once (``wide_clamp=0``; to be
+    tracked with ``grow_rounds=0``), with ``changes`` to its options."""
+    from facedisk.annotate import Tracker
+
+    return Tracker(tracker.fitter, tracker.detector, tracker.calibration, n_train=tracker.n_train,
+                   library=tracker.library, options=dict(tracker.options, wide_clamp=0.0, **changes))
 
 
 def _review(res, n_review):
@@ -135,10 +149,10 @@ def tilt_held_out(bgr, truth, scores, nme, *, step=2, n_review=20, keep_percenti
     Every ``step``-th frame of the video (faster motion between frames); the 20 anchors avoid the 40%
     most extreme pose-free shapes and every frame whose head roll is below the median (the tilted
     half, the first 500 frames or so of talking-face-dev), each the allowed frame nearest to an evenly
-    spaced one. Rows: the pass with only failed runs recovered (``recover_below=0``, the tracker before
-    this protocol), the default pass (low-confidence runs recovered too), the default pass with 2
-    rounds of coverage growth, and after one review round of each pass (the listed frames corrected
-    with their truth and the video tracked again). A failed run: consecutive scored frames over 8%.
+    spaced one. Rows: the pass of the tracker of the last stop (no wide fits, no growth), the pass with
+    wide fits but no coverage growth, the default pass (wide fits, and growth where runs are lost), and
+    after one review round of the first and the last (the listed frames corrected with their truth and
+    the video tracked again). A failed run: consecutive scored frames over 8%.
 
     Returns
     -------
@@ -154,20 +168,18 @@ def tilt_held_out(bgr, truth, scores, nme, *, step=2, n_review=20, keep_percenti
     anchors = {k: t[k] for k in train}
     with _Clock() as ck:
         tracker = Tracker.from_estimate([frames[k] for k in train], np.stack([t[k] for k in train]))
-    before = Tracker(tracker.fitter, tracker.detector, tracker.calibration, n_train=tracker.n_train,
-                     library=tracker.library, options=dict(tracker.options, recover_below=0.0))
     name = (f"ours, tilt below p{tilt_percentile:.0f} held out, every {int(step)}"
             f"{ {2: 'nd', 3: 'rd'}.get(int(step), 'th')} frame")
     rows, lines, passes = [], [], {}
-    for key, label, trk, g in (("before", "one pass, failed runs recovered only (recover_below=0)", before, 0),
-                               ("default", "one pass (default: low-confidence runs recovered too)", tracker, 0),
-                               ("grown", "one pass + 2 rounds of coverage growth", tracker, 2)):
+    for key, label, trk, g in (("last stop", _LAST_STOP, last_stop(tracker), 0),
+                               ("wide", "one pass, wide fits, no coverage growth (grow_rounds=0)", tracker, 0),
+                               ("default", "one pass (default: wide fits, growth where runs are lost)", tracker, 2)):
         with _Clock() as cp:
             res = track_frames(frames, anchors, tracker=trk, grow_rounds=g, progress=False)
         passes[key] = (label, res)
         rows.append((f"{name}: {label}", scores(res.landmarks, t, scored), res.n_fitted / cp.wall,
                      res.n_fitted / cp.cpu, ck.wall + res.train_seconds))
-    for key in ("before", "default"):
+    for key in ("last stop", "default"):
         label, res = passes[key]
         e = nme(res.landmarks, t)
         runs = failure_runs(e, scored)
@@ -189,7 +201,8 @@ def tilt_held_out(bgr, truth, scores, nme, *, step=2, n_review=20, keep_percenti
             f"{100 - keep_percentile:.0f}% most extreme pose-free shapes and the frames whose head roll is below "
             f"the {tilt_percentile:.0f}th percentile ({int(held.sum())} frames held out; anchors, in this video's "
             f"frames: {train}). "
-            f"Held-out frames in the default pass: {float(np.mean(e_pass[held & scored])):.3f}% mean."]
+            f"Held-out frames in the default pass: {float(np.mean(e_pass[held & scored])):.3f}% mean; frames "
+            f"added by coverage growth: {passes['default'][1].info.get('grown', [])}."]
     return rows, head + lines
 
 

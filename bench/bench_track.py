@@ -89,13 +89,34 @@ as lost: a probe at the run's worst residual, fitted from every level of the pyr
 must beat the tracked fit (more confident, no farther outside the bounds than it or 1.25 times them),
 and the run is tracked again from it each way (the unit's confident residuals as the failure tests'
 reference: without it a fresh run failed every frame on the residual floor) until 3 frames in a row are no
-better. At p50 this removes both failed runs (2.50% -> 0.00%); at p60 it does not remove the ~17-frame
-run: even a multi-start refit of each of its frames from the recovered neighbour lands at 9-11% (the
-model cannot represent them), so only a correction does (the review list hits it, and the retrack after
-correcting its 20 frames has no failure). Coverage growth (2 rounds) lowers the mean there (1.47 -> 1.32,
-2.39 -> 2.10) but brings failures back at p50 (0 -> 1.88%; the retrained tracker's confidence no longer
-marks those runs low): still off by default. Tried and not kept: the probe at the least confident frame
-(the failure flags and confidence do not say which frame of a lost run is farthest off; the residual does).
+better. At p50 this removes both failed runs (2.50% -> 0.00%).
+
+Where the rest of the tilt protocols' error is (second round): not in tracking. On the held-out frames a fit
+started from the true shape lands where the tracker does (p60, every 5th of frames 0-255: 4.03% from the
+truth, 4.08% tracked), so no start, probe or meeting point can do better with that model. Two limits make
+it: (1) the shape clamp. The truth of these frames lies 20-400 standard deviations out along the modes
+of 20 anchors (10 of them consecutive frames), while a fit is clipped at 3; clipped, the projection of
+the truth alone is 3.3% off. So a fit that fails is now first fitted again from the previous shape with
+the shape clipped at `wide_clamp` = 10 standard deviations, judged against bounds scaled alike, and the
+run goes on fitting that wide until a fit is inside the bounds again; only if the wide fit fails is the
+frame re-initialised (the tilted frames were re-initialised on nearly every frame: the hard protocols
+run 3-6x faster). Measured, with growth off: clamp 5 / 8 everywhere (p50 1.23 / 1.15, p60 1.86 / 1.82,
+extremes 0.82 / 0.73, but 29 and 15 frames per CPU second and the standard protocol 0.608 / 0.610 at half
+the speed); the wide fit on a failure only, 6 / 10 / 20 / 50 (p50 1.26 / 1.20 / 1.14 / 1.14, p60 1.82 /
+1.73 / 1.69 / 1.67 with 1.9 / 1.0 / 2.1 / 2.1% failed). 10 is kept: the failures are lowest there, and
+a wider clamp trusts the data's linear shapes (its truth is itself an AAM track) more than a person's
+video would allow. (2) The appearance: from the truth, even unclamped, the laugh (p60 frames 15-48)
+fits at 5-7% (robust or not): its open mouth and teeth are in no anchor. Only coverage growth (or a
+correction) adds that. Coverage growth is now on (2 rounds) but acts only where a unit holds a failed
+frame or 3 frames in a row below confidence 0.5 (`grow_below`): the frames added in earlier rounds are kept (their
+shapes re-tracked), the confidence is calibrated on a person's frames only (a tracked frame is its own
+label), and only those units are tracked again. A video without such a run is returned bit for bit
+(the demo, the standard and extremes protocols). Measured and not kept: a shape-sigma floor (5% of the
+first mode: p60 1.50 / 0.21% failed but extremes 0.74 -> 0.93, standard 0.605 -> 0.612; 1%: no effect);
+growth candidates judged by their lowest confidence over the rounds (p60 1.52 -> 1.79); candidates from
+confidence 0.8 or 0.95 instead of 0.9, weights 0.25 or 1.0 instead of 0.5 (all worse at p60); more rounds
+(no new candidates after 2). The p60 laugh run (6-8 frames) comes and goes with these choices: only a
+correction removes it for sure (the review list hits it).
 """
 
 
@@ -287,11 +308,11 @@ def main(argv=None):
 
     # the baseline path in the same run: the tracker without robust refits and run recovery (issue 14)
     plain = Tracker(tracker.fitter, tracker.detector, tracker.calibration, n_train=tracker.n_train,
-                    options=dict(tracker.options, robust_trigger=np.inf, recover=False))
+                    options=dict(tracker.options, robust_trigger=np.inf, recover=False, wide_clamp=0.0))
     with _Clock() as ck:
-        res_p = track_frames(bgr, anchors, tracker=plain, progress=False)
+        res_p = track_frames(bgr, anchors, tracker=plain, progress=False, grow_rounds=0)
     s_p = _scores(res_p.landmarks, truth, scored)
-    rows.append(("ours, baseline path (no robust refits, no run recovery: before issue 14)", s_p,
+    rows.append(("ours, baseline path (no robust refits, run recovery, wide fits or growth: before issue 14)", s_p,
                  res_p.n_fitted / ck.wall, res_p.n_fitted / ck.cpu, t_train))
     print(f"ours baseline path: {s_p['mean']:.3f}% mean, {res_p.n_fitted / ck.cpu:.0f} per CPU second", flush=True)
 

@@ -730,7 +730,7 @@ class AAMFitter:
         return lv.inlier_residual(tex, e, w)
 
     def __call__(self, image, initial_shape, *, max_iter=None, start_level=0, pyramid=None,
-                 robust=None, clean_residual=None) -> FitResult:
+                 robust=None, clean_residual=None, clamp=None) -> FitResult:
         """Fit the model to ``image`` starting from ``initial_shape``.
 
         Parameters
@@ -753,6 +753,9 @@ class AAMFitter:
         clean_residual : float, optional
             With ``robust="all"``: the residual of a clean fit of this face (a tracker's recent median),
             the scale that tells an occluder's errors from the inliers' (default: from each texture).
+        clamp : float, optional
+            Shape parameters clipped to ``+- clamp`` standard deviations (default: the trained option),
+            e.g. wider for a shape the few training frames do not span.
 
         Returns
         -------
@@ -778,7 +781,8 @@ class AAMFitter:
             lv = self.levels[li]
             f = 2.0 ** lv.octave
             shape_l, A, t, p, n, converged, tex, w = lv.fit(pyr[lv.octave], s / f, max_iter=caps[li], tol=o.tol,
-                                                         clamp=o.clamp, clean=clean_residual,
+                                                         clamp=o.clamp if clamp is None else float(clamp),
+                                                         clean=clean_residual,
                                                          robust="all" if robust_all else robust_fine and li == last)
             s = shape_l * f
             n_total += n

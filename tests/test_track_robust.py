@@ -160,9 +160,10 @@ def test_real_lost_runs_recovered_and_listed(shared_data):
     frames, truth = half_res(shared_data, range(0, 1000, 2))
     anchors = {k: truth[k] for k in TILT_ANCHORS}
     tracker = Tracker.from_estimate([frames[k] for k in TILT_ANCHORS], truth[list(TILT_ANCHORS)])
+    # the tracker before low-confidence recovery, wide fits and coverage growth
     before = Tracker(tracker.fitter, tracker.detector, tracker.calibration, n_train=tracker.n_train,
-                     library=tracker.library, options=dict(tracker.options, recover_below=0.0))
-    old = track_frames(frames, anchors, tracker=before, progress=False)
+                     library=tracker.library, options=dict(tracker.options, recover_below=0.0, wide_clamp=0.0))
+    old = track_frames(frames, anchors, tracker=before, progress=False, grow_rounds=0)
     e_old = pupil_nme(old.landmarks, truth)
     runs = _runs_over(e_old)
     assert len(runs) >= 2 and sum(b - a for a, b in runs) >= 8  # the protocol loses runs
@@ -172,9 +173,11 @@ def test_real_lost_runs_recovered_and_listed(shared_data):
     assert all(np.any((listed >= a) & (listed < b)) for a, b in runs), (runs, listed)
     res = track_frames(frames, anchors, tracker=tracker, progress=False)
     e = pupil_nme(res.landmarks, truth)
-    assert e.max() < 8.0 and e[np.concatenate([np.arange(a, b) for a, b in runs])].mean() < 7.5
-    assert res.reinitialised[np.concatenate([np.arange(a, b) for a, b in runs])].all()
-    assert e[_tracked(res)].mean() <= e_old[_tracked(old)].mean()
+    lost = np.concatenate([np.arange(a, b) for a, b in runs])
+    assert e.max() < 8.0 and e[lost].mean() < 0.75 * e_old[lost].mean()
+    assert e[_tracked(res)].mean() < 0.8 * e_old[_tracked(old)].mean()  # measured: 1.06% against 1.54%
+    assert len(res.info["grown"]) >= 5 and res.info["regrown_units"] >= 1  # growth took part
+    assert_allclose(res.landmarks[300:], old.landmarks[300:], atol=1.5)  # the untilted half as it was
     # one review round: the listed frames corrected (their truth) and the video tracked again
     fixed = track_frames(frames, {**anchors, **{int(k): truth[k] for k in listed}}, progress=False)
     e_fixed = pupil_nme(fixed.landmarks, truth)
@@ -241,3 +244,112 @@ def test_weighted_training_and_growth(sample):
     assert len(ks) == 5 and not set(ks) & set(range(50, 60)) and np.diff(ks).min() > 10
     assert all(abs(k - a) > 10 for k in ks for a in (0, 100))
     assert_allclose([w for _, w in extra.values()], 0.5 * 0.95, rtol=1e-6)
+
+
+def test_fitter_clamp_bounds_the_shape(sample):
+    """``AAMFitter(..., clamp=)`` clips the shape parameters at that many standard deviations instead of
+    the trained clamp: a joy apex the joyless frames cannot span reaches past 3 only with a wider one."""
+    from facedisk.model import AAMFitter
+
+    frames, truth, act, _ = sample
+    case = missing_expression_case(frames, truth, act, expression="joy")
+    keys = sorted(case.anchors)
+    fit = AAMFitter.from_estimate([case.frames[k] for k in keys], np.stack([case.truth[k] for k in keys]))
+    lv = fit.levels[-1]
+    k = 578  # the truth lies about 10 standard deviations out
+    assert np.abs(lv.project(case.truth[k])[2] / lv.sigma).max() > 8
+    pyr = fit.prepare(case.frames[k])
+    plain = fit(None, case.truth[k], pyramid=pyr)
+    wide = fit(None, case.truth[k], pyramid=pyr, clamp=10.0)
+    assert fit.options.clamp == 3.0 and np.abs(plain.params).max() <= 3.0 + 1e-9
+    assert 3.5 < np.abs(wide.params).max() <= 10.0 + 1e-9
+    assert_allclose(fit(None, case.truth[k], pyramid=pyr, clamp=3.0).shape, plain.shape)
+
+
+def test_wide_fit_before_reinitialisation(sample):
+    """A fit that fails on the shape bound is fitted again wide (``wide_clamp``) from the previous shape,
+    and only re-initialised if that fails too: with bounds so tight that plain fits fail on most frames,
+    the wide fits keep the run without re-initialising, and track it as well."""
+    frames, truth = sample[0][:200], sample[1][:200]
+    keys = [0, 40, 80, 120, 160, 199]
+    idx = np.arange(41, 80)
+    out = {}
+    for wide in (0.0, 10.0):
+        # 3 shape modes: six frames determine them (more would leave modes of no variance, free to roam)
+        tracker = Tracker.from_estimate([frames[k] for k in keys], np.stack([truth[k] for k in keys]), bounds=0.5,
+                                        wide_clamp=wide, fitter_options={"n_shape": 3})
+        S, R, D, F, I = tracker.run((frames[k] for k in idx), truth[40])
+        out[wide] = (_nme(S, truth[idx]), I, D)
+    assert (out[10.0][2] > 0.5 * np.sqrt(3)).mean() > 0.5  # most fits lie past the tight bound: each fails
+    assert out[0.0][1].mean() > 0.5 and out[10.0][1].mean() < 0.1  # re-initialised there, not here
+    assert out[10.0][0].max() < 1.0 and out[10.0][0].mean() < out[0.0][0].mean() + 0.05
+
+
+def test_growth_only_where_runs_are_lost(sample):
+    """Coverage growth retrains and tracks again only the units that hold a failed or low-confidence run;
+    a video without one comes back unchanged, bit for bit."""
+    from facedisk.annotate import TrackResult
+    from facedisk.annotate._track import _lost_units, _merged, _units
+
+    frames, truth = sample[0][:240], sample[1][:240]
+    anchors = {k: truth[k] for k in (0, 60, 120, 180, 239)}
+    units = _units(240, anchors)
+    n = 240
+    conf = np.full(n, 0.9)
+    conf[70:73] = 0.3  # three low frames in the gap 60-120: lost
+    conf[130:132] = 0.3  # two in 120-180: a dip
+    failed = np.zeros(n, bool)
+    failed[200] = True  # one failed frame in 180-239: lost
+    res = TrackResult(landmarks=truth.astype(np.float32), confidence=conf, predicted_error=conf, residual=conf,
+                      failed=failed, reinitialised=np.zeros(n, bool), direction=np.ones(n, np.int8))
+    assert _lost_units(res, units, below=0.5) == [("gap", 60, 120), ("gap", 180, 239)]
+    new_dir = np.full(n, -2, np.int8)
+    new_dir[61:120] = -1
+    new = TrackResult(landmarks=truth.astype(np.float32) + 1, confidence=np.full(n, 0.5), predicted_error=conf,
+                      residual=conf, failed=np.zeros(n, bool), reinitialised=np.zeros(n, bool), direction=new_dir)
+    m = _merged(res, new)
+    assert_allclose(m.landmarks[61:120], truth[61:120] + 1)
+    assert_allclose(m.landmarks[:61], truth[:61])
+    assert_allclose(m.landmarks[120:], truth[120:])
+    assert (m.direction[61:120] == -1).all() and (m.direction[120:] == 1).all()
+    assert m.failed[200] and (m.confidence[61:120] == 0.5).all() and (m.confidence[120:] == conf[120:]).all()
+    # end to end: with an anchor every 40 frames nothing is lost and nothing changes
+    dense = {k: truth[k] for k in (0, 40, 80, 120, 160, 200, 239)}
+    plain = track_frames(frames, dense, progress=False, grow_rounds=0)
+    same = track_frames(frames, dense, progress=False, grow_rounds=2)
+    assert np.nanmin(plain.confidence) >= 0.5 and "grown" not in same.info
+    assert_allclose(same.landmarks, plain.landmarks, atol=0) and same.n_fitted == plain.n_fitted
+    # every 60: two gaps hold low-confidence runs (73-98 and 229-232); only they are tracked again
+    plain = track_frames(frames, anchors, progress=False, grow_rounds=0)
+    assert _lost_units(plain, units, below=0.5) == [("gap", 60, 120), ("gap", 180, 239)]
+    grown = track_frames(frames, anchors, progress=False, grow_rounds=2)
+    ks = grown.info["grown"]
+    assert len(ks) >= 3 and not set(ks) & set(anchors) and grown.info["regrown_units"] >= 2
+    kept = np.r_[1:60, 121:180]
+    assert_allclose(grown.landmarks[kept], plain.landmarks[kept], atol=0)
+    assert_allclose(grown.landmarks[list(anchors)], np.stack(list(anchors.values())))
+    e0, e1 = _nme(plain.landmarks, truth), _nme(grown.landmarks, truth)
+    # measured: 1.99% -> 2.10% over the low run here (the grown frames' own error, ~2%, is what the
+    # model learns), 1.55% -> 1.06% on the real tilt protocol (test_real_lost_runs_recovered_and_listed)
+    assert e1[73:99].mean() < e0[73:99].mean() + 0.25 and e1.max() < 3.0
+
+
+def test_growth_rounds_accumulate(sample):
+    """A later round's candidates leave out the frames of earlier rounds and their neighbours, and count
+    them as covered."""
+    from facedisk.annotate import TrackResult
+    from facedisk.annotate._recover import grow_training
+
+    frames, truth = sample[0][:200], sample[1][:200]
+    n = 200
+    conf = np.full(n, 0.95, np.float32)
+    res = TrackResult(landmarks=truth[:n].astype(np.float32), confidence=conf, predicted_error=conf,
+                      residual=conf, failed=np.zeros(n, bool), reinitialised=np.zeros(n, bool),
+                      direction=np.ones(n, np.int8))
+    anchors = {0: truth[0], 100: truth[100]}
+    first = grow_training(res, _Frames(frames), anchors, n=4, min_gap=10)
+    second = grow_training(res, _Frames(frames), anchors, grown=first, n=4, min_gap=10)
+    assert len(first) == 4 and len(second) == 4
+    assert all(abs(k - g) > 10 for k in second for g in first)
+    again = grow_training(res, _Frames(frames), anchors, n=8, min_gap=10)
+    assert sorted(again) == sorted(first | second)  # two rounds of 4 pick what one of 8 does
