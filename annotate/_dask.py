@@ -205,6 +205,7 @@ class _Job:
         self.outputs = _Outputs(session.n_frames, self.anchors)
         self.remaining = len(self.units)
         self.futures: list = []
+        self.fitter_options = None
         self.tracker = None
         self.t0 = self.t_trained = time.perf_counter()
 
@@ -215,14 +216,16 @@ class _Job:
     def submit(self, client, fitter_options) -> None:
         """The training task, then the units (longest first), which wait for it."""
         self.t0 = time.perf_counter()
+        self.fitter_options = fitter_options
         tracker = client.submit(_train_task, self.path, self.anchors, fitter_options, pure=False)
         tracker.add_done_callback(lambda _f: setattr(self, "t_trained", time.perf_counter()))
         self.futures = [tracker] + [client.submit(_unit_task, tracker, self.path, self.anchors, u, pure=False)
                                     for u in self.units]
 
     def finish(self, *, n_workers, address, **save):
-        """The :class:`TrackResult`, written into the session."""
-        from ._track import _save_tracking
+        """The :class:`TrackResult`, written into the session: the cluster's pass, then coverage growth
+        where it lost runs, as :func:`track_frames` does (here, in this process: only those gaps)."""
+        from ._track import GROW_ROUNDS, _Frames, _grow, _save_tracking
 
         tracker = self.futures[0].result()
         now = time.perf_counter()
@@ -230,6 +233,12 @@ class _Job:
                 "calibration": [float(c) for c in tracker.calibration]}
         result = self.outputs.result(tracker, seconds=now - self.t_trained, train_seconds=self.t_trained - self.t0,
                                      info=info)
+        src = _Frames(self.session.source())
+        try:
+            result = _grow(result, src, self.anchors, self.units, self.fitter_options, options=tracker.options,
+                           rounds=GROW_ROUNDS, workers=1, open_frames=None)
+        finally:
+            src.frames.close()
         _save_tracking(self.session, result, self.anchors, self.protected, workers=n_workers, **save)
         return result
 

@@ -41,6 +41,9 @@ import numpy as np
 
 __all__ = ["Tracker", "TrackResult", "track_frames", "track_session"]
 
+#: Rounds of coverage growth after a tracking pass, where it lost runs (see :func:`track_frames`).
+GROW_ROUNDS = 2
+
 @dataclass
 class TrackResult:
     """Landmarks and per-frame quality of a tracked video.
@@ -285,7 +288,7 @@ class Tracker:
         med = float(np.median(recent)) if recent else 0.0  # first frame of a run: the floor alone
         if _fit_residual(r) > max(o["residual_floor"], o["residual_jump"] * med):
             return True
-        if r.shape_distance > (o["bounds"] * np.sqrt(len(r.params)) if bound is None else bound):
+        if r.shape_distance > (self._bound(r) if bound is None else bound):
             return True
         if prev_scale is not None:
             scale = float(np.hypot(r.pose[0, 0], r.pose[1, 0]))
@@ -814,7 +817,7 @@ def _run_units(tracker, src, anchors, units, store, *, workers, open_frames):
 
 
 def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fitter_options=None,
-                 open_frames=None, progress_callback=None, grow_rounds=2) -> TrackResult:
+                 open_frames=None, progress_callback=None, grow_rounds=GROW_ROUNDS) -> TrackResult:
     """Track a sequence from its annotated frames.
 
     Parameters
@@ -871,9 +874,16 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
     prog.finish()
     info = {"units": len(units), "workers": int(workers), "calibration": [float(c) for c in tracker.calibration]}
     result = out.result(tracker, seconds=time.perf_counter() - t1, train_seconds=t_train, info=info)
+    return _grow(result, src, anchors, units, fitter_options, options=tracker.options, rounds=grow_rounds,
+                 workers=workers, open_frames=open_frames, progress=progress)
+
+
+def _grow(result, src, anchors, units, fitter_options, *, options, rounds, workers, open_frames, progress=False):
+    """``result`` after ``rounds`` rounds of coverage growth (:func:`_grow_round`; each a no-op where no run is
+    lost)."""
     grown = {}
-    for r in range(int(grow_rounds)):
-        result, grown = _grow_round(result, src, anchors, units, fitter_options, grown, options=tracker.options,
+    for r in range(int(rounds)):
+        result, grown = _grow_round(result, src, anchors, units, fitter_options, grown, options=options,
                                     workers=workers, open_frames=open_frames, progress=progress, index=r + 1)
     return result
 

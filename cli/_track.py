@@ -39,7 +39,9 @@ def register(subparsers):
                     "track every other frame forward and backward from each of them (the more "
                     "confident result wins where runs meet), detect and re-initialise failures, "
                     "store the landmarks (status tracked, or rejected where a failure was not "
-                    "recovered) with a per-frame confidence, mark the least reliable frames 'to "
+                    "recovered) with a per-frame confidence (where the pass loses runs, frames it "
+                    "tracked confidently join the model and those gaps are tracked again), mark the "
+                    "least reliable frames 'to "
                     "review' and record the iteration. Manual and corrected landmarks are never "
                     "overwritten. Run it again after correcting frames: it retrains with them.")
     p.add_argument("session", nargs="+", help="the session file(s) (.h5)")

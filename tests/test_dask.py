@@ -162,3 +162,24 @@ def test_build_samples_textures_on_a_cluster(cluster, tmp_path):
     a, b = load_bundle(tmp_path / "serial.h5"), load_bundle(tmp_path / "dask.h5")
     np.testing.assert_allclose(b.model.params, a.model.params, atol=1e-9)
     assert_array_equal(b.disk.hull_indices, a.disk.hull_indices)
+
+
+def test_the_cluster_grows_coverage_as_the_serial_run(cluster, short_sample, tmp_path):
+    """From 3 annotated frames the pass loses runs, and coverage growth tracks their gaps again: after the
+    cluster's pass too, with the serial run's landmarks to the bit."""
+    boot = tmp_path / "boot"
+    boot.mkdir()
+    for name in ("frame_00000.pts", "frame_00251.pts", "frame_00558.pts"):
+        shutil.copy(short_sample / "bootstrap" / name, boot / name)
+    base = tmp_path / "three.h5"
+    assert main(["import", str(short_sample / "sample_actor.mp4"), str(base)]) == 0
+    assert main(["landmarks", "import", str(base), "--pts", str(boot)]) == 0
+    (ser, par) = _copies(base, "three_serial.h5", "three_dask.h5")
+    grown = track_session(ser, progress=False).info
+    assert len(grown["grown"]) >= 3 and grown["regrown_units"] >= 1  # the case grows
+    result = track_sessions([par], scheduler=cluster.client, progress=False)[par]
+    assert not isinstance(result, Exception), result
+    assert result.info["grown"] == grown["grown"] and result.info["regrown_units"] == grown["regrown_units"]
+    with Session.open(ser) as s:
+        serial = np.array(s.landmarks), np.array(s.status)
+    _assert_as_serial(par, serial)
