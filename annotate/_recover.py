@@ -19,6 +19,8 @@ from collections import deque
 import cv2
 import numpy as np
 
+from ._review import _runs
+
 __all__ = ["AppearanceLibrary", "recover_runs", "grow_training"]
 
 
@@ -84,9 +86,10 @@ class AppearanceLibrary:
         return [self.unit[i] * box[2] + (box[0], box[1]) for i in np.argsort(-sim)[:int(k)]]
 
 
-def _runs(mask):
-    d = np.diff(np.concatenate([[0], np.asarray(mask, np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
+def _low_runs(failed, conf, *, low, min_low):
+    """``(first, stop)`` of the lost runs: stretches of frames that failed or stayed below confidence ``low``,
+    holding a failed frame or at least ``min_low`` frames."""
+    return [(a, b) for a, b in _runs(failed | (conf < low)) if b - a >= min_low or failed[a:b].any()]
 
 
 def _probe(tracker, frames, frame, hypotheses, near, reference, *, old, slack=1.25):
@@ -181,9 +184,7 @@ def _lost_runs(failed, conf, residual, *, low, min_low, probed=(), spacing=5):
     """
     out = []
     done = np.asarray(list(probed), np.float64)
-    for a, b in _runs(failed | (conf < low)):
-        if b - a < min_low and not failed[a:b].any():
-            continue
+    for a, b in _low_runs(failed, conf, low=low, min_low=min_low):
         k = np.arange(a, b)
         free = np.all(np.abs(k[:, None] - done[None]) >= spacing, axis=1) if done.size else np.ones(b - a, bool)
         if not free.any():

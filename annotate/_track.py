@@ -585,16 +585,15 @@ def _run_unit(tracker, frames, anchors, unit, *, agree_frames=3, agree_tol=0.02)
     from ._recover import recover_runs
 
     kind, a, b = unit
+    idx = _unit_frames(unit)
     if kind == "fwd":
-        idx = np.arange(a + 1, b)
         out = tracker.run(frames.range(a + 1, b), anchors[a], with_points=True)
         direction = np.ones(len(idx), np.int8)
     elif kind == "back":
-        idx = np.arange(b - 1, -1, -1)
+        idx = idx[::-1]  # in run order
         out = tracker.run(reversed(frames.range(0, b)), anchors[b], with_points=True)
         direction = -np.ones(len(idx), np.int8)
     else:
-        idx = np.arange(a + 1, b)
         out, direction = _gap(tracker, frames.range(a + 1, b), anchors[a], anchors[b], agree_frames=agree_frames,
                               agree_tol=agree_tol)
     if tracker.options.get("recover", True):
@@ -911,7 +910,7 @@ def _grow_round(result, src, anchors, units, fitter_options, grown, *, options, 
     t1 = time.perf_counter()
     out = _Outputs(len(src), anchors)
     n = len(src)
-    prog = _Progress(sum(len(_unit_frames(u, n)) for u in lost), progress, None, desc=f"coverage growth {index}")
+    prog = _Progress(sum(len(_unit_frames(u)) for u in lost), progress, None, desc=f"coverage growth {index}")
     try:
         _run_units(tracker, src, anchors, lost, lambda o: prog.update(out.add(o)), workers=workers,
                    open_frames=open_frames)
@@ -923,24 +922,21 @@ def _grow_round(result, src, anchors, units, fitter_options, grown, *, options, 
                    train_seconds=result.train_seconds + t1 - t0, info=info), grown
 
 
-def _unit_frames(unit, n) -> np.ndarray:
-    """The frames a work unit tracks."""
+def _unit_frames(unit) -> np.ndarray:
+    """The frames a work unit (:func:`_units`) tracks, ascending."""
     kind, a, b = unit
-    return np.arange(0, b) if kind == "back" else np.arange(a + 1, min(b, n))
+    return np.arange(0, b) if kind == "back" else np.arange(a + 1, b)
 
 
 def _lost_units(result, units, *, below, min_length=3) -> list:
     """The units holding a failed frame or ``min_length`` frames in a row below confidence ``below``."""
-    from ._recover import _runs
+    from ._recover import _low_runs
 
-    n = len(result.confidence)
-    conf = np.nan_to_num(np.asarray(result.confidence, np.float64), nan=1.0)
-    low = np.asarray(result.failed) | (conf < below)
-    lost = np.zeros(n, bool)
-    for a, b in _runs(low):
-        if b - a >= min_length or np.asarray(result.failed)[a:b].any():
-            lost[a:b] = True
-    return [u for u in units if lost[_unit_frames(u, n)].any()]
+    conf = np.nan_to_num(np.asarray(result.confidence, np.float64), nan=1.0)  # NaN: an annotated frame
+    lost = np.zeros(len(conf), bool)
+    for a, b in _low_runs(np.asarray(result.failed), conf, low=below, min_low=min_length):
+        lost[a:b] = True
+    return [u for u in units if lost[_unit_frames(u)].any()]
 
 
 def _merged(old, new, **kwargs) -> TrackResult:
