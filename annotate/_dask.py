@@ -195,7 +195,9 @@ def _unit_task(tracker, path: str, anchors: dict, unit):
 class _Job:
     """One session's tracking on the cluster: its anchors, futures and outputs (client side)."""
 
-    def __init__(self, session, *, from_proposals=False):
+    def __init__(self, session, *, from_proposals=False, grow_rounds=None):
+        from ._track import GROW_ROUNDS
+
         from ._track import _Outputs, _session_anchors, _units
 
         self.session = session
@@ -206,6 +208,7 @@ class _Job:
         self.remaining = len(self.units)
         self.futures: list = []
         self.fitter_options = None
+        self.grow_rounds = GROW_ROUNDS if grow_rounds is None else int(grow_rounds)
         self.tracker = None
         self.t0 = self.t_trained = time.perf_counter()
 
@@ -225,7 +228,7 @@ class _Job:
     def finish(self, *, n_workers, address, **save):
         """The :class:`TrackResult`, written into the session: the cluster's pass, then coverage growth
         where it lost runs, as :func:`track_frames` does (here, in this process: only those gaps)."""
-        from ._track import GROW_ROUNDS, _Frames, _grow, _save_tracking
+        from ._track import _Frames, _grow, _save_tracking
 
         tracker = self.futures[0].result()
         now = time.perf_counter()
@@ -235,8 +238,8 @@ class _Job:
                                      info=info)
         src = _Frames(self.session.source())
         try:
-            result = _grow(result, src, self.anchors, self.units, self.fitter_options, options=tracker.options,
-                           rounds=GROW_ROUNDS, workers=1, open_frames=None)
+            result = _grow(result, src, self.anchors, self.units, tracker, rounds=self.grow_rounds, workers=1,
+                           open_frames=None)
         finally:
             src.frames.close()
         _save_tracking(self.session, result, self.anchors, self.protected, workers=n_workers, **save)
@@ -245,7 +248,7 @@ class _Job:
 
 def track_sessions(sessions, *, scheduler=None, workers: int = 1, n_review: int = 20, fitter_options=None,
                    progress=None, progress_callback=None, source: str = "tracker:aam",
-                   from_proposals: bool = False) -> dict:
+                   from_proposals: bool = False, grow_rounds=None) -> dict:
     """Track sessions on a Dask cluster; each is written here as soon as its last gap is tracked.
 
     Parameters
@@ -259,6 +262,8 @@ def track_sessions(sessions, *, scheduler=None, workers: int = 1, n_review: int 
         Processes of the local cluster (not used with ``scheduler``).
     n_review, fitter_options, source, from_proposals
         As :func:`track_session`.
+    grow_rounds : int, optional
+        As :func:`track_session` (default: its default), in this process after the cluster's pass.
     progress : bool or None
         tqdm bar over the frames of all the sessions (None: only on a terminal).
     progress_callback : callable, optional
@@ -283,7 +288,8 @@ def track_sessions(sessions, *, scheduler=None, workers: int = 1, n_review: int 
     if not paths:
         raise ValueError("sessions: expected at least one session file, got none")
     with contextlib.ExitStack() as stack:
-        jobs = [_Job(stack.enter_context(Session.open(p, mode="r+")), from_proposals=from_proposals) for p in paths]
+        jobs = [_Job(stack.enter_context(Session.open(p, mode="r+")), from_proposals=from_proposals,
+                     grow_rounds=grow_rounds) for p in paths]
         cluster = stack.enter_context(open_cluster(scheduler, workers=workers))
         prog = _Progress(sum(j.n_to_track for j in jobs), progress, progress_callback)
         stack.callback(prog.close)

@@ -873,16 +873,17 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
     prog.finish()
     info = {"units": len(units), "workers": int(workers), "calibration": [float(c) for c in tracker.calibration]}
     result = out.result(tracker, seconds=time.perf_counter() - t1, train_seconds=t_train, info=info)
-    return _grow(result, src, anchors, units, fitter_options, options=tracker.options, rounds=grow_rounds,
-                 workers=workers, open_frames=open_frames, progress=progress)
+    return _grow(result, src, anchors, units, tracker, rounds=grow_rounds, workers=workers, open_frames=open_frames,
+                 progress=progress)
 
 
-def _grow(result, src, anchors, units, fitter_options, *, options, rounds, workers, open_frames, progress=False):
+def _grow(result, src, anchors, units, tracker, *, rounds, workers, open_frames, progress=False):
     """``result`` after ``rounds`` rounds of coverage growth (:func:`_grow_round`; each a no-op where no run is
-    lost)."""
+    lost), each round's model trained with ``tracker``'s fitter and tracker options."""
     grown = {}
+    fitter_options = tracker.fitter.options.as_dict()
     for r in range(int(rounds)):
-        result, grown = _grow_round(result, src, anchors, units, fitter_options, grown, options=options,
+        result, grown = _grow_round(result, src, anchors, units, fitter_options, grown, options=tracker.options,
                                     workers=workers, open_frames=open_frames, progress=progress, index=r + 1)
     return result
 
@@ -956,7 +957,8 @@ def _merged(old, new, **kwargs) -> TrackResult:
 
 # ---------------------------------------------------------------------------- sessions
 def track_session(session, *, workers=1, progress=None, fitter_options=None, n_review=20,
-                  source="tracker:aam", progress_callback=None, from_proposals=False) -> TrackResult:
+                  source="tracker:aam", progress_callback=None, from_proposals=False,
+                  grow_rounds=GROW_ROUNDS) -> TrackResult:
     """Retrain from a session's manual and corrected frames and track every other frame.
 
     Manual and corrected landmarks are never overwritten. Tracked frames get status ``TRACKED``
@@ -987,6 +989,8 @@ def track_session(session, *, workers=1, progress=None, fitter_options=None, n_r
     from_proposals : bool
         Also train on the frames with status ``PROPOSED`` (``facedisk prelabel``'s), as they are:
         the zero-click start. The proposals keep their status (the tracker never writes over them).
+    grow_rounds : int
+        Rounds of coverage growth where the pass loses runs (see :func:`track_frames`; 0: none).
 
     Returns
     -------
@@ -998,12 +1002,13 @@ def track_session(session, *, workers=1, progress=None, fitter_options=None, n_r
         with Session.open(session, mode="r+") as s:
             return track_session(s, workers=workers, progress=progress, fitter_options=fitter_options,
                                  n_review=n_review, source=source, progress_callback=progress_callback,
-                                 from_proposals=from_proposals)
+                                 from_proposals=from_proposals, grow_rounds=grow_rounds)
     anchors, protected = _session_anchors(session, from_proposals=from_proposals)
     src = session.source()
     try:
         result = track_frames(src, anchors, workers=workers, progress=progress, fitter_options=fitter_options,
-                              open_frames=session.source, progress_callback=progress_callback)
+                              open_frames=session.source, progress_callback=progress_callback,
+                              grow_rounds=grow_rounds)
     finally:
         src.close()
     _save_tracking(session, result, anchors, protected, workers=workers, fitter_options=fitter_options,
@@ -1084,6 +1089,7 @@ def _save_tracking(session, result, anchors, protected, *, workers, fitter_optio
             "mean_confidence": float(np.nanmean(result.confidence[fitted])) if fitted.any() else None,
             "median_predicted_error": float(np.median(e)) if e.size else None,
             "review": [int(k) for k in review],
+            "grown_frames": [int(k) for k in result.info.get("grown", [])],
             "calibration": result.info.get("calibration"),
             "fitter_options": {k: (list(v) if isinstance(v, tuple) else v)
                                for k, v in FitterOptions().replace(**(fitter_options or {})).as_dict().items()},

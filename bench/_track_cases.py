@@ -56,7 +56,8 @@ def unseen_extremes_anchors(truth, *, n=20, keep_percentile=60, tilt_percentile=
 
 
 def unseen_extremes(bgr, truth, scores, nme, *, n_review=20):
-    """The pass from anchors without the extremes, coverage growth, and one review round.
+    """The pass from anchors without the extremes (the last stop's tracker and the default), and one review
+    round.
 
     ``scores(pred, truth, mask)`` is the benchmark's scorer, ``nme(pred, truth)`` its per-frame error. The
     review round: the frames
@@ -73,8 +74,8 @@ def unseen_extremes(bgr, truth, scores, nme, *, n_review=20):
     with _Clock() as ck:
         tracker = Tracker.from_estimate([bgr[k] for k in train], np.stack([truth[k] for k in train]))
     rows, out = [], {}
-    for key, label, trk, g in (("last", _LAST_STOP, last_stop(tracker), 0),
-                               ("default", "one pass (default: wide fits, growth where runs are lost)", tracker, 2)):
+    for key, label, trk, g in (("last", _LAST_STOP, last_stop([bgr[k] for k in train], truth[train]), 2),
+                               ("default", _DEFAULT, tracker, 2)):
         with _Clock() as cp:
             res = track_frames(bgr, anchors, tracker=trk, grow_rounds=g, progress=False)
         s = scores(res.landmarks, truth, scored)
@@ -108,16 +109,16 @@ def unseen_extremes(bgr, truth, scores, nme, *, n_review=20):
     return rows, lines
 
 
-_LAST_STOP = "one pass, the tracker of the last stop (no wide fits, no coverage growth)"
+_LAST_STOP = "one pass, the tracker of the last stop (shape modes' deviations as estimated: min_mode_std=0)"
+_DEFAULT = "one pass (default: modes' deviations floored, wide fits, growth where runs are lost)"
 
 
-def last_stop(tracker, **changes):
-    """``tracker`` as it was at the last stop: a failed fit re-initialised at once (``wide_clamp=0``; to be
-    tracked with ``grow_rounds=0``), with ``changes`` to its options."""
+def last_stop(images, shapes):
+    """The tracker of the last stop, trained on ``images`` and ``shapes``: each shape mode's deviation as
+    the frames give it (``FitterOptions.min_mode_std=0``); wide fits and coverage growth as now."""
     from facedisk.annotate import Tracker
 
-    return Tracker(tracker.fitter, tracker.detector, tracker.calibration, n_train=tracker.n_train,
-                   library=tracker.library, options=dict(tracker.options, wide_clamp=0.0, **changes))
+    return Tracker.from_estimate(images, shapes, fitter_options={"min_mode_std": 0.0})
 
 
 def _review(res, n_review):
@@ -149,9 +150,9 @@ def tilt_held_out(bgr, truth, scores, nme, *, step=2, n_review=20, keep_percenti
     Every ``step``-th frame of the video (faster motion between frames); the 20 anchors avoid the 40%
     most extreme pose-free shapes and every frame whose head roll is below the median (the tilted
     half, the first 500 frames or so of talking-face-dev), each the allowed frame nearest to an evenly
-    spaced one. Rows: the pass of the tracker of the last stop (no wide fits, no growth), the pass with
-    wide fits but no coverage growth, the default pass (wide fits, and growth where runs are lost), and
-    after one review round of the first and the last (the listed frames corrected with their truth and
+    spaced one. Rows: the pass of the tracker of the last stop (the shape modes' deviations as the
+    anchors give them), the default pass without coverage growth, the default pass (deviations floored,
+    wide fits, and growth where runs are lost), and after one review round of the first and the last (the listed frames corrected with their truth and
     the video tracked again). A failed run: consecutive scored frames over 8%.
 
     Returns
@@ -171,9 +172,10 @@ def tilt_held_out(bgr, truth, scores, nme, *, step=2, n_review=20, keep_percenti
     name = (f"ours, tilt below p{tilt_percentile:.0f} held out, every {int(step)}"
             f"{ {2: 'nd', 3: 'rd'}.get(int(step), 'th')} frame")
     rows, lines, passes = [], [], {}
-    for key, label, trk, g in (("last stop", _LAST_STOP, last_stop(tracker), 0),
-                               ("wide", "one pass, wide fits, no coverage growth (grow_rounds=0)", tracker, 0),
-                               ("default", "one pass (default: wide fits, growth where runs are lost)", tracker, 2)):
+    last = last_stop([frames[k] for k in train], np.stack([t[k] for k in train]))
+    for key, label, trk, g in (("last stop", _LAST_STOP, last, 2),
+                               ("no growth", "one pass, no coverage growth (grow_rounds=0)", tracker, 0),
+                               ("default", _DEFAULT, tracker, 2)):
         with _Clock() as cp:
             res = track_frames(frames, anchors, tracker=trk, grow_rounds=g, progress=False)
         passes[key] = (label, res)

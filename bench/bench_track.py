@@ -117,6 +117,21 @@ growth candidates judged by their lowest confidence over the rounds (p60 1.52 ->
 confidence 0.8 or 0.95 instead of 0.9, weights 0.25 or 1.0 instead of 0.5 (all worse at p60); more rounds
 (no new candidates after 2). The p60 laugh run (6-8 frames) comes and goes with these choices: only a
 correction removes it for sure (the review list hits it).
+
+Third round: the modes' deviations, not the clamp. Most of the clip's loss was the deviations it is
+counted in: the anchors leave out the video's extremes, and the talking face's truth lies in 9 linear
+modes whose last four vary 6-30 times more over the video than over the anchors (at p60, every 2nd
+frame). Clipped at 3 of those, the truth's own projection is 1.9% off (2.8% on the held-out frames);
+with each mode's deviation floored at 3% of the face's RMS radius per point (`FitterOptions.min_mode_std`,
+the default now), 0.07% (0.11%). The floor counts in the Mahalanobis failure test too. Measured, beside
+the last stop's tracker (no floor; wide fits and growth as now) in the rows above: failures at p60
+1.46% -> 0, p50 1.063 -> 1.049, unseen extremes 0.735 -> 0.707, both review rounds better (p60 0.590
+-> 0.542); worse: p60's mean 1.522 -> 1.587, the standard protocol 0.605 -> 0.612 (3 frames fall below
+confidence 0.5, so growth runs there: half the whole process's speed). On four more variants of the
+tilt protocol (scratch runs, same code; no floor -> floor: every 3rd frame p60 1.97% / 4.78% failed ->
+1.68% / 0; p55 1.36 / 1.04 -> 1.23 / 0; p65 1.52 / 1.04 -> 1.53 / 0; every frame p60 1.68 / 0.71 -> 1.80
+/ 0) the failures go every time, the mean goes either way. Floors of 2% / 4%: p60 1.64 / 1.58, p65 at
+2% keeps 0.83% failed. Measured and not kept: the floor in wide fits only (extremes 0.735 -> 0.843).
 """
 
 
@@ -306,13 +321,23 @@ def main(argv=None):
           f"Spearman {rho:.3f}; re-initialised {int(res.reinitialised.sum())}, rejected {int(res.failed.sum())}",
           flush=True)
 
+    # the last stop's tracker in the same run: each shape mode's deviation as the 20 frames give it
+    from _track_cases import _LAST_STOP, last_stop
+
+    with _Clock() as ck:
+        res_l = track_frames(bgr, anchors, tracker=last_stop([bgr[k] for k in train], truth[train]), progress=False)
+    s_l = _scores(res_l.landmarks, truth, scored)
+    rows.append((f"ours: {_LAST_STOP.removeprefix('one pass, ')}", s_l, res_l.n_fitted / ck.wall,
+                 res_l.n_fitted / ck.cpu, t_train))
+    print(f"ours, last stop: {s_l['mean']:.3f}% mean, {res_l.n_fitted / ck.cpu:.0f} per CPU second", flush=True)
+
     # the baseline path in the same run: the tracker without robust refits and run recovery (issue 14)
     plain = Tracker(tracker.fitter, tracker.detector, tracker.calibration, n_train=tracker.n_train,
                     options=dict(tracker.options, robust_trigger=np.inf, recover=False, wide_clamp=0.0))
     with _Clock() as ck:
         res_p = track_frames(bgr, anchors, tracker=plain, progress=False, grow_rounds=0)
     s_p = _scores(res_p.landmarks, truth, scored)
-    rows.append(("ours, baseline path (no robust refits, run recovery, wide fits or growth: before issue 14)", s_p,
+    rows.append(("ours, baseline path (no robust refits, run recovery, wide fits or growth)", s_p,
                  res_p.n_fitted / ck.wall, res_p.n_fitted / ck.cpu, t_train))
     print(f"ours baseline path: {s_p['mean']:.3f}% mean, {res_p.n_fitted / ck.cpu:.0f} per CPU second", flush=True)
 

@@ -15,7 +15,8 @@ def _defaults():
 
     return {"n": default_of(suggest_frames, "n"), "seed": default_of(suggest_frames, "seed"),
             "workers": default_of(track_session, "workers"), "review": default_of(track_session, "n_review"),
-            "thumbnails": default_of(write_track_report, "n_thumbnails")}
+            "thumbnails": default_of(write_track_report, "n_thumbnails"),
+            "grow": default_of(track_session, "grow_rounds")}
 
 
 def register(subparsers):
@@ -58,6 +59,9 @@ def register(subparsers):
     p.add_argument("--report", default=None, metavar="DIR",
                    help="write the tracking report (index.html, PNG figures, report.json) into this folder "
                         "after tracking; with several sessions, one sub-folder per session")
+    p.add_argument("--grow-rounds", type=nonnegative_int, default=d["grow"], metavar="N",
+                   help="rounds of coverage growth where the pass loses runs: frames it tracked confidently "
+                        "join the model and those gaps are tracked again (default %(default)s; 0: none)")
     p.add_argument("--from-proposals", action="store_true",
                    help="also train on the frames 'facedisk prelabel' proposed, unchecked (the zero-click "
                         "start; they stay proposed)")
@@ -138,9 +142,10 @@ def _write_report(path, directory):
 def _one_session(job):
     from facedisk.annotate import track_session
 
-    path, workers, review, report, from_proposals = job
+    path, workers, review, report, from_proposals, grow = job
     try:
-        res = track_session(path, workers=workers, n_review=review, progress=False, from_proposals=from_proposals)
+        res = track_session(path, workers=workers, n_review=review, progress=False, from_proposals=from_proposals,
+                            grow_rounds=grow)
         line = _report(path, res, workers)
         if report is not None:
             line += "\n" + _write_report(path, report)
@@ -171,7 +176,7 @@ def _track_cluster(sessions, reports, args):
 
     t0 = time.perf_counter()
     results = track_sessions(sessions, scheduler=args.scheduler, workers=args.workers, n_review=args.review,
-                             from_proposals=args.from_proposals)
+                             from_proposals=args.from_proposals, grow_rounds=args.grow_rounds)
     errors = []
     for path in sessions:
         res = results[Path(path)]
@@ -214,13 +219,13 @@ def _track(args):
         return _track_cluster(sessions, reports, args)
     if len(sessions) == 1:
         res = track_session(sessions[0], workers=args.workers, n_review=args.review,
-                            from_proposals=args.from_proposals)
+                            from_proposals=args.from_proposals, grow_rounds=args.grow_rounds)
         print(_report(sessions[0], res, args.workers))
         if reports[sessions[0]] is not None:
             print(_write_report(sessions[0], reports[sessions[0]]))
         return 0
     t0 = time.perf_counter()  # several sessions, one process: one after the other
-    jobs = [(p, 1, args.review, reports[p], args.from_proposals) for p in sessions]
+    jobs = [(p, 1, args.review, reports[p], args.from_proposals, args.grow_rounds) for p in sessions]
     errors = []
     for path, line, err in map(_one_session, jobs):
         if err:

@@ -82,6 +82,12 @@ class FitterOptions:
         Stop a level when no vertex moves more than this (image pixels of its octave).
     clamp : float
         Shape parameters are clipped to ``+- clamp`` standard deviations.
+    min_mode_std : float
+        Floor of each shape mode's standard deviation, as a fraction of the face's RMS radius per
+        point. A few annotated frames under-estimate how far the minor modes vary (20 frames without
+        a laugh or a tilt vary by 0.1% of the face along modes that a laugh moves by 5%), and a clip at
+        ``clamp`` of that estimate keeps the unseen expression out of reach; the floor bounds the clip
+        and the Mahalanobis distance (:attr:`FitResult.shape_distance`) from below (0: none).
     robust : bool
         Huber reweighting of the residual at the finest level (slower).
     """
@@ -95,6 +101,7 @@ class FitterOptions:
     max_iter: tuple = (8, 4, 3)
     tol: float = 0.05
     clamp: float = 3.0
+    min_mode_std: float = 0.03
     robust: bool = False
 
     def __post_init__(self):
@@ -109,6 +116,8 @@ class FitterOptions:
             raise ValueError(f"n_shape: expected at least 1 shape mode, got {self.n_shape}")
         if int(self.n_appearance) < 0:
             raise ValueError(f"n_appearance: expected 0 or more appearance modes, got {self.n_appearance}")
+        if not float(self.min_mode_std) >= 0:
+            raise ValueError(f"min_mode_std: expected a fraction >= 0 of the face's radius, got {self.min_mode_std}")
         object.__setattr__(self, "levels", levels)
         object.__setattr__(self, "max_iter", caps)
 
@@ -219,7 +228,8 @@ class _Level:
     ----------
     shape_model : ShapeModel
         Aligned onto the level's reference shape ``s0``, orthogonal to its similarity motions (unit
-        norm: ``S = shape_model.components.T``, ``sigma = sqrt(eigenvalues) * scale`` in frame pixels).
+        norm: ``S = shape_model.components.T``; ``sigma = sqrt(max(eigenvalues, min_mode_std**2)) * scale``,
+        the modes' standard deviations in frame pixels, floored).
     texture_model : TextureModel
         Of the grey levels of the fitted pixels (no normalisation, float64), orthogonal to the
         constant texture and to its mean ``A0``; ``U`` spans the constant, ``A0`` and its modes.
@@ -241,7 +251,8 @@ class _Level:
         tex = self._training_textures(images, shapes)
         if weights is not None:  # weighted samples: each one's deviation from the weighted mean scaled
             shapes, tex = self._weighted(shapes, tex, np.asarray(weights, np.float64))
-        self._build_models(shapes, tex, n_shape=options.n_shape, n_appearance=options.n_appearance)
+        self._build_models(shapes, tex, n_shape=options.n_shape, n_appearance=options.n_appearance,
+                           min_mode_std=options.min_mode_std)
         grad = self._template_gradient(tex.mean(axis=0), options.gradient_sigma)
         self._precompute_update(grad)
         self._precompute_composition()
@@ -319,7 +330,7 @@ class _Level:
         mean = np.average(t, axis=0, weights=weights)
         return flat.reshape(shapes.shape), (mean + g * (t - mean)).astype(np.float32)
 
-    def _build_models(self, shapes, tex, *, n_shape, n_appearance):
+    def _build_models(self, shapes, tex, *, n_shape, n_appearance, min_mode_std):
         """The level's :class:`ShapeModel` and :class:`TextureModel`, and what the fit reads of them."""
         s0 = self.s0
         with _errors_renamed(shapes="landmarks"):
@@ -332,7 +343,8 @@ class _Level:
                 fit_tex, normalise="none", svd="exact", n_components=n_appearance,
                 orthogonal_to=np.stack([np.ones(self.n_pixels), a0]), dtype=np.float64, memory_limit=np.inf)
         self.S = self.shape_model.components.T  # (2P, k) orthonormal, orthogonal to the similarity
-        self.sigma = np.sqrt(self.shape_model.eigenvalues) * self.scale  # frame pixels
+        # frame pixels; s0 has unit norm, so a per-point RMS of f times its RMS radius is a norm of f
+        self.sigma = np.sqrt(np.maximum(self.shape_model.eigenvalues, float(min_mode_std) ** 2)) * self.scale
         self.n_shape = self.shape_model.n_components
         tm = self.texture_model
         self.A0 = tm.mean

@@ -49,6 +49,7 @@ def test_negative_coordinates_parse_for_synth_animate_and_disk():
     (["animate", "B.h5", "--path", "0,0:1,0", "--out", "clip"], "--out"),
     (["track", "S.h5", "--workers", "0"], "--workers"),
     (["track", "S.h5", "--review", "-1"], "--review"),
+    (["track", "S.h5", "--grow-rounds", "-1"], "--grow-rounds"),
     (["suggest", "S.h5", "--n", "0"], "--n"),
     (["report-track", "S.h5", "--out", "d", "--thumbnails", "-2"], "--thumbnails"),
     (["record", "--out", "s.h5", "--fps", "-30"], "--fps"),
@@ -82,6 +83,7 @@ def test_defaults_come_from_the_library_and_show_in_help(capsys):
 
     assert default_of(track_session, "n_review") == build_parser().parse_args(["track", "s.h5"]).review
     assert default_of(suggest_frames, "n") == build_parser().parse_args(["suggest", "s.h5"]).n
+    assert default_of(track_session, "grow_rounds") == build_parser().parse_args(["track", "s.h5"]).grow_rounds == 2
     assert main(["track", "--help"]) == 0
     out = capsys.readouterr().out
     assert f"(default {default_of(track_session, 'n_review')})" in out and "%(default)" not in out

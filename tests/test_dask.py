@@ -166,7 +166,8 @@ def test_build_samples_textures_on_a_cluster(cluster, tmp_path):
 
 def test_the_cluster_grows_coverage_as_the_serial_run(cluster, short_sample, tmp_path):
     """From 3 annotated frames the pass loses runs, and coverage growth tracks their gaps again: after the
-    cluster's pass too, with the serial run's landmarks to the bit."""
+    cluster's pass too, with the serial run's landmarks to the bit; ``--grow-rounds 0`` (the command, the
+    cluster) tracks without it, the same both ways, and each iteration records the frames it added."""
     boot = tmp_path / "boot"
     boot.mkdir()
     for name in ("frame_00000.pts", "frame_00251.pts", "frame_00558.pts"):
@@ -174,7 +175,7 @@ def test_the_cluster_grows_coverage_as_the_serial_run(cluster, short_sample, tmp
     base = tmp_path / "three.h5"
     assert main(["import", str(short_sample / "sample_actor.mp4"), str(base)]) == 0
     assert main(["landmarks", "import", str(base), "--pts", str(boot)]) == 0
-    (ser, par) = _copies(base, "three_serial.h5", "three_dask.h5")
+    (ser, par, ser0, par0) = _copies(base, "three_serial.h5", "three_dask.h5", "three_0.h5", "three_dask_0.h5")
     grown = track_session(ser, progress=False).info
     assert len(grown["grown"]) >= 3 and grown["regrown_units"] >= 1  # the case grows
     result = track_sessions([par], scheduler=cluster.client, progress=False)[par]
@@ -182,4 +183,14 @@ def test_the_cluster_grows_coverage_as_the_serial_run(cluster, short_sample, tmp
     assert result.info["grown"] == grown["grown"] and result.info["regrown_units"] == grown["regrown_units"]
     with Session.open(ser) as s:
         serial = np.array(s.landmarks), np.array(s.status)
+        assert s.iterations[-1]["grown_frames"] == grown["grown"]
     _assert_as_serial(par, serial)
+    assert main(["track", str(ser0), "--grow-rounds", "0"]) == 0
+    with Session.open(ser0) as s:
+        serial0 = np.array(s.landmarks), np.array(s.status)
+        assert s.iterations[-1]["grown_frames"] == []
+    assert not np.array_equal(serial0[0], serial[0])
+    result0 = track_sessions([par0], scheduler=cluster.client, progress=False, grow_rounds=0)[par0]
+    assert not isinstance(result0, Exception), result0
+    assert result0.info.get("grown", []) == []
+    _assert_as_serial(par0, serial0)

@@ -113,11 +113,12 @@ def test_fitter_options_defaults_and_checks():
     o = FitterOptions()
     assert o.levels == ((2, 1.0), (1, 1.0), (0, 0.6)) and o.max_iter == (8, 4, 3)
     assert (o.n_shape, o.n_appearance, o.ring, o.blur, o.tol, o.clamp, o.robust) == (10, 18, 2, 0.7, 0.05, 3.0, False)
+    assert o.min_mode_std == 0.03
     two = o.replace(levels=[(1, 1.0), (0, 0.5)], max_iter=5)
     assert two.levels == ((1, 1.0), (0, 0.5)) and two.max_iter == (5, 5)
     assert o.levels == ((2, 1.0), (1, 1.0), (0, 0.6))  # unchanged (frozen)
     assert set(o.as_dict()) == {"levels", "n_shape", "n_appearance", "ring", "blur", "gradient_sigma", "max_iter",
-                                "tol", "clamp", "robust"}
+                                "tol", "clamp", "min_mode_std", "robust"}
     with pytest.raises(ValueError, match="max_iter: expected 2 positive caps"):
         o.replace(levels=((1, 1.0), (0, 1.0)))
     with pytest.raises(ValueError, match="levels"):
@@ -126,6 +127,8 @@ def test_fitter_options_defaults_and_checks():
         o.replace(n_shape=0)
     with pytest.raises(ValueError, match="n_appearance"):
         o.replace(n_appearance=-1)
+    with pytest.raises(ValueError, match="min_mode_std"):
+        o.replace(min_mode_std=-0.01)
     with pytest.raises(TypeError):
         o.replace(shape_modes=3)
 
@@ -139,9 +142,9 @@ def test_levels_hold_shape_and_texture_models():
         sm, tm = lv.shape_model, lv.texture_model
         assert isinstance(sm, ShapeModel) and isinstance(tm, TextureModel)
         assert sm.n_components == lv.n_shape == 3 and tm.n_components == lv.n_appearance == 4
-        # the fitter's shape basis and deviations are the model's, in frame pixels
+        # the fitter's shape basis and deviations are the model's, in frame pixels, floored
         assert_allclose(lv.S, sm.components.T)
-        assert_allclose(lv.sigma, np.sqrt(sm.eigenvalues) * np.linalg.norm(lv.s0))
+        assert_allclose(lv.sigma, np.sqrt(np.maximum(sm.eigenvalues, 0.03 ** 2)) * np.linalg.norm(lv.s0))
         assert_allclose(sm.mean, lv.s0 / np.linalg.norm(lv.s0), atol=1e-12)
         assert_allclose(sm.components @ sm.components.T, np.eye(3), atol=1e-10)
         sim = np.stack([lv.s0.ravel(), np.stack([-lv.s0[:, 1], lv.s0[:, 0]], 1).ravel(),

@@ -160,9 +160,9 @@ def test_real_lost_runs_recovered_and_listed(shared_data):
     frames, truth = half_res(shared_data, range(0, 1000, 2))
     anchors = {k: truth[k] for k in TILT_ANCHORS}
     tracker = Tracker.from_estimate([frames[k] for k in TILT_ANCHORS], truth[list(TILT_ANCHORS)])
-    # the tracker before low-confidence recovery, wide fits and coverage growth
-    before = Tracker(tracker.fitter, tracker.detector, tracker.calibration, n_train=tracker.n_train,
-                     library=tracker.library, options=dict(tracker.options, recover_below=0.0, wide_clamp=0.0))
+    # the tracker before low-confidence recovery, wide fits, coverage growth and floored mode deviations
+    before = Tracker.from_estimate([frames[k] for k in TILT_ANCHORS], truth[list(TILT_ANCHORS)], recover_below=0.0,
+                                   wide_clamp=0.0, fitter_options={"min_mode_std": 0.0})
     old = track_frames(frames, anchors, tracker=before, progress=False, grow_rounds=0)
     e_old = pupil_nme(old.landmarks, truth)
     runs = _runs_over(e_old)
@@ -175,9 +175,9 @@ def test_real_lost_runs_recovered_and_listed(shared_data):
     e = pupil_nme(res.landmarks, truth)
     lost = np.concatenate([np.arange(a, b) for a, b in runs])
     assert e.max() < 8.0 and e[lost].mean() < 0.75 * e_old[lost].mean()
-    assert e[_tracked(res)].mean() < 0.8 * e_old[_tracked(old)].mean()  # measured: 1.06% against 1.54%
+    assert e[_tracked(res)].mean() < 0.8 * e_old[_tracked(old)].mean()  # measured: 1.01% against 1.48%
     assert len(res.info["grown"]) >= 5 and res.info["regrown_units"] >= 1  # growth took part
-    assert_allclose(res.landmarks[300:], old.landmarks[300:], atol=1.5)  # the untilted half as it was
+    assert e[300:].mean() < e_old[300:].mean() + 0.05  # the untilted half no worse (measured: 0.47% against 0.51%)
     # one review round: the listed frames corrected (their truth) and the video tracked again
     fixed = track_frames(frames, {**anchors, **{int(k): truth[k] for k in listed}}, progress=False)
     e_fixed = pupil_nme(fixed.landmarks, truth)
@@ -248,13 +248,15 @@ def test_weighted_training_and_growth(sample):
 
 def test_fitter_clamp_bounds_the_shape(sample):
     """``AAMFitter(..., clamp=)`` clips the shape parameters at that many standard deviations instead of
-    the trained clamp: a joy apex the joyless frames cannot span reaches past 3 only with a wider one."""
+    the trained clamp: a joy apex the joyless frames cannot span reaches past 3 only with a wider one (the
+    deviations as estimated, without the floor of ``min_mode_std``)."""
     from facedisk.model import AAMFitter
 
     frames, truth, act, _ = sample
     case = missing_expression_case(frames, truth, act, expression="joy")
     keys = sorted(case.anchors)
-    fit = AAMFitter.from_estimate([case.frames[k] for k in keys], np.stack([case.truth[k] for k in keys]))
+    fit = AAMFitter.from_estimate([case.frames[k] for k in keys], np.stack([case.truth[k] for k in keys]),
+                                  min_mode_std=0.0)
     lv = fit.levels[-1]
     k = 578  # the truth lies about 10 standard deviations out
     assert np.abs(lv.project(case.truth[k])[2] / lv.sigma).max() > 8
@@ -266,6 +268,30 @@ def test_fitter_clamp_bounds_the_shape(sample):
     assert_allclose(fit(None, case.truth[k], pyramid=pyr, clamp=3.0).shape, plain.shape)
 
 
+def test_fitter_floors_the_minor_modes(sample):
+    """``FitterOptions.min_mode_std`` floors each shape mode's deviation at that fraction of the face's RMS
+    radius per point: the joyless frames' minor modes vary by 0.01% of the face, the joy apex lies 10 of
+    those out but within one floored deviation, and a fit at the trained clamp then reaches it unclipped
+    (without the floor it is clipped at 3), its ``params`` and ``shape_distance`` in the floored units."""
+    from facedisk.model import AAMFitter
+
+    frames, truth, act, _ = sample
+    case = missing_expression_case(frames, truth, act, expression="joy")
+    keys = sorted(case.anchors)
+    images, shapes = [case.frames[k] for k in keys], np.stack([case.truth[k] for k in keys])
+    fits = {f: AAMFitter.from_estimate(images, shapes, min_mode_std=f) for f in (0.0, 0.03)}
+    raw, floored = fits[0.0].levels[-1], fits[0.03].levels[-1]
+    assert_allclose(floored.sigma, np.maximum(raw.sigma, 0.03 * raw.scale))
+    assert (raw.sigma < 0.03 * raw.scale).sum() >= 3 and (raw.sigma > 0.03 * raw.scale).any()
+    k = 578
+    p = raw.project(case.truth[k])[2]
+    assert np.abs(p / raw.sigma).max() > 8 and np.abs(p / floored.sigma).max() < 2
+    r = {f: fit(None, case.truth[k], pyramid=fit.prepare(case.frames[k])) for f, fit in fits.items()}
+    assert np.abs(r[0.0].params).max() == pytest.approx(3.0) and np.abs(r[0.03].params).max() < 2.5
+    assert_allclose(r[0.03].shape_distance, np.linalg.norm(r[0.03].params), rtol=1e-12)
+    assert r[0.03].shape_distance < r[0.0].shape_distance / 2
+
+
 def test_wide_fit_before_reinitialisation(sample):
     """A fit that fails on the shape bound is fitted again wide (``wide_clamp``) from the previous shape,
     and only re-initialised if that fails too: with bounds so tight that plain fits fail on most frames,
@@ -275,9 +301,10 @@ def test_wide_fit_before_reinitialisation(sample):
     idx = np.arange(41, 80)
     out = {}
     for wide in (0.0, 10.0):
-        # 3 shape modes: six frames determine them (more would leave modes of no variance, free to roam)
+        # 3 shape modes: six frames determine them (more would leave modes of no variance, free to roam);
+        # the deviations as the frames give them (a floor would lift the tight bound)
         tracker = Tracker.from_estimate([frames[k] for k in keys], np.stack([truth[k] for k in keys]), bounds=0.5,
-                                        wide_clamp=wide, fitter_options={"n_shape": 3})
+                                        wide_clamp=wide, fitter_options={"n_shape": 3, "min_mode_std": 0.0})
         S, R, D, F, I = tracker.run((frames[k] for k in idx), truth[40])
         out[wide] = (_nme(S, truth[idx]), I, D)
     assert (out[10.0][2] > 0.5 * np.sqrt(3)).mean() > 0.5  # most fits lie past the tight bound: each fails
@@ -329,9 +356,35 @@ def test_growth_only_where_runs_are_lost(sample):
     assert_allclose(grown.landmarks[kept], plain.landmarks[kept], atol=0)
     assert_allclose(grown.landmarks[list(anchors)], np.stack(list(anchors.values())))
     e0, e1 = _nme(plain.landmarks, truth), _nme(grown.landmarks, truth)
-    # measured: 1.99% -> 2.10% over the low run here (the grown frames' own error, ~2%, is what the
-    # model learns), 1.55% -> 1.06% on the real tilt protocol (test_real_lost_runs_recovered_and_listed)
-    assert e1[73:99].mean() < e0[73:99].mean() + 0.25 and e1.max() < 3.0
+    # measured: 2.08% -> 2.32% over the low run here, 3.05% at most (the grown frames' own error, ~2%, is
+    # what the model learns), 1.48% -> 1.01% on the real tilt protocol (test_real_lost_runs_recovered_and_listed)
+    assert e1[73:99].mean() < e0[73:99].mean() + 0.3 and e1.max() < 3.5
+
+
+def test_growth_retrains_with_the_trackers_options(sample, monkeypatch):
+    """Coverage growth retrains with the options of the tracker it is given (its fitter's too), not the
+    defaults: a tracker of 4 shape modes and unfloored deviations grows models of 4 and unfloored."""
+    from facedisk.annotate import track_frames
+
+    frames, truth = sample[0][:240], sample[1][:240]
+    anchors = {k: truth[k] for k in (0, 60, 120, 180, 239)}
+    changes = {"n_shape": 4, "min_mode_std": 0.0}
+    tracker = Tracker.from_estimate([frames[k] for k in anchors], np.stack(list(anchors.values())),
+                                    fitter_options=changes, grow_below=0.9)
+    trained = []
+    real = Tracker.from_estimate.__func__
+
+    def spy(cls, *args, **kwargs):
+        out = real(cls, *args, **kwargs)
+        trained.append((kwargs, out))
+        return out
+
+    monkeypatch.setattr(Tracker, "from_estimate", classmethod(spy))
+    grown = track_frames(frames, anchors, tracker=tracker, progress=False, grow_rounds=1)
+    assert len(grown.info["grown"]) >= 3 and len(trained) == 1
+    kwargs, model = trained[0]
+    assert model.fitter.options == tracker.fitter.options and model.fitter.options.n_shape == 4
+    assert model.options == tracker.options and kwargs["grow_below"] == 0.9
 
 
 def test_growth_rounds_accumulate(sample):
