@@ -133,9 +133,9 @@ tilt protocol (scratch runs, same code; no floor -> floor: every 3rd frame p60 1
 / 0) the failures go every time, the mean goes either way. Floors of 2% / 4%: p60 1.64 / 1.58, p65 at
 2% keeps 0.83% failed. Measured and not kept: the floor in wide fits only (extremes 0.735 -> 0.843).
 What one pass still lacks at p50 (1.049%) is the model's, not the tracking's: the laugh (frames 15-46
-there, 3-5%, and 2 more frames over 3%) is 27% of the error sum; the other held-out frames, fitted from their true shapes,
-land at 1.22% where the tracker lands at 1.21% (every 3rd of them; from the coarsest level or with
-4x the iterations alike). Only frames of those expressions in the model (a correction) move them.
+there, 3-5%, and 2 more frames over 3%) is 27% of the error sum; the other held-out frames, fitted
+from their true shapes, land at 1.22% where the tracker lands at 1.21% (every 3rd of them; from the
+coarsest level or with 4x the iterations alike). Only frames of those expressions in the model (a correction) move them.
 """
 
 
