@@ -153,7 +153,8 @@ def tilt_held_out(bgr, truth, scores, nme, *, step=2, n_review=20, keep_percenti
     spaced one. Rows: the pass of the tracker of the last stop (the shape modes' deviations as the
     anchors give them), the default pass without coverage growth, the default pass (deviations floored,
     wide fits, and growth where runs are lost), and after one review round of the first and the last
-    (the listed frames corrected with their truth and the video tracked again). A failed run: consecutive scored frames over 8%.
+    (the listed frames corrected with their truth and the video tracked again). A failed run:
+    consecutive scored frames over 8%.
 
     Returns
     -------
