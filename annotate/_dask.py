@@ -196,9 +196,7 @@ class _Job:
     """One session's tracking on the cluster: its anchors, futures and outputs (client side)."""
 
     def __init__(self, session, *, from_proposals=False, grow_rounds=None):
-        from ._track import GROW_ROUNDS
-
-        from ._track import _Outputs, _session_anchors, _units
+        from ._track import GROW_ROUNDS, _Outputs, _session_anchors, _units
 
         self.session = session
         self.path = str(session.path)

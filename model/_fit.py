@@ -85,7 +85,7 @@ class FitterOptions:
     min_mode_std : float
         Floor of each shape mode's standard deviation, as a fraction of the face's RMS radius per
         point. A few annotated frames under-estimate how far the minor modes vary (20 frames without
-        a laugh or a tilt vary by 0.1% of the face along modes that a laugh moves by 5%), and a clip at
+        a laugh or a tilt vary by 0.05% of the face along modes that a laugh moves by 6%), and a clip at
         ``clamp`` of that estimate keeps the unseen expression out of reach; the floor bounds the clip
         and the Mahalanobis distance (:attr:`FitResult.shape_distance`) from below (0: none).
     robust : bool
