@@ -270,8 +270,8 @@ def test_fitter_clamp_bounds_the_shape(sample):
 
 def test_fitter_floors_the_minor_modes(sample):
     """``FitterOptions.min_mode_std`` floors each shape mode's deviation at that fraction of the face's RMS
-    radius per point: the joyless frames' minor modes vary by 0.01% of the face, the joy apex lies 10 of
-    those out but within one floored deviation, and a fit at the trained clamp then reaches it unclipped
+    radius per point: the joyless frames' minor modes vary by 0.01-0.03% of the face, the joy apex lies 10
+    of those out but within two floored deviations, and a fit at the trained clamp then reaches it unclipped
     (without the floor it is clipped at 3), its ``params`` and ``shape_distance`` in the floored units."""
     from facedisk.model import AAMFitter
 
