@@ -205,9 +205,7 @@ class _Job:
         self.outputs = _Outputs(session.n_frames, self.anchors)
         self.remaining = len(self.units)
         self.futures: list = []
-        self.fitter_options = None
         self.grow_rounds = GROW_ROUNDS if grow_rounds is None else int(grow_rounds)
-        self.tracker = None
         self.t0 = self.t_trained = time.perf_counter()
 
     @property
@@ -217,7 +215,6 @@ class _Job:
     def submit(self, client, fitter_options) -> None:
         """The training task, then the units (longest first), which wait for it."""
         self.t0 = time.perf_counter()
-        self.fitter_options = fitter_options
         tracker = client.submit(_train_task, self.path, self.anchors, fitter_options, pure=False)
         tracker.add_done_callback(lambda _f: setattr(self, "t_trained", time.perf_counter()))
         self.futures = [tracker] + [client.submit(_unit_task, tracker, self.path, self.anchors, u, pure=False)

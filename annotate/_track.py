@@ -910,7 +910,6 @@ def _grow_round(result, src, anchors, units, fitter_options, grown, *, options, 
                                     **options)
     t1 = time.perf_counter()
     out = _Outputs(len(src), anchors)
-    n = len(src)
     prog = _Progress(sum(len(_unit_frames(u)) for u in lost), progress, None, desc=f"coverage growth {index}")
     try:
         _run_units(tracker, src, anchors, lost, lambda o: prog.update(out.add(o)), workers=workers,
