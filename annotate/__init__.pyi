@@ -1,6 +1,9 @@
 """Public names of facedisk.annotate (read by lazy_loader.attach_stub, and by IDEs and type checkers)."""
 
-from ._suggest import suggest_frames
+from ._suggest import (
+    suggest_frames,
+    frame_features,
+)
 from ._review import (
     review_frames,
     review_session,
@@ -53,6 +56,7 @@ from ._reader import (
 
 __all__ = [
     "suggest_frames",
+    "frame_features",
     "review_frames",
     "review_session",
     "track_session",

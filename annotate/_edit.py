@@ -803,7 +803,7 @@ class EditController:
         return _describe_iteration(its[-1]) if its and "n_tracked" in its[-1] else _describe_result(result)
 
     def suggest(self, *, n: int = 20) -> np.ndarray:
-        """Pick ``n`` diverse frames to annotate first (:func:`suggest_frames`) and flag them.
+        """Pick ``n`` frames to annotate first (:func:`suggest_frames`) and flag them.
 
         Frames already annotated by hand are not flagged again.
 

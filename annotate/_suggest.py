@@ -1,13 +1,16 @@
 """Which frames to annotate first, and which tracked frames to review.
 
-* :func:`suggest_frames`: frames that cover the video's variety, by k-means on downsampled frames
-  (the frame nearest each cluster centre, largest clusters first, clusters that already hold an
-  annotated frame skipped);
+* :func:`suggest_frames`: frames that cover the video in time and in what it shows: the video's most
+  typical frame, then one frame in each of the other equal stretches of the video (those holding an
+  annotated frame skipped), in each the frame least like those picked or annotated so far (downsampled
+  frames, :func:`frame_features`), the stretch's oddest tenth left out;
 * :func:`review_candidates`: the tracked frames most likely wrong (lowest confidence, largest
   jumps between consecutive frames), spread over the video.
 """
 
 from __future__ import annotations
+
+from itertools import pairwise
 
 import cv2
 import numpy as np
@@ -37,45 +40,31 @@ def frame_features(frames, *, size=(24, 18)):
     return np.asarray(rows, np.float32)
 
 
-def _kmeans(X, k, *, seed=0, n_iter=50):
-    """Lloyd's k-means with k-means++ seeding; returns (centres, labels)."""
-    rng = np.random.default_rng(seed)
-    n = len(X)
-    x2 = (X ** 2).sum(axis=1)
-    centres = [X[rng.integers(n)]]
-    d2 = ((X - centres[0]) ** 2).sum(axis=1)
-    for _ in range(1, k):
-        p = d2 / d2.sum() if d2.sum() > 0 else None
-        c = X[rng.choice(n, p=p)]
-        centres.append(c)
-        d2 = np.minimum(d2, ((X - c) ** 2).sum(axis=1))
-    C = np.asarray(centres)
-    labels = np.zeros(n, np.int64)
-    for _ in range(n_iter):
-        D = x2[:, None] - 2 * X @ C.T + (C ** 2).sum(axis=1)[None]
-        new = np.argmin(D, axis=1)
-        if _ > 0 and np.array_equal(new, labels):
-            break
-        labels = new
-        for j in range(k):
-            m = labels == j
-            if m.any():
-                C[j] = X[m].mean(axis=0)
-    return C, labels
+#: Of each stretch's frames, those farther from the stretch's median frame than this percentile are
+#: never suggested (a blurred frame, a hand over the face, a cut: poor training frames).
+TYPICAL_PERCENTILE = 90
 
 
 def suggest_frames(session, *, n=20, seed=0, progress=None, features=None):
-    """Frames to annotate first: diverse by k-means on downsampled frames.
+    """Frames to annotate first: one in each of ``n`` equal stretches of the video, each the least like
+    those picked before it.
+
+    The tracker is trained on the annotated frames alone. Stretches bound how far it tracks from
+    the nearest of them (frames evenly spaced in time track better than frames clustered by looks:
+    ``bench/bench_suggest.py``). The first pick is the video's most typical frame (nearest the median
+    of :func:`frame_features`); then, the most varied stretches first, each stretch's frame farthest
+    from those picked (and annotated) so far, among its typical frames: what the even spacing misses,
+    a laugh in the middle of a stretch, is taken where the stretch shows it.
 
     Parameters
     ----------
     session : Session, or str / Path of one
-        Its video is decoded once (frames already manual or corrected are used to skip the
-        clusters they represent).
+        Its video is decoded once. Stretches holding a manual or corrected frame are skipped, and the
+        picks are made unlike those frames.
     n : int
         Number of frames to suggest.
     seed : int
-        k-means seed.
+        Shifts the stretches' bounds (by a fraction of a stretch): another set of frames alike.
     progress : bool or None
         tqdm bar while decoding.
     features : (n_frames, d) array_like, optional
@@ -109,42 +98,39 @@ def suggest_frames(session, *, n=20, seed=0, progress=None, features=None):
         if X.ndim != 2 or X.shape[0] != nf:
             raise ValueError(f"features: expected ({nf}, d), got shape {X.shape}")
     done = np.isin(session.status, [int(Status.MANUAL), int(Status.CORRECTED)])
-    return _pick_diverse(X, int(n), done, seed=seed)
+    return _pick_spread(X, int(n), done, seed=seed)
 
 
-def _pick_diverse(X, n, done, *, seed=0):
+def _stretches(n_frames, k, seed) -> list:
+    """``k`` consecutive ranges of frames, about equal, their bounds shifted by a seed-given fraction."""
+    step = n_frames / k
+    shift = (float(seed) * 0.6180339887) % 1.0 * step if seed else 0.0
+    edges = np.minimum((np.arange(k + 1) * step + shift).astype(int), n_frames)
+    edges[0], edges[-1] = 0, n_frames
+    return [np.arange(a, b) for a, b in pairwise(edges) if b > a]
+
+
+def _pick_spread(X, n, done, *, seed=0):
+    """``n`` frames (sorted): one per stretch without a ``done`` frame (:func:`suggest_frames`)."""
     nf = len(X)
-    free = np.flatnonzero(~done)
-    if len(free) == 0:
+    n = min(n, int((~done).sum()))
+    if n == 0:
         return np.zeros(0, np.int64)
-    n = min(n, len(free))
-    k = min(nf, n + int(done.sum()))
-    C, labels = _kmeans(X, k, seed=seed)
-    picks = []
-    sizes = np.bincount(labels, minlength=k)
-    for j in np.argsort(-sizes):
-        members = np.flatnonzero(labels == j)
-        if members.size == 0 or done[members].any():
-            continue
-        m = members[~done[members]]
-        d = ((X[m] - C[j]) ** 2).sum(axis=1)
-        picks.append(int(m[np.argmin(d)]))
-        if len(picks) == n:
-            break
-    if len(picks) < n:  # clusters taken by annotated frames: fill by farthest-point sampling
-        chosen = list(np.flatnonzero(done)) + picks
-        d = np.full(nf, np.inf)
-        for c in chosen:
-            d = np.minimum(d, ((X - X[c]) ** 2).sum(axis=1))
-        d[done] = -1
-        d[picks] = -1
-        while len(picks) < n:
-            c = int(np.argmax(d))
-            if d[c] < 0:
-                break
-            picks.append(c)
-            d = np.minimum(d, ((X - X[c]) ** 2).sum(axis=1))
-            d[c] = -1
+    X = np.asarray(X, np.float64)
+    free = [w for w in _stretches(nf, min(nf, n + int(done.sum())), seed) if not done[w].any()]
+    # the frames that count as covered: the annotated ones, else the video's most typical frame (picked)
+    covered = list(np.flatnonzero(done)) or [int(np.argmin(((X - np.median(X, axis=0)) ** 2).sum(axis=1)))]
+    picks = [] if done.any() else covered[:1]
+    free = [w for w in free if not np.isin(picks, w).any()]
+    nearest = np.full(nf, np.inf)  # squared distance to the nearest covered frame
+    for k in covered:
+        nearest = np.minimum(nearest, ((X - X[k]) ** 2).sum(axis=1))
+    for w in sorted(free, key=lambda w: -float(X[w].var(axis=0).sum()))[:n - len(picks)]:  # most varied first
+        d = ((X[w] - np.median(X[w], axis=0)) ** 2).sum(axis=1)
+        typical = w[d <= np.percentile(d, TYPICAL_PERCENTILE)]
+        k = int(typical[np.argmax(nearest[typical])])
+        picks.append(k)
+        nearest = np.minimum(nearest, ((X - X[k]) ** 2).sum(axis=1))
     return np.sort(np.asarray(picks, np.int64))
 
 

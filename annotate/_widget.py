@@ -189,7 +189,7 @@ class AnnotateWidget(QWidget):
         self.undo_btn = _button("undo", self.undo)
         self.save_btn = _button("save", self.save)
         self.suggest_btn = _button("suggest frames", lambda: self.suggest(),
-                                   "pick diverse frames to annotate first and flag them for review")
+                                   "pick frames to annotate first (spread over the video) and flag them for review")
         self.track_btn = _button("retrain and track", lambda: self.retrain_and_track(),
                                  "retrain the tracker on the manual and corrected frames, then track the video")
         self.fit_btn = _button("fit model", self.fit_frame,
@@ -548,7 +548,7 @@ class AnnotateWidget(QWidget):
         return self._start(worker, "tracking...", self._tracking_done, self._tracking_failed)
 
     def suggest(self, *, n: int = 20):
-        """Pick ``n`` diverse frames to annotate first (k-means), in a thread; flag them.
+        """Pick ``n`` frames to annotate first (:func:`suggest_frames`), in a thread; flag them.
 
         Returns
         -------

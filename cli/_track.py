@@ -23,14 +23,15 @@ def register(subparsers):
     """Add ``suggest``, ``track`` and ``report-track`` to ``subparsers``."""
     d = _defaults()
     p = subparsers.add_parser(
-        "suggest", help="pick the frames to annotate first (diverse, by k-means)",
-        description="Decode the session's video once, cluster downsampled frames by k-means and "
-                    "print the frame nearest each cluster centre (largest clusters first, clusters "
-                    "already holding a manual/corrected frame skipped). The frames are also marked "
-                    "'to review' in the session (reason 'suggest: annotate') unless --no-mark.")
+        "suggest", help="pick the frames to annotate first (spread over the video and over what it shows)",
+        description="Decode the session's video once and print the frames to annotate first: the video's "
+                    "most typical frame, then one frame in each of the other equal stretches of the video "
+                    "(stretches holding a manual/corrected frame skipped), in each the one least like those "
+                    "picked or annotated so far among the stretch's typical frames. The frames are also "
+                    "marked 'to review' in the session (reason 'suggest: annotate') unless --no-mark.")
     p.add_argument("session", help="the session file (.h5)")
     p.add_argument("--n", type=positive_int, default=d["n"], help="number of frames (default %(default)s)")
-    p.add_argument("--seed", type=nonnegative_int, default=d["seed"], help="k-means seed (default %(default)s)")
+    p.add_argument("--seed", type=nonnegative_int, default=d["seed"], help="shifts the stretches' bounds: another set of frames alike (default %(default)s)")
     p.add_argument("--no-mark", action="store_true", help="only print, do not mark them in the session")
     p.set_defaults(func=_suggest)
 

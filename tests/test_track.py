@@ -9,7 +9,7 @@ from numpy.testing import assert_array_equal
 
 from facedisk.annotate import suggest_frames, track_session
 from facedisk.capture import Session, Status
-from facedisk.annotate._suggest import _pick_diverse, review_candidates
+from facedisk.annotate._suggest import _pick_spread, _stretches, review_candidates
 from facedisk.annotate._track import Tracker, track_frames
 
 from _track_data import TRAIN, half_res, nme
@@ -132,14 +132,49 @@ def test_review_candidates_spread_and_worst():
     assert any("low confidence" in s for s in reasons) and any("jump" in s for s in reasons)
 
 
-def test_pick_diverse_clusters():
+def _faces(rng, n=400, d=16):
+    """Feature rows of a face that hardly moves (noise about 0), with a stretch of its own look."""
+    X = rng.normal(0, 0.1, (n, d))
+    X[100:150, 5] += 0.5  # stretch 2 (of 8) slightly apart: the video's most typical frame is elsewhere
+    return X
+
+
+def test_suggestions_one_per_stretch_and_the_rare_expression():
+    """One pick in each of 8 equal stretches; in the stretch holding a laugh (12 of its 50 frames) the pick
+    is a laugh frame (evenly spaced frames would take frame 100 or 125); a single odd frame (a cut) is
+    never picked."""
     rng = np.random.default_rng(0)
-    centres = rng.normal(0, 10, (5, 8))
-    X = np.concatenate([c + rng.normal(0, 0.1, (40, 8)) for c in centres])
+    X = _faces(rng)
+    X[130:142, 0] += 3.0  # the laugh
+    X[300] += 50.0  # one odd frame
+    picks = _pick_spread(X, 8, np.zeros(len(X), bool))
+    assert_array_equal(picks // 50, np.arange(8))
+    assert 130 <= picks[2] < 142
+    assert 300 not in picks
+    typical = int(np.argmin(((X - np.median(X, axis=0)) ** 2).sum(axis=1)))
+    assert typical in picks  # the video's most typical frame is among them
+    shifted = _pick_spread(X, 8, np.zeros(len(X), bool), seed=1)
+    bounds = [(w[0], w[-1]) for w in _stretches(len(X), 8, 1)]
+    assert bounds[0][1] != 49 and sorted(np.searchsorted([b for _, b in bounds], shifted)) == list(range(8))
+
+
+def test_suggestions_skip_the_annotated_stretches():
+    """With frames annotated, their stretches get no pick, and a look they show is not suggested again
+    while one they lack is."""
+    rng = np.random.default_rng(1)
+    X = _faces(rng)
+    X[60:72, 0] += 3.0  # a laugh, annotated at frame 65
+    X[262:274, 1] += 3.0  # a frown nobody annotated
+    X[362:374, 0] += 3.0  # the laugh again, later
     done = np.zeros(len(X), bool)
-    done[3] = True  # cluster 0 already annotated
-    picks = _pick_diverse(X, 4, done)
-    assert sorted(set(picks // 40)) == [1, 2, 3, 4]
+    done[[65, 180]] = True
+    picks = _pick_spread(X, 6, done)
+    assert len(picks) == 6 and not done[picks].any()
+    stretches = _stretches(len(X), 8, 0)
+    held = {i for i, w in enumerate(stretches) if done[w].any()}
+    assert held == {1, 3} and not held & {i for i, w in enumerate(stretches) if np.isin(picks, w).any()}
+    assert any(262 <= k < 274 for k in picks)  # the frown, which no annotated frame shows
+    assert not any(362 <= k < 374 for k in picks)  # the laugh is annotated already
 
 
 def _session_video(tmp_path, frames):

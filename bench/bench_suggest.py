@@ -1,0 +1,192 @@
+"""Benchmark of the frames suggested for annotation: how well the tracker does from them.
+
+A person annotates the frames ``facedisk suggest`` lists, and the tracker is trained on those alone,
+so the suggestion decides what the person-specific model can fit. Each row tracks a whole video from
+20 frames annotated with their truth (``track_frames``, the defaults) and scores the other frames:
+
+* **evenly spaced** (the baseline): 20 frames at equal steps, the first at five offsets (the "seeds");
+* **k-means** (the last stop's suggestion, carried here): k-means on :func:`frame_features` (each
+  frame downsampled to 24 x 18, contrast-normalised), the frame nearest each centre, five k-means seeds;
+* **stretches** (now, :func:`suggest_frames`): one frame in each of 20 equal stretches, the least like
+  those picked before it among the stretch's typical frames, five seeds (the stretches' bounds shifted).
+
+Videos: talking-face-dev frames 0-999 at 360x288 (real; FGNet-68 truth, NME over the pupil distance)
+and the shipped sample actor (3000 synthetic frames, exact truth; NME over the eye-centre distance).
+The suggestion's own time (decoding the session, the features, the choice) is beside each.
+
+Reading (first run, 2026-12-16): the last stop's k-means was worse than even spacing on both videos
+(0.595 against 0.538 on talking-face-dev, 0.363 against 0.325 on the sample actor): it clusters frames
+by looks and leaves long stretches with no annotated frame (175 and 556 frames), where the tracker
+runs far from anything it was trained on. Stretches bound that gap (two stretches at most) and, inside
+each, take the frame least like those picked: on the sample actor, whose expressions come in runs that
+even spacing steps over, 0.74x the even spacing's error (p95 1.16 -> 0.65); on talking-face-dev, 1.03x
+(a talking face's odd frames are its extremes, and a stretch's typical frame serves its neighbours a
+little better). Measured on the way (scratch runs, same two videos, five seeds): crops of the face
+found by a detector instead of whole frames (Haar boxes every frame, median-smoothed: 0.525 / as even
+spacing; dlib's boxes: 0.697 on talking-face-dev: the crops follow the detector's jitter, not the
+face); k-means with time as one more feature (0.54-0.60, either way by its weight); the stretch's
+typical frames cut at the 75th or no percentile (0.530 / 0.540 and 0.218 / 0.188 in the scratch
+runs' eye-corner units, against 0.547 / 0.155 at the 90th).
+
+usage: .venv/bin/python bench/bench_suggest.py [--seeds 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import _talking_face as tfd  # noqa: E402
+
+from facedisk.annotate import frame_features, suggest_frames, track_frames  # noqa: E402
+from facedisk.capture import Session  # noqa: E402
+
+N_ANCHORS = 20
+
+
+def _eye_nme(pred, truth):
+    """Per frame, % of the iBUG-68 eye-centre distance."""
+    iod = np.linalg.norm(truth[:, 36:42].mean(1) - truth[:, 42:48].mean(1), axis=1)
+    return 100 * np.linalg.norm(pred - truth, axis=2).mean(1) / iod
+
+
+def _talking_face(tmp: Path):
+    """(session path, frames, truth, nme) of talking-face-dev at 360x288 (frames written as PNG, lossless)."""
+    bgr, _, truth, _ = tfd.load()
+    folder = tmp / "tfd_frames"
+    folder.mkdir(exist_ok=True)
+    for k, img in enumerate(bgr):
+        cv2.imwrite(str(folder / f"frame_{k:05d}.png"), img)
+    Session.create(tmp / "tfd.h5", video=folder, scheme="fgnet68").close()
+    return tmp / "tfd.h5", np.ascontiguousarray(bgr), truth.astype(np.float64), tfd.nme
+
+
+def _sample_actor(tmp: Path):
+    sample = HERE.parent / "sample_videos"
+    video = sample / "sample_actor.mp4"
+    cap = cv2.VideoCapture(str(video))
+    frames = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        frames.append(img)
+    truth = np.load(sample / "sample_actor_truth.npz")["landmarks"].astype(np.float64)
+    Session.create(tmp / "actor.h5", video=video, scheme="ibug68").close()
+    return tmp / "actor.h5", np.stack(frames), truth, _eye_nme
+
+
+def _score(frames, truth, nme, anchors):
+    res = track_frames(frames, {int(k): truth[k] for k in anchors}, progress=False)
+    scored = np.ones(len(truth), bool)
+    scored[list(anchors)] = False
+    e = nme(res.landmarks, truth)[scored]
+    return float(e.mean()), float(np.percentile(e, 95)), float(100 * np.mean(e > 8.0))
+
+
+def _last_stop_kmeans(X, n, seed):
+    """The last stop's suggestion: Lloyd's k-means (k-means++ seeding) of the rows, the row nearest each centre."""
+    rng = np.random.default_rng(seed)
+    X = np.asarray(X, np.float32)
+    x2 = (X ** 2).sum(axis=1)
+    C = [X[rng.integers(len(X))]]
+    d2 = ((X - C[0]) ** 2).sum(axis=1)
+    for _ in range(1, n):
+        C.append(X[rng.choice(len(X), p=d2 / d2.sum())])
+        d2 = np.minimum(d2, ((X - C[-1]) ** 2).sum(axis=1))
+    C, labels = np.asarray(C), np.zeros(len(X), np.int64)
+    for it in range(50):
+        new = np.argmin(x2[:, None] - 2 * X @ C.T + (C ** 2).sum(axis=1)[None], axis=1)
+        if it > 0 and np.array_equal(new, labels):
+            break
+        labels = new
+        for j in range(n):
+            if (labels == j).any():
+                C[j] = X[labels == j].mean(axis=0)
+    picks = []
+    for j in range(n):
+        m = np.flatnonzero(labels == j)
+        if m.size:
+            picks.append(int(m[np.argmin(((X[m] - C[j]) ** 2).sum(axis=1))]))
+    return np.sort(np.asarray(picks))
+
+
+def _evenly(n_frames, seed, n_seeds):
+    step = n_frames / N_ANCHORS
+    return np.minimum((np.arange(N_ANCHORS) * step + step * seed / n_seeds).astype(int), n_frames - 1)
+
+
+def _strategies(path, frames, n_seeds):
+    """{label: [(anchors, seconds) per seed]}."""
+    out = {"evenly spaced (baseline)": [(_evenly(len(frames), s, n_seeds), 0.0) for s in range(n_seeds)]}
+    t = time.process_time()
+    whole = frame_features(frames)
+    t_whole = time.process_time() - t
+    rows = []
+    for s in range(n_seeds):
+        t = time.process_time()
+        rows.append((_last_stop_kmeans(whole, N_ANCHORS, s), t_whole + time.process_time() - t))
+    out["k-means (last stop)"] = rows
+    rows = []
+    for s in range(n_seeds):
+        t = time.process_time()
+        rows.append((suggest_frames(path, n=N_ANCHORS, seed=s), time.process_time() - t))
+    out["stretches (now)"] = rows
+    return out
+
+
+def _table(name, frames, truth, nme, strategies, n_seeds):
+    lines = [f"### {name} ({len(frames)} frames, {frames.shape[2]}x{frames.shape[1]})", "",
+             "| anchors | " + " | ".join(f"seed {s}" for s in range(n_seeds)) + " | mean NME | mean p95 | failed | "
+             "longest gap | suggestion, CPU s |", "|---" * (n_seeds + 6) + "|"]
+    means = {}
+    for label, rows in strategies.items():
+        scores = [_score(frames, truth, nme, a) for a, _ in rows]
+        gaps = max(int(np.diff(np.concatenate([[0], np.sort(a), [len(frames) - 1]])).max()) for a, _ in rows)
+        m = [s[0] for s in scores]
+        means[label] = float(np.mean(m))
+        lines.append(f"| {label} | " + " | ".join(f"{v:.3f}" for v in m) + f" | **{np.mean(m):.3f}** | "
+                     f"{np.mean([s[1] for s in scores]):.2f} | {np.mean([s[2] for s in scores]):.2f}% | {gaps} | "
+                     f"{np.mean([t for _, t in rows]):.1f} |")
+        print(lines[-1], flush=True)
+    base, now, last = (means[k] for k in ("evenly spaced (baseline)", "stretches (now)", "k-means (last stop)"))
+    lines += ["", f"stretches vs evenly spaced: {now / base:.2f}x the error; vs the last stop's k-means: "
+              f"{now / last:.2f}x.", ""]
+    return lines
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, default=5, help="seeds: of the k-means, and offsets of the stretches and of the even spacing")
+    args = ap.parse_args()
+    if not tfd.TFD.is_dir():
+        raise SystemExit(f"bench_suggest: error: {tfd.TFD}: no such folder (the shared face data)")
+    cv2.setNumThreads(1)
+    out = ["# Suggested frames benchmark (`bench/bench_suggest.py`)", "",
+           f"Command: `.venv/bin/python bench/bench_suggest.py --seeds {args.seeds}`; {os.cpu_count()} CPU cores, "
+           f"OpenCV {cv2.__version__}. Mean NME of the tracked frames (all but the {N_ANCHORS} annotated), per seed; "
+           "p95 and failures (> 8%) averaged over the seeds; the longest run of frames without an annotated one.",
+           ""]
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, load in (("talking-face-dev", _talking_face), ("sample actor", _sample_actor)):
+            path, frames, truth, nme = load(Path(tmp))
+            out += _table(name, frames, truth, nme, _strategies(path, frames, args.seeds), args.seeds)
+    out += [__doc__.split("\n\n", 1)[1].split("usage:")[0].strip()]
+    results = HERE / "results"
+    results.mkdir(exist_ok=True)
+    (results / "suggest.md").write_text("\n".join(out) + "\n")
+    print(f"wrote {results / 'suggest.md'}")
+
+
+if __name__ == "__main__":
+    main()
