@@ -110,6 +110,16 @@ def _stretches(n_frames, k, seed) -> list:
     return [np.arange(a, b) for a, b in pairwise(edges) if b > a]
 
 
+def _nearest_sq(X, C, *, chunk=256) -> np.ndarray:
+    """``(N,)`` squared distance of each row of ``X`` to the nearest row of ``C`` (by blocks of rows of ``C``)."""
+    x2 = (X ** 2).sum(axis=1)
+    out = np.full(len(X), np.inf)
+    for i in range(0, len(C), chunk):
+        c = C[i:i + chunk]
+        out = np.minimum(out, (x2[:, None] - 2.0 * X @ c.T + (c ** 2).sum(axis=1)[None]).min(axis=1))
+    return np.maximum(out, 0.0)
+
+
 def _pick_spread(X, n, done, *, seed=0):
     """``n`` frames (sorted): one per stretch without a ``done`` frame (:func:`suggest_frames`)."""
     nf = len(X)
@@ -122,9 +132,7 @@ def _pick_spread(X, n, done, *, seed=0):
     covered = list(np.flatnonzero(done)) or [int(np.argmin(((X - np.median(X, axis=0)) ** 2).sum(axis=1)))]
     picks = [] if done.any() else covered[:1]
     free = [w for w in free if not np.isin(picks, w).any()]
-    nearest = np.full(nf, np.inf)  # squared distance to the nearest covered frame
-    for k in covered:
-        nearest = np.minimum(nearest, ((X - X[k]) ** 2).sum(axis=1))
+    nearest = _nearest_sq(X, X[covered])  # squared distance to the nearest covered frame
     for w in sorted(free, key=lambda w: -float(X[w].var(axis=0).sum()))[:n - len(picks)]:  # most varied first
         d = ((X[w] - np.median(X[w], axis=0)) ** 2).sum(axis=1)
         typical = w[d <= np.percentile(d, TYPICAL_PERCENTILE)]
