@@ -25,8 +25,9 @@ little better). Measured on the way (scratch runs, same two videos, five seeds):
 found by a detector instead of whole frames (Haar boxes every frame, median-smoothed: 0.525 / as even
 spacing; dlib's boxes: 0.697 on talking-face-dev: the crops follow the detector's jitter, not the
 face); k-means with time as one more feature (0.54-0.60, either way by its weight); the stretch's
-typical frames cut at the 75th or no percentile (0.530 / 0.540 and 0.218 / 0.188 in the scratch
-runs' eye-corner units, against 0.547 / 0.155 at the 90th).
+typical frames cut at the 75th or no percentile, with the first pick by spread instead of the most
+typical frame (0.530 / 0.540 and 0.218 / 0.188, the sample actor in the eye-corner distance's units,
+against 0.547 / 0.155 at the 90th; the most typical frame first: 0.558 / 0.167).
 
 usage: .venv/bin/python bench/bench_suggest.py [--seeds 5]
 """
@@ -167,7 +168,8 @@ def _table(name, frames, truth, nme, strategies, n_seeds):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seeds", type=int, default=5, help="seeds: of the k-means, and offsets of the stretches and of the even spacing")
+    ap.add_argument("--seeds", type=int, default=5,
+                    help="seeds: of the k-means, and offsets of the stretches and of the even spacing")
     args = ap.parse_args()
     if not tfd.TFD.is_dir():
         raise SystemExit(f"bench_suggest: error: {tfd.TFD}: no such folder (the shared face data)")

@@ -31,7 +31,8 @@ def register(subparsers):
                     "marked 'to review' in the session (reason 'suggest: annotate') unless --no-mark.")
     p.add_argument("session", help="the session file (.h5)")
     p.add_argument("--n", type=positive_int, default=d["n"], help="number of frames (default %(default)s)")
-    p.add_argument("--seed", type=nonnegative_int, default=d["seed"], help="shifts the stretches' bounds: another set of frames alike (default %(default)s)")
+    p.add_argument("--seed", type=nonnegative_int, default=d["seed"],
+                   help="shifts the stretches' bounds: another set of frames alike (default %(default)s)")
     p.add_argument("--no-mark", action="store_true", help="only print, do not mark them in the session")
     p.set_defaults(func=_suggest)
 
