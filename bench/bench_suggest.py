@@ -73,6 +73,7 @@ def _talking_face(tmp: Path):
 
 
 def _sample_actor(tmp: Path):
+    """(session path, frames, truth, nme) of the shipped sample actor (3000 frames, exact truth)."""
     sample = HERE.parent / "sample_videos"
     video = sample / "sample_actor.mp4"
     cap = cv2.VideoCapture(str(video))
