@@ -127,11 +127,11 @@ def _pick_spread(X, n, done, *, seed=0):
     if n == 0:
         return np.zeros(0, np.int64)
     X = np.asarray(X, np.float64)
-    free = [w for w in _stretches(nf, min(nf, n + int(done.sum())), seed) if not done[w].any()]
-    # the frames that count as covered: the annotated ones, else the video's most typical frame (picked)
-    covered = list(np.flatnonzero(done)) or [int(np.argmin(((X - np.median(X, axis=0)) ** 2).sum(axis=1)))]
-    picks = [] if done.any() else covered[:1]
-    free = [w for w in free if not np.isin(picks, w).any()]
+    # what counts as covered: the annotated frames, else the video's most typical frame (the first pick)
+    picks = [] if done.any() else [int(np.argmin(((X - np.median(X, axis=0)) ** 2).sum(axis=1)))]
+    covered = done.copy()
+    covered[picks] = True
+    free = [w for w in _stretches(nf, min(nf, n + int(done.sum())), seed) if not covered[w].any()]
     nearest = _nearest_sq(X, X[covered])  # squared distance to the nearest covered frame
     for w in sorted(free, key=lambda w: -float(X[w].var(axis=0).sum()))[:n - len(picks)]:  # most varied first
         d = ((X[w] - np.median(X[w], axis=0)) ** 2).sum(axis=1)
