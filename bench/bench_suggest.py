@@ -2,7 +2,8 @@
 
 A person annotates the frames ``facedisk suggest`` lists, and the tracker is trained on those alone,
 so the suggestion decides what the person-specific model can fit. Each row tracks a whole video from
-20 frames annotated with their truth (``track_frames``, the defaults) and scores the other frames:
+20 frames annotated with their truth (``track_frames``, the defaults) and scores the other frames (on
+talking-face-dev also from 10 and 5, as sparse as 20 on a video of 2000 or 4000 frames: ``--sparse``):
 
 * **evenly spaced** (the baseline): 20 frames at equal steps, the first at five offsets (the "seeds");
 * **k-means** (the last stop's suggestion, carried here): k-means on :func:`frame_features` (each
@@ -29,7 +30,17 @@ typical frames cut at the 75th or no percentile, with the first pick by spread i
 typical frame (0.530 / 0.540 and 0.218 / 0.188, the sample actor in the eye-corner distance's units,
 against 0.547 / 0.155 at the 90th; the most typical frame first: 0.558 / 0.167).
 
-usage: .venv/bin/python bench/bench_suggest.py [--seeds 5]
+Sparser annotations (second run, 2026-12-16, talking-face-dev): from 10 frames the stretches do best,
+0.716 against 0.868 evenly spaced (0.83x) and 0.821 for k-means, and vary least with the seed
+(0.705-0.741). From 5 they do worst: 1.693 against 1.527 and 1.502, and 1.27% of frames failed, all in
+the laugh of frames 30-92: five stretches of 200 frames leave gaps up to two stretches long (373
+frames); in the seeds that fail, the first stretch (0-322 or 0-369) takes frame 272 or 269, farther
+from the frames picked before it than any of the laugh's typical frames (39 of its 63). Picking only in
+the middle half of each stretch (scratch runs, five seeds) bounds the gaps less than that suggests
+(327) and moves the error both ways: 1.626 from 5 with 1.03% failed, 0.778 from 10, 0.539 from 20,
+0.238 on the sample actor; not kept.
+
+usage: .venv/bin/python bench/bench_suggest.py [--seeds 5] [--sparse 10 5]
 """
 
 from __future__ import annotations
@@ -53,6 +64,8 @@ from facedisk.annotate import frame_features, suggest_frames, track_frames  # no
 from facedisk.capture import Session  # noqa: E402
 
 N_ANCHORS = 20
+#: The sparser annotations also measured on talking-face-dev (``--sparse``).
+SPARSE = (10, 5)
 
 
 def _eye_nme(pred, truth):
@@ -123,32 +136,32 @@ def _last_stop_kmeans(X, n, seed):
     return np.sort(np.asarray(picks))
 
 
-def _evenly(n_frames, seed, n_seeds):
-    step = n_frames / N_ANCHORS
-    return np.minimum((np.arange(N_ANCHORS) * step + step * seed / n_seeds).astype(int), n_frames - 1)
+def _evenly(n_frames, n, seed, n_seeds):
+    step = n_frames / n
+    return np.minimum((np.arange(n) * step + step * seed / n_seeds).astype(int), n_frames - 1)
 
 
-def _strategies(path, frames, n_seeds):
-    """{label: [(anchors, seconds) per seed]}."""
-    out = {"evenly spaced (baseline)": [(_evenly(len(frames), s, n_seeds), 0.0) for s in range(n_seeds)]}
+def _strategies(path, frames, n, n_seeds):
+    """{label: [(anchors, seconds) per seed]} for ``n`` annotated frames."""
+    out = {"evenly spaced (baseline)": [(_evenly(len(frames), n, s, n_seeds), 0.0) for s in range(n_seeds)]}
     t = time.process_time()
     whole = frame_features(frames)
     t_whole = time.process_time() - t
     rows = []
     for s in range(n_seeds):
         t = time.process_time()
-        rows.append((_last_stop_kmeans(whole, N_ANCHORS, s), t_whole + time.process_time() - t))
+        rows.append((_last_stop_kmeans(whole, n, s), t_whole + time.process_time() - t))
     out["k-means (last stop)"] = rows
     rows = []
     for s in range(n_seeds):
         t = time.process_time()
-        rows.append((suggest_frames(path, n=N_ANCHORS, seed=s), time.process_time() - t))
+        rows.append((suggest_frames(path, n=n, seed=s), time.process_time() - t))
     out["stretches (now)"] = rows
     return out
 
 
-def _table(name, frames, truth, nme, strategies, n_seeds):
-    lines = [f"### {name} ({len(frames)} frames, {frames.shape[2]}x{frames.shape[1]})", "",
+def _table(name, frames, truth, nme, strategies, n, n_seeds):
+    lines = [f"### {name} ({len(frames)} frames, {frames.shape[2]}x{frames.shape[1]}), {n} annotated", "",
              "| anchors | " + " | ".join(f"seed {s}" for s in range(n_seeds)) + " | mean NME | mean p95 | failed | "
              "longest gap | suggestion, CPU s |", "|---" * (n_seeds + 6) + "|"]
     means = {}
@@ -171,19 +184,24 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=5,
                     help="seeds: of the k-means, and offsets of the stretches and of the even spacing")
+    ap.add_argument("--sparse", type=int, nargs="*", default=list(SPARSE), metavar="N",
+                    help=f"also talking-face-dev from N annotated frames, as sparse as {N_ANCHORS} on a longer video "
+                         "(default: %(default)s)")
     args = ap.parse_args()
     if not tfd.TFD.is_dir():
         raise SystemExit(f"bench_suggest: error: {tfd.TFD}: no such folder (the shared face data)")
     cv2.setNumThreads(1)
     out = ["# Suggested frames benchmark (`bench/bench_suggest.py`)", "",
-           f"Command: `.venv/bin/python bench/bench_suggest.py --seeds {args.seeds}`; {os.cpu_count()} CPU cores, "
-           f"OpenCV {cv2.__version__}. Mean NME of the tracked frames (all but the {N_ANCHORS} annotated), per seed; "
+           f"Command: `.venv/bin/python bench/bench_suggest.py --seeds {args.seeds}"
+           f"{' --sparse ' + ' '.join(map(str, args.sparse)) if args.sparse else ' --sparse'}`; {os.cpu_count()} CPU "
+           f"cores, OpenCV {cv2.__version__}. Mean NME of the tracked frames (all but the annotated ones), per seed; "
            "p95 and failures (> 8%) averaged over the seeds; the longest run of frames without an annotated one.",
            ""]
     with tempfile.TemporaryDirectory() as tmp:
         for name, load in (("talking-face-dev", _talking_face), ("sample actor", _sample_actor)):
             path, frames, truth, nme = load(Path(tmp))
-            out += _table(name, frames, truth, nme, _strategies(path, frames, args.seeds), args.seeds)
+            for n in [N_ANCHORS] + (list(args.sparse) if name == "talking-face-dev" else []):
+                out += _table(name, frames, truth, nme, _strategies(path, frames, n, args.seeds), n, args.seeds)
     out += [__doc__.split("\n\n", 1)[1].split("usage:")[0].strip()]
     results = HERE / "results"
     results.mkdir(exist_ok=True)
