@@ -1,9 +1,10 @@
 """Which frames to annotate first, and which tracked frames to review.
 
-* :func:`suggest_frames`: frames that cover the video in time and in what it shows: the video's most
-  typical frame, then one frame in each of the other equal stretches of the video (those holding an
-  annotated frame skipped), in each the frame least like those picked or annotated so far (downsampled
-  frames, :func:`frame_features`), the stretch's oddest tenth left out;
+* :func:`suggest_frames`: frames that cover the video in time and in what it shows: one frame in each
+  equal stretch of the video (those holding an annotated frame skipped), the most varied stretches
+  first, each the frame least like those picked or annotated so far (downsampled frames,
+  :func:`frame_features`; the first, with none yet, the stretch's most typical frame), the stretch's
+  oddest tenth left out;
 * :func:`review_candidates`: the tracked frames most likely wrong (lowest confidence, largest
   jumps between consecutive frames), spread over the video.
 """
@@ -51,9 +52,9 @@ def suggest_frames(session, *, n=20, seed=0, progress=None, features=None):
 
     The tracker is trained on the annotated frames alone. Stretches bound how far it tracks from
     the nearest of them (frames evenly spaced in time track better than frames clustered by looks:
-    ``bench/bench_suggest.py``). The first pick is the video's most typical frame (nearest the median
-    of :func:`frame_features`); then, the most varied stretches first, each stretch's frame farthest
-    from those picked (and annotated) so far, among its typical frames: what the even spacing misses,
+    ``bench/bench_suggest.py``). The most varied stretches go first, each taking its frame farthest
+    (in :func:`frame_features`) from those picked and annotated so far, among its typical frames (the
+    first, with nothing picked or annotated yet, its most typical frame): what the even spacing misses,
     a laugh in the middle of a stretch, is taken where the stretch shows it.
 
     Parameters
@@ -127,16 +128,17 @@ def _pick_spread(X, n, done, *, seed=0):
     if n == 0:
         return np.zeros(0, np.int64)
     X = np.asarray(X, np.float64)
-    # what counts as covered: the annotated frames, else the video's most typical frame (the first pick)
-    picks = [] if done.any() else [int(np.argmin(((X - np.median(X, axis=0)) ** 2).sum(axis=1)))]
-    covered = done.copy()
-    covered[picks] = True
-    free = [w for w in _stretches(nf, min(nf, n + int(done.sum())), seed) if not covered[w].any()]
-    nearest = _nearest_sq(X, X[covered])  # squared distance to the nearest covered frame
-    for w in sorted(free, key=lambda w: -float(X[w].var(axis=0).sum()))[:n - len(picks)]:  # most varied first
+    free = [w for w in _stretches(nf, min(nf, n + int(done.sum())), seed) if not done[w].any()]
+    nearest = _nearest_sq(X, X[done]) if done.any() else None  # squared distance to the nearest covered frame
+    picks = []
+    for w in sorted(free, key=lambda w: -float(X[w].var(axis=0).sum()))[:n]:  # most varied first
         d = ((X[w] - np.median(X[w], axis=0)) ** 2).sum(axis=1)
-        typical = w[d <= np.percentile(d, TYPICAL_PERCENTILE)]
-        k = int(typical[np.argmax(nearest[typical])])
+        if nearest is None:  # nothing covered yet: the stretch's most typical frame
+            k = int(w[np.argmin(d)])
+            nearest = np.full(nf, np.inf)
+        else:
+            typical = w[d <= np.percentile(d, TYPICAL_PERCENTILE)]
+            k = int(typical[np.argmax(nearest[typical])])
         picks.append(k)
         nearest = np.minimum(nearest, ((X - X[k]) ** 2).sum(axis=1))
     return np.sort(np.asarray(picks, np.int64))

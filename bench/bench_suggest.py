@@ -40,6 +40,13 @@ the middle half of each stretch (scratch runs, five seeds) bounds the gaps less 
 (327) and moves the error both ways: 1.626 from 5 with 1.03% failed, 0.778 from 10, 0.539 from 20,
 0.238 on the sample actor; not kept.
 
+Third run (2026-12-16): the first pick is the most varied stretch's most typical frame, no longer the
+video's most typical frame, which took the place of its stretch's own pick whatever that stretch shows.
+From 20 frames 0.553 (was 0.556) on talking-face-dev and 0.219 (0.241; p95 0.50, was 0.65) on the
+sample actor; from 10, 0.736 (0.716); from 5, 1.630 (1.693) with 0.50% of frames failed (1.27%), still
+behind even spacing (1.527, none failed): one frame a stretch leaves gaps up to two stretches long (333
+frames).
+
 usage: .venv/bin/python bench/bench_suggest.py [--seeds 5] [--sparse 10 5]
 """
 

@@ -24,11 +24,12 @@ def register(subparsers):
     d = _defaults()
     p = subparsers.add_parser(
         "suggest", help="pick the frames to annotate first (spread over the video and over what it shows)",
-        description="Decode the session's video once and print the frames to annotate first: the video's "
-                    "most typical frame, then one frame in each of the other equal stretches of the video "
-                    "(stretches holding a manual/corrected frame skipped), in each the one least like those "
-                    "picked or annotated so far among the stretch's typical frames. The frames are also "
-                    "marked 'to review' in the session (reason 'suggest: annotate') unless --no-mark.")
+        description="Decode the session's video once and print the frames to annotate first: one frame in "
+                    "each equal stretch of the video (stretches holding a manual/corrected frame skipped), the "
+                    "most varied stretches first, each the one least like those picked or annotated so far "
+                    "among the stretch's typical frames (the first, with none yet, the stretch's most typical "
+                    "frame). The frames are also marked 'to review' in the session (reason 'suggest: "
+                    "annotate') unless --no-mark.")
     p.add_argument("session", help="the session file (.h5)")
     p.add_argument("--n", type=positive_int, default=d["n"], help="number of frames (default %(default)s)")
     p.add_argument("--seed", type=nonnegative_int, default=d["seed"],

@@ -142,17 +142,19 @@ def _faces(rng, n=400, d=16):
 def test_suggestions_one_per_stretch_and_the_rare_expression():
     """One pick in each of 8 equal stretches; in the stretch holding a laugh (12 of its 50 frames) the pick
     is a laugh frame (evenly spaced frames would take frame 100 or 125); a single odd frame (a cut) is
-    never picked."""
+    never picked; the most varied stretch (the cut's), first with nothing picked, takes its most typical
+    frame."""
     rng = np.random.default_rng(0)
     X = _faces(rng)
     X[130:142, 0] += 3.0  # the laugh
     X[300] += 50.0  # one odd frame
+    X[300:350, 7] += 0.5  # its stretch slightly apart too: the video's most typical frame is elsewhere
+    X[320] = np.median(np.delete(X[300:350], 0, axis=0), axis=0)  # the cut's stretch's most typical frame
     picks = _pick_spread(X, 8, np.zeros(len(X), bool))
     assert_array_equal(picks // 50, np.arange(8))
     assert 130 <= picks[2] < 142
     assert 300 not in picks
-    typical = int(np.argmin(((X - np.median(X, axis=0)) ** 2).sum(axis=1)))
-    assert typical in picks  # the video's most typical frame is among them
+    assert picks[6] == 320
     shifted = _pick_spread(X, 8, np.zeros(len(X), bool), seed=1)
     bounds = [(w[0], w[-1]) for w in _stretches(len(X), 8, 1)]
     assert bounds[0][1] != 49 and sorted(np.searchsorted([b for _, b in bounds], shifted)) == list(range(8))
