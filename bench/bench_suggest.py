@@ -44,8 +44,8 @@ Third run (2026-12-16): the first pick is the most varied stretch's most typical
 video's most typical frame, which took the place of its stretch's own pick whatever that stretch shows.
 From 20 frames 0.553 (was 0.556) on talking-face-dev and 0.219 (0.241; p95 0.50, was 0.65) on the
 sample actor; from 10, 0.736 (0.716); from 5, 1.630 (1.693) with 0.50% of frames failed (1.27%), still
-behind even spacing (1.527, none failed): one frame a stretch leaves gaps up to two stretches long (333
-frames).
+behind even spacing (1.527, none failed); the longest gap between suggested frames is 333 frames, 200
+evenly spaced.
 
 usage: .venv/bin/python bench/bench_suggest.py [--seeds 5] [--sparse 10 5]
 """
