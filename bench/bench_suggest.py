@@ -66,6 +66,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import _talking_face as tfd  # noqa: E402
+from bench_aam import load_sample_actor  # noqa: E402
 
 from facedisk.annotate import frame_features, suggest_frames, track_frames  # noqa: E402
 from facedisk.capture import Session  # noqa: E402
@@ -93,18 +94,14 @@ def _talking_face(tmp: Path):
 
 
 def _sample_actor(tmp: Path):
-    """(session path, frames, truth, nme) of the shipped sample actor (3000 frames, exact truth)."""
+    """(session path, frames, truth, nme) of the shipped sample actor (3000 frames, exact truth; bench_aam's
+    loader)."""
     sample = HERE.parent / "sample_videos"
-    video = sample / "sample_actor.mp4"
-    cap = cv2.VideoCapture(str(video))
-    frames = []
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        frames.append(img)
-    truth = np.load(sample / "sample_actor_truth.npz")["landmarks"].astype(np.float64)
-    Session.create(tmp / "actor.h5", video=video, scheme="ibug68").close()
+    loaded = load_sample_actor(sample)
+    if loaded is None:
+        raise SystemExit(f"bench_suggest: error: {sample}: no sample_actor.mp4 with its truth")
+    frames, truth = loaded
+    Session.create(tmp / "actor.h5", video=sample / "sample_actor.mp4", scheme="ibug68").close()
     return tmp / "actor.h5", np.stack(frames), truth, _eye_nme
 
 
