@@ -11,6 +11,7 @@ Spearman correlation of the confidence with it. Every figure's numbers are in ``
 
 from __future__ import annotations
 
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,6 +19,8 @@ import numpy as np
 
 __all__ = ["write_track_report", "ocular_points", "interocular_distance", "nme"]
 
+#: Characters a line of a thumbnail's title holds (2.1 inches at 7.5 points).
+_TITLE_WIDTH = 34
 _STATUS_COLOURS = {"NONE": "#bbbbbb", "MANUAL": "#2ca02c", "TRACKED": "#1f77b4", "CORRECTED": "#9467bd",
                    "REJECTED": "#d62728", "PROPOSED": "#e377c2"}
 
@@ -741,7 +744,7 @@ def _fig_thumbnails(d: _Track, picks, images, err):
 
     ncols = min(6, len(picks))
     nrows = -(-len(picks) // ncols)
-    fig, axes = new_figure(nrows, ncols, figsize=(2.1 * ncols, 2.45 * nrows), squeeze=False)
+    fig, axes = new_figure(nrows, ncols, figsize=(2.1 * ncols, 2.6 * nrows), squeeze=False)
     thumbs = []
     for i, ax in enumerate(axes.ravel()):
         if i >= len(picks):
@@ -764,4 +767,5 @@ def _thumbnail_title(k, status, conf, err, why) -> str:
     head = f"{k}: {status.lower()}" + ("" if not np.isfinite(conf) else f" {conf:.2f}")
     if err is not None and np.isfinite(err):
         head += f", NME {err:.2f}%"
-    return head + "\n" + (f"review: {why.replace('tracker: ', '')}" if why else "lowest confidence")
+    below = f"review: {why.replace('tracker: ', '')}" if why else "lowest confidence"
+    return head + "\n" + textwrap.fill(below, width=_TITLE_WIDTH)  # a thumbnail is ~35 characters wide

@@ -109,16 +109,16 @@ def unseen_extremes(bgr, truth, scores, nme, *, n_review=20):
     return rows, lines
 
 
-_LAST_STOP = "one pass, the tracker of the last stop (shape modes' deviations as estimated: min_mode_std=0)"
-_DEFAULT = "one pass (default: modes' deviations floored, wide fits, growth where runs are lost)"
+_LAST_STOP = "one pass, the tracker of the last stop (the grey levels alone: features='grey')"
+_DEFAULT = "one pass (default: gradient channels, modes' deviations floored, wide fits, growth where runs are lost)"
 
 
 def last_stop(images, shapes):
-    """The tracker of the last stop, trained on ``images`` and ``shapes``: each shape mode's deviation as
-    the frames give it (``FitterOptions.min_mode_std=0``); wide fits and coverage growth as now."""
+    """The tracker of the last stop, trained on ``images`` and ``shapes``: it fits the grey levels alone
+    (``FitterOptions.features="grey"``); the rest as now."""
     from facedisk.annotate import Tracker
 
-    return Tracker.from_estimate(images, shapes, fitter_options={"min_mode_std": 0.0})
+    return Tracker.from_estimate(images, shapes, fitter_options={"features": "grey"})
 
 
 def _review(res, n_review):
@@ -150,8 +150,8 @@ def tilt_held_out(bgr, truth, scores, nme, *, step=2, n_review=20, keep_percenti
     Every ``step``-th frame of the video (faster motion between frames); the 20 anchors avoid the 40%
     most extreme pose-free shapes and every frame whose head roll is below the median (the tilted
     half, the first 500 frames or so of talking-face-dev), each the allowed frame nearest to an evenly
-    spaced one. Rows: the pass of the tracker of the last stop (the shape modes' deviations as the
-    anchors give them), the default pass without coverage growth, the default pass (deviations floored,
+    spaced one. Rows: the pass of the tracker of the last stop (the grey levels alone), the default pass
+    without coverage growth, the default pass (grey levels and gradient channels, deviations floored,
     wide fits, and growth where runs are lost), and after one review round of the first and the last
     (the listed frames corrected with their truth and the video tracked again). A failed run:
     consecutive scored frames over 8%.

@@ -47,6 +47,12 @@ sample actor; from 10, 0.736 (0.716); from 5, 1.630 (1.693) with 0.50% of frames
 behind even spacing (1.527, none failed); the longest gap between suggested frames is 333 frames, 200
 evenly spaced.
 
+Fourth run (2026-12-16): the same rule; the tracker now fits gradient channels at its finest level
+(docs/tracking.md). From 20 frames 0.545 on talking-face-dev (even spacing 0.528, k-means 0.584) and
+0.202 on the sample actor (0.278, 0.308; p95 0.47); from 10, 0.711 (0.834, 0.775); from 5, 1.609 with
+0.90% of frames failed (1.507 with none, 1.475 with 0.40%): from 5 frames the suggestions still lose to
+even spacing.
+
 usage: .venv/bin/python bench/bench_suggest.py [--seeds 5] [--sparse 10 5]
 """
 

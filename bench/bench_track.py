@@ -136,6 +136,18 @@ What one pass still lacks at p50 (1.049%) is the model's, not the tracking's: th
 there, 3-5%, and 2 more frames over 3%) is 27% of the error sum; the other held-out frames, fitted
 from their true shapes, land at 1.22% where the tracker lands at 1.21% (every 3rd of them; from the
 coarsest level or with 4x the iterations alike). Only frames of those expressions in the model (a correction) move them.
+
+Fourth round: the image channels. The finest level now fits the grey levels and their gradient (x, y),
+smoothed at 2 px and divided by its RMS over a 13-pixel box, times 40 (`FitterOptions.features`, after
+feature-based AAMs, Antonakos et al. 2015); the rows of the last stop's tracker above fit the grey levels
+alone (`features="grey"`), the rest as now. Fitted from the true shapes on the p50 protocol (held-out
+frames outside the laugh / the laugh / ordinary frames, as in docs/tracking.md): 1.221 / 3.615 / 0.452 ->
+1.174 / 2.853 / 0.435; the standard protocol, every 3rd frame, 0.606 -> 0.579. Tried on the way (same
+fits): the channels at every level (1.175 / 2.819 / 0.434: no better, and slower: the coarser levels'
+fits sample three channels too), at the coarser levels only (1.219 / 3.558: nothing), smoothing 0.5-4 px, weights
+20-80, raw gradients, orientations alone, orientation-binned magnitudes (each worse on one set at least).
+The failure tests read the grey channel's residual, so their floors keep their meaning (the three
+channels' residual is 1.45x the grey one on the same fits).
 """
 
 
@@ -325,7 +337,7 @@ def main(argv=None):
           f"Spearman {rho:.3f}; re-initialised {int(res.reinitialised.sum())}, rejected {int(res.failed.sum())}",
           flush=True)
 
-    # the last stop's tracker in the same run: each shape mode's deviation as the 20 frames give it
+    # the last stop's tracker in the same run: the grey levels alone
     from _track_cases import _LAST_STOP, last_stop
 
     with _Clock() as ck:

@@ -11,6 +11,9 @@ The fitter is person-specific and built for tracking speed:
   float64, of the unnormalised grey levels), that whole subspace *projected out*: the error image is
   measured orthogonally to it, so the fit is invariant to lighting gain and bias and to the
   modelled appearance changes;
+* image channels (``FitterOptions.features``): at the finest level, the grey levels and their
+  gradient normalised by its local RMS (feature-based AAMs), each channel with its own constant
+  projected out, the texture laid out channel after channel;
 * inverse-compositional updates: the steepest-descent images ``grad(A0) dW/d(q, p)``, projected out,
   and the inverse of their Hessian are precomputed once per level, so that an iteration costs one
   sparse ``(M, P)`` product (the image positions of the M reference pixels), one ``cv2.remap`` of
@@ -33,7 +36,9 @@ without photometric normalisation, which a single-frame appearance model does no
 share the model classes instead.
 
 References: Matthews & Baker, "Active Appearance Models Revisited", IJCV 60(2), 2004;
-Tzimiropoulos & Pantic, "Optimization problems for fast AAM fitting in-the-wild", ICCV 2013.
+Tzimiropoulos & Pantic, "Optimization problems for fast AAM fitting in-the-wild", ICCV 2013;
+Antonakos, Alabort-i-Medina, Tzimiropoulos & Zafeiriou, "Feature-based Lucas-Kanade and Active
+Appearance Models", IEEE TIP 24(9), 2015.
 """
 
 from __future__ import annotations
@@ -53,6 +58,11 @@ from ._warp import ReferenceFrame, triangulate
 __all__ = ["AAMFitter", "FitResult", "FitterOptions"]
 
 SCHEMA_VERSION = 1
+#: The image channels a fitter can fit (``FitterOptions.features``).
+FEATURES = ("grey+gradients", "grey")
+#: Floor (grey levels per pixel) of the gradient's local RMS that normalises it: flat skin's noise
+#: stays small instead of being blown up to unit orientation vectors.
+GRADIENT_FLOOR = 4.0
 
 
 @dataclass(frozen=True)
@@ -90,6 +100,17 @@ class FitterOptions:
         and the Mahalanobis distance (:attr:`FitResult.shape_distance`) from below (0: none).
     robust : bool
         Huber reweighting of the residual at the finest level (slower).
+    features : {"grey+gradients", "grey"}
+        The image channels the finest level fits: the grey levels and their gradient (x, y), smoothed by
+        ``feature_sigma`` and divided by its RMS over a box 6 sigma wide, as in feature-based AAMs
+        (Antonakos et al. 2015); or the grey levels alone. The normalised gradient changes less than the
+        grey levels do with an expression the training frames lack (teeth, creases, shading), so the
+        model explains the right shape better on such frames. The coarser levels fit the grey levels
+        alone (with the gradients there too, fits are no better: docs/tracking.md).
+    feature_sigma : float
+        Gaussian sigma (pixels of each octave) of the gradients.
+    feature_weight : float
+        Scale of the normalised gradient channels against the grey levels (their RMS is about 1).
     """
 
     levels: tuple = ((2, 1.0), (1, 1.0), (0, 0.6))
@@ -103,6 +124,9 @@ class FitterOptions:
     clamp: float = 3.0
     min_mode_std: float = 0.03
     robust: bool = False
+    features: str = "grey+gradients"
+    feature_sigma: float = 2.0
+    feature_weight: float = 40.0
 
     def __post_init__(self):
         levels = tuple((int(o), float(d)) for o, d in self.levels)
@@ -118,6 +142,11 @@ class FitterOptions:
             raise ValueError(f"n_appearance: expected 0 or more appearance modes, got {self.n_appearance}")
         if not float(self.min_mode_std) >= 0:
             raise ValueError(f"min_mode_std: expected a fraction >= 0 of the face's radius, got {self.min_mode_std}")
+        if self.features not in FEATURES:
+            raise ValueError(f"features: expected one of {', '.join(map(repr, FEATURES))}, got {self.features!r}")
+        if not float(self.feature_sigma) > 0 or not float(self.feature_weight) > 0:
+            raise ValueError(f"feature_sigma, feature_weight: expected positive numbers, got {self.feature_sigma}, "
+                             f"{self.feature_weight}")
         object.__setattr__(self, "levels", levels)
         object.__setattr__(self, "max_iter", caps)
 
@@ -143,7 +172,7 @@ class FitResult:
     pose : (2, 3) ndarray
         Similarity from the model's (unit-norm, centred) mean shape to the image.
     residual : float
-        Fraction of the warped texture's variance (after removing its mean) that the appearance
+        Fraction of the warped grey levels' variance (after removing their mean) that the appearance
         subspace does not explain, at the finest level: 0 is a perfect fit, ~1 no face (1 where the
         texture has under a quarter of the mean texture's contrast).
     n_iter : int
@@ -184,13 +213,34 @@ def _to_grey_float(image, name="image") -> np.ndarray:
     return img.astype(np.float32, copy=False)
 
 
-def _pyramid(img: np.ndarray, n: int, blur: float) -> list[np.ndarray]:
-    if blur > 0:
-        img = cv2.GaussianBlur(img, (0, 0), blur)
+def _pyramid(img: np.ndarray, n: int, options: "FitterOptions") -> list[np.ndarray]:
+    """The grey image ``img`` at octaves 0 to ``n - 1``; at the finest level's octave, the fitted channels
+    (:func:`_channels`)."""
+    if options.blur > 0:
+        img = cv2.GaussianBlur(img, (0, 0), options.blur)
     out = [img]
     for _ in range(n - 1):
         out.append(cv2.pyrDown(out[-1]))
-    return out
+    finest = options.levels[-1][0]
+    return [_channels(level, options) if octave == finest else level for octave, level in enumerate(out)]
+
+
+def _channels(grey: np.ndarray, options: "FitterOptions") -> np.ndarray:
+    """The image channels a fit samples: ``grey`` (H, W) float32 itself, or (H, W, 3) float32 with its
+    gradient (x, y), of the image smoothed by ``feature_sigma``, divided by its RMS over a box 6 sigma wide
+    (floored at GRADIENT_FLOOR grey levels a pixel) and times ``feature_weight``."""
+    if options.features == "grey":
+        return grey
+    sigma = float(options.feature_sigma)
+    width = 2 * int(np.ceil(3.0 * sigma)) + 1  # the Gaussian cut at 3 sigma; the RMS over a box as wide
+    smooth = cv2.GaussianBlur(grey, (width, width), sigma)
+    gx = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3)
+    mag = cv2.magnitude(gx, gy)  # OpenCV's own loops, in place where it can: a third faster than numpy here
+    energy = cv2.boxFilter(cv2.multiply(mag, mag, dst=mag), -1, (width, width))
+    energy += (8.0 * GRADIENT_FLOOR) ** 2  # Sobel: 8 x the slope
+    k = float(options.feature_weight) / cv2.sqrt(energy, dst=energy)
+    return cv2.merge([grey, cv2.multiply(gx, k, dst=gx), cv2.multiply(gy, k, dst=gy)])
 
 
 def _similarity_basis(s0: np.ndarray) -> np.ndarray:
@@ -214,7 +264,8 @@ def _extrapolated_barycentric(points: np.ndarray, vertices: np.ndarray, triangle
 
 
 class _Pyramid(list):
-    """Grey float32 images by octave, of the image region whose top-left pixel is ``offset``."""
+    """The fitted channels (float32, (H, W) or (H, W, C)) by octave, of the image region whose top-left pixel
+    is ``offset``."""
 
     def __init__(self, levels, offset=(0, 0)):
         super().__init__(levels)
@@ -231,8 +282,9 @@ class _Level:
         norm: ``S = shape_model.components.T``; ``sigma = sqrt(max(eigenvalues, min_mode_std**2)) * scale``,
         the modes' standard deviations in frame pixels, floored).
     texture_model : TextureModel
-        Of the grey levels of the fitted pixels (no normalisation, float64), orthogonal to the
-        constant texture and to its mean ``A0``; ``U`` spans the constant, ``A0`` and its modes.
+        Of the fitted pixels' channels (``n_channels``: the grey levels, and at the finest level their
+        normalised gradient; channel after channel; no normalisation, float64), orthogonal to each
+        channel's constant texture and to its mean ``A0``; ``U`` spans the constants, ``A0`` and its modes.
     S, sigma, U, R : ndarray
         What the Lucas-Kanade update reads of the models (besides the warp tables).
     """
@@ -248,6 +300,7 @@ class _Level:
                 setattr(self, name, getattr(geometry, name))
         else:
             self._build_geometry(shapes, detail=detail, s0_unit=s0_unit, triangles=triangles, ring=options.ring)
+        self.n_channels = 1 if images[0].ndim == 2 else int(images[0].shape[2])
         tex = self._training_textures(images, shapes)
         if weights is not None:  # weighted samples: each one's deviation from the weighted mean scaled
             shapes, tex = self._weighted(shapes, tex, np.asarray(weights, np.float64))
@@ -309,13 +362,31 @@ class _Level:
         self._grid = grid
 
     def _training_textures(self, images, shapes) -> np.ndarray:
-        """Grey levels ``(N, M_ext)`` float32 of the training images at the extended pixels (exact warps)."""
-        tex = np.empty((len(images), self.B_ext.shape[0]), np.float32)
+        """Textures ``(N, C * M_ext)`` float32 of the training images at the extended pixels (exact warps),
+        channel after channel."""
+        tex = np.empty((len(images), self.n_channels * self.B_ext.shape[0]), np.float32)
         for i, (img, s) in enumerate(zip(images, shapes)):
             pts = np.asarray(self.B_ext @ s, np.float32)
-            tex[i] = cv2.remap(img, pts[:, 0:1], pts[:, 1:2], cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_REPLICATE)[:, 0]
+            tex[i] = self._planar(cv2.remap(img, pts[:, 0:1], pts[:, 1:2], cv2.INTER_LINEAR,
+                                            borderMode=cv2.BORDER_REPLICATE))
         return tex
+
+    def _planar(self, sampled) -> np.ndarray:
+        """``(M, 1[, C])`` samples of ``cv2.remap`` as one texture ``(C * M,)``, channel after channel."""
+        return sampled.reshape(len(sampled), self.n_channels).T.ravel()
+
+    def _per_pixel(self, values) -> np.ndarray:
+        """The mean over the channels ``(M,)`` of per-channel values ``(C * M,)``."""
+        return values.reshape(self.n_channels, -1).mean(axis=0)
+
+    def _centred(self, tex) -> np.ndarray:
+        """``tex`` (C * M,) float64 less each channel's mean."""
+        planes = np.asarray(tex, np.float64).reshape(self.n_channels, -1)
+        return (planes - planes.mean(axis=1, keepdims=True)).ravel()
+
+    def _channel_constants(self) -> np.ndarray:
+        """``(C, C * M)``: each channel's constant texture (brightness, and the gradients' bias)."""
+        return np.kron(np.eye(self.n_channels), np.ones((1, self.n_pixels)))
 
     def _weighted(self, shapes, tex, weights):
         """Shapes (aligned onto the level's mean) and textures whose deviations from their weighted
@@ -336,35 +407,41 @@ class _Level:
         with _errors_renamed(shapes="landmarks"):
             self.shape_model = ShapeModel.from_estimate(shapes, mean=s0, orthogonal_to=_similarity_basis(s0).T,
                                                         n_components=n_shape)
-        fit_tex = np.ascontiguousarray(tex[:, self._ext[5]])
+        fit_tex = np.ascontiguousarray(tex[:, np.tile(self._ext[5], self.n_channels)])
         a0 = fit_tex.astype(np.float64).mean(axis=0)
+        constants = self._channel_constants()
         with _errors_renamed(textures="images"):
             self.texture_model = TextureModel.from_estimate(
                 fit_tex, normalise="none", svd="exact", n_components=n_appearance,
-                orthogonal_to=np.stack([np.ones(self.n_pixels), a0]), dtype=np.float64, memory_limit=np.inf)
+                orthogonal_to=np.concatenate([constants, a0[None]]), dtype=np.float64, memory_limit=np.inf)
         self.S = self.shape_model.components.T  # (2P, k) orthonormal, orthogonal to the similarity
         # frame pixels; s0 has unit norm, so a per-point RMS of f times its RMS radius is a norm of f
         self.sigma = np.sqrt(np.maximum(self.shape_model.eigenvalues, float(min_mode_std) ** 2)) * self.scale
         self.n_shape = self.shape_model.n_components
         tm = self.texture_model
         self.A0 = tm.mean
-        base = np.stack([np.ones(self.n_pixels), tm.mean], axis=1)
-        self.U = orthonormal_columns(np.concatenate([base, tm.components.T], axis=1))  # (M, 2 + n_a)
-        self._a0_std = float(self.A0.std())
+        base = np.concatenate([constants, tm.mean[None]]).T
+        self.U = orthonormal_columns(np.concatenate([base, tm.components.T], axis=1))  # (C * M, C + 1 + n_a)
+        self._U32 = self.U.astype(np.float32)  # the per-frame errors in the textures' precision, as the update (R32)
+        self._a0_std = float(self.A0[:self.n_pixels].std())  # of the grey levels
         self.n_appearance = tm.n_components
 
     def _template_gradient(self, a0_ext, gradient_sigma) -> np.ndarray:
-        """Gradient ``(M, 2)`` of the mean texture in the reference frame, at the fitted pixels."""
+        """Gradient ``(C * M, 2)`` of the mean texture in the reference frame, at the fitted pixels, channel
+        after channel."""
         H, W, ext_mask, ys, xs, is_fit = self._ext
-        img = np.zeros((H, W), np.float32)
-        img[ys, xs] = a0_ext
-        if gradient_sigma > 0:
-            wts = cv2.GaussianBlur(ext_mask.astype(np.float32), (0, 0), gradient_sigma)
-            img = cv2.GaussianBlur(img, (0, 0), gradient_sigma) / np.maximum(wts, 1e-6)
-            img[~ext_mask] = 0
-        gy, gx = np.gradient(img.astype(np.float64))
         fy, fx = ys[is_fit], xs[is_fit]
-        return np.stack([gx[fy, fx], gy[fy, fx]], axis=1)
+        out = []
+        for plane in np.asarray(a0_ext).reshape(self.n_channels, -1):
+            img = np.zeros((H, W), np.float32)
+            img[ys, xs] = plane
+            if gradient_sigma > 0:
+                wts = cv2.GaussianBlur(ext_mask.astype(np.float32), (0, 0), gradient_sigma)
+                img = cv2.GaussianBlur(img, (0, 0), gradient_sigma) / np.maximum(wts, 1e-6)
+                img[~ext_mask] = 0
+            gy, gx = np.gradient(img.astype(np.float64))
+            out.append(np.stack([gx[fy, fx], gy[fy, fx]], axis=1))
+        return np.concatenate(out)
 
     def _precompute_update(self, grad) -> None:
         """Steepest-descent images ``grad(A0) dW/d(q, p)`` projected out, Hessian and update matrix."""
@@ -374,7 +451,7 @@ class _Level:
         Jq[:, 0, 0], Jq[:, 0, 1], Jq[:, 0, 2] = u[:, 0], -u[:, 1], 1
         Jq[:, 1, 0], Jq[:, 1, 1], Jq[:, 1, 3] = u[:, 1], u[:, 0], 1
         J = np.concatenate([Jq, JS], axis=2)  # (M, 2, 4 + k)
-        SD = np.einsum("mc,mcn->mn", grad, J)
+        SD = np.einsum("cmd,mdn->cmn", grad.reshape(-1, M, 2), J).reshape(-1, J.shape[2])  # channel after channel
         SD = SD - self.U @ (self.U.T @ SD)
         self.SD = SD
         self.H = SD.T @ SD
@@ -433,42 +510,48 @@ class _Level:
         return self.s0 + (self.S @ p).reshape(-1, 2)
 
     def sample(self, img, A, t, p):
-        """Texture (M,) float32 of ``img`` under the pose (A, t) and shape parameters p."""
+        """Texture (C * M,) float32 of ``img`` (the level's channels) under the pose (A, t) and shape
+        parameters p."""
         q = self._u + self._G @ p.astype(np.float32)
         M = self.n_pixels
         px, py = q[:M], q[M:]
         a, b = float(A[0, 0]), float(A[1, 0])
         mx = a * px - b * py + float(t[0])
         my = b * px + a * py + float(t[1])
-        return cv2.remap(img, mx.reshape(M, 1), my.reshape(M, 1), cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE)[:, 0]
+        return self._planar(cv2.remap(img, mx.reshape(M, 1), my.reshape(M, 1), cv2.INTER_LINEAR,
+                                      borderMode=cv2.BORDER_REPLICATE))
 
-    def residual(self, tex):
-        """Fraction of the texture's variance (about its mean) outside the appearance subspace."""
-        t = tex.astype(np.float64)
+    def residual(self, tex, *, errors=None):
+        """Fraction of the grey levels' variance (about their mean) outside the appearance subspace: the
+        grey channel's part of :meth:`errors` (``errors``, when they are at hand), so that the failure
+        tests' floors mean the same whatever channels are fitted."""
+        M = self.n_pixels
+        t = np.asarray(tex[:M], np.float64)
         c = t - t.mean()
         cc = float(c @ c)
-        if cc < (0.25 * self._a0_std) ** 2 * len(t):
+        if cc < (0.25 * self._a0_std) ** 2 * M:
             return 1.0  # hardly any contrast (a blank or saturated region): not a face
-        proj = self.U.T @ t
-        r2 = float(t @ t) - float(proj @ proj)
-        return max(r2, 0.0) / cc
+        if errors is None and self.n_channels == 1:
+            proj = self.U.T @ t
+            return max(float(t @ t) - float(proj @ proj), 0.0) / cc
+        e = (self.errors(tex) if errors is None else errors)[:M]
+        return float(e @ e) / cc
 
     def errors(self, tex):
-        """The texture's error ``(M,)`` float64 orthogonal to the appearance subspace."""
-        e = tex.astype(np.float64)
-        return e - self.U @ (self.U.T @ e)
+        """The texture's error ``(C * M,)`` float64 orthogonal to the appearance subspace."""
+        t = np.asarray(tex, np.float32)
+        return (t - self._U32 @ (self._U32.T @ t)).astype(np.float64)
 
     @staticmethod
     def huber_weights(e, k=1.5):
-        """Huber weights ``(M,)`` of errors ``e`` at ``k`` robust standard deviations (MAD)."""
+        """Huber weights (one per error) of errors ``e`` at ``k`` robust standard deviations (MAD)."""
         a = np.abs(e)
         sd = 1.4826 * float(np.median(a)) + 1e-6
         return np.minimum(1.0, k * sd / np.maximum(a, 1e-12))
 
     @staticmethod
     def cauchy_weights(e, k=2.385, sd=None):
-        """Cauchy weights ``(M,)`` of errors ``e`` at ``k`` standard deviations ``sd`` (default: from the
+        """Cauchy weights (one per error) of errors ``e`` at ``k`` standard deviations ``sd`` (default: from the
         lower quartile of ``|e|``, right with up to 3/4 outliers): an outlier's weight falls as the square
         of its error (an occluder hardly counts)."""
         if sd is None:
@@ -498,14 +581,15 @@ class _Level:
         return self._nbr
 
     def occlusion_weights(self, e, *, sd=None, k=2.385):
-        """Cauchy weights ``(M,)`` of the errors' local RMS (5 x 5 neighbourhoods): an occluder is a
-        blob of large errors, so its pixels are rejected together where single noisy pixels are not.
-        ``sd``: the error of a clean fit (default: from the errors themselves)."""
-        local = np.sqrt(self._neighbourhood() @ (e * e))
-        return self.cauchy_weights(local, k=k, sd=sd)
+        """Cauchy weights ``(C * M,)`` of the errors' local RMS (5 x 5 neighbourhoods, every channel): an
+        occluder is a blob of large errors, so its pixels are rejected together where single noisy pixels
+        are not; a pixel's channels share its weight. ``sd``: the error of a clean fit (default: from the
+        errors themselves)."""
+        local = np.sqrt(self._neighbourhood() @ self._per_pixel(e * e))
+        return np.tile(self.cauchy_weights(local, k=k, sd=sd), self.n_channels)
 
     def robust_errors(self, tex, *, clean=None, weights=None, n_iter=2):
-        """Errors and weights ``(M,)``: the appearance fitted by reweighted least squares, so an
+        """Errors and weights ``(C * M,)``: the appearance fitted by reweighted least squares, so an
         occluder is neither projected onto the modes nor spread over the other pixels
         (:meth:`occlusion_weights`).
 
@@ -514,7 +598,7 @@ class _Level:
         (one reweighting then).
         """
         t = tex.astype(np.float64)
-        sd = None if clean is None else float(np.sqrt(max(clean, 1e-6)) * t.std())
+        sd = None if clean is None else float(np.sqrt(max(clean, 1e-6) * np.mean(self._centred(t) ** 2)))
         U = self.U
         if weights is None:
             w = self.occlusion_weights(t - U @ (U.T @ t), sd=sd)
@@ -528,25 +612,27 @@ class _Level:
 
     def inlier_residual(self, tex, e, w):
         """:meth:`residual` over the inlier pixels: errors ``e`` and weights ``w`` of :meth:`robust_errors`."""
-        t = tex.astype(np.float64)
+        M = self.n_pixels
+        t, e, w = np.asarray(tex[:M], np.float64), e[:M], w[:M]
         c = t - np.average(t, weights=w)
         cc = float(w @ (c * c))
         if cc < (0.25 * self._a0_std) ** 2 * float(w.sum()):
             return 1.0
         return float(w @ (e * e)) / cc
 
-    def point_confidence(self, tex, weights=None):
+    def point_confidence(self, tex, weights=None, *, errors=None):
         """Per mesh vertex ``(P,)`` in ``[0, 1]``: the mean pixel weight around it.
 
         ``weights``: a robust fit's (:meth:`robust_errors`); otherwise the Cauchy weights of the plain
-        errors' local energy at the scale of their RMS (cheap: no median).
+        errors' local energy at the scale of their RMS (cheap: no median; ``errors``: :meth:`errors` of
+        ``tex``, when they are at hand).
         """
         if not hasattr(self, "_Bt"):
             self._Bt = self.B.T.tocsr()
             self._Bt_sum = np.maximum(np.asarray(self._Bt.sum(axis=1)).ravel(), 1e-12)
         if weights is not None:
-            return (self._Bt @ weights) / self._Bt_sum
-        e2 = self.errors(tex) ** 2
+            return (self._Bt @ self._per_pixel(weights)) / self._Bt_sum
+        e2 = self._per_pixel((self.errors(tex) if errors is None else errors) ** 2)
         local = (self._Bt @ e2) / self._Bt_sum  # mean squared error around each vertex
         k2 = 2.385 ** 2 * float(e2.mean()) + 1e-12
         return np.minimum(1.0, (1.0 + float(e2.mean()) / k2) / (1.0 + local / k2))  # 1 at the mean error
@@ -671,7 +757,7 @@ class AAMFitter:
             s0_unit = generalized_procrustes(L).mean
             tris = triangulate(s0_unit) if triangles is None else np.asarray(triangles, np.int32)
         n_oct = max(o for o, _ in opts.levels) + 1
-        pyrs = [_pyramid(_to_grey_float(im, "images"), n_oct, opts.blur) for im in imgs]
+        pyrs = [_pyramid(_to_grey_float(im, "images"), n_oct, opts) for im in imgs]
         built = [
             _Level([p[o] for p in pyrs], L, octave=o, detail=d, s0_unit=s0_unit, triangles=tris, options=opts,
                    geometry=None if like is None else like.levels[i], weights=weights)
@@ -690,7 +776,8 @@ class AAMFitter:
         return max(lv.octave for lv in self.levels) + 1
 
     def prepare(self, image, *, around=None, margin=0.6):
-        """The image pyramid a fit samples (grey float32), reusable for several starts.
+        """The image pyramid a fit samples (float32: grey, and the fitted channels at the finest level), reusable
+        for several starts.
 
         Parameters
         ----------
@@ -720,7 +807,7 @@ class AAMFitter:
             if x1 - x0 >= 4 * step and y1 - y0 >= 4 * step:
                 img = img[y0:y1, x0:x1]
                 ox, oy = x0, y0
-        return _Pyramid(_pyramid(_to_grey_float(img), self.n_octaves, self.options.blur), (ox, oy))
+        return _Pyramid(_pyramid(_to_grey_float(img), self.n_octaves, self.options), (ox, oy))
 
     def inlier_residual(self, shape, *, pyramid, clean_residual=None) -> float:
         """The residual over the inlier pixels (as a ``robust="all"`` fit measures it) of ``shape`` as it
@@ -800,7 +887,8 @@ class AAMFitter:
             n_total += n
         lv = self.levels[last]
         f = 2.0 ** lv.octave
-        res = lv.residual(tex)  # of the last iteration's texture (the final update is below tol)
+        plain = None if robust_all else lv.errors(tex)
+        res = lv.residual(tex, errors=plain)  # of the last iteration's texture (the final update is below tol)
         inlier = float("nan")
         if robust_all:
             e, w = lv.robust_errors(tex, clean=clean_residual, weights=w)
@@ -810,5 +898,5 @@ class AAMFitter:
         sp = p / lv.sigma
         return FitResult(shape=s, params=sp, pose=pose, residual=res, n_iter=n_total, converged=bool(converged),
                          shape_distance=float(np.sqrt(sp @ sp)),
-                         point_confidence=lv.point_confidence(tex, w if robust_all else None),
+                         point_confidence=lv.point_confidence(tex, w if robust_all else None, errors=plain),
                          inlier_residual=inlier)

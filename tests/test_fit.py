@@ -114,11 +114,13 @@ def test_fitter_options_defaults_and_checks():
     assert o.levels == ((2, 1.0), (1, 1.0), (0, 0.6)) and o.max_iter == (8, 4, 3)
     assert (o.n_shape, o.n_appearance, o.ring, o.blur, o.tol, o.clamp, o.robust) == (10, 18, 2, 0.7, 0.05, 3.0, False)
     assert o.min_mode_std == 0.03
+    assert (o.features, o.feature_sigma, o.feature_weight) == ("grey+gradients", 2.0, 40.0)
     two = o.replace(levels=[(1, 1.0), (0, 0.5)], max_iter=5)
     assert two.levels == ((1, 1.0), (0, 0.5)) and two.max_iter == (5, 5)
     assert o.levels == ((2, 1.0), (1, 1.0), (0, 0.6))  # unchanged (frozen)
     assert set(o.as_dict()) == {"levels", "n_shape", "n_appearance", "ring", "blur", "gradient_sigma", "max_iter",
-                                "tol", "clamp", "min_mode_std", "robust"}
+                                "tol", "clamp", "min_mode_std", "robust", "features", "feature_sigma",
+                                "feature_weight"}
     with pytest.raises(ValueError, match="max_iter: expected 2 positive caps"):
         o.replace(levels=((1, 1.0), (0, 1.0)))
     with pytest.raises(ValueError, match="levels"):
@@ -129,16 +131,39 @@ def test_fitter_options_defaults_and_checks():
         o.replace(n_appearance=-1)
     with pytest.raises(ValueError, match="min_mode_std"):
         o.replace(min_mode_std=-0.01)
+    with pytest.raises(ValueError, match=r"features: expected one of 'grey\+gradients', 'grey', got 'hog'"):
+        o.replace(features="hog")
+    with pytest.raises(ValueError, match="feature_sigma, feature_weight"):
+        o.replace(feature_sigma=0.0)
     with pytest.raises(TypeError):
         o.replace(shape_modes=3)
 
 
-def test_levels_hold_shape_and_texture_models():
+def test_gradient_channels_of_a_planted_ramp():
+    """The channels of a ramp of slope a (grey levels a pixel) along x: the grey levels, then the normalised
+    gradient 40 a / sqrt(a^2 + 4^2) along x (its RMS floored at 4 grey levels a pixel) and 0 along y."""
+    from facedisk.model._fit import _channels
+
+    opts = FitterOptions()
+    for a in (2.0, 4.0, 12.0):
+        grey = np.tile(np.arange(64, dtype=np.float32) * np.float32(a), (48, 1))
+        ch = _channels(grey, opts)
+        assert ch.shape == (48, 64, 3) and ch.dtype == np.float32
+        inner = ch[14:-14, 14:-14]  # beyond the smoothing's and the box's reach from the border
+        assert_allclose(inner[..., 0], grey[14:-14, 14:-14])
+        assert_allclose(inner[..., 1], 40.0 * a / np.sqrt(a * a + 16.0), rtol=1e-5)
+        assert_allclose(inner[..., 2], 0.0, atol=1e-4)
+    assert _channels(grey, opts.replace(features="grey")) is grey
+
+
+@pytest.mark.parametrize("features, channels", [("grey+gradients", 3), ("grey", 1)])
+def test_levels_hold_shape_and_texture_models(features, channels):
     imgs, shapes, *_ = _planted(n=8)
-    opts = FitterOptions(levels=((1, 1.0), (0, 1.0)), n_shape=3, n_appearance=4, max_iter=(5, 5))
+    opts = FitterOptions(levels=((1, 1.0), (0, 1.0)), n_shape=3, n_appearance=4, max_iter=(5, 5), features=features)
     fit = AAMFitter.from_estimate(imgs, shapes, options=opts, ring=1)
     assert fit.options == opts.replace(ring=1)
     for lv in fit.levels:
+        channels_here = channels if lv is fit.levels[-1] else 1  # the coarser levels fit the grey levels
         sm, tm = lv.shape_model, lv.texture_model
         assert isinstance(sm, ShapeModel) and isinstance(tm, TextureModel)
         assert sm.n_components == lv.n_shape == 3 and tm.n_components == lv.n_appearance == 4
@@ -150,12 +175,16 @@ def test_levels_hold_shape_and_texture_models():
         sim = np.stack([lv.s0.ravel(), np.stack([-lv.s0[:, 1], lv.s0[:, 0]], 1).ravel(),
                         np.tile([1.0, 0.0], fit.n_points), np.tile([0.0, 1.0], fit.n_points)])
         assert np.abs(sm.components @ sim.T).max() < 1e-8
-        # appearance: float64 modes orthogonal to the constant and the mean texture, all projected out
-        assert tm.components.dtype == np.float64 and tm.mean.shape == (lv.n_pixels,)
-        assert np.abs(tm.components @ np.ones(lv.n_pixels)).max() < 1e-6 * np.sqrt(lv.n_pixels)
+        # appearance: float64 modes (channel after channel) orthogonal to each channel's constant and to the
+        # mean texture, all projected out
+        M = lv.n_pixels
+        assert lv.n_channels == channels_here
+        assert tm.components.dtype == np.float64 and tm.mean.shape == (channels_here * M,)
+        constants = np.kron(np.eye(channels_here), np.ones((M, 1)))  # (C * M, C)
+        assert np.abs(tm.components @ constants).max() < 1e-6 * np.sqrt(M)
         assert np.abs(tm.components @ tm.mean).max() < 1e-8 * np.linalg.norm(tm.mean)
-        assert lv.U.shape == (lv.n_pixels, 2 + 4)
-        span = np.concatenate([np.ones((lv.n_pixels, 1)), tm.mean[:, None], tm.components.T], axis=1)
+        assert lv.U.shape == (channels_here * M, channels_here + 1 + 4)
+        span = np.concatenate([constants, tm.mean[:, None], tm.components.T], axis=1)
         assert_allclose(lv.U @ (lv.U.T @ span), span, atol=1e-8 * np.abs(span).max())
     # another fitter like this one: the same reference frames, models of other frames
     other = AAMFitter.from_estimate(imgs[:5], shapes[:5], options=fit.options, like=fit)

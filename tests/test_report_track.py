@@ -193,3 +193,15 @@ def test_normaliser_per_scheme():
     assert_array_equal(e, [10.0, 10.0])
     with pytest.raises(ValueError, match="truth: expected the landmarks' shape"):
         nme(pts, pts[:1], "fgnet68")
+
+
+def test_thumbnail_titles_fit_their_thumbnail():
+    """A long review reason wraps to the thumbnail's width instead of running into its neighbours."""
+    from facedisk.annotate._report_track import _TITLE_WIDTH, _thumbnail_title
+
+    title = _thumbnail_title(2081, "TRACKED", 0.96, 0.46, "tracker: low-confidence run 2073-2110 (38 frames)")
+    lines = title.split("\n")
+    assert lines[0] == "2081: tracked 0.96, NME 0.46%"
+    assert len(lines) == 3 and all(len(line) <= _TITLE_WIDTH for line in lines)
+    assert " ".join(lines[1:]) == "review: low-confidence run 2073-2110 (38 frames)"
+    assert _thumbnail_title(5, "TRACKED", float("nan"), None, "").split("\n") == ["5: tracked", "lowest confidence"]

@@ -153,6 +153,27 @@ def _runs_over(e, threshold=8.0):
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
 
 
+def test_gradient_channels_fit_the_unseen_laugh_closer(shared_data):
+    """Fitted from their true shapes, the laugh of the tilt protocol (frames 30-92 of the video, which no
+    anchor resembles) lands closer to the truth with the gradient channels than with the grey levels
+    alone (measured: 2.85% against 3.62%), and ordinary frames no farther (0.435% against 0.452%)."""
+    from facedisk.annotate._track import _fitter_options
+    from facedisk.model import AAMFitter
+
+    frames, truth = half_res(shared_data, range(0, 1000, 2))
+    train = list(TILT_ANCHORS)
+    err = {}
+    for features in ("grey+gradients", "grey"):
+        fit = AAMFitter.from_estimate([frames[k] for k in train], truth[train],
+                                      options=_fitter_options({"features": features}, truth[train]))
+        for name, ks in (("laugh", range(15, 47)), ("ordinary", range(300, 500, 10))):
+            fits = [fit(None, truth[k], pyramid=fit.prepare(frames[k], around=truth[k]), start_level=1).shape
+                    for k in ks]
+            err[features, name] = pupil_nme(np.stack(fits), truth[list(ks)]).mean()
+    assert err["grey+gradients", "laugh"] < 0.9 * err["grey", "laugh"], err
+    assert err["grey+gradients", "ordinary"] < 1.05 * err["grey", "ordinary"], err
+
+
 def test_real_lost_runs_recovered_and_listed(shared_data):
     """Real video that loses runs: the tilted half of talking-face-dev, which no anchor shows, at twice
     the motion. Tracked on at a confidence near 0 (no failure flagged), its lost runs come back when
@@ -160,9 +181,10 @@ def test_real_lost_runs_recovered_and_listed(shared_data):
     frames, truth = half_res(shared_data, range(0, 1000, 2))
     anchors = {k: truth[k] for k in TILT_ANCHORS}
     tracker = Tracker.from_estimate([frames[k] for k in TILT_ANCHORS], truth[list(TILT_ANCHORS)])
-    # the tracker before low-confidence recovery, wide fits, coverage growth and floored mode deviations
+    # the tracker before low-confidence recovery, wide fits, coverage growth, floored mode deviations and
+    # gradient channels
     before = Tracker.from_estimate([frames[k] for k in TILT_ANCHORS], truth[list(TILT_ANCHORS)], recover_below=0.0,
-                                   wide_clamp=0.0, fitter_options={"min_mode_std": 0.0})
+                                   wide_clamp=0.0, fitter_options={"min_mode_std": 0.0, "features": "grey"})
     old = track_frames(frames, anchors, tracker=before, progress=False, grow_rounds=0)
     e_old = pupil_nme(old.landmarks, truth)
     runs = _runs_over(e_old)
@@ -175,7 +197,7 @@ def test_real_lost_runs_recovered_and_listed(shared_data):
     e = pupil_nme(res.landmarks, truth)
     lost = np.concatenate([np.arange(a, b) for a, b in runs])
     assert e.max() < 8.0 and e[lost].mean() < 0.75 * e_old[lost].mean()
-    assert e[_tracked(res)].mean() < 0.8 * e_old[_tracked(old)].mean()  # measured: 1.01% against 1.48%
+    assert e[_tracked(res)].mean() < 0.8 * e_old[_tracked(old)].mean()  # measured: 1.00% against 1.54%
     assert len(res.info["grown"]) >= 5 and res.info["regrown_units"] >= 1  # growth took part
     assert e[300:].mean() < e_old[300:].mean() + 0.05  # the untilted half no worse (measured: 0.47% against 0.51%)
     # one review round: the listed frames corrected (their truth) and the video tracked again
@@ -346,7 +368,7 @@ def test_growth_only_where_runs_are_lost(sample):
     same = track_frames(frames, dense, progress=False, grow_rounds=2)
     assert np.nanmin(plain.confidence) >= 0.5 and "grown" not in same.info
     assert_allclose(same.landmarks, plain.landmarks, atol=0) and same.n_fitted == plain.n_fitted
-    # every 60: two gaps hold low-confidence runs (73-98 and 229-232); only they are tracked again
+    # every 60: two gaps hold low-confidence runs (74-98 and 229-232); only they are tracked again
     plain = track_frames(frames, anchors, progress=False, grow_rounds=0)
     assert _lost_units(plain, units, below=0.5) == [("gap", 60, 120), ("gap", 180, 239)]
     grown = track_frames(frames, anchors, progress=False, grow_rounds=2)
@@ -356,8 +378,8 @@ def test_growth_only_where_runs_are_lost(sample):
     assert_allclose(grown.landmarks[kept], plain.landmarks[kept], atol=0)
     assert_allclose(grown.landmarks[list(anchors)], np.stack(list(anchors.values())))
     e0, e1 = _nme(plain.landmarks, truth), _nme(grown.landmarks, truth)
-    # measured: 2.08% -> 2.32% over the low run here, 3.05% at most (the grown frames' own error, ~2%, is
-    # what the model learns), 1.48% -> 1.01% on the real tilt protocol (test_real_lost_runs_recovered_and_listed)
+    # measured: 1.99% -> 2.26% over the low run here, 2.86% at most (the grown frames' own error, ~2%, is
+    # what the model learns), 1.54% -> 1.00% on the real tilt protocol (test_real_lost_runs_recovered_and_listed)
     assert e1[73:99].mean() < e0[73:99].mean() + 0.3 and e1.max() < 3.5
 
 
