@@ -156,7 +156,7 @@ def _runs_over(e, threshold=8.0):
 def test_gradient_channels_fit_the_unseen_laugh_closer(shared_data):
     """Fitted from their true shapes, the laugh of the tilt protocol (frames 30-92 of the video, which no
     anchor resembles) lands closer to the truth with the gradient channels than with the grey levels
-    alone (measured: 2.85% against 3.62%), and ordinary frames no farther (0.435% against 0.452%)."""
+    alone (measured: 2.85% against 3.61%), and ordinary frames no farther (0.477% against 0.490%)."""
     from facedisk.annotate._track import _fitter_options
     from facedisk.model import AAMFitter
 
