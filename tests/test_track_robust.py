@@ -197,9 +197,9 @@ def test_real_lost_runs_recovered_and_listed(shared_data):
     e = pupil_nme(res.landmarks, truth)
     lost = np.concatenate([np.arange(a, b) for a, b in runs])
     assert e.max() < 8.0 and e[lost].mean() < 0.75 * e_old[lost].mean()
-    assert e[_tracked(res)].mean() < 0.8 * e_old[_tracked(old)].mean()  # measured: 1.00% against 1.54%
+    assert e[_tracked(res)].mean() < 0.8 * e_old[_tracked(old)].mean()  # measured: 1.01% against 1.54%
     assert len(res.info["grown"]) >= 5 and res.info["regrown_units"] >= 1  # growth took part
-    assert e[300:].mean() < e_old[300:].mean() + 0.05  # the untilted half no worse (measured: 0.47% against 0.51%)
+    assert e[300:].mean() < e_old[300:].mean() + 0.05  # the untilted half no worse (measured: 0.46% against 0.51%)
     # one review round: the listed frames corrected (their truth) and the video tracked again
     fixed = track_frames(frames, {**anchors, **{int(k): truth[k] for k in listed}}, progress=False)
     e_fixed = pupil_nme(fixed.landmarks, truth)
@@ -379,7 +379,7 @@ def test_growth_only_where_runs_are_lost(sample):
     assert_allclose(grown.landmarks[list(anchors)], np.stack(list(anchors.values())))
     e0, e1 = _nme(plain.landmarks, truth), _nme(grown.landmarks, truth)
     # measured: 1.99% -> 2.26% over the low run here, 2.86% at most (the grown frames' own error, ~2%, is
-    # what the model learns), 1.54% -> 1.00% on the real tilt protocol (test_real_lost_runs_recovered_and_listed)
+    # what the model learns), 1.54% -> 1.01% on the real tilt protocol (test_real_lost_runs_recovered_and_listed)
     assert e1[73:99].mean() < e0[73:99].mean() + 0.3 and e1.max() < 3.5
 
 
