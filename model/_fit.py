@@ -236,7 +236,7 @@ def _channels(grey: np.ndarray, options: "FitterOptions") -> np.ndarray:
     smooth = cv2.GaussianBlur(grey, (width, width), sigma)
     gx = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3)
-    mag = cv2.magnitude(gx, gy)  # OpenCV's own loops, in place where it can: a third faster than numpy here
+    mag = cv2.magnitude(gx, gy)  # OpenCV's own loops, in place where it can: the function a fifth faster than numpy
     energy = cv2.boxFilter(cv2.multiply(mag, mag, dst=mag), -1, (width, width))
     energy += (8.0 * GRADIENT_FLOOR) ** 2  # Sobel: 8 x the slope
     k = float(options.feature_weight) / cv2.sqrt(energy, dst=energy)
@@ -431,13 +431,14 @@ class _Level:
         after channel."""
         H, W, ext_mask, ys, xs, is_fit = self._ext
         fy, fx = ys[is_fit], xs[is_fit]
+        if gradient_sigma > 0:  # the mask's own blur: the same for every channel
+            wts = np.maximum(cv2.GaussianBlur(ext_mask.astype(np.float32), (0, 0), gradient_sigma), 1e-6)
         out = []
         for plane in np.asarray(a0_ext).reshape(self.n_channels, -1):
             img = np.zeros((H, W), np.float32)
             img[ys, xs] = plane
             if gradient_sigma > 0:
-                wts = cv2.GaussianBlur(ext_mask.astype(np.float32), (0, 0), gradient_sigma)
-                img = cv2.GaussianBlur(img, (0, 0), gradient_sigma) / np.maximum(wts, 1e-6)
+                img = cv2.GaussianBlur(img, (0, 0), gradient_sigma) / wts
                 img[~ext_mask] = 0
             gy, gx = np.gradient(img.astype(np.float64))
             out.append(np.stack([gx[fy, fx], gy[fy, fx]], axis=1))
