@@ -116,7 +116,7 @@ def torch_synthesizer(face, size: int):
     f = O._face_arrays(face, size)
     fr = f.frame
     raster = O._triangle_raster(fr)
-    B = torch.tensor(O._interpolation_matrix(size, O.grid_nodes(size)), dtype=torch.float32)
+    B = torch.tensor(O._interpolation_matrix(size), dtype=torch.float32)
     t32 = partial_tensor(torch.float32)
     t64 = partial_tensor(torch.float64)
     pts, K, L, c0 = t64(f.tps_points), t64(f.tps_kernel), t64(f.tps_linear), t64(f.tps_constant)

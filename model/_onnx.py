@@ -46,8 +46,8 @@ __all__ = ["OPSET", "SAMPLINGS", "OnnxFace", "OnnxSynthesizer", "bundle_metadata
 #: The ai.onnx opset of the exported graphs (GridSample needs 16; 17 runs on onnxruntime >= 1.12,
 #: onnxruntime-web, Unity Sentis and Unreal NNE).
 OPSET = 17
-#: Image pixels between the points of the coarse grid on which the inverse warp is evaluated exactly,
-#: and the fewest points per side (small images: the step shrinks).
+#: Image pixels between the points of the coarse grid on which the inverse warp is evaluated exactly (at
+#: most; a whole number), and the fewest points per side (small images: the step shrinks).
 GRID_STEP = 8
 GRID_MIN_NODES = 33
 #: Cells per side of the table of each grid point's triangle over the disk (the triangle the point
@@ -197,14 +197,14 @@ def _signed_distance(frame, scale: float) -> np.ndarray:
     return (np.where(inside, dist, -dist) * scale + MASK_OUTSET).astype(np.float32)
 
 
-def _interpolation_matrix(n_out: int, n_in: int) -> np.ndarray:
-    """(n_out, n_in) linear interpolation from n_in nodes spanning the same interval as n_out pixels."""
-    pos = np.linspace(0, n_in - 1, n_out)
-    lo = np.minimum(np.floor(pos).astype(int), n_in - 2)
-    f = pos - lo
-    B = np.zeros((n_out, n_in))
-    B[np.arange(n_out), lo] = 1 - f
-    B[np.arange(n_out), lo + 1] = f
+def _interpolation_matrix(size: int) -> np.ndarray:
+    """(S, n) linear interpolation of ``size`` pixels from the coarse grid's n nodes along one axis."""
+    n, step = grid_nodes(size), grid_step(size)
+    pos = np.arange(size) / step
+    lo = np.floor(pos).astype(int)
+    B = np.zeros((size, n))
+    B[np.arange(size), lo] = 1 - (pos - lo)
+    B[np.arange(size), lo + 1] = pos - lo
     return B
 
 
@@ -311,14 +311,21 @@ def _inverse_2x2(g: _Graph, M: str) -> str:
     return g.op("Div", g.op("Concat", row0, row1, axis=2), det)
 
 
+def grid_step(size: int) -> int:
+    """Image pixels between the coarse grid's points for ``size`` x ``size`` images (GRID_STEP, fewer for small
+    images)."""
+    return max(1, min(GRID_STEP, int(size) // (GRID_MIN_NODES - 1)))
+
+
 def grid_nodes(size: int) -> int:
-    """Points per side of the coarse grid for ``size`` x ``size`` images (about GRID_STEP pixels apart)."""
-    return min(max(-(-(int(size) - 1) // GRID_STEP) + 1, GRID_MIN_NODES), int(size))
+    """Points per side of the coarse grid: ``grid_step(size)`` pixels apart from pixel 0, the last past pixel S - 1
+    (every pixel lies in a grid cell, the last cell maybe partly past the image)."""
+    return (int(size) - 1) // grid_step(size) + 2
 
 
 def _grid_nodes(size: int) -> np.ndarray:
     """(G, 3) homogeneous image points of the coarse grid, rows then columns."""
-    t = np.linspace(0, size - 1, grid_nodes(size))
+    t = np.arange(grid_nodes(size)) * float(grid_step(size))
     ys, xs = np.meshgrid(t, t, indexing="ij")
     return np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)], axis=1)
 
@@ -394,7 +401,7 @@ def _padded_size(f: _FaceArrays) -> tuple[int, int]:
 
 def _phase_weights() -> np.ndarray:
     """(F * F + 1, 4) bilinear weights of the taps (y, x), (y, x + 1), (y + 1, x), (y + 1, x + 1) at the
-    sub-texel offsets (k_y / F, k_x / F), row k_y * F + k_x; the last row is zero (the black samples)."""
+    sub-texel offsets (k_y / F, k_x / F), row k_y * F + k_x; the last row is zero (the black sample)."""
     k = np.arange(PHASES) / PHASES
     ky, kx = (a.ravel() for a in np.meshgrid(k, k, indexing="ij"))
     w = np.stack([(1 - ky) * (1 - kx), (1 - ky) * kx, ky * (1 - kx), ky * kx], axis=1)
@@ -402,14 +409,16 @@ def _phase_weights() -> np.ndarray:
 
 
 def _body_samples(b: _Graph, planes: str, f: _FaceArrays) -> str:
-    """One face's frame image upsampled PHASES times per axis, [(F * F + 1) * C * M] with M = (Hp - 1) * (Wp - 1):
-    F * F phase images (each the bilinear samples at one sub-texel offset, channel-planar), then M * C black
-    samples. One matrix product of the four shifted frame images: exact bilinear values, not a resampling."""
+    """One face's frame image upsampled PHASES times per axis, [C * M * (F * F + 1)] with M = (Hp - 1) * (Wp - 1),
+    laid out [C, Hp - 1, Wp - 1, F * F + 1]: for each channel and texel, the bilinear samples at its F * F
+    sub-texel offsets, then a black sample (a pixel's neighbours read the same few cache lines). One
+    matrix product of the four shifted frame images (``planes`` [C, Hp, Wp]): exact bilinear values, not
+    a resampling."""
     hp, wp = _padded_size(f)
     taps = [b.op("Slice", planes, b.ints(dy, dx), b.ints(hp - 1 + dy, wp - 1 + dx), b.ints(1, 2))
             for dy in (0, 1) for dx in (0, 1)]
     taps = b.op("Reshape", b.op("Concat", *taps, axis=0), b.ints(4, -1))  # [4, C * M]
-    return b.op("Reshape", b.op("MatMul", b.const(_phase_weights()), taps), b.ints(-1))
+    return b.op("Reshape", b.op("Gemm", taps, b.const(_phase_weights().T), transA=1), b.ints(-1))
 
 
 def _body_coarse(b: _Graph, p: str, bad: str, f: _FaceArrays, size: int, sampling: str) -> str:
@@ -433,10 +442,26 @@ def _body_coarse(b: _Graph, p: str, bad: str, f: _FaceArrays, size: int, samplin
 
 def _interpolated(b: _Graph, X: str, size: int) -> tuple[str, str]:
     """The coarse planes ``X`` [3, n, n] at every pixel: (frame point [2, S * S], signed distance [1, S * S]), by
-    two matrix products (the map is continuous and affine inside triangles)."""
-    B = _interpolation_matrix(size, grid_nodes(size))
-    rows = b.op("Split", b.op("MatMul", X, b.const(B.T)), b.ints(2, 1), axis=0, n_out=2)  # along x: [k, n, S]
-    return tuple(b.op("Reshape", b.op("MatMul", b.const(B), r), b.ints(k, size * size)) for r, k in zip(rows, (2, 1)))
+    two matrix products (the map is continuous and affine inside triangles): along x from the grid's
+    columns, then along y within each grid row's cell, from its two rows (a product of two terms a pixel,
+    not of one per grid row)."""
+    n, step = grid_nodes(size), grid_step(size)
+    rows = b.op("Split", b.op("MatMul", X, b.const(_interpolation_matrix(size).T)), b.ints(2, 1), axis=0,
+                n_out=2)  # [k, n, S]
+    t = np.arange(step) / step
+    weights = b.const(np.stack([1 - t, t], axis=1))  # [step, 2]
+    return tuple(_within_cells(b, r, k, weights, n, step, size) for r, k in zip(rows, (2, 1)))
+
+
+def _within_cells(b: _Graph, rows: str, k: int, weights: str, n: int, step: int, size: int) -> str:
+    """[k, S * S] from ``k`` planes' values at the grid rows ``rows`` [k, n, S]: each cell's ``step`` pixel rows
+    from its two grid rows (one batched product), the rows past the image cut."""
+    pair = [b.op("Unsqueeze", b.op("Slice", rows, b.ints(lo), b.ints(lo + n - 1), b.ints(1)), b.ints(2)) for lo in (0, 1)]
+    cells = b.op("Reshape", b.op("Concat", *pair, axis=2), b.ints(k * (n - 1), 2, size))
+    out = b.op("Reshape", b.op("MatMul", weights, cells), b.ints(k, (n - 1) * step, size))
+    if (n - 1) * step > size:
+        out = b.op("Slice", out, b.ints(0), b.ints(size), b.ints(1))
+    return b.op("Reshape", out, b.ints(k, size * size))
 
 
 def _as_image(b: _Graph, planes: str, size: int) -> str:
@@ -446,9 +471,16 @@ def _as_image(b: _Graph, planes: str, size: int) -> str:
 
 
 def _outside_reads(b: _Graph, flat: str, dist: str, black: float) -> str:
-    """Read indices ``flat`` [1, S * S] with the pixels outside the outline (``dist`` <= 0) sent to ``black``
-    (past every index inside; ``Max`` of a clipped ramp: a ``Where`` costs ten times more)."""
-    return b.op("Max", flat, b.op("Clip", b.op("Mul", dist, b.const(-1e9)), b.const(0.0), b.const(black)))
+    """Read indices ``flat`` [1, S * S] with the pixels outside the outline (``dist`` < 0) sent to ``black``
+    (past every index inside): ``Max`` with :func:`_outside_ramp` (a ``Where`` costs ten times more)."""
+    return b.op("Max", flat, _outside_ramp(b, dist, black))
+
+
+def _outside_ramp(b: _Graph, dist: str, black: float) -> str:
+    """``black`` where the signed distance ``dist`` is negative (outside the outline), 0 on it and inside: a
+    clipped ramp so steep (1e30 per pixel) that no pixel of a real outline falls on its slope (at 1e9 a pixel
+    within 0.0005 px outside read some sample between: a stray colour on the outline)."""
+    return b.op("Clip", b.op("Mul", dist, b.const(-1e30)), b.const(0.0), b.const(float(black)))
 
 
 def _body_warp_bilinear(b: _Graph, X: str, planes: str, f: _FaceArrays, size: int) -> str:
@@ -483,18 +515,34 @@ def _body_warp_nearest(b: _Graph, X: str, planes: str, f: _FaceArrays, size: int
     nearest its frame point (one ``GatherElements``: about a nanosecond a read, where ``GridSample``
     takes twenty). Pixels outside the outline read black samples.
     """
-    hp, wp = _padded_size(f)
-    C, M, F = f.channels, (hp - 1) * (wp - 1), PHASES
     samples = _body_samples(b, planes, f)
     u, dist = _interpolated(b, X, size)
-    u = b.op("Floor", u)  # sample (x, y) = F * texel + phase
-    texel = b.op("Floor", b.op("Mul", u, b.const(1.0 / F)))  # F a power of two: exact
-    phase = b.op("Sub", u, b.op("Mul", texel, b.const(float(F))))
-    flat = b.op("MatMul", b.const([[1.0, wp - 1.0, C * M, C * M * F]]), b.op("Concat", texel, phase, axis=0))
-    flat = _outside_reads(b, flat, dist, float(F * F * C * M))
-    chan = (np.arange(3) * M if C == 3 else np.zeros(3)).reshape(3, 1)  # grey: three reads of one plane
-    idx = b.op("Reshape", b.op("Cast", b.op("Add", flat, b.const(chan)), to=6), b.ints(-1))  # int32 [3 * SS]
-    return _as_image(b, b.op("GatherElements", samples, idx, axis=0), size)
+    scales = b.const(np.array([1.0, 1.0 / PHASES]).reshape(2, 1, 1))  # (sample, texel) (x, y)
+    weights, black, chan = _read_index(f)
+    m = b.op("Mul", b.op("Unsqueeze", u, b.ints(0)), scales)  # [2, 2, SS]
+    whole = b.op("Cast", b.op("Cast", m, to=6), to=1)  # m > 0: the cast floors (faster than Floor)
+    flat = b.op("MatMul", b.const(weights), b.op("Reshape", whole, b.ints(4, -1)))  # [1, SS]
+    flat = b.op("Cast", b.op("Max", flat, _outside_ramp(b, dist, black)), to=6)
+    idx = b.op("Add", flat, b.const(chan, np.int32))  # [3, SS]
+    return _as_image(b, b.op("GatherElements", samples, b.op("Reshape", idx, b.ints(-1)), axis=0), size)
+
+
+def _read_index(f: _FaceArrays) -> tuple[np.ndarray, int, np.ndarray]:
+    """A pixel's read index in :func:`_body_samples`' layout: ((1, 4) weights of its sample point (x, y) =
+    F * texel + phase and its texel (x, y), the index outside pixels read, (3, 1) offsets per channel).
+
+    The index (c * M + t_y * Wm + t_x) * K + p_x + F * p_y (K = F * F + 1 samples a texel) is
+    x + F y + (K - F) t_x + (K Wm - F^2) t_y + K M c. The black sample of channel 0's last texel lies past
+    every index of a channel-0 read (phases end at F^2 - 1), so ``Max`` sends an outside pixel there.
+    A grey face reads its one channel three times."""
+    F, (hp, wp) = PHASES, _padded_size(f)
+    K, M = F * F + 1, (hp - 1) * (wp - 1)
+    if K * M >= 2**24:
+        raise ValueError(f"the reference frame ({f.frame.width}x{f.frame.height}) is too large for the graph's "
+                         "float32 read index")
+    w = np.array([[1, F, K - F, K * (wp - 1) - F * F]])
+    chan = np.arange(3) * K * M if f.channels == 3 else np.zeros(3, int)
+    return w, (M - 1) * K + F * F, chan.reshape(3, 1)
 
 
 def _stage_faces(g: _Graph, A: str, start: str, bad: str, t: str, f: _FaceArrays, size: int, sampling: str) -> None:

@@ -78,6 +78,70 @@ def test_batch_of_256_equals_its_single_points(bundle, actor):
     np.testing.assert_array_equal(one["image"][0], out["image"][pick[0]])
 
 
+def _run_body(build, inputs: dict):
+    """Run the graph pieces ``build(g, *names)`` (a ``_Graph``, its input names) makes, fed ``inputs``; their
+    outputs are float32."""
+    import onnxruntime as ort
+    from onnx import TensorProto, helper, numpy_helper
+
+    from facedisk.model import _onnx as O
+
+    g = O._Graph()
+    outs = build(g, *inputs)
+    outs = [outs] if isinstance(outs, str) else list(outs)
+    graph = helper.make_graph(g.nodes, "t", [helper.make_tensor_value_info(k, numpy_helper.from_array(v).data_type,
+                                                                           v.shape) for k, v in inputs.items()],
+                              [helper.make_tensor_value_info(o, TensorProto.FLOAT, None) for o in outs], initializer=g.initializers)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", O.OPSET)])
+    model.ir_version = 8
+    return ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"]).run(None, inputs)
+
+
+@pytest.mark.parametrize("size", [256, 128, 100, 20])
+def test_coarse_grid_interpolates_an_affine_map_exactly(size):
+    """A map affine over the image, given at the grid's points, comes back at every pixel (the cells of
+    the last grid row and column may pass the image: 100 and 20 cut them)."""
+    from facedisk.model import _onnx as O
+
+    nodes = O._grid_nodes(size)[:, :2]
+    n = O.grid_nodes(size)
+    assert nodes.max() > size - 1 >= nodes.max() - 2 * O.grid_step(size)  # every pixel in a cell, no cell spare
+    planted = np.array([[0.3, -1.2, 40.0], [2.1, 0.7, -5.0], [-0.4, 0.25, 3.0]])  # three planes a x + b y + c
+    X = (np.c_[nodes, np.ones(len(nodes))] @ planted.T).T.reshape(3, n, n).astype(np.float32)
+    u, dist = _run_body(lambda g, x: O._interpolated(g, x, size), {"X": X})
+    ys, xs = np.mgrid[0:size, 0:size]
+    want = planted @ np.stack([xs.ravel(), ys.ravel(), np.ones(size * size)])
+    np.testing.assert_allclose(u, want[:2], atol=2e-3)
+    np.testing.assert_allclose(dist, want[2:], atol=2e-3)
+
+
+def test_read_index_addresses_the_samples_layout(bundle):
+    """The read index of a pixel's sample point and texel is its place in the samples' [C, Hm, Wm, K] layout;
+    the outside index reads a black sample past every channel-0 index inside."""
+    from facedisk.model import _onnx as O
+
+    f = O._face_arrays(bundle.face("actor"), SIZE)
+    (hp, wp), F, K = O._padded_size(f), O.PHASES, O.PHASES**2 + 1
+    w, black, chan = O._read_index(f)
+    rng = np.random.default_rng(3)
+    x, y = rng.integers(0, F * (wp - 1), 500), rng.integers(0, F * (hp - 1), 500)
+    whole = np.stack([x, y, x // F, y // F])
+    for c in range(3):
+        want = np.ravel_multi_index((np.full(500, c), y // F, x // F, x % F + F * (y % F)), (3, hp - 1, wp - 1, K))
+        np.testing.assert_array_equal((w @ whole)[0] + chan[c, 0], want)
+    assert black % K == F * F and black > (w @ np.array([F * (wp - 1) - 1, F * (hp - 1) - 1, wp - 2, hp - 2])).item()
+    assert black + chan[2, 0] < 3 * K * (hp - 1) * (wp - 1) and (black + chan[2, 0]) % K == F * F
+
+
+def test_outside_ramp_sends_a_hair_outside_to_black():
+    """Pixels a millionth of a pixel outside the outline read black, those inside or on it do not."""
+    from facedisk.model import _onnx as O
+
+    dist = np.array([[-50.0, -1e-3, -1e-6, 0.0, 1e-6, 2.0]], np.float32)
+    (ramp,) = _run_body(lambda g, d: O._outside_ramp(g, d, 1234.0), {"dist": dist})
+    np.testing.assert_array_equal(ramp, [[1234.0, 1234.0, 1234.0, 0.0, 0.0, 0.0]])
+
+
 def test_graph_without_image_for_mesh_hosts(bundle, actor):
     from facedisk.model import OnnxSynthesizer, onnx_graph
 
