@@ -162,7 +162,7 @@ def torch_synthesizer(face, size: int):
         d2 = ((x[:, None] - pts[None]) ** 2).sum(-1) * f.epsilon**2
         c = (0.5 * d2 * torch.log(d2.clamp(min=1e-300)) @ K + x @ L + c0).float()
         lm = (c @ shape_c + shape0).view(N, -1, 2)
-        ref = torch.floor((c @ tex_c + tex0).clamp(0, 255) + 0.5).view(N, C, hp, wp)
+        ref = torch.floor((c @ tex_c + tex0).clamp(0, 255) + 0.5).view(N, C, hp, O._stride(f))[..., :wp]  # no black columns
         coarse = frame_points(maps(lm), x.float()) * scale - 1  # [N, G, 2]
         grid = B @ coarse.view(N, n, n, 2).permute(0, 3, 1, 2) @ B.T  # [N, 2, S, S]
         grid = grid.permute(0, 2, 3, 1)

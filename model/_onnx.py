@@ -63,6 +63,9 @@ SAMPLINGS = ("nearest", "bilinear")
 SAMPLING = "nearest"
 #: Frame pixels of replicated border around the frame image (bilinear taps never leave it).
 PAD = 2
+#: Black (zero) columns stored at the right of each row of the padded frame image: their texels read
+#: black in both samplings (what the pixels outside the face read).
+BLACK_COLUMNS = 2
 #: A pixel is drawn when its frame point is at most this far (image pixels) outside the face: OpenCV's
 #: fillConvexPoly, which decides it in the numpy path, also fills the pixels its edges pass through (the
 #: value that matches its pixels best; it cannot match them all: see docs/onnx.md).
@@ -82,8 +85,8 @@ class _FaceArrays:
     epsilon: float
     shape0: np.ndarray  # (2P,) landmarks of c = 0, image pixels
     shape_c: np.ndarray  # (n_c, 2P)
-    tex0: np.ndarray  # (C * Hp * Wp,) float32, frame image (padded, channel-first, RGB order)
-    tex_c: np.ndarray  # (n_c, C * Hp * Wp) float32
+    tex0: np.ndarray  # (C * Hp * Ws,) float32, frame image (padded, channel-first, RGB order, Ws = Wp + BLACK_COLUMNS)
+    tex_c: np.ndarray  # (n_c, C * Hp * Ws) float32
     channels: int
     frame: object  # ReferenceFrame
     frame_scale: float  # image pixels per frame pixel
@@ -154,10 +157,20 @@ def _face_arrays(face, size: int) -> _FaceArrays:
     fill = _padded_fill(frame)
     order = [2, 1, 0] if C == 3 else [0]  # BGR (OpenCV's order) -> RGB
     cols = (fill[None, :] * C + np.asarray(order)[:, None]).ravel()  # channel-first
-    tex0 = np.asarray(model._tex0_phot, np.float32)[cols]
-    tex_c = np.ascontiguousarray(np.asarray(model._tex_c_phot, np.float32)[:, cols])
+    tex0 = _with_black_columns(np.asarray(model._tex0_phot, np.float32)[cols], frame, C)
+    tex_c = _with_black_columns(np.asarray(model._tex_c_phot, np.float32)[:, cols], frame, C)
     return _FaceArrays(face.name, points, kernel, linear, constant, eps, shape0, shape_c, tex0, tex_c, C, frame, s,
                        np.asarray(off, np.float64))
+
+
+def _with_black_columns(images: np.ndarray, frame, channels: int) -> np.ndarray:
+    """Padded frame images ``images`` (..., C * Hp * Wp) as (..., C * Hp * Ws): BLACK_COLUMNS zero columns
+    at the right of each row."""
+    hp, wp = frame.height + 2 * PAD, frame.width + 2 * PAD
+    rows = images.reshape(*images.shape[:-1], channels, hp, wp)
+    out = np.zeros((*rows.shape[:-1], wp + BLACK_COLUMNS), np.float32)
+    out[..., :wp] = rows
+    return out.reshape(*images.shape[:-1], -1)
 
 
 # --------------------------------------------------------------------------- the frame's rasters
@@ -265,13 +278,13 @@ def _stage_texture(g: _Graph, c: str, f: _FaceArrays) -> str:
 
 
 def _rounded(g: _Graph, t: str, f: _FaceArrays) -> str:
-    """Frame images ``t`` [..., C * Hp * Wp] as [..., C, Hp, Wp], rounded as the numpy path rounds its texture."""
+    """Frame images ``t`` [..., C * Hp * Ws] as [..., C, Hp, Ws], rounded as the numpy path rounds its texture."""
     t = g.op("Floor", g.op("Add", g.op("Clip", t, g.const(0.0), g.const(255.0)), g.const(0.5)))
-    return g.op("Reshape", t, g.ints(-1, f.channels, *_padded_size(f)))
+    return g.op("Reshape", t, g.ints(-1, f.channels, _padded_size(f)[0], _stride(f)))
 
 
 def _texture_output(g: _Graph, ref: str, f: _FaceArrays, *, output: str | None = "texture") -> str:
-    """[N, Hf, Wf, 3] uint8 RGB from rounded frame images ``ref`` [N, C, Hp, Wp]: without their padding."""
+    """[N, Hf, Wf, 3] uint8 RGB from rounded frame images ``ref`` [N, C, Hp, Ws]: without their padding."""
     h, w = f.frame.height, f.frame.width
     t = g.op("Slice", ref, g.ints(PAD, PAD), g.ints(PAD + h, PAD + w), g.ints(2, 3))
     t = g.op("Transpose", g.op("Cast", t, to=2), perm=[0, 2, 3, 1])
@@ -399,25 +412,30 @@ def _padded_size(f: _FaceArrays) -> tuple[int, int]:
     return f.frame.height + 2 * PAD, f.frame.width + 2 * PAD
 
 
+def _stride(f: _FaceArrays) -> int:
+    """Ws: the stored rows' length (the padded frame's and the black columns)."""
+    return _padded_size(f)[1] + BLACK_COLUMNS
+
+
 def _phase_weights() -> np.ndarray:
-    """(F * F + 1, 4) bilinear weights of the taps (y, x), (y, x + 1), (y + 1, x), (y + 1, x + 1) at the
-    sub-texel offsets (k_y / F, k_x / F), row k_y * F + k_x; the last row is zero (the black sample)."""
+    """(F * F, 4) bilinear weights of the taps (y, x), (y, x + 1), (y + 1, x), (y + 1, x + 1) at the
+    sub-texel offsets (k_y / F, k_x / F), row k_y * F + k_x."""
     k = np.arange(PHASES) / PHASES
     ky, kx = (a.ravel() for a in np.meshgrid(k, k, indexing="ij"))
-    w = np.stack([(1 - ky) * (1 - kx), (1 - ky) * kx, ky * (1 - kx), ky * kx], axis=1)
-    return np.concatenate([w, np.zeros((1, 4))])
+    return np.stack([(1 - ky) * (1 - kx), (1 - ky) * kx, ky * (1 - kx), ky * kx], axis=1)
 
 
 def _body_samples(b: _Graph, planes: str, f: _FaceArrays) -> str:
-    """One face's frame image upsampled PHASES times per axis, [C * M * (F * F + 1)] with M = (Hp - 1) * (Wp - 1),
-    laid out [C, Hp - 1, Wp - 1, F * F + 1]: for each channel and texel, the bilinear samples at its F * F
-    sub-texel offsets, then a black sample (a pixel's neighbours read the same few cache lines). One
-    matrix product of the four shifted frame images (``planes`` [C, Hp, Wp]): exact bilinear values, not
-    a resampling."""
-    hp, wp = _padded_size(f)
-    taps = [b.op("Slice", planes, b.ints(dy, dx), b.ints(hp - 1 + dy, wp - 1 + dx), b.ints(1, 2))
-            for dy in (0, 1) for dx in (0, 1)]
-    taps = b.op("Reshape", b.op("Concat", *taps, axis=0), b.ints(4, -1))  # [4, C * M]
+    """One face's frame image upsampled PHASES times per axis, [C * L * F * F] laid out [C, L, F * F]: for each
+    channel and texel t_y * Ws + t_x (L = (Hp - 1) * Ws - 1 of them, the black columns' included), the
+    bilinear samples at its F * F sub-texel offsets (a pixel's neighbours read the same few cache lines).
+    One matrix product of the four shifted frame images (``planes`` [C, Hp, Ws], each tap a contiguous
+    slice of a channel's rows): exact bilinear values, not a resampling."""
+    C, (hp, _), ws = f.channels, _padded_size(f), _stride(f)
+    L = (hp - 1) * ws - 1
+    rows = b.op("Reshape", planes, b.ints(C, hp * ws))
+    taps = [b.op("Slice", rows, b.ints(o), b.ints(o + L), b.ints(1)) for o in (0, 1, ws, ws + 1)]
+    taps = b.op("Reshape", b.op("Concat", *taps, axis=0), b.ints(4, C * L))
     return b.op("Reshape", b.op("Gemm", taps, b.const(_phase_weights().T), transA=1), b.ints(-1))
 
 
@@ -484,20 +502,20 @@ def _outside_ramp(b: _Graph, dist: str, black: float) -> str:
 
 
 def _body_warp_bilinear(b: _Graph, X: str, planes: str, f: _FaceArrays, size: int) -> str:
-    """One face [S, S, 3] uint8 from its coarse planes ``X`` [3, n, n] and frame image ``planes`` [C, Hp, Wp]:
+    """One face [S, S, 3] uint8 from its coarse planes ``X`` [3, n, n] and frame image ``planes`` [C, Hp, Ws]:
     the four texels around each pixel's frame point are read (``GatherElements``) and blended bilinearly,
-    as the numpy path does; pixels outside the outline read black texels (after each channel's plane)."""
-    hp, wp = _padded_size(f)
-    L, SS = hp * wp + wp + 2, size * size
-    tex = b.op("Reshape", b.op("Pad", b.op("Reshape", planes, b.ints(f.channels, hp * wp)), b.ints(0, 0, 0, wp + 2)),
-               b.ints(1, -1))
+    as the numpy path does; pixels outside the outline read black texels (of the black columns, past
+    every texel a pixel inside reads: x <= Wp - 2)."""
+    (hp, wp), ws = _padded_size(f), _stride(f)
+    L, SS = hp * ws, size * size
+    tex = b.op("Reshape", planes, b.ints(1, -1))
     q, dist = _interpolated(b, X, size)
     whole = b.op("Floor", q)
     frac = b.op("Sub", q, whole)
-    flat = _outside_reads(b, b.op("MatMul", b.const([[1.0, wp]]), whole), dist, float(hp * wp))
+    flat = _outside_reads(b, b.op("MatMul", b.const([[1.0, ws]]), whole), dist, float((hp - 2) * ws + wp))
     flat = b.op("Cast", b.op("Reshape", flat, b.ints(1, 1, SS)), to=6)  # int32
     chan = np.arange(3) * L if f.channels == 3 else np.zeros(3, int)  # grey: three reads of one plane
-    offs = (np.array([0, 1, wp, wp + 1])[None, :] + chan[:, None]).reshape(3, 4, 1)
+    offs = (np.array([0, 1, ws, ws + 1])[None, :] + chan[:, None]).reshape(3, 4, 1)
     taps = b.op("Add", flat, b.const(offs, np.int32))  # [3, 4, SS]
     vals = b.op("GatherElements", tex, b.op("Reshape", taps, b.ints(1, -1)), axis=1)
     w = b.op("Reshape", b.op("Concat", b.op("Sub", b.const(1.0), frac), frac, axis=0), b.ints(2, 2, SS))
@@ -531,18 +549,18 @@ def _read_index(f: _FaceArrays) -> tuple[np.ndarray, int, np.ndarray]:
     """A pixel's read index in :func:`_body_samples`' layout: ((1, 4) weights of its sample point (x, y) =
     F * texel + phase and its texel (x, y), the index outside pixels read, (3, 1) offsets per channel).
 
-    The index (c * M + t_y * Wm + t_x) * K + p_x + F * p_y (K = F * F + 1 samples a texel) is
-    x + F y + (K - F) t_x + (K Wm - F^2) t_y + K M c. The black sample of channel 0's last texel lies past
-    every index of a channel-0 read (phases end at F^2 - 1), so ``Max`` sends an outside pixel there.
-    A grey face reads its one channel three times."""
-    F, (hp, wp) = PHASES, _padded_size(f)
-    K, M = F * F + 1, (hp - 1) * (wp - 1)
-    if K * M >= 2**24:
+    The index (c * L + t_y * Ws + t_x) * K + p_x + F * p_y (K = F * F samples a texel) is
+    x + F y + (K - F) t_x + (K Ws - F^2) t_y + K L c. Texel (Hp - 2, Wp), in the black columns, reads
+    black at every phase and lies past every texel a channel-0 read inside the face reaches (t_x <= Wp - 2),
+    so ``Max`` sends an outside pixel there. A grey face reads its one channel three times."""
+    F, (hp, wp), ws = PHASES, _padded_size(f), _stride(f)
+    K, L = F * F, (hp - 1) * ws - 1
+    if K * L * f.channels >= 2**24:
         raise ValueError(f"the reference frame ({f.frame.width}x{f.frame.height}) is too large for the graph's "
                          "float32 read index")
-    w = np.array([[1, F, K - F, K * (wp - 1) - F * F]])
-    chan = np.arange(3) * K * M if f.channels == 3 else np.zeros(3, int)
-    return w, (M - 1) * K + F * F, chan.reshape(3, 1)
+    w = np.array([[1, F, K - F, K * ws - F * F]])
+    chan = np.arange(3) * K * L if f.channels == 3 else np.zeros(3, int)
+    return w, ((hp - 2) * ws + wp) * K, chan.reshape(3, 1)
 
 
 def _stage_faces(g: _Graph, A: str, start: str, bad: str, t: str, f: _FaceArrays, size: int, sampling: str) -> None:

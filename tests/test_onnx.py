@@ -116,21 +116,26 @@ def test_coarse_grid_interpolates_an_affine_map_exactly(size):
 
 
 def test_read_index_addresses_the_samples_layout(bundle):
-    """The read index of a pixel's sample point and texel is its place in the samples' [C, Hm, Wm, K] layout;
-    the outside index reads a black sample past every channel-0 index inside."""
+    """The read index of a pixel's sample point and texel is its place in the samples' [C, L, K] layout
+    (texel t_y * Ws + t_x); the outside index reads the black columns' texel, past every channel-0 index
+    inside, and its phases hold zeros."""
     from facedisk.model import _onnx as O
 
     f = O._face_arrays(bundle.face("actor"), SIZE)
-    (hp, wp), F, K = O._padded_size(f), O.PHASES, O.PHASES**2 + 1
+    (hp, wp), ws, F, K = O._padded_size(f), O._stride(f), O.PHASES, O.PHASES**2
+    L = (hp - 1) * ws - 1
     w, black, chan = O._read_index(f)
     rng = np.random.default_rng(3)
     x, y = rng.integers(0, F * (wp - 1), 500), rng.integers(0, F * (hp - 1), 500)
     whole = np.stack([x, y, x // F, y // F])
     for c in range(3):
-        want = np.ravel_multi_index((np.full(500, c), y // F, x // F, x % F + F * (y % F)), (3, hp - 1, wp - 1, K))
+        want = np.ravel_multi_index((np.full(500, c), (y // F) * ws + x // F, x % F + F * (y % F)), (3, L, K))
         np.testing.assert_array_equal((w @ whole)[0] + chan[c, 0], want)
-    assert black % K == F * F and black > (w @ np.array([F * (wp - 1) - 1, F * (hp - 1) - 1, wp - 2, hp - 2])).item()
-    assert black + chan[2, 0] < 3 * K * (hp - 1) * (wp - 1) and (black + chan[2, 0]) % K == F * F
+    assert black > (w @ np.array([F * (wp - 1) - 1, F * (hp - 1) - 1, wp - 2, hp - 2])).item()
+    planes = np.concatenate([f.tex0[None], f.tex_c]).reshape(-1, f.channels, hp, ws)  # the mean and every mode
+    for c in range(3):
+        ty, tx = divmod((black + chan[c, 0]) // K - c * L, ws)
+        assert tx >= wp and not planes[:, min(c, f.channels - 1), ty:ty + 2, tx:tx + 2].any()
 
 
 def test_outside_ramp_sends_a_hair_outside_to_black():
