@@ -15,10 +15,10 @@
    names the triangle it is in for this face, whose map is applied; the map is interpolated to every
    pixel by two matrix products (it is continuous and affine inside triangles); with ``sampling=
    "nearest"`` (the default) the frame image is upsampled 4 x 4 per texel by one matrix product (exact
-   bilinear samples) and each pixel reads the sample nearest its frame point (one ``GatherElements`` a
-   channel), with ``"bilinear"`` it reads the four texels around it and blends them as the numpy path
-   does (three times the reads); pixels outside the face (a signed distance to its outline, read at
-   the grid points and interpolated alike) read black;
+   bilinear samples) and each pixel reads the sample nearest its frame point (one ``GatherElements``,
+   a read a channel), with ``"bilinear"`` it reads the four texels around it and blends them as the numpy
+   path does (four times the reads); pixels outside the face (a signed distance to its outline, read at
+   the grid points and interpolated alike) read black (two black columns stored beside the frame image);
 4. ``image`` ``[N, S, S, 3]`` uint8 RGB (left out with ``image=False``: the light graph for hosts that
    draw the mesh, :func:`write_mesh`, themselves).
 
@@ -555,7 +555,7 @@ def _read_index(f: _FaceArrays) -> tuple[np.ndarray, int, np.ndarray]:
     so ``Max`` sends an outside pixel there. A grey face reads its one channel three times."""
     F, (hp, wp), ws = PHASES, _padded_size(f), _stride(f)
     K, L = F * F, (hp - 1) * ws - 1
-    if K * L * f.channels >= 2**24:
+    if K * L >= 2**24:  # the channels' offsets are added in int32
         raise ValueError(f"the reference frame ({f.frame.width}x{f.frame.height}) is too large for the graph's "
                          "float32 read index")
     w = np.array([[1, F, K - F, K * ws - F * F]])
