@@ -195,6 +195,17 @@ def _parity(face, xy) -> list[str]:
     return lines
 
 
+def _goal_rate(face, xy, *, repeats: int = 7) -> str:
+    """The issue's check on ``face``: the default graph on one thread, a batch of ``xy`` (256 points), faces per
+    CPU second over ``repeats`` runs after a warm-up, best and median (the median is the steadier claim)."""
+    s = OnnxSynthesizer(onnx_graph(face, size=SIZE), threads=1)
+    s(xy)
+    per = sorted(len(xy) / max(_timed(lambda: s(xy))[1], 1e-9) for _ in range(repeats))
+    return (f"- onnxruntime, 1 thread, batch of {len(xy)}: {per[-1]:.0f} faces per CPU second at best, median "
+            f"{per[len(per) // 2]:.0f} ({repeats} runs; goal >= 1000: {'met' if per[len(per) // 2] >= 1000 else 'MISSED'} "
+            f"by the median)")
+
+
 def _numpy_rates(face, one, batch):
     """(one at a time, batch) rates of the numpy path (``Face.synthesize``) at SIZE x SIZE."""
     size = (SIZE, SIZE)
@@ -231,7 +242,8 @@ def main():
     one = xy[:1]
     cores = os.cpu_count()
     lines = ["# ONNX synthesizer benchmark (`bench/bench_onnx.py`)", "",
-             f"Command: `.venv/bin/python bench/bench_onnx.py --bundle {args.bundle}`; {cores} CPU cores "
+             f"Command: `.venv/bin/python bench/bench_onnx.py --bundle {args.bundle}"
+             f"{''.join(f' --parity {p}' for p in args.parity)}`; {cores} CPU cores "
              f"(shared with other work: best of 3 runs), onnxruntime {onnxruntime.__version__}, "
              f"torch {torch.__version__}.",
              f"Bundle: {b.model}; faces {SIZE}x{SIZE}.", ""]
@@ -293,6 +305,7 @@ def main():
         out(f"parity on 32 points, {path.name if path == args.bundle else path} ({load_bundle(path).model}):")
         for line in _parity(load_bundle(path).face("actor"), xy[:32]):
             out(line)
+        out(_goal_rate(load_bundle(path).face("actor"), xy))
     (ROOT / "bench" / "results").mkdir(exist_ok=True)
     (ROOT / "bench" / "results" / "onnx.md").write_text("\n".join(lines) + "\n")
 
