@@ -259,8 +259,9 @@ def _stage_input(g: _Graph, xy: str):
     return g.op("Div", x0, g.op("Max", r, g.const(1.0))), bad
 
 
-def _stage_tps(g: _Graph, xy: str, f: _FaceArrays) -> str:
-    """c [N, n_c] float32: the thin-plate spline in float64."""
+def _stage_tps(g: _Graph, xy: str, f: _FaceArrays) -> tuple[str, str]:
+    """(c [N, n_c] float32, the spline's terms [N, K + 2] float64: its kernels at the K points, x and y): the
+    thin-plate spline in float64."""
     x = g.op("Cast", xy, to=11)
     diff = g.op("Sub", g.op("Unsqueeze", x, g.ints(1)), g.const(f.tps_points[None], np.float64))
     r2 = g.op("Mul", g.op("ReduceSum", g.op("Mul", diff, diff), g.ints(2), keepdims=0),
@@ -269,12 +270,27 @@ def _stage_tps(g: _Graph, xy: str, f: _FaceArrays) -> str:
     phi = g.op("Mul", g.op("Mul", r2, g.const(0.5, np.float64)), log)
     c = g.op("Add", g.op("MatMul", phi, g.const(f.tps_kernel, np.float64)),
              g.op("MatMul", x, g.const(f.tps_linear, np.float64)))
-    return g.op("Cast", g.op("Add", c, g.const(f.tps_constant, np.float64)), to=1)
+    return g.op("Cast", g.op("Add", c, g.const(f.tps_constant, np.float64)), to=1), g.op("Concat", phi, x, axis=1)
 
 
-def _stage_texture(g: _Graph, c: str, f: _FaceArrays) -> str:
-    """The frame images [N, C * Hp * Wp] in grey levels, not yet rounded."""
-    return g.op("Add", g.op("MatMul", c, g.const(f.tex_c)), g.const(f.tex0))
+def _stage_texture(g: _Graph, c: str, terms: str, f: _FaceArrays) -> str:
+    """The frame images [N, C * Hp * Ws] in grey levels, not yet rounded: ``c`` [N, n_c] times the texture modes,
+    or, when the spline has fewer terms than c has parameters, its ``terms`` [N, K + 2] times the modes folded
+    into the spline's weights (the same product in fewer multiplications: 0.007 grey levels apart at most on
+    the real-video bundle, 186 parameters from 137 terms)."""
+    weights, bias = _texture_weights(f)
+    x = c if weights is None else g.op("Cast", terms, to=1)
+    return g.op("Add", g.op("MatMul", x, g.const(f.tex_c if weights is None else weights)), g.const(bias))
+
+
+def _texture_weights(f: _FaceArrays) -> tuple[np.ndarray | None, np.ndarray]:
+    """(weights [K + 2, C * Hp * Ws] float32 of the spline's terms, or None where c's own product is smaller;
+    the constant texture [C * Hp * Ws]), computed in float64."""
+    if len(f.tps_points) + 2 >= f.tex_c.shape[0]:
+        return None, f.tex0
+    modes = f.tex_c.astype(np.float64)
+    weights = np.concatenate([f.tps_kernel, f.tps_linear]) @ modes
+    return weights.astype(np.float32), (f.tps_constant @ modes + f.tex0).astype(np.float32)
 
 
 def _rounded(g: _Graph, t: str, f: _FaceArrays) -> str:
@@ -624,13 +640,13 @@ def onnx_graph(face, *, size: int = 256, image: bool = True, sampling: str = SAM
     f = _face_arrays(face, size)
     g = _Graph()
     xy, bad = _stage_input(g, "disk_xy")
-    c = _stage_tps(g, xy, f)
+    c, terms = _stage_tps(g, xy, f)
     nan = g.const(np.nan)
     g.op("Where", bad, nan, c, outputs=["c"])
     lm = g.op("Add", g.op("MatMul", c, g.const(f.shape_c)), g.const(f.shape0))
     lm = g.op("Reshape", lm, g.ints(-1, f.frame.n_points, 2))  # explicit P: an empty batch reshapes too
     g.op("Where", g.op("Unsqueeze", bad, g.ints(2)), nan, lm, outputs=["landmarks"])
-    t = _stage_texture(g, c, f)
+    t = _stage_texture(g, c, terms, f)
     if image:
         _stage_faces(g, _stage_affines(g, lm, f), _stage_start(g, xy, face, f, size), bad, t, f, size, sampling)
     else:

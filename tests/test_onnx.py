@@ -138,6 +138,29 @@ def test_read_index_addresses_the_samples_layout(bundle):
         assert tx >= wp and not planes[:, min(c, f.channels - 1), ty:ty + 2, tx:tx + 2].any()
 
 
+def test_texture_folded_into_the_spline_when_it_has_fewer_terms(bundle):
+    """With more appearance parameters than spline terms, the texture is the spline's terms times the modes
+    folded into its weights: the same frame images as c times the modes (planted: 40 modes more than terms)."""
+    from dataclasses import replace
+
+    from facedisk.model import _onnx as O
+
+    f = O._face_arrays(bundle.face("actor"), SIZE)
+    K = len(f.tps_points)
+    rng = np.random.default_rng(5)
+    kernel, linear = rng.normal(0, 50, (K, K + 42)), rng.normal(0, 5, (2, K + 42))
+    f = replace(f, tps_kernel=kernel, tps_linear=linear, tps_constant=rng.normal(0, 1, K + 42),
+                tex_c=rng.normal(0, 3, (K + 42, f.tex0.size)).astype(np.float32))
+    weights, bias = O._texture_weights(f)
+    x = rng.uniform(-0.7, 0.7, (8, 2))
+    r2 = ((x[:, None] - f.tps_points[None]) ** 2).sum(-1) * f.epsilon**2
+    phi = 0.5 * r2 * np.log(np.maximum(r2, 1e-300))
+    c = phi @ kernel + x @ linear + f.tps_constant
+    assert weights.shape == (K + 2, f.tex0.size)
+    np.testing.assert_allclose(np.c_[phi, x] @ weights + bias, c @ f.tex_c + f.tex0, rtol=0, atol=0.05)
+    assert O._texture_weights(replace(f, tex_c=f.tex_c[:K]))[0] is None  # fewer parameters: c's own product
+
+
 def test_outside_ramp_sends_a_hair_outside_to_black():
     """Pixels a millionth of a pixel outside the outline read black, those inside or on it do not."""
     from facedisk.model import _onnx as O
