@@ -99,13 +99,13 @@ def _run_body(build, inputs: dict):
 
 @pytest.mark.parametrize("size", [256, 128, 100, 20])
 def test_coarse_grid_interpolates_an_affine_map_exactly(size):
-    """A map affine over the image, given at the grid's points, comes back at every pixel (the cells of
-    the last grid row and column may pass the image: 100 and 20 cut them)."""
+    """A map affine over the image, given at the grid's points, comes back at every pixel (at 100 the last
+    grid row and column lie past the image and the cells are cut; at 20 the grid's step is one pixel)."""
     from facedisk.model import _onnx as O
 
     nodes = O._grid_nodes(size)[:, :2]
     n = O.grid_nodes(size)
-    assert nodes.max() > size - 1 >= nodes.max() - 2 * O.grid_step(size)  # every pixel in a cell, no cell spare
+    assert nodes.max() > size - 1 >= nodes.max() - O.grid_step(size)  # every pixel in a cell, no cell spare
     planted = np.array([[0.3, -1.2, 40.0], [2.1, 0.7, -5.0], [-0.4, 0.25, 3.0]])  # three planes a x + b y + c
     X = (np.c_[nodes, np.ones(len(nodes))] @ planted.T).T.reshape(3, n, n).astype(np.float32)
     u, dist = _run_body(lambda g, x: O._interpolated(g, x, size), {"X": X})
@@ -158,6 +158,9 @@ def test_texture_folded_into_the_spline_when_it_has_fewer_terms(bundle):
     c = phi @ kernel + x @ linear + f.tps_constant
     assert weights.shape == (K + 2, f.tex0.size)
     np.testing.assert_allclose(np.c_[phi, x] @ weights + bias, c @ f.tex_c + f.tex0, rtol=0, atol=0.05)
+    (graph,) = _run_body(lambda g, cc, tt: O._stage_texture(g, cc, tt, f),
+                         {"c": np.zeros_like(c, np.float32), "terms": np.c_[phi, x]})  # c unused: the fold is
+    np.testing.assert_allclose(graph, c @ f.tex_c + f.tex0, rtol=0, atol=0.05)
     assert O._texture_weights(replace(f, tex_c=f.tex_c[:K]))[0] is None  # fewer parameters: c's own product
 
 
