@@ -259,9 +259,9 @@ def _stage_input(g: _Graph, xy: str):
     return g.op("Div", x0, g.op("Max", r, g.const(1.0))), bad
 
 
-def _stage_tps(g: _Graph, xy: str, f: _FaceArrays) -> tuple[str, str]:
-    """(c [N, n_c] float32, the spline's terms [N, K + 2] float64: its kernels at the K points, x and y): the
-    thin-plate spline in float64."""
+def _stage_tps(g: _Graph, xy: str, f: _FaceArrays) -> tuple[str, tuple[str, str]]:
+    """(c [N, n_c] float32, the spline's terms in float64: its kernels at the K points [N, K] and the points
+    [N, 2]): the thin-plate spline in float64."""
     x = g.op("Cast", xy, to=11)
     diff = g.op("Sub", g.op("Unsqueeze", x, g.ints(1)), g.const(f.tps_points[None], np.float64))
     r2 = g.op("Mul", g.op("ReduceSum", g.op("Mul", diff, diff), g.ints(2), keepdims=0),
@@ -270,16 +270,16 @@ def _stage_tps(g: _Graph, xy: str, f: _FaceArrays) -> tuple[str, str]:
     phi = g.op("Mul", g.op("Mul", r2, g.const(0.5, np.float64)), log)
     c = g.op("Add", g.op("MatMul", phi, g.const(f.tps_kernel, np.float64)),
              g.op("MatMul", x, g.const(f.tps_linear, np.float64)))
-    return g.op("Cast", g.op("Add", c, g.const(f.tps_constant, np.float64)), to=1), g.op("Concat", phi, x, axis=1)
+    return g.op("Cast", g.op("Add", c, g.const(f.tps_constant, np.float64)), to=1), (phi, x)
 
 
-def _stage_texture(g: _Graph, c: str, terms: str, f: _FaceArrays) -> str:
+def _stage_texture(g: _Graph, c: str, terms: tuple[str, str], f: _FaceArrays) -> str:
     """The frame images [N, C * Hp * Ws] in grey levels, not yet rounded: ``c`` [N, n_c] times the texture modes,
-    or, when the spline has fewer terms than c has parameters, its ``terms`` [N, K + 2] times the modes folded
+    or, when the spline has fewer terms than c has parameters, its ``terms`` ([N, K], [N, 2]) times the modes folded
     into the spline's weights (the same product in fewer multiplications: 0.007 grey levels apart at most on
     the real-video bundle, 186 parameters from 137 terms)."""
     weights, bias = _texture_weights(f)
-    x = c if weights is None else g.op("Cast", terms, to=1)
+    x = c if weights is None else g.op("Cast", g.op("Concat", *terms, axis=1), to=1)
     return g.op("Add", g.op("MatMul", x, g.const(f.tex_c if weights is None else weights)), g.const(bias))
 
 
@@ -490,7 +490,8 @@ def _interpolated(b: _Graph, X: str, size: int) -> tuple[str, str]:
 def _within_cells(b: _Graph, rows: str, k: int, weights: str, n: int, step: int, size: int) -> str:
     """[k, S * S] from ``k`` planes' values at the grid rows ``rows`` [k, n, S]: each cell's ``step`` pixel rows
     from its two grid rows (one batched product), the rows past the image cut."""
-    pair = [b.op("Unsqueeze", b.op("Slice", rows, b.ints(lo), b.ints(lo + n - 1), b.ints(1)), b.ints(2)) for lo in (0, 1)]
+    pair = [b.op("Unsqueeze", b.op("Slice", rows, b.ints(lo), b.ints(lo + n - 1), b.ints(1)), b.ints(2))
+            for lo in (0, 1)]
     cells = b.op("Reshape", b.op("Concat", *pair, axis=2), b.ints(k * (n - 1), 2, size))
     out = b.op("Reshape", b.op("MatMul", weights, cells), b.ints(k, (n - 1) * step, size))
     if (n - 1) * step > size:

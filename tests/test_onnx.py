@@ -91,7 +91,8 @@ def _run_body(build, inputs: dict):
     outs = [outs] if isinstance(outs, str) else list(outs)
     graph = helper.make_graph(g.nodes, "t", [helper.make_tensor_value_info(k, numpy_helper.from_array(v).data_type,
                                                                            v.shape) for k, v in inputs.items()],
-                              [helper.make_tensor_value_info(o, TensorProto.FLOAT, None) for o in outs], initializer=g.initializers)
+                              [helper.make_tensor_value_info(o, TensorProto.FLOAT, None) for o in outs],
+                              initializer=g.initializers)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", O.OPSET)])
     model.ir_version = 8
     return ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"]).run(None, inputs)
@@ -158,8 +159,8 @@ def test_texture_folded_into_the_spline_when_it_has_fewer_terms(bundle):
     c = phi @ kernel + x @ linear + f.tps_constant
     assert weights.shape == (K + 2, f.tex0.size)
     np.testing.assert_allclose(np.c_[phi, x] @ weights + bias, c @ f.tex_c + f.tex0, rtol=0, atol=0.05)
-    (graph,) = _run_body(lambda g, cc, tt: O._stage_texture(g, cc, tt, f),
-                         {"c": np.zeros_like(c, np.float32), "terms": np.c_[phi, x]})  # c unused: the fold is
+    (graph,) = _run_body(lambda g, cc, kk, xx: O._stage_texture(g, cc, (kk, xx), f),
+                         {"c": np.zeros_like(c, np.float32), "phi": phi, "x": x})  # c unused: the fold is
     np.testing.assert_allclose(graph, c @ f.tex_c + f.tex0, rtol=0, atol=0.05)
     assert O._texture_weights(replace(f, tex_c=f.tex_c[:K]))[0] is None  # fewer parameters: c's own product
 
