@@ -543,41 +543,44 @@ def _body_warp_bilinear(b: _Graph, X: str, planes: str, f: _FaceArrays, size: in
 
 
 def _body_warp_nearest(b: _Graph, X: str, planes: str, f: _FaceArrays, size: int) -> str:
-    """One face [S, S, 3] uint8 from its coarse planes ``X`` [3, n, n] and frame image ``planes`` [C, Hp, Wp].
+    """One face [S, S, 3] uint8 from its coarse planes ``X`` [3, n, n] and frame image ``planes`` [C, Hp, Ws].
 
     The coarse planes are interpolated to every pixel (two matrix products: the map is continuous and
     affine inside triangles); each pixel reads, for each channel, the upsampled frame image's sample
     nearest its frame point (one ``GatherElements``: about a nanosecond a read, where ``GridSample``
-    takes twenty). Pixels outside the outline read black samples.
+    takes twenty), at an index looked up from its floored sample point (:func:`_read_index`). Pixels
+    outside the outline read black samples.
     """
     samples = _body_samples(b, planes, f)
     u, dist = _interpolated(b, X, size)
-    scales = b.const(np.array([1.0, 1.0 / PHASES]).reshape(2, 1, 1))  # (sample, texel) (x, y)
-    weights, black, chan = _read_index(f)
-    m = b.op("Mul", b.op("Unsqueeze", u, b.ints(0)), scales)  # [2, 2, SS]
-    whole = b.op("Cast", b.op("Cast", m, to=6), to=1)  # m > 0: the cast floors (faster than Floor)
-    flat = b.op("MatMul", b.const(weights), b.op("Reshape", whole, b.ints(4, -1)))  # [1, SS]
+    table, black, chan = _read_index(f)
+    parts = b.op("GatherElements", b.const(table), b.op("Cast", u, to=6), axis=1)  # u > 0: the cast floors
+    flat = b.op("MatMul", b.const([[1.0, 1.0]]), parts)  # [1, SS]: the x and y parts summed
     flat = b.op("Cast", b.op("Max", flat, _outside_ramp(b, dist, black)), to=6)
     idx = b.op("Add", flat, b.const(chan, np.int32))  # [3, SS]
     return _as_image(b, b.op("GatherElements", samples, b.op("Reshape", idx, b.ints(-1)), axis=0), size)
 
 
 def _read_index(f: _FaceArrays) -> tuple[np.ndarray, int, np.ndarray]:
-    """A pixel's read index in :func:`_body_samples`' layout: ((1, 4) weights of its sample point (x, y) =
-    F * texel + phase and its texel (x, y), the index outside pixels read, (3, 1) offsets per channel).
+    """A pixel's read index in :func:`_body_samples`' layout, looked up by its sample point (x, y) = F * texel +
+    phase: ((2, T) float32 table whose rows give x's and y's part of the index, the index outside pixels
+    read, (3, 1) offsets per channel).
 
     The index (c * L + t_y * Ws + t_x) * K + p_x + F * p_y (K = F * F samples a texel) is
-    x + F y + (K - F) t_x + (K Ws - F^2) t_y + K L c. Texel (Hp - 2, Wp), in the black columns, reads
-    black at every phase and lies past every texel a channel-0 read inside the face reaches (t_x <= Wp - 2),
-    so ``Max`` sends an outside pixel there. A grey face reads its one channel three times."""
+    X(x) + Y(y) + K L c, with X(x) = x + (K - F) floor(x / F) and Y(y) = F y + (K Ws - F^2) floor(y / F):
+    one lookup of the two floored coordinates in the table (in place of four floors and their sums).
+    Texel (Hp - 2, Wp), in the black columns, reads black at every phase and lies past every texel a
+    channel-0 read inside the face reaches (t_x <= Wp - 2), so ``Max`` sends an outside pixel there. A grey
+    face reads its one channel three times."""
     F, (hp, wp), ws = PHASES, _padded_size(f), _stride(f)
     K, L = F * F, (hp - 1) * ws - 1
     if K * L >= 2**24:  # the channels' offsets are added in int32
         raise ValueError(f"the reference frame ({f.frame.width}x{f.frame.height}) is too large for the graph's "
                          "float32 read index")
-    w = np.array([[1, F, K - F, K * ws - F * F]])
+    v = np.arange(F * max(hp, wp))  # past every sample point inside the frame: F * (Wp - 2) + 1 at most
+    table = np.stack([v + (K - F) * (v // F), F * v + (K * ws - F * F) * (v // F)]).astype(np.float32)
     chan = np.arange(3) * K * L if f.channels == 3 else np.zeros(3, int)
-    return w, ((hp - 2) * ws + wp) * K, chan.reshape(3, 1)
+    return table, ((hp - 2) * ws + wp) * K, chan.reshape(3, 1)
 
 
 def _stage_faces(g: _Graph, A: str, start: str, bad: str, t: str, f: _FaceArrays, size: int, sampling: str) -> None:

@@ -117,22 +117,22 @@ def test_coarse_grid_interpolates_an_affine_map_exactly(size):
 
 
 def test_read_index_addresses_the_samples_layout(bundle):
-    """The read index of a pixel's sample point and texel is its place in the samples' [C, L, K] layout
-    (texel t_y * Ws + t_x); the outside index reads the black columns' texel, past every channel-0 index
-    inside, and its phases hold zeros."""
+    """The read index the table gives a pixel's floored sample point is its place in the samples' [C, L, K]
+    layout (texel t_y * Ws + t_x); the table covers every sample point inside the frame; the outside index
+    reads the black columns' texel, past every channel-0 index inside, and its phases hold zeros."""
     from facedisk.model import _onnx as O
 
     f = O._face_arrays(bundle.face("actor"), SIZE)
     (hp, wp), ws, F, K = O._padded_size(f), O._stride(f), O.PHASES, O.PHASES**2
     L = (hp - 1) * ws - 1
-    w, black, chan = O._read_index(f)
+    table, black, chan = O._read_index(f)
+    assert table.shape[1] > F * (max(hp, wp) - 2) + 1  # the largest sample point the clipped map reaches
     rng = np.random.default_rng(3)
     x, y = rng.integers(0, F * (wp - 1), 500), rng.integers(0, F * (hp - 1), 500)
-    whole = np.stack([x, y, x // F, y // F])
     for c in range(3):
         want = np.ravel_multi_index((np.full(500, c), (y // F) * ws + x // F, x % F + F * (y % F)), (3, L, K))
-        np.testing.assert_array_equal((w @ whole)[0] + chan[c, 0], want)
-    assert black > (w @ np.array([F * (wp - 1) - 1, F * (hp - 1) - 1, wp - 2, hp - 2])).item()
+        np.testing.assert_array_equal(table[0, x] + table[1, y] + chan[c, 0], want)
+    assert black > table[0, F * (wp - 1) - 1] + table[1, F * (hp - 1) - 1]
     planes = np.concatenate([f.tex0[None], f.tex_c]).reshape(-1, f.channels, hp, ws)  # the mean and every mode
     for c in range(3):
         ty, tx = divmod((black + chan[c, 0]) // K - c * L, ws)
