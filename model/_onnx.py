@@ -7,7 +7,9 @@
    actor, CM1 for an avatar; evaluated in float64) -> ``c`` ``[N, n_c]``;
 2. ``c`` -> ``landmarks`` ``[N, P, 2]`` (image pixels at the default pose) and the texture,
    rounded to grey levels as the numpy path rounds it, laid out as the reference frame's image
-   (``texture`` ``[N, Hf, Wf, 3]`` uint8 RGB: what a host that rasterises the mesh itself draws);
+   (``texture`` ``[N, Hf, Wf, 3]`` uint8 RGB: what a host that rasterises the mesh itself draws; with
+   ``image``, the product computes each distinct column of the padded frame image once, and each face's
+   is laid out from them in the ``Loop``);
 3. the piecewise-affine warp into the shape, in a ``Loop`` over the faces (one face's tensors stay in
    the CPU's cache): the inverse map (image -> frame) is evaluated exactly on a coarse grid of image
    points (8 pixels apart at 256): each point starts from the triangle a table gives it for the nearest
@@ -87,6 +89,7 @@ class _FaceArrays:
     shape_c: np.ndarray  # (n_c, 2P)
     tex0: np.ndarray  # (C * Hp * Ws,) float32, frame image (padded, channel-first, RGB order, Ws = Wp + BLACK_COLUMNS)
     tex_c: np.ndarray  # (n_c, C * Hp * Ws) float32
+    tex_ids: np.ndarray  # (C * Hp * Ws,) int64: the model's texture column behind each (-1: a black column)
     channels: int
     frame: object  # ReferenceFrame
     frame_scale: float  # image pixels per frame pixel
@@ -159,8 +162,9 @@ def _face_arrays(face, size: int) -> _FaceArrays:
     cols = (fill[None, :] * C + np.asarray(order)[:, None]).ravel()  # channel-first
     tex0 = _with_black_columns(np.asarray(model._tex0_phot, np.float32)[cols], frame, C)
     tex_c = _with_black_columns(np.asarray(model._tex_c_phot, np.float32)[:, cols], frame, C)
-    return _FaceArrays(face.name, points, kernel, linear, constant, eps, shape0, shape_c, tex0, tex_c, C, frame, s,
-                       np.asarray(off, np.float64))
+    ids = _with_black_columns(cols + 1, frame, C) - 1
+    return _FaceArrays(face.name, points, kernel, linear, constant, eps, shape0, shape_c, tex0, tex_c, ids, C, frame,
+                       s, np.asarray(off, np.float64))
 
 
 def _with_black_columns(images: np.ndarray, frame, channels: int) -> np.ndarray:
@@ -168,7 +172,7 @@ def _with_black_columns(images: np.ndarray, frame, channels: int) -> np.ndarray:
     at the right of each row."""
     hp, wp = frame.height + 2 * PAD, frame.width + 2 * PAD
     rows = images.reshape(*images.shape[:-1], channels, hp, wp)
-    out = np.zeros((*rows.shape[:-1], wp + BLACK_COLUMNS), np.float32)
+    out = np.zeros((*rows.shape[:-1], wp + BLACK_COLUMNS), images.dtype)
     out[..., :wp] = rows
     return out.reshape(*images.shape[:-1], -1)
 
@@ -273,14 +277,30 @@ def _stage_tps(g: _Graph, xy: str, f: _FaceArrays) -> tuple[str, tuple[str, str]
     return g.op("Cast", g.op("Add", c, g.const(f.tps_constant, np.float64)), to=1), (phi, x)
 
 
-def _stage_texture(g: _Graph, c: str, terms: tuple[str, str], f: _FaceArrays) -> str:
-    """The frame images [N, C * Hp * Ws] in grey levels, not yet rounded: ``c`` [N, n_c] times the texture modes,
-    or, when the spline has fewer terms than c has parameters, its ``terms`` ([N, K], [N, 2]) times the modes folded
-    into the spline's weights (the same product in fewer multiplications: 0.007 grey levels apart at most on
-    the real-video bundle, 186 parameters from 137 terms)."""
+def _stage_texture(g: _Graph, c: str, terms: tuple[str, str], f: _FaceArrays, *, distinct: bool = False) -> str:
+    """The frame images [N, C * Hp * Ws] in grey levels, not yet rounded (with ``distinct``, only their distinct
+    columns, [N, U]: see :func:`_distinct_columns`): ``c`` [N, n_c] times the texture modes, or, when the
+    spline has fewer terms than c has parameters, its ``terms`` ([N, K], [N, 2]) times the modes folded into
+    the spline's weights (the same product in fewer multiplications: 0.007 grey levels apart at most on the
+    real-video bundle, 186 parameters from 137 terms)."""
     weights, bias = _texture_weights(f)
     x = c if weights is None else g.op("Cast", g.op("Concat", *terms, axis=1), to=1)
-    return g.op("Add", g.op("MatMul", x, g.const(f.tex_c if weights is None else weights)), g.const(bias))
+    weights = f.tex_c if weights is None else weights
+    if distinct:
+        first, _ = _distinct_columns(f)
+        weights, bias = weights[:, first], bias[first]
+    return g.op("Add", g.op("MatMul", x, g.const(weights)), g.const(bias))
+
+
+def _distinct_columns(f: _FaceArrays) -> tuple[np.ndarray, np.ndarray]:
+    """(first (U,): a column of the frame images for each distinct one (the model's texture columns, once each,
+    and one black column), expand (C * Hp * Ws,): the frame images' columns as places among them).
+
+    The frame image repeats the face's border outwards (its padding, the reference frame outside the mask)
+    and carries black columns: about a third of its columns repeat another, and its product need not
+    compute them twice."""
+    _, first, expand = np.unique(f.tex_ids, return_index=True, return_inverse=True)
+    return first, expand.ravel()
 
 
 def _texture_weights(f: _FaceArrays) -> tuple[np.ndarray | None, np.ndarray]:
@@ -293,9 +313,13 @@ def _texture_weights(f: _FaceArrays) -> tuple[np.ndarray | None, np.ndarray]:
     return weights.astype(np.float32), (f.tps_constant @ modes + f.tex0).astype(np.float32)
 
 
-def _rounded(g: _Graph, t: str, f: _FaceArrays) -> str:
-    """Frame images ``t`` [..., C * Hp * Ws] as [..., C, Hp, Ws], rounded as the numpy path rounds its texture."""
-    t = g.op("Floor", g.op("Add", g.op("Clip", t, g.const(0.0), g.const(255.0)), g.const(0.5)))
+def _rounded(g: _Graph, t: str) -> str:
+    """Grey levels ``t`` rounded as the numpy path rounds its texture."""
+    return g.op("Floor", g.op("Add", g.op("Clip", t, g.const(0.0), g.const(255.0)), g.const(0.5)))
+
+
+def _frames(g: _Graph, t: str, f: _FaceArrays) -> str:
+    """Frame images ``t`` [..., C * Hp * Ws] as [..., C, Hp, Ws]."""
     return g.op("Reshape", t, g.ints(-1, f.channels, _padded_size(f)[0], _stride(f)))
 
 
@@ -584,8 +608,8 @@ def _read_index(f: _FaceArrays) -> tuple[np.ndarray, int, np.ndarray]:
 
 
 def _stage_faces(g: _Graph, A: str, start: str, bad: str, t: str, f: _FaceArrays, size: int, sampling: str) -> None:
-    """``image`` [N, S, S, 3] and ``texture`` uint8 from the frame images ``t`` [N, C * Hp * Wp]: a ``Loop`` over
-    the faces, each rounded, mapped and warped on its own.
+    """``image`` [N, S, S, 3] and ``texture`` uint8 from the frame images' distinct columns ``t`` [N, U]: a
+    ``Loop`` over the faces, each rounded, laid out as its frame image, mapped and warped on its own.
 
     One face's tensors (a few MB) stay in the CPU's cache from op to op: about five times faster per
     element than the same ops over the whole batch, which go through memory.
@@ -596,7 +620,8 @@ def _stage_faces(g: _Graph, A: str, start: str, bad: str, t: str, f: _FaceArrays
     i = b.op("Unsqueeze", "i", b.ints(0))
     p = _body_map(b, b.op("Gather", A, i, axis=0), b.op("Gather", start, i, axis=0), f, size)  # [1, G, 2]
     bad_i = b.op("Unsqueeze", b.op("Gather", bad, i, axis=0), b.ints(2, 3))
-    ref = _rounded(b, b.op("Gather", t, i, axis=0), f)  # [1, C, Hp, Wp]
+    row = _rounded(b, b.op("Gather", t, i, axis=0))  # [1, U]: the distinct columns
+    ref = _frames(b, b.op("GatherElements", row, b.const(_distinct_columns(f)[1][None], np.int64), axis=1), f)
     tex = b.op("Squeeze", _texture_output(b, ref, f, output=None), b.ints(0))
     planes = b.op("Add", b.op("Squeeze", ref, b.ints(0)), b.const(0.5))  # the cast truncates: + 0.5 rounds
     warp = _body_warp_nearest if sampling == "nearest" else _body_warp_bilinear
@@ -650,11 +675,11 @@ def onnx_graph(face, *, size: int = 256, image: bool = True, sampling: str = SAM
     lm = g.op("Add", g.op("MatMul", c, g.const(f.shape_c)), g.const(f.shape0))
     lm = g.op("Reshape", lm, g.ints(-1, f.frame.n_points, 2))  # explicit P: an empty batch reshapes too
     g.op("Where", g.op("Unsqueeze", bad, g.ints(2)), nan, lm, outputs=["landmarks"])
-    t = _stage_texture(g, c, terms, f)
+    t = _stage_texture(g, c, terms, f, distinct=image)
     if image:
         _stage_faces(g, _stage_affines(g, lm, f), _stage_start(g, xy, face, f, size), bad, t, f, size, sampling)
     else:
-        _texture_output(g, _rounded(g, t, f), f)
+        _texture_output(g, _frames(g, _rounded(g, t), f), f)
     return _model(g, f, size, image=image, metadata={"sampling": sampling if image else "none", **(metadata or {})})
 
 

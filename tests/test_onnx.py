@@ -139,6 +139,20 @@ def test_read_index_addresses_the_samples_layout(bundle):
         assert tx >= wp and not planes[:, min(c, f.channels - 1), ty:ty + 2, tx:tx + 2].any()
 
 
+def test_distinct_columns_rebuild_the_frame_images(bundle):
+    """The texture product computes each distinct column of the frame images once: laid out again, its columns
+    are the frame images of the mean and of every mode (padding, the border outside the mask, black
+    columns), and about a third fewer."""
+    from facedisk.model import _onnx as O
+
+    f = O._face_arrays(bundle.face("actor"), SIZE)
+    first, expand = O._distinct_columns(f)
+    planes = np.concatenate([f.tex0[None], f.tex_c])
+    np.testing.assert_array_equal(planes[:, first][:, expand], planes)
+    n_texels = f.channels * int(f.frame.mask.sum()) + 1  # the model's texture, and black
+    assert len(first) == n_texels < 0.7 * planes.shape[1]
+
+
 def test_texture_folded_into_the_spline_when_it_has_fewer_terms(bundle):
     """With more appearance parameters than spline terms, the texture is the spline's terms times the modes
     folded into its weights: the same frame images as c times the modes (planted: 40 modes more than terms)."""
