@@ -242,10 +242,10 @@ def main():
     one = xy[:1]
     cores = os.cpu_count()
     lines = ["# ONNX synthesizer benchmark (`bench/bench_onnx.py`)", "",
-             f"Command: `.venv/bin/python bench/bench_onnx.py --bundle {args.bundle}"
-             f"{''.join(f' --parity {p}' for p in args.parity)}`; {cores} CPU cores "
-             f"(shared with other work: best of 3 runs), onnxruntime {onnxruntime.__version__}, "
-             f"torch {torch.__version__}.",
+             (f"Command: `.venv/bin/python bench/bench_onnx.py --bundle {args.bundle}"
+              f"{''.join(f' --parity {p}' for p in args.parity)}`; {cores} CPU cores "
+              f"(shared with other work: best of 3 runs), onnxruntime {onnxruntime.__version__}, "
+              f"torch {torch.__version__}."),
              f"Bundle: {b.model}; faces {SIZE}x{SIZE}.", ""]
 
     def out(s=""):
@@ -301,11 +301,12 @@ def main():
     timg = run(torch.from_numpy(xy[:32])).numpy()
     out(f"parity on 32 points (image mean abs vs numpy, grey levels): torch (bilinear) {_mean_abs(timg, ref).mean():.3f}")
     for path in [args.bundle, *args.parity]:
+        bundle = load_bundle(path)
         out("")
-        out(f"parity on 32 points, {path.name if path == args.bundle else path} ({load_bundle(path).model}):")
-        for line in _parity(load_bundle(path).face("actor"), xy[:32]):
+        out(f"parity on 32 points, {path.name if path == args.bundle else path} ({bundle.model}):")
+        for line in _parity(bundle.face("actor"), xy[:32]):
             out(line)
-        out(_goal_rate(load_bundle(path).face("actor"), xy))
+        out(_goal_rate(bundle.face("actor"), xy))
     (ROOT / "bench" / "results").mkdir(exist_ok=True)
     (ROOT / "bench" / "results" / "onnx.md").write_text("\n".join(lines) + "\n")
 

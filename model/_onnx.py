@@ -580,7 +580,7 @@ def _body_warp_nearest(b: _Graph, X: str, planes: str, f: _FaceArrays, size: int
     table, black, chan = _read_index(f)
     parts = b.op("GatherElements", b.const(table), b.op("Cast", u, to=6), axis=1)  # u > 0: the cast floors
     flat = b.op("MatMul", b.const([[1.0, 1.0]]), parts)  # [1, SS]: the x and y parts summed
-    flat = b.op("Cast", b.op("Max", flat, _outside_ramp(b, dist, black)), to=6)
+    flat = b.op("Cast", _outside_reads(b, flat, dist, black), to=6)
     idx = b.op("Add", flat, b.const(chan, np.int32))  # [3, SS]
     return _as_image(b, b.op("GatherElements", samples, b.op("Reshape", idx, b.ints(-1)), axis=0), size)
 
