@@ -109,16 +109,65 @@ def unseen_extremes(bgr, truth, scores, nme, *, n_review=20):
     return rows, lines
 
 
-_LAST_STOP = "one pass, the tracker of the last stop (the grey levels alone: features='grey')"
-_DEFAULT = "one pass (default: gradient channels, modes' deviations floored, wide fits, growth where runs are lost)"
+_LAST_STOP = "one pass, the tracker of the last stop (the gradient channels along the image's axes)"
+_DEFAULT = ("one pass (default: gradient channels along the frame's axes, modes' deviations floored, wide fits, "
+            "growth where runs are lost)")
 
 
 def last_stop(images, shapes):
-    """The tracker of the last stop, trained on ``images`` and ``shapes``: it fits the grey levels alone
-    (``FitterOptions.features="grey"``); the rest as now."""
+    """The tracker of the last stop, trained on ``images`` and ``shapes``: its gradient channels are measured
+    along the image's axes (``FitterOptions.gradient_axes="image"``); the rest as now."""
     from facedisk.annotate import Tracker
 
-    return Tracker.from_estimate(images, shapes, fitter_options={"features": "grey"})
+    return Tracker.from_estimate(images, shapes, fitter_options={"gradient_axes": "image"})
+
+
+def rolled(bgr, truth, *, peak=20.0, period=50):
+    """The video with a head roll no anchor shows: frame ``k`` turned about the face's centre by
+    ``peak * sin(pi * (k % period) / period)`` degrees (upright at the anchors 0, 50, ..., up to ``peak``
+    halfway between), the truth turned alike."""
+    import cv2
+
+    frames, t = np.empty_like(bgr), np.asarray(truth, np.float64).copy()
+    for k in range(len(bgr)):
+        c = t[k].mean(axis=0)
+        T = cv2.getRotationMatrix2D((float(c[0]), float(c[1])), peak * np.sin(np.pi * (k % period) / period), 1.0)
+        frames[k] = cv2.warpAffine(bgr[k], T, bgr[k].shape[1::-1], flags=cv2.INTER_LINEAR,
+                                   borderMode=cv2.BORDER_REPLICATE)
+        t[k] = t[k] @ T[:, :2].T + T[:, 2]
+    return frames, t
+
+
+def roll_unseen(bgr, truth, scores, *, peak=20.0, period=50):
+    """The standard protocol (anchors 0, 50, ..., 950) on :func:`rolled` frames: a head that tilts up to
+    ``peak`` degrees further than any annotated frame. Rows: the last stop's tracker and the default, one
+    pass each.
+
+    Returns
+    -------
+    rows, lines
+    """
+    from facedisk.annotate import Tracker, track_frames
+
+    frames, t = rolled(bgr, truth, peak=peak, period=period)
+    train = np.arange(0, len(t), period)
+    scored = np.ones(len(t), bool)
+    scored[train] = False
+    anchors = {int(k): t[k] for k in train}
+    rows, means = [], []
+    for label, make in ((_LAST_STOP, last_stop), (_DEFAULT, Tracker.from_estimate)):
+        with _Clock() as ck:
+            trk = make([frames[k] for k in train], t[train])
+        with _Clock() as cp:
+            res = track_frames(frames, anchors, tracker=trk, progress=False)
+        s = scores(res.landmarks, t, scored)
+        rows.append((f"ours, head roll up to {peak:.0f} degrees beyond the anchors: {label}", s,
+                     res.n_fitted / cp.wall, res.n_fitted / cp.cpu, ck.wall + res.train_seconds))
+        means.append(s["mean"])
+    line = (f"Head roll the anchors lack: the standard protocol with every frame turned about the face by "
+            f"{peak:.0f} sin(pi (k mod {period}) / {period}) degrees (upright at the anchors, {peak:.0f} degrees "
+            f"halfway between). One pass: the last stop's tracker {means[0]:.3f}%, now {means[1]:.3f}%.")
+    return rows, [line]
 
 
 def _review(res, n_review):
@@ -150,9 +199,10 @@ def tilt_held_out(bgr, truth, scores, nme, *, step=2, n_review=20, keep_percenti
     Every ``step``-th frame of the video (faster motion between frames); the 20 anchors avoid the 40%
     most extreme pose-free shapes and every frame whose head roll is below the median (the tilted
     half, the first 500 frames or so of talking-face-dev), each the allowed frame nearest to an evenly
-    spaced one. Rows: the pass of the tracker of the last stop (the grey levels alone), the default pass
-    without coverage growth, the default pass (grey levels and gradient channels, deviations floored,
-    wide fits, and growth where runs are lost), and after one review round of the first and the last
+    spaced one. Rows: the pass of the tracker of the last stop (its gradient channels along the image's
+    axes), the default pass without coverage growth, the default pass (grey levels and gradient channels
+    along the frame's axes, deviations floored, wide fits, and growth where runs are lost), and after one
+    review round of the first and the last
     (the listed frames corrected with their truth and the video tracked again). A failed run:
     consecutive scored frames over 8%.
 

@@ -148,6 +148,19 @@ fits sample three channels too), at the coarser levels only (1.219 / 3.558: noth
 20-80, raw gradients, orientations alone, orientation-binned magnitudes (each worse on one set at least).
 The failure tests read the grey channel's residual, so their floors keep their meaning (the three
 channels' residual is 1.45x the grey one on the same fits).
+
+Fifth round: the gradient channels along the frame's axes. The gradient (x, y) is the image's; each
+sample's is now turned by the pose's rotation into the reference frame's axes, and each training
+frame's by its rotation from the mean shape (`FitterOptions.gradient_axes="frame"`, the default; the
+rows of the last stop's tracker above keep the image's axes, `"image"`). Along the image's axes a head
+tilted further than the anchors changes the channels, which the grey levels are not: 10 real frames
+turned by 15 degrees and fitted from their truth land 28-32% further off than upright (now within 1%),
+and the head-roll case above (up to 20 degrees between upright anchors) goes 0.800% -> 0.590%. On the
+video as it is, the tilts lie within the anchors' and the standard protocol stays at 0.587%; the tilt
+protocols gain 0.5-1.2%. Cost: one `cv2.transform` of the sampled pixels, 2-3% of the fitting loop.
+Measured and not kept in the same round (scratch runs): the appearance modes weighed as in a
+probabilistic PCA (Bayesian AAM), worse at every strength; the gradient weight 60, better on the tilt
+protocols, worse on unseen extremes and the standard protocol (docs/tracking.md).
 """
 
 
@@ -337,7 +350,7 @@ def main(argv=None):
           f"Spearman {rho:.3f}; re-initialised {int(res.reinitialised.sum())}, rejected {int(res.failed.sum())}",
           flush=True)
 
-    # the last stop's tracker in the same run: the grey levels alone
+    # the last stop's tracker in the same run: the gradient channels along the image's axes
     from _track_cases import _LAST_STOP, last_stop
 
     with _Clock() as ck:
@@ -439,6 +452,10 @@ def main(argv=None):
             rows.extend(tilt_rows)
             case_lines += ["", *tilt_lines]
             print("\n".join(tilt_lines), flush=True)
+        roll_rows, roll_lines = _track_cases.roll_unseen(bgr, truth, _scores)
+        rows.extend(roll_rows)
+        case_lines += ["", *roll_lines]
+        print("\n".join(roll_lines), flush=True)
         sample_lines = _track_cases.sample_cases(HERE.parent / "sample_videos")
         if sample_lines:
             print("\n".join(sample_lines), flush=True)

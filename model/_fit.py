@@ -13,7 +13,9 @@ The fitter is person-specific and built for tracking speed:
   modelled appearance changes;
 * image channels (``FitterOptions.features``): at the finest level, the grey levels and their
   gradient normalised by its local RMS (feature-based AAMs), each channel with its own constant
-  projected out, the texture laid out channel after channel;
+  projected out, the texture laid out channel after channel; the gradient is turned from the image's
+  axes into the reference frame's by the pose's rotation, so that a head tilted as no training frame
+  is leaves the texture as it is;
 * inverse-compositional updates: the steepest-descent images ``grad(A0) dW/d(q, p)``, projected out,
   and the inverse of their Hessian are precomputed once per level, so that an iteration costs one
   sparse ``(M, P)`` product (the image positions of the M reference pixels), one ``cv2.remap`` of
@@ -60,6 +62,8 @@ __all__ = ["AAMFitter", "FitResult", "FitterOptions"]
 SCHEMA_VERSION = 1
 #: The image channels a fitter can fit (``FitterOptions.features``).
 FEATURES = ("grey+gradients", "grey")
+#: The axes the gradient channels are measured along (``FitterOptions.gradient_axes``).
+GRADIENT_AXES = ("frame", "image")
 #: Floor (grey levels per pixel) of the gradient's local RMS that normalises it: flat skin's noise
 #: stays small instead of being blown up to unit orientation vectors.
 GRADIENT_FLOOR = 4.0
@@ -111,6 +115,11 @@ class FitterOptions:
         Gaussian sigma (pixels of each octave) of the gradients.
     feature_weight : float
         Scale of the normalised gradient channels against the grey levels (their RMS is about 1).
+    gradient_axes : {"frame", "image"}
+        The axes the gradient channels are measured along: the reference frame's (the image's gradient
+        turned by the pose's rotation, so that a tilt of the head changes none of the texture, as for the
+        grey levels), or the image's x and y (the fitter before 2026-12-16: a head tilted 15 degrees further
+        than the training frames fits with 30% more error, docs/tracking.md).
     """
 
     levels: tuple = ((2, 1.0), (1, 1.0), (0, 0.6))
@@ -127,6 +136,7 @@ class FitterOptions:
     features: str = "grey+gradients"
     feature_sigma: float = 2.0
     feature_weight: float = 40.0
+    gradient_axes: str = "frame"
 
     def __post_init__(self):
         levels = tuple((int(o), float(d)) for o, d in self.levels)
@@ -144,6 +154,9 @@ class FitterOptions:
             raise ValueError(f"min_mode_std: expected a fraction >= 0 of the face's radius, got {self.min_mode_std}")
         if self.features not in FEATURES:
             raise ValueError(f"features: expected one of {', '.join(map(repr, FEATURES))}, got {self.features!r}")
+        if self.gradient_axes not in GRADIENT_AXES:
+            raise ValueError(f"gradient_axes: expected one of {', '.join(map(repr, GRADIENT_AXES))}, got "
+                             f"{self.gradient_axes!r}")
         if not float(self.feature_sigma) > 0 or not float(self.feature_weight) > 0:
             raise ValueError(f"feature_sigma, feature_weight: expected positive numbers, got {self.feature_sigma}, "
                              f"{self.feature_weight}")
@@ -287,6 +300,8 @@ class _Level:
         channel's constant texture and to its mean ``A0``; ``U`` spans the constants, ``A0`` and its modes.
     S, sigma, U, R : ndarray
         What the Lucas-Kanade update reads of the models (besides the warp tables).
+    steer : bool
+        The gradient channels are turned into the frame's axes (``FitterOptions.gradient_axes``).
     """
 
     _GEOMETRY = ("frame", "s0", "scale", "n_points", "B", "B_ext", "n_pixels", "u", "_ext", "_grid")
@@ -301,6 +316,7 @@ class _Level:
         else:
             self._build_geometry(shapes, detail=detail, s0_unit=s0_unit, triangles=triangles, ring=options.ring)
         self.n_channels = 1 if images[0].ndim == 2 else int(images[0].shape[2])
+        self.steer = self.n_channels == 3 and options.gradient_axes == "frame"
         tex = self._training_textures(images, shapes)
         if weights is not None:  # weighted samples: each one's deviation from the weighted mean scaled
             shapes, tex = self._weighted(shapes, tex, np.asarray(weights, np.float64))
@@ -365,14 +381,28 @@ class _Level:
         """Textures ``(N, C * M_ext)`` float32 of the training images at the extended pixels (exact warps),
         channel after channel."""
         tex = np.empty((len(images), self.n_channels * self.B_ext.shape[0]), np.float32)
+        s0r = np.stack([-self.s0[:, 1], self.s0[:, 0]], axis=1)  # s0 rotated by 90 degrees
         for i, (img, s) in enumerate(zip(images, shapes)):
             pts = np.asarray(self.B_ext @ s, np.float32)
+            d = s - s.mean(axis=0)  # the shape's rotation from s0: the direction of (s0 . d, s0r . d)
             tex[i] = self._planar(cv2.remap(img, pts[:, 0:1], pts[:, 1:2], cv2.INTER_LINEAR,
-                                            borderMode=cv2.BORDER_REPLICATE))
+                                            borderMode=cv2.BORDER_REPLICATE),
+                                  float((self.s0 * d).sum()), float((s0r * d).sum()))
         return tex
 
-    def _planar(self, sampled) -> np.ndarray:
-        """``(M, 1[, C])`` samples of ``cv2.remap`` as one texture ``(C * M,)``, channel after channel."""
+    def _planar(self, sampled, a, b) -> np.ndarray:
+        """``(M, 1[, C])`` samples of ``cv2.remap`` as one texture ``(C * M,)``, channel after channel,
+        under a pose whose rotation is that of ``[[a, -b], [b, a]]``.
+
+        The gradient channels are the image's (along its x and y axes): with
+        ``FitterOptions.gradient_axes="frame"`` (:attr:`steer`) they are turned into the reference
+        frame's axes here, so that a head tilted further than the training frames show leaves the
+        texture as it is (as it leaves the grey levels).
+        """
+        n = float(np.hypot(a, b))
+        if self.steer and n > 0:  # (gx, gy) along the image's axes -> along the frame's (a, b), (-b, a)
+            c, s = a / n, b / n
+            sampled = cv2.transform(sampled, np.array([[1, 0, 0], [0, c, s], [0, -s, c]], np.float32))
         return sampled.reshape(len(sampled), self.n_channels).T.ravel()
 
     def _per_pixel(self, values) -> np.ndarray:
@@ -520,7 +550,7 @@ class _Level:
         mx = a * px - b * py + float(t[0])
         my = b * px + a * py + float(t[1])
         return self._planar(cv2.remap(img, mx.reshape(M, 1), my.reshape(M, 1), cv2.INTER_LINEAR,
-                                      borderMode=cv2.BORDER_REPLICATE))
+                                      borderMode=cv2.BORDER_REPLICATE), a, b)
 
     def residual(self, tex, *, errors=None):
         """Fraction of the grey levels' variance (about their mean) outside the appearance subspace: the

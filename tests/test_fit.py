@@ -114,13 +114,13 @@ def test_fitter_options_defaults_and_checks():
     assert o.levels == ((2, 1.0), (1, 1.0), (0, 0.6)) and o.max_iter == (8, 4, 3)
     assert (o.n_shape, o.n_appearance, o.ring, o.blur, o.tol, o.clamp, o.robust) == (10, 18, 2, 0.7, 0.05, 3.0, False)
     assert o.min_mode_std == 0.03
-    assert (o.features, o.feature_sigma, o.feature_weight) == ("grey+gradients", 2.0, 40.0)
+    assert (o.features, o.feature_sigma, o.feature_weight, o.gradient_axes) == ("grey+gradients", 2.0, 40.0, "frame")
     two = o.replace(levels=[(1, 1.0), (0, 0.5)], max_iter=5)
     assert two.levels == ((1, 1.0), (0, 0.5)) and two.max_iter == (5, 5)
     assert o.levels == ((2, 1.0), (1, 1.0), (0, 0.6))  # unchanged (frozen)
     assert set(o.as_dict()) == {"levels", "n_shape", "n_appearance", "ring", "blur", "gradient_sigma", "max_iter",
                                 "tol", "clamp", "min_mode_std", "robust", "features", "feature_sigma",
-                                "feature_weight"}
+                                "feature_weight", "gradient_axes"}
     with pytest.raises(ValueError, match="max_iter: expected 2 positive caps"):
         o.replace(levels=((1, 1.0), (0, 1.0)))
     with pytest.raises(ValueError, match="levels"):
@@ -133,6 +133,8 @@ def test_fitter_options_defaults_and_checks():
         o.replace(min_mode_std=-0.01)
     with pytest.raises(ValueError, match=r"features: expected one of 'grey\+gradients', 'grey', got 'hog'"):
         o.replace(features="hog")
+    with pytest.raises(ValueError, match=r"gradient_axes: expected one of 'frame', 'image', got 'world'"):
+        o.replace(gradient_axes="world")
     with pytest.raises(ValueError, match="feature_sigma, feature_weight"):
         o.replace(feature_sigma=0.0)
     with pytest.raises(TypeError):
@@ -154,6 +156,48 @@ def test_gradient_channels_of_a_planted_ramp():
         assert_allclose(inner[..., 1], 40.0 * a / np.sqrt(a * a + 16.0), rtol=1e-5)
         assert_allclose(inner[..., 2], 0.0, atol=1e-4)
     assert _channels(grey, opts.replace(features="grey")) is grey
+
+
+def test_gradient_channels_turn_into_the_frame():
+    """A gradient (1, 0) along the image's x axis, sampled under a pose rotated by theta, has the components
+    (cos theta, -sin theta) along the frame's axes; the grey levels are left as they are."""
+    imgs, shapes, *_ = _planted(n=6)
+    lv = AAMFitter.from_estimate(imgs, shapes, levels=((0, 1.0),), max_iter=3, n_shape=2,
+                                  n_appearance=2).levels[0]
+    M = lv.n_pixels
+    sampled = np.zeros((M, 1, 3), np.float32)
+    sampled[..., 0], sampled[..., 1] = 7.0, 1.0
+    for theta in np.radians([0.0, 30.0, -100.0]):
+        tex = lv._planar(sampled.copy(), 1.3 * np.cos(theta), 1.3 * np.sin(theta)).reshape(3, M)
+        assert_allclose(tex[0], 7.0)
+        assert_allclose(tex[1], np.cos(theta), atol=1e-6)
+        assert_allclose(tex[2], -np.sin(theta), atol=1e-6)
+
+
+def _turned_errors(fit, imgs, truth, angle):
+    """Mean error of fits from the true shapes of the frames turned by ``angle`` degrees about the face."""
+    e = []
+    for img, s in zip(imgs, truth):
+        c = s.mean(axis=0)
+        T = cv2.getRotationMatrix2D((float(c[0]), float(c[1])), angle, 1.0)
+        turned = cv2.warpAffine(img, T, img.shape[1::-1], flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        s_turned = s @ T[:, :2].T + T[:, 2]
+        e.append(nme(fit(turned, s_turned, start_level=1).shape, s_turned)[0])
+    return float(np.mean(e))
+
+
+def test_a_tilt_the_training_frames_lack_fits_as_upright(real, shared_data):
+    """Real frames turned by 15 degrees about the face, fitted from their true shapes, land as close as the
+    frames themselves (the 20 training frames tilt by 3-14 degrees). With the gradient channels along the
+    image's axes (``gradient_axes="image"``, the fitter before), the turn costs 28-32% more error."""
+    fit, imgs, truth = real
+    upright = _turned_errors(fit, imgs, truth, 0.0)
+    turned = [_turned_errors(fit, imgs, truth, a) for a in (15.0, -15.0)]
+    assert_allclose(turned, upright, rtol=0.05)
+    along_image = AAMFitter.from_estimate(*half_res(shared_data, TRAIN), gradient_axes="image")
+    upright_i = _turned_errors(along_image, imgs, truth, 0.0)
+    assert_allclose(upright_i, upright, rtol=0.03)  # upright, the two are alike
+    assert min(_turned_errors(along_image, imgs, truth, a) for a in (15.0, -15.0)) > 1.2 * upright_i
 
 
 @pytest.mark.parametrize("features, channels", [("grey+gradients", 3), ("grey", 1)])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from numpy.testing import assert_array_equal
+from numpy.testing import assert_allclose, assert_array_equal
 
 from facedisk.annotate import suggest_frames, track_session
 from facedisk.capture import Session, Status
@@ -38,6 +38,18 @@ def test_tracks_a_short_clip_both_ways(tracker, clip):
     assert set(np.unique(res.direction[1:-1])) <= {1, -1}
     assert np.all((res.confidence[1:-1] > 0) & (res.confidence[1:-1] <= 1))
     assert not res.failed.any()
+    # each frame is the forward run's (from the first anchor) up to the meeting frame and the backward
+    # run's (from the last) after it, whichever of the two the confidences chose where they meet
+    d = res.direction[1:-1]
+    assert np.all(np.diff(d) <= 0), d
+    forward = tracker.run(frames[1:-1], truth[0])[0]
+    backward = tracker.run(frames[-2:0:-1], truth[-1])[0][::-1]
+    assert_allclose(res.landmarks[1:-1][d == 1], forward[d == 1], atol=1e-3)
+    assert_allclose(res.landmarks[1:-1][d == -1], backward[d == -1], atol=1e-3)
+    # where they meet the two runs agree (within the tracker's 2% of the face's RMS radius): no jump
+    k = int(np.argmax(d == -1)) if (d == -1).any() else len(d) - 1
+    radius = np.sqrt(((truth[k] - truth[k].mean(axis=0)) ** 2).sum(axis=1).mean())
+    assert np.linalg.norm(forward[k] - backward[k], axis=1).mean() < 0.02 * radius
 
 
 def test_cut_to_far_away_frame_is_detected_and_recovered(tracker, shared_data):
