@@ -53,6 +53,11 @@ Fourth run (2026-12-16): the same rule; the tracker now fits gradient channels a
 0.90% of frames failed (1.507 with none, 1.475 with 0.40%): from 5 frames the suggestions still lose to
 even spacing.
 
+Fifth run (2026-12-16): the same rule; the tracker's gradient channels now lie along the reference
+frame's axes (docs/tracking.md). From 20 frames 0.545 on talking-face-dev (even spacing 0.529, k-means
+0.585) and 0.197 on the sample actor (0.272, 0.305; p95 0.46); from 10, 0.712 (0.834, 0.776); from 5,
+1.610 with 0.76% of frames failed (1.512 with none, 1.474 with 0.18%).
+
 usage: .venv/bin/python bench/bench_suggest.py [--seeds 5] [--sparse 10 5]
 """
 
