@@ -47,8 +47,8 @@ def test_tracks_a_short_clip_both_ways(tracker, clip):
     assert_allclose(res.landmarks[1:-1][d == 1], forward[d == 1], atol=1e-3)
     assert_allclose(res.landmarks[1:-1][d == -1], backward[d == -1], atol=1e-3)
     # where they meet the two runs agree (within the tracker's 2% of the face's RMS radius): no jump
-    k = int(np.argmax(d == -1)) if (d == -1).any() else len(d) - 1
-    radius = np.sqrt(((truth[k] - truth[k].mean(axis=0)) ** 2).sum(axis=1).mean())
+    k = int(np.argmax(d == -1)) if (d == -1).any() else len(d) - 1  # frame k + 1 of the clip
+    radius = np.sqrt(((truth[k + 1] - truth[k + 1].mean(axis=0)) ** 2).sum(axis=1).mean())
     assert np.linalg.norm(forward[k] - backward[k], axis=1).mean() < 0.02 * radius
 
 
