@@ -470,7 +470,7 @@ def _calibrate(imgs, L, fitter, *, seed=0, n_folds=4, n_starts=4, weights=None):
         f = AAMFitter.from_estimate([imgs[i] for i in keep], L[keep], options=fitter.options, like=fitter,
                                     weights=None if weights is None else w[keep])
         for i in held:
-            pyr = f.prepare(imgs[i])
+            pyr = f.prepare(imgs[i], around=L[i])  # as tracking prepares a frame (resized if need be)
             rad = _rms_radius(L[i])
             for j in range(n_starts):
                 amp = (0.03, 0.1, 0.25, 0.45)[j % 4]

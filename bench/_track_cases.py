@@ -109,39 +109,47 @@ def unseen_extremes(bgr, truth, scores, nme, *, n_review=20):
     return rows, lines
 
 
-_LAST_STOP = "one pass, the tracker of the last stop (the gradient channels along the image's axes)"
-_DEFAULT = ("one pass (default: gradient channels along the frame's axes, modes' deviations floored, wide fits, "
-            "growth where runs are lost)")
+_LAST_STOP = ("one pass, the tracker of the last stop (the gradient channels along the image's axes, the face "
+              "fitted at the size it has)")
+_DEFAULT = ("one pass (default: gradient channels along the frame's axes, the face resized to the anchors' size, "
+            "modes' deviations floored, wide fits, growth where runs are lost)")
 
 
 def last_stop(images, shapes):
     """The tracker of the last stop, trained on ``images`` and ``shapes``: its gradient channels are measured
-    along the image's axes (``FitterOptions.gradient_axes="image"``); the rest as now."""
+    along the image's axes (``FitterOptions.gradient_axes="image"``) and a face is fitted at the size it has
+    (``scale_band=inf``); the rest as now."""
     from facedisk.annotate import Tracker
 
-    return Tracker.from_estimate(images, shapes, fitter_options={"gradient_axes": "image"})
+    return Tracker.from_estimate(images, shapes, fitter_options={"gradient_axes": "image", "scale_band": np.inf})
 
 
-def rolled(bgr, truth, *, peak=20.0, period=50):
-    """The video with a head roll no anchor shows: frame ``k`` turned about the face's centre by
-    ``peak * sin(pi * (k % period) / period)`` degrees (upright at the anchors 0, 50, ..., up to ``peak``
-    halfway between), the truth turned alike."""
+def posed(bgr, truth, *, roll=0.0, zoom=0.0, period=50):
+    """The video with a head pose no anchor shows: frame ``k`` turned about the face's centre by ``roll w``
+    degrees and scaled by ``2 ** (zoom w)``, ``w = sin(pi (k % period) / period)`` (as it is at the anchors
+    0, ``period``, ..., the most halfway between), the truth moved alike."""
     import cv2
 
     frames, t = np.empty_like(bgr), np.asarray(truth, np.float64).copy()
     for k in range(len(bgr)):
+        w = np.sin(np.pi * (k % period) / period)
         c = t[k].mean(axis=0)
-        T = cv2.getRotationMatrix2D((float(c[0]), float(c[1])), peak * np.sin(np.pi * (k % period) / period), 1.0)
+        T = cv2.getRotationMatrix2D((float(c[0]), float(c[1])), roll * w, 2.0 ** (zoom * w))
         frames[k] = cv2.warpAffine(bgr[k], T, bgr[k].shape[1::-1], flags=cv2.INTER_LINEAR,
                                    borderMode=cv2.BORDER_REPLICATE)
         t[k] = t[k] @ T[:, :2].T + T[:, 2]
     return frames, t
 
 
-def roll_unseen(bgr, truth, scores, *, peak=20.0, period=50):
-    """The standard protocol (anchors 0, 50, ..., 950) on :func:`rolled` frames: a head that tilts up to
-    ``peak`` degrees further than any annotated frame. Rows: the last stop's tracker and the default, one
-    pass each.
+#: The poses of :func:`pose_unseen`: (what the anchors lack, :func:`posed`'s arguments).
+POSES = (("a head roll up to 20 degrees", {"roll": 20.0}),
+         ("the face down to 0.71 of its size (leaning back)", {"zoom": -0.5}),
+         ("the face up to 1.41 of its size (leaning in)", {"zoom": 0.5}))
+
+
+def pose_unseen(bgr, truth, scores, *, period=50):
+    """The standard protocol (anchors 0, 50, ..., 950) on :func:`posed` frames, for each of :data:`POSES`:
+    the last stop's tracker and the default, one pass each.
 
     Returns
     -------
@@ -149,25 +157,27 @@ def roll_unseen(bgr, truth, scores, *, peak=20.0, period=50):
     """
     from facedisk.annotate import Tracker, track_frames
 
-    frames, t = rolled(bgr, truth, peak=peak, period=period)
-    train = np.arange(0, len(t), period)
-    scored = np.ones(len(t), bool)
-    scored[train] = False
-    anchors = {int(k): t[k] for k in train}
-    rows, means = [], []
-    for label, make in ((_LAST_STOP, last_stop), (_DEFAULT, Tracker.from_estimate)):
-        with _Clock() as ck:
-            trk = make([frames[k] for k in train], t[train])
-        with _Clock() as cp:
-            res = track_frames(frames, anchors, tracker=trk, progress=False)
-        s = scores(res.landmarks, t, scored)
-        rows.append((f"ours, head roll up to {peak:.0f} degrees beyond the anchors: {label}", s,
-                     res.n_fitted / cp.wall, res.n_fitted / cp.cpu, ck.wall + res.train_seconds))
-        means.append(s["mean"])
-    line = (f"Head roll the anchors lack: the standard protocol with every frame turned about the face by "
-            f"{peak:.0f} sin(pi (k mod {period}) / {period}) degrees (upright at the anchors, {peak:.0f} degrees "
-            f"halfway between). One pass: the last stop's tracker {means[0]:.3f}%, now {means[1]:.3f}%.")
-    return rows, [line]
+    rows, lines = [], []
+    for what, pose in POSES:
+        frames, t = posed(bgr, truth, period=period, **pose)
+        train = np.arange(0, len(t), period)
+        scored = np.ones(len(t), bool)
+        scored[train] = False
+        anchors = {int(k): t[k] for k in train}
+        means = []
+        for label, make in ((_LAST_STOP, last_stop), (_DEFAULT, Tracker.from_estimate)):
+            with _Clock() as ck:
+                trk = make([frames[k] for k in train], t[train])
+            with _Clock() as cp:
+                res = track_frames(frames, anchors, tracker=trk, progress=False)
+            s = scores(res.landmarks, t, scored)
+            rows.append((f"ours, {what} between upright anchors: {label}", s, res.n_fitted / cp.wall,
+                         res.n_fitted / cp.cpu, ck.wall + res.train_seconds))
+            means.append(s["mean"])
+        lines.append(f"- {what} halfway between the anchors (the standard protocol, frame k moved by "
+                     f"sin(pi (k mod {period}) / {period}) of it): the last stop's tracker {means[0]:.3f}%, "
+                     f"now {means[1]:.3f}%.")
+    return rows, ["Head poses the anchors lack, one pass:", "", *lines]
 
 
 def _review(res, n_review):

@@ -158,6 +158,16 @@ turned by 15 degrees and fitted from their truth land 28-32% further off than up
 and the head-roll case above (up to 20 degrees between upright anchors) goes 0.800% -> 0.590%. On the
 video as it is, the tilts lie within the anchors' and the standard protocol stays at 0.587%; the tilt
 protocols gain 0.5-1.2%. Cost: one `cv2.transform` of the sampled pixels, 2-3% of the fitting loop.
+The same holds for the face's size: the channels' smoothing and boxes, the blur and the reference
+frames are in pixels, so a face smaller than the anchors' changes the texture. A fit near a given
+shape (tracking) now resizes the image region where the face is smaller or larger than every anchor's
+by more than 7%, to the nearest anchor size (`FitterOptions.scale_band=0.1`, log2; the last stop:
+`inf`). Fitted from the truth, frames scaled by 0.7 land 26% further off without it, 2% with it; in the
+pose cases above, the face down to 0.71 of its size between the anchors 0.684% -> 0.600%, up to 1.41
+0.602% -> 0.590%. On talking-face-dev the face's size stays within the anchors' range, so nothing is
+resized there; on the sample actor 10 frames of 500 are. The sample actor's cases move by up to 5%
+(fast motion 2.18 -> 2.28%, the hand 1.88 -> 1.89%): without coverage growth they are the same to the
+digit either way, so it is growth's choice of frames (319 or 320, 443 or 445) that moves them.
 Measured and not kept in the same round (scratch runs): the appearance modes weighed as in a
 probabilistic PCA (Bayesian AAM), worse at every strength; the gradient weight 60, better on the tilt
 protocols, worse on unseen extremes and the standard protocol (docs/tracking.md).
@@ -350,7 +360,7 @@ def main(argv=None):
           f"Spearman {rho:.3f}; re-initialised {int(res.reinitialised.sum())}, rejected {int(res.failed.sum())}",
           flush=True)
 
-    # the last stop's tracker in the same run: the gradient channels along the image's axes
+    # the last stop's tracker in the same run: the gradient channels along the image's axes, no resizing
     from _track_cases import _LAST_STOP, last_stop
 
     with _Clock() as ck:
@@ -452,10 +462,10 @@ def main(argv=None):
             rows.extend(tilt_rows)
             case_lines += ["", *tilt_lines]
             print("\n".join(tilt_lines), flush=True)
-        roll_rows, roll_lines = _track_cases.roll_unseen(bgr, truth, _scores)
-        rows.extend(roll_rows)
-        case_lines += ["", *roll_lines]
-        print("\n".join(roll_lines), flush=True)
+        pose_rows, pose_lines = _track_cases.pose_unseen(bgr, truth, _scores)
+        rows.extend(pose_rows)
+        case_lines += ["", *pose_lines]
+        print("\n".join(pose_lines), flush=True)
         sample_lines = _track_cases.sample_cases(HERE.parent / "sample_videos")
         if sample_lines:
             print("\n".join(sample_lines), flush=True)

@@ -15,7 +15,10 @@ The fitter is person-specific and built for tracking speed:
   gradient normalised by its local RMS (feature-based AAMs), each channel with its own constant
   projected out, the texture laid out channel after channel; the gradient is turned from the image's
   axes into the reference frame's by the pose's rotation, so that a head tilted as no training frame
-  is leaves the texture as it is;
+  is leaves the texture as it is; a fit near a given shape (tracking) resizes the image region where
+  the face is smaller or larger than every training face (``FitterOptions.scale_band``), so that the
+  pixel-sized smoothing, boxes and reference frames see a face leaning back or forward as they saw the
+  training faces;
 * inverse-compositional updates: the steepest-descent images ``grad(A0) dW/d(q, p)``, projected out,
   and the inverse of their Hessian are precomputed once per level, so that an iteration costs one
   sparse ``(M, P)`` product (the image positions of the M reference pixels), one ``cv2.remap`` of
@@ -120,6 +123,13 @@ class FitterOptions:
         turned by the pose's rotation, so that a tilt of the head changes none of the texture, as for the
         grey levels), or the image's x and y (the fitter before 2026-12-16: a head tilted 15 degrees further
         than the training frames fits with 30% more error, docs/tracking.md).
+    scale_band : float
+        A fit near a given shape (``AAMFitter.prepare(image, around=shape)``, as in tracking) resizes the
+        image region where the face is smaller or larger than every training face by more than this
+        factor (log2: 0.1 is 7%; ``inf``: never, the fitter before 2026-12-16), to the nearest training
+        size. The smoothing and the boxes of the gradient channels, the blur and the reference frames are
+        in pixels: a face that leans back from the camera to 0.7 of the training faces' size fits with
+        26% more error otherwise. A face within the training sizes is fitted as it is.
     """
 
     levels: tuple = ((2, 1.0), (1, 1.0), (0, 0.6))
@@ -137,6 +147,7 @@ class FitterOptions:
     feature_sigma: float = 2.0
     feature_weight: float = 40.0
     gradient_axes: str = "frame"
+    scale_band: float = 0.1
 
     def __post_init__(self):
         levels = tuple((int(o), float(d)) for o, d in self.levels)
@@ -157,6 +168,8 @@ class FitterOptions:
         if self.gradient_axes not in GRADIENT_AXES:
             raise ValueError(f"gradient_axes: expected one of {', '.join(map(repr, GRADIENT_AXES))}, got "
                              f"{self.gradient_axes!r}")
+        if not float(self.scale_band) >= 0:
+            raise ValueError(f"scale_band: expected a log2 factor >= 0 (inf: never resize), got {self.scale_band}")
         if not float(self.feature_sigma) > 0 or not float(self.feature_weight) > 0:
             raise ValueError(f"feature_sigma, feature_weight: expected positive numbers, got {self.feature_sigma}, "
                              f"{self.feature_weight}")
@@ -226,6 +239,24 @@ def _to_grey_float(image, name="image") -> np.ndarray:
     return img.astype(np.float32, copy=False)
 
 
+def _face_size(shape) -> float:
+    """The size of a face: the norm of its centred landmarks ``(P, 2)`` (pixels)."""
+    s = np.asarray(shape, np.float64)
+    return float(np.linalg.norm(s - s.mean(axis=0)))
+
+
+def _to_size(grey, size, target, band):
+    """``grey`` (H, W) resized by ``target / size`` (area averaging to shrink), where that factor's log2
+    exceeds ``band`` in magnitude (``inf``: never); ``(image, (x, y) scale)``, the scale of whole pixels."""
+    f = float(target) / float(size) if size > 0 else 1.0
+    if not np.isfinite(float(band)) or abs(np.log2(f)) <= float(band):
+        return grey, (1.0, 1.0)
+    h, w = grey.shape
+    dst = (max(1, round(w * f)), max(1, round(h * f)))
+    out = cv2.resize(grey, dst, interpolation=cv2.INTER_AREA if f < 1 else cv2.INTER_LINEAR)
+    return out, (dst[0] / w, dst[1] / h)
+
+
 def _pyramid(img: np.ndarray, n: int, options: "FitterOptions") -> list[np.ndarray]:
     """The grey image ``img`` at octaves 0 to ``n - 1``; at the finest level's octave, the fitted channels
     (:func:`_channels`)."""
@@ -278,11 +309,23 @@ def _extrapolated_barycentric(points: np.ndarray, vertices: np.ndarray, triangle
 
 class _Pyramid(list):
     """The fitted channels (float32, (H, W) or (H, W, C)) by octave, of the image region whose top-left pixel
-    is ``offset``."""
+    is ``offset``, resized by ``scale`` (pyramid pixels per image pixel along x and y)."""
 
-    def __init__(self, levels, offset=(0, 0)):
+    def __init__(self, levels, offset=(0, 0), scale=(1.0, 1.0)):
         super().__init__(levels)
         self.offset = np.asarray(offset, dtype=np.float64)
+        self.scale = np.asarray(scale, dtype=np.float64)
+        self._resized = bool(np.any(self.scale != 1.0))
+
+    def from_image(self, points) -> np.ndarray:
+        """Image coordinates ``(..., 2)`` -> this pyramid's octave 0 (pixel centres kept aligned)."""
+        s = np.asarray(points, np.float64) - self.offset
+        return (s + 0.5) * self.scale - 0.5 if self._resized else s
+
+    def to_image(self, points) -> np.ndarray:
+        """Octave-0 coordinates ``(..., 2)`` of this pyramid -> the image's."""
+        s = np.asarray(points, np.float64)
+        return ((s + 0.5) / self.scale - 0.5 if self._resized else s) + self.offset
 
 
 class _Level:
@@ -726,13 +769,18 @@ class AAMFitter:
     triangles : (T, 3) ndarray of int
     options : FitterOptions
         The training options.
+    face_sizes : (float, float) or None
+        The smallest and the largest training face (:func:`_face_size`, image pixels): a fit near a given
+        shape brings a face outside that range to its nearest end (``FitterOptions.scale_band``); None:
+        never.
     """
 
-    def __init__(self, levels, *, mean_shape, triangles, options: FitterOptions):
+    def __init__(self, levels, *, mean_shape, triangles, options: FitterOptions, face_sizes=None):
         self.levels = levels
         self.mean_shape = mean_shape
         self.triangles = triangles
         self.options = options
+        self.face_sizes = None if face_sizes is None else (float(face_sizes[0]), float(face_sizes[1]))
         self.n_points = int(mean_shape.shape[0])
 
     @classmethod
@@ -794,7 +842,8 @@ class AAMFitter:
                    geometry=None if like is None else like.levels[i], weights=weights)
             for i, (o, d) in enumerate(opts.levels)
         ]
-        return cls(built, mean_shape=s0_unit, triangles=tris, options=opts)
+        sizes = [_face_size(x) for x in L]
+        return cls(built, mean_shape=s0_unit, triangles=tris, options=opts, face_sizes=(min(sizes), max(sizes)))
 
     def __repr__(self) -> str:
         lv = ", ".join(f"octave {l.octave}: {l.n_pixels} px, {l.n_shape} shape / {l.n_appearance} appearance modes"
@@ -838,7 +887,17 @@ class AAMFitter:
             if x1 - x0 >= 4 * step and y1 - y0 >= 4 * step:
                 img = img[y0:y1, x0:x1]
                 ox, oy = x0, y0
-        return _Pyramid(_pyramid(_to_grey_float(img), self.n_octaves, self.options), (ox, oy))
+        grey, scale = _to_grey_float(img), (1.0, 1.0)
+        if around is not None:
+            grey, scale = self._to_training_size(grey, _face_size(s))
+        return _Pyramid(_pyramid(grey, self.n_octaves, self.options), (ox, oy), scale)
+
+    def _to_training_size(self, grey, size):
+        """``grey`` resized so that a face of ``size`` pixels has a size the training faces have: the
+        nearest end of their range (:func:`_to_size`; none inside it)."""
+        if self.face_sizes is None:
+            return grey, (1.0, 1.0)
+        return _to_size(grey, size, float(np.clip(size, *self.face_sizes)), self.options.scale_band)
 
     def inlier_residual(self, shape, *, pyramid, clean_residual=None) -> float:
         """The residual over the inlier pixels (as a ``robust="all"`` fit measures it) of ``shape`` as it
@@ -854,7 +913,7 @@ class AAMFitter:
         """
         lv = self.levels[-1]
         f = 2.0 ** lv.octave
-        A, t, p = lv.project((np.asarray(shape, np.float64) - pyramid.offset) / f)
+        A, t, p = lv.project(pyramid.from_image(shape) / f)
         tex = lv.sample(pyramid[lv.octave], A, t, p)
         e, w = lv.robust_errors(tex, clean=clean_residual)
         return lv.inlier_residual(tex, e, w)
@@ -897,8 +956,9 @@ class AAMFitter:
         if not np.all(np.isfinite(s)):
             raise ValueError("initial_shape: contains NaN or infinite coordinates")
         pyr = self.prepare(image) if pyramid is None else pyramid
-        off = getattr(pyr, "offset", np.zeros(2))
-        s = s - off
+        if not isinstance(pyr, _Pyramid):
+            pyr = _Pyramid(pyr)
+        s = pyr.from_image(s)
         o = self.options
         robust_all = isinstance(robust, str) and robust == "all"
         robust_fine = o.robust if robust is None else bool(robust)
@@ -924,8 +984,8 @@ class AAMFitter:
         if robust_all:
             e, w = lv.robust_errors(tex, clean=clean_residual, weights=w)
             inlier = lv.inlier_residual(tex, e, w)
-        s = s + off
-        pose = np.concatenate([A * (lv.scale * f), (t * f + off)[:, None]], axis=1)
+        s = pyr.to_image(s)
+        pose = np.concatenate([A * (lv.scale * f) / pyr.scale[:, None], pyr.to_image(t * f)[:, None]], axis=1)
         sp = p / lv.sigma
         return FitResult(shape=s, params=sp, pose=pose, residual=res, n_iter=n_total, converged=bool(converged),
                          shape_distance=float(np.sqrt(sp @ sp)),

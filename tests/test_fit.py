@@ -113,14 +113,14 @@ def test_fitter_options_defaults_and_checks():
     o = FitterOptions()
     assert o.levels == ((2, 1.0), (1, 1.0), (0, 0.6)) and o.max_iter == (8, 4, 3)
     assert (o.n_shape, o.n_appearance, o.ring, o.blur, o.tol, o.clamp, o.robust) == (10, 18, 2, 0.7, 0.05, 3.0, False)
-    assert o.min_mode_std == 0.03
+    assert o.min_mode_std == 0.03 and o.scale_band == 0.1
     assert (o.features, o.feature_sigma, o.feature_weight, o.gradient_axes) == ("grey+gradients", 2.0, 40.0, "frame")
     two = o.replace(levels=[(1, 1.0), (0, 0.5)], max_iter=5)
     assert two.levels == ((1, 1.0), (0, 0.5)) and two.max_iter == (5, 5)
     assert o.levels == ((2, 1.0), (1, 1.0), (0, 0.6))  # unchanged (frozen)
     assert set(o.as_dict()) == {"levels", "n_shape", "n_appearance", "ring", "blur", "gradient_sigma", "max_iter",
                                 "tol", "clamp", "min_mode_std", "robust", "features", "feature_sigma",
-                                "feature_weight", "gradient_axes"}
+                                "feature_weight", "gradient_axes", "scale_band"}
     with pytest.raises(ValueError, match="max_iter: expected 2 positive caps"):
         o.replace(levels=((1, 1.0), (0, 1.0)))
     with pytest.raises(ValueError, match="levels"):
@@ -135,6 +135,8 @@ def test_fitter_options_defaults_and_checks():
         o.replace(features="hog")
     with pytest.raises(ValueError, match=r"gradient_axes: expected one of 'frame', 'image', got 'world'"):
         o.replace(gradient_axes="world")
+    with pytest.raises(ValueError, match="scale_band: expected a log2 factor >= 0"):
+        o.replace(scale_band=-0.5)
     with pytest.raises(ValueError, match="feature_sigma, feature_weight"):
         o.replace(feature_sigma=0.0)
     with pytest.raises(TypeError):
@@ -198,6 +200,58 @@ def test_a_tilt_the_training_frames_lack_fits_as_upright(real, shared_data):
     upright_i = _turned_errors(along_image, imgs, truth, 0.0)
     assert_allclose(upright_i, upright, rtol=0.03)  # upright, the two are alike
     assert min(_turned_errors(along_image, imgs, truth, a) for a in (15.0, -15.0)) > 1.2 * upright_i
+
+
+def _scaled_errors(fit, imgs, truth, factor):
+    """Mean error of fits near the true shapes (``prepare(around=)``, as in tracking) of the frames scaled by
+    ``factor`` about the face."""
+    e = []
+    for img, s in zip(imgs, truth):
+        c = s.mean(axis=0)
+        T = cv2.getRotationMatrix2D((float(c[0]), float(c[1])), 0.0, factor)
+        scaled = cv2.warpAffine(img, T, img.shape[1::-1], flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        s_scaled = s @ T[:, :2].T + T[:, 2]
+        r = fit(None, s_scaled, pyramid=fit.prepare(scaled, around=s_scaled), start_level=1)
+        e.append(nme(r.shape, s_scaled)[0])
+    return float(np.mean(e))
+
+
+def test_a_face_smaller_or_larger_than_the_training_ones_fits_as_well(real, shared_data):
+    """Frames scaled by 0.7 and 1.4 about the face (the actor leaning back or forward), fitted near their
+    true shapes: the region is resized to the nearest training face's size, so they land within 5% of the
+    frames as they are. Without it (``scale_band=inf``, the fitter before), 0.7 costs over 20% more
+    error."""
+    fit, imgs, truth = real
+    as_is = _scaled_errors(fit, imgs, truth, 1.0)
+    assert_allclose([_scaled_errors(fit, imgs, truth, f) for f in (0.7, 1.4)], as_is, rtol=0.05)
+    never = AAMFitter.from_estimate(*half_res(shared_data, TRAIN), scale_band=np.inf)
+    assert_allclose(_scaled_errors(never, imgs, truth, 1.0), as_is, rtol=1e-6)  # within the band: no resize
+    assert _scaled_errors(never, imgs, truth, 0.7) > 1.2 * as_is
+
+
+def test_pyramid_coordinates_of_a_resized_region():
+    """A face smaller than every training face: its region is resized to the smallest training size, image
+    points map to the pyramid's pixels and back (pixel centres aligned), and the fit's shape and pose come
+    back in the image's coordinates. A face of a training size is not resized."""
+    imgs, shapes, tex, base = _planted()
+    fit = AAMFitter.from_estimate(imgs, shapes, levels=((1, 1.0), (0, 1.0)), n_shape=3, n_appearance=3,
+                                  max_iter=(20, 20), tol=0.005)
+    T = _similarity(0.8, 3.0, 0, 0)  # the face at 0.8 of the base size (the training faces: 0.9-1.1)
+    T[:, 2] = (160, 120) - T[:, :2] @ (160, 120) + (4.0, -3.0)
+    img = cv2.warpAffine(tex, T, (320, 240), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    truth = base @ T[:, :2].T + T[:, 2]
+    pyr = fit.prepare(img, around=truth)
+    size = np.linalg.norm(truth - truth.mean(axis=0))
+    assert size < fit.face_sizes[0] * 2 ** -0.1  # smaller than every training face by over 7%
+    assert_allclose(pyr.scale, fit.face_sizes[0] / size, rtol=0.01)  # to the smallest one; whole pixels
+    assert pyr.scale[0] > 1.1
+    assert_allclose(fit.prepare(img, around=shapes[0]).scale, 1.0)  # a training face's size: as it is
+    pts = np.array([[10.0, 20.0], [150.5, 99.25]])
+    assert_allclose(pyr.to_image(pyr.from_image(pts)), pts, atol=1e-12)
+    assert_allclose(pyr.from_image(pyr.offset - 0.5), -0.5)  # the region's corner stays the corner
+    r = fit(None, truth + (2.0, -1.5), pyramid=pyr)
+    assert_allclose(r.shape, truth, atol=0.6)
+    assert_allclose(fit.mean_shape @ r.pose[:, :2].T + r.pose[:, 2], r.shape, atol=2.0)
 
 
 @pytest.mark.parametrize("features, channels", [("grey+gradients", 3), ("grey", 1)])
