@@ -239,10 +239,16 @@ def _to_grey_float(image, name="image") -> np.ndarray:
     return img.astype(np.float32, copy=False)
 
 
-def _face_size(shape) -> float:
-    """The size of a face: the norm of its centred landmarks ``(P, 2)`` (pixels)."""
-    s = np.asarray(shape, np.float64)
-    return float(np.linalg.norm(s - s.mean(axis=0)))
+def _face_sizes(shapes) -> np.ndarray:
+    """The size of each face ``(N,)``: the norm of its centred landmarks, of ``shapes`` ``(N, P, 2)`` (pixels)."""
+    s = np.asarray(shapes, np.float64)
+    cen = s - s.mean(axis=1, keepdims=True)
+    return np.sqrt((cen ** 2).sum(axis=(1, 2)))
+
+
+def _rotated(points) -> np.ndarray:
+    """``points`` ``(P, 2)`` turned by 90 degrees about the origin."""
+    return np.stack([-points[:, 1], points[:, 0]], axis=1)
 
 
 def _to_size(grey, size, target, band):
@@ -290,7 +296,7 @@ def _channels(grey: np.ndarray, options: "FitterOptions") -> np.ndarray:
 def _similarity_basis(s0: np.ndarray) -> np.ndarray:
     """Orthonormal (2P, 4) basis of the similarity motions of ``s0`` (centred)."""
     P = s0.shape[0]
-    rot = np.stack([-s0[:, 1], s0[:, 0]], axis=1)
+    rot = _rotated(s0)
     tx = np.tile([1.0, 0.0], (P, 1))
     ty = np.tile([0.0, 1.0], (P, 1))
     B = np.stack([s0.ravel(), rot.ravel(), tx.ravel(), ty.ravel()], axis=1)
@@ -371,9 +377,7 @@ class _Level:
 
     def _build_geometry(self, shapes, *, detail, s0_unit, triangles, ring):
         # face scale: the norm of the centred shapes (Procrustes mean has unit norm)
-        cen = shapes - shapes.mean(axis=1, keepdims=True)
-        face_norm = float(np.sqrt((cen ** 2).sum(axis=(1, 2))).mean())
-        scale = face_norm * float(detail)
+        scale = float(_face_sizes(shapes).mean()) * float(detail)
         unit = s0_unit * scale
         extent = float((unit.max(0) - unit.min(0)).max())
         margin = int(ring) + 3
@@ -424,7 +428,7 @@ class _Level:
         """Textures ``(N, C * M_ext)`` float32 of the training images at the extended pixels (exact warps),
         channel after channel."""
         tex = np.empty((len(images), self.n_channels * self.B_ext.shape[0]), np.float32)
-        s0r = np.stack([-self.s0[:, 1], self.s0[:, 0]], axis=1)  # s0 rotated by 90 degrees
+        s0r = _rotated(self.s0)
         for i, (img, s) in enumerate(zip(images, shapes)):
             pts = np.asarray(self.B_ext @ s, np.float32)
             d = s - s.mean(axis=0)  # the shape's rotation from s0: the direction of (s0 . d, s0r . d)
@@ -558,7 +562,7 @@ class _Level:
         K = np.stack([self._vertex_jacobians(e.reshape(P, 2)).ravel() for e in np.eye(2 * P)], axis=1)
         self._KS = K @ S  # (4P, k): Jacobians at s0 + S p are I + (KS p)
         self._s0f = s0.ravel()
-        self._s0r = np.stack([-s0[:, 1], s0[:, 0]], axis=1).ravel()  # s0 rotated by 90 degrees
+        self._s0r = _rotated(s0).ravel()
 
     def _vertex_jacobians(self, shape):
         """(P, 2, 2) mean affine map (s0 -> shape) of the triangles around each vertex."""
@@ -770,7 +774,7 @@ class AAMFitter:
     options : FitterOptions
         The training options.
     face_sizes : (float, float) or None
-        The smallest and the largest training face (:func:`_face_size`, image pixels): a fit near a given
+        The smallest and the largest training face (:func:`_face_sizes`, image pixels): a fit near a given
         shape brings a face outside that range to its nearest end (``FitterOptions.scale_band``); None:
         never.
     """
@@ -842,8 +846,8 @@ class AAMFitter:
                    geometry=None if like is None else like.levels[i], weights=weights)
             for i, (o, d) in enumerate(opts.levels)
         ]
-        sizes = [_face_size(x) for x in L]
-        return cls(built, mean_shape=s0_unit, triangles=tris, options=opts, face_sizes=(min(sizes), max(sizes)))
+        sizes = _face_sizes(L)
+        return cls(built, mean_shape=s0_unit, triangles=tris, options=opts, face_sizes=(sizes.min(), sizes.max()))
 
     def __repr__(self) -> str:
         lv = ", ".join(f"octave {l.octave}: {l.n_pixels} px, {l.n_shape} shape / {l.n_appearance} appearance modes"
@@ -889,7 +893,7 @@ class AAMFitter:
                 ox, oy = x0, y0
         grey, scale = _to_grey_float(img), (1.0, 1.0)
         if around is not None:
-            grey, scale = self._to_training_size(grey, _face_size(s))
+            grey, scale = self._to_training_size(grey, float(_face_sizes(s[None])[0]))
         return _Pyramid(_pyramid(grey, self.n_octaves, self.options), (ox, oy), scale)
 
     def _to_training_size(self, grey, size):
