@@ -686,16 +686,60 @@ def process_pool(workers: int):
 
     Returns
     -------
-    pool : multiprocessing.pool.Pool or None
-        None where ``fork`` is not available (the caller then works in this process).
+    pool : concurrent.futures.ProcessPoolExecutor or None
+        None where ``fork`` is not available (the caller then works in this process). A worker that
+        dies (the kernel's out-of-memory killer) fails its task with ``BrokenProcessPool`` instead of
+        leaving the caller waiting for it.
     """
     import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
 
     if int(workers) < 1:
         raise ValueError(f"workers: expected a positive number of processes, got {workers}")
     if "fork" not in mp.get_all_start_methods():
         return None
-    return mp.get_context("fork").Pool(int(workers), initializer=_die_with_parent, initargs=(os.getpid(),))
+    return ProcessPoolExecutor(int(workers), mp_context=mp.get_context("fork"), initializer=_die_with_parent,
+                               initargs=(os.getpid(),))
+
+
+def _pool_results(pool, fn, items):
+    """``fn(item)`` for each item, computed in ``pool``, in the order they finish.
+
+    Raises
+    ------
+    ChildProcessError
+        A worker process died before finishing (killed for memory, or by a signal): one line, and the
+        caller's results so far are left as they are.
+    """
+    from concurrent.futures import as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    futures = [pool.submit(fn, item) for item in items]
+    try:
+        for f in as_completed(futures):
+            yield f.result()
+    except BrokenProcessPool:
+        raise ChildProcessError(f"a worker process died before finishing its work ({len(futures)} tasks; "
+                                f"out of memory? try fewer --workers)") from None
+
+
+def _opencv_before_fork() -> None:
+    """OpenCV's thread pool does not survive ``fork``: a child that sets OpenCV's thread count waits
+    for ever on the parent's pool threads, which it does not have (``pthread_cond_destroy`` with
+    waiters). So the pool is stopped (one thread) before each fork, and both sides get the count back."""
+    _FORK_OPENCV_THREADS.append(cv2.getNumThreads())
+    cv2.setNumThreads(1)
+
+
+def _opencv_after_fork() -> None:
+    if _FORK_OPENCV_THREADS:
+        cv2.setNumThreads(_FORK_OPENCV_THREADS.pop())
+
+
+_FORK_OPENCV_THREADS: list[int] = []
+if hasattr(os, "register_at_fork"):  # POSIX
+    os.register_at_fork(before=_opencv_before_fork, after_in_parent=_opencv_after_fork,
+                        after_in_child=_opencv_after_fork)
 
 
 def _check_anchors(anchors, n, tracker) -> dict:
@@ -808,9 +852,13 @@ def _run_units(tracker, src, anchors, units, store, *, workers, open_frames):
                 store(_run_unit(tracker, src, anchors, u))
             return
         order = sorted(units, key=lambda u: -(u[2] - u[1]))  # longest units first, for balance
-        with pool:
-            for _, out in pool.imap_unordered(_worker_unit, order):
+        done = False
+        try:
+            for _, out in _pool_results(pool, _worker_unit, order):
                 store(out)
+            done = True
+        finally:  # on an error, the units not started are dropped and nothing waits for those running
+            pool.shutdown(wait=done, cancel_futures=True)
     finally:
         _WORKER.clear()
 

@@ -136,18 +136,18 @@ def test_1_hard_links_are_refused_for_writing(tmp_path, session, capsys):
 
 # --------------------------------------------------------------------------- 2 workers die with their parent
 _POOL_SCRIPT = textwrap.dedent("""
-    import sys, time
+    import os, sys, time
     from facedisk.capture import Session
     from facedisk.annotate import process_pool
 
     def nap(x):
+        print(os.getpid(), flush=True)
         time.sleep(60)
         return x
 
     s = Session.open(sys.argv[1], mode="r+")
     pool = process_pool(2)
-    print(" ".join(str(p.pid) for p in pool._pool), flush=True)
-    list(pool.imap_unordered(nap, range(4)))
+    list(pool.map(nap, range(2)))
 """)
 
 _FORK_SCRIPT = textwrap.dedent("""
@@ -169,8 +169,8 @@ _FORK_SCRIPT = textwrap.dedent("""
 def test_2_pool_workers_die_with_their_parent_and_the_lock_is_taken_over(session, sig, caplog):
     p = subprocess.Popen([sys.executable, "-c", _POOL_SCRIPT, str(session)], stdout=subprocess.PIPE, text=True)
     try:
-        workers = [int(v) for v in p.stdout.readline().split()]
-        assert len(workers) == 2 and all(alive(w) for w in workers)
+        workers = [int(p.stdout.readline()) for _ in range(2)]
+        assert len(set(workers)) == 2 and all(alive(w) for w in workers)
         p.send_signal(sig)
         p.wait(10)
         assert _wait_gone(workers, 2.0) == []
@@ -223,6 +223,63 @@ def test_2_sigkill_of_track_with_workers_frees_the_session(tmp_path, sample_dir)
     rc, out, err = facedisk("landmarks", "import", s, "--pts", sample_dir / "bootstrap")
     assert rc == 0, err
     assert "took over the lock" in err and "Traceback" not in err
+
+
+_OPENCV_FORK_SCRIPT = textwrap.dedent("""
+    import cv2, numpy as np
+    from facedisk.annotate import process_pool
+
+    def one_thread(x):  # what every tracking worker does first
+        cv2.setNumThreads(1)
+        return x
+
+    before = cv2.getNumThreads()
+    img = np.zeros((2000, 2000), np.float32)
+    for _ in range(3):  # OpenCV's thread pool now runs in this process
+        cv2.GaussianBlur(img, (31, 31), 5)
+    with process_pool(2) as pool:
+        print(sorted(pool.map(one_thread, range(4))), cv2.getNumThreads() == before, flush=True)
+""")
+
+
+def test_2_forked_workers_use_opencv_after_their_parent_did():
+    """A worker forked while the parent's OpenCV thread pool runs used to wait for ever in its first
+    ``cv2.setNumThreads`` (``track --workers 2`` hung in its coverage growth round)."""
+    p = subprocess.run([sys.executable, "-c", _OPENCV_FORK_SCRIPT], capture_output=True, text=True, timeout=120,
+                       check=False)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["[0,", "1,", "2,", "3]", "True"]  # and the parent's thread count is back
+
+
+@linux_only
+@pytest.mark.slow
+def test_2_a_killed_worker_ends_track_in_one_line_and_keeps_the_session(tmp_path, sample_dir):
+    s = tmp_path / "S.h5"
+    assert main(["import", str(sample_dir / "sample_actor.mp4"), str(s)]) == 0
+    assert main(["landmarks", "import", str(s), "--pts", str(sample_dir / "bootstrap")]) == 0
+    with Session.open(s) as r:
+        before = np.array(r.landmarks)
+    p = subprocess.Popen([sys.executable, "-m", "facedisk", "track", str(s), "--workers", "2"], cwd=ROOT,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 120
+        while len(children(p.pid)) < 2 and p.poll() is None and time.monotonic() < end:
+            time.sleep(0.02)
+        workers = children(p.pid)
+        assert len(workers) >= 2, p.stderr.read() if p.poll() is not None else "no workers started"
+        os.kill(workers[0], signal.SIGKILL)  # as the kernel's out-of-memory killer would
+        rc = p.wait(60)  # it used to wait for the dead worker for ever
+        err = p.stderr.read()
+    finally:
+        p.kill()
+        p.wait()
+        p.stderr.close()
+    assert rc == 2
+    _one_line(err, "worker process died", "--workers")
+    assert _wait_gone(workers, 5.0) == []
+    with Session.open(s, mode="r+") as r:  # as it was, and free
+        assert_array_equal(np.array(r.landmarks), before)
+        assert len(r.iterations) == 0
 
 
 # --------------------------------------------------------------------------- 3 a corrupt journal record
