@@ -230,7 +230,16 @@ def _no_better(old, positions, patience):
     return stop
 
 
-def grow_training(result, frames, anchors, *, grown=(), n=20, min_confidence=0.9, min_gap=10, weight=0.5):
+def _read_once(src, keys, images) -> list:
+    """The grey frames ``keys``, each read from ``src`` the first time only (kept in ``images``), in order
+    (a seek per frame costs a video's keyframe interval in decoding)."""
+    for k in sorted(set(keys) - set(images)):
+        images[k] = src.one(k)
+    return [images[k] for k in keys]
+
+
+def grow_training(result, frames, anchors, *, grown=(), n=20, min_confidence=0.9, min_gap=10, weight=0.5,
+                  images=None):
     """Confident tracked frames that extend the training set's coverage, to add as training data.
 
     Candidates are tracked frames (not failed, not annotated) of confidence at least
@@ -252,6 +261,8 @@ def grow_training(result, frames, anchors, *, grown=(), n=20, min_confidence=0.9
     min_gap : int
     weight : float
         The weight of a tracked frame relative to a person's (1), times its confidence.
+    images : dict {int: (H, W) uint8}, optional
+        The annotated and grown frames already read (the rest are read and added to it).
 
     Returns
     -------
@@ -267,8 +278,8 @@ def grow_training(result, frames, anchors, *, grown=(), n=20, min_confidence=0.9
     if not len(cand):
         return {}
     keys = sorted(anchors) + grown
-    lib = AppearanceLibrary([frames.one(k) for k in keys], [anchors[k] for k in sorted(anchors)]
-                            + [result.landmarks[k].astype(np.float64) for k in grown])
+    lib = AppearanceLibrary(_read_once(frames, keys, {} if images is None else images),
+                            [anchors[k] for k in sorted(anchors)] + [result.landmarks[k].astype(np.float64) for k in grown])
     step = max(1, len(cand) // 400)  # a few hundred candidates are enough to cover the video
     cand = cand[::step]
     feats = np.stack([_patch(frames.one(k), _box(result.landmarks[k].astype(np.float64)), lib.size) for k in cand])

@@ -928,25 +928,25 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
 def _grow(result, src, anchors, units, tracker, *, rounds, workers, open_frames, progress=False):
     """``result`` after ``rounds`` rounds of coverage growth (:func:`_grow_round`; each a no-op where no run is
     lost), each round's model trained with ``tracker``'s fitter and tracker options."""
-    grown = {}
+    grown, images = {}, {}
     fitter_options = tracker.fitter.options.as_dict()
     for r in range(int(rounds)):
-        result, grown = _grow_round(result, src, anchors, units, fitter_options, grown, options=tracker.options,
+        result, grown = _grow_round(result, src, anchors, units, fitter_options, grown, images, options=tracker.options,
                                     workers=workers, open_frames=open_frames, progress=progress, index=r + 1)
     return result
 
 
-def _grow_round(result, src, anchors, units, fitter_options, grown, *, options, workers, open_frames, progress=False,
-                index=1):
+def _grow_round(result, src, anchors, units, fitter_options, grown, images, *, options, workers, open_frames,
+                progress=False, index=1):
     """One round of coverage growth: retrain with confident tracked frames added (those of earlier
     rounds kept, with their shapes as ``result`` tracked them), track the lost units again; ``(result,
-    grown)``."""
-    from ._recover import grow_training
+    grown)``. ``images``: the training frames read so far, by frame (filled here)."""
+    from ._recover import _read_once, grow_training
 
     lost = _lost_units(result, units, below=options["grow_below"])
     if not lost:
         return result, grown
-    extra = grow_training(result, src, anchors, grown=grown)
+    extra = grow_training(result, src, anchors, grown=grown, images=images)
     if not extra:
         return result, grown
     grown = {k: (result.landmarks[k].astype(np.float64), w) for k, (_, w) in grown.items()} | extra
@@ -954,8 +954,8 @@ def _grow_round(result, src, anchors, units, fitter_options, grown, *, options, 
     shapes = np.stack([anchors[k] for k in sorted(anchors)] + [grown[k][0] for k in sorted(grown)])
     weights = [1.0] * len(anchors) + [grown[k][1] for k in sorted(grown)]
     t0 = time.perf_counter()
-    tracker = Tracker.from_estimate([src.one(k) for k in keys], shapes, weights=weights, fitter_options=fitter_options,
-                                    **options)
+    tracker = Tracker.from_estimate(_read_once(src, keys, images), shapes, weights=weights,
+                                    fitter_options=fitter_options, **options)
     t1 = time.perf_counter()
     out = _Outputs(len(src), anchors)
     prog = _Progress(sum(len(_unit_frames(u)) for u in lost), progress, None, desc=f"coverage growth {index}")

@@ -383,6 +383,34 @@ def test_growth_only_where_runs_are_lost(sample):
     assert e1[73:99].mean() < e0[73:99].mean() + 0.3 and e1.max() < 3.5
 
 
+class _CountedSource:
+    """A frame source over an array that counts the reads of each frame."""
+
+    def __init__(self, frames):
+        self.frames, self.reads = frames, {}
+
+    def __len__(self):
+        return len(self.frames)
+
+    def read(self, k):
+        self.reads[int(k)] = self.reads.get(int(k), 0) + 1
+        return self.frames[k]
+
+
+def test_growth_reads_each_training_frame_once(sample):
+    """Each round of coverage growth needs the annotated and grown frames (their patches, then the
+    retraining); they are read once for all rounds, not twice a round (on a video a read away from the
+    last one costs a seek: the video's keyframe interval in decoding), with the same landmarks."""
+    frames, truth = sample[0][:240], sample[1][:240]
+    anchors = {k: truth[k] for k in (0, 60, 120, 180, 239)}
+    src = _CountedSource(frames)
+    res = track_frames(src, anchors, progress=False, grow_rounds=2)
+    assert len(res.info["grown"]) >= 3  # two rounds of growth ran (see the test above)
+    # once for the first model, once for growth (the tracking runs start next to them, never on them)
+    assert [src.reads.get(k, 0) for k in anchors] == [2] * len(anchors)
+    assert_allclose(res.landmarks, track_frames(frames, anchors, progress=False, grow_rounds=2).landmarks, atol=0)
+
+
 def test_growth_retrains_with_the_trackers_options(sample, monkeypatch):
     """Coverage growth retrains with the options of the tracker it is given (its fitter's too), not the
     defaults: a tracker of 4 shape modes and unfloored deviations grows models of 4 and unfloored."""
