@@ -23,8 +23,9 @@ The tracker's orchestration (the fitting math is :class:`model.AAMFitter`):
   at a confidence near 0 (an unseen expression or tilt held in a wrong minimum), is **recovered**
   from several hypotheses (:mod:`._recover`);
 * **coverage growth**: where failed or low-confidence runs remain, confident tracked frames that
-  extend the training set's coverage join the model (weighted below a person's) and the units
-  holding those runs are tracked again with it, for a few rounds (:func:`track_frames`);
+  extend the training set's coverage join the model (weighted below a person's) and those runs are
+  tracked again with it from both ends (``grow_margin`` frames beyond them), for a few rounds
+  (:func:`track_frames`);
 * **parallel**: the gaps are independent units of work, shared among ``workers`` processes, each
   opening its own frame source.
 """
@@ -182,7 +183,7 @@ class Tracker:
     def from_estimate(cls, images, landmarks, *, weights=None, fitter_options=None, calibrate=True, seed=0,
                       residual_jump=4.0, residual_floor=0.08, residual_lost=0.3, bounds=2.5,
                       scale_jump=0.15, robust_trigger=4.0, robust_floor=0.05, recover=True,
-                      recover_below=0.2, wide_clamp=10.0, grow_below=0.5) -> "Tracker":
+                      recover_below=0.2, wide_clamp=10.0, grow_below=0.5, grow_margin=25) -> "Tracker":
         """Train the fitter on annotated frames and calibrate the confidence on them.
 
         Parameters
@@ -234,7 +235,11 @@ class Tracker:
             no more than ``clamp``: never, re-initialise at once).
         grow_below : float
             :func:`track_frames`' coverage growth takes place only where a unit holds a failed frame or a
-            stretch tracked below this confidence, and tracks again only those units.
+            stretch tracked below this confidence, and tracks again only those stretches (and
+            ``grow_margin`` frames either side).
+        grow_margin : int
+            Frames either side of a lost stretch that coverage growth tracks again with it, within its
+            gap, from the frames beyond them (the rest of the gap keeps its fit).
         """
         from facedisk.model import AAMFitter
 
@@ -258,7 +263,7 @@ class Tracker:
                                 residual_lost=residual_lost, bounds=bounds, scale_jump=scale_jump,
                                 robust_trigger=robust_trigger, robust_floor=robust_floor, recover=bool(recover),
                                 recover_below=float(recover_below), wide_clamp=float(wide_clamp),
-                                grow_below=float(grow_below)))
+                                grow_below=float(grow_below), grow_margin=int(grow_margin)))
 
     # ------------------------------------------------------------------ quality
     def predicted_error(self, residual, distance):
@@ -893,8 +898,8 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
         Rounds of coverage growth after the pass, where it holds failed or low-confidence runs
         (below the tracker's ``grow_below``; elsewhere nothing changes): confident frames that extend
         the training set's coverage (:func:`grow_training`) are added to the model, weighted below a
-        person's and kept from round to round, and the work units holding those runs are tracked
-        again with it (both ends). 0: never.
+        person's and kept from round to round, and those runs are tracked again with it from both
+        ends, the tracker's ``grow_margin`` frames beyond them within their gap. 0: never.
 
     Returns
     -------
@@ -957,15 +962,18 @@ def _grow_round(result, src, anchors, units, fitter_options, grown, images, *, o
     tracker = Tracker.from_estimate(_read_once(src, keys, images), shapes, weights=weights,
                                     fitter_options=fitter_options, **options)
     t1 = time.perf_counter()
+    spans, ends = _lost_spans(result, lost, anchors, below=options["grow_below"], margin=options["grow_margin"])
     out = _Outputs(len(src), anchors)
-    prog = _Progress(sum(len(_unit_frames(u)) for u in lost), progress, None, desc=f"coverage growth {index}")
+    n_frames = sum(len(_unit_frames(u)) for u in spans)
+    prog = _Progress(n_frames, progress, None, desc=f"coverage growth {index}")
     try:
-        _run_units(tracker, src, anchors, lost, lambda o: prog.update(out.add(o)), workers=workers,
+        _run_units(tracker, src, anchors | ends, spans, lambda o: prog.update(out.add(o)), workers=workers,
                    open_frames=open_frames)
     finally:
         prog.close()
     new = out.result(tracker)
-    info = dict(result.info, grown=sorted(grown), regrown_units=len(lost) + result.info.get("regrown_units", 0))
+    info = dict(result.info, grown=sorted(grown), regrown_units=len(lost) + result.info.get("regrown_units", 0),
+                regrown_frames=n_frames + result.info.get("regrown_frames", 0))
     return _merged(result, new, seconds=result.seconds + time.perf_counter() - t1,
                    train_seconds=result.train_seconds + t1 - t0, info=info), grown
 
@@ -985,6 +993,34 @@ def _lost_units(result, units, *, below, min_length=3) -> list:
     for a, b in _low_runs(np.asarray(result.failed), conf, low=below, min_low=min_length):
         lost[a:b] = True
     return [u for u in units if lost[_unit_frames(u)].any()]
+
+
+def _lost_spans(result, units, anchors, *, below, margin):
+    """The stretches of ``units`` that coverage growth tracks again: each lost run (:func:`_lost_units`) and
+    ``margin`` frames either side, within its unit, as work units whose ends are the frames beyond them
+    (annotated, or tracked confidently: their shapes in ``ends``); ``(spans, ends)``."""
+    from ._recover import _low_runs
+    from ._review import _runs
+
+    n = len(result.confidence)
+    conf = np.nan_to_num(np.asarray(result.confidence, np.float64), nan=1.0)
+    low = np.zeros(n, bool)
+    for a, b in _low_runs(np.asarray(result.failed), conf, low=below, min_low=3):
+        low[a:b] = True
+    spans, ends = [], {}
+    for unit in units:
+        kind, lo, hi = unit
+        first = _unit_frames(unit)[0]
+        for a, b in _runs(low[first:hi], merge_gap=2 * margin):
+            start, stop = first + a - margin - 1, first + b + margin  # the frames the span starts from
+            if kind == "back" and start < 0:
+                spans.append(("back", -1, min(stop, hi)))
+            elif kind == "fwd" and stop >= n:
+                spans.append(("fwd", max(start, lo), n))
+            else:
+                spans.append(("gap", max(start, lo, 0), min(stop, hi, n - 1)))
+            ends |= {k: result.landmarks[k].astype(np.float64) for k in spans[-1][1:] if 0 <= k < n and k not in anchors}
+    return spans, ends
 
 
 def _merged(old, new, **kwargs) -> TrackResult:

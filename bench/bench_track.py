@@ -110,7 +110,9 @@ fits at 5-7% (robust or not): its open mouth and teeth are in no anchor. Only co
 correction) adds that. Coverage growth is now on (2 rounds) but acts only where a unit holds a failed
 frame or 3 frames in a row below confidence 0.5 (`grow_below`): the frames added in earlier rounds are kept (their
 shapes re-tracked), the confidence is calibrated on a person's frames only (a tracked frame is its own
-label), and only those units are tracked again. A video without such a run is returned bit for bit
+label), and only those runs are tracked again, from 25 frames either side (the rest of their gap keeps its fit;
+tracking the whole gap again instead: the tilt protocols within 1%, and bench_track_long's 4000-frame session
+33.4 s instead of 29.9). A video without such a run is returned bit for bit
 (the demo, the standard and extremes protocols). Measured and not kept: a shape-sigma floor (5% of the
 first mode: p60 1.50 / 0.21% failed but extremes 0.74 -> 0.93, standard 0.605 -> 0.612; 1%: no effect);
 growth candidates judged by their lowest confidence over the rounds (p60 1.52 -> 1.79); candidates from
@@ -171,6 +173,13 @@ digit either way, so it is growth's choice of frames (319 or 320, 443 or 445) th
 Measured and not kept in the same round (scratch runs): the appearance modes weighed as in a
 probabilistic PCA (Bayesian AAM), worse at every strength; the gradient weight 60, better on the tilt
 protocols, worse on unseen extremes and the standard protocol (docs/tracking.md).
+
+Sixth round: coverage growth tracks again only the lost runs and 25 frames either side of each, within
+its gap (`Tracker.from_estimate(grow_margin=25)`), not the whole gap: the rows of the last stop's fitter
+above grow the same way. Scratch runs of the same code, whole gaps / the runs (one pass, mean NME %):
+tilts below p50 0.999 / 0.992, p55 1.131 / 1.135, p60 1.314 / 1.324, p65 1.322 / 1.329, the standard
+protocol 0.587 / 0.587, unseen extremes 0.704 / 0.704; the 4000-frame session of bench_track_long.py
+tracks 417 frames again instead of its 8 gaps, 33.4 s -> 29.9 s for the whole command.
 """
 
 

@@ -335,10 +335,10 @@ def test_wide_fit_before_reinitialisation(sample):
 
 
 def test_growth_only_where_runs_are_lost(sample):
-    """Coverage growth retrains and tracks again only the units that hold a failed or low-confidence run;
-    a video without one comes back unchanged, bit for bit."""
+    """Coverage growth retrains where a unit holds a failed or low-confidence run, and tracks again only
+    those runs and 25 frames either side; a video without one comes back unchanged, bit for bit."""
     from facedisk.annotate import TrackResult
-    from facedisk.annotate._track import _lost_units, _merged, _units
+    from facedisk.annotate._track import _lost_spans, _lost_units, _merged, _units
 
     frames, truth = sample[0][:240], sample[1][:240]
     anchors = {k: truth[k] for k in (0, 60, 120, 180, 239)}
@@ -352,6 +352,17 @@ def test_growth_only_where_runs_are_lost(sample):
     res = TrackResult(landmarks=truth.astype(np.float32), confidence=conf, predicted_error=conf, residual=conf,
                       failed=failed, reinitialised=np.zeros(n, bool), direction=np.ones(n, np.int8))
     assert _lost_units(res, units, below=0.5) == [("gap", 60, 120), ("gap", 180, 239)]
+    # they are tracked again from 25 frames before to 25 after, within the gap, from the frames there
+    spans, ends = _lost_spans(res, _lost_units(res, units, below=0.5), anchors, below=0.5, margin=25)
+    assert spans == [("gap", 60, 98), ("gap", 180, 226)] and sorted(ends) == [98, 226]
+    assert_allclose(ends[98], truth[98], atol=1e-4)
+    ends_of_video = {20: truth[20], 50: truth[50]}  # a run near each end of the video: the end units
+    low = np.ones(100)
+    low[[5, 6, 7, 90, 91, 92]] = 0.3
+    end_res = TrackResult(landmarks=truth[:100].astype(np.float32), confidence=low, predicted_error=low, residual=low,
+                          failed=np.zeros(100, bool), reinitialised=np.zeros(100, bool), direction=np.ones(100, np.int8))
+    end_units = _lost_units(end_res, _units(100, ends_of_video), below=0.5)
+    assert _lost_spans(end_res, end_units, ends_of_video, below=0.5, margin=25)[0] == [("back", -1, 20), ("fwd", 64, 100)]
     new_dir = np.full(n, -2, np.int8)
     new_dir[61:120] = -1
     new = TrackResult(landmarks=truth.astype(np.float32) + 1, confidence=np.full(n, 0.5), predicted_error=conf,
@@ -374,8 +385,9 @@ def test_growth_only_where_runs_are_lost(sample):
     grown = track_frames(frames, anchors, progress=False, grow_rounds=2)
     ks = grown.info["grown"]
     assert len(ks) >= 3 and not set(ks) & set(anchors) and grown.info["regrown_units"] >= 2
-    kept = np.r_[1:60, 121:180]
+    kept = np.r_[1:60, 121:204]  # the gap 180-239 from frame 204 on only (its low run: 229-232)
     assert_allclose(grown.landmarks[kept], plain.landmarks[kept], atol=0)
+    assert not np.allclose(grown.landmarks[204:239], plain.landmarks[204:239], atol=1e-3)
     assert_allclose(grown.landmarks[list(anchors)], np.stack(list(anchors.values())))
     e0, e1 = _nme(plain.landmarks, truth), _nme(grown.landmarks, truth)
     # measured: 1.99% -> 2.26% over the low run here, 2.86% at most (the grown frames' own error, ~2%, is
