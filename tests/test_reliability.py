@@ -199,20 +199,35 @@ def test_2_a_forked_child_does_not_keep_its_parents_session_locked(session):
         p.stdout.close()
 
 
-@linux_only
-@pytest.mark.slow
-def test_2_sigkill_of_track_with_workers_frees_the_session(tmp_path, sample_dir):
+def _sample_session(tmp_path, sample_dir) -> Path:
+    """The sample actor's session with its 20 bootstrap frames annotated."""
     s = tmp_path / "S.h5"
     assert main(["import", str(sample_dir / "sample_actor.mp4"), str(s)]) == 0
     assert main(["landmarks", "import", str(s), "--pts", str(sample_dir / "bootstrap")]) == 0
+    return s
+
+
+def _track_with_workers(s) -> tuple[subprocess.Popen, list[int]]:
+    """``facedisk track S --workers 2`` started, once its two workers run: the process and their pids."""
     p = subprocess.Popen([sys.executable, "-m", "facedisk", "track", str(s), "--workers", "2"], cwd=ROOT,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    end = time.monotonic() + 120
+    while len(children(p.pid)) < 2 and p.poll() is None and time.monotonic() < end:
+        time.sleep(0.02)
+    workers = children(p.pid)
+    if len(workers) < 2:
+        p.kill()
+        p.wait()
+        pytest.fail(p.stderr.read() or "no workers started")
+    return p, workers
+
+
+@linux_only
+@pytest.mark.slow
+def test_2_sigkill_of_track_with_workers_frees_the_session(tmp_path, sample_dir):
+    s = _sample_session(tmp_path, sample_dir)
+    p, workers = _track_with_workers(s)
     try:
-        end = time.monotonic() + 120
-        while len(children(p.pid)) < 2 and p.poll() is None and time.monotonic() < end:
-            time.sleep(0.02)
-        workers = children(p.pid)
-        assert len(workers) >= 2, p.stderr.read() if p.poll() is not None else "no workers started"
         p.kill()
         p.wait(10)
         assert _wait_gone(workers, 2.0) == []
@@ -254,19 +269,11 @@ def test_2_forked_workers_use_opencv_after_their_parent_did():
 @linux_only
 @pytest.mark.slow
 def test_2_a_killed_worker_ends_track_in_one_line_and_keeps_the_session(tmp_path, sample_dir):
-    s = tmp_path / "S.h5"
-    assert main(["import", str(sample_dir / "sample_actor.mp4"), str(s)]) == 0
-    assert main(["landmarks", "import", str(s), "--pts", str(sample_dir / "bootstrap")]) == 0
+    s = _sample_session(tmp_path, sample_dir)
     with Session.open(s) as r:
         before = np.array(r.landmarks)
-    p = subprocess.Popen([sys.executable, "-m", "facedisk", "track", str(s), "--workers", "2"], cwd=ROOT,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    p, workers = _track_with_workers(s)
     try:
-        end = time.monotonic() + 120
-        while len(children(p.pid)) < 2 and p.poll() is None and time.monotonic() < end:
-            time.sleep(0.02)
-        workers = children(p.pid)
-        assert len(workers) >= 2, p.stderr.read() if p.poll() is not None else "no workers started"
         os.kill(workers[0], signal.SIGKILL)  # as the kernel's out-of-memory killer would
         rc = p.wait(60)  # it used to wait for the dead worker for ever
         err = p.stderr.read()
