@@ -936,16 +936,18 @@ def _grow(result, src, anchors, units, tracker, *, rounds, workers, open_frames,
     grown, images = {}, {}
     fitter_options = tracker.fitter.options.as_dict()
     for r in range(int(rounds)):
-        result, grown = _grow_round(result, src, anchors, units, fitter_options, grown, images, options=tracker.options,
-                                    workers=workers, open_frames=open_frames, progress=progress, index=r + 1)
+        result, grown = _grow_round(result, src, anchors, units, fitter_options, grown, images,
+                                    options=tracker.options, workers=workers, open_frames=open_frames,
+                                    progress=progress, index=r + 1)
     return result
 
 
 def _grow_round(result, src, anchors, units, fitter_options, grown, images, *, options, workers, open_frames,
                 progress=False, index=1):
     """One round of coverage growth: retrain with confident tracked frames added (those of earlier
-    rounds kept, with their shapes as ``result`` tracked them), track the lost units again; ``(result,
-    grown)``. ``images``: the training frames read so far, by frame (filled here)."""
+    rounds kept, with their shapes as ``result`` tracked them), track the lost runs again
+    (:func:`_lost_spans`); ``(result, grown)``. ``images``: the training frames read so far, by frame
+    (filled here)."""
     from ._recover import _read_once, grow_training
 
     lost = _lost_units(result, units, below=options["grow_below"])
@@ -998,7 +1000,7 @@ def _lost_units(result, units, *, below, min_length=3) -> list:
 def _lost_spans(result, units, anchors, *, below, margin):
     """The stretches of ``units`` that coverage growth tracks again: each lost run (:func:`_lost_units`) and
     ``margin`` frames either side, within its unit, as work units whose ends are the frames beyond them
-    (annotated, or tracked confidently: their shapes in ``ends``); ``(spans, ends)``."""
+    (annotated, or tracked outside any lost run: their shapes in ``ends``); ``(spans, ends)``."""
     from ._recover import _low_runs
     from ._review import _runs
 
