@@ -111,10 +111,10 @@ def _decode_rate(video) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def _row(name, u, n_tracked=None, e=None, scored=None) -> str:
+def _row(name, u, n_tracked=None, e=None, scored=None, *, pool=False) -> str:
     rate = f"{n_tracked / u['wall']:.0f}" if n_tracked else ""
     acc = f"{e[scored].mean():.3f} / {100 * (e[scored] > 8).mean():.2f}" if e is not None else ""
-    worker = f" / {u['worker_rss_mb']:.0f}" if "workers" in name else ""  # else: a helper program's, not ours
+    worker = f" / {u['worker_rss_mb']:.0f}" if pool else ""  # without a pool: a helper program's, not ours
     return f"| {name} | {u['wall']:.1f} | {u['cpu']:.1f} | {u['rss_mb']:.0f}{worker} | {rate} | {acc} |"
 
 
@@ -135,8 +135,9 @@ def main() -> None:
         rows.append(_row("suggest --n 20", u))
         anchors = [int(v) for v in out.split()]
         _annotate(s1, anchors, order, tmp / "annotated")
-        shutil.copy(s1, s2)
-        shutil.copy(s1, s0)
+        for other in (s2, s0):  # the same session, made the same way (a session is its file and journal)
+            _facedisk("import", video, other)
+            _facedisk("landmarks", "import", other, "--pts", tmp / "annotated", "--scheme", "fgnet68")
         scored = np.ones(len(order), bool)
         scored[anchors] = False
         n_tracked = int(scored.sum())
@@ -148,7 +149,7 @@ def main() -> None:
                          _errors(s0, truth, tmp), scored))
         _, u = _facedisk("track", s2, "--workers", 2)
         e2 = _errors(s2, truth, tmp)
-        rows.append(_row("track --workers 2", u, n_tracked, e2, scored))
+        rows.append(_row("track --workers 2", u, n_tracked, e2, scored, pool=True))
         same = bool(np.array_equal(np.load(tmp / "one.npy"), np.load(tmp / "two.npy"), equal_nan=True))
         out, u = _facedisk("review", s2, "--json")
         rows.append(_row("review --json", u))
@@ -157,7 +158,7 @@ def main() -> None:
         _, u = _facedisk("track", s2, "--workers", 2)
         e3 = _errors(s2, truth, tmp)
         rows.append(_row("after correcting the review list: track --workers 2", u, n_tracked - len(listed), e3,
-                         scored))
+                         scored, pool=True))
     decode = _decode_rate(video)
     head = (f"talking-face-dev played {N_PLAYS} times (forward, backward, ...): {len(order)} frames at 720x576, "
             f"mp4v. `suggest` picked {sorted(anchors)}; their truth is the person's annotation. The content "
