@@ -257,6 +257,7 @@ _OPENCV_FORK_SCRIPT = textwrap.dedent("""
 """)
 
 
+@linux_only
 def test_2_forked_workers_use_opencv_after_their_parent_did():
     """A worker forked while the parent's OpenCV thread pool runs used to wait for ever in its first
     ``cv2.setNumThreads`` (``track --workers 2`` hung in its coverage growth round)."""
