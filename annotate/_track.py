@@ -492,7 +492,8 @@ def _calibrate(imgs, L, fitter, *, seed=0, n_folds=4, n_starts=4, weights=None):
 
 # ---------------------------------------------------------------------------- whole videos
 class _Range:
-    """Grey frames ``lo .. hi - 1`` of a source, read sequentially; reversible by blocks."""
+    """Grey frames ``lo .. hi - 1`` of a source, read sequentially; reversible by blocks (a source's frames
+    are kept grey: a block of 256 HD frames is 0.5 GB so, 1.6 GB in colour)."""
 
     def __init__(self, frames, lo, hi, *, block=256):
         self.frames, self.lo, self.hi, self.block = frames, int(lo), int(hi), int(block)
@@ -503,7 +504,7 @@ class _Range:
         return self.hi - self.lo
 
     def _read(self, k):
-        return self.frames[k] if self.is_array else self.frames.read(k)
+        return self.frames[k] if self.is_array else _grey(self.frames.read(k))
 
     def __iter__(self):
         for k in range(self.lo, self.hi):

@@ -4,9 +4,10 @@ planted and on real video (talking-face-dev with a head-tilt cluster no anchor s
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
-from numpy.testing import assert_allclose
+from numpy.testing import assert_allclose, assert_array_equal
 
 from facedisk.annotate import review_frames, track_frames
 from facedisk.annotate._recover import AppearanceLibrary, recover_runs
@@ -421,6 +422,19 @@ def test_growth_reads_each_training_frame_once(sample):
     # once for the first model, once for growth (the tracking runs start next to them, never on them)
     assert [src.reads.get(k, 0) for k in anchors] == [2] * len(anchors)
     assert_allclose(res.landmarks, track_frames(frames, anchors, progress=False, grow_rounds=2).landmarks, atol=0)
+
+
+def test_a_sources_frames_are_kept_grey(sample):
+    """A run keeps up to a block of frames (to go back over a gap); a source's are kept grey, a third of
+    their colour size (256 HD frames: 0.5 GB, not 1.6), and tracked the same to the bit."""
+    g = sample[0][:300]
+    frames = np.stack([g, g // 2 + 60, 255 - g], axis=-1)  # colour (BGR) frames
+    r = _Frames(_CountedSource(frames)).range(0, 300)
+    forward, backward = list(r), list(reversed(r))
+    assert all(f.ndim == 2 for f in forward + backward) and all(g.ndim == 2 for _, g in r.tail)
+    grey = np.stack([cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in frames])
+    assert_array_equal(np.stack(forward), grey)
+    assert_array_equal(np.stack(backward[::-1]), grey)  # from the tail, then a block read again
 
 
 def test_growth_retrains_with_the_trackers_options(sample, monkeypatch):
