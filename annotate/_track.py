@@ -492,8 +492,8 @@ def _calibrate(imgs, L, fitter, *, seed=0, n_folds=4, n_starts=4, weights=None):
 
 # ---------------------------------------------------------------------------- whole videos
 class _Range:
-    """Grey frames ``lo .. hi - 1`` of a source, read sequentially; reversible by blocks (a source's frames
-    are kept grey: a block of 256 HD frames is 0.5 GB so, 1.6 GB in colour)."""
+    """Frames ``lo .. hi - 1``, read sequentially; reversible by blocks. A source's are made grey as they
+    are read (a block of 256 HD frames is 0.5 GB so, 1.6 GB in colour); an array's are its own."""
 
     def __init__(self, frames, lo, hi, *, block=256):
         self.frames, self.lo, self.hi, self.block = frames, int(lo), int(hi), int(block)
