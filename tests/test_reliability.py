@@ -141,7 +141,7 @@ _POOL_SCRIPT = textwrap.dedent("""
     from facedisk.annotate import process_pool
 
     def nap(x):
-        print(os.getpid(), flush=True)
+        os.write(1, f"{os.getpid()}\\n".encode())  # one write: the two workers' lines never interleave
         time.sleep(60)
         return x
 
@@ -207,14 +207,24 @@ def _sample_session(tmp_path, sample_dir) -> Path:
     return s
 
 
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
 def _track_with_workers(s) -> tuple[subprocess.Popen, list[int]]:
     """``facedisk track S --workers 2`` started, once its two workers run: the process and their pids."""
     p = subprocess.Popen([sys.executable, "-m", "facedisk", "track", str(s), "--workers", "2"], cwd=ROOT,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    def forked():  # the command's own forks (not a helper program it runs, such as uname)
+        return [c for c in children(p.pid) if _cmdline(c) == _cmdline(p.pid)]
+
     end = time.monotonic() + 120
-    while len(children(p.pid)) < 2 and p.poll() is None and time.monotonic() < end:
+    while len(forked()) < 2 and p.poll() is None and time.monotonic() < end:
         time.sleep(0.02)
-    workers = children(p.pid)
+    workers = forked()
     if len(workers) < 2:
         p.kill()
         p.wait()
