@@ -987,29 +987,32 @@ def _unit_frames(unit) -> np.ndarray:
     return np.arange(0, b) if kind == "back" else np.arange(a + 1, b)
 
 
-def _lost_units(result, units, *, below, min_length=3) -> list:
-    """The units holding a failed frame or ``min_length`` frames in a row below confidence ``below``."""
+def _lost_frames(result, *, below, min_length=3) -> np.ndarray:
+    """``(n_frames,)`` bool: the frames of the lost runs, stretches holding a failed frame or ``min_length``
+    frames in a row below confidence ``below``."""
     from ._recover import _low_runs
 
     conf = np.nan_to_num(np.asarray(result.confidence, np.float64), nan=1.0)  # NaN: an annotated frame
     lost = np.zeros(len(conf), bool)
     for a, b in _low_runs(np.asarray(result.failed), conf, low=below, min_low=min_length):
         lost[a:b] = True
+    return lost
+
+
+def _lost_units(result, units, *, below, min_length=3) -> list:
+    """The units holding a lost run (:func:`_lost_frames`)."""
+    lost = _lost_frames(result, below=below, min_length=min_length)
     return [u for u in units if lost[_unit_frames(u)].any()]
 
 
 def _lost_spans(result, units, anchors, *, below, margin):
-    """The stretches of ``units`` that coverage growth tracks again: each lost run (:func:`_lost_units`) and
+    """The stretches of ``units`` that coverage growth tracks again: each lost run (:func:`_lost_frames`) and
     ``margin`` frames either side, within its unit, as work units whose ends are the frames beyond them
     (annotated, or tracked outside any lost run: their shapes in ``ends``); ``(spans, ends)``."""
-    from ._recover import _low_runs
     from ._review import _runs
 
-    n = len(result.confidence)
-    conf = np.nan_to_num(np.asarray(result.confidence, np.float64), nan=1.0)
-    low = np.zeros(n, bool)
-    for a, b in _low_runs(np.asarray(result.failed), conf, low=below, min_low=3):
-        low[a:b] = True
+    low = _lost_frames(result, below=below)
+    n = len(low)
     spans, ends = [], {}
     for unit in units:
         kind, lo, hi = unit
@@ -1022,7 +1025,8 @@ def _lost_spans(result, units, anchors, *, below, margin):
                 spans.append(("fwd", max(start, lo), n))
             else:
                 spans.append(("gap", max(start, lo, 0), min(stop, hi, n - 1)))
-            ends |= {k: result.landmarks[k].astype(np.float64) for k in spans[-1][1:] if 0 <= k < n and k not in anchors}
+            ends |= {k: result.landmarks[k].astype(np.float64) for k in spans[-1][1:]
+                     if 0 <= k < n and k not in anchors}
     return spans, ends
 
 
