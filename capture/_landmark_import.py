@@ -137,6 +137,9 @@ def manual_clashes(session, frames, points, *, atol=1e-3) -> np.ndarray:
 def import_landmarks(session, numbers, points, *, names=None, scheme=None, source, force=False):
     """Write landmarks into ``session`` as a person's (status ``MANUAL``).
 
+    The frames written are no longer "to review" (a person's landmarks answer the mark, as an
+    edit in napari does).
+
     Parameters
     ----------
     session : Session
@@ -184,6 +187,9 @@ def import_landmarks(session, numbers, points, *, names=None, scheme=None, sourc
         if new_scheme:
             session.set_scheme(scheme, source=source)
         session.set_landmarks(frames, points, status=Status.MANUAL, source=source, force=force)
+        answered = np.intersect1d(frames, session.review_frames)
+        if answered.size:  # a person's landmarks answer the frame's "to review", as an edit in napari does
+            session.clear_review(answered, source=source)
     return frames
 
 

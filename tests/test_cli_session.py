@@ -295,3 +295,25 @@ def test_folder_numbered_from_one_maps_file_numbers(tmp_path, capsys):
     write_pts(pts / "img_009.pts", p)
     assert main(["landmarks", "import", str(sess), "--pts", str(pts)]) == 2
     assert "img_009.pts: no frame numbered 9 in the session's image folder" in capsys.readouterr().err
+
+
+def test_imported_landmarks_answer_the_frames_to_review(tmp_path, capsys):
+    video = tmp_path / "clip.mp4"
+    make_video(video, n=40)
+    sess = tmp_path / "s.h5"
+    assert main(["import", str(video), str(sess)]) == 0
+    capsys.readouterr()
+    assert main(["suggest", str(sess), "--n", "4"]) == 0
+    picked = sorted(int(v) for v in capsys.readouterr().out.split())
+    with Session.open(sess, mode="r+") as s:
+        s.set_review([picked[0] + 1], "a person's note", source="u")
+    d = tmp_path / "pts"
+    d.mkdir()
+    answered = picked[:2] + [picked[0] + 1]
+    for k in answered:
+        write_pts(d / f"frame_{k:05d}.pts", np.full((68, 2), 20.0 + k))
+    assert main(["landmarks", "import", str(sess), "--pts", str(d)]) == 0
+    with Session.open(sess) as s:
+        assert_array_equal(s.review_frames, picked[2:])
+        assert s.review_reasons == {k: "suggest: annotate" for k in picked[2:]}
+        assert_array_equal(s.frames_with(Status.MANUAL), sorted(answered))
