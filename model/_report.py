@@ -162,6 +162,7 @@ class Report:
         parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(self.title)}</title>",
                  "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}img{max-width:100%}"
                  "table{border-collapse:collapse}td,th{border:1px solid #aaa;padding:2px 8px}"
+                 ".table,pre{overflow-x:auto}"  # a wide table or value scrolls on its own, not the page
                  "figure{margin:1em 0}</style></head><body>", f"<h1>{html.escape(self.title)}</h1>"]
         for kind, item in self._items:
             if kind == "heading":
@@ -174,14 +175,14 @@ class Report:
                 parts.append(f"<figure><img src='{html.escape(item['file'])}'>"
                              f"<figcaption>{html.escape(item['caption'])}</figcaption></figure>")
             elif kind == "table":
-                t = ["<table>"]
+                t = ["<div class='table'><table>"]
                 if item["caption"]:
                     t.append(f"<caption>{html.escape(item['caption'])}</caption>")
                 if item["header"]:
                     t.append("<tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in item["header"]) + "</tr>")
                 for r in item["rows"]:
                     t.append("<tr>" + "".join(f"<td>{self._fmt(v)}</td>" for v in r) + "</tr>")
-                t.append("</table>")
+                t.append("</table></div>")
                 parts.append("".join(t))
         if self._json:
             parts.append("<h2>Values</h2><pre>" + html.escape(json.dumps(self._json, indent=1)) + "</pre>")

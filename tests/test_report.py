@@ -36,6 +36,9 @@ def test_report_writes_png_json_html(tmp_path):
     assert data["tables"]["dims"]["rows"][1] == ["texture", 40, 0.25]
     text = page.read_text()
     assert "A &lt;test&gt; report" in text and "curve.png" in text and "red.png" in text and "<table>" in text
+    # a table wider than the page scrolls in its own box (the tracker's iterations have 20 columns)
+    assert text.count("<table>") == text.count("<div class='table'><table>") == 1
+    assert ".table,pre{overflow-x:auto}" in text
 
 
 def test_report_bad_input(tmp_path):
