@@ -8,6 +8,11 @@ from ._review import (
     review_frames,
     review_session,
 )
+from ._annotation_check import (
+    AnnotationCheck,
+    check_annotations,
+    check_iteration,
+)
 from ._track import (
     track_session,
     track_frames,
@@ -59,6 +64,9 @@ __all__ = [
     "frame_features",
     "review_frames",
     "review_session",
+    "AnnotationCheck",
+    "check_annotations",
+    "check_iteration",
     "track_session",
     "track_frames",
     "Tracker",

@@ -223,12 +223,11 @@ class _Job:
     def finish(self, *, n_workers, address, **save):
         """The :class:`TrackResult`, written into the session: the cluster's pass, then coverage growth
         where it lost runs, as :func:`track_frames` does (here, in this process: only those gaps)."""
-        from ._track import _Frames, _grow, _save_tracking
+        from ._track import _Frames, _grow, _pass_info, _save_tracking
 
         tracker = self.futures[0].result()
         now = time.perf_counter()
-        info = {"units": len(self.units), "workers": n_workers, "engine": "dask", "scheduler": address,
-                "calibration": [float(c) for c in tracker.calibration]}
+        info = _pass_info(tracker, self.units, on_anchors=True, workers=n_workers, engine="dask", scheduler=address)
         result = self.outputs.result(tracker, seconds=now - self.t_trained, train_seconds=self.t_trained - self.t0,
                                      info=info)
         src = _Frames(self.session.source())

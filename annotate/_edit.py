@@ -830,7 +830,11 @@ def _describe_iteration(it: dict) -> str:
         text += f", {it['n_rejected']} rejected"
     if isinstance(fps, (int, float)) and np.isfinite(fps):
         text += f" at {fps:.0f} frames/s"
-    return text + f", {len(it.get('review', []))} flagged to review"
+    text += f", {len(it.get('review', []))} flagged to review"
+    from ._annotation_check import check_iteration
+
+    check = check_iteration(it)
+    return text + (f"; {check.describe()}" if check else "")
 
 
 def _describe_result(result) -> str:

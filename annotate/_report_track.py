@@ -271,6 +271,7 @@ def _write(s, directory, *, truth, n_thumbnails, n_jumps, title):
     _add_confidence_histogram(rep, d)
     _add_motion(rep, d, n_jumps=int(n_jumps))
     _add_iterations(rep, d)
+    _add_annotation_check(rep, d)
     if d.review.size:
         _add_review_table(rep, d)
     # before the thumbnails: they show the error
@@ -582,6 +583,29 @@ def _add_iterations(rep, d: _Track) -> None:
     rep.add_table("iteration_table", [[it.get(k, "") if it.get(k) is not None else "" for k in keys]
                                       for it in iterations],
                   header=list(keys), caption="Recorded tracker iterations")
+
+
+def _add_annotation_check(rep, d: _Track) -> None:
+    """The last iteration's annotated frames that a model of the others fits far off (text, table, report.json)."""
+    from ._annotation_check import check_iteration
+
+    check = check_iteration(d.iterations[-1]) if d.iterations else None
+    if check is None:
+        rep.add_json("annotation_check", None)
+        return
+    rep.add_heading("Annotated frames")
+    rep.add_json("annotation_check", {"median_held_out_error": check.median, "all_off": check.all_off,
+                                      "frames": [{"frame": int(k), "held_out_error": float(e)}
+                                                 for k, e in zip(check.frames, check.errors)]})
+    if not check:
+        rep.add_text(f"Each annotated frame, fitted by a model of the others, lands near its points (median "
+                     f"{100 * check.median:.1f}% of the face's radius): none to check.")
+        return
+    rep.add_text(check.describe()[:1].upper() + check.describe()[1:])
+    if len(check.frames):
+        rep.add_table("annotation_check", [[int(k), f"{100 * e:.1f}%"] for k, e in zip(check.frames, check.errors)],
+                      header=["frame", "held-out fit error (% of the face's radius)"],
+                      caption="Annotated frames to check, the farthest first")
 
 
 def _plot_training_frames(ax, iterations, its, *, n):

@@ -171,13 +171,16 @@ class Tracker:
     Build with :meth:`from_estimate`; :meth:`run` tracks a sequence of frames from a start shape.
     """
 
-    def __init__(self, fitter, detector, calibration, *, n_train, options, library=None):
+    def __init__(self, fitter, detector, calibration, *, n_train, options, library=None, held_out_error=None):
         self.fitter = fitter
         self.detector = detector
         self.library = library  # the training frames' patches: starting shapes for a recovery
         self.calibration = np.asarray(calibration, float)  # log err = c0 + c1 log res + c2 dist
         self.n_train = int(n_train)
         self.options = dict(options)
+        # each training frame fitted by the calibration's model of the others (NaN: not held out)
+        self.held_out_error = (np.full(self.n_train, np.nan) if held_out_error is None
+                               else np.asarray(held_out_error, np.float64))
 
     @classmethod
     def from_estimate(cls, images, landmarks, *, weights=None, fitter_options=None, calibrate=True, seed=0,
@@ -253,12 +256,13 @@ class Tracker:
             raise ValueError("landmarks: the annotated frames must have all their points placed")
         fitter = AAMFitter.from_estimate(imgs, L, options=_fitter_options(fitter_options, L), weights=weights)
         detector = _Detector(imgs, L, fitter.mean_shape)
-        calib = np.array([np.log(0.02) - 0.5 * np.log(0.01), 0.5, 0.0])
+        calib, held = np.array([np.log(0.02) - 0.5 * np.log(0.01), 0.5, 0.0]), None
         if calibrate and L.shape[0] >= 6:
-            calib = _calibrate(imgs, L, fitter, seed=seed, weights=weights)
+            calib, held = _calibrate(imgs, L, fitter, seed=seed, weights=weights)
         from ._recover import AppearanceLibrary
 
         return cls(fitter, detector, calib, n_train=L.shape[0], library=AppearanceLibrary(imgs, L),
+                   held_out_error=held,
                    options=dict(residual_jump=residual_jump, residual_floor=residual_floor,
                                 residual_lost=residual_lost, bounds=bounds, scale_jump=scale_jump,
                                 robust_trigger=robust_trigger, robust_floor=robust_floor, recover=bool(recover),
@@ -458,6 +462,10 @@ def _calibrate(imgs, L, fitter, *, seed=0, n_folds=4, n_starts=4, weights=None):
     Each fold's fitter has the options and reference frames of ``fitter``. With ``weights``, only a
     person's frames (weight 1) are held out: a frame the tracker added is its own label, and a fit of
     it would look more accurate than the tracker is.
+
+    Returns ``(coef (3,), held (N,))``: ``held`` is each held-out frame's error (in units of its face's RMS
+    radius) fitted from its own shape's nearest perturbation by the model of the other folds, NaN for
+    the frames not held out.
     """
     from facedisk.model import AAMFitter
 
@@ -468,6 +476,7 @@ def _calibrate(imgs, L, fitter, *, seed=0, n_folds=4, n_starts=4, weights=None):
     order = rng.permutation(person)
     folds = np.array_split(order, n_folds)
     rows, errs = [], []
+    held_error = np.full(N, np.nan)
     for held in folds:
         keep = np.setdiff1d(np.arange(N), held)
         if len(keep) < 3:
@@ -484,10 +493,12 @@ def _calibrate(imgs, L, fitter, *, seed=0, n_folds=4, n_starts=4, weights=None):
                 err = np.linalg.norm(r.shape - L[i], axis=1).mean() / rad
                 rows.append((1.0, np.log(max(r.residual, 1e-6))))
                 errs.append(np.log(max(err, 1e-4)))
+                if j == 0:
+                    held_error[i] = err
     X = np.asarray(rows)
     y = np.asarray(errs)
     coef, *_ = np.linalg.lstsq(X, y, rcond=None)
-    return np.array([coef[0], coef[1], 0.0])
+    return np.array([coef[0], coef[1], 0.0]), held_error
 
 
 # ---------------------------------------------------------------------------- whole videos
@@ -912,7 +923,8 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
         raise ValueError(f"workers: expected a positive number of processes, got {workers}")
     src = _Frames(frames)
     t0 = time.perf_counter()
-    if tracker is None:
+    trained_here = tracker is None
+    if trained_here:
         tracker = _train_on_anchors(src, anchors, fitter_options)
     t_train = time.perf_counter() - t0
     units = _units(n, anchors)
@@ -925,10 +937,20 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
     finally:
         prog.close()
     prog.finish()
-    info = {"units": len(units), "workers": int(workers), "calibration": [float(c) for c in tracker.calibration]}
+    info = _pass_info(tracker, units, workers=int(workers), on_anchors=trained_here)
     result = out.result(tracker, seconds=time.perf_counter() - t1, train_seconds=t_train, info=info)
     return _grow(result, src, anchors, units, tracker, rounds=grow_rounds, workers=workers, open_frames=open_frames,
                  progress=progress)
+
+
+def _pass_info(tracker, units, *, on_anchors, **more) -> dict:
+    """A pass's ``TrackResult.info``: its units, the tracker's calibration and, for a tracker trained on the
+    annotated frames (``on_anchors``), each one's held-out fit error (``Tracker.held_out_error``, in
+    their order), and ``more``."""
+    info = {"units": len(units), **more, "calibration": [float(c) for c in tracker.calibration]}
+    if on_anchors:
+        info["held_out_error"] = [None if not np.isfinite(e) else float(e) for e in tracker.held_out_error]
+    return info
 
 
 def _grow(result, src, anchors, units, tracker, *, rounds, workers, open_frames, progress=False):
@@ -1181,6 +1203,7 @@ def _save_tracking(session, result, anchors, protected, *, workers, fitter_optio
             "review": [int(k) for k in review],
             "grown_frames": [int(k) for k in result.info.get("grown", [])],
             "calibration": result.info.get("calibration"),
+            "held_out_error": result.info.get("held_out_error"),
             "fitter_options": {k: (list(v) if isinstance(v, tuple) else v)
                                for k, v in FitterOptions().replace(**(fitter_options or {})).as_dict().items()},
         }, source=source)

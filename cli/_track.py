@@ -45,8 +45,9 @@ def register(subparsers):
                     "store the landmarks (status tracked, or rejected where a failure was not "
                     "recovered) with a per-frame confidence (where the pass loses runs, frames it "
                     "tracked confidently join the model and those gaps are tracked again), mark the "
-                    "least reliable frames 'to "
-                    "review' and record the iteration. Manual and corrected landmarks are never "
+                    "least reliable frames 'to review' and record the iteration; a warning names "
+                    "the annotated frames that a model of the other annotated frames fits far from "
+                    "their points (check them). Manual and corrected landmarks are never "
                     "overwritten. Run it again after correcting frames: it retrains with them.")
     p.add_argument("session", nargs="+", help="the session file(s) (.h5)")
     p.add_argument("--workers", type=positive_int, default=d["workers"],
@@ -107,13 +108,19 @@ def _suggest(args):
 def _report(name, res, workers):
     import numpy as np
 
+    from facedisk.annotate import check_annotations
+
     fitted = (res.direction != 0) & (res.direction != -2)
     n = int(fitted.sum())
     med = float(np.nanmedian(res.confidence[fitted])) if n else float("nan")
-    return (f"{name}: tracked {n} frames from {int((res.direction == 0).sum())} annotated ones in "
+    line = (f"{name}: tracked {n} frames from {int((res.direction == 0).sum())} annotated ones in "
             f"{res.seconds:.2f} s: {res.frames_per_second:.1f} frames/s (training {res.train_seconds:.2f} s, "
             f"{workers} worker{'s' if workers != 1 else ''}); {int(res.reinitialised[fitted].sum())} "
             f"re-initialised, {int(res.failed[fitted].sum())} rejected, median confidence {med:.2f}")
+    if res.info.get("held_out_error"):
+        check = check_annotations(np.flatnonzero(res.direction == 0), res.info["held_out_error"])
+        line += f"\n{name}: warning: {check.describe()}" if check else ""
+    return line
 
 
 def _report_dirs(sessions, report):

@@ -38,6 +38,7 @@ def test_cli_chain(tmp_path, shared_data, capsys):
     assert main(["track", s]) == 0
     out = capsys.readouterr().out
     assert "frames/s" in out and f"tracked {len(idx) - len(manual)} frames" in out
+    assert "warning" not in out  # the annotated frames agree with each other
     npy = tmp_path / "out.npy"
     assert main(["landmarks", "export", s, "--npy", str(npy)]) == 0
     got = np.load(npy, allow_pickle=False)
