@@ -169,6 +169,13 @@ class Tracker:
     """A person-specific tracker: fitter, confidence calibration and re-initialisation.
 
     Build with :meth:`from_estimate`; :meth:`run` tracks a sequence of frames from a start shape.
+
+    Attributes
+    ----------
+    held_out_error : (n_train,) ndarray of float64
+        Each training frame's error (in units of its face's RMS radius) fitted, from near its own
+        shape, by the confidence calibration's model of the other folds; NaN where it was not held out
+        (no calibration, or a frame the tracker added). :func:`check_annotations` reads it.
     """
 
     def __init__(self, fitter, detector, calibration, *, n_train, options, library=None, held_out_error=None):
