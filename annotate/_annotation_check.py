@@ -42,15 +42,22 @@ class AnnotationCheck:
     def __bool__(self) -> bool:
         return bool(self.all_off or len(self.frames))
 
-    def describe(self) -> str:
-        """One line for a person ('' when nothing is off)."""
+    def describe(self, *, numbers=None) -> str:
+        """One line for a person ('' when nothing is off).
+
+        Parameters
+        ----------
+        numbers : (n_frames,) array_like of int, optional
+            The frames' file numbers (``Session.frame_numbers``), named beside each frame where given.
+        """
         if self.all_off:
             return (f"the annotated frames, each fitted by a model of the others, land {100 * self.median:.1f}% "
                     "of the face's radius from their points (median; 1-2% is usual): are the landmarks "
                     "at this video's image size and in its scheme's point order?")
         if not len(self.frames):
             return ""
-        listed = ", ".join(f"{int(k)} ({100 * e:.1f}%)" for k, e in zip(self.frames[:10], self.errors[:10]))
+        file = (lambda k: "") if numbers is None else (lambda k: f"file {int(np.asarray(numbers)[k])}, ")
+        listed = ", ".join(f"{int(k)} ({file(k)}{100 * e:.1f}%)" for k, e in zip(self.frames[:10], self.errors[:10]))
         more = f" and {len(self.frames) - 10} more" if len(self.frames) > 10 else ""
         return (f"check annotated frames {listed}{more}: a model of the other annotated frames fits them far "
                 f"from their points (% of the face's radius; the median frame {100 * self.median:.1f}%): "

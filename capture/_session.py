@@ -1242,6 +1242,13 @@ class Session:
         return self._ro(self._s.frame_numbers)
 
     @property
+    def numbers_are_indices(self) -> bool:
+        """True unless the frames are image files numbered otherwise than ``0..n-1`` in order (then a
+        frame's index and its file's number, which ``landmarks import`` and ``export`` use, differ)."""
+        fn = self._s.frame_numbers
+        return fn is None or np.array_equal(fn, np.arange(len(fn)))
+
+    @property
     def landmarks(self) -> np.ndarray:
         """``(n_frames, n_points, 2)`` float32 (x, y), NaN where none. Read-only view."""
         return self._ro(self._s.landmarks)

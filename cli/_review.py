@@ -46,5 +46,6 @@ def _review(args):
         return 0
     for it in items:
         conf = "-" if it["confidence"] is None else f"{it['confidence']:.2f}"
-        print(f"{it['frame']:>7}  confidence {conf:>4}  {it['reason']}")
+        file = f"  file {it['file_number']:>7}" if "file_number" in it else ""
+        print(f"{it['frame']:>7}{file}  confidence {conf:>4}  {it['reason']}")
     return 0

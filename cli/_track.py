@@ -91,6 +91,10 @@ def register(subparsers):
 
 
 def _suggest(args):
+    import sys
+
+    import numpy as np
+
     from facedisk.capture import Session
     from facedisk.annotate import suggest_frames
 
@@ -101,7 +105,12 @@ def _suggest(args):
         frames = suggest_frames(s, n=args.n, seed=args.seed)
         if not args.no_mark and len(frames):
             s.set_review(frames, "suggest: annotate", source="suggest")
+        numbers = None if s.numbers_are_indices else np.asarray(s.frame_numbers)[np.asarray(frames, np.int64)]
     print(" ".join(str(int(f)) for f in frames))
+    if numbers is not None:
+        print(f"{args.session}: these are frame indices; their image files are numbered "
+              f"{' '.join(str(int(k)) for k in numbers)} ('landmarks import' matches .pts files by these)",
+              file=sys.stderr)
     return 0
 
 
@@ -119,8 +128,18 @@ def _report(name, res, workers):
             f"re-initialised, {int(res.failed[fitted].sum())} rejected, median confidence {med:.2f}")
     if res.info.get("held_out_error"):
         check = check_annotations(np.flatnonzero(res.direction == 0), res.info["held_out_error"])
-        line += f"\n{name}: warning: {check.describe()}" if check else ""
+        line += f"\n{name}: warning: {check.describe(numbers=_file_numbers(name))}" if check else ""
     return line
+
+
+def _file_numbers(path):
+    """The session's frame numbers where its image files are numbered otherwise than its indices, else None."""
+    import numpy as np
+
+    from facedisk.capture import Session
+
+    with Session.open(path, mode="r") as s:
+        return None if s.numbers_are_indices else np.asarray(s.frame_numbers)
 
 
 def _report_dirs(sessions, report):

@@ -30,6 +30,7 @@ def test_check_annotations_finds_the_planted_outliers():
     assert check and not check.all_off
     line = check.describe()
     assert "30 (30.0%), 60 (7.0%)" in line and "\n" not in line
+    assert "30 (file 1030, 30.0%), 60 (file 1060, 7.0%)" in check.describe(numbers=np.arange(100) + 1000)
     # under the floor nothing is doubted, however far from the median
     assert not check_annotations(frames, np.where(np.isfinite(err), err / 10, np.nan))
     # every frame far off: the annotations as a whole

@@ -317,3 +317,38 @@ def test_imported_landmarks_answer_the_frames_to_review(tmp_path, capsys):
         assert_array_equal(s.review_frames, picked[2:])
         assert s.review_reasons == {k: "suggest: annotate" for k in picked[2:]}
         assert_array_equal(s.frames_with(Status.MANUAL), sorted(answered))
+
+
+def test_folder_numbered_otherwise_names_each_frames_file(tmp_path, capsys):
+    """suggest and review speak of frame indices; for image files numbered otherwise they name the files'
+    numbers too, which landmarks import matches .pts files by."""
+    import json
+
+    import cv2
+
+    d = tmp_path / "imgs"
+    d.mkdir()
+    for n in range(500, 540):
+        cv2.imwrite(str(d / f"franck_{n:05d}.png"), np.full((24, 32, 3), n % 200, np.uint8))
+    sess = tmp_path / "f.h5"
+    assert main(["import", str(d), str(sess), "--fps", "25"]) == 0
+    capsys.readouterr()
+    assert main(["suggest", str(sess), "--n", "3"]) == 0
+    got = capsys.readouterr()
+    picked = [int(v) for v in got.out.split()]
+    assert f"their image files are numbered {' '.join(str(k + 500) for k in picked)} " in got.err
+    with Session.open(sess, mode="r+") as s:
+        assert not s.numbers_are_indices
+        rng = np.random.default_rng(1)
+        s.set_landmarks(np.arange(40), rng.uniform(2, 20, (40, 68, 2)), status=Status.TRACKED, source="t",
+                        confidence=rng.uniform(0.2, 1.0, 40).astype(np.float32))
+    assert main(["review", str(sess), "--n", "4", "--json"]) == 0
+    items = json.loads(capsys.readouterr().out)["frames"]
+    assert items and all(it["file_number"] == it["frame"] + 500 for it in items)
+    assert main(["review", str(sess), "--n", "4"]) == 0
+    first = capsys.readouterr().out.splitlines()[0].split()
+    assert first[:3] == [str(items[0]["frame"]), "file", str(items[0]["frame"] + 500)]
+    video = tmp_path / "clip.mp4"
+    make_video(video, n=5)
+    with Session.create(tmp_path / "v.h5", video=video) as s:
+        assert s.numbers_are_indices
