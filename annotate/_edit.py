@@ -359,6 +359,8 @@ class EditController:
         self.review[np.asarray(s.review_frames, dtype=np.int64)] = True
         self.reasons = {int(k): str(v) for k, v in s.review_reasons.items()}
         self.occluded = np.array(s.occluded, dtype=bool)  # marked by a person: the occlusion gate's truth
+        # an image folder numbered otherwise than 0..n-1: its files' numbers (landmarks import's), else None
+        self.file_numbers = None if s.numbers_are_indices else np.array(s.frame_numbers)
 
     @property
     def is_open(self) -> bool:
@@ -426,11 +428,14 @@ class EditController:
         return text
 
     def frame_info(self, frame: int) -> str:
-        """The frame's status and confidence, and on a second line why it is to review."""
+        """The frame's status and confidence (after its file's number, for image files numbered otherwise than
+        ``0..n-1``), and on a second line why it is to review."""
         k = self._check_frame(frame)
         conf = self.confidence[k]
         conf = f"{conf:.2f}" if np.isfinite(conf) else "-"
         text = f"status: {status_name(self.status[k])}   confidence: {conf}"
+        if self.file_numbers is not None:
+            text = f"image file {int(self.file_numbers[k])}   " + text
         if int(self.status[k]) == int(_status_enum().PROPOSED):
             who, _ = _frame_source(self.session, k) if self.is_open else ("", "")
             text += f"\nPROPOSED{' by ' + who if who else ''}: check, fit or drag, then accept"

@@ -348,7 +348,11 @@ def test_folder_numbered_otherwise_names_each_frames_file(tmp_path, capsys):
     assert main(["review", str(sess), "--n", "4"]) == 0
     first = capsys.readouterr().out.splitlines()[0].split()
     assert first[:3] == [str(items[0]["frame"]), "file", str(items[0]["frame"] + 500)]
+    from facedisk.annotate import EditController
+
+    with Session.open(sess) as s:  # napari's panel names the file too
+        assert EditController(s).frame_info(3).startswith("image file 503   status: tracked")
     video = tmp_path / "clip.mp4"
     make_video(video, n=5)
     with Session.create(tmp_path / "v.h5", video=video) as s:
-        assert s.numbers_are_indices
+        assert s.numbers_are_indices and EditController(s).frame_info(0).startswith("status:")
