@@ -360,7 +360,8 @@ class EditController:
         self.reasons = {int(k): str(v) for k, v in s.review_reasons.items()}
         self.occluded = np.array(s.occluded, dtype=bool)  # marked by a person: the occlusion gate's truth
         # an image folder numbered otherwise than 0..n-1: its files' numbers (landmarks import's), else None
-        self.file_numbers = None if s.numbers_are_indices else np.array(s.frame_numbers)
+        files = s.file_numbers
+        self.file_numbers = None if files is None else np.array(files)
 
     @property
     def is_open(self) -> bool:

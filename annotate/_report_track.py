@@ -601,7 +601,8 @@ def _add_annotation_check(rep, d: _Track) -> None:
         rep.add_text(f"Each annotated frame, fitted by a model of the others, lands near its points (median "
                      f"{100 * check.median:.1f}% of the face's radius): none to check.")
         return
-    rep.add_text(check.describe()[:1].upper() + check.describe()[1:])
+    line = check.describe()
+    rep.add_text(line[:1].upper() + line[1:])
     if len(check.frames):
         rep.add_table("annotation_check", [[int(k), f"{100 * e:.1f}%"] for k, e in zip(check.frames, check.errors)],
                       header=["frame", "held-out fit error (% of the face's radius)"],

@@ -271,7 +271,7 @@ def review_session(session, *, n=20, floor=0.5, ratio=3.0):
     -------
     list of dict
         ``{"frame", "reason", "confidence"}``, most useful first; ``"frame"`` is the frame's index. For
-        image files numbered otherwise than ``0..n-1`` (``Session.numbers_are_indices`` False), each also
+        image files numbered otherwise than ``0..n-1`` (``Session.file_numbers`` not None), each also
         holds ``"file_number"``: its file's number, which ``landmarks import`` matches ``.pts`` files by.
     """
     from facedisk.capture import Session, Status
@@ -284,7 +284,7 @@ def review_session(session, *, n=20, floor=0.5, ratio=3.0):
     failed = st == int(Status.REJECTED)
     conf = np.where(failed, 0.0, np.asarray(session.confidence, np.float64))
     items = review_frames(session.landmarks, conf, tracked=tracked, failed=failed, n=n, floor=floor, ratio=ratio)
-    if not session.numbers_are_indices:
-        numbers = session.frame_numbers
+    numbers = session.file_numbers
+    if numbers is not None:
         items = [dict(it, file_number=int(numbers[it["frame"]])) for it in items]
     return items

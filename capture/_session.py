@@ -1242,11 +1242,12 @@ class Session:
         return self._ro(self._s.frame_numbers)
 
     @property
-    def numbers_are_indices(self) -> bool:
-        """True unless the frames are image files numbered otherwise than ``0..n-1`` in order (then a
-        frame's index and its file's number, which ``landmarks import`` and ``export`` use, differ)."""
+    def file_numbers(self) -> np.ndarray | None:
+        """``(n_frames,)`` int64 file number of each frame where the frames are image files numbered otherwise
+        than ``0..n-1`` in order (a frame's index and its file's number, which ``landmarks import`` and
+        ``export`` use, then differ), else None. Read-only view."""
         fn = self._s.frame_numbers
-        return fn is None or np.array_equal(fn, np.arange(len(fn)))
+        return None if fn is None or np.array_equal(fn, np.arange(len(fn))) else self._ro(fn)
 
     @property
     def landmarks(self) -> np.ndarray:

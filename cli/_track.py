@@ -105,7 +105,8 @@ def _suggest(args):
         frames = suggest_frames(s, n=args.n, seed=args.seed)
         if not args.no_mark and len(frames):
             s.set_review(frames, "suggest: annotate", source="suggest")
-        numbers = None if s.numbers_are_indices else np.asarray(s.frame_numbers)[np.asarray(frames, np.int64)]
+        files = s.file_numbers
+        numbers = None if files is None else files[np.asarray(frames, np.int64)]
     print(" ".join(str(int(f)) for f in frames))
     if numbers is not None:
         print(f"{args.session}: these are frame indices; their image files are numbered "
@@ -133,13 +134,12 @@ def _report(name, res, workers):
 
 
 def _file_numbers(path):
-    """The session's frame numbers where its image files are numbered otherwise than its indices, else None."""
-    import numpy as np
-
+    """``Session.file_numbers`` of the session file ``path`` (a copy)."""
     from facedisk.capture import Session
 
     with Session.open(path, mode="r") as s:
-        return None if s.numbers_are_indices else np.asarray(s.frame_numbers)
+        files = s.file_numbers
+        return None if files is None else files.copy()
 
 
 def _report_dirs(sessions, report):

@@ -338,7 +338,7 @@ def test_folder_numbered_otherwise_names_each_frames_file(tmp_path, capsys):
     picked = [int(v) for v in got.out.split()]
     assert f"their image files are numbered {' '.join(str(k + 500) for k in picked)} " in got.err
     with Session.open(sess, mode="r+") as s:
-        assert not s.numbers_are_indices
+        assert_array_equal(s.file_numbers, np.arange(500, 540))
         rng = np.random.default_rng(1)
         s.set_landmarks(np.arange(40), rng.uniform(2, 20, (40, 68, 2)), status=Status.TRACKED, source="t",
                         confidence=rng.uniform(0.2, 1.0, 40).astype(np.float32))
@@ -355,4 +355,4 @@ def test_folder_numbered_otherwise_names_each_frames_file(tmp_path, capsys):
     video = tmp_path / "clip.mp4"
     make_video(video, n=5)
     with Session.create(tmp_path / "v.h5", video=video) as s:
-        assert s.numbers_are_indices and EditController(s).frame_info(0).startswith("status:")
+        assert s.file_numbers is None and EditController(s).frame_info(0).startswith("status:")
