@@ -382,62 +382,71 @@ class Tracker:
         shapes (n, P, 2), residual (n,), distance (n,), failed (n,), reinit (n,) arrays, and with
         ``with_points`` the point confidence (n, P)
         """
-        fit = self.fitter
-        prev = np.asarray(start_shape, dtype=np.float64)
-        good = prev
-        prev_scale = None
+        prev = good = np.asarray(start_shape, dtype=np.float64)
+        prev_scale = wide_now = None
         recent = deque(reference, maxlen=25)
-        wide_now = None
-        out_s, out_r, out_d, out_f, out_i, out_p = [], [], [], [], [], []
+        rows = []
         for i, img in enumerate(frames):
-            pyr = fit.prepare(img, around=prev)
-            r = fit(None, prev, pyramid=pyr, start_level=1, clamp=wide_now)
-            occluded = self._occluded(r, recent)
-            clean = float(np.median(recent)) if occluded else None
-            if occluded:  # something the model cannot explain covers part of the face: fit robustly
-                rr = fit(None, prev, pyramid=pyr, start_level=1, robust="all", clean_residual=clean, clamp=wide_now)
-                r = rr
-            failed = self._failed(r, recent, prev_scale, bound=self._bound(r, wide_now))
-            if failed and not wide_now:  # beyond the few annotated frames' bounds, say: fit wider first
-                r, failed, wide_now = self._wide_fit(r, prev, pyr, recent, prev_scale)
-            elif wide_now and not failed and r.shape_distance <= self._bound(r):
-                wide_now = None  # back inside the model's bounds: plain fits again
-            reinit = False
-            if failed:
-                reinit = True
-                warm = r
-                r2 = self.reinitialise(_grey(img), good, previous=prev, robust=occluded, clean_residual=clean)
-                if r2 is not None and _fit_residual(r2) < _fit_residual(r):
-                    r = r2
-                failed = self._failed(r, recent, None)
-                if failed:
-                    # every start converges to the same place: an unusual appearance (occlusion,
-                    # closed eyes), not a lost face; keep it (its confidence says how unusual)
-                    rad = _rms_radius(r.shape)
-                    moved = np.linalg.norm(r.shape - warm.shape, axis=1).mean() > 0.05 * rad
-                    failed = moved or _fit_residual(r) > self.options["residual_lost"]
-            scale = float(np.hypot(r.pose[0, 0], r.pose[1, 0]))
+            r, failed, reinit, occluded, wide_now = self._track_one(img, prev, good, recent, prev_scale, wide_now)
             if not failed and not occluded:  # the run's reference: its plain fits
                 recent.append(r.residual)
             if not failed:
-                good = r.shape
-                prev_scale = scale
-                prev = r.shape
+                prev = good = r.shape
+                prev_scale = float(np.hypot(r.pose[0, 0], r.pose[1, 0]))
             else:
                 prev = good
-            out_s.append(r.shape)
-            out_r.append(r.residual)
-            out_d.append(r.shape_distance)
-            out_f.append(failed)
-            out_i.append(reinit)
-            out_p.append(r.point_confidence)
+            rows.append((r.shape, r.residual, r.shape_distance, failed, reinit, r.point_confidence))
             if stop is not None and stop(i, r.shape, float(self.confidence(r.residual, r.shape_distance))):
                 break
-        n = len(out_s)
-        P = prev.shape[0]
-        out = (np.asarray(out_s, np.float64).reshape(n, P, 2), np.asarray(out_r), np.asarray(out_d),
-               np.asarray(out_f, bool), np.asarray(out_i, bool))
-        return out + (np.asarray(out_p, np.float32).reshape(n, P),) if with_points else out
+        return _run_arrays(rows, prev.shape[0], with_points=with_points)
+
+    def _track_one(self, img, prev, good, recent, prev_scale, wide_now):
+        """One frame of :meth:`run`, fitted from ``prev`` (``good``: the run's last good shape);
+        ``(fit, failed, reinitialised, occluded, the clamp the run goes on with)``."""
+        pyr = self.fitter.prepare(img, around=prev)
+        r, clean = self._fit_from(pyr, prev, recent, clamp=wide_now)
+        failed = self._failed(r, recent, prev_scale, bound=self._bound(r, wide_now))
+        if failed and not wide_now:  # beyond the few annotated frames' bounds, say: fit wider first
+            r, failed, wide_now = self._wide_fit(r, prev, pyr, recent, prev_scale)
+        elif wide_now and not failed and r.shape_distance <= self._bound(r):
+            wide_now = None  # back inside the model's bounds: plain fits again
+        reinit = failed
+        if failed:
+            r, failed = self._reinitialised(img, r, good, prev, recent, clean=clean)
+        return r, failed, reinit, clean is not None, wide_now
+
+    def _fit_from(self, pyramid, prev, recent, *, clamp):
+        """The fit from ``prev``, fitted again robustly where something the model cannot explain covers
+        part of the face (:meth:`_occluded`); ``(fit, clean)``: ``clean`` the run's recent median residual
+        for a robust fit (the scale of its inliers), None for a plain one."""
+        r = self.fitter(None, prev, pyramid=pyramid, start_level=1, clamp=clamp)
+        if not self._occluded(r, recent):
+            return r, None
+        clean = float(np.median(recent))
+        return self.fitter(None, prev, pyramid=pyramid, start_level=1, robust="all", clean_residual=clean,
+                           clamp=clamp), clean
+
+    def _reinitialised(self, img, r, good, prev, recent, *, clean):
+        """A failed fit ``r`` re-initialised (:meth:`reinitialise`, robustly where the face was covered:
+        ``clean`` not None); ``(fit, failed)``. A failure that every start converges back to is an unusual
+        appearance (occlusion, closed eyes), not a lost face: kept unless its residual is over
+        ``residual_lost`` (its confidence says how unusual)."""
+        r2 = self.reinitialise(_grey(img), good, previous=prev, robust=clean is not None, clean_residual=clean)
+        best = r2 if r2 is not None and _fit_residual(r2) < _fit_residual(r) else r
+        if not self._failed(best, recent, None):
+            return best, False
+        moved = np.linalg.norm(best.shape - r.shape, axis=1).mean() > 0.05 * _rms_radius(best.shape)
+        return best, bool(moved or _fit_residual(best) > self.options["residual_lost"])
+
+
+def _run_arrays(rows, n_points, *, with_points):
+    """:meth:`Tracker.run`'s arrays from its rows ``(shape, residual, distance, failed, reinit, point
+    confidence)``."""
+    n = len(rows)
+    cols = list(zip(*rows)) if rows else [()] * 6
+    out = (np.asarray(cols[0], np.float64).reshape(n, n_points, 2), np.asarray(cols[1]), np.asarray(cols[2]),
+           np.asarray(cols[3], bool), np.asarray(cols[4], bool))
+    return out + (np.asarray(cols[5], np.float32).reshape(n, n_points),) if with_points else out
 
 
 def _fit_residual(r) -> float:
