@@ -512,32 +512,59 @@ def _image_to_frame_affines(shape: np.ndarray, frame: ReferenceFrame) -> np.ndar
 
 def _render_one(texture: np.ndarray, shape: np.ndarray, frame: ReferenceFrame, out: np.ndarray, backend: str,
                 device, mask_out: np.ndarray | None):
-    import cv2
+    """Draw ``texture`` into ``out`` under ``shape`` (in place; ``mask_out`` gains the pixels drawn)."""
+    box = _pixel_box(shape, out.shape[:2])
+    if box is None:
+        return
+    labels, outside = _triangle_labels(shape, frame, box)
+    valid = labels != outside
+    if not valid.any():
+        return
+    mx, my = _frame_coordinates(labels, _image_to_frame_affines(shape, frame), box)
+    x0, y0, x1, y1 = box
+    _remap_into(out[y0 : y1 + 1, x0 : x1 + 1], _frame_image(texture, frame, out.dtype), mx, my, valid, backend, device)
+    if mask_out is not None:
+        mask_out[y0 : y1 + 1, x0 : x1 + 1] |= valid
 
-    H, W = out.shape[:2]
+
+def _pixel_box(shape, size):
+    """``(x0, y0, x1, y1)``: the pixels of an image of ``size`` ``(H, W)`` around ``shape`` (inclusive), None
+    where it lies outside."""
+    H, W = size
     lo = np.floor(shape.min(axis=0)).astype(int) - 1
     hi = np.ceil(shape.max(axis=0)).astype(int) + 1
     x0, y0 = max(lo[0], 0), max(lo[1], 0)
     x1, y1 = min(hi[0], W - 1), min(hi[1], H - 1)
-    if x1 < x0 or y1 < y0:
-        return
-    bw, bh = x1 - x0 + 1, y1 - y0 + 1
-    T = frame.n_triangles
-    small = T < 255  # uint8 labels: gathers through cv2.LUT (about 2x faster than np.take)
+    return None if x1 < x0 or y1 < y0 else (x0, y0, x1, y1)
+
+
+def _triangle_labels(shape, frame, box):
+    """Each pixel of ``box``'s triangle of ``shape`` (``cv2.fillConvexPoly``, 1/16 pixel corners): uint8
+    labels (outside: 255) below 255 triangles, whose gathers go through ``cv2.LUT`` (about 2x faster than
+    ``np.take``), int32 otherwise (outside: -1); ``(labels, outside)``."""
+    import cv2
+
+    x0, y0, x1, y1 = box
+    small = frame.n_triangles < 255
     outside = 255 if small else -1
-    labels = np.full((bh, bw), outside, np.uint8 if small else np.int32)
+    labels = np.full((y1 - y0 + 1, x1 - x0 + 1), outside, np.uint8 if small else np.int32)
     corners = np.round((shape - (x0, y0)) * 16.0).astype(np.int32)[frame.triangles]  # (T, 3, 2), 1/16 px
-    fill = cv2.fillConvexPoly
     for t, tri in enumerate(corners):
-        fill(labels, tri, t, cv2.LINE_8, 4)
-    valid = labels != outside
-    if not valid.any():
-        return
-    A = _image_to_frame_affines(shape, frame).astype(np.float32).reshape(-1, 6)  # last row: outside
-    if small:
+        cv2.fillConvexPoly(labels, tri, t, cv2.LINE_8, 4)
+    return labels, outside
+
+
+def _frame_coordinates(labels, affines, box):
+    """``(mx, my)``: where each pixel of ``box`` lies in the reference frame, by its triangle's affine map
+    (``affines`` ``(T + 1, 2, 3)``, the last one for the pixels outside), float32."""
+    import cv2
+
+    x0, y0, x1, y1 = box
+    A = affines.astype(np.float32).reshape(-1, 6)
+    if labels.dtype == np.uint8:
         table = np.empty((6, 256), np.float32)
         table[:] = A[-1][:, None]
-        table[:, :T] = A[:-1].T
+        table[:, :len(A) - 1] = A[:-1].T
 
         def gather(k):
             return cv2.LUT(labels, table[k])
@@ -546,46 +573,51 @@ def _render_one(texture: np.ndarray, shape: np.ndarray, frame: ReferenceFrame, o
             return np.take(A[:, k], labels)
     xs = np.arange(x0, x1 + 1, dtype=np.float32)[None, :]
     ys = np.arange(y0, y1 + 1, dtype=np.float32)[:, None]
-    # per-pixel affine back to the frame
-    mx = gather(0)
-    mx *= xs
-    t = gather(1)
-    t *= ys
-    mx += t
-    mx += gather(2)
-    my = gather(3)
-    my *= xs
-    t = gather(4)
-    t *= ys
-    my += t
-    my += gather(5)
-    if out.dtype == np.uint8:
+    maps = []
+    for k in (0, 3):  # m = a x + b y + c, in place
+        m = gather(k)
+        m *= xs
+        t = gather(k + 1)
+        t *= ys
+        m += t
+        m += gather(k + 2)
+        maps.append(m)
+    return maps
+
+
+def _frame_image(texture, frame, dtype):
+    """``texture`` as the reference frame's image, in ``dtype`` where that is uint8 (rounded, clipped) or
+    float."""
+    if dtype == np.uint8:
         tex = np.clip(texture, 0, 255)
         tex += 0.5
         tex = tex.astype(np.uint8)
-    elif out.dtype in (np.float32, np.float64):
-        tex = texture.astype(out.dtype, copy=False)
+    elif dtype in (np.float32, np.float64):
+        tex = texture.astype(dtype, copy=False)
     else:
         tex = texture
-    ref = tex[frame._fill_index].reshape((frame.height, frame.width) + tex.shape[1:])
-    view = out[y0 : y1 + 1, x0 : x1 + 1]
-    if backend == "opencv" and ref.dtype == out.dtype:
+    return tex[frame._fill_index].reshape((frame.height, frame.width) + tex.shape[1:])
+
+
+def _remap_into(view, ref, mx, my, valid, backend, device):
+    """``ref`` sampled bilinearly at ``(mx, my)`` into ``view``'s ``valid`` pixels (``cv2.remap`` or kornia)."""
+    import cv2
+
+    if backend == "opencv" and ref.dtype == view.dtype:
         # pixels outside the face map far outside the frame: BORDER_TRANSPARENT leaves them as they are
         res = cv2.remap(ref, mx, my, cv2.INTER_LINEAR, dst=view, borderMode=cv2.BORDER_TRANSPARENT)
-        if res is not view and not np.shares_memory(res, view):  # OpenCV could not write in place
-            np.copyto(view, res.reshape(view.shape), where=valid.reshape(valid.shape + (1,) * (view.ndim - 2)))
+        if res is view or np.shares_memory(res, view):
+            return
+        patch = res  # OpenCV could not write in place
+    elif backend == "opencv":
+        patch = cv2.remap(ref, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     else:
-        if backend == "opencv":
-            patch = cv2.remap(ref, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        else:
-            coords = np.stack([mx.ravel(), my.ravel()], axis=-1)[None]
-            patch = _remap_kornia([ref.astype(np.float32)], coords, device)[0].reshape((bh, bw) + ref.shape[2:])
-            if out.dtype == np.uint8:
-                patch = np.clip(np.rint(patch), 0, 255).astype(np.uint8)
-        patch = patch.astype(out.dtype, copy=False)
-        np.copyto(view, patch.reshape(view.shape), where=valid.reshape(valid.shape + (1,) * (view.ndim - 2)))
-    if mask_out is not None:
-        mask_out[y0 : y1 + 1, x0 : x1 + 1] |= valid
+        coords = np.stack([mx.ravel(), my.ravel()], axis=-1)[None]
+        patch = _remap_kornia([ref.astype(np.float32)], coords, device)[0].reshape(mx.shape + ref.shape[2:])
+        if view.dtype == np.uint8:
+            patch = np.clip(np.rint(patch), 0, 255).astype(np.uint8)
+    patch = patch.astype(view.dtype, copy=False)
+    np.copyto(view, patch.reshape(view.shape), where=valid.reshape(valid.shape + (1,) * (view.ndim - 2)))
 
 
 def warp_from_reference(textures, shapes, frame: ReferenceFrame, *, canvas=None, size=None, backend: str = "opencv",
