@@ -907,72 +907,24 @@ class Session:
             written in that case.
         """
         from ._schemes import get_scheme
-        from ._sources import ImageFolderSource, open_source
 
-        path = Path(path)
-        if path.exists() and not overwrite:
-            raise FileExistsError(f"{path}: the session file exists (use overwrite=True / --force)")
-        if path.suffix.lower() not in (".h5", ".hdf5"):
-            raise ValueError(f"path: expected a session file name ending in .h5, got {path}")
+        path, video = Path(path), Path(video)
+        _check_new_session(path, video, overwrite=overwrite)
         sch = get_scheme(scheme)
         meta = {} if metadata is None else _json_ok(dict(metadata), "metadata")
-        video = Path(video)
-        if not video.exists():
-            raise FileNotFoundError(f"{video}: no such video file or image folder")
-        if str(video).startswith("/dev/"):
-            raise ValueError(f"video: expected a recorded file or folder, got the device {video}")
-        with open_source(video, fps=fps, progress=progress, allow_truncated=allow_truncated) as src:
-            if isinstance(src, ImageFolderSource):
-                src.check_all(progress=progress)
-            n = len(src)
-            w, h = src.size
-            rate = float(fps) if fps is not None else float(src.fps)
-            ts = src.timestamps.astype(np.float64)
-            pts = None if isinstance(src, ImageFolderSource) else ts.copy()
-            if fps is not None and not isinstance(src, ImageFolderSource):
-                ts = np.arange(n, dtype=np.float64) / rate
-            numbers = getattr(src, "numbers", None)
-            meta_count = getattr(src, "metadata_frame_count", n)
-        if timestamps is not None:
-            ts = np.asarray(timestamps, dtype=np.float64)
-            if ts.shape != (n,):
-                raise ValueError(f"timestamps: expected ({n},) times for the {n} frames of "
-                                 f"{video}, got shape {ts.shape}")
-        mono = None
-        if monotonic is not None:
-            mono = np.asarray(monotonic, dtype=np.float64)
-            if mono.shape != (n,):
-                raise ValueError(f"monotonic: expected ({n},) times, got shape {mono.shape}")
-        if not rate > 0:
-            raise ValueError(f"fps: expected a positive rate, got {rate}")
-        s = _State()
-        s.uuid = uuid.uuid4().bytes
-        s.created = time.time()
-        vabs = video.resolve()
-        try:
-            rel = os.path.relpath(vabs, path.resolve().parent)
-        except ValueError:  # pragma: no cover - other drive on Windows
-            rel = str(vabs)
-        s.video = {"path": str(vabs), "relpath": rel, "sha256": sha256_of(video),
-                   "kind": "folder" if video.is_dir() else "file",
-                   "size_bytes": 0 if video.is_dir() else video.stat().st_size,
-                   "n_frames": n, "fps": rate, "width": int(w), "height": int(h),
-                   "metadata_frame_count": int(meta_count)}
-        s.timestamps = ts
-        s.pts = pts
-        s.monotonic = mono
-        if numbers is not None and not np.array_equal(numbers, np.arange(n)):
-            s.frame_numbers = np.asarray(numbers, np.int64)
-        s.scheme_json = sch.to_json()
-        s.landmarks = np.full((n, sch.n_points, 2), np.nan, np.float32)
-        s.status = np.zeros(n, np.uint8)
-        s.confidence = np.full(n, np.nan, np.float32)
-        s.set_by = [""] * n
-        s.set_at = np.full(n, np.nan)
-        s.metadata = meta
-        s.history = [{"time": s.created, "op": "create", "source": "facedisk",
-                      "video": str(vabs), "n_frames": n}]
+        probe = _probe_video(video, fps=fps, progress=progress, allow_truncated=allow_truncated)
+        n = probe["n_frames"]
+        ts = probe["timestamps"] if timestamps is None else _per_frame(timestamps, n, "timestamps", video)
+        mono = None if monotonic is None else _per_frame(monotonic, n, "monotonic", video)
+        if not probe["fps"] > 0:
+            raise ValueError(f"fps: expected a positive rate, got {probe['fps']}")
+        state = _new_state(path, video, probe, ts, mono, sch, meta)
         path.parent.mkdir(parents=True, exist_ok=True)
+        return cls._write_new(path, state)
+
+    @classmethod
+    def _write_new(cls, path, state):
+        """Write a new session's ``state`` to ``path`` (an old journal there discarded), opened ``"r+"``."""
         real = cls._real(path)
         remove_stale_temp(real.parent)
         lock = cls._lock(real)
@@ -981,7 +933,7 @@ class Session:
             if jp.exists():
                 jp.unlink()
             try:
-                cls._atomic_h5(real, s)
+                cls._atomic_h5(real, state)
             except OSError as exc:
                 raise _disk_full(exc, f"{path}: no space left on the device to create the session") from None
             return cls.open_locked(path, lock)
@@ -1562,3 +1514,76 @@ class Session:
             return src
         return VideoFileSource(p, n_frames=self.n_frames, timestamps=self._s.pts,
                                progress=progress)
+
+
+def _check_new_session(path: Path, video: Path, *, overwrite) -> None:
+    """The checks of :meth:`Session.create`'s paths before anything is read or written."""
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path}: the session file exists (use overwrite=True / --force)")
+    if path.suffix.lower() not in (".h5", ".hdf5"):
+        raise ValueError(f"path: expected a session file name ending in .h5, got {path}")
+    if not video.exists():
+        raise FileNotFoundError(f"{video}: no such video file or image folder")
+    if str(video).startswith("/dev/"):
+        raise ValueError(f"video: expected a recorded file or folder, got the device {video}")
+
+
+def _probe_video(video: Path, *, fps, progress, allow_truncated) -> dict:
+    """What a new session records of ``video``, decoded once: ``n_frames``, ``size`` ``(W, H)``, ``fps``
+    (``fps`` where given), per-frame ``timestamps`` (at ``fps`` where given for a video file), the
+    container's ``pts`` (None for an image folder), the folder's file ``numbers`` (or None) and the
+    container's ``metadata_frame_count``."""
+    from ._sources import ImageFolderSource, open_source
+
+    with open_source(video, fps=fps, progress=progress, allow_truncated=allow_truncated) as src:
+        folder = isinstance(src, ImageFolderSource)
+        if folder:
+            src.check_all(progress=progress)
+        n = len(src)
+        rate = float(fps) if fps is not None else float(src.fps)
+        ts = src.timestamps.astype(np.float64)
+        pts = None if folder else ts.copy()
+        if fps is not None and not folder:
+            ts = np.arange(n, dtype=np.float64) / rate
+        return {"n_frames": n, "size": src.size, "fps": rate, "timestamps": ts, "pts": pts,
+                "numbers": getattr(src, "numbers", None),
+                "metadata_frame_count": getattr(src, "metadata_frame_count", n)}
+
+
+def _per_frame(values, n, name, video) -> np.ndarray:
+    """``values`` as ``(n,)`` float64 times, one per frame of ``video``."""
+    v = np.asarray(values, dtype=np.float64)
+    if v.shape != (n,):
+        raise ValueError(f"{name}: expected ({n},) times for the {n} frames of {video}, got shape {v.shape}")
+    return v
+
+
+def _new_state(path: Path, video: Path, probe, timestamps, monotonic, scheme, metadata) -> _State:
+    """The state of a new session of ``video`` (:func:`_probe_video`'s ``probe``) at ``path``: no landmarks."""
+    s = _State()
+    s.uuid = uuid.uuid4().bytes
+    s.created = time.time()
+    vabs = video.resolve()
+    try:
+        rel = os.path.relpath(vabs, path.resolve().parent)
+    except ValueError:  # pragma: no cover - other drive on Windows
+        rel = str(vabs)
+    n, (w, h) = probe["n_frames"], probe["size"]
+    s.video = {"path": str(vabs), "relpath": rel, "sha256": sha256_of(video),
+               "kind": "folder" if video.is_dir() else "file",
+               "size_bytes": 0 if video.is_dir() else video.stat().st_size,
+               "n_frames": n, "fps": probe["fps"], "width": int(w), "height": int(h),
+               "metadata_frame_count": int(probe["metadata_frame_count"])}
+    s.timestamps, s.pts, s.monotonic = timestamps, probe["pts"], monotonic
+    numbers = probe["numbers"]
+    if numbers is not None and not np.array_equal(numbers, np.arange(n)):
+        s.frame_numbers = np.asarray(numbers, np.int64)
+    s.scheme_json = scheme.to_json()
+    s.landmarks = np.full((n, scheme.n_points, 2), np.nan, np.float32)
+    s.status = np.zeros(n, np.uint8)
+    s.confidence = np.full(n, np.nan, np.float32)
+    s.set_by = [""] * n
+    s.set_at = np.full(n, np.nan)
+    s.metadata = metadata
+    s.history = [{"time": s.created, "op": "create", "source": "facedisk", "video": str(vabs), "n_frames": n}]
+    return s
