@@ -836,48 +836,16 @@ class AppearanceModel:
         -------
         AppearanceModel
         """
-        if color not in ("grey", "rgb"):
-            raise ValueError(f"color: expected 'grey' or 'rgb', got {color!r}")
-        if backend not in ("opencv", "kornia"):
-            raise ValueError(f"backend: expected 'opencv' or 'kornia', got {backend!r}")
-        if normalise not in _NORMALISE:
-            raise ValueError(f"normalise: expected one of {_NORMALISE}, got {normalise!r}")
-        if svd not in _SVD:
-            raise ValueError(f"svd: expected one of {_SVD}, got {svd!r}")
-        for name, v in (("shape_variance", shape_variance), ("texture_variance", texture_variance),
-                        ("appearance_variance", appearance_variance)):
-            if not 0 < v <= 1:
-                raise ValueError(f"{name}: expected a share in (0, 1], got {v}")
+        _check_model_options(color=color, backend=backend, normalise=normalise, svd=svd,
+                             variances=(shape_variance, texture_variance, appearance_variance))
         L = _check_landmarks(landmarks)
         n = L.shape[0]
-        if isinstance(images, Sequence) or isinstance(images, np.ndarray):
-            if len(images) != n:
-                raise ValueError(f"images: expected {n} images (one per landmark set), got {len(images)}")
-        if n < 3:
-            raise ValueError(f"landmarks: need at least 3 samples for an appearance model, got {n}")
-        for name, v in (("max_shape_components", max_shape_components),
-                        ("max_texture_components", max_texture_components),
-                        ("max_appearance_components", max_appearance_components)):
-            if v is not None and (int(v) < 1 or int(v) > n - 1):
-                raise ValueError(f"{name}: {v} modes need at least {int(v) + 1} samples (and at least 1 mode), "
-                                 f"got {n} samples")
+        _check_samples(images, n, max_components=(max_shape_components, max_texture_components,
+                                                   max_appearance_components))
         shape_model = ShapeModel.from_estimate(L, variance=shape_variance, max_components=max_shape_components)
         frame = ReferenceFrame.from_shape(shape_model.mean, size=size, triangles=triangles, margin=margin)
         C = 1 if color == "grey" else 3
-        M = frame.n_pixels
-        tshape = (n, M) if C == 1 else (n, M, C)
-        tmpdir = None
-        h5 = None
-        if n * M * C * 4 <= memory_limit:
-            store = np.empty(tshape, np.float32)
-        else:
-            import h5py
-
-            tmpdir = tempfile.mkdtemp(prefix="facedisk-textures-")
-            h5 = h5py.File(os.path.join(tmpdir, "textures.h5"), "w")
-            store = h5.create_dataset("textures", shape=tshape, dtype=np.float16,
-                                      chunks=(max(1, min(chunk_size, n)),) + tshape[1:])
-        try:
+        with _texture_store(n, frame.n_pixels, C, memory_limit=memory_limit, chunk_size=chunk_size) as store:
             if map_chunks is None:
                 cls._sample_textures(images, L, frame, store, color=color, backend=backend, device=device,
                                      chunk_size=chunk_size, progress=progress)
@@ -889,24 +857,9 @@ class AppearanceModel:
                     store, variance=texture_variance, normalise=normalise, svd=svd,
                     max_components=max_texture_components, chunk_size=max(chunk_size, 512),
                     memory_limit=memory_limit, random_state=random_state, progress=progress)
-        finally:
-            if h5 is not None:
-                h5.close()
-                os.remove(os.path.join(tmpdir, "textures.h5"))
-                os.rmdir(tmpdir)
-        # combined PCA of b = [Ws bs | bt]
-        ws = float(np.sqrt(texture_model.total_variance / shape_model.total_variance))
-        B = np.concatenate([ws * shape_model.params, texture_model.params], axis=1)
-        b_mean = B.mean(axis=0)
-        Bc = B - b_mean
-        total = float(np.sum(Bc * Bc)) / (n - 1)
-        if total <= 1e-20:
-            raise ValueError("images: zero appearance variance")
-        w, Vt, scores = thin_pca(Bc)
-        ev = w / (n - 1)
-        k = n_components_for(ev, total, appearance_variance, max_components=max_appearance_components)
-        return cls(frame, shape_model, texture_model, shape_weight=ws, components=Vt[:k], eigenvalues=ev[:k],
-                   total_variance=total, b_mean=b_mean, params=scores[:, :k], color=color)
+        return cls(frame, shape_model, texture_model, color=color,
+                   **_combined_pca(shape_model, texture_model, variance=appearance_variance,
+                                   max_components=max_appearance_components))
 
     @staticmethod
     def _convert_textures(t: np.ndarray, color: str) -> np.ndarray:
@@ -1205,3 +1158,76 @@ class AppearanceModel:
                        params=group["params"][()] if "params" in group else None, color=str(group.attrs["color"]))
         except (KeyError, IndexError) as exc:
             raise ValueError(f"{_where(group)}: inconsistent AppearanceModel ({exc})") from None
+
+
+_MODEL_VARIANCES = ("shape_variance", "texture_variance", "appearance_variance")
+_MODEL_MAX_COMPONENTS = ("max_shape_components", "max_texture_components", "max_appearance_components")
+
+
+def _check_model_options(*, color, backend, normalise, svd, variances) -> None:
+    """:meth:`AppearanceModel.from_estimate`'s options, each named where it is wrong."""
+    if color not in ("grey", "rgb"):
+        raise ValueError(f"color: expected 'grey' or 'rgb', got {color!r}")
+    if backend not in ("opencv", "kornia"):
+        raise ValueError(f"backend: expected 'opencv' or 'kornia', got {backend!r}")
+    if normalise not in _NORMALISE:
+        raise ValueError(f"normalise: expected one of {_NORMALISE}, got {normalise!r}")
+    if svd not in _SVD:
+        raise ValueError(f"svd: expected one of {_SVD}, got {svd!r}")
+    for name, v in zip(_MODEL_VARIANCES, variances):
+        if not 0 < v <= 1:
+            raise ValueError(f"{name}: expected a share in (0, 1], got {v}")
+
+
+def _check_samples(images, n, *, max_components) -> None:
+    """That ``images`` (where it has a length) and the modes asked for fit ``n`` landmark sets."""
+    if isinstance(images, Sequence) or isinstance(images, np.ndarray):
+        if len(images) != n:
+            raise ValueError(f"images: expected {n} images (one per landmark set), got {len(images)}")
+    if n < 3:
+        raise ValueError(f"landmarks: need at least 3 samples for an appearance model, got {n}")
+    for name, v in zip(_MODEL_MAX_COMPONENTS, max_components):
+        if v is not None and (int(v) < 1 or int(v) > n - 1):
+            raise ValueError(f"{name}: {v} modes need at least {int(v) + 1} samples (and at least 1 mode), "
+                             f"got {n} samples")
+
+
+@contextmanager
+def _texture_store(n, n_pixels, n_channels, *, memory_limit, chunk_size):
+    """Room for ``n`` sampled textures: float32 in memory within ``memory_limit`` bytes, else a temporary
+    HDF5 dataset (float16, chunks of ``chunk_size`` rows), removed on leaving."""
+    tshape = (n, n_pixels) if n_channels == 1 else (n, n_pixels, n_channels)
+    if n * n_pixels * n_channels * 4 <= memory_limit:
+        yield np.empty(tshape, np.float32)
+        return
+    import h5py
+
+    tmpdir = tempfile.mkdtemp(prefix="facedisk-textures-")
+    path = os.path.join(tmpdir, "textures.h5")
+    try:
+        with h5py.File(path, "w") as h5:
+            yield h5.create_dataset("textures", shape=tshape, dtype=np.float16,
+                                    chunks=(max(1, min(chunk_size, n)),) + tshape[1:])
+    finally:
+        if os.path.exists(path):
+            os.remove(path)
+        os.rmdir(tmpdir)
+
+
+def _combined_pca(shape_model, texture_model, *, variance, max_components) -> dict:
+    """The combined PCA of ``b = [Ws bs | bt]`` over the training samples, ``Ws`` balancing the two models'
+    variances: :class:`AppearanceModel`'s ``shape_weight``, ``components``, ``eigenvalues``,
+    ``total_variance``, ``b_mean`` and ``params``."""
+    ws = float(np.sqrt(texture_model.total_variance / shape_model.total_variance))
+    B = np.concatenate([ws * shape_model.params, texture_model.params], axis=1)
+    n = B.shape[0]
+    b_mean = B.mean(axis=0)
+    Bc = B - b_mean
+    total = float(np.sum(Bc * Bc)) / (n - 1)
+    if total <= 1e-20:
+        raise ValueError("images: zero appearance variance")
+    w, Vt, scores = thin_pca(Bc)
+    ev = w / (n - 1)
+    k = n_components_for(ev, total, variance, max_components=max_components)
+    return {"shape_weight": ws, "components": Vt[:k], "eigenvalues": ev[:k], "total_variance": total,
+            "b_mean": b_mean, "params": scores[:, :k]}
