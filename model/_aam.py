@@ -632,12 +632,14 @@ class TextureModel(_LinearModel):
 
 
 # =========================================================================== texture sampling
-def _checked_image(img, shape: np.ndarray, i: int) -> np.ndarray:
-    """Image ``i`` as an array, checked to be ``(H, W)`` / ``(H, W, C)`` and to hold its landmarks ``shape``."""
+def _checked_image(img, shape: np.ndarray, i: int, *, inside: bool = True) -> np.ndarray:
+    """Image ``i`` as an array, checked to be ``(H, W)`` / ``(H, W, C)`` and (``inside``) to hold its
+    landmarks ``shape``."""
     img = np.asarray(img)
     if img.ndim not in (2, 3) or img.size == 0:
         raise ValueError(f"images: image {i} should be (H, W) or (H, W, 3), got shape {img.shape}")
-    _check_inside(shape, img, i)
+    if inside:
+        _check_inside(shape, img, i)
     return img
 
 
@@ -880,35 +882,16 @@ class AppearanceModel:
     def _sample_textures(cls, images: Iterable, L: np.ndarray, frame: ReferenceFrame, store, *, color, backend,
                          device, chunk_size, progress):
         n = L.shape[0]
-        bar = _tqdm(n, "sampling textures", progress)
-        batch: list = []
         start = 0
-        count = 0
-
-        def flush():
-            nonlocal start, batch
-            if not batch:
-                return
-            k = len(batch)
-            t = warp_to_reference(batch, L[start : start + k], frame, backend=backend, device=device)
-            store[start : start + k] = cls._convert_textures(t, color)
-            start += k
-            batch = []
-            bar.update(k)
-
-        try:
-            for img in images:
-                if count >= n:
-                    raise ValueError(f"images: got more images than the {n} landmark sets")
-                batch.append(_checked_image(img, L[count], count))
-                count += 1
-                if len(batch) >= chunk_size:
-                    flush()
-            flush()
-        finally:
-            bar.close()
-        if count != n:
-            raise ValueError(f"images: expected {n} images (one per landmark set), got {count}")
+        with _tqdm(n, "sampling textures", progress) as bar:
+            for batch in _batches(_checked_images(images, L), chunk_size):
+                k = len(batch)
+                t = warp_to_reference(batch, L[start : start + k], frame, backend=backend, device=device)
+                store[start : start + k] = cls._convert_textures(t, color)
+                start += k
+                bar.update(k)
+        if start != n:
+            raise ValueError(f"images: expected {n} images (one per landmark set), got {start}")
 
     # -- projection
     def _textures(self, images, L, backend, device) -> np.ndarray:
@@ -960,50 +943,16 @@ class AppearanceModel:
         out = np.empty((n, self.n_params))
         tex_all = [] if return_details else None
         offs, scs = np.empty((n, self.n_channels)), np.empty((n, self.n_channels))
-        batch = []
         start = 0
-
-        def flush():
-            nonlocal batch, start
+        for batch in _batches(_checked_images(images, L, allow_outside=allow_outside), chunk_size):
             k = len(batch)
-            if not k:
-                return
             t = self._textures(batch, L[start : start + k], backend, device)
-            if self.n_channels == 1 and t.ndim == 2:
-                # grey: c = (t @ P.T - offset * P.sum(1)) / scale - P @ mean, without a normalised copy
-                off, sc = self.texture_model._grey_photometry(t, start)
-                raw = t @ self._proj_t.T
-                raw -= off[:, None] * self._proj_t_rowsum
-                raw /= sc[:, None]
-                raw -= self._proj_t_at_mean
-                out[start : start + k] = raw
-                off, sc = off[:, None], sc[:, None]
-            else:
-                x, off, sc = self.texture_model.normalise_textures(t)
-                x -= self._proj_t_mean
-                out[start : start + k] = x @ self._proj_t.T
-            offs[start : start + k], scs[start : start + k] = off, sc
+            out[start : start + k], offs[start : start + k], scs[start : start + k] = self._texture_part(t, start)
             if tex_all is not None:
                 tex_all.append(t)
             start += k
-            batch = []
-
-        count = 0
-        for img in images:
-            if count >= n:
-                raise ValueError(f"images: got more images than the {n} landmark sets")
-            img = np.asarray(img)
-            if img.ndim not in (2, 3):
-                raise ValueError(f"images: image {count} should be (H, W) or (H, W, 3), got shape {img.shape}")
-            if not allow_outside:
-                _check_inside(L[count], img, count)
-            batch.append(img)
-            count += 1
-            if len(batch) >= chunk_size:
-                flush()
-        flush()
-        if count != n:
-            raise ValueError(f"images: expected {n} images (one per landmark set), got {count}")
+        if start != n:
+            raise ValueError(f"images: expected {n} images (one per landmark set), got {start}")
         out += bs @ self._proj_s.T - self._proj_c0
         if not return_details:
             return out
@@ -1012,6 +961,21 @@ class AppearanceModel:
         pose = compose_similarity(pose_model, frame_to_model)
         return out, {"shape_params": bs, "texture_params": bt, "pose": pose, "offsets": offs,
                      "scales": scs, "texture": tex}
+
+    def _texture_part(self, t, start):
+        """The texture's part of the appearance parameters of sampled textures ``t`` (samples ``start`` on,
+        for the texture model's cached photometry), with their photometric offsets and scales (N, C)."""
+        if self.n_channels == 1 and t.ndim == 2:
+            # grey: c = (t @ P.T - offset * P.sum(1)) / scale - P @ mean, without a normalised copy
+            off, sc = self.texture_model._grey_photometry(t, start)
+            raw = t @ self._proj_t.T
+            raw -= off[:, None] * self._proj_t_rowsum
+            raw /= sc[:, None]
+            raw -= self._proj_t_at_mean
+            return raw, off[:, None], sc[:, None]
+        x, off, sc = self.texture_model.normalise_textures(t)
+        x -= self._proj_t_mean
+        return x @ self._proj_t.T, off, sc
 
     def reconstruction_errors(self, images, landmarks, *, backend: str = "opencv") -> dict:
         """Per-sample errors of projecting then reconstructing faces (held-out evaluation).
@@ -1231,3 +1195,25 @@ def _combined_pca(shape_model, texture_model, *, variance, max_components) -> di
     k = n_components_for(ev, total, variance, max_components=max_components)
     return {"shape_weight": ws, "components": Vt[:k], "eigenvalues": ev[:k], "total_variance": total,
             "b_mean": b_mean, "params": scores[:, :k]}
+
+
+def _checked_images(images, L, *, allow_outside=False):
+    """``images`` one by one as arrays (:func:`_checked_image`, each against its landmark set of ``L``
+    ``(N, P, 2)``), no more than N."""
+    n = L.shape[0]
+    for count, img in enumerate(images):
+        if count >= n:
+            raise ValueError(f"images: got more images than the {n} landmark sets")
+        yield _checked_image(img, L[count], count, inside=not allow_outside)
+
+
+def _batches(items, size):
+    """Lists of ``size`` consecutive ``items`` (the last one shorter)."""
+    batch = []
+    for item in items:
+        batch.append(item)
+        if len(batch) >= size:
+            yield batch
+            batch = []
+    if batch:
+        yield batch
