@@ -574,14 +574,33 @@ class SampleActor:
         neutral face), the lower ones to the jaw (they follow the chin): raising the upper lip
         bares more of the upper teeth and the gum, opening the jaw shows the lower teeth.
         """
-        cv2 = self._cv2
         inner = shape[60:68]
-        # opening: mean distance between upper and lower inner lips
-        gap = np.mean(
-            [(inner[7 - k] - inner[k]) @ ey for k in (1, 2, 3)]
-        )  # 67-61, 66-62, 65-63
+        gap = np.mean([(inner[7 - k] - inner[k]) @ ey for k in (1, 2, 3)])  # the opening: 67-61, 66-62, 65-63
+        img = self._lip_seam(img, shape, iod, gap)
+        if gap < 0.01 * iod:
+            return img
         poly = _catmull(inner, n=10, closed=True)
-        # the line between the lips: a soft dark seam, always there
+        mask = _fill_mask(img.shape[:2], poly, blur=0.5)
+        if mask.max() <= 0:
+            return img
+        x0, y0 = np.floor(poly.min(0)).astype(int) - 2
+        x1, y1 = np.ceil(poly.max(0)).astype(int) + 3
+        x0, y0 = max(x0, 0), max(y0, 0)
+        x1, y1 = min(x1, self.size), min(y1, self.size)
+        if x1 <= x0 or y1 <= y0:
+            return img
+        m = _mouth_coordinates(shape, neutral, self._xx[y0:y1, x0:x1], self._yy[y0:y1, x0:x1], ex, ey)
+        layer = _cavity(m, gap, iod)
+        layer = _lower_teeth(layer, m, self.photo_teeth, float((shape[8] - neutral[8]) @ ey), iod)
+        layer = self._upper_teeth(layer, m, iod)
+        layer = layer * _lip_shadow(m, iod)[..., None]
+        mk = mask[y0:y1, x0:x1, None]
+        img[y0:y1, x0:x1] = img[y0:y1, x0:x1] * (1 - mk) + layer * mk
+        return img
+
+    def _lip_seam(self, img, shape, iod, gap):
+        """The line between the lips: a soft dark seam, always there, fading as the lips part."""
+        cv2 = self._cv2
         seam = np.zeros(img.shape[:2], np.float32)
         up = _catmull(np.vstack([shape[48], shape[61:64], shape[54]]), n=10)
         lo = _catmull(np.vstack([shape[54], shape[65:68], shape[48]]), n=10)[::-1]
@@ -593,94 +612,26 @@ class SampleActor:
                      max(1, int(0.018 * iod)), cv2.LINE_AA, _SUB)
         seam = cv2.GaussianBlur(seam, (0, 0), 0.035 * iod)
         taper = np.clip(1.0 - gap / (0.05 * iod), 0, 1)
-        img = img * (1 - 0.32 * taper * seam[..., None] * np.float32([0.9, 0.95, 1.0]))
-        if gap < 0.01 * iod:
-            return img
-        mask = _fill_mask(img.shape[:2], poly, blur=0.5)
-        if mask.max() <= 0:
-            return img
-        # local frame of the mouth: u along the corners, v down from the upper inner lip
-        c_l, c_r = shape[60], shape[64]
-        width = float(np.hypot(*(c_r - c_l)))
-        mc = 0.5 * (c_l + c_r)
-        x0, y0 = np.floor(poly.min(0)).astype(int) - 2
-        x1, y1 = np.ceil(poly.max(0)).astype(int) + 3
-        x0, y0 = max(x0, 0), max(y0, 0)
-        x1, y1 = min(x1, self.size), min(y1, self.size)
-        if x1 <= x0 or y1 <= y0:
-            return img
-        xx = self._xx[y0:y1, x0:x1]
-        yy = self._yy[y0:y1, x0:x1]
-        dxy = np.stack([xx - mc[0], yy - mc[1]], -1)
-        uu = (dxy @ ex) / (0.5 * width)  # -1 .. 1 corner to corner
-        vv = dxy @ ey
-        # upper and lower inner lip heights as functions of u
-        up_c = _catmull(np.vstack([c_l, shape[61:64], c_r]), n=16)
-        lo_c = _catmull(np.vstack([c_l, shape[67:64:-1], c_r]), n=16)
-        up_u = ((up_c - mc) @ ex) / (0.5 * width)
-        lo_u = ((lo_c - mc) @ ex) / (0.5 * width)
-        up_v = np.interp(uu, up_u, (up_c - mc) @ ey)
-        lo_v = np.interp(uu, lo_u, (lo_c - mc) @ ey)
-        depth = np.clip((vv - up_v) / np.maximum(lo_v - up_v, 1e-3), 0, 1)  # 0 top, 1 bottom
-        open_ = np.clip(gap / (0.35 * iod), 0, 1)
-        # cavity: dark red-brown, darkest at the back (centre), lighter near the lips
-        side = np.clip(np.abs(uu), 0, 1)
-        cav = np.float32([38, 36, 84]) * (0.5 + 0.5 * side[..., None] ** 2)
-        # tongue: a rounded pinkish mound at the bottom when open
-        tongue = np.clip(1 - ((uu / 0.62) ** 2 + ((depth - 1.05) / 0.45) ** 2), 0, 1)
-        tongue = _smoothstep(tongue * 3) * np.clip((open_ - 0.2) * 2.5, 0, 1)
-        tcol = np.float32([70, 78, 150]) * (0.55 + 0.45 * depth[..., None])
-        cav = cav * (1 - tongue[..., None]) + tcol * tongue[..., None]
-        layer = cav
-        # teeth coordinates: the neutral mouth (teeth do not stretch with the lips)
-        n_l, n_r = neutral[60], neutral[64]
-        wn = float(np.hypot(*(n_r - n_l)))
-        mn = 0.5 * (n_l + n_r)
-        dn = np.stack([xx - mn[0], yy - mn[1]], -1)
-        un = (dn @ ex) / (0.5 * wn)
-        vn = dn @ ey
-        seam_c = _catmull(neutral[60:65], n=16)
-        seam_v = np.interp(un, ((seam_c - mn) @ ex) / (0.5 * wn), (seam_c - mn) @ ey)
-        tooth = self.photo_teeth.reshape(-1, 3).mean(0)
-        side_n = np.clip(np.abs(un), 0, 1.5)
-        # lower teeth: follow the chin, sit just behind the upper ones when closed
-        drop = float((shape[8] - neutral[8]) @ ey) * 0.9
-        lo_edge = seam_v + 0.02 * iod + drop + 0.008 * iod * np.cos(un * 12)
-        lv = (vn - lo_edge) / (0.12 * iod)  # 0 at their edge, 1 toward the gum
-        lmask = _smoothstep(lv / 0.08) * _smoothstep((0.72 - np.abs(un)) / 0.3)
-        gaps = 1 - 0.10 * np.exp(-((np.sin(un * 16.0) / 0.22) ** 2))
-        lcol = tooth * np.float32([0.92, 0.96, 1.0]) * (
-            0.55 + 0.35 * (1 - np.clip(side_n, 0, 1) ** 2)
-        )[..., None]
-        lcol = lcol * gaps[..., None] * (1.0 - 0.2 * np.clip(lv, 0, 1))[..., None]
-        layer = layer * (1 - lmask[..., None]) + lcol * lmask[..., None]
-        # upper teeth from the photograph, their edge fixed below the neutral lip line
+        return img * (1 - 0.32 * taper * seam[..., None] * np.float32([0.9, 0.95, 1.0]))
+
+    def _upper_teeth(self, layer, m, iod):
+        """The upper teeth from the photograph over ``layer``, their edge fixed below the neutral lip line,
+        and the gum above them (a raised upper lip bares it)."""
         th = 0.15 * iod
-        up_edge = seam_v + 0.06 * iod  # incisal display below the relaxed upper lip
-        tv = 1 + (vn - up_edge) / th  # 0 at the gum, 1 at the incisal edge
+        up_edge = m.seam_v + 0.06 * iod  # incisal display below the relaxed upper lip
+        tv = 1 + (m.vn - up_edge) / th  # 0 at the gum, 1 at the incisal edge
         teeth = self.photo_teeth
-        tu = np.clip((un * 0.5 + 0.5) * (teeth.shape[1] - 1), 0, teeth.shape[1] - 1)
+        tu = np.clip((m.un * 0.5 + 0.5) * (teeth.shape[1] - 1), 0, teeth.shape[1] - 1)
         tvv = np.clip(tv * (teeth.shape[0] - 1), 0, teeth.shape[0] - 1)
-        tex = cv2.remap(teeth, tu.astype(np.float32), tvv.astype(np.float32), cv2.INTER_LINEAR)
-        edge = 1.0 - 0.04 * np.cos(un * 14)  # slightly scalloped incisal edge
-        tmask = _smoothstep((edge - tv) / 0.1) * _smoothstep((0.95 - np.abs(un)) / 0.25)
-        shade = (0.45 + 0.55 * (1 - np.clip(side_n, 0, 1) ** 2))[..., None]
-        # the gum above the teeth (a raised upper lip bares it)
+        tex = self._cv2.remap(teeth, tu.astype(np.float32), tvv.astype(np.float32), self._cv2.INTER_LINEAR)
+        edge = 1.0 - 0.04 * np.cos(m.un * 14)  # slightly scalloped incisal edge
+        tmask = _smoothstep((edge - tv) / 0.1) * _smoothstep((0.95 - np.abs(m.un)) / 0.25)
+        shade = (0.45 + 0.55 * (1 - np.clip(m.side_n, 0, 1) ** 2))[..., None]
         gum = (tv < 0.02)[..., None]
         tcol = np.where(gum, np.float32([105, 115, 185]) * shade, tex * shade)
         layer = layer * (1 - tmask[..., None]) + tcol * tmask[..., None]
-        gmask = (_smoothstep((0.05 - tv) / 0.08) * _smoothstep((0.95 - np.abs(un)) / 0.25))
-        layer = layer * (1 - gmask[..., None]) + (np.float32([100, 110, 178]) * shade) * gmask[
-            ..., None
-        ]
-        # shadow of the lips onto the inside
-        lipsh = 1 - 0.25 * np.exp(-np.clip(vv - up_v, 0, None) / (0.025 * iod)) - 0.25 * np.exp(
-            -np.clip(lo_v - vv, 0, None) / (0.03 * iod)
-        )
-        layer = layer * lipsh[..., None]
-        mk = mask[y0:y1, x0:x1, None]
-        img[y0:y1, x0:x1] = img[y0:y1, x0:x1] * (1 - mk) + layer * mk
-        return img
+        gmask = (_smoothstep((0.05 - tv) / 0.08) * _smoothstep((0.95 - np.abs(m.un)) / 0.25))
+        return layer * (1 - gmask[..., None]) + (np.float32([100, 110, 178]) * shade) * gmask[..., None]
 
     def _eyelids(self, img, open_shape, shape, b, iod, ex, ey):
         """Paint the closing upper lids: skin from above the eye sliding down, lashes at the margin."""
@@ -840,6 +791,66 @@ class SampleActor:
         k_dark = np.float32([0.36, 0.38, 0.29])  # creases: darker, slightly reddish-brown
         f = (1 - dark[..., None] * k_dark) * (1 + 0.10 * light[..., None])
         return img * f
+
+
+def _mouth_coordinates(shape, neutral, xx, yy, ex, ey):
+    """The mouth's coordinates at the pixels ``(xx, yy)``: ``uu`` along the corners (-1 .. 1), ``vv`` down
+    from their middle, the inner lips' heights ``up_v``, ``lo_v`` there and ``depth`` between them (0 top,
+    1 bottom); the same in the neutral mouth (the teeth do not stretch with the lips): ``un``, ``vn``, the
+    neutral lip line ``seam_v`` and ``side_n`` (``|un|``, clipped at 1.5)."""
+    from types import SimpleNamespace
+
+    c_l, c_r = shape[60], shape[64]
+    width = float(np.hypot(*(c_r - c_l)))
+    mc = 0.5 * (c_l + c_r)
+    dxy = np.stack([xx - mc[0], yy - mc[1]], -1)
+    uu = (dxy @ ex) / (0.5 * width)  # -1 .. 1 corner to corner
+    vv = dxy @ ey
+    up_c = _catmull(np.vstack([c_l, shape[61:64], c_r]), n=16)
+    lo_c = _catmull(np.vstack([c_l, shape[67:64:-1], c_r]), n=16)
+    up_v = np.interp(uu, ((up_c - mc) @ ex) / (0.5 * width), (up_c - mc) @ ey)
+    lo_v = np.interp(uu, ((lo_c - mc) @ ex) / (0.5 * width), (lo_c - mc) @ ey)
+    depth = np.clip((vv - up_v) / np.maximum(lo_v - up_v, 1e-3), 0, 1)
+    n_l, n_r = neutral[60], neutral[64]
+    wn = float(np.hypot(*(n_r - n_l)))
+    mn = 0.5 * (n_l + n_r)
+    dn = np.stack([xx - mn[0], yy - mn[1]], -1)
+    un = (dn @ ex) / (0.5 * wn)
+    seam_c = _catmull(neutral[60:65], n=16)
+    seam_v = np.interp(un, ((seam_c - mn) @ ex) / (0.5 * wn), (seam_c - mn) @ ey)
+    return SimpleNamespace(uu=uu, vv=vv, up_v=up_v, lo_v=lo_v, depth=depth, un=un, vn=dn @ ey, seam_v=seam_v,
+                           side_n=np.clip(np.abs(un), 0, 1.5))
+
+
+def _cavity(m, gap, iod):
+    """The mouth's cavity (:func:`_mouth_coordinates` ``m``): dark red-brown, darkest at the back (centre),
+    lighter near the lips, with the tongue a rounded pinkish mound at the bottom as the mouth opens."""
+    open_ = np.clip(gap / (0.35 * iod), 0, 1)
+    side = np.clip(np.abs(m.uu), 0, 1)
+    cav = np.float32([38, 36, 84]) * (0.5 + 0.5 * side[..., None] ** 2)
+    tongue = np.clip(1 - ((m.uu / 0.62) ** 2 + ((m.depth - 1.05) / 0.45) ** 2), 0, 1)
+    tongue = _smoothstep(tongue * 3) * np.clip((open_ - 0.2) * 2.5, 0, 1)
+    tcol = np.float32([70, 78, 150]) * (0.55 + 0.45 * m.depth[..., None])
+    return cav * (1 - tongue[..., None]) + tcol * tongue[..., None]
+
+
+def _lower_teeth(layer, m, photo_teeth, chin_drop, iod):
+    """The lower teeth over ``layer``: they follow the chin (``chin_drop``, pixels down from the neutral),
+    just behind the upper ones when the mouth is closed."""
+    tooth = photo_teeth.reshape(-1, 3).mean(0)
+    lo_edge = m.seam_v + 0.02 * iod + chin_drop * 0.9 + 0.008 * iod * np.cos(m.un * 12)
+    lv = (m.vn - lo_edge) / (0.12 * iod)  # 0 at their edge, 1 toward the gum
+    lmask = _smoothstep(lv / 0.08) * _smoothstep((0.72 - np.abs(m.un)) / 0.3)
+    gaps = 1 - 0.10 * np.exp(-((np.sin(m.un * 16.0) / 0.22) ** 2))
+    lcol = tooth * np.float32([0.92, 0.96, 1.0]) * (0.55 + 0.35 * (1 - np.clip(m.side_n, 0, 1) ** 2))[..., None]
+    lcol = lcol * gaps[..., None] * (1.0 - 0.2 * np.clip(lv, 0, 1))[..., None]
+    return layer * (1 - lmask[..., None]) + lcol * lmask[..., None]
+
+
+def _lip_shadow(m, iod):
+    """The lips' shadow onto the inside of the mouth, a factor per pixel."""
+    return 1 - 0.25 * np.exp(-np.clip(m.vv - m.up_v, 0, None) / (0.025 * iod)) - 0.25 * np.exp(
+        -np.clip(m.lo_v - m.vv, 0, None) / (0.03 * iod))
 
 
 def _piecewise_affine(src, dst, pts):
