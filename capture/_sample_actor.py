@@ -697,101 +697,141 @@ class SampleActor:
         return img
 
     def _wrinkles(self, img, a, shape, iod, ex, ey):
-        cv2 = self._cv2
-        joy, sur, fear, ang, dis, sad = a[:6]
-        dark = np.zeros(img.shape[:2], np.float32)
-        light = np.zeros(img.shape[:2], np.float32)
+        """The expressions' creases (activations ``a``) shaded into ``img``: each crease drawn dark, with a
+        highlight beside it, both blurred."""
+        creases = _Creases(img.shape[:2], shape, iod, ex, ey, self._cv2)
+        for draw in _CREASES:
+            draw(creases, *a[:6])
+        return creases.shade(img)
 
-        def P(k, dx=0.0, dy=0.0):
-            base = shape[k] if np.ndim(k) == 0 else np.mean(shape[list(k)], 0)
-            return base + iod * (dx * ex + dy * ey)
+class _Creases:
+    """Where the sample actor's creases are drawn: a dark and a light (highlight) layer of the frame, in
+    the face's frame ``shape`` (68 points), ``iod`` and its axes ``ex``, ``ey``."""
 
-        def line(points, w, width=0.02, hl=0.5, hl_off=0.025, n=6):
-            """Draw a crease along ``points`` with strength ``w`` (scalar or per-point)."""
-            if np.all(np.asarray(w) <= 0.01):
-                return
-            c = _catmull(np.asarray(points), n=n)
-            ww = np.interp(np.linspace(0, 1, len(c)), np.linspace(0, 1, len(points)),
-                           np.broadcast_to(np.asarray(w, float), (len(points),)))
-            th = max(1, int(round(width * iod)))
-            # tangent normal for the highlight offset (below / outside the crease)
-            tang = np.gradient(c, axis=0)
-            nrm = np.column_stack([-tang[:, 1], tang[:, 0]])
-            nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-6)
-            nrm *= np.sign((nrm @ ey).sum() + 1e-9)
-            for i in range(len(c) - 1):
-                wi = 0.5 * (ww[i] + ww[i + 1])
-                if wi <= 0.01:
-                    continue
-                p = np.round((c[i : i + 2] + 0.5) * 16 - 0.5).astype(np.int32)
-                cv2.line(dark, tuple(p[0]), tuple(p[1]), float(wi), th, cv2.LINE_AA, _SUB)
-                q = c[i : i + 2] + hl_off * iod * nrm[i : i + 2]
-                q = np.round((q + 0.5) * 16 - 0.5).astype(np.int32)
-                cv2.line(light, tuple(q[0]), tuple(q[1]), float(wi * hl), th + 1,
-                         cv2.LINE_AA, _SUB)
+    def __init__(self, size, shape, iod, ex, ey, cv2):
+        self.dark = np.zeros(size, np.float32)
+        self.light = np.zeros(size, np.float32)
+        self.shape, self.iod, self.ex, self.ey, self.cv2 = shape, iod, ex, ey, cv2
 
-        # forehead lines, above the brows, following them; central for fear/sadness
-        brow = np.vstack([shape[17:22], 0.5 * (shape[21] + shape[22]), shape[22:27]])
-        cx = ((brow - P((21, 22))) @ ex) / iod
-        central = np.exp(-((cx / 0.42) ** 2))
-        w_f = np.clip(sur * 1.0 + (fear * 0.85 + sad * 0.8) * central + 0.15 * sur * central,
-                      0, 1.2)
-        lat = np.exp(-((cx / 0.62) ** 6))  # lines fade out toward the temples
-        for k, off in enumerate((0.075, 0.15, 0.225)):
-            pts = brow - off * iod * ey + 0.01 * np.sin(cx * (3 + k))[:, None] * iod * ey
-            line(pts[1:-1], (w_f * lat)[1:-1] * (1.0 - 0.15 * k), width=0.018, hl=0.6,
-                 hl_off=0.022)
-        # brow furrow: vertical lines between the brows
-        w_b = np.clip(ang * 1.0 + dis * 0.55 + fear * 0.45 + sad * 0.45, 0, 1)
-        for side in (0.38, 0.62):
-            top = shape[21] + side * (shape[22] - shape[21])
-            pts = [top + iod * (0.02 * (side - 0.5) * ex - 0.09 * ey),
-                   top + iod * (-0.0 * ex + 0.0 * ey),
-                   top + iod * (-0.04 * (side - 0.5) * ex + 0.07 * ey)]
-            line(pts, [0.3 * w_b, w_b, 0.5 * w_b], width=0.02, hl=0.5, hl_off=0.02)
-        # nasal root (procerus) line: anger, disgust
-        w_p = np.clip(ang * 0.55 + dis * 0.8, 0, 1)
-        line([P(27, -0.08, 0.03), P(27, 0.0, 0.015), P(27, 0.08, 0.03)], w_p, width=0.016,
-             hl=0.5)
-        # nose wrinkles: disgust
-        for side in (-1, 1):
-            for k, off in enumerate((0.0, 0.05)):
-                pts = [P(28, side * 0.04, 0.02 + off), P(28, side * 0.09, 0.035 + off),
-                       P(28, side * 0.14, 0.07 + off)]
-                line(pts, dis * (0.9 - 0.3 * k), width=0.016, hl=0.5)
-        # crow's feet: joy (and the cheek push of disgust)
-        w_c = np.clip(joy * 1.0 + dis * 0.3, 0, 1)
-        for corner, sgn in ((36, -1), (45, 1)):
-            for ang_deg, ln in ((-28, 0.12), (0, 0.15), (25, 0.12), (48, 0.09)):
-                th_ = np.deg2rad(ang_deg)
-                d = np.cos(th_) * sgn * ex + np.sin(th_) * ey
-                start = shape[corner] + iod * 0.05 * sgn * ex
-                pts = [start, start + d * ln * 0.5 * iod + 0.01 * iod * ey,
-                       start + d * ln * iod + 0.02 * iod * ey]
-                line(pts, [0.3 * w_c, 1.2 * w_c, 0.4 * w_c], width=0.016, hl=0.4)
-        # infraorbital furrow under the eyes: joy
-        for lid in ((41, 40), (46, 47)):
-            pts = [P(lid[0], 0.0, 0.07), P(lid, 0.0, 0.085), P(lid[1], 0.02 * 0, 0.08)]
-            line(pts, [0.4 * joy, 0.8 * joy, 0.4 * joy], width=0.02, hl=0.6)
-        # nasolabial folds: joy, disgust, a little in anger and sadness
-        w_n = np.clip(joy * 1.0 + dis * 1.0 + ang * 0.25 + sad * 0.3 + fear * 0.2, 0, 1.3)
-        for ala, corner, sgn in ((31, 48, -1), (35, 54, 1)):
-            pts = [P(ala, sgn * 0.045, -0.04), P(ala, sgn * 0.09, 0.04),
-                   P(corner, sgn * 0.075, -0.05), P(corner, sgn * 0.06, 0.07)]
-            line(pts, [0.4 * w_n, w_n, 0.8 * w_n, 0.1 * w_n], width=0.035, hl=0.7,
-                 hl_off=0.04 * sgn * 0 + 0.035)
-        # mentolabial sulcus / chin boss: sadness, disgust, anger
-        w_m = np.clip(sad * 0.8 + dis * 0.45 + ang * 0.4, 0, 1)
-        line([P(58, 0.0, 0.07), P(57, 0.0, 0.085), P(56, 0.0, 0.07)], w_m, width=0.03, hl=0.6)
-        if dark.max() <= 0:
+    def at(self, k, dx=0.0, dy=0.0):
+        """Point ``k`` (or the mean of the points ``k``) moved by ``(dx, dy)`` eye distances along the face."""
+        base = self.shape[k] if np.ndim(k) == 0 else np.mean(self.shape[list(k)], 0)
+        return base + self.iod * (dx * self.ex + dy * self.ey)
+
+    def line(self, points, w, width=0.02, hl=0.5, hl_off=0.025, n=6):
+        """Draw a crease along ``points`` with strength ``w`` (scalar or per-point)."""
+        if np.all(np.asarray(w) <= 0.01):
+            return
+        cv2, iod = self.cv2, self.iod
+        c = _catmull(np.asarray(points), n=n)
+        ww = np.interp(np.linspace(0, 1, len(c)), np.linspace(0, 1, len(points)),
+                       np.broadcast_to(np.asarray(w, float), (len(points),)))
+        th = max(1, int(round(width * iod)))
+        # tangent normal for the highlight offset (below / outside the crease)
+        tang = np.gradient(c, axis=0)
+        nrm = np.column_stack([-tang[:, 1], tang[:, 0]])
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-6)
+        nrm *= np.sign((nrm @ self.ey).sum() + 1e-9)
+        for i in range(len(c) - 1):
+            wi = 0.5 * (ww[i] + ww[i + 1])
+            if wi <= 0.01:
+                continue
+            p = np.round((c[i : i + 2] + 0.5) * 16 - 0.5).astype(np.int32)
+            cv2.line(self.dark, tuple(p[0]), tuple(p[1]), float(wi), th, cv2.LINE_AA, _SUB)
+            q = c[i : i + 2] + hl_off * iod * nrm[i : i + 2]
+            q = np.round((q + 0.5) * 16 - 0.5).astype(np.int32)
+            cv2.line(self.light, tuple(q[0]), tuple(q[1]), float(wi * hl), th + 1, cv2.LINE_AA, _SUB)
+
+    def shade(self, img):
+        """``img`` with the creases drawn: darker, slightly reddish-brown, their highlights lighter."""
+        if self.dark.max() <= 0:
             return img
-        sig = max(0.8, 0.018 * iod)
-        dark = cv2.GaussianBlur(dark, (0, 0), sig)
-        light = cv2.GaussianBlur(light, (0, 0), sig * 1.6)
-        k_dark = np.float32([0.36, 0.38, 0.29])  # creases: darker, slightly reddish-brown
-        f = (1 - dark[..., None] * k_dark) * (1 + 0.10 * light[..., None])
-        return img * f
+        cv2 = self.cv2
+        sig = max(0.8, 0.018 * self.iod)
+        dark = cv2.GaussianBlur(self.dark, (0, 0), sig)
+        light = cv2.GaussianBlur(self.light, (0, 0), sig * 1.6)
+        k_dark = np.float32([0.36, 0.38, 0.29])
+        return img * ((1 - dark[..., None] * k_dark) * (1 + 0.10 * light[..., None]))
 
+
+def _forehead_lines(c, joy, sur, fear, ang, dis, sad):
+    """Forehead lines above the brows, following them (surprise); central for fear and sadness."""
+    shape, iod, ex, ey = c.shape, c.iod, c.ex, c.ey
+    brow = np.vstack([shape[17:22], 0.5 * (shape[21] + shape[22]), shape[22:27]])
+    cx = ((brow - c.at((21, 22))) @ ex) / iod
+    central = np.exp(-((cx / 0.42) ** 2))
+    w_f = np.clip(sur * 1.0 + (fear * 0.85 + sad * 0.8) * central + 0.15 * sur * central, 0, 1.2)
+    lat = np.exp(-((cx / 0.62) ** 6))  # lines fade out toward the temples
+    for k, off in enumerate((0.075, 0.15, 0.225)):
+        pts = brow - off * iod * ey + 0.01 * np.sin(cx * (3 + k))[:, None] * iod * ey
+        c.line(pts[1:-1], (w_f * lat)[1:-1] * (1.0 - 0.15 * k), width=0.018, hl=0.6, hl_off=0.022)
+
+
+def _brow_furrow(c, joy, sur, fear, ang, dis, sad):
+    """Vertical lines between the brows: anger, and some disgust, fear and sadness."""
+    shape, iod, ex, ey = c.shape, c.iod, c.ex, c.ey
+    w_b = np.clip(ang * 1.0 + dis * 0.55 + fear * 0.45 + sad * 0.45, 0, 1)
+    for side in (0.38, 0.62):
+        top = shape[21] + side * (shape[22] - shape[21])
+        pts = [top + iod * (0.02 * (side - 0.5) * ex - 0.09 * ey),
+               top + iod * (-0.0 * ex + 0.0 * ey),
+               top + iod * (-0.04 * (side - 0.5) * ex + 0.07 * ey)]
+        c.line(pts, [0.3 * w_b, w_b, 0.5 * w_b], width=0.02, hl=0.5, hl_off=0.02)
+
+
+def _nasal_root(c, joy, sur, fear, ang, dis, sad):
+    """The procerus line across the nasal root: anger, disgust."""
+    w_p = np.clip(ang * 0.55 + dis * 0.8, 0, 1)
+    c.line([c.at(27, -0.08, 0.03), c.at(27, 0.0, 0.015), c.at(27, 0.08, 0.03)], w_p, width=0.016, hl=0.5)
+
+
+def _nose_wrinkles(c, joy, sur, fear, ang, dis, sad):
+    """Wrinkles on the sides of the nose: disgust."""
+    for side in (-1, 1):
+        for k, off in enumerate((0.0, 0.05)):
+            pts = [c.at(28, side * 0.04, 0.02 + off), c.at(28, side * 0.09, 0.035 + off),
+                   c.at(28, side * 0.14, 0.07 + off)]
+            c.line(pts, dis * (0.9 - 0.3 * k), width=0.016, hl=0.5)
+
+
+def _crows_feet(c, joy, sur, fear, ang, dis, sad):
+    """Crow's feet at the outer eye corners: joy (and the cheek push of disgust)."""
+    shape, iod, ex, ey = c.shape, c.iod, c.ex, c.ey
+    w_c = np.clip(joy * 1.0 + dis * 0.3, 0, 1)
+    for corner, sgn in ((36, -1), (45, 1)):
+        for ang_deg, ln in ((-28, 0.12), (0, 0.15), (25, 0.12), (48, 0.09)):
+            th_ = np.deg2rad(ang_deg)
+            d = np.cos(th_) * sgn * ex + np.sin(th_) * ey
+            start = shape[corner] + iod * 0.05 * sgn * ex
+            pts = [start, start + d * ln * 0.5 * iod + 0.01 * iod * ey, start + d * ln * iod + 0.02 * iod * ey]
+            c.line(pts, [0.3 * w_c, 1.2 * w_c, 0.4 * w_c], width=0.016, hl=0.4)
+
+
+def _infraorbital(c, joy, sur, fear, ang, dis, sad):
+    """The infraorbital furrow under each eye: joy."""
+    for lid in ((41, 40), (46, 47)):
+        pts = [c.at(lid[0], 0.0, 0.07), c.at(lid, 0.0, 0.085), c.at(lid[1], 0.02 * 0, 0.08)]
+        c.line(pts, [0.4 * joy, 0.8 * joy, 0.4 * joy], width=0.02, hl=0.6)
+
+
+def _nasolabial(c, joy, sur, fear, ang, dis, sad):
+    """The nasolabial folds: joy, disgust, a little in anger, sadness and fear."""
+    w_n = np.clip(joy * 1.0 + dis * 1.0 + ang * 0.25 + sad * 0.3 + fear * 0.2, 0, 1.3)
+    for ala, corner, sgn in ((31, 48, -1), (35, 54, 1)):
+        pts = [c.at(ala, sgn * 0.045, -0.04), c.at(ala, sgn * 0.09, 0.04),
+               c.at(corner, sgn * 0.075, -0.05), c.at(corner, sgn * 0.06, 0.07)]
+        c.line(pts, [0.4 * w_n, w_n, 0.8 * w_n, 0.1 * w_n], width=0.035, hl=0.7, hl_off=0.04 * sgn * 0 + 0.035)
+
+
+def _mentolabial(c, joy, sur, fear, ang, dis, sad):
+    """The mentolabial sulcus above the chin boss: sadness, disgust, anger."""
+    w_m = np.clip(sad * 0.8 + dis * 0.45 + ang * 0.4, 0, 1)
+    c.line([c.at(58, 0.0, 0.07), c.at(57, 0.0, 0.085), c.at(56, 0.0, 0.07)], w_m, width=0.03, hl=0.6)
+
+
+#: The creases, in the order they are drawn.
+_CREASES = (_forehead_lines, _brow_furrow, _nasal_root, _nose_wrinkles, _crows_feet, _infraorbital, _nasolabial,
+            _mentolabial)
 
 def _mouth_coordinates(shape, neutral, xx, yy, ex, ey):
     """The mouth's coordinates at the pixels ``(xx, yy)``: ``uu`` along the corners (-1 .. 1), ``vv`` down
