@@ -1105,8 +1105,26 @@ def sample_performance(n_frames=3000, *, seed=0):
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: expected an int >= 0, got {seed!r}")
     rng = np.random.default_rng(seed)
+    t = np.arange(n_frames, dtype=float)
+    act = _eased(_keyframes(rng, n_frames), t)
+    act[:, 7] = np.maximum(act[:, 7], _blinks(rng, n_frames))
+    ramp = _smoothstep(t / 120.0)  # still at the start
+    rot = np.clip(ramp * _smooth_noise(rng, t, 15.0, (11.0, 5.3, 2.9)), -10, 10)
+    scale = np.clip(1 + ramp * _smooth_noise(rng, t, 0.15, (17.0, 7.1, 3.7)), 0.9, 1.1)
+    tx = ramp * _smooth_noise(rng, t, 0.04 * FRAME_SIZE, (13.0, 6.7, 3.1))
+    ty = ramp * _smooth_noise(rng, t, 0.025 * FRAME_SIZE, (9.7, 4.3, 2.3))
+    pose = np.column_stack([rot, scale, tx, ty])
+    lighting = np.column_stack([1.0 + _smooth_noise(rng, t, 0.16, (37.0, 19.0)),  # a slow drift
+                                _smooth_noise(rng, t, 0.25, (29.0, 13.0)), _smooth_noise(rng, t, 0.12, (23.0, 11.0)),
+                                _smooth_noise(rng, t, 0.06, (41.0, 17.0))])
+    return act.astype(np.float32), pose.astype(np.float32), lighting.astype(np.float32)
+
+
+def _keyframes(rng, n_frames):
+    """The performance's keyframes ``[(frame, activations (8,)), ...]``: neutral, then each of
+    :func:`_events` eased in, held, and (mostly) back to neutral, over and over (a little weaker each
+    time round)."""
     n = len(EXPRESSIONS)
-    # keyframes (frame, activation)
     keys = [(0, np.zeros(n)), (60, np.zeros(n))]
     f = 60
     events = _events(rng)
@@ -1125,14 +1143,21 @@ def sample_performance(n_frames=3000, *, seed=0):
             keys.append((f, np.zeros(n)))
             f += int(rng.integers(4, 20))
             keys.append((f, np.zeros(n)))
+    return keys
+
+
+def _eased(keys, t):
+    """The activations at the frames ``t`` between ``keys`` (:func:`_keyframes`), smoothstep-eased."""
     kf = np.array([q[0] for q in keys], float)
     kv = np.array([q[1] for q in keys])
-    t = np.arange(n_frames, dtype=float)
     idx = np.clip(np.searchsorted(kf, t, side="right") - 1, 0, len(kf) - 2)
     span = np.maximum(kf[idx + 1] - kf[idx], 1)
     w = _smoothstep((t - kf[idx]) / span)[:, None]
-    act = kv[idx] * (1 - w) + kv[idx + 1] * w
-    # spontaneous blinks: every 2-6 s, ~ 8 frames (faster closing than opening)
+    return kv[idx] * (1 - w) + kv[idx + 1] * w
+
+
+def _blinks(rng, n_frames):
+    """Spontaneous blinks ``(n_frames,)``: every 2-6 s, about 8 frames each (closing faster than opening)."""
     blink = np.zeros(n_frames)
     f = int(rng.integers(64, 90))  # the first after the neutral start
     while f < n_frames:
@@ -1143,32 +1168,18 @@ def sample_performance(n_frames=3000, *, seed=0):
         seg = slice(f, min(f + len(shape), n_frames))
         blink[seg] = np.maximum(blink[seg], shape[: seg.stop - seg.start])
         f += int(rng.integers(50, 150))
-    act[:, 7] = np.maximum(act[:, 7], blink)
+    return blink
 
-    # head motion: smooth random walk from a sum of slow sinusoids
-    def smooth_noise(amp, periods):
-        out = np.zeros(n_frames)
-        for p in periods:
-            ph = rng.uniform(0, 2 * np.pi)
-            out += np.sin(2 * np.pi * t / (p * FPS) + ph) * rng.uniform(0.6, 1.0)
-        out /= len(periods)
-        return amp * out
 
-    ramp = _smoothstep(t / 120.0)  # still at the start
-    rot = ramp * smooth_noise(15.0, (11.0, 5.3, 2.9))
-    scale = 1 + ramp * smooth_noise(0.15, (17.0, 7.1, 3.7))
-    tx = ramp * smooth_noise(0.04 * FRAME_SIZE, (13.0, 6.7, 3.1))
-    ty = ramp * smooth_noise(0.025 * FRAME_SIZE, (9.7, 4.3, 2.3))
-    rot = np.clip(rot, -10, 10)
-    scale = np.clip(scale, 0.9, 1.1)
-    pose = np.column_stack([rot, scale, tx, ty])
-    # lighting: slow drift
-    gain = 1.0 + smooth_noise(0.16, (37.0, 19.0))
-    gx = smooth_noise(0.25, (29.0, 13.0))
-    gy = smooth_noise(0.12, (23.0, 11.0))
-    warm = smooth_noise(0.06, (41.0, 17.0))
-    lighting = np.column_stack([gain, gx, gy, warm])
-    return act.astype(np.float32), pose.astype(np.float32), lighting.astype(np.float32)
+def _smooth_noise(rng, t, amp, periods):
+    """A smooth random walk at the frames ``t``: ``amp`` times the mean of sinusoids of ``periods`` seconds,
+    random phases and amplitudes."""
+    out = np.zeros(len(t))
+    for p in periods:
+        ph = rng.uniform(0, 2 * np.pi)
+        out += np.sin(2 * np.pi * t / (p * FPS) + ph) * rng.uniform(0.6, 1.0)
+    out /= len(periods)
+    return amp * out
 
 
 # --------------------------------------------------------------------------------------------
