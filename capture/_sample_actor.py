@@ -1250,7 +1250,6 @@ def render_sample_actor(out_dir, *, seed=0, n_frames=3000, progress=None):
         ``n_frames``, ``seconds`` (generation time), ``video_bytes``, ``decoded_frames``.
     """
     import cv2
-    from tqdm import tqdm
 
     if isinstance(n_frames, bool) or not isinstance(n_frames, (int, np.integer)) or n_frames < 24:
         raise ValueError(f"n_frames: expected an int >= 24, got {n_frames!r}")
@@ -1262,50 +1261,17 @@ def render_sample_actor(out_dir, *, seed=0, n_frames=3000, progress=None):
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     cv2.setNumThreads(1)
-    actor = SampleActor()
     act, pose, light = sample_performance(n_frames, seed=seed)
     video = out / "sample_actor.mp4"
-    tmp = out / "sample_actor.part.mp4"
-    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), FPS,
-                             (actor.size, actor.size))
-    if not writer.isOpened():
-        raise OSError(f"{tmp}: cannot open an mp4v video writer")
-    landmarks = np.empty((n_frames, 68, 2), np.float32)
     sheet_idx = _sheet_frames(act, 24)
-    sheet = {}
-    try:
-        for i in tqdm(range(n_frames), desc="sample-actor", unit="frame",
-                      disable=None if progress is None else not progress):
-            img, lm = actor.render(act[i], pose[i], lighting=light[i], noise_seed=(seed, i))
-            landmarks[i] = lm
-            writer.write(img)
-            if i in sheet_idx:
-                sheet[i] = img
-    finally:
-        writer.release()
-    os.replace(tmp, video)
-    np.savez_compressed(
-        out / "sample_actor_truth.npz",
-        landmarks=landmarks,
-        activations=act.astype(np.float32),
-        expressions=np.array(EXPRESSIONS, dtype="<U16"),
-        pose=pose.astype(np.float32),
-        seed=np.int64(seed),
-    )
-    boot = out / "bootstrap"
-    boot.mkdir(exist_ok=True)
-    for old in boot.glob("frame_*.pts"):
-        old.unlink()
-    feats = np.hstack([act, (pose - pose.mean(0)) / np.maximum(pose.std(0), 1e-6) * 0.25])
-    for i in _farthest_points(feats, 20, first=0):
-        write_pts(boot / f"frame_{i:05d}.pts", landmarks[i])
+    landmarks, sheet = _write_video(video, act, pose, light, seed=seed, keep=sheet_idx, progress=progress)
+    np.savez_compressed(out / "sample_actor_truth.npz", landmarks=landmarks, activations=act.astype(np.float32),
+                        expressions=np.array(EXPRESSIONS, dtype="<U16"), pose=pose.astype(np.float32),
+                        seed=np.int64(seed))
+    _write_bootstrap(out / "bootstrap", act, pose, landmarks)
     labels = [(f"frame {i}", _label(act[i])) for i in sorted(sheet)]
     _contact_sheet([sheet[i] for i in sorted(sheet)], labels, out / "contact_sheet.png")
-    cap = cv2.VideoCapture(str(video))
-    decoded = 0
-    while cap.read()[0]:
-        decoded += 1
-    cap.release()
+    decoded = _count_frames(video)
     summary = {
         "n_frames": int(n_frames),
         "decoded_frames": decoded,
@@ -1316,6 +1282,56 @@ def render_sample_actor(out_dir, *, seed=0, n_frames=3000, progress=None):
         raise OSError(f"{video}: decoded {decoded} frames, wrote {n_frames}")
     (out / "generation.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+def _write_video(video, act, pose, light, *, seed, keep, progress):
+    """Render the performance into ``video`` (mp4v, written beside it and moved in place when whole);
+    ``(landmarks (n, 68, 2) float32, {frame: image} of the frames in keep)``."""
+    import cv2
+    from tqdm import tqdm
+
+    actor = SampleActor()
+    n_frames = len(act)
+    tmp = video.with_name("sample_actor.part.mp4")
+    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), FPS, (actor.size, actor.size))
+    if not writer.isOpened():
+        raise OSError(f"{tmp}: cannot open an mp4v video writer")
+    landmarks = np.empty((n_frames, 68, 2), np.float32)
+    kept = {}
+    try:
+        for i in tqdm(range(n_frames), desc="sample-actor", unit="frame",
+                      disable=None if progress is None else not progress):
+            img, landmarks[i] = actor.render(act[i], pose[i], lighting=light[i], noise_seed=(seed, i))
+            writer.write(img)
+            if i in keep:
+                kept[i] = img
+    finally:
+        writer.release()
+    os.replace(tmp, video)
+    return landmarks, kept
+
+
+def _write_bootstrap(boot, act, pose, landmarks):
+    """The 20 bootstrap annotations in ``boot`` (replacing any there): farthest-point sampling on the
+    activations and the pose, the first frame (neutral) first."""
+    boot.mkdir(exist_ok=True)
+    for old in boot.glob("frame_*.pts"):
+        old.unlink()
+    feats = np.hstack([act, (pose - pose.mean(0)) / np.maximum(pose.std(0), 1e-6) * 0.25])
+    for i in _farthest_points(feats, 20, first=0):
+        write_pts(boot / f"frame_{i:05d}.pts", landmarks[i])
+
+
+def _count_frames(video) -> int:
+    """How many frames OpenCV decodes from ``video``."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(video))
+    decoded = 0
+    while cap.read()[0]:
+        decoded += 1
+    cap.release()
+    return decoded
 
 
 def _sheet_frames(act, k):
