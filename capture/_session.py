@@ -353,59 +353,62 @@ class _State:
 
     # -- records (one per edit; replayed from the journal)
     def apply(self, rec: dict) -> None:
+        """Apply one journal record to the state (its ``op``'s change, who set the frames and when, the
+        history entry)."""
         op = rec["op"]
-        t = rec["time"]
         frames = _unranges(rec["frames"]) if "frames" in rec else None
-        if op == "landmarks":
-            n_p = self.landmarks.shape[1]
-            self.landmarks[frames] = _unb64(rec["points"], "<f4", (len(frames), n_p, 2))
-            self.status[frames] = rec["status"]
-            if rec.get("confidence") is not None:
-                self.confidence[frames] = _unb64(rec["confidence"], "<f4", (len(frames),))
-            else:
-                self.confidence[frames] = np.nan
-            self._set_point_confidence(frames, rec.get("point_confidence"))
-        elif op == "status":
-            self.status[frames] = rec["status"]
-        elif op == "clear":
-            self.landmarks[frames] = np.nan
-            self.status[frames] = Status.NONE
-            self.confidence[frames] = np.nan
-            self._set_point_confidence(frames, None)
-        elif op == "review":
-            for f, r in zip(frames.tolist(), rec["reasons"]):
-                self.review[f] = r
-        elif op == "unreview":
-            for f in frames.tolist():
-                self.review.pop(f, None)
-        elif op == "metadata":
-            self.metadata.update(rec["update"])
-            for k in rec.get("remove", []):
-                self.metadata.pop(k, None)
-        elif op == "iteration":
-            self.iterations.append(rec["data"])
-        elif op == "scheme":
-            self.scheme_json = rec["scheme"]
-            n_p = len(json.loads(rec["scheme"])["point_names"])
-            if n_p != self.landmarks.shape[1]:
-                n = self.landmarks.shape[0]
-                self.landmarks = np.full((n, n_p, 2), np.nan, np.float32)
-                self.point_confidence = None
-        else:
+        change = getattr(self, f"_apply_{op}", None)
+        if change is None:
             raise ValueError(f"unknown journal record {op!r}")
+        change(rec, frames)
         if frames is not None and op in ("landmarks", "status", "clear"):
             for f in frames.tolist():
                 self.set_by[f] = rec["source"]
-            self.set_at[frames] = t
-        entry = {"time": t, "op": op, "source": rec.get("source", "")}
-        if frames is not None:
-            entry["frames"] = rec["frames"]
-        for k in ("status", "forced", "replaced", "note"):
-            if k in rec:
-                entry[k] = rec[k]
-        if op == "status" or op == "landmarks":
-            entry["status_name"] = Status(rec["status"]).name
-        self.history.append(entry)
+            self.set_at[frames] = rec["time"]
+        self.history.append(_history_entry(rec))
+
+    def _apply_landmarks(self, rec, frames):
+        n_p = self.landmarks.shape[1]
+        self.landmarks[frames] = _unb64(rec["points"], "<f4", (len(frames), n_p, 2))
+        self.status[frames] = rec["status"]
+        if rec.get("confidence") is not None:
+            self.confidence[frames] = _unb64(rec["confidence"], "<f4", (len(frames),))
+        else:
+            self.confidence[frames] = np.nan
+        self._set_point_confidence(frames, rec.get("point_confidence"))
+
+    def _apply_status(self, rec, frames):
+        self.status[frames] = rec["status"]
+
+    def _apply_clear(self, rec, frames):
+        self.landmarks[frames] = np.nan
+        self.status[frames] = Status.NONE
+        self.confidence[frames] = np.nan
+        self._set_point_confidence(frames, None)
+
+    def _apply_review(self, rec, frames):
+        for f, r in zip(frames.tolist(), rec["reasons"]):
+            self.review[f] = r
+
+    def _apply_unreview(self, rec, frames):
+        for f in frames.tolist():
+            self.review.pop(f, None)
+
+    def _apply_metadata(self, rec, frames):
+        self.metadata.update(rec["update"])
+        for k in rec.get("remove", []):
+            self.metadata.pop(k, None)
+
+    def _apply_iteration(self, rec, frames):
+        self.iterations.append(rec["data"])
+
+    def _apply_scheme(self, rec, frames):
+        self.scheme_json = rec["scheme"]
+        n_p = len(json.loads(rec["scheme"])["point_names"])
+        if n_p != self.landmarks.shape[1]:
+            n = self.landmarks.shape[0]
+            self.landmarks = np.full((n, n_p, 2), np.nan, np.float32)
+            self.point_confidence = None
 
     # -- HDF5
     def h5_image(self) -> bytes:
@@ -420,17 +423,23 @@ class _State:
         return image + _TRAILER.pack(_TRAILER_MAGIC, zlib.crc32(image))
 
     def _write_into(self, f) -> None:
-        import h5py
-
-        str_t = h5py.string_dtype("utf-8")
         f.attrs["schema_version"] = SCHEMA_VERSION
         f.attrs["format"] = "facedisk-session"
         f.attrs["uuid"] = self.uuid.hex()
         f.attrs["generation"] = self.generation
         f.attrs["created"] = self.created
         f.attrs["modified"] = time.time()
-        v = f.create_group("video")
-        v.attrs["schema_version"] = SCHEMA_VERSION
+        self._write_video(_group(f, "video"))
+        self._write_frames(_group(f, "frames"))
+        _json_lines(_group(f, "history"), "entries", self.history)
+        r = _group(f, "review")
+        keys = sorted(self.review)
+        r.create_dataset("frames", data=np.array(keys, dtype=np.int64))
+        _strings(r, "reasons", [self.review[k] for k in keys])
+        _group(f, "metadata").create_dataset("json", data=json.dumps(self.metadata), dtype=_str_t())
+        _json_lines(_group(f, "iterations"), "entries", self.iterations)
+
+    def _write_video(self, v) -> None:
         for k, val in self.video.items():
             v.attrs[k] = val
         v.create_dataset("timestamps", data=self.timestamps.astype(np.float64))
@@ -440,9 +449,9 @@ class _State:
             v.create_dataset("pts", data=self.pts.astype(np.float64))
         if self.frame_numbers is not None:
             v.create_dataset("frame_numbers", data=self.frame_numbers.astype(np.int64))
-        g = f.create_group("frames")
-        g.attrs["schema_version"] = SCHEMA_VERSION
-        g.create_dataset("scheme", data=self.scheme_json, dtype=str_t)
+
+    def _write_frames(self, g) -> None:
+        g.create_dataset("scheme", data=self.scheme_json, dtype=_str_t())
         g.attrs["scheme_name"] = json.loads(self.scheme_json)["name"]
         chunks = (min(256, max(1, len(self.status))),) + self.landmarks.shape[1:]
         g.create_dataset("landmarks", data=self.landmarks, chunks=chunks,
@@ -452,25 +461,8 @@ class _State:
         if self.point_confidence is not None:
             g.create_dataset("point_confidence", data=self.point_confidence.astype(np.float16), chunks=chunks[:2],
                              compression="gzip", compression_opts=1)
-        g.create_dataset("set_by", data=np.array(self.set_by, dtype=object), dtype=str_t)
+        _strings(g, "set_by", self.set_by)
         g.create_dataset("set_at", data=self.set_at)
-        h = f.create_group("history")
-        h.attrs["schema_version"] = SCHEMA_VERSION
-        h.create_dataset("entries", data=np.array([json.dumps(e) for e in self.history],
-                                                  dtype=object), dtype=str_t)
-        r = f.create_group("review")
-        r.attrs["schema_version"] = SCHEMA_VERSION
-        keys = sorted(self.review)
-        r.create_dataset("frames", data=np.array(keys, dtype=np.int64))
-        r.create_dataset("reasons", data=np.array([self.review[k] for k in keys], dtype=object),
-                         dtype=str_t)
-        m = f.create_group("metadata")
-        m.attrs["schema_version"] = SCHEMA_VERSION
-        m.create_dataset("json", data=json.dumps(self.metadata), dtype=str_t)
-        it = f.create_group("iterations")
-        it.attrs["schema_version"] = SCHEMA_VERSION
-        it.create_dataset("entries", data=np.array([json.dumps(e) for e in self.iterations],
-                                                   dtype=object), dtype=str_t)
 
     @classmethod
     def read_h5(cls, path: Path) -> "_State":
@@ -1587,3 +1579,39 @@ def _new_state(path: Path, video: Path, probe, timestamps, monotonic, scheme, me
     s.metadata = metadata
     s.history = [{"time": s.created, "op": "create", "source": "facedisk", "video": str(vabs), "n_frames": n}]
     return s
+
+
+def _history_entry(rec: dict) -> dict:
+    """The history's entry of a journal record: when, what, who, the frames and the status it set."""
+    entry = {"time": rec["time"], "op": rec["op"], "source": rec.get("source", "")}
+    if "frames" in rec:
+        entry["frames"] = rec["frames"]
+    for k in ("status", "forced", "replaced", "note"):
+        if k in rec:
+            entry[k] = rec[k]
+    if rec["op"] in ("status", "landmarks"):
+        entry["status_name"] = Status(rec["status"]).name
+    return entry
+
+
+def _str_t():
+    import h5py
+
+    return h5py.string_dtype("utf-8")
+
+
+def _group(f, name):
+    """A new group of the session file, stamped with the schema version."""
+    g = f.create_group(name)
+    g.attrs["schema_version"] = SCHEMA_VERSION
+    return g
+
+
+def _strings(g, name, values) -> None:
+    """A UTF-8 string dataset of ``values``."""
+    g.create_dataset(name, data=np.array(list(values), dtype=object), dtype=_str_t())
+
+
+def _json_lines(g, name, entries) -> None:
+    """A string dataset of ``entries``, one JSON text each."""
+    _strings(g, name, [json.dumps(e) for e in entries])
