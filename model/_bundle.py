@@ -447,40 +447,10 @@ def _load_bundle(path) -> Bundle:
     except OSError as exc:
         raise ValueError(f"{path}: not an HDF5 file ({exc})") from None
     with f:
-        fmt = f.attrs.get("format")
-        if not isinstance(fmt, (str, bytes)) or (fmt.decode("utf-8", "replace") if isinstance(fmt, bytes)
-                                                 else fmt) != FORMAT:
-            raise ValueError(f"{path}: not a facedisk bundle (format attribute {fmt!r:.60})")
-        version = _attr_int(f, "schema_version", str(path))
-        if not 1 <= version <= SCHEMA_VERSION:
-            raise ValueError(f"{path}: bundle schema_version {version} is not supported (this facedisk reads 1.."
-                             f"{SCHEMA_VERSION}); rebuild it with 'facedisk build'")
-        if "disk" not in f:
-            raise ValueError(f"{path}: missing group /disk")
-        _check_groups(f, path)
-        g = f["disk"]
-        attrs = _attr_json(g, "attributes", f"{path}: /disk")
-        arrays = {}
-        for name in ControlDisk._ARRAYS:
-            if name not in g:
-                raise ValueError(f"{path}: missing array /disk/{name}")
-            ds = g[name]
-            if not isinstance(ds, h5py.Dataset) or ds.dtype.kind not in "iuf":
-                raise ValueError(f"{path}: /disk/{name} is not a numeric array (dtype {getattr(ds, 'dtype', None)})")
-            arrays[name] = ds[()]
-        disk = ControlDisk.from_arrays(arrays, attrs, source=f"{path}: /disk")
+        _check_bundle_header(f, path)
+        disk = _read_disk(f, path)
         metadata = _attr_json(f["metadata"], "json", f"{path}: /metadata") if "metadata" in f else {}
-        model = None
-        if "appearance_model" in f:
-            from ._aam import AppearanceModel
-
-            try:
-                model = AppearanceModel.load(f["appearance_model"])
-            except (KeyError, ValueError, TypeError) as exc:
-                raise ValueError(f"{path}: /appearance_model is invalid: {exc}") from None
-            if int(model.n_params) != disk.n_params:
-                raise ValueError(f"{path}: the appearance model has {model.n_params} parameters, the disk "
-                                 f"{disk.n_params}")
+        model = _read_model(f, path, disk)
         labels = _read_labels(f, path, disk)
         avatars = load_avatars(f, disk, source=str(path))
     try:  # the TPS is rebuilt here, so that a broken mapping fails at load, not at first use
@@ -488,6 +458,54 @@ def _load_bundle(path) -> Bundle:
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise ValueError(f"{path}: /disk/cm2_* cannot be rebuilt into a thin-plate spline: {exc}") from None
     return Bundle(disk=disk, model=model, metadata=metadata, path=path, labels=labels, avatars=avatars)
+
+
+def _check_bundle_header(f, path: Path) -> None:
+    """That ``f`` is a facedisk bundle of a schema this version reads, with its groups."""
+    fmt = f.attrs.get("format")
+    if not isinstance(fmt, (str, bytes)) or (fmt.decode("utf-8", "replace") if isinstance(fmt, bytes)
+                                             else fmt) != FORMAT:
+        raise ValueError(f"{path}: not a facedisk bundle (format attribute {fmt!r:.60})")
+    version = _attr_int(f, "schema_version", str(path))
+    if not 1 <= version <= SCHEMA_VERSION:
+        raise ValueError(f"{path}: bundle schema_version {version} is not supported (this facedisk reads 1.."
+                         f"{SCHEMA_VERSION}); rebuild it with 'facedisk build'")
+    if "disk" not in f:
+        raise ValueError(f"{path}: missing group /disk")
+    _check_groups(f, path)
+
+
+def _read_disk(f, path: Path) -> ControlDisk:
+    """The ``/disk`` group: its attributes and numeric arrays, each checked."""
+    import h5py
+
+    g = f["disk"]
+    attrs = _attr_json(g, "attributes", f"{path}: /disk")
+    arrays = {}
+    for name in ControlDisk._ARRAYS:
+        if name not in g:
+            raise ValueError(f"{path}: missing array /disk/{name}")
+        ds = g[name]
+        if not isinstance(ds, h5py.Dataset) or ds.dtype.kind not in "iuf":
+            raise ValueError(f"{path}: /disk/{name} is not a numeric array (dtype {getattr(ds, 'dtype', None)})")
+        arrays[name] = ds[()]
+    return ControlDisk.from_arrays(arrays, attrs, source=f"{path}: /disk")
+
+
+def _read_model(f, path: Path, disk: ControlDisk):
+    """The ``/appearance_model`` group (None where the bundle has none), checked against the disk."""
+    if "appearance_model" not in f:
+        return None
+    from ._aam import AppearanceModel
+
+    try:
+        model = AppearanceModel.load(f["appearance_model"])
+    except (KeyError, ValueError, TypeError) as exc:
+        raise ValueError(f"{path}: /appearance_model is invalid: {exc}") from None
+    if int(model.n_params) != disk.n_params:
+        raise ValueError(f"{path}: the appearance model has {model.n_params} parameters, the disk "
+                         f"{disk.n_params}")
+    return model
 
 
 def _read_labels(f, path: Path, disk: ControlDisk):
