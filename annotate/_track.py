@@ -1175,10 +1175,8 @@ def _save_tracking(session, result, anchors, protected, *, workers, fitter_optio
     Manual and corrected (``protected``) frames are left as they are; see :func:`track_session`.
     """
     from facedisk.capture import Status
-    from facedisk.model import FitterOptions
     from ._review import review_frames
 
-    keys = np.asarray(sorted(anchors))
     fitted = (result.direction != -2) & (result.direction != 0) & ~protected
     ok = fitted & ~result.failed
     bad = fitted & result.failed
@@ -1186,40 +1184,49 @@ def _save_tracking(session, result, anchors, protected, *, workers, fitter_optio
     items = review_frames(result.landmarks, np.where(bad, 0.0, result.confidence), tracked=fitted, failed=bad,
                           n=n_review)
     review = np.asarray([it["frame"] for it in items], np.int64)
-    reasons = [it["reason"] for it in items]
     old = [f for f, why in session.review_reasons.items() if str(why).startswith("tracker")]
     with session.batch():
-        if ok.any():
-            f = np.flatnonzero(ok)
-            session.set_landmarks(f, result.landmarks[f], status=Status.TRACKED, source=source,
-                                  confidence=result.confidence[f], point_confidence=result.point_confidence[f])
-        if bad.any():
-            f = np.flatnonzero(bad)
-            session.set_landmarks(f, result.landmarks[f], status=Status.REJECTED, source=source,
-                                  confidence=np.zeros(len(f), np.float32), point_confidence=result.point_confidence[f])
+        for frames, status in ((ok, Status.TRACKED), (bad, Status.REJECTED)):
+            if frames.any():
+                f = np.flatnonzero(frames)
+                confidence = result.confidence[f] if status == Status.TRACKED else np.zeros(len(f), np.float32)
+                session.set_landmarks(f, result.landmarks[f], status=status, source=source, confidence=confidence,
+                                      point_confidence=result.point_confidence[f])
         if old:
             session.clear_review(np.asarray(sorted(old)), source=source)
         if len(review):
-            session.set_review(review, reasons, source=source)
-        e = result.predicted_error[fitted]
-        session.append_iteration({
-            "iteration": len(session.iterations) + 1,
-            "time": time.time(),
-            "n_annotated": int(len(keys)),
-            "annotated_frames": [int(k) for k in keys],
-            "n_tracked": int(ok.sum()),
-            "n_rejected": int(bad.sum()),
-            "n_reinitialised": int(result.reinitialised[fitted].sum()),
-            "frames_per_second": float(result.frames_per_second),
-            "seconds": float(result.seconds),
-            "train_seconds": float(result.train_seconds),
-            "workers": int(workers),
-            "mean_confidence": float(np.nanmean(result.confidence[fitted])) if fitted.any() else None,
-            "median_predicted_error": float(np.median(e)) if e.size else None,
-            "review": [int(k) for k in review],
-            "grown_frames": [int(k) for k in result.info.get("grown", [])],
-            "calibration": result.info.get("calibration"),
-            "held_out_error": result.info.get("held_out_error"),
-            "fitter_options": {k: (list(v) if isinstance(v, tuple) else v)
-                               for k, v in FitterOptions().replace(**(fitter_options or {})).as_dict().items()},
-        }, source=source)
+            session.set_review(review, [it["reason"] for it in items], source=source)
+        record = _iteration_record(result, anchors, fitted, review, iteration=len(session.iterations) + 1,
+                                   workers=workers, fitter_options=fitter_options)
+        session.append_iteration(record, source=source)
+
+
+def _iteration_record(result, anchors, fitted, review, *, iteration, workers, fitter_options) -> dict:
+    """The session's record of a tracking pass: what it was trained on, what it tracked, how fast, the
+    review list it left, its calibration and options."""
+    from facedisk.model import FitterOptions
+
+    keys = sorted(anchors)
+    ok, bad = fitted & ~result.failed, fitted & result.failed
+    e = result.predicted_error[fitted]
+    return {
+        "iteration": iteration,
+        "time": time.time(),
+        "n_annotated": int(len(keys)),
+        "annotated_frames": [int(k) for k in keys],
+        "n_tracked": int(ok.sum()),
+        "n_rejected": int(bad.sum()),
+        "n_reinitialised": int(result.reinitialised[fitted].sum()),
+        "frames_per_second": float(result.frames_per_second),
+        "seconds": float(result.seconds),
+        "train_seconds": float(result.train_seconds),
+        "workers": int(workers),
+        "mean_confidence": float(np.nanmean(result.confidence[fitted])) if fitted.any() else None,
+        "median_predicted_error": float(np.median(e)) if e.size else None,
+        "review": [int(k) for k in review],
+        "grown_frames": [int(k) for k in result.info.get("grown", [])],
+        "calibration": result.info.get("calibration"),
+        "held_out_error": result.info.get("held_out_error"),
+        "fitter_options": {k: (list(v) if isinstance(v, tuple) else v)
+                           for k, v in FitterOptions().replace(**(fitter_options or {})).as_dict().items()},
+    }
