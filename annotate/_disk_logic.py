@@ -314,45 +314,66 @@ def disk_image(angles, *, geometry: DiskGeometry | None = None, thumbnails=None,
     if thumbnails is not None and len(thumbnails) != len(ang):
         raise ValueError(f"thumbnails: expected {len(ang)} images, got {len(thumbnails)}")
     ss = 2  # drawn at twice the size, then shrunk: smooth lines
-    S = g.size * ss
-    img = np.empty((S, S, 3), np.uint8)
+    img = np.empty((g.size * ss, g.size * ss, 3), np.uint8)
     img[:] = _BG
     c = int(round(g.centre * ss + (ss - 1) / 2))
     R = int(round(g.radius * ss))
+    _draw_disk(img, c, R, ang, sectors, ss)
+    _draw_numbers(img, c, R, ang, labels, ss)
+    out = cv2.resize(img, (g.size, g.size), interpolation=cv2.INTER_AREA)
+    if thumbnails is not None:
+        _paste_thumbnails(out, thumbnail_centres(g, ang, thumb=thumb), thumbnails, thumb)
+    return out
+
+
+def _draw_disk(img, c, R, ang, sectors, ss):
+    """The disk of radius ``R`` about ``(c, c)`` (``ss`` pixels a pixel): sectors, rings, rim, one ray per angle."""
+    import cv2
+
     cv2.circle(img, (c, c), R, _DISK, -1, cv2.LINE_AA)
     if sectors:
         _draw_sectors(img, c, R, sectors, ss)
     for frac in (0.25, 0.5, 0.75):
         cv2.circle(img, (c, c), int(round(R * frac)), (70, 72, 82), 1 * ss, cv2.LINE_AA)
     cv2.circle(img, (c, c), R, _RIM, 2 * ss, cv2.LINE_AA)
-    font = cv2.FONT_HERSHEY_SIMPLEX
     for a in ang:
         end = (int(round(c + R * np.cos(a))), int(round(c - R * np.sin(a))))
         cv2.line(img, (c, c), end, _RAY, 1 * ss, cv2.LINE_AA)
         cv2.circle(img, end, 4 * ss, _RAY, -1, cv2.LINE_AA)
     cv2.circle(img, (c, c), 4 * ss, _RIM, -1, cv2.LINE_AA)
+
+
+def _draw_numbers(img, c, R, ang, labels, ss):
+    """Each ray's label just inside the rim, beside the ray's end, outlined in the background colour."""
+    import cv2
+
+    font = cv2.FONT_HERSHEY_SIMPLEX
     for a, text in zip(ang, labels):
         scale, th = 0.6 * ss, 1 * ss
         (tw, tht), _ = cv2.getTextSize(text, font, scale, th)
-        rad = R - 16 * ss  # just inside the rim, beside the ray's end
+        rad = R - 16 * ss
         px, py = c + rad * np.cos(a + 0.05), c - rad * np.sin(a + 0.05)
         org = (int(round(px - tw / 2)), int(round(py + tht / 2)))
         cv2.putText(img, text, org, font, scale, _BG, th + 3 * ss, cv2.LINE_AA)
         cv2.putText(img, text, org, font, scale, _TEXT, th, cv2.LINE_AA)
-    out = cv2.resize(img, (g.size, g.size), interpolation=cv2.INTER_AREA)
-    if thumbnails is not None:
-        cen = thumbnail_centres(g, ang, thumb=thumb)
-        for (r0, c0), t in zip(cen, thumbnails):
-            t = np.asarray(t)
-            if t.ndim == 2:
-                t = np.repeat(t[..., None], 3, axis=2)
-            if t.dtype != np.uint8 or t.ndim != 3 or t.shape[2] != 3:
-                raise ValueError(f"thumbnails: expected (h, w, 3) uint8 images, got {t.dtype} {t.shape}")
-            t = cv2.resize(t, (thumb, thumb), interpolation=cv2.INTER_AREA)
-            top, left = int(round(r0 - thumb / 2)), int(round(c0 - thumb / 2))
-            r_lo, c_lo = max(top, 0), max(left, 0)
-            r_hi, c_hi = min(top + thumb, g.size), min(left + thumb, g.size)
-            if r_hi > r_lo and c_hi > c_lo:
-                out[r_lo:r_hi, c_lo:c_hi] = t[r_lo - top:r_hi - top, c_lo - left:c_hi - left]
-                cv2.rectangle(out, (c_lo, r_lo), (c_hi - 1, r_hi - 1), _RAY, 1)
-    return out
+
+
+def _paste_thumbnails(out, centres, thumbnails, thumb):
+    """Each thumbnail (grey or RGB uint8) resized to ``thumb`` pixels and framed at its ``(row, col)`` centre,
+    clipped to ``out``."""
+    import cv2
+
+    size = out.shape[0]
+    for (r0, c0), t in zip(centres, thumbnails):
+        t = np.asarray(t)
+        if t.ndim == 2:
+            t = np.repeat(t[..., None], 3, axis=2)
+        if t.dtype != np.uint8 or t.ndim != 3 or t.shape[2] != 3:
+            raise ValueError(f"thumbnails: expected (h, w, 3) uint8 images, got {t.dtype} {t.shape}")
+        t = cv2.resize(t, (thumb, thumb), interpolation=cv2.INTER_AREA)
+        top, left = int(round(r0 - thumb / 2)), int(round(c0 - thumb / 2))
+        r_lo, c_lo = max(top, 0), max(left, 0)
+        r_hi, c_hi = min(top + thumb, size), min(left + thumb, size)
+        if r_hi > r_lo and c_hi > c_lo:
+            out[r_lo:r_hi, c_lo:c_hi] = t[r_lo - top:r_hi - top, c_lo - left:c_hi - left]
+            cv2.rectangle(out, (c_lo, r_lo), (c_hi - 1, r_hi - 1), _RAY, 1)
