@@ -847,42 +847,14 @@ class ControlDisk:
     @classmethod
     def from_arrays(cls, arrays: dict, attrs: dict, *, source: str = "disk") -> "ControlDisk":
         """Rebuild a disk from :meth:`to_arrays` output, validating every array (``ValueError`` naming it)."""
-        d = {}
-        for name, (kind, ndim) in cls._ARRAYS.items():
-            if name not in arrays:
-                raise ValueError(f"{source}: missing array {name!r}")
-            a = np.asarray(arrays[name])
-            kind_ok = a.dtype.kind in ("i", "u") if kind == "i" else a.dtype.kind == "f"
-            if a.ndim != ndim or not (kind_ok or a.size == 0):
-                raise ValueError(f"{source}: array {name!r} has dtype {a.dtype} and {a.ndim} dims, "
-                                 f"expected {'integer' if kind == 'i' else 'float'} with {ndim}")
-            if kind == "f" and not np.isfinite(a).all() and name != "cv_error":
-                raise ValueError(f"{source}: array {name!r} has non-finite values")
-            d[name] = a.astype(np.int64) if kind == "i" else a.astype(np.float64)
+        d = _typed_arrays(arrays, cls._ARRAYS, source)
         for name in cls._SCALARS:
             if name not in attrs:
                 raise ValueError(f"{source}: missing attribute {name!r}")
             d[name] = attrs[name]
         n, n_c = d["params"].shape
         K = len(d["directions"])
-        checks = {
-            "neutral": d["neutral"].shape == (n_c,),
-            "directions": d["directions"].shape == (K, n_c) and K >= 3,
-            "modes": d["modes"].shape == (K, int(d["direction_dims"])),
-            "extents": d["extents"].shape == (K,) and (d["extents"] > 0).all(),
-            "extreme_indices": d["extreme_indices"].shape == (K,) and _in_range(d["extreme_indices"], n),
-            "support": d["support"].shape == (K,),
-            "angle_matrix": d["angle_matrix"].shape == (K, K),
-            "angles": d["angles"].shape == (K,),
-            "tour": np.array_equal(np.sort(d["tour"]), np.arange(K)),
-            "hull_indices": _in_range(d["hull_indices"], n),
-            "hull_labels": d["hull_labels"].shape == d["hull_indices"].shape and _in_range(d["hull_labels"], K),
-            "key_indices": _in_range(d["key_indices"], n),
-            "cm2_points": d["cm2_points"].shape[1:] == (2,) and len(d["cm2_points"]) >= 3,
-            "cm2_values": d["cm2_values"].shape == (len(d["cm2_points"]), n_c),
-            "cm2_smoothing": d["cm2_smoothing"].shape == (len(d["cm2_points"]),),
-            "cv_error": d["cv_error"].shape == d["cv_smoothing"].shape,
-        }
+        checks = _consistent(d, n, K)
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(f"{source}: array {name!r} is inconsistent (shape {d[name].shape}, "
@@ -1473,3 +1445,44 @@ def _cv_smoothing(anchor_xy, anchor_c, data_xy, data_c, grid, anchor_factor, fol
             tot += float(((tps(data_xy[te]) - data_c[te]) ** 2).sum())
         err[gi] = tot / len(data_xy)
     return err
+
+
+def _typed_arrays(arrays: dict, specs: dict, source: str) -> dict:
+    """Each array of ``specs`` (``{name: (kind "i" or "f", ndim)}``) taken from ``arrays`` as int64 or float64,
+    checked to be there, of its kind and number of dimensions, and finite (floats but ``cv_error``)."""
+    d = {}
+    for name, (kind, ndim) in specs.items():
+        if name not in arrays:
+            raise ValueError(f"{source}: missing array {name!r}")
+        a = np.asarray(arrays[name])
+        kind_ok = a.dtype.kind in ("i", "u") if kind == "i" else a.dtype.kind == "f"
+        if a.ndim != ndim or not (kind_ok or a.size == 0):
+            raise ValueError(f"{source}: array {name!r} has dtype {a.dtype} and {a.ndim} dims, "
+                             f"expected {'integer' if kind == 'i' else 'float'} with {ndim}")
+        if kind == "f" and not np.isfinite(a).all() and name != "cv_error":
+            raise ValueError(f"{source}: array {name!r} has non-finite values")
+        d[name] = a.astype(np.int64) if kind == "i" else a.astype(np.float64)
+    return d
+
+
+def _consistent(d: dict, n: int, K: int) -> dict:
+    """``{name: bool}``: whether each of a disk's arrays ``d`` fits the others (``n`` samples, ``K`` directions)."""
+    n_c = d["params"].shape[1]
+    return {
+        "neutral": d["neutral"].shape == (n_c,),
+        "directions": d["directions"].shape == (K, n_c) and K >= 3,
+        "modes": d["modes"].shape == (K, int(d["direction_dims"])),
+        "extents": d["extents"].shape == (K,) and (d["extents"] > 0).all(),
+        "extreme_indices": d["extreme_indices"].shape == (K,) and _in_range(d["extreme_indices"], n),
+        "support": d["support"].shape == (K,),
+        "angle_matrix": d["angle_matrix"].shape == (K, K),
+        "angles": d["angles"].shape == (K,),
+        "tour": np.array_equal(np.sort(d["tour"]), np.arange(K)),
+        "hull_indices": _in_range(d["hull_indices"], n),
+        "hull_labels": d["hull_labels"].shape == d["hull_indices"].shape and _in_range(d["hull_labels"], K),
+        "key_indices": _in_range(d["key_indices"], n),
+        "cm2_points": d["cm2_points"].shape[1:] == (2,) and len(d["cm2_points"]) >= 3,
+        "cm2_values": d["cm2_values"].shape == (len(d["cm2_points"]), n_c),
+        "cm2_smoothing": d["cm2_smoothing"].shape == (len(d["cm2_points"]),),
+        "cv_error": d["cv_error"].shape == d["cv_smoothing"].shape,
+    }
