@@ -212,52 +212,83 @@ def _landmarks_accept(args):
 
 
 def _landmarks_export(args):
-    from pathlib import Path
-
     import numpy as np
 
-    from facedisk.capture import Session, Status, remove_stale_temp, temp_path, write_csv, write_pts
+    from facedisk.capture import Session, write_csv
 
     with Session.open(args.session, mode="r") as s:
         lm = np.array(s.landmarks, dtype=np.float32)
         st = np.array(s.status)
         numbers = np.array(s.frame_numbers)
-    if args.status:
-        try:
-            wanted = [Status[x.strip().upper()] for x in args.status.split(",") if x.strip()]
-        except KeyError as exc:
-            raise ValueError(f"--status: unknown status {exc.args[0]!r}; expected some of "
-                             f"{', '.join(x.name.lower() for x in Status)}") from None
-        keep = np.isin(st, [int(w) for w in wanted])
-    else:
-        keep = st != Status.NONE
-    keep &= ~np.all(np.isnan(lm), axis=(1, 2))
+    keep = _exported(lm, st, args.status)
     if args.npy:
-        out = np.full_like(lm, np.nan)
-        out[keep] = lm[keep]
-        path = Path(args.npy)
-        remove_stale_temp(path.parent)
-        tmp = temp_path(path, ".npy")
-        try:
-            np.save(tmp, out, allow_pickle=False)
-            tmp.replace(path)
-        finally:
-            tmp.unlink(missing_ok=True)
-        print(f"{path}: {out.shape} float32, {int(keep.sum())} frames with landmarks")
+        _export_npy(args.npy, lm, keep)
         return 0
     frames = np.flatnonzero(keep)
     if args.csv:
         write_csv(args.csv, lm[frames], frames=numbers[frames])
         print(f"{args.csv}: {len(frames)} frames")
         return 0
-    d = Path(args.pts)
-    d.mkdir(parents=True, exist_ok=True)
-    width = max(5, len(str(int(numbers.max()) if len(numbers) else 0)))
+    _export_pts(args.pts, lm, frames, numbers, origin=args.pts_origin, session=args.session)
+    return 0
+
+
+def _exported(lm, status, wanted):
+    """``(n_frames,)`` bool: the frames with landmarks whose status is one of ``wanted`` (``--status``, comma
+    separated names; None: any status but none)."""
+    import numpy as np
+
+    from facedisk.capture import Status
+
+    if wanted:
+        try:
+            chosen = [Status[x.strip().upper()] for x in wanted.split(",") if x.strip()]
+        except KeyError as exc:
+            raise ValueError(f"--status: unknown status {exc.args[0]!r}; expected some of "
+                             f"{', '.join(x.name.lower() for x in Status)}") from None
+        keep = np.isin(status, [int(w) for w in chosen])
+    else:
+        keep = status != Status.NONE
+    return keep & ~np.all(np.isnan(lm), axis=(1, 2))
+
+
+def _export_npy(path, lm, keep):
+    """Every frame's landmarks in one ``.npy`` (NaN but the ``keep`` frames), written whole or not at all."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from facedisk.capture import remove_stale_temp, temp_path
+
+    out = np.full_like(lm, np.nan)
+    out[keep] = lm[keep]
+    path = Path(path)
+    remove_stale_temp(path.parent)
+    tmp = temp_path(path, ".npy")
+    try:
+        np.save(tmp, out, allow_pickle=False)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    print(f"{path}: {out.shape} float32, {int(keep.sum())} frames with landmarks")
+
+
+def _export_pts(folder, lm, frames, numbers, *, origin, session):
+    """One ``.pts`` file per frame of ``frames`` in ``folder``, named by its file number; frames with some
+    points missing are refused first (``.pts`` cannot store them)."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from facedisk.capture import write_pts
+
     partial = [int(k) for k in frames if np.isnan(lm[k]).any()]
     if partial:
-        raise ValueError(f"{args.session}: frames {partial[:20]} have some missing points, which "
+        raise ValueError(f"{session}: frames {partial[:20]} have some missing points, which "
                          ".pts cannot store (export them with --npy or --csv)")
+    d = Path(folder)
+    d.mkdir(parents=True, exist_ok=True)
+    width = max(5, len(str(int(numbers.max()) if len(numbers) else 0)))
     for k in frames:
-        write_pts(d / f"frame_{int(numbers[k]):0{width}d}.pts", lm[k], origin=args.pts_origin)
+        write_pts(d / f"frame_{int(numbers[k]):0{width}d}.pts", lm[k], origin=origin)
     print(f"{d}: wrote {len(frames)} .pts files", file=sys.stdout)
-    return 0
