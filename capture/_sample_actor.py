@@ -637,64 +637,60 @@ class SampleActor:
         """Paint the closing upper lids: skin from above the eye sliding down, lashes at the margin."""
         if b <= 0.02:
             return img
-        cv2 = self._cv2
         cover = _smoothstep((b - 0.75) / 0.25)  # near closure the lid meets the lower lid
-        soft = cv2.GaussianBlur(img, (0, 0), sigmaX=0.6, sigmaY=1.4)
+        soft = self._cv2.GaussianBlur(img, (0, 0), sigmaX=0.6, sigmaY=1.4)
         for idx_up, idx_lo in (([36, 37, 38, 39], [36, 41, 40, 39]),
                                ([45, 44, 43, 42], [45, 46, 47, 42])):
-            uo = _catmull(open_shape[idx_up], n=12)
-            uc = _catmull(shape[idx_up], n=12)
-            lo = _catmull(open_shape[idx_lo], n=12)
-            bottom = uc + cover * (np.maximum((lo - uc) @ ey, 0)[:, None] + 1.2) * ey
-            top = uo - 0.035 * iod * ey
-            reach = 0.08 * iod  # the skin above the lid that slides down with it
-            top2 = top - reach * ey
-            order = np.argsort(top[:, 0])
-            topx, topy = top[order, 0], top[order, 1]
-            order = np.argsort(bottom[:, 0])
-            botx, boty = bottom[order, 0], bottom[order, 1]
-            poly = np.vstack([top2, bottom[::-1]])
-            x0, y0 = np.floor(poly.min(0)).astype(int) - 4
-            x1, y1 = np.ceil(poly.max(0)).astype(int) + 5
-            x0, y0 = max(x0, 0), max(y0, 0)
-            x1, y1 = min(x1, self.size), min(y1, self.size)
-            if x1 <= x0 or y1 <= y0:
-                continue
-            xx = self._xx[y0:y1, x0:x1]
-            yy = self._yy[y0:y1, x0:x1]
-            ct = np.interp(xx, topx, topy)
-            cb = np.interp(xx, botx, boty)
-            h = np.maximum(cb - ct, 1e-3)
-            frac = np.clip((yy - ct) / h, 0, 1)  # 0 at the top, 1 at the lid margin
-            # lid skin: the skin above the open lid, stretched down over the eye (seamless
-            # at the top, where it is the skin itself)
-            start = ct - reach
-            sy = start + (yy - start) * reach / (cb - start)
-            src = cv2.remap(soft, xx, sy.astype(np.float32), cv2.INTER_LINEAR,
-                            borderMode=cv2.BORDER_REFLECT_101)
-            # closed: blend toward the skin under the lower lid, so the lid matches both sides
-            lo_y = np.interp(xx, *(lambda c: (c[np.argsort(c[:, 0]), 0],
-                                              c[np.argsort(c[:, 0]), 1]))(lo))
-            by = lo_y + 0.07 * iod + np.clip(lo_y - yy, 0, None) * 0.3
-            below = cv2.remap(soft, xx, by.astype(np.float32), cv2.INTER_LINEAR,
-                              borderMode=cv2.BORDER_REFLECT_101)
-            w = (cover * 0.55 * _smoothstep(frac))[..., None]
-            src = src * (1 - w) + below * w
-            # a rounded lid over the eyeball: a little darker toward the margin, a faint fold
-            shade = 0.99 - 0.07 * frac**2 - 0.035 * np.exp(-(((frac - 0.08) / 0.1) ** 2))
-            lid = src * shade[..., None]
-            # lashes: a dark brown margin, a little below the lid edge
-            edge = np.clip(np.minimum(xx - topx[0], topx[-1] - xx) / (0.08 * iod), 0.3, 1.0)
-            lash = edge * np.exp(-(((yy - cb + 0.3) / (0.014 * iod + 0.5)) ** 2))
-            lid = lid * (1 - 0.7 * lash[..., None]) + 0.7 * lash[..., None] * np.float32(
-                [35, 42, 58]
-            )
-            inside = _smoothstep((yy - start) / (0.02 * iod)) * _smoothstep((cb + 1.0 - yy) / 1.0)
-            xl, xr = topx[0], topx[-1]
-            inside *= _smoothstep((xx - xl) / 1.5) * _smoothstep((xr - xx) / 1.5)
-            mk = np.clip(inside * min(1.0, b * 2.0), 0, 1)[..., None]
-            img[y0:y1, x0:x1] = img[y0:y1, x0:x1] * (1 - mk) + lid * mk
+            self._eyelid(img, soft, _catmull(open_shape[idx_up], n=12), _catmull(shape[idx_up], n=12),
+                         _catmull(open_shape[idx_lo], n=12), b, cover, iod, ey)
         return img
+
+    def _eyelid(self, img, soft, uo, uc, lo, b, cover, iod, ey):
+        """One upper lid painted into ``img`` (in place): its open (``uo``) and closing (``uc``) margins and the
+        open lower lid ``lo`` as curves, ``b`` the blink, ``cover`` how far it meets the lower lid."""
+        bottom = uc + cover * (np.maximum((lo - uc) @ ey, 0)[:, None] + 1.2) * ey
+        top = uo - 0.035 * iod * ey
+        reach = 0.08 * iod  # the skin above the lid that slides down with it
+        topx, topy = _by_x(top)
+        botx, boty = _by_x(bottom)
+        poly = np.vstack([top - reach * ey, bottom[::-1]])
+        x0, y0 = np.floor(poly.min(0)).astype(int) - 4
+        x1, y1 = np.ceil(poly.max(0)).astype(int) + 5
+        x0, y0 = max(x0, 0), max(y0, 0)
+        x1, y1 = min(x1, self.size), min(y1, self.size)
+        if x1 <= x0 or y1 <= y0:
+            return
+        xx = self._xx[y0:y1, x0:x1]
+        yy = self._yy[y0:y1, x0:x1]
+        ct = np.interp(xx, topx, topy)
+        cb = np.interp(xx, botx, boty)
+        frac = np.clip((yy - ct) / np.maximum(cb - ct, 1e-3), 0, 1)  # 0 at the top, 1 at the lid margin
+        start = ct - reach
+        lid = self._lid_skin(soft, xx, yy, start, cb, np.interp(xx, *_by_x(lo)), frac, reach, cover, iod)
+        # lashes: a dark brown margin, a little below the lid edge
+        edge = np.clip(np.minimum(xx - topx[0], topx[-1] - xx) / (0.08 * iod), 0.3, 1.0)
+        lash = edge * np.exp(-(((yy - cb + 0.3) / (0.014 * iod + 0.5)) ** 2))
+        lid = lid * (1 - 0.7 * lash[..., None]) + 0.7 * lash[..., None] * np.float32([35, 42, 58])
+        inside = _smoothstep((yy - start) / (0.02 * iod)) * _smoothstep((cb + 1.0 - yy) / 1.0)
+        xl, xr = topx[0], topx[-1]
+        inside *= _smoothstep((xx - xl) / 1.5) * _smoothstep((xr - xx) / 1.5)
+        mk = np.clip(inside * min(1.0, b * 2.0), 0, 1)[..., None]
+        img[y0:y1, x0:x1] = img[y0:y1, x0:x1] * (1 - mk) + lid * mk
+
+    def _lid_skin(self, soft, xx, yy, start, cb, lo_y, frac, reach, cover, iod):
+        """The lid's skin at the pixels ``(xx, yy)``: the skin above the open lid (from ``start``) stretched
+        down over the eye to the margin ``cb`` (seamless at the top, where it is the skin itself), blended as
+        it closes toward the skin under the lower lid ``lo_y`` (so the lid matches both sides), shaded as a
+        rounded lid over the eyeball: a little darker toward the margin, a faint fold."""
+        cv2 = self._cv2
+        sy = start + (yy - start) * reach / (cb - start)
+        src = cv2.remap(soft, xx, sy.astype(np.float32), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+        by = lo_y + 0.07 * iod + np.clip(lo_y - yy, 0, None) * 0.3
+        below = cv2.remap(soft, xx, by.astype(np.float32), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+        w = (cover * 0.55 * _smoothstep(frac))[..., None]
+        src = src * (1 - w) + below * w
+        shade = 0.99 - 0.07 * frac**2 - 0.035 * np.exp(-(((frac - 0.08) / 0.1) ** 2))
+        return src * shade[..., None]
 
     def _wrinkles(self, img, a, shape, iod, ex, ey):
         """The expressions' creases (activations ``a``) shaded into ``img``: each crease drawn dark, with a
@@ -703,6 +699,11 @@ class SampleActor:
         for draw in _CREASES:
             draw(creases, *a[:6])
         return creases.shade(img)
+
+def _by_x(curve):
+    """A curve's ``(x, y)`` coordinates ordered by x (to interpolate y at any x)."""
+    order = np.argsort(curve[:, 0])
+    return curve[order, 0], curve[order, 1]
 
 class _Creases:
     """Where the sample actor's creases are drawn: a dark and a light (highlight) layer of the frame, in
