@@ -146,127 +146,165 @@ def render_child(model_path: str, n: int) -> None:
                       "warpaffine_per_s": n / base, "shape": list(img.shape)}))
 
 
-def main() -> None:
+class _Report:
+    """The benchmark's markdown lines (printed as they come) and its figures (a JSON block at the end)."""
+
+    def __init__(self):
+        self.lines: list[str] = []
+        self.figures: dict = {}
+
+    def say(self, s=""):
+        print(s, flush=True)
+        self.lines.append(s)
+
+    def table(self, header, rule):
+        self.say(header)
+        self.say(rule)
+
+
+def _args():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
     ap.add_argument("--sample", type=Path, default=ROOT / "sample_videos")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "aam.md")
     ap.add_argument("--report", type=Path, default=Path("/tmp/facedisk-aam-report"))
     ap.add_argument("--renders", type=int, default=1000)
-    args = ap.parse_args()
+    return ap.parse_args()
 
-    import h5py
+
+def main() -> None:
+    args = _args()
     import torch
 
-    from facedisk.model import AppearanceModel, warp_from_reference, warp_to_reference
-    from facedisk.model._report_aam import write_aam_report
-
-    lines: list[str] = []
-    figures: dict = {}
-
-    def say(s=""):
-        print(s, flush=True)
-        lines.append(s)
-
-    say("# Appearance model benchmark (issue 3)")
-    say()
-    say(f"Command: `.venv/bin/python bench/bench_aam.py` ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
-        f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs shared with other jobs, "
-        f"OpenCV {cv2.__version__}, torch {torch.__version__}, "
-        f"load average at start {os.getloadavg()[0]:.1f})")
-    say()
-
-    # ------------------------------------------------------------------ talking face
-    tf = None
-    if (args.data / "talking-face-dev").is_dir():
-        (images, L), t_load = timed(load_talking_face, args.data)
-        n = len(images)
-        cut = int(round(0.8 * n))
-        tf = (images, L, cut)
-        say(f"## Held-out reconstruction, talking-face-dev ({n} frames 720x576: train 0-{cut - 1}, project {cut}-{n - 1})")
-        say()
-        say("| model | modes (shape / texture / combined) | build s | shape RMS px | texture RMS grey | "
-            "mean model (c=0): shape px / texture grey | texture model alone: grey |")
-        say("|---|---|---|---|---|---|---|")
-        for color in ("grey", "rgb"):
-            model, t_build = timed(AppearanceModel.from_estimate, images[:cut], L[:cut], color=color, progress=False)
-            h = heldout(model, images[cut:], L[cut:])
-            figures[f"talking_face_{color}"] = {k: v for k, v in h.items() if k != "errors"} | {
-                "build_s": t_build, "n_params": model.n_params, "shape_modes": model.shape_model.n_components,
-                "texture_modes": model.texture_model.n_components}
-            say(f"| {color} | {model.shape_model.n_components} / {model.texture_model.n_components} / {model.n_params} "
-                f"| {t_build:.1f} | {h['shape_rms_px']:.2f} | {h['texture_rms']:.2f} | "
-                f"{h['mean_model_shape_rms_px']:.2f} / {h['mean_model_texture_rms']:.2f} | "
-                f"{h['texture_rms_texture_model']:.2f} |")
-            if color == "rgb":
-                report = write_aam_report(model, args.report, errors=h["errors"],
-                                          title="Appearance model, talking-face-dev (RGB, 800 training frames)")
-        say()
-        say(f"Inter-pupil distance on this sequence: about 112 px. Report (PNG + JSON): `{report}` "
-            "(outside the project: derived from data that is not shipped).")
-        say()
-    else:
-        say(f"talking-face-dev not found under {args.data}: skipped.")
-        say()
-
-    # ------------------------------------------------------------------ sample actor
+    R = _Report()
+    R.say("# Appearance model benchmark (issue 3)")
+    R.say()
+    R.say(f"Command: `.venv/bin/python bench/bench_aam.py` ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
+          f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs shared with other jobs, "
+          f"OpenCV {cv2.__version__}, torch {torch.__version__}, "
+          f"load average at start {os.getloadavg()[0]:.1f})")
+    R.say()
+    tf = _talking_face(R, args)
     sa = load_sample_actor(args.sample)
     if sa is not None:
-        s_images, s_L = sa
-        n = len(s_images)
-        cut = int(round(0.8 * n))
-        h0, w0 = s_images[0].shape[:2]
-        say(f"## Sample actor ({n} frames {w0}x{h0}, decoded once)")
-        say()
-        say("| model | modes (shape / texture / combined) | held-out shape RMS px | held-out texture RMS grey | "
-            "mean model: shape px / texture grey |")
-        say("|---|---|---|---|---|")
-        for color in ("grey", "rgb"):
-            model, _ = timed(AppearanceModel.from_estimate, s_images[:cut], s_L[:cut], color=color, progress=False)
-            h = heldout(model, s_images[cut:], s_L[cut:])
-            figures[f"sample_actor_{color}"] = {k: v for k, v in h.items() if k != "errors"} | {
-                "n_params": model.n_params}
-            say(f"| {color} | {model.shape_model.n_components} / {model.texture_model.n_components} / {model.n_params} "
-                f"| {h['shape_rms_px']:.2f} | {h['texture_rms']:.2f} | {h['mean_model_shape_rms_px']:.2f} / "
-                f"{h['mean_model_texture_rms']:.2f} |")
-        say()
-        build_images, build_L, build_name = s_images, s_L, f"the sample actor's {n} frames"
+        _sample_actor_heldout(R, *sa)
+        build_images, build_L, build_name = sa[0], sa[1], f"the sample actor's {len(sa[0])} frames"
     elif tf is not None:
-        say("Sample actor not found in sample_videos/: build timings use talking-face-dev instead.")
-        say()
+        R.say("Sample actor not found in sample_videos/: build timings use talking-face-dev instead.")
+        R.say()
         build_images, build_L, build_name = tf[0], tf[1], f"talking-face-dev's {len(tf[0])} frames (no sample actor)"
     else:
-        say("No data: nothing more to measure.")
-        args.out.write_text("\n".join(lines) + "\n")
+        R.say("No data: nothing more to measure.")
+        args.out.write_text("\n".join(R.lines) + "\n")
         return
+    built = _build_times(R, build_images, build_L, build_name)
+    m = min(1000, len(build_images))
+    imgs, Ls = build_images[:m], build_L[:m]
+    _projection(R, built, imgs, Ls)
+    _warps(R, built[("grey", "auto")].frame, imgs, Ls)
+    _render_speed(R, built[("rgb", "auto")], args.renders)
+    R.say("```json")
+    R.say(json.dumps(R.figures, indent=1, default=float))
+    R.say("```")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(R.lines) + "\n")
+    print(f"wrote {args.out}")
 
-    # ------------------------------------------------------------------ build time
-    say(f"## Build time from {build_name} (texture sampling included, goal <= 30 s on 2 cores)")
-    say()
-    say("| colour | texture PCA | build s (wall) | CPU s (both cores) | load avg | modes (shape / texture / combined) "
-        "| combined variance of the first 8 |")
-    say("|---|---|---|---|---|---|---|")
+
+def _talking_face(R, args):
+    """Held-out reconstruction on talking-face-dev (train on the first 80%, project the rest), grey and RGB,
+    and the RGB model's report; ``(images, landmarks, cut)`` or None without the data."""
+    from facedisk.model import AppearanceModel
+    from facedisk.model._report_aam import write_aam_report
+
+    if not (args.data / "talking-face-dev").is_dir():
+        R.say(f"talking-face-dev not found under {args.data}: skipped.")
+        R.say()
+        return None
+    (images, L), t_load = timed(load_talking_face, args.data)
+    n = len(images)
+    cut = int(round(0.8 * n))
+    R.say(f"## Held-out reconstruction, talking-face-dev ({n} frames 720x576: train 0-{cut - 1}, "
+          f"project {cut}-{n - 1})")
+    R.say()
+    R.table("| model | modes (shape / texture / combined) | build s | shape RMS px | texture RMS grey | "
+            "mean model (c=0): shape px / texture grey | texture model alone: grey |", "|---|---|---|---|---|---|---|")
+    for color in ("grey", "rgb"):
+        model, t_build = timed(AppearanceModel.from_estimate, images[:cut], L[:cut], color=color, progress=False)
+        h = heldout(model, images[cut:], L[cut:])
+        R.figures[f"talking_face_{color}"] = {k: v for k, v in h.items() if k != "errors"} | {
+            "build_s": t_build, "n_params": model.n_params, "shape_modes": model.shape_model.n_components,
+            "texture_modes": model.texture_model.n_components}
+        R.say(f"| {color} | {model.shape_model.n_components} / {model.texture_model.n_components} / {model.n_params} "
+              f"| {t_build:.1f} | {h['shape_rms_px']:.2f} | {h['texture_rms']:.2f} | "
+              f"{h['mean_model_shape_rms_px']:.2f} / {h['mean_model_texture_rms']:.2f} | "
+              f"{h['texture_rms_texture_model']:.2f} |")
+        if color == "rgb":
+            report = write_aam_report(model, args.report, errors=h["errors"],
+                                      title="Appearance model, talking-face-dev (RGB, 800 training frames)")
+    R.say()
+    R.say(f"Inter-pupil distance on this sequence: about 112 px. Report (PNG + JSON): `{report}` "
+          "(outside the project: derived from data that is not shipped).")
+    R.say()
+    return images, L, cut
+
+
+def _sample_actor_heldout(R, s_images, s_L):
+    """Held-out reconstruction on the sample actor (train on the first 80%), grey and RGB."""
+    from facedisk.model import AppearanceModel
+
+    n = len(s_images)
+    cut = int(round(0.8 * n))
+    h0, w0 = s_images[0].shape[:2]
+    R.say(f"## Sample actor ({n} frames {w0}x{h0}, decoded once)")
+    R.say()
+    R.table("| model | modes (shape / texture / combined) | held-out shape RMS px | held-out texture RMS grey | "
+            "mean model: shape px / texture grey |", "|---|---|---|---|---|")
+    for color in ("grey", "rgb"):
+        model, _ = timed(AppearanceModel.from_estimate, s_images[:cut], s_L[:cut], color=color, progress=False)
+        h = heldout(model, s_images[cut:], s_L[cut:])
+        R.figures[f"sample_actor_{color}"] = {k: v for k, v in h.items() if k != "errors"} | {
+            "n_params": model.n_params}
+        R.say(f"| {color} | {model.shape_model.n_components} / {model.texture_model.n_components} / {model.n_params} "
+              f"| {h['shape_rms_px']:.2f} | {h['texture_rms']:.2f} | {h['mean_model_shape_rms_px']:.2f} / "
+              f"{h['mean_model_texture_rms']:.2f} |")
+    R.say()
+
+
+def _build_times(R, images, L, name):
+    """Build time (texture sampling included) of grey (exact and randomized PCA) and RGB models;
+    ``{(colour, svd): model}``."""
+    from facedisk.model import AppearanceModel
+
+    R.say(f"## Build time from {name} (texture sampling included, goal <= 30 s on 2 cores)")
+    R.say()
+    R.table("| colour | texture PCA | build s (wall) | CPU s (both cores) | load avg | modes (shape / texture / "
+            "combined) | combined variance of the first 8 |", "|---|---|---|---|---|---|---|")
     built = {}
     for color, svd in (("grey", "auto"), ("grey", "randomized"), ("rgb", "auto")):
         p0 = time.process_time()
-        model, t = timed(AppearanceModel.from_estimate, build_images, build_L, color=color, svd=svd, progress=False)
+        model, t = timed(AppearanceModel.from_estimate, images, L, color=color, svd=svd, progress=False)
         cpu = time.process_time() - p0
         built[(color, svd)] = model
-        figures[f"build_{color}_{svd}_s"] = t
-        figures[f"build_{color}_{svd}_cpu_s"] = cpu
-        say(f"| {color} | {svd} | {t:.1f} | {cpu:.1f} | {os.getloadavg()[0]:.1f} | {model.shape_model.n_components} / "
-            f"{model.texture_model.n_components} / {model.n_params} | {model.variance_ratio[:8].sum():.1%} |")
-    say()
+        R.figures[f"build_{color}_{svd}_s"] = t
+        R.figures[f"build_{color}_{svd}_cpu_s"] = cpu
+        R.say(f"| {color} | {svd} | {t:.1f} | {cpu:.1f} | {os.getloadavg()[0]:.1f} | {model.shape_model.n_components}"
+              f" / {model.texture_model.n_components} / {model.n_params} | {model.variance_ratio[:8].sum():.1%} |")
+    R.say()
+    return built
 
-    # ------------------------------------------------------------------ projection speed
-    model = built[("grey", "auto")]
-    m = min(1000, len(build_images))
-    imgs, Ls = build_images[:m], build_L[:m]
-    say(f"## Projection (image + landmarks -> c), {m} frames {imgs[0].shape[1]}x{imgs[0].shape[0]} BGR, "
-        "goal >= 2000 frames/s")
-    say()
-    say("| model | back-end | frames/s (wall) | frames/s (CPU time) | baseline: texture sampling only, frames/s |")
-    say("|---|---|---|---|---|")
+
+def _projection(R, built, imgs, Ls):
+    """Projection speed (image + landmarks -> c) of the grey and RGB models, both back-ends, beside texture
+    sampling alone."""
+    from facedisk.model import warp_to_reference
+
+    m = len(imgs)
+    R.say(f"## Projection (image + landmarks -> c), {m} frames {imgs[0].shape[1]}x{imgs[0].shape[0]} BGR, "
+          "goal >= 2000 frames/s")
+    R.say()
+    R.table("| model | back-end | frames/s (wall) | frames/s (CPU time) | baseline: texture sampling only, frames/s |",
+            "|---|---|---|---|---|")
     for key in (("grey", "auto"), ("rgb", "auto")):
         mdl = built[key]
         for backend in ("opencv", "kornia"):
@@ -274,15 +312,19 @@ def main() -> None:
             _, t = timed(mdl.project_batch, imgs, Ls, backend=backend, repeat=3)
             cpu = (time.process_time() - p0) / 3
             _, tw = timed(warp_to_reference, imgs, Ls, mdl.frame, backend=backend, repeat=3)
-            figures[f"project_{key[0]}_{backend}_fps"] = m / t
-            figures[f"project_{key[0]}_{backend}_fps_cpu"] = m / cpu
-            say(f"| {key[0]} ({mdl.n_params} params) | {backend} | {m / t:.0f} | {m / cpu:.0f} | {m / tw:.0f} |")
-    say()
+            R.figures[f"project_{key[0]}_{backend}_fps"] = m / t
+            R.figures[f"project_{key[0]}_{backend}_fps_cpu"] = m / cpu
+            R.say(f"| {key[0]} ({mdl.n_params} params) | {backend} | {m / t:.0f} | {m / cpu:.0f} | {m / tw:.0f} |")
+    R.say()
 
-    # ------------------------------------------------------------------ warps side by side
-    fr = model.frame
-    say(f"## Warps side by side ({m} frames, frame {fr.width}x{fr.height}, {fr.n_pixels} pixels, BGR uint8)")
-    say()
+
+def _warps(R, fr, imgs, Ls):
+    """The piecewise-affine warps both ways, OpenCV beside kornia (torch on the CPU)."""
+    from facedisk.model import warp_from_reference, warp_to_reference
+
+    m = len(imgs)
+    R.say(f"## Warps side by side ({m} frames, frame {fr.width}x{fr.height}, {fr.n_pixels} pixels, BGR uint8)")
+    R.say()
     a, ta = timed(warp_to_reference, imgs, Ls, fr, backend="opencv", repeat=3)
     b, tb = timed(warp_to_reference, imgs, Ls, fr, backend="kornia", repeat=3)
     diff = np.abs(a - b)
@@ -290,46 +332,43 @@ def main() -> None:
     canv = np.zeros_like(imgs[0])
     _, tra = timed(lambda: [warp_from_reference(tex[i], Ls[i], fr, canvas=canv) for i in range(200)])
     _, trb = timed(lambda: [warp_from_reference(tex[i], Ls[i], fr, canvas=canv, backend="kornia") for i in range(200)])
-    say("| warp | opencv frames/s | kornia (torch CPU) frames/s | ratio | max abs difference (grey levels) |")
-    say("|---|---|---|---|---|")
-    say(f"| image -> frame (batch) | {m / ta:.0f} | {m / tb:.0f} | {tb / ta:.2f} | {diff.max():.3f} "
-        f"(mean {diff.mean():.4f}) |")
-    say(f"| frame -> image (render into the frame) | {200 / tra:.0f} | {200 / trb:.0f} | {trb / tra:.2f} | - |")
-    say()
-    figures.update(warp_opencv_fps=m / ta, warp_kornia_fps=m / tb, warp_max_abs_diff=float(diff.max()))
+    R.table("| warp | opencv frames/s | kornia (torch CPU) frames/s | ratio | max abs difference (grey levels) |",
+            "|---|---|---|---|---|")
+    R.say(f"| image -> frame (batch) | {m / ta:.0f} | {m / tb:.0f} | {tb / ta:.2f} | {diff.max():.3f} "
+          f"(mean {diff.mean():.4f}) |")
+    R.say(f"| frame -> image (render into the frame) | {200 / tra:.0f} | {200 / trb:.0f} | {trb / tra:.2f} | - |")
+    R.say()
+    R.figures.update(warp_opencv_fps=m / ta, warp_kornia_fps=m / tb, warp_max_abs_diff=float(diff.max()))
 
-    # ------------------------------------------------------------------ render speed (child, one core)
-    rgb = built[("rgb", "auto")]
+
+def _render_speed(R, rgb, renders):
+    """Rendering speed of the RGB model on one core (a child process), all modes and the paper's 30."""
+    import h5py
+
     tmp = Path("/tmp") / f"facedisk-bench-aam-{os.getpid()}.h5"
     try:
         with h5py.File(tmp, "w") as f:
             rgb.save(f.create_group("aam"))
-        out = subprocess.run([sys.executable, __file__, "--_render", str(tmp), str(args.renders)], check=True,
+        out = subprocess.run([sys.executable, __file__, "--_render", str(tmp), str(renders)], check=True,
                              capture_output=True, text=True).stdout
     finally:
         tmp.unlink(missing_ok=True)
     r = json.loads(out.strip().splitlines()[-1])
-    figures["render"] = r
-    say(f"## Rendering a 256x256 RGB face from c (one core, {rgb.n_params}-parameter RGB model), goal >= 500/s")
-    say()
-    say("| model | renders/s (wall) | renders/s (CPU time) | baseline: cv2.warpAffine of a 256x256 RGB image /s |")
-    say("|---|---|---|---|")
-    say(f"| all {rgb.n_params} modes (98%) | {r['renders_per_s_wall']:.0f} | {r['renders_per_s_cpu']:.0f} | "
-        f"{r['warpaffine_per_s']:.0f} |")
-    say(f"| first 30 modes (the paper's size) | {r['renders_per_s_wall_30']:.0f} | {r['renders_per_s_cpu_30']:.0f} | "
-        f"{r['warpaffine_per_s']:.0f} |")
-    say()
-    say("The texture synthesis reads an n_params x (pixels x 3) float32 matrix per render "
-        f"({rgb.n_params} x {rgb.texture_model.n_features}: "
-        f"{rgb.n_params * rgb.texture_model.n_features * 4 / 2**20:.0f} MiB), so the rate falls with the "
-        "number of modes; the warp itself is the rest.")
-    say()
-    say("```json")
-    say(json.dumps(figures, indent=1, default=float))
-    say("```")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines) + "\n")
-    print(f"wrote {args.out}")
+    R.figures["render"] = r
+    R.say(f"## Rendering a 256x256 RGB face from c (one core, {rgb.n_params}-parameter RGB model), goal >= 500/s")
+    R.say()
+    R.table("| model | renders/s (wall) | renders/s (CPU time) | baseline: cv2.warpAffine of a 256x256 RGB image /s |",
+            "|---|---|---|---|")
+    R.say(f"| all {rgb.n_params} modes (98%) | {r['renders_per_s_wall']:.0f} | {r['renders_per_s_cpu']:.0f} | "
+          f"{r['warpaffine_per_s']:.0f} |")
+    R.say(f"| first 30 modes (the paper's size) | {r['renders_per_s_wall_30']:.0f} | {r['renders_per_s_cpu_30']:.0f} | "
+          f"{r['warpaffine_per_s']:.0f} |")
+    R.say()
+    R.say("The texture synthesis reads an n_params x (pixels x 3) float32 matrix per render "
+          f"({rgb.n_params} x {rgb.texture_model.n_features}: "
+          f"{rgb.n_params * rgb.texture_model.n_features * 4 / 2**20:.0f} MiB), so the rate falls with the "
+          "number of modes; the warp itself is the rest.")
+    R.say()
 
 
 if __name__ == "__main__":

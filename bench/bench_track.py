@@ -323,7 +323,7 @@ def _sample_actor(tmp):
             "wall_s": ck.wall, "n_annotated": int(manual.sum()), "n_frames": int(len(truth))}
 
 
-def main(argv=None):
+def _args(argv):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--peer-frames", type=int, default=1000, help="frames 0..N-1 for menpofit (default all 1000)")
     ap.add_argument("--no-peers", action="store_true", help="skip menpofit")
@@ -331,168 +331,231 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--no-cases", action="store_true",
                     help="skip the hard cases (unseen extremes, review round, the sample actor's dev cases)")
-    args = ap.parse_args(argv)
-    cv2.setNumThreads(1)
+    return ap.parse_args(argv)
 
-    from scipy.stats import spearmanr
 
-    from facedisk.annotate._track import Tracker, track_frames
+class _Protocol:
+    """The standard protocol: talking-face-dev's frames ``bgr`` and ``truth`` (``video``: the same frames as an
+    MJPG AVI), the 20 annotated frames ``train`` (every 50th), ``anchors`` their truth, ``scored`` the other
+    frames."""
 
-    bgr, grey, truth, video = tfd.load()
-    bgr = np.ascontiguousarray(bgr)  # in memory: decoding is not counted twice
-    n = len(bgr)
-    train = np.arange(0, n, 50)
-    scored = np.ones(n, bool)
-    scored[train] = False
-    dec_wall, dec_cpu, n_dec = tfd.decode_fps(video)
+    def __init__(self, bgr, truth, video):
+        self.bgr, self.truth, self.video, self.n = bgr, truth, video, len(bgr)
+        self.train = np.arange(0, self.n, 50)
+        self.scored = np.ones(self.n, bool)
+        self.scored[self.train] = False
+        self.anchors = {int(k): truth[k] for k in self.train}
+
+    def row(self, label, res, clock, train_s):
+        """A table row of ``res`` (a ``TrackResult``) tracked in ``clock``'s time; ``(row, scores)``."""
+        s = _scores(res.landmarks, self.truth, self.scored)
+        return (label, s, res.n_fitted / clock.wall, res.n_fitted / clock.cpu, train_s), s
+
+
+def _decoding(bgr, video):
+    """Plain decoding of the same frames (MJPG AVI, mp4v): ``{"mjpg": (wall, cpu), "mp4v": (wall, cpu),
+    "ref": the faster per CPU second}``, frames per second."""
+    dec_wall, dec_cpu, _ = tfd.decode_fps(video)
     mp4 = tfd.write_mp4v(bgr, tfd.CACHE / "tfd_1000_0.5_mp4v.mp4")
     dec4_wall, dec4_cpu, _ = tfd.decode_fps(mp4)
     print(f"decoding 360x288: MJPG {dec_wall:.0f} frames/s wall, {dec_cpu:.0f} per CPU second; "
           f"mp4v {dec4_wall:.0f} wall, {dec4_cpu:.0f} per CPU second", flush=True)
-    # the reference for the speed ratio: the faster decoder (per CPU second)
-    dec_ref = max(dec_cpu, dec4_cpu)
+    return {"mjpg": (dec_wall, dec_cpu), "mp4v": (dec4_wall, dec4_cpu), "ref": max(dec_cpu, dec4_cpu)}
 
-    rows = []
+
+def _session(P):
+    """The session protocol's row (the default tracker); ``(row, tracker, res, rho, rho_res, train_s)``."""
+    from scipy.stats import spearmanr
+
+    from facedisk.annotate._track import Tracker, track_frames
+
     t0 = time.perf_counter()
-    tracker = Tracker.from_estimate([bgr[k] for k in train], truth[train])
+    tracker = Tracker.from_estimate([P.bgr[k] for k in P.train], P.truth[P.train])
     t_train = time.perf_counter() - t0
-    anchors = {int(k): truth[k] for k in train}
     with _Clock() as ck:
-        res = track_frames(bgr, anchors, tracker=tracker, progress=False)
-    s = _scores(res.landmarks, truth, scored)
-    rho = spearmanr(-res.confidence[scored], s["nme"]).correlation
-    rho_res = spearmanr(res.residual[scored], s["nme"]).correlation
-    rows.append(("ours: AAM IC project-out, session protocol (fwd+bwd, re-init)", s,
-                 res.n_fitted / ck.wall, res.n_fitted / ck.cpu, t_train))
+        res = track_frames(P.bgr, P.anchors, tracker=tracker, progress=False)
+    row, s = P.row("ours: AAM IC project-out, session protocol (fwd+bwd, re-init)", res, ck, t_train)
+    rho = spearmanr(-res.confidence[P.scored], s["nme"]).correlation
+    rho_res = spearmanr(res.residual[P.scored], s["nme"]).correlation
     print(f"ours session: {s['mean']:.3f}% mean, {s['median']:.3f}% median, {s['fail']:.2f}% failures, "
           f"{res.n_fitted / ck.wall:.0f} frames/s wall, {res.n_fitted / ck.cpu:.0f} per CPU second, confidence "
           f"Spearman {rho:.3f}; re-initialised {int(res.reinitialised.sum())}, rejected {int(res.failed.sum())}",
           flush=True)
+    return row, tracker, res, rho, rho_res, t_train
 
-    # the last stop's tracker in the same run: the gradient channels along the image's axes, no resizing
+
+def _variants(P, tracker, t_train):
+    """The rows beside the session protocol in the same run: the last stop's tracker, the baseline path (no
+    robust refits, run recovery, wide fits or growth: before issue 14), forward only, one run without
+    resets (every frame, then every 8th: 8x the motion), 10 annotated frames, the video file decoded."""
     from _track_cases import _LAST_STOP, last_stop
 
-    with _Clock() as ck:
-        res_l = track_frames(bgr, anchors, tracker=last_stop([bgr[k] for k in train], truth[train]), progress=False)
-    s_l = _scores(res_l.landmarks, truth, scored)
-    rows.append((f"ours: {_LAST_STOP.removeprefix('one pass, ')}", s_l, res_l.n_fitted / ck.wall,
-                 res_l.n_fitted / ck.cpu, t_train))
-    print(f"ours, last stop: {s_l['mean']:.3f}% mean, {res_l.n_fitted / ck.cpu:.0f} per CPU second", flush=True)
+    from facedisk.annotate._track import Tracker, track_frames
 
-    # the baseline path in the same run: the tracker without robust refits and run recovery (issue 14)
+    rows = []
+    with _Clock() as ck:
+        res = track_frames(P.bgr, P.anchors, tracker=last_stop([P.bgr[k] for k in P.train], P.truth[P.train]),
+                           progress=False)
+    rows.append(P.row(f"ours: {_LAST_STOP.removeprefix('one pass, ')}", res, ck, t_train)[0])
+    print(f"ours, last stop: {rows[-1][1]['mean']:.3f}% mean, {rows[-1][3]:.0f} per CPU second", flush=True)
     plain = Tracker(tracker.fitter, tracker.detector, tracker.calibration, n_train=tracker.n_train,
                     options=dict(tracker.options, robust_trigger=np.inf, recover=False, wide_clamp=0.0))
     with _Clock() as ck:
-        res_p = track_frames(bgr, anchors, tracker=plain, progress=False, grow_rounds=0)
-    s_p = _scores(res_p.landmarks, truth, scored)
-    rows.append(("ours, baseline path (no robust refits, run recovery, wide fits or growth)", s_p,
-                 res_p.n_fitted / ck.wall, res_p.n_fitted / ck.cpu, t_train))
-    print(f"ours baseline path: {s_p['mean']:.3f}% mean, {res_p.n_fitted / ck.cpu:.0f} per CPU second", flush=True)
-
-    pred_f, fps_f, cps_f = _forward_only(tracker, bgr, truth, train)
-    s_f = _scores(pred_f, truth, scored)
+        res = track_frames(P.bgr, P.anchors, tracker=plain, progress=False, grow_rounds=0)
+    rows.append(P.row("ours, baseline path (no robust refits, run recovery, wide fits or growth)", res, ck,
+                      t_train)[0])
+    print(f"ours baseline path: {rows[-1][1]['mean']:.3f}% mean, {rows[-1][3]:.0f} per CPU second", flush=True)
+    pred_f, fps_f, cps_f = _forward_only(tracker, P.bgr, P.truth, P.train)
+    s_f = _scores(pred_f, P.truth, P.scored)
     rows.append(("ours: forward only (each frame from the previous)", s_f, fps_f, cps_f, t_train))
     print(f"ours forward: {s_f['mean']:.3f}% mean, {s_f['fail']:.2f}% failures, {fps_f:.0f} frames/s wall, "
           f"{cps_f:.0f} per CPU second", flush=True)
+    rows += _no_resets(P, tracker, t_train)
+    rows.append(_ten_annotated(P))
+    rows.append(_from_video(P, tracker, t_train))
+    return rows
 
-    # stress: one run from frame 0, never reset to the annotations; every frame, then every 8th
-    # (8x the motion between frames)
+
+def _no_resets(P, tracker, t_train):
+    """Stress: one run from frame 0, never reset to the annotations; every frame, then every 8th."""
+    rows = []
     for step in (1, 8):
-        idx = [k for k in range(1, n) if scored[k] and k % step == 0]
+        idx = [k for k in range(1, P.n) if P.scored[k] and k % step == 0]
         with _Clock() as ck:
-            S, *_ = tracker.run((bgr[k] for k in idx), truth[0])
-        full = np.full(truth.shape, np.nan)
+            S, *_ = tracker.run((P.bgr[k] for k in idx), P.truth[0])
+        full = np.full(P.truth.shape, np.nan)
         full[idx] = S
-        m = np.zeros(n, bool)
+        m = np.zeros(P.n, bool)
         m[idx] = True
-        s_s = _scores(full, truth, m)
+        s_s = _scores(full, P.truth, m)
         label = ("ours: one run from frame 0, no resets" if step == 1 else
                  f"ours: every {step}th frame ({step}x the motion), one run, no resets")
         rows.append((label, s_s, len(idx) / ck.wall, len(idx) / ck.cpu, t_train))
         print(f"{label}: {s_s['mean']:.3f}% mean, {s_s['fail']:.2f}% failures", flush=True)
+    return rows
 
-    # fewer annotations: the 10 frames 0, 100, ..., 900 (scored on the same 980 frames)
-    train10 = np.arange(0, n, 100)
+
+def _ten_annotated(P):
+    """Fewer annotations: the 10 frames 0, 100, ..., 900 (scored on the same 980 frames)."""
+    from facedisk.annotate._track import Tracker, track_frames
+
+    train10 = np.arange(0, P.n, 100)
     t10 = time.perf_counter()
-    tracker10 = Tracker.from_estimate([bgr[k] for k in train10], truth[train10])
+    tracker10 = Tracker.from_estimate([P.bgr[k] for k in train10], P.truth[train10])
     t10 = time.perf_counter() - t10
     with _Clock() as ck:
-        res10 = track_frames(bgr, {int(k): truth[k] for k in train10}, tracker=tracker10, progress=False)
-    s10 = _scores(res10.landmarks, truth, scored)
-    rows.append(("ours: session protocol, only 10 annotated frames (0, 100, ..., 900)", s10,
-                 res10.n_fitted / ck.wall, res10.n_fitted / ck.cpu, t10))
-    print(f"ours, 10 annotations: {s10['mean']:.3f}% mean, {s10['fail']:.2f}% failures", flush=True)
+        res = track_frames(P.bgr, {int(k): P.truth[k] for k in train10}, tracker=tracker10, progress=False)
+    row, s = P.row("ours: session protocol, only 10 annotated frames (0, 100, ..., 900)", res, ck, t10)
+    print(f"ours, 10 annotations: {s['mean']:.3f}% mean, {s['fail']:.2f}% failures", flush=True)
+    return row
 
+
+def _from_video(P, tracker, t_train):
+    """The session protocol reading the MJPG video file (decoding included)."""
+    from facedisk.annotate._track import track_frames
     from facedisk.capture._sources import VideoFileSource
 
-    src = VideoFileSource(video)
+    src = VideoFileSource(P.video)
     with _Clock() as ck:
-        res_v = track_frames(src, anchors, tracker=tracker, progress=False)
+        res = track_frames(src, P.anchors, tracker=tracker, progress=False)
     src.close()
-    s_v = _scores(res_v.landmarks, truth, scored)
-    rows.append(("ours: reading the MJPG video file (decoding included)", s_v, res_v.n_fitted / ck.wall,
-                 res_v.n_fitted / ck.cpu, t_train))
-    print(f"ours from video: {s_v['mean']:.3f}% mean, {res_v.n_fitted / ck.wall:.0f} frames/s wall", flush=True)
+    row, s = P.row("ours: reading the MJPG video file (decoding included)", res, ck, t_train)
+    print(f"ours from video: {s['mean']:.3f}% mean, {res.n_fitted / ck.wall:.0f} frames/s wall", flush=True)
+    return row
 
-    peer_note = ""
-    if not args.no_peers:
-        npf = min(int(args.peer_frames), n)
-        pmask = scored.copy()
-        pmask[npf:] = False
-        ours_sub = _scores(res.landmarks, truth, pmask)
-        for algo, label in (("wiberg", "menpofit 0.7.1 HolisticAAM + WibergInverseCompositional"),
-                            ("projectout", "menpofit 0.7.1 HolisticAAM + ProjectOutInverseCompositional")):
-            pred, pfps, pcps, ptrain, wall = _peer(args.peers_python, algo, npf, train)
-            full = np.full(truth.shape, np.nan)
-            full[:npf] = pred
-            sp = _scores(full, truth, pmask)
-            rows.append((label + ("" if npf == n else f" (frames 0-{npf - 1})"), sp, pfps, pcps, ptrain))
-            print(f"{label}: {sp['mean']:.3f}% mean, {sp['fail']:.2f}% failures, {pfps:.1f} frames/s "
-                  f"({wall:.0f} s)", flush=True)
-        if npf < n:
-            peer_note = (f"menpofit ran on frames 0-{npf - 1} only ({int(pmask.sum())} scored frames); on the "
-                         f"same frames ours scores {ours_sub['mean']:.3f}% mean, {ours_sub['fail']:.2f}% failures.")
 
-    pred_b, fps_b, cps_b, n_learnt = _baseline(tracker, bgr, truth, train)
-    s_b = _scores(pred_b, truth, scored)
-    rows.append((f"baseline: mean shape in the Haar face box (placement from {n_learnt} frames)", s_b, fps_b,
-                 cps_b, 0.0))
+def _peers(P, res, args):
+    """menpofit's two fitters on the first ``--peer-frames`` frames, same training frames; ``(rows, note)``."""
+    rows, note = [], ""
+    npf = min(int(args.peer_frames), P.n)
+    pmask = P.scored.copy()
+    pmask[npf:] = False
+    ours_sub = _scores(res.landmarks, P.truth, pmask)
+    for algo, label in (("wiberg", "menpofit 0.7.1 HolisticAAM + WibergInverseCompositional"),
+                        ("projectout", "menpofit 0.7.1 HolisticAAM + ProjectOutInverseCompositional")):
+        pred, pfps, pcps, ptrain, wall = _peer(args.peers_python, algo, npf, P.train)
+        full = np.full(P.truth.shape, np.nan)
+        full[:npf] = pred
+        sp = _scores(full, P.truth, pmask)
+        rows.append((label + ("" if npf == P.n else f" (frames 0-{npf - 1})"), sp, pfps, pcps, ptrain))
+        print(f"{label}: {sp['mean']:.3f}% mean, {sp['fail']:.2f}% failures, {pfps:.1f} frames/s "
+              f"({wall:.0f} s)", flush=True)
+    if npf < P.n:
+        note = (f"menpofit ran on frames 0-{npf - 1} only ({int(pmask.sum())} scored frames); on the "
+                f"same frames ours scores {ours_sub['mean']:.3f}% mean, {ours_sub['fail']:.2f}% failures.")
+    return rows, note
+
+
+def _mean_shape_row(P, tracker):
+    """The baseline: the mean shape placed in the Haar face box (the placement learnt on the annotated frames)."""
+    pred_b, fps_b, cps_b, n_learnt = _baseline(tracker, P.bgr, P.truth, P.train)
+    s_b = _scores(pred_b, P.truth, P.scored)
     print(f"baseline: {s_b['mean']:.3f}% mean, {s_b['fail']:.2f}% failures, {fps_b:.0f} frames/s", flush=True)
+    return (f"baseline: mean shape in the Haar face box (placement from {n_learnt} frames)", s_b, fps_b, cps_b, 0.0)
 
-    case_lines, sample_lines = [], None
-    if not args.no_cases:
-        import _track_cases
 
-        case_rows, case_lines = _track_cases.unseen_extremes(bgr, truth, _scores, tfd.nme)
-        rows.extend(case_rows)
-        print("\n".join(case_lines), flush=True)
-        for tilt in (50, 60):  # the protocol that loses runs: a head-tilt cluster no anchor shows, 2x the motion
-            tilt_rows, tilt_lines = _track_cases.tilt_held_out(bgr, truth, _scores, tfd.nme, tilt_percentile=tilt)
-            rows.extend(tilt_rows)
-            case_lines += ["", *tilt_lines]
-            print("\n".join(tilt_lines), flush=True)
-        pose_rows, pose_lines = _track_cases.pose_unseen(bgr, truth, _scores)
-        rows.extend(pose_rows)
-        case_lines += ["", *pose_lines]
-        print("\n".join(pose_lines), flush=True)
-        sample_lines = _track_cases.sample_cases(HERE.parent / "sample_videos")
-        if sample_lines:
-            print("\n".join(sample_lines), flush=True)
+def _hard_cases(P):
+    """The hard cases (``bench/_track_cases.py``); ``(rows, lines, the sample actor's lines)``."""
+    import _track_cases
 
-    sa = _sample_actor(tfd.CACHE / "sample_actor")
-    if sa is not None:
-        print(f"sample actor: {sa['mean']:.3f}% mean, {sa['fail']:.2f}% failures, {sa['fps']:.0f} frames/s", flush=True)
+    rows, lines = _track_cases.unseen_extremes(P.bgr, P.truth, _scores, tfd.nme)
+    print("\n".join(lines), flush=True)
+    for tilt in (50, 60):  # the protocol that loses runs: a head-tilt cluster no anchor shows, 2x the motion
+        tilt_rows, tilt_lines = _track_cases.tilt_held_out(P.bgr, P.truth, _scores, tfd.nme, tilt_percentile=tilt)
+        rows.extend(tilt_rows)
+        lines += ["", *tilt_lines]
+        print("\n".join(tilt_lines), flush=True)
+    pose_rows, pose_lines = _track_cases.pose_unseen(P.bgr, P.truth, _scores)
+    rows.extend(pose_rows)
+    lines += ["", *pose_lines]
+    print("\n".join(pose_lines), flush=True)
+    sample_lines = _track_cases.sample_cases(HERE.parent / "sample_videos")
+    if sample_lines:
+        print("\n".join(sample_lines), flush=True)
+    return rows, lines, sample_lines
 
-    # ---- examples: the median frame and the worst ones
-    err_all = np.full(n, np.nan)
-    err_all[scored] = s["nme"]
-    idx = np.flatnonzero(scored)
+
+def _example_strip(P, res, s):
+    """The median frame and the three worst, drawn outside the project; ``(png, frames)``."""
+    err_all = np.full(P.n, np.nan)
+    err_all[P.scored] = s["nme"]
+    idx = np.flatnonzero(P.scored)
     by_err = idx[np.argsort(err_all[idx])]
     picks = [int(by_err[len(by_err) // 2])] + [int(k) for k in by_err[::-1][:3]]
     png = tfd.CACHE / "track_examples.png"  # frames of the shared data: never written into the project
-    _examples(bgr, res.landmarks, truth, err_all, picks, png)
+    _examples(P.bgr, res.landmarks, P.truth, err_all, picks, png)
+    return png, picks
 
-    # ---- report
+
+def main(argv=None):
+    args = _args(argv)
+    cv2.setNumThreads(1)
+    bgr, _, truth, video = tfd.load()
+    P = _Protocol(np.ascontiguousarray(bgr), truth, video)  # in memory: decoding is not counted twice
+    dec = _decoding(P.bgr, video)
+    row, tracker, res, rho, rho_res, t_train = _session(P)
+    rows = [row] + _variants(P, tracker, t_train)
+    peer_rows, peer_note = ([], "") if args.no_peers else _peers(P, res, args)
+    rows += peer_rows + [_mean_shape_row(P, tracker)]
+    case_lines, sample_lines = [], None
+    if not args.no_cases:
+        case_rows, case_lines, sample_lines = _hard_cases(P)
+        rows += case_rows
+    sa = _sample_actor(tfd.CACHE / "sample_actor")
+    if sa is not None:
+        print(f"sample actor: {sa['mean']:.3f}% mean, {sa['fail']:.2f}% failures, {sa['fps']:.0f} frames/s", flush=True)
+    png, picks = _example_strip(P, res, rows[0][1])
+    lines = _report(argv, dec, rows, res, rho, rho_res, peer_note, case_lines, sample_lines, sa, png, picks)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    _write_json(args.out.with_suffix(".json"), dec, rho, rows)
+    return 0
+
+
+def _report(argv, dec, rows, res, rho, rho_res, peer_note, case_lines, sample_lines, sa, png, picks):
+    """The benchmark's markdown, line by line."""
+    (dec_wall, dec_cpu), (dec4_wall, dec4_cpu), dec_ref = dec["mjpg"], dec["mp4v"], dec["ref"]
     lines = [
         "# Tracker benchmark: talking-face-dev at 360x288, 20 annotated frames, one core",
         "",
@@ -533,15 +596,7 @@ def main(argv=None):
         lines += ["", "The sample actor's development cases (`capture/_sample_cases.py`, exact truth, NME by the "
                   "iBUG eye-centre distance; anchors 0, 60, 120, 180, 340, 400, 460 but for the missing "
                   "expression, whose 20 anchors never show joy):", "", *sample_lines]
-    if sa is not None:
-        lines += ["", f"Sample actor (`sample_videos/`, {sa['n_frames']} frames, {sa['n_annotated']} bootstrap `.pts`), "
-                  "the stable chain `facedisk import` / `landmarks import --pts` / `track` / `landmarks export --npy`, "
-                  "scored against its exact truth (NME by the iBUG eye-centre distance) over the "
-                  f"{sa['n']} tracked frames: mean **{sa['mean']:.3f}%**, median {sa['median']:.3f}%, failures "
-                  f"{sa['fail']:.2f}%, max {sa['max']:.2f}%; {sa['fps']:.0f} frames/s wall (decoding included, "
-                  f"training excluded); the whole `track` command {sa['wall_s']:.1f} s."]
-    else:
-        lines += ["", "Sample actor: not generated here (`facedisk sample-actor`), not measured."]
+    lines += ["", _sample_actor_line(sa)]
     lines += ["", f"`{png}` (outside the project, the data may not be copied into it): truth (red) and ours "
               f"(green) on frames {picks} (the median error, then the three worst)."]
     lines += ["", "Goal (issue 6): mean NME <= 1.0%, failures <= 0.3%, >= 300 frames/s on one core. Goal (issue 14), "
@@ -549,17 +604,27 @@ def main(argv=None):
               "round correcting the (<= 20) frames `facedisk review` lists and retracking <= 0.70% and <= 0.10%; "
               ">= 300 frames per CPU second in the fitting loop at 360x288 (the session-protocol row, beside its "
               "baseline path in the same run)."]
-    lines += ["", NOTES]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    json_out = args.out.with_suffix(".json")
-    json_out.write_text(json.dumps({"decode_fps_cpu": {"mjpg": dec_cpu, "mp4v": dec4_cpu},
-                                    "decode_fps_wall": {"mjpg": dec_wall, "mp4v": dec4_wall}, "spearman": rho, "rows": [
-        {"method": lab, "mean": sc["mean"], "median": sc["median"], "fail": sc["fail"], "mean_ok": sc["mean_ok"],
-         "max": sc["max"],
-         "fps_wall": f, "fps_cpu": c, "train_s": tt} for lab, sc, f, c, tt in rows]}, indent=2))
-    return 0
+    return lines + ["", NOTES]
+
+
+def _sample_actor_line(sa):
+    if sa is None:
+        return "Sample actor: not generated here (`facedisk sample-actor`), not measured."
+    return (f"Sample actor (`sample_videos/`, {sa['n_frames']} frames, {sa['n_annotated']} bootstrap `.pts`), "
+            "the stable chain `facedisk import` / `landmarks import --pts` / `track` / `landmarks export --npy`, "
+            "scored against its exact truth (NME by the iBUG eye-centre distance) over the "
+            f"{sa['n']} tracked frames: mean **{sa['mean']:.3f}%**, median {sa['median']:.3f}%, failures "
+            f"{sa['fail']:.2f}%, max {sa['max']:.2f}%; {sa['fps']:.0f} frames/s wall (decoding included, "
+            f"training excluded); the whole `track` command {sa['wall_s']:.1f} s.")
+
+
+def _write_json(path, dec, rho, rows):
+    path.write_text(json.dumps({
+        "decode_fps_cpu": {"mjpg": dec["mjpg"][1], "mp4v": dec["mp4v"][1]},
+        "decode_fps_wall": {"mjpg": dec["mjpg"][0], "mp4v": dec["mp4v"][0]}, "spearman": rho,
+        "rows": [{"method": lab, "mean": sc["mean"], "median": sc["median"], "fail": sc["fail"],
+                  "mean_ok": sc["mean_ok"], "max": sc["max"], "fps_wall": f, "fps_cpu": c, "train_s": tt}
+                 for lab, sc, f, c, tt in rows]}, indent=2))
 
 
 if __name__ == "__main__":
