@@ -211,10 +211,29 @@ def main() -> None:
     print(f"wrote {args.out}")
 
 
+def _heldout_models(images, L, cut):
+    """Grey and RGB models trained on the first ``cut`` samples, each with its :func:`heldout` errors on the
+    rest: ``[(colour, model, errors, build seconds)]``."""
+    from facedisk.model import AppearanceModel
+
+    out = []
+    for color in ("grey", "rgb"):
+        model, t_build = timed(AppearanceModel.from_estimate, images[:cut], L[:cut], color=color, progress=False)
+        out.append((color, model, heldout(model, images[cut:], L[cut:]), t_build))
+    return out
+
+
+def _figures(h):
+    return {k: v for k, v in h.items() if k != "errors"}
+
+
+def _modes(model):
+    return f"{model.shape_model.n_components} / {model.texture_model.n_components} / {model.n_params}"
+
+
 def _talking_face(R, args):
     """Held-out reconstruction on talking-face-dev (train on the first 80%, project the rest), grey and RGB,
     and the RGB model's report; ``(images, landmarks, cut)`` or None without the data."""
-    from facedisk.model import AppearanceModel
     from facedisk.model._report_aam import write_aam_report
 
     if not (args.data / "talking-face-dev").is_dir():
@@ -229,14 +248,11 @@ def _talking_face(R, args):
     R.say()
     R.table("| model | modes (shape / texture / combined) | build s | shape RMS px | texture RMS grey | "
             "mean model (c=0): shape px / texture grey | texture model alone: grey |", "|---|---|---|---|---|---|---|")
-    for color in ("grey", "rgb"):
-        model, t_build = timed(AppearanceModel.from_estimate, images[:cut], L[:cut], color=color, progress=False)
-        h = heldout(model, images[cut:], L[cut:])
-        R.figures[f"talking_face_{color}"] = {k: v for k, v in h.items() if k != "errors"} | {
+    for color, model, h, t_build in _heldout_models(images, L, cut):
+        R.figures[f"talking_face_{color}"] = _figures(h) | {
             "build_s": t_build, "n_params": model.n_params, "shape_modes": model.shape_model.n_components,
             "texture_modes": model.texture_model.n_components}
-        R.say(f"| {color} | {model.shape_model.n_components} / {model.texture_model.n_components} / {model.n_params} "
-              f"| {t_build:.1f} | {h['shape_rms_px']:.2f} | {h['texture_rms']:.2f} | "
+        R.say(f"| {color} | {_modes(model)} | {t_build:.1f} | {h['shape_rms_px']:.2f} | {h['texture_rms']:.2f} | "
               f"{h['mean_model_shape_rms_px']:.2f} / {h['mean_model_texture_rms']:.2f} | "
               f"{h['texture_rms_texture_model']:.2f} |")
         if color == "rgb":
@@ -251,8 +267,6 @@ def _talking_face(R, args):
 
 def _sample_actor_heldout(R, s_images, s_L):
     """Held-out reconstruction on the sample actor (train on the first 80%), grey and RGB."""
-    from facedisk.model import AppearanceModel
-
     n = len(s_images)
     cut = int(round(0.8 * n))
     h0, w0 = s_images[0].shape[:2]
@@ -260,14 +274,10 @@ def _sample_actor_heldout(R, s_images, s_L):
     R.say()
     R.table("| model | modes (shape / texture / combined) | held-out shape RMS px | held-out texture RMS grey | "
             "mean model: shape px / texture grey |", "|---|---|---|---|---|")
-    for color in ("grey", "rgb"):
-        model, _ = timed(AppearanceModel.from_estimate, s_images[:cut], s_L[:cut], color=color, progress=False)
-        h = heldout(model, s_images[cut:], s_L[cut:])
-        R.figures[f"sample_actor_{color}"] = {k: v for k, v in h.items() if k != "errors"} | {
-            "n_params": model.n_params}
-        R.say(f"| {color} | {model.shape_model.n_components} / {model.texture_model.n_components} / {model.n_params} "
-              f"| {h['shape_rms_px']:.2f} | {h['texture_rms']:.2f} | {h['mean_model_shape_rms_px']:.2f} / "
-              f"{h['mean_model_texture_rms']:.2f} |")
+    for color, model, h, _ in _heldout_models(s_images, s_L, cut):
+        R.figures[f"sample_actor_{color}"] = _figures(h) | {"n_params": model.n_params}
+        R.say(f"| {color} | {_modes(model)} | {h['shape_rms_px']:.2f} | {h['texture_rms']:.2f} | "
+              f"{h['mean_model_shape_rms_px']:.2f} / {h['mean_model_texture_rms']:.2f} |")
     R.say()
 
 
@@ -288,8 +298,8 @@ def _build_times(R, images, L, name):
         built[(color, svd)] = model
         R.figures[f"build_{color}_{svd}_s"] = t
         R.figures[f"build_{color}_{svd}_cpu_s"] = cpu
-        R.say(f"| {color} | {svd} | {t:.1f} | {cpu:.1f} | {os.getloadavg()[0]:.1f} | {model.shape_model.n_components}"
-              f" / {model.texture_model.n_components} / {model.n_params} | {model.variance_ratio[:8].sum():.1%} |")
+        R.say(f"| {color} | {svd} | {t:.1f} | {cpu:.1f} | {os.getloadavg()[0]:.1f} | {_modes(model)} | "
+              f"{model.variance_ratio[:8].sum():.1%} |")
     R.say()
     return built
 
