@@ -99,69 +99,82 @@ def main(argv=None) -> int:
     reps = 3 if args.quick else 10
     load0 = os.getloadavg()[0]
     solve_tsp(instance("random", 20, 0))  # import and warm up scipy's HiGHS once
-
-    # 1. exactness against brute force
-    bf_rows = []
-    for n in range(4, 10):
-        ok = 0
-        t_ours, t_bf = [], []
-        for kind in ("random", "clustered"):
-            for s in range(reps):
-                D = instance(kind, n, seed=100 * n + s)
-                t = time.perf_counter()
-                ref = brute_force(D)
-                t_bf.append(time.perf_counter() - t)
-                for method in ("auto", "milp"):
-                    t = time.perf_counter()
-                    r = solve_tsp(D, method=method)
-                    if method == "auto":
-                        t_ours.append(time.perf_counter() - t)
-                    ok += bool(abs(r.cost - ref) <= 1e-9 * max(1.0, ref) and r.proven_optimal)
-        total = 2 * 2 * reps
-        bf_rows.append((n, ok, total, float(np.median(t_ours)), float(np.median(t_bf))))
-        print(f"n={n}: {ok}/{total} optimal costs equal brute force (Held-Karp and milp); "
-              f"ours {np.median(t_ours) * 1e3:.2f} ms, brute force {np.median(t_bf) * 1e3:.1f} ms", flush=True)
-
-    # 2. times for n = 10..30, and the annealing baseline's cost on the same instances
-    rows = []
+    bf_rows = [_exactness(n, reps) for n in range(4, 10)]
     sizes = (10, 12, 15, 20, 25, 30, 40) if not args.quick else (12, 20, 30)
-    for kind in ("random", "clustered"):
-        for n in sizes:
-            ts, cpu, methods, proven, gaps = [], [], set(), 0, []
-            sa = {sw: ([], [], [0]) for sw in SWEEPS}  # times, excess %, hits
-            for s in range(reps):
-                D = instance(kind, n, seed=1000 * n + s)
-                t, c = time.perf_counter(), time.process_time()
-                r = solve_tsp(D)
-                ts.append(time.perf_counter() - t)
-                cpu.append(time.process_time() - c)
-                methods.add(r.method)
-                proven += r.proven_optimal
-                gaps.append(r.gap)
-                for sw in SWEEPS:
-                    t = time.perf_counter()
-                    _, c_sa = simulated_annealing(D, seed=s, sweeps=sw)
-                    sa[sw][0].append(time.perf_counter() - t)
-                    sa[sw][1].append(max(0.0, 100.0 * (c_sa - r.cost) / r.cost))
-                    sa[sw][2][0] += bool(c_sa <= r.cost + 1e-9)
-            summ = [(float(np.median(a)), float(np.mean(b)), float(np.max(b)), c[0]) for a, b, c in sa.values()]
-            rows.append((kind, n, float(np.median(ts)), float(np.max(ts)), float(np.median(cpu)), float(np.max(cpu)),
-                         "/".join(sorted(methods)), proven, reps, max(gaps), summ))
-            txt = "; ".join(f"annealing {sw}n: {t * 1e3:.0f} ms, excess mean {em:.2f}% max {ex:.2f}%, "
-                            f"optimal {h}/{reps}" for sw, (t, em, ex, h) in zip(SWEEPS, summ))
-            print(f"{kind:9s} n={n:2d}: ours median {np.median(ts) * 1e3:7.1f} ms max {np.max(ts) * 1e3:7.1f} ms "
-                  f"(CPU {np.median(cpu) * 1e3:.1f} / {np.max(cpu) * 1e3:.1f}) "
-                  f"({'/'.join(sorted(methods))}, proven {proven}/{reps}); {txt}", flush=True)
+    rows = [_timings(kind, n, reps) for kind in ("random", "clustered") for n in sizes]
     if args.quick and args.out == ROOT / "bench" / "results" / "tsp.md":
         return 0  # a quick run writes only where --out says
-    cpu = platform.machine()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(_report(bf_rows, rows, reps=reps, load0=load0)) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _exactness(n, reps):
+    """``n`` directions, ``reps`` random and clustered instances each: how many optimal costs (Held-Karp's and
+    milp's) equal brute force's; ``(n, equal, total, our median s, brute force median s)``."""
+    ok = 0
+    t_ours, t_bf = [], []
+    for kind in ("random", "clustered"):
+        for s in range(reps):
+            D = instance(kind, n, seed=100 * n + s)
+            t = time.perf_counter()
+            ref = brute_force(D)
+            t_bf.append(time.perf_counter() - t)
+            for method in ("auto", "milp"):
+                t = time.perf_counter()
+                r = solve_tsp(D, method=method)
+                if method == "auto":
+                    t_ours.append(time.perf_counter() - t)
+                ok += bool(abs(r.cost - ref) <= 1e-9 * max(1.0, ref) and r.proven_optimal)
+    total = 2 * 2 * reps
+    print(f"n={n}: {ok}/{total} optimal costs equal brute force (Held-Karp and milp); "
+          f"ours {np.median(t_ours) * 1e3:.2f} ms, brute force {np.median(t_bf) * 1e3:.1f} ms", flush=True)
+    return n, ok, total, float(np.median(t_ours)), float(np.median(t_bf))
+
+
+def _timings(kind, n, reps):
+    """Time to proven optimality on ``reps`` instances of ``n`` directions, and the annealing baseline's
+    cost and time on the same ones (each of :data:`SWEEPS`); one row of the report's table."""
+    ts, cpu, methods, proven, gaps = [], [], set(), 0, []
+    sa = {sw: ([], [], [0]) for sw in SWEEPS}  # times, excess %, hits
+    for s in range(reps):
+        D = instance(kind, n, seed=1000 * n + s)
+        t, c = time.perf_counter(), time.process_time()
+        r = solve_tsp(D)
+        ts.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+        methods.add(r.method)
+        proven += r.proven_optimal
+        gaps.append(r.gap)
+        for sw in SWEEPS:
+            t = time.perf_counter()
+            _, c_sa = simulated_annealing(D, seed=s, sweeps=sw)
+            sa[sw][0].append(time.perf_counter() - t)
+            sa[sw][1].append(max(0.0, 100.0 * (c_sa - r.cost) / r.cost))
+            sa[sw][2][0] += bool(c_sa <= r.cost + 1e-9)
+    summ = [(float(np.median(a)), float(np.mean(b)), float(np.max(b)), c[0]) for a, b, c in sa.values()]
+    txt = "; ".join(f"annealing {sw}n: {t * 1e3:.0f} ms, excess mean {em:.2f}% max {ex:.2f}%, "
+                    f"optimal {h}/{reps}" for sw, (t, em, ex, h) in zip(SWEEPS, summ))
+    print(f"{kind:9s} n={n:2d}: ours median {np.median(ts) * 1e3:7.1f} ms max {np.max(ts) * 1e3:7.1f} ms "
+          f"(CPU {np.median(cpu) * 1e3:.1f} / {np.max(cpu) * 1e3:.1f}) "
+          f"({'/'.join(sorted(methods))}, proven {proven}/{reps}); {txt}", flush=True)
+    return (kind, n, float(np.median(ts)), float(np.max(ts)), float(np.median(cpu)), float(np.max(cpu)),
+            "/".join(sorted(methods)), proven, reps, max(gaps), summ)
+
+
+def _machine():
     try:
-        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
+        return next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
     except (OSError, StopIteration):
-        pass
+        return platform.machine()
+
+
+def _report(bf_rows, rows, *, reps, load0):
+    """The benchmark's markdown, line by line."""
     L = ["# TSP ordering of directions: exact (ours) vs brute force and simulated annealing", "",
          "Command (one thread):", "", "    OMP_NUM_THREADS=1 .venv/bin/python bench/bench_tsp.py", "",
-         f"Machine: {cpu}, Python {platform.python_version()}, numpy {np.__version__}, "
+         f"Machine: {_machine()}, Python {platform.python_version()}, numpy {np.__version__}, "
          f"scipy {__import__('scipy').__version__}. Date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}. "
          f"Load average (1 min) at start / end: {load0:.1f} / {os.getloadavg()[0]:.1f} on "
          f"{os.cpu_count()} cores. Wall times on a shared machine; CPU is the "
@@ -192,10 +205,7 @@ def main(argv=None) -> int:
         L.append(f"| {kind} | {n} | {tm * 1e3:.1f} | {tx * 1e3:.1f} | {cm * 1e3:.1f} / {cx * 1e3:.1f} | {meth} | "
                  f"{pr}/{rp} | {gap:.1g} | "
                  + " | ".join(f"{t * 1e3:.0f} | {em:.2f} / {ex:.2f} | {h}/{rp}" for t, em, ex, h in summ) + " |")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(L) + "\n")
-    print(f"wrote {args.out}")
-    return 0
+    return L
 
 
 if __name__ == "__main__":
