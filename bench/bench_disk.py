@@ -53,16 +53,32 @@ def nn_2opt(D):
     return best
 
 
-def main():
-    lines = ["# Control disk benchmark (`bench/bench_disk.py`)", "",
-             "Command: `.venv/bin/python bench/bench_disk.py` (2 shared CPU cores).", ""]
+class _Lines(list):
+    """The benchmark's markdown lines, printed as they come."""
 
-    def out(s=""):
+    def __call__(self, s=""):
         print(s)
-        lines.append(s)
+        self.append(s)
 
+
+def main():
+    out = _Lines(["# Control disk benchmark (`bench/bench_disk.py`)", "",
+                  "Command: `.venv/bin/python bench/bench_disk.py` (2 shared CPU cores).", ""])
     sp = planted_space(n_directions=12, dim=30, n_per_direction=330, n_neutral=600, n_mixture=70, noise=0.03,
                        seed=0)
+    disk = _build(out, sp)
+    _tsp(out, disk)
+    _key_expressions(out, sp.params, disk)
+    _cm2(out, sp.params, disk)
+    _neutral(out, sp)
+    (ROOT / "bench" / "results").mkdir(exist_ok=True)
+    (ROOT / "bench" / "results" / "disk.md").write_text("\n".join(out) + "\n")
+
+
+def _build(out, sp):
+    """The disk of the planted space: each stage's time, the directions found against the planted ones."""
+    from facedisk.model._report_disk import direction_purity
+
     X = sp.params
     out(f"## Build: {X.shape[0]} samples, {X.shape[1]} dims, 12 planted directions (k = 8)")
     t0 = time.perf_counter()
@@ -79,11 +95,13 @@ def main():
     out("")
     out(f"directions found: {disk.n_directions} (planted 12), distinct planted matched: {len(set(match))}, "
         f"worst cosine to its planted direction: {cos.max(1).min():.4f}")
-    from facedisk.model._report_disk import direction_purity
-
     pur = direction_purity(disk, sp.activations)
     out(f"purity (30 nearest samples of each direction): min {min(r['purity'] for r in pur):.2f}")
+    return disk
 
+
+def _tsp(out, disk):
+    """The exact tour against nearest-neighbour + 2-opt, on the disk's directions and random ones."""
     out("")
     out("## TSP: exact against nearest-neighbour + 2-opt (same run)")
     out("")
@@ -104,6 +122,9 @@ def main():
         out(f"| {n} random in {dim}-D | {r.cost:.4f} (gap {r.gap:.1e}, {r.method}) | {t:.3f} | {h:.4f} | "
             f"{h / r.cost:.4f} |")
 
+
+def _key_expressions(out, X, disk):
+    """The share of the database's variance the key expressions lose, beside random picks and the PCA bound."""
     out("")
     out("## Key expressions (A-database, 27): share of the database's variance lost")
     out("")
@@ -116,6 +137,9 @@ def main():
     out(f"| best PCA of rank {claim['rank']} (lower bound) | {claim['pca_unexplained']:.5f} | "
         f"{claim['pca_unexplained'] / claim['key_unexplained']:.2f} |")
 
+
+def _cm2(out, X, disk):
+    """CM2's thin-plate spline against the piecewise-linear mapping: held-out error and continuity."""
     out("")
     out("## CM2: TPS (cross-validated smoothing) against the piecewise-linear mapping")
     V = X - disk.neutral
@@ -137,6 +161,10 @@ def main():
     out(f"({len(test)} held-out samples, placed by the disk built without them; kink = largest second "
         "difference over the median step along circles, high where the face's motion turns abruptly)")
 
+
+def _neutral(out, sp):
+    """The neutral face found (the KDE mode) against the sample mean, by their distance to the planted one."""
+    X = sp.params
     out("")
     out("## Neutral: KDE mode against the sample mean")
     c0 = X[sp.neutral_index]
@@ -145,8 +173,6 @@ def main():
     out("")
     out(f"distance to the planted neutral over the mean extent: KDE mode {np.linalg.norm(X[i] - c0) / ext:.4f}, "
         f"sample mean {np.linalg.norm(X.mean(0) - c0) / ext:.4f}")
-    (ROOT / "bench" / "results").mkdir(exist_ok=True)
-    (ROOT / "bench" / "results" / "disk.md").write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":
