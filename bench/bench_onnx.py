@@ -229,17 +229,14 @@ def main():
     args = ap.parse_args()
     if not args.bundle.is_file():
         raise SystemExit(f"bench_onnx: error: {args.bundle}: no such bundle (run make demo, or pass --bundle)")
-    import cv2
     import onnxruntime
     import torch
-    from threadpoolctl import threadpool_limits
 
     b = load_bundle(args.bundle)
     face = b.face("actor")
     rng = np.random.default_rng(0)
     xy = rng.uniform(-1, 1, (BATCH, 2)).astype(np.float32)
     xy /= np.maximum(np.linalg.norm(xy, axis=1, keepdims=True), 1.0)
-    one = xy[:1]
     cores = os.cpu_count()
     lines = ["# ONNX synthesizer benchmark (`bench/bench_onnx.py`)", "",
              (f"Command: `.venv/bin/python bench/bench_onnx.py --bundle {args.bundle}"
@@ -255,40 +252,9 @@ def main():
     t0 = time.perf_counter()
     graph = onnx_graph(face, size=SIZE)
     out(f"export: {time.perf_counter() - t0:.2f} s, {len(graph.SerializeToString()) / 1e6:.1f} MB")
-    rates = {}
-    numpy_rates = partial(_numpy_rates, face, one, xy[:32])
-    with threadpool_limits(1):
-        cv2.setNumThreads(1)
-        rates["numpy, 1 thread"] = numpy_rates()
-    cv2.setNumThreads(-1)
-    rates["numpy, default threads"] = numpy_rates()
-    with mock.patch.object(_aam, "_one_blas_thread", contextlib.nullcontext):
-        rates["numpy, default threads, without render's one-BLAS-thread limit (before the fix)"] = numpy_rates()
-    for threads, name in ((1, "1 thread"), (0, "all threads")):
-        s = OnnxSynthesizer(graph, threads=threads)
-        rates[f"onnxruntime, {name}"] = (best_rate(lambda: s(one), 1), best_rate(lambda: s(xy), BATCH))
-    s = OnnxSynthesizer(onnx_graph(face, size=SIZE, sampling="bilinear"), threads=1)
-    rates["onnxruntime, 1 thread, --sampling bilinear"] = (best_rate(lambda: s(one), 1), best_rate(lambda: s(xy), BATCH))
-    s = OnnxSynthesizer(onnx_graph(face, size=SIZE, image=False), threads=1)
-    rates["onnxruntime, 1 thread, no image (landmarks + texture for mesh hosts)"] = (best_rate(lambda: s(one), 1),
-                                                                                      best_rate(lambda: s(xy), BATCH))
     run = torch_synthesizer(face, SIZE)
-    txy, tone = torch.from_numpy(xy), torch.from_numpy(one)
-    for threads, name in ((1, "1 thread"), (cores, "all threads")):
-        torch.set_num_threads(threads)
-        rates[f"torch batched, {name}"] = (best_rate(lambda: run(tone), 1), best_rate(lambda: run(txy), BATCH))
-    base = rates["numpy, 1 thread"][1][0]
-    out("")
-    out("| path | faces/s, one at a time | faces/s, batch of 256 (numpy: 32) | batch, faces per CPU second "
-        "| batch vs numpy 1 thread |")
-    out("|---|---|---|---|---|")
-    for k, (single, (batch, batch_cpu)) in rates.items():
-        out(f"| {k} | {single[0]:.1f} | {batch:.1f} | {batch_cpu:.1f} | {batch / base:.1f}x |")
-    goal, goal_cpu = rates["onnxruntime, 1 thread"][1]  # the image graph
-    out("")
-    out(f"goal (256-point batch, onnxruntime, 1 thread): >= 1000 faces/s and not slower than numpy: "
-        f"{goal:.0f} faces/s ({goal_cpu:.0f} per CPU second), {'met' if goal >= 1000 else 'MISSED'} / "
-        f"{'not slower' if goal >= base else 'SLOWER'} than numpy ({base:.0f} faces/s)")
+    rates = _rates(face, graph, run, xy, cores=cores)
+    _rates_table(out, rates)
     out("")
     out("What onnxruntime's CPU ops cost on 1 thread (CPU ns per element; 256 faces of 256 x 256, one plane):")
     out("")
@@ -309,6 +275,55 @@ def main():
         out(_goal_rate(bundle.face("actor"), xy))
     (ROOT / "bench" / "results").mkdir(exist_ok=True)
     (ROOT / "bench" / "results" / "onnx.md").write_text("\n".join(lines) + "\n")
+
+
+def _rates(face, graph, run, xy, *, cores):
+    """``{path: ((faces/s, per CPU s) one at a time, (faces/s, per CPU s) in a batch)}``: numpy (1 thread,
+    default threads, and without render's one-BLAS-thread limit), onnxruntime (1 and all threads, bilinear
+    sampling, no image) and torch (``run``, 1 and all threads), best of 3 runs each."""
+    import cv2
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    one = xy[:1]
+    rates = {}
+    numpy_rates = partial(_numpy_rates, face, one, xy[:32])
+    with threadpool_limits(1):
+        cv2.setNumThreads(1)
+        rates["numpy, 1 thread"] = numpy_rates()
+    cv2.setNumThreads(-1)
+    rates["numpy, default threads"] = numpy_rates()
+    with mock.patch.object(_aam, "_one_blas_thread", contextlib.nullcontext):
+        rates["numpy, default threads, without render's one-BLAS-thread limit (before the fix)"] = numpy_rates()
+    for threads, name in ((1, "1 thread"), (0, "all threads")):
+        s = OnnxSynthesizer(graph, threads=threads)
+        rates[f"onnxruntime, {name}"] = (best_rate(lambda: s(one), 1), best_rate(lambda: s(xy), BATCH))
+    s = OnnxSynthesizer(onnx_graph(face, size=SIZE, sampling="bilinear"), threads=1)
+    rates["onnxruntime, 1 thread, --sampling bilinear"] = (best_rate(lambda: s(one), 1), best_rate(lambda: s(xy), BATCH))
+    s = OnnxSynthesizer(onnx_graph(face, size=SIZE, image=False), threads=1)
+    rates["onnxruntime, 1 thread, no image (landmarks + texture for mesh hosts)"] = (best_rate(lambda: s(one), 1),
+                                                                                      best_rate(lambda: s(xy), BATCH))
+    txy, tone = torch.from_numpy(xy), torch.from_numpy(one)
+    for threads, name in ((1, "1 thread"), (cores, "all threads")):
+        torch.set_num_threads(threads)
+        rates[f"torch batched, {name}"] = (best_rate(lambda: run(tone), 1), best_rate(lambda: run(txy), BATCH))
+    return rates
+
+
+def _rates_table(out, rates):
+    """The rates' table and the goal's line (a batch of 256 through onnxruntime on 1 thread)."""
+    base = rates["numpy, 1 thread"][1][0]
+    out("")
+    out("| path | faces/s, one at a time | faces/s, batch of 256 (numpy: 32) | batch, faces per CPU second "
+        "| batch vs numpy 1 thread |")
+    out("|---|---|---|---|---|")
+    for k, (single, (batch, batch_cpu)) in rates.items():
+        out(f"| {k} | {single[0]:.1f} | {batch:.1f} | {batch_cpu:.1f} | {batch / base:.1f}x |")
+    goal, goal_cpu = rates["onnxruntime, 1 thread"][1]  # the image graph
+    out("")
+    out(f"goal (256-point batch, onnxruntime, 1 thread): >= 1000 faces/s and not slower than numpy: "
+        f"{goal:.0f} faces/s ({goal_cpu:.0f} per CPU second), {'met' if goal >= 1000 else 'MISSED'} / "
+        f"{'not slower' if goal >= base else 'SLOWER'} than numpy ({base:.0f} faces/s)")
 
 
 if __name__ == "__main__":
