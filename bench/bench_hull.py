@@ -137,50 +137,63 @@ def main(argv=None) -> int:
                 for n in ((500, 1000, 2000, 5000) if d == 8 else (500, 2000, 5000))]
         grid += [("expr", 8, 5000)]
         high = [(kind, d, 5000) for kind in ("gaussian", "heavy", "expr") for d in (10, 15, 20, 30)]
-    rows, high_rows = [], []
     args.load0 = os.getloadavg()[0]
-    seq_row = None
     with tempfile.TemporaryDirectory() as tmpd:
         tmp = Path(tmpd)
-        for kind, d, n in grid:
-            X = cloud(kind, n, d, seed=1000 * d + n)
-            ours = run("ours", X, 600, tmp)
-            # Qhull explodes with the dimension: skip it where a smaller N already timed out
-            skip = any(r[0] == kind and r[1] == d and r[2] < n and r[4].get("status", "").startswith("timeout")
-                       for r in rows)
-            qh = {"status": "skipped (smaller N timed out)"} if skip else run("qhull", X, args.qhull_timeout, tmp)
-            rows.append((kind, d, n, ours, qh))
-            agree = ""
-            if ours.get("status") == "ok" and qh.get("status") == "ok":
-                agree = "yes" if np.array_equal(ours["idx"], qh["idx"]) else \
-                    f"no ({np.setxor1d(ours['idx'], qh['idx']).size} differ)"
-            ratio = f"{qh['time_s'] / ours['time_s']:.1f}x" if qh.get("status") == "ok" else \
-                (f"> {args.qhull_timeout / ours['time_s']:.0f}x" if qh.get("status", "").startswith("timeout") else "")
-            print(f"{kind:8s} D={d:2d} N={n:5d}  ours {fmt_t(ours):>8s} s  H={ours.get('h', '?'):5}  "
-                  f"qhull {fmt_t(qh):>14s}  H={qh.get('h', '-')!s:5}  agree={agree:4s} ratio={ratio}", flush=True)
-        # the goal case, 7 runs; and the sequential HiGHS loop (one LP per test) it replaces
-        X = cloud("gaussian", 5000 if not args.quick else 2000, 8, seed=1000 * 8 + 5000)
-        ours = run("ours", X, 600, tmp, runs=7, budget=60.0)
-        args.goal = ours
-        print(f"goal: gaussian 8-D N={X.shape[0]}, {ours['runs']} runs: wall min {min(ours['times']):.3f} "
-              f"median {np.median(ours['times']):.3f} max {max(ours['times']):.3f} s; CPU min {min(ours['cpus']):.3f} "
-              f"median {np.median(ours['cpus']):.3f} s; peak {ours['peak_rss_mb']:.0f} MB", flush=True)
-        seq = run("ours-highs", X, 300, tmp)
-        seq_row = (X.shape[0], ours, seq)
-        print(f"sequential HiGHS 8-D N={X.shape[0]}: {fmt_t(seq)} s vs batch {fmt_t(ours)} s; "
-              f"same={np.array_equal(ours['idx'], seq['idx']) if seq.get('status') == 'ok' else '-'}", flush=True)
-        for kind, d, n in high:
-            X = cloud(kind, n, d, seed=7 * d + n)
-            ours = run("ours", X, 600, tmp)
-            high_rows.append((kind, d, n, ours))
-            print(f"{kind:8s} D={d:2d} N={n:5d}  ours {fmt_t(ours):>8s} s  H={ours.get('h', '?'):5}  "
-                  f"LPs={ours.get('n_lp', '?')} prefilter={ours.get('n_prefilter', '?')} "
-                  f"rss={ours.get('peak_rss_mb', 0):.0f} MB", flush=True)
+        rows = _beside_qhull(grid, tmp, timeout=args.qhull_timeout)
+        args.goal, seq_row = _goal_case(tmp, quick=args.quick)
+        high_rows = [_high_dimension(kind, d, n, tmp) for kind, d, n in high]
     if args.quick and args.out == ROOT / "bench" / "results" / "hull.md":
         return 0  # a quick run writes only where --out says
     write_md(args, rows, seq_row, high_rows)
     print(f"wrote {args.out}")
     return 0
+
+
+def _beside_qhull(grid, tmp, *, timeout):
+    """Ours and Qhull on each ``(kind, d, n)`` cloud of ``grid`` (Qhull skipped where a smaller N of the same
+    kind and dimension timed out: it explodes with the dimension); ``[(kind, d, n, ours, qhull)]``."""
+    rows = []
+    for kind, d, n in grid:
+        X = cloud(kind, n, d, seed=1000 * d + n)
+        ours = run("ours", X, 600, tmp)
+        skip = any(r[0] == kind and r[1] == d and r[2] < n and r[4].get("status", "").startswith("timeout")
+                   for r in rows)
+        qh = {"status": "skipped (smaller N timed out)"} if skip else run("qhull", X, timeout, tmp)
+        rows.append((kind, d, n, ours, qh))
+        agree = ""
+        if ours.get("status") == "ok" and qh.get("status") == "ok":
+            agree = "yes" if np.array_equal(ours["idx"], qh["idx"]) else \
+                f"no ({np.setxor1d(ours['idx'], qh['idx']).size} differ)"
+        ratio = f"{qh['time_s'] / ours['time_s']:.1f}x" if qh.get("status") == "ok" else \
+            (f"> {timeout / ours['time_s']:.0f}x" if qh.get("status", "").startswith("timeout") else "")
+        print(f"{kind:8s} D={d:2d} N={n:5d}  ours {fmt_t(ours):>8s} s  H={ours.get('h', '?'):5}  "
+              f"qhull {fmt_t(qh):>14s}  H={qh.get('h', '-')!s:5}  agree={agree:4s} ratio={ratio}", flush=True)
+    return rows
+
+
+def _goal_case(tmp, *, quick):
+    """The goal case (gaussian 8-D, 5000 points; 2000 with ``quick``), 7 runs, and the sequential HiGHS loop
+    (one LP per test) it replaces; ``(ours, (n, ours, sequential))``."""
+    X = cloud("gaussian", 5000 if not quick else 2000, 8, seed=1000 * 8 + 5000)
+    ours = run("ours", X, 600, tmp, runs=7, budget=60.0)
+    print(f"goal: gaussian 8-D N={X.shape[0]}, {ours['runs']} runs: wall min {min(ours['times']):.3f} "
+          f"median {np.median(ours['times']):.3f} max {max(ours['times']):.3f} s; CPU min {min(ours['cpus']):.3f} "
+          f"median {np.median(ours['cpus']):.3f} s; peak {ours['peak_rss_mb']:.0f} MB", flush=True)
+    seq = run("ours-highs", X, 300, tmp)
+    print(f"sequential HiGHS 8-D N={X.shape[0]}: {fmt_t(seq)} s vs batch {fmt_t(ours)} s; "
+          f"same={np.array_equal(ours['idx'], seq['idx']) if seq.get('status') == 'ok' else '-'}", flush=True)
+    return ours, (X.shape[0], ours, seq)
+
+
+def _high_dimension(kind, d, n, tmp):
+    """Ours alone on a cloud of ``d`` > 8 dimensions (Qhull cannot); ``(kind, d, n, ours)``."""
+    X = cloud(kind, n, d, seed=7 * d + n)
+    ours = run("ours", X, 600, tmp)
+    print(f"{kind:8s} D={d:2d} N={n:5d}  ours {fmt_t(ours):>8s} s  H={ours.get('h', '?'):5}  "
+          f"LPs={ours.get('n_lp', '?')} prefilter={ours.get('n_prefilter', '?')} "
+          f"rss={ours.get('peak_rss_mb', 0):.0f} MB", flush=True)
+    return kind, d, n, ours
 
 
 def write_md(args, rows, seq_row, high_rows) -> None:
