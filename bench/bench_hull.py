@@ -161,15 +161,22 @@ def _beside_qhull(grid, tmp, *, timeout):
                    for r in rows)
         qh = {"status": "skipped (smaller N timed out)"} if skip else run("qhull", X, timeout, tmp)
         rows.append((kind, d, n, ours, qh))
-        agree = ""
-        if ours.get("status") == "ok" and qh.get("status") == "ok":
-            agree = "yes" if np.array_equal(ours["idx"], qh["idx"]) else \
-                f"no ({np.setxor1d(ours['idx'], qh['idx']).size} differ)"
-        ratio = f"{qh['time_s'] / ours['time_s']:.1f}x" if qh.get("status") == "ok" else \
-            (f"> {timeout / ours['time_s']:.0f}x" if qh.get("status", "").startswith("timeout") else "")
+        agree, ratio = _versus(ours, qh, timeout)
+        ratio += "x" if ratio else ""
         print(f"{kind:8s} D={d:2d} N={n:5d}  ours {fmt_t(ours):>8s} s  H={ours.get('h', '?'):5}  "
               f"qhull {fmt_t(qh):>14s}  H={qh.get('h', '-')!s:5}  agree={agree:4s} ratio={ratio}", flush=True)
     return rows
+
+
+def _versus(ours, qh, timeout):
+    """``(agree, ratio)`` of a run beside Qhull: "yes", or "no (k)" with the number of vertices that differ
+    ("" unless both ran); Qhull's time over ours, "> bound" where it timed out ("" where it did not run)."""
+    agree = ""
+    if ours.get("status") == "ok" and qh.get("status") == "ok":
+        agree = "yes" if np.array_equal(ours["idx"], qh["idx"]) else f"no ({np.setxor1d(ours['idx'], qh['idx']).size})"
+    ratio = f"{qh['time_s'] / ours['time_s']:.1f}" if qh.get("status") == "ok" else \
+        (f"> {timeout / ours['time_s']:.0f}" if qh.get("status", "").startswith("timeout") else "")
+    return agree, ratio
 
 
 def _goal_case(tmp, *, quick):
@@ -219,12 +226,7 @@ def write_md(args, rows, seq_row, high_rows) -> None:
          "| cloud | D | N | ours (s) | ours CPU (s) | ours peak MB | H | Qhull (s) | Qhull peak MB | agree | Qhull / ours |",
          "|---|---|---|---|---|---|---|---|---|---|---|"]
     for kind, d, n, ours, qh in rows:
-        agree = ""
-        if ours.get("status") == "ok" and qh.get("status") == "ok":
-            agree = "yes" if np.array_equal(ours["idx"], qh["idx"]) else \
-                f"no ({np.setxor1d(ours['idx'], qh['idx']).size})"
-        ratio = f"{qh['time_s'] / ours['time_s']:.1f}" if qh.get("status") == "ok" else \
-            (f"> {args.qhull_timeout / ours['time_s']:.0f}" if qh.get("status", "").startswith("timeout") else "")
+        agree, ratio = _versus(ours, qh, args.qhull_timeout)
         qmb = f"{qh['peak_rss_mb']:.0f}" if qh.get("status") == "ok" else ""
         L.append(f"| {kind} | {d} | {n} | {fmt_t(ours)} | {ours.get('cpu_s', float('nan')):.3f} | "
                  f"{ours.get('peak_rss_mb', 0):.0f} | {ours.get('h', '')} | "
