@@ -250,6 +250,23 @@ def test_export_npy_is_nan_where_none_and_respects_status(tmp_path):
     assert_allclose(lm[:, 0, 0], [1, 2, 3])
 
 
+def test_pts_export_refuses_partial_frames_before_writing(tmp_path, capsys):
+    video = tmp_path / "clip.mp4"
+    make_video(video, n=6)
+    sess = tmp_path / "s.h5"
+    assert main(["import", str(video), str(sess)]) == 0
+    partial = np.ones((68, 2))
+    partial[5] = np.nan
+    with Session.open(sess, mode="r+") as s:
+        s.set_landmarks(1, np.ones((68, 2)), status=Status.MANUAL, source="u")
+        s.set_landmarks(4, partial, status=Status.MANUAL, source="u")
+    out = tmp_path / "pts"
+    assert main(["landmarks", "export", str(sess), "--pts", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(sess) in err and "frames [4] have some missing points" in err
+    assert not out.exists()  # nothing written, not even the folder
+
+
 def test_landmarks_import_ljson_and_csv(tmp_path, shared_data):
     from facedisk.capture import read_ljson, write_csv
 
