@@ -40,6 +40,7 @@ if len(sys.argv) > 1 and sys.argv[1] == "--_render":  # child: one core, single-
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
 
 import cv2  # noqa: E402
+from _lines import Lines  # noqa: E402
 import numpy as np  # noqa: E402
 
 
@@ -146,20 +147,16 @@ def render_child(model_path: str, n: int) -> None:
                       "warpaffine_per_s": n / base, "shape": list(img.shape)}))
 
 
-class _Report:
-    """The benchmark's markdown lines (printed as they come) and its figures (a JSON block at the end)."""
+class _Report(Lines):
+    """The benchmark's markdown lines (:class:`Lines`) and its figures (a JSON block at the end)."""
 
     def __init__(self):
-        self.lines: list[str] = []
+        super().__init__()
         self.figures: dict = {}
 
-    def say(self, s=""):
-        print(s, flush=True)
-        self.lines.append(s)
-
     def table(self, header, rule):
-        self.say(header)
-        self.say(rule)
+        self(header)
+        self(rule)
 
 
 def _args():
@@ -177,25 +174,25 @@ def main() -> None:
     import torch
 
     R = _Report()
-    R.say("# Appearance model benchmark (issue 3)")
-    R.say()
-    R.say(f"Command: `.venv/bin/python bench/bench_aam.py` ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
+    R("# Appearance model benchmark (issue 3)")
+    R()
+    R(f"Command: `.venv/bin/python bench/bench_aam.py` ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs shared with other jobs, "
           f"OpenCV {cv2.__version__}, torch {torch.__version__}, "
           f"load average at start {os.getloadavg()[0]:.1f})")
-    R.say()
+    R()
     tf = _talking_face(R, args)
     sa = load_sample_actor(args.sample)
     if sa is not None:
         _sample_actor_heldout(R, *sa)
         build_images, build_L, build_name = sa[0], sa[1], f"the sample actor's {len(sa[0])} frames"
     elif tf is not None:
-        R.say("Sample actor not found in sample_videos/: build timings use talking-face-dev instead.")
-        R.say()
+        R("Sample actor not found in sample_videos/: build timings use talking-face-dev instead.")
+        R()
         build_images, build_L, build_name = tf[0], tf[1], f"talking-face-dev's {len(tf[0])} frames (no sample actor)"
     else:
-        R.say("No data: nothing more to measure.")
-        args.out.write_text("\n".join(R.lines) + "\n")
+        R("No data: nothing more to measure.")
+        args.out.write_text("\n".join(R) + "\n")
         return
     built = _build_times(R, build_images, build_L, build_name)
     m = min(1000, len(build_images))
@@ -203,11 +200,11 @@ def main() -> None:
     _projection(R, built, imgs, Ls)
     _warps(R, built[("grey", "auto")].frame, imgs, Ls)
     _render_speed(R, built[("rgb", "auto")], args.renders)
-    R.say("```json")
-    R.say(json.dumps(R.figures, indent=1, default=float))
-    R.say("```")
+    R("```json")
+    R(json.dumps(R.figures, indent=1, default=float))
+    R("```")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(R.lines) + "\n")
+    args.out.write_text("\n".join(R) + "\n")
     print(f"wrote {args.out}")
 
 
@@ -237,31 +234,31 @@ def _talking_face(R, args):
     from facedisk.model._report_aam import write_aam_report
 
     if not (args.data / "talking-face-dev").is_dir():
-        R.say(f"talking-face-dev not found under {args.data}: skipped.")
-        R.say()
+        R(f"talking-face-dev not found under {args.data}: skipped.")
+        R()
         return None
     (images, L), t_load = timed(load_talking_face, args.data)
     n = len(images)
     cut = int(round(0.8 * n))
-    R.say(f"## Held-out reconstruction, talking-face-dev ({n} frames 720x576: train 0-{cut - 1}, "
+    R(f"## Held-out reconstruction, talking-face-dev ({n} frames 720x576: train 0-{cut - 1}, "
           f"project {cut}-{n - 1})")
-    R.say()
+    R()
     R.table("| model | modes (shape / texture / combined) | build s | shape RMS px | texture RMS grey | "
             "mean model (c=0): shape px / texture grey | texture model alone: grey |", "|---|---|---|---|---|---|---|")
     for color, model, h, t_build in _heldout_models(images, L, cut):
         R.figures[f"talking_face_{color}"] = _figures(h) | {
             "build_s": t_build, "n_params": model.n_params, "shape_modes": model.shape_model.n_components,
             "texture_modes": model.texture_model.n_components}
-        R.say(f"| {color} | {_modes(model)} | {t_build:.1f} | {h['shape_rms_px']:.2f} | {h['texture_rms']:.2f} | "
+        R(f"| {color} | {_modes(model)} | {t_build:.1f} | {h['shape_rms_px']:.2f} | {h['texture_rms']:.2f} | "
               f"{h['mean_model_shape_rms_px']:.2f} / {h['mean_model_texture_rms']:.2f} | "
               f"{h['texture_rms_texture_model']:.2f} |")
         if color == "rgb":
             report = write_aam_report(model, args.report, errors=h["errors"],
                                       title="Appearance model, talking-face-dev (RGB, 800 training frames)")
-    R.say()
-    R.say(f"Inter-pupil distance on this sequence: about 112 px. Report (PNG + JSON): `{report}` "
+    R()
+    R(f"Inter-pupil distance on this sequence: about 112 px. Report (PNG + JSON): `{report}` "
           "(outside the project: derived from data that is not shipped).")
-    R.say()
+    R()
     return images, L, cut
 
 
@@ -270,15 +267,15 @@ def _sample_actor_heldout(R, s_images, s_L):
     n = len(s_images)
     cut = int(round(0.8 * n))
     h0, w0 = s_images[0].shape[:2]
-    R.say(f"## Sample actor ({n} frames {w0}x{h0}, decoded once)")
-    R.say()
+    R(f"## Sample actor ({n} frames {w0}x{h0}, decoded once)")
+    R()
     R.table("| model | modes (shape / texture / combined) | held-out shape RMS px | held-out texture RMS grey | "
             "mean model: shape px / texture grey |", "|---|---|---|---|---|")
     for color, model, h, _ in _heldout_models(s_images, s_L, cut):
         R.figures[f"sample_actor_{color}"] = _figures(h) | {"n_params": model.n_params}
-        R.say(f"| {color} | {_modes(model)} | {h['shape_rms_px']:.2f} | {h['texture_rms']:.2f} | "
+        R(f"| {color} | {_modes(model)} | {h['shape_rms_px']:.2f} | {h['texture_rms']:.2f} | "
               f"{h['mean_model_shape_rms_px']:.2f} / {h['mean_model_texture_rms']:.2f} |")
-    R.say()
+    R()
 
 
 def _build_times(R, images, L, name):
@@ -286,8 +283,8 @@ def _build_times(R, images, L, name):
     ``{(colour, svd): model}``."""
     from facedisk.model import AppearanceModel
 
-    R.say(f"## Build time from {name} (texture sampling included, goal <= 30 s on 2 cores)")
-    R.say()
+    R(f"## Build time from {name} (texture sampling included, goal <= 30 s on 2 cores)")
+    R()
     R.table("| colour | texture PCA | build s (wall) | CPU s (both cores) | load avg | modes (shape / texture / "
             "combined) | combined variance of the first 8 |", "|---|---|---|---|---|---|---|")
     built = {}
@@ -298,9 +295,9 @@ def _build_times(R, images, L, name):
         built[(color, svd)] = model
         R.figures[f"build_{color}_{svd}_s"] = t
         R.figures[f"build_{color}_{svd}_cpu_s"] = cpu
-        R.say(f"| {color} | {svd} | {t:.1f} | {cpu:.1f} | {os.getloadavg()[0]:.1f} | {_modes(model)} | "
+        R(f"| {color} | {svd} | {t:.1f} | {cpu:.1f} | {os.getloadavg()[0]:.1f} | {_modes(model)} | "
               f"{model.variance_ratio[:8].sum():.1%} |")
-    R.say()
+    R()
     return built
 
 
@@ -310,9 +307,9 @@ def _projection(R, built, imgs, Ls):
     from facedisk.model import warp_to_reference
 
     m = len(imgs)
-    R.say(f"## Projection (image + landmarks -> c), {m} frames {imgs[0].shape[1]}x{imgs[0].shape[0]} BGR, "
+    R(f"## Projection (image + landmarks -> c), {m} frames {imgs[0].shape[1]}x{imgs[0].shape[0]} BGR, "
           "goal >= 2000 frames/s")
-    R.say()
+    R()
     R.table("| model | back-end | frames/s (wall) | frames/s (CPU time) | baseline: texture sampling only, frames/s |",
             "|---|---|---|---|---|")
     for key in (("grey", "auto"), ("rgb", "auto")):
@@ -324,8 +321,8 @@ def _projection(R, built, imgs, Ls):
             _, tw = timed(warp_to_reference, imgs, Ls, mdl.frame, backend=backend, repeat=3)
             R.figures[f"project_{key[0]}_{backend}_fps"] = m / t
             R.figures[f"project_{key[0]}_{backend}_fps_cpu"] = m / cpu
-            R.say(f"| {key[0]} ({mdl.n_params} params) | {backend} | {m / t:.0f} | {m / cpu:.0f} | {m / tw:.0f} |")
-    R.say()
+            R(f"| {key[0]} ({mdl.n_params} params) | {backend} | {m / t:.0f} | {m / cpu:.0f} | {m / tw:.0f} |")
+    R()
 
 
 def _warps(R, fr, imgs, Ls):
@@ -333,8 +330,8 @@ def _warps(R, fr, imgs, Ls):
     from facedisk.model import warp_from_reference, warp_to_reference
 
     m = len(imgs)
-    R.say(f"## Warps side by side ({m} frames, frame {fr.width}x{fr.height}, {fr.n_pixels} pixels, BGR uint8)")
-    R.say()
+    R(f"## Warps side by side ({m} frames, frame {fr.width}x{fr.height}, {fr.n_pixels} pixels, BGR uint8)")
+    R()
     a, ta = timed(warp_to_reference, imgs, Ls, fr, backend="opencv", repeat=3)
     b, tb = timed(warp_to_reference, imgs, Ls, fr, backend="kornia", repeat=3)
     diff = np.abs(a - b)
@@ -344,10 +341,10 @@ def _warps(R, fr, imgs, Ls):
     _, trb = timed(lambda: [warp_from_reference(tex[i], Ls[i], fr, canvas=canv, backend="kornia") for i in range(200)])
     R.table("| warp | opencv frames/s | kornia (torch CPU) frames/s | ratio | max abs difference (grey levels) |",
             "|---|---|---|---|---|")
-    R.say(f"| image -> frame (batch) | {m / ta:.0f} | {m / tb:.0f} | {tb / ta:.2f} | {diff.max():.3f} "
+    R(f"| image -> frame (batch) | {m / ta:.0f} | {m / tb:.0f} | {tb / ta:.2f} | {diff.max():.3f} "
           f"(mean {diff.mean():.4f}) |")
-    R.say(f"| frame -> image (render into the frame) | {200 / tra:.0f} | {200 / trb:.0f} | {trb / tra:.2f} | - |")
-    R.say()
+    R(f"| frame -> image (render into the frame) | {200 / tra:.0f} | {200 / trb:.0f} | {trb / tra:.2f} | - |")
+    R()
     R.figures.update(warp_opencv_fps=m / ta, warp_kornia_fps=m / tb, warp_max_abs_diff=float(diff.max()))
 
 
@@ -365,20 +362,20 @@ def _render_speed(R, rgb, renders):
         tmp.unlink(missing_ok=True)
     r = json.loads(out.strip().splitlines()[-1])
     R.figures["render"] = r
-    R.say(f"## Rendering a 256x256 RGB face from c (one core, {rgb.n_params}-parameter RGB model), goal >= 500/s")
-    R.say()
+    R(f"## Rendering a 256x256 RGB face from c (one core, {rgb.n_params}-parameter RGB model), goal >= 500/s")
+    R()
     R.table("| model | renders/s (wall) | renders/s (CPU time) | baseline: cv2.warpAffine of a 256x256 RGB image /s |",
             "|---|---|---|---|")
-    R.say(f"| all {rgb.n_params} modes (98%) | {r['renders_per_s_wall']:.0f} | {r['renders_per_s_cpu']:.0f} | "
+    R(f"| all {rgb.n_params} modes (98%) | {r['renders_per_s_wall']:.0f} | {r['renders_per_s_cpu']:.0f} | "
           f"{r['warpaffine_per_s']:.0f} |")
-    R.say(f"| first 30 modes (the paper's size) | {r['renders_per_s_wall_30']:.0f} | {r['renders_per_s_cpu_30']:.0f} | "
+    R(f"| first 30 modes (the paper's size) | {r['renders_per_s_wall_30']:.0f} | {r['renders_per_s_cpu_30']:.0f} | "
           f"{r['warpaffine_per_s']:.0f} |")
-    R.say()
-    R.say("The texture synthesis reads an n_params x (pixels x 3) float32 matrix per render "
+    R()
+    R("The texture synthesis reads an n_params x (pixels x 3) float32 matrix per render "
           f"({rgb.n_params} x {rgb.texture_model.n_features}: "
           f"{rgb.n_params * rgb.texture_model.n_features * 4 / 2**20:.0f} MiB), so the rate falls with the "
           "number of modes; the warp itself is the rest.")
-    R.say()
+    R()
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
+from _lines import Lines  # noqa: E402
 from facedisk.model._disk import ControlDisk, estimate_neutral, key_expression_reconstruction  # noqa: E402
 from facedisk.model._disk_synthetic import planted_space  # noqa: E402
 from facedisk.model._tsp import angle_matrix, solve_tsp, tour_cost  # noqa: E402
@@ -53,16 +54,8 @@ def nn_2opt(D):
     return best
 
 
-class _Lines(list):
-    """The benchmark's markdown lines, printed as they come."""
-
-    def __call__(self, s=""):
-        print(s)
-        self.append(s)
-
-
 def main():
-    out = _Lines(["# Control disk benchmark (`bench/bench_disk.py`)", "",
+    out = Lines(["# Control disk benchmark (`bench/bench_disk.py`)", "",
                   "Command: `.venv/bin/python bench/bench_disk.py` (2 shared CPU cores).", ""])
     sp = planted_space(n_directions=12, dim=30, n_per_direction=330, n_neutral=600, n_mixture=70, noise=0.03,
                        seed=0)

@@ -27,6 +27,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
+from _lines import Lines  # noqa: E402
 from facedisk.model import OnnxSynthesizer, _aam, load_bundle, onnx_graph  # noqa: E402
 from facedisk.model import _onnx as O  # noqa: E402
 
@@ -238,17 +239,12 @@ def main():
     xy = rng.uniform(-1, 1, (BATCH, 2)).astype(np.float32)
     xy /= np.maximum(np.linalg.norm(xy, axis=1, keepdims=True), 1.0)
     cores = os.cpu_count()
-    lines = ["# ONNX synthesizer benchmark (`bench/bench_onnx.py`)", "",
+    out = Lines(["# ONNX synthesizer benchmark (`bench/bench_onnx.py`)", "",
              (f"Command: `.venv/bin/python bench/bench_onnx.py --bundle {args.bundle}"
               f"{''.join(f' --parity {p}' for p in args.parity)}`; {cores} CPU cores "
               f"(shared with other work: best of 3 runs), onnxruntime {onnxruntime.__version__}, "
               f"torch {torch.__version__}."),
-             f"Bundle: {b.model}; faces {SIZE}x{SIZE}.", ""]
-
-    def out(s=""):
-        print(s)
-        lines.append(s)
-
+             f"Bundle: {b.model}; faces {SIZE}x{SIZE}.", ""])
     t0 = time.perf_counter()
     graph = onnx_graph(face, size=SIZE)
     out(f"export: {time.perf_counter() - t0:.2f} s, {len(graph.SerializeToString()) / 1e6:.1f} MB")
@@ -274,7 +270,7 @@ def main():
             out(line)
         out(_goal_rate(bundle.face("actor"), xy))
     (ROOT / "bench" / "results").mkdir(exist_ok=True)
-    (ROOT / "bench" / "results" / "onnx.md").write_text("\n".join(lines) + "\n")
+    (ROOT / "bench" / "results" / "onnx.md").write_text("\n".join(out) + "\n")
 
 
 def _rates(face, graph, run, xy, *, cores):
