@@ -989,7 +989,8 @@ def _grow_round(result, src, anchors, units, fitter_options, grown, images, *, o
     (filled here)."""
     from ._recover import _read_once, grow_training
 
-    lost = _lost_units(result, units, below=options["grow_below"])
+    low = _lost_frames(result, below=options["grow_below"])
+    lost = _lost_units(low, units)
     if not lost:
         return result, grown
     extra = grow_training(result, src, anchors, grown=grown, images=images)
@@ -1003,7 +1004,7 @@ def _grow_round(result, src, anchors, units, fitter_options, grown, images, *, o
     tracker = Tracker.from_estimate(_read_once(src, keys, images), shapes, weights=weights,
                                     fitter_options=fitter_options, **options)
     t1 = time.perf_counter()
-    spans, ends = _lost_spans(result, lost, anchors, below=options["grow_below"], margin=options["grow_margin"])
+    spans, ends = _lost_spans(result, low, lost, anchors, margin=options["grow_margin"])
     out = _Outputs(len(src), anchors)
     n_frames = sum(len(_unit_frames(u)) for u in spans)
     prog = _Progress(n_frames, progress, None, desc=f"coverage growth {index}")
@@ -1037,19 +1038,19 @@ def _lost_frames(result, *, below, min_length=3) -> np.ndarray:
     return lost
 
 
-def _lost_units(result, units, *, below, min_length=3) -> list:
-    """The units holding a lost run (:func:`_lost_frames`)."""
-    lost = _lost_frames(result, below=below, min_length=min_length)
-    return [u for u in units if lost[_unit_frames(u)].any()]
+def _lost_units(low, units) -> list:
+    """The units holding a frame of ``low``, the ``(n_frames,)`` bool mask of the lost runs
+    (:func:`_lost_frames`)."""
+    return [u for u in units if low[_unit_frames(u)].any()]
 
 
-def _lost_spans(result, units, anchors, *, below, margin):
-    """The stretches of ``units`` that coverage growth tracks again: each lost run (:func:`_lost_frames`) and
-    ``margin`` frames either side, within its unit, as work units whose ends are the frames beyond them
-    (annotated, or tracked outside any lost run: their shapes in ``ends``); ``(spans, ends)``."""
+def _lost_spans(result, low, units, anchors, *, margin):
+    """The stretches of ``units`` that coverage growth tracks again: each lost run (``low``, the mask of
+    :func:`_lost_frames`) and ``margin`` frames either side, within its unit, as work units whose ends are
+    the frames beyond them (annotated, or tracked outside any lost run: their shapes in ``ends``);
+    ``(spans, ends)``."""
     from ._review import _runs
 
-    low = _lost_frames(result, below=below)
     n = len(low)
     spans, ends = [], {}
     for unit in units:

@@ -339,7 +339,7 @@ def test_growth_only_where_runs_are_lost(sample):
     """Coverage growth retrains where a unit holds a failed or low-confidence run, and tracks again only
     those runs and 25 frames either side; a video without one comes back unchanged, bit for bit."""
     from facedisk.annotate import TrackResult
-    from facedisk.annotate._track import _lost_spans, _lost_units, _merged, _units
+    from facedisk.annotate._track import _lost_frames, _lost_spans, _lost_units, _merged, _units
 
     frames, truth = sample[0][:240], sample[1][:240]
     anchors = {k: truth[k] for k in (0, 60, 120, 180, 239)}
@@ -352,18 +352,21 @@ def test_growth_only_where_runs_are_lost(sample):
     failed[200] = True  # one failed frame in 180-239: lost
     res = TrackResult(landmarks=truth.astype(np.float32), confidence=conf, predicted_error=conf, residual=conf,
                       failed=failed, reinitialised=np.zeros(n, bool), direction=np.ones(n, np.int8))
-    assert _lost_units(res, units, below=0.5) == [("gap", 60, 120), ("gap", 180, 239)]
+    low = _lost_frames(res, below=0.5)
+    assert np.flatnonzero(low).tolist() == [70, 71, 72, 200]
+    assert _lost_units(low, units) == [("gap", 60, 120), ("gap", 180, 239)]
     # they are tracked again from 25 frames before to 25 after, within the gap, from the frames there
-    spans, ends = _lost_spans(res, _lost_units(res, units, below=0.5), anchors, below=0.5, margin=25)
+    spans, ends = _lost_spans(res, low, _lost_units(low, units), anchors, margin=25)
     assert spans == [("gap", 60, 98), ("gap", 180, 226)] and sorted(ends) == [98, 226]
     assert_allclose(ends[98], truth[98], atol=1e-4)
     ends_of_video = {20: truth[20], 50: truth[50]}  # a run near each end of the video: the end units
-    low = np.ones(100)
-    low[[5, 6, 7, 90, 91, 92]] = 0.3
-    end_res = TrackResult(landmarks=truth[:100].astype(np.float32), confidence=low, predicted_error=low, residual=low,
-                          failed=np.zeros(100, bool), reinitialised=np.zeros(100, bool), direction=np.ones(100, np.int8))
-    end_units = _lost_units(end_res, _units(100, ends_of_video), below=0.5)
-    assert _lost_spans(end_res, end_units, ends_of_video, below=0.5, margin=25)[0] == [("back", -1, 20), ("fwd", 64, 100)]
+    end_conf = np.ones(100)
+    end_conf[[5, 6, 7, 90, 91, 92]] = 0.3
+    end_res = TrackResult(landmarks=truth[:100].astype(np.float32), confidence=end_conf, predicted_error=end_conf,
+                          residual=end_conf, failed=np.zeros(100, bool), reinitialised=np.zeros(100, bool), direction=np.ones(100, np.int8))
+    end_low = _lost_frames(end_res, below=0.5)
+    end_units = _lost_units(end_low, _units(100, ends_of_video))
+    assert _lost_spans(end_res, end_low, end_units, ends_of_video, margin=25)[0] == [("back", -1, 20), ("fwd", 64, 100)]
     new_dir = np.full(n, -2, np.int8)
     new_dir[61:120] = -1
     new = TrackResult(landmarks=truth.astype(np.float32) + 1, confidence=np.full(n, 0.5), predicted_error=conf,
@@ -382,7 +385,7 @@ def test_growth_only_where_runs_are_lost(sample):
     assert_allclose(same.landmarks, plain.landmarks, atol=0) and same.n_fitted == plain.n_fitted
     # every 60: two gaps hold low-confidence runs (74-98 and 229-232); only they are tracked again
     plain = track_frames(frames, anchors, progress=False, grow_rounds=0)
-    assert _lost_units(plain, units, below=0.5) == [("gap", 60, 120), ("gap", 180, 239)]
+    assert _lost_units(_lost_frames(plain, below=0.5), units) == [("gap", 60, 120), ("gap", 180, 239)]
     grown = track_frames(frames, anchors, progress=False, grow_rounds=2)
     ks = grown.info["grown"]
     assert len(ks) >= 3 and not set(ks) & set(anchors) and grown.info["regrown_units"] >= 2
