@@ -334,6 +334,47 @@ class _Pyramid(list):
         return ((s + 0.5) / self.scale - 0.5 if self._resized else s) + self.offset
 
 
+def _level_frame(shapes, *, detail, s0_unit, triangles, ring) -> ReferenceFrame:
+    """The reference frame of a pyramid level: the unit mean shape ``s0_unit`` at the training faces' mean
+    size (the norm of the centred shapes) times ``detail``, with a margin for the ``ring``."""
+    unit = s0_unit * (float(_face_sizes(shapes).mean()) * float(detail))
+    extent = float((unit.max(0) - unit.min(0)).max())
+    margin = int(ring) + 3
+    return ReferenceFrame.from_shape(unit, size=int(round(extent)) + 2 * margin + 1, triangles=triangles,
+                                     margin=margin)
+
+
+def _pixel_masks(frame, *, ring) -> tuple[np.ndarray, np.ndarray]:
+    """``(fit_mask, ext_mask)`` (H, W) bool: the fitted pixels (the frame's interior dilated by ``ring``
+    pixels) and those with 2 more pixels around them."""
+    inner = frame.mask
+    k = 2 * int(ring) + 1
+    fit_mask = cv2.dilate(inner.astype(np.uint8), np.ones((k, k), np.uint8)) > 0 if ring > 0 else inner
+    return fit_mask, cv2.dilate(fit_mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+
+
+def _barycentric_basis(frame, grid) -> scipy.sparse.csr_matrix:
+    """``(M, P)`` sparse: each pixel of ``grid`` ((M, 2) x, y) as barycentric weights of the mesh vertices,
+    its own triangle's inside the frame, the nearest triangle's extrapolated outside it."""
+    xs, ys = grid[:, 0].astype(np.int64), grid[:, 1].astype(np.int64)
+    tri_idx = np.full(len(grid), -1, np.int64)
+    bary = np.zeros((len(grid), 3))
+    lin = np.full((frame.height, frame.width), -1, np.int64)
+    lin[frame.pixels[:, 1], frame.pixels[:, 0]] = np.arange(frame.n_pixels)
+    pos = lin[ys, xs]
+    inside = pos >= 0
+    tri_idx[inside] = frame.triangle_index[pos[inside]]
+    bary[inside] = frame.barycentric[pos[inside]]
+    out = ~inside
+    if out.any():
+        tri_idx[out], bary[out] = _extrapolated_barycentric(grid[out], frame.shape, frame.triangles)
+    rows = np.repeat(np.arange(len(grid)), 3)
+    basis = scipy.sparse.csr_matrix((bary.ravel(), (rows, frame.triangles[tri_idx].ravel())),
+                                    shape=(len(grid), len(frame.shape)))
+    basis.sum_duplicates()
+    return basis
+
+
 class _Level:
     """One pyramid level: reference frame, shape and appearance models, precomputed IC update.
 
@@ -376,52 +417,25 @@ class _Level:
         self._precompute_composition()
 
     def _build_geometry(self, shapes, *, detail, s0_unit, triangles, ring):
-        # face scale: the norm of the centred shapes (Procrustes mean has unit norm)
-        scale = float(_face_sizes(shapes).mean()) * float(detail)
-        unit = s0_unit * scale
-        extent = float((unit.max(0) - unit.min(0)).max())
-        margin = int(ring) + 3
-        frame = ReferenceFrame.from_shape(unit, size=int(round(extent)) + 2 * margin + 1, triangles=triangles,
-                                          margin=margin)
+        """The level's reference frame, its centred shape ``s0`` and the fitted pixels' basis ``B`` (the
+        frame's interior and a ``ring`` outside the outline; ``B_ext`` also the pixels around them that
+        the template's gradient reads)."""
+        frame = _level_frame(shapes, detail=detail, s0_unit=s0_unit, triangles=triangles, ring=ring)
         self.frame = frame
         c0 = frame.shape.mean(axis=0)
-        s0 = frame.shape - c0  # centred reference shape, frame pixels
-        self.s0 = s0
-        self.scale = float(np.linalg.norm(s0))
-        P = s0.shape[0]
-        self.n_points = P
-        # pixels: the frame's interior pixels plus a ring outside the hull (extrapolated warp)
-        H, W = frame.height, frame.width
-        inner = frame.mask
-        k = 2 * int(ring) + 1
-        fit_mask = cv2.dilate(inner.astype(np.uint8), np.ones((k, k), np.uint8)) > 0 if ring > 0 else inner
-        ext_mask = cv2.dilate(fit_mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        self.s0 = frame.shape - c0  # centred reference shape, frame pixels
+        self.scale = float(np.linalg.norm(self.s0))
+        self.n_points = self.s0.shape[0]
+        fit_mask, ext_mask = _pixel_masks(frame, ring=ring)
         ys, xs = np.nonzero(ext_mask)
         grid = np.stack([xs, ys], axis=1).astype(np.float64)
-        tri_idx = np.full(len(xs), -1, np.int64)
-        bary = np.zeros((len(xs), 3))
-        lin = np.full((H, W), -1, np.int64)
-        lin[frame.pixels[:, 1], frame.pixels[:, 0]] = np.arange(frame.n_pixels)
-        pos = lin[ys, xs]
-        inside = pos >= 0
-        tri_idx[inside] = frame.triangle_index[pos[inside]]
-        bary[inside] = frame.barycentric[pos[inside]]
-        out = ~inside
-        if out.any():
-            t, lam = _extrapolated_barycentric(grid[out], frame.shape, frame.triangles)
-            tri_idx[out] = t
-            bary[out] = lam
-        rows = np.repeat(np.arange(len(xs)), 3)
-        cols = frame.triangles[tri_idx].ravel()
-        B_ext = scipy.sparse.csr_matrix((bary.ravel(), (rows, cols)), shape=(len(xs), P))
-        B_ext.sum_duplicates()
+        B_ext = _barycentric_basis(frame, grid)
         is_fit = fit_mask[ys, xs]
-        B = B_ext[np.flatnonzero(is_fit)].tocsr()
-        self.B = B
+        self.B = B_ext[np.flatnonzero(is_fit)].tocsr()
         self.B_ext = B_ext
-        self.n_pixels = B.shape[0]
+        self.n_pixels = self.B.shape[0]
         self.u = grid[is_fit] - c0  # centred reference coordinates of the fitted pixels
-        self._ext = (H, W, ext_mask, ys, xs, is_fit)
+        self._ext = (frame.height, frame.width, ext_mask, ys, xs, is_fit)
         self._grid = grid
 
     def _training_textures(self, images, shapes) -> np.ndarray:
