@@ -164,55 +164,70 @@ def _held_karp(D: np.ndarray) -> np.ndarray:
 
 
 def _two_opt(D: np.ndarray, tour: np.ndarray) -> np.ndarray:
-    """2-opt and Or-opt (segment moves of 1-3) to a local optimum."""
+    """2-opt and Or-opt (segment moves of 1-3) to a local optimum: the first improving 2-opt move, else the
+    first improving segment move, until there is none."""
     t = list(tour)
-    n = len(t)
-    if n < 4:
+    if len(t) < 4:
         return np.asarray(t, dtype=np.intp)
-    improved = True
-    while improved:
-        improved = False
-        arr = np.asarray(t)
-        for i in range(n - 1):
-            a, b = arr[i], arr[i + 1]
-            c = arr[i + 2:]
-            d = np.roll(arr, -1)[i + 2:]
-            delta = D[a, c] + D[b, d] - D[a, b] - D[c, d]
-            if i == 0:
-                delta = delta[:-1] if delta.size else delta  # the edge (last, first) shares a
-            if delta.size and delta.min() < -1e-12:
-                j = i + 2 + int(delta.argmin())
-                arr[i + 1:j + 1] = arr[i + 1:j + 1][::-1]
-                t = list(arr)
-                improved = True
-                break
-        if improved:
-            continue
-        for seg in (1, 2, 3):
-            for i in range(n):
-                idx = [(i + k) % n for k in range(seg)]
-                prev, nxt = t[(i - 1) % n], t[(i + seg) % n]
-                s0, s1 = t[idx[0]], t[idx[-1]]
-                gain = D[prev, s0] + D[s1, nxt] - D[prev, nxt]
-                rest = [t[(i + seg + k) % n] for k in range(n - seg)]
-                best, where, rev = 1e-12, None, False
-                for p in range(len(rest) - 1):
-                    u, v = rest[p], rest[p + 1]
-                    for r in (False, True):
-                        x0, x1 = (s1, s0) if r else (s0, s1)
-                        add = D[u, x0] + D[x1, v] - D[u, v]
-                        if gain - add > best:
-                            best, where, rev = gain - add, p, r
-                if where is not None:
-                    segment = [t[j] for j in idx]
-                    if rev:
-                        segment = segment[::-1]
-                    t = rest[:where + 1] + segment + rest[where + 1:]
-                    improved = True
-                    break
-            if improved:
-                break
-    return np.asarray(t, dtype=np.intp)
+    while True:
+        moved = _two_opt_move(D, t)
+        if moved is None:
+            moved = _or_opt_move(D, t)
+        if moved is None:
+            return np.asarray(t, dtype=np.intp)
+        t = moved
+
+
+def _two_opt_move(D: np.ndarray, t: list) -> list | None:
+    """The tour ``t`` after its first improving 2-opt move (the best reversal from the first edge that has
+    one), or None."""
+    arr = np.asarray(t)
+    succ = np.roll(arr, -1)
+    for i in range(len(t) - 1):
+        a, b = arr[i], arr[i + 1]
+        c, d = arr[i + 2:], succ[i + 2:]
+        delta = D[a, c] + D[b, d] - D[a, b] - D[c, d]
+        if i == 0:
+            delta = delta[:-1] if delta.size else delta  # the edge (last, first) shares a
+        if delta.size and delta.min() < -1e-12:
+            j = i + 2 + int(delta.argmin())
+            arr[i + 1:j + 1] = arr[i + 1:j + 1][::-1]
+            return list(arr)
+    return None
+
+
+def _or_opt_move(D: np.ndarray, t: list) -> list | None:
+    """The tour ``t`` after its first improving Or-opt move (a segment of 1, 2 or 3 cities, shortest first,
+    moved to its best place, maybe reversed), or None."""
+    n = len(t)
+    for seg in (1, 2, 3):
+        for i in range(n):
+            moved = _segment_moved(D, t, i, seg)
+            if moved is not None:
+                return moved
+    return None
+
+
+def _segment_moved(D: np.ndarray, t: list, i: int, seg: int) -> list | None:
+    """The tour ``t`` with its ``seg`` cities from place ``i`` moved to where they shorten it most, or None
+    where no place shortens it."""
+    n = len(t)
+    idx = [(i + k) % n for k in range(seg)]
+    s0, s1 = t[idx[0]], t[idx[-1]]
+    gain = D[t[(i - 1) % n], s0] + D[s1, t[(i + seg) % n]] - D[t[(i - 1) % n], t[(i + seg) % n]]
+    rest = [t[(i + seg + k) % n] for k in range(n - seg)]
+    best, where, rev = 1e-12, None, False
+    for p in range(len(rest) - 1):
+        u, v = rest[p], rest[p + 1]
+        for r in (False, True):
+            x0, x1 = (s1, s0) if r else (s0, s1)
+            add = D[u, x0] + D[x1, v] - D[u, v]
+            if gain - add > best:
+                best, where, rev = gain - add, p, r
+    if where is None:
+        return None
+    segment = [t[j] for j in idx][::-1] if rev else [t[j] for j in idx]
+    return rest[:where + 1] + segment + rest[where + 1:]
 
 
 def _heuristic(D: np.ndarray, deadline=None) -> np.ndarray:
