@@ -651,6 +651,22 @@ def warp_from_reference(textures, shapes, frame: ReferenceFrame, *, canvas=None,
     mask : (H, W) bool ndarray, only with ``return_mask``.
     """
     _check_backend(backend)
+    tex, s, single = _checked_renders(textures, shapes, frame)
+    if canvas is not None:
+        out = _canvases(canvas, len(s), tex.shape[2:], single=single)
+    else:
+        out = np.zeros((len(s),) + _render_size(size, s) + tex.shape[2:], np.uint8)
+    masks = np.zeros(out.shape[:3], bool) if return_mask else None
+    for i in range(len(s)):
+        _render_one(tex[i], s[i], frame, out[i], backend, device, None if masks is None else masks[i])
+    if single:
+        return (out[0], masks[0]) if return_mask else out[0]
+    return (out, masks) if return_mask else out
+
+
+def _checked_renders(textures, shapes, frame) -> tuple[np.ndarray, np.ndarray, bool]:
+    """``(textures (N, M[, C]) float32, shapes (N, P, 2) float64, single)``: one render (``single``) or a
+    batch, checked against ``frame``."""
     tex = np.asarray(textures, dtype=np.float32)
     s = np.asarray(shapes, dtype=np.float64)
     single = s.ndim == 2
@@ -663,37 +679,36 @@ def warp_from_reference(textures, shapes, frame: ReferenceFrame, *, canvas=None,
     if tex.ndim not in (2, 3) or tex.shape[0] != s.shape[0] or tex.shape[1] != frame.n_pixels:
         raise ValueError(f"textures: expected ({frame.n_pixels}[, C]) per shape ({s.shape[0]} shapes), "
                          f"got shape {np.shape(textures)}")
-    N = s.shape[0]
-    C = tex.shape[2:]
-    if canvas is not None:
-        cv = np.asarray(canvas)
-        if cv.ndim == len(C) + 3 and not single:
-            if cv.shape[0] != N:
-                raise ValueError(f"canvas: expected {N} canvases, got {cv.shape[0]}")
-            out = cv.copy()
-        elif cv.ndim in (2, 3):
-            out = np.repeat(cv[None], N, axis=0)
-        else:
-            raise ValueError(f"canvas: expected (H, W[, C]), got shape {cv.shape}")
-        if C and (out.ndim != 4 or out.shape[3] != C[0]):
-            raise ValueError(f"canvas: expected {C[0]} channels like the textures, got shape {cv.shape}")
-        if not C and out.ndim != 3:
-            raise ValueError(f"canvas: grey textures need a (H, W) canvas, got shape {cv.shape}")
+    return tex, s, single
+
+
+def _canvases(canvas, n: int, channels: tuple, *, single: bool) -> np.ndarray:
+    """``(n, H, W[, C])``: copies of ``canvas`` (one for all the renders, or one each for a batch) to draw
+    over, checked against the textures' ``channels`` (``()`` or ``(C,)``)."""
+    cv = np.asarray(canvas)
+    if cv.ndim == len(channels) + 3 and not single:
+        if cv.shape[0] != n:
+            raise ValueError(f"canvas: expected {n} canvases, got {cv.shape[0]}")
+        out = cv.copy()
+    elif cv.ndim in (2, 3):
+        out = np.repeat(cv[None], n, axis=0)
     else:
-        if size is None:
-            h = int(np.ceil(s[..., 1].max())) + 2
-            w = int(np.ceil(s[..., 0].max())) + 2
-        else:
-            try:
-                h, w = (int(v) for v in size)
-            except (TypeError, ValueError):
-                raise ValueError(f"size: expected (height, width), got {size!r}") from None
-            if h < 1 or w < 1:
-                raise ValueError(f"size: expected positive (height, width), got {size!r}")
-        out = np.zeros((N, h, w) + C, np.uint8)
-    masks = np.zeros(out.shape[:3], bool) if return_mask else None
-    for i in range(N):
-        _render_one(tex[i], s[i], frame, out[i], backend, device, None if masks is None else masks[i])
-    if single:
-        return (out[0], masks[0]) if return_mask else out[0]
-    return (out, masks) if return_mask else out
+        raise ValueError(f"canvas: expected (H, W[, C]), got shape {cv.shape}")
+    if channels and (out.ndim != 4 or out.shape[3] != channels[0]):
+        raise ValueError(f"canvas: expected {channels[0]} channels like the textures, got shape {cv.shape}")
+    if not channels and out.ndim != 3:
+        raise ValueError(f"canvas: grey textures need a (H, W) canvas, got shape {cv.shape}")
+    return out
+
+
+def _render_size(size, s: np.ndarray) -> tuple[int, int]:
+    """``(h, w)`` of a render without a canvas: ``size``, or just enough for the shapes ``s`` (N, P, 2)."""
+    if size is None:
+        return int(np.ceil(s[..., 1].max())) + 2, int(np.ceil(s[..., 0].max())) + 2
+    try:
+        h, w = (int(v) for v in size)
+    except (TypeError, ValueError):
+        raise ValueError(f"size: expected (height, width), got {size!r}") from None
+    if h < 1 or w < 1:
+        raise ValueError(f"size: expected positive (height, width), got {size!r}")
+    return h, w
