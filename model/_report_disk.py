@@ -313,12 +313,19 @@ def fig_hull(disk: ControlDisk):
 def fig_tour(disk: ControlDisk, thumbnails=None, *, direction_names=None):
     """Figure 5: the tour over the directions (3-D) and the directions embedded on the disk."""
     from matplotlib.figure import Figure
-    from matplotlib.offsetbox import AnnotationBbox, OffsetImage
-    from matplotlib.patches import Circle
 
     fig = Figure(figsize=(13, 6.2), layout="constrained")
     cols = _colors(disk.n_directions)
-    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    _tour_axes(fig.add_subplot(1, 2, 1, projection="3d"), disk, cols)
+    _embedding_axes(fig.add_subplot(1, 2, 2), disk, cols, thumbnails, direction_names)
+    fig.suptitle("Figure 5: travelling-salesman tour and disk embedding")
+    return fig
+
+
+def _tour_axes(ax, disk: ControlDisk, cols) -> None:
+    """Figure 5's left panel: the directions' first 3 dimensions, normalised, and the tour's loop over them."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
     D = disk.directions[:, :3]
     D = D / np.maximum(np.linalg.norm(D, axis=1, keepdims=True), 1e-12)
     loop = np.concatenate([disk.tour, disk.tour[:1]])
@@ -326,40 +333,45 @@ def fig_tour(disk: ControlDisk, thumbnails=None, *, direction_names=None):
         ax.plot([0, d[0]], [0, d[1]], [0, d[2]], color=cols[j], lw=2)
         ax.text(*(1.08 * d), str(j), color=cols[j], weight="bold")
     ax.plot(D[loop, 0], D[loop, 1], D[loop, 2], color="0.3", lw=1.5, ls="--")
-    poly = [list(map(tuple, D[loop]))]
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
     ax.add_collection3d(Poly3DCollection([[(0, 0, 0), tuple(D[a]), tuple(D[b])] for a, b in zip(loop[:-1], loop[1:])],
                                          facecolor="0.6", alpha=0.25, edgecolor="none"))
-    del poly
     ax.set_title(f"optimal tour (cost {disk.tour_cost:.3f} rad, gap {disk.tour_gap:.1e}, {disk.tour_method})\n"
                  "directions' first 3 dims, normalised")
     ax.set_xlabel("d1"), ax.set_ylabel("d2"), ax.set_zlabel("d3")
 
-    ax = fig.add_subplot(1, 2, 2)
+
+def _embedding_axes(ax, disk: ControlDisk, cols, thumbnails, direction_names) -> None:
+    """Figure 5's right panel: the directions on the disk, named, with their faces (``thumbnails``) outside
+    it (in two rings where more than 8 would crowd one)."""
+    from matplotlib.patches import Circle
+
     ax.add_patch(Circle((0, 0), 1, fill=False, lw=1.5, color="0.3"))
-    xy = disk.direction_xy
     rank = np.empty(disk.n_directions, dtype=int)
     rank[np.argsort(np.mod(disk.angles, 2 * np.pi))] = np.arange(disk.n_directions)
     crowded = disk.n_directions > 8
-    for j, (x, y) in enumerate(xy):
+    for j, (x, y) in enumerate(disk.direction_xy):
         ax.plot([0, x], [0, y], color=cols[j], lw=2)
         name = f"{j}" + (f" {direction_names[j]}" if direction_names is not None and direction_names[j] else "")
         ax.text(0.62 * x, 0.62 * y, name, color=cols[j], ha="center", va="center", fontsize=9, weight="bold",
                 bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1}, zorder=5)
         if thumbnails is not None:
-            zoom = min(1.0, (44 if crowded else 56) / max(thumbnails[j].shape[:2]))
             rr = (1.25 if rank[j] % 2 == 0 else 1.62) if crowded else 1.3
-            im = OffsetImage(_rgb(thumbnails[j]), zoom=zoom)
-            ax.plot([x, rr * x], [y, rr * y], color=cols[j], lw=0.8, ls=":")
-            ax.add_artist(AnnotationBbox(im, (rr * x, rr * y), frameon=True, pad=0.1,
-                                         bboxprops={"edgecolor": cols[j], "lw": 2}))
+            _thumbnail_at(ax, thumbnails[j], (x, y), rr, cols[j], box=44 if crowded else 56)
     ax.plot(0, 0, "k*", ms=14)
     lim = (1.9 if crowded else 1.65) if thumbnails is not None else 1.2
     ax.set_xlim(-lim, lim), ax.set_ylim(-lim, lim), ax.set_aspect("equal"), ax.axis("off")
     ax.set_title("embedding on the disk (gaps proportional to the tour's angles, eq. 4)")
-    fig.suptitle("Figure 5: travelling-salesman tour and disk embedding")
-    return fig
+
+
+def _thumbnail_at(ax, image, xy, rr, color, *, box) -> None:
+    """``image`` drawn at ``rr`` times the disk point ``xy`` (at most ``box`` points on a side), framed in
+    ``color`` and joined to the point by a dotted line."""
+    from matplotlib.offsetbox import AnnotationBbox, OffsetImage
+
+    x, y = xy
+    im = OffsetImage(_rgb(image), zoom=min(1.0, box / max(image.shape[:2])))
+    ax.plot([x, rr * x], [y, rr * y], color=color, lw=0.8, ls=":")
+    ax.add_artist(AnnotationBbox(im, (rr * x, rr * y), frameon=True, pad=0.1, bboxprops={"edgecolor": color, "lw": 2}))
 
 
 def _mosaic(disk, model, n, size):
