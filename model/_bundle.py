@@ -213,50 +213,55 @@ class Bundle:
 
     def summary(self) -> dict:
         """The figures ``facedisk inspect`` prints (JSON-able)."""
-        d = self.disk
-        out = {
-            "path": str(self.path) if self.path else None,
-            "schema_version": SCHEMA_VERSION,
-            "n_samples": int(d.params.shape[0]),
-            "n_params": int(d.n_params),
-            "neutral_index": int(d.neutral_index),
-            "hull_dims": int(d.k),
-            "hull_size": int(len(d.hull_indices)),
-            "n_directions": int(d.n_directions),
-            "direction_support": [int(s) for s in d.support],
-            "extreme_indices": [int(e) for e in d.extreme_indices],
-            "n_key_expressions": int(len(d.key_indices)),
-            "tour": [int(t) for t in d.tour],
-            "tour_cost_rad": float(d.tour_cost),
-            "tour_lower_bound_rad": float(d.tour_lower_bound),
-            "tour_gap": float(d.tour_gap),
-            "tour_method": str(d.tour_method),
-            "tour_proven_optimal": bool(d.tour_proven_optimal),
-            "angles_deg": [float(np.degrees(a)) for a in d.angles],
-            "bandwidth": float(d.bandwidth),
-            "smoothing": float(d.smoothing),
-            "placed_fraction": float(d.placed_fraction),
-            "notes": list(d.notes),
-            "timings_s": {k: float(v) for k, v in d.timings.items()},
-        }
-        m = self.model
-        if m is not None:
-            vr = np.asarray(getattr(m, "variance_ratio", []), dtype=float)
-            out["appearance_model"] = {
-                "n_params": int(getattr(m, "n_params", len(vr))),
-                "variance_ratio": [float(v) for v in vr],
-                "variance_explained": float(vr.sum()) if vr.size else None,
-                "variance_first_k": float(vr[: d.k].sum()) if vr.size else None,
-            }
+        out = {"path": str(self.path) if self.path else None, "schema_version": SCHEMA_VERSION}
+        out |= _disk_summary(self.disk)
+        if self.model is not None:
+            out["appearance_model"] = _model_summary(self.model, k=self.disk.k)
         md = _jsonable(self.metadata)  # as a saved and loaded bundle has it
         if "timings" in md:
             out["build_timings_s"] = md["timings"]
-        for key in ("inputs", "parameters", "versions", "key_expression_claim"):
-            if key in md:
-                out[key] = md[key]
+        out |= {key: md[key] for key in ("inputs", "parameters", "versions", "key_expression_claim") if key in md}
         out["emotion_sectors"] = self.sector_table()
         out["avatars"] = {name: a.summary() for name, a in self.avatars.items()}
         return out
+
+
+def _disk_summary(d) -> dict:
+    """The control disk's figures in :meth:`Bundle.summary`."""
+    return {
+        "n_samples": int(d.params.shape[0]),
+        "n_params": int(d.n_params),
+        "neutral_index": int(d.neutral_index),
+        "hull_dims": int(d.k),
+        "hull_size": int(len(d.hull_indices)),
+        "n_directions": int(d.n_directions),
+        "direction_support": [int(s) for s in d.support],
+        "extreme_indices": [int(e) for e in d.extreme_indices],
+        "n_key_expressions": int(len(d.key_indices)),
+        "tour": [int(t) for t in d.tour],
+        "tour_cost_rad": float(d.tour_cost),
+        "tour_lower_bound_rad": float(d.tour_lower_bound),
+        "tour_gap": float(d.tour_gap),
+        "tour_method": str(d.tour_method),
+        "tour_proven_optimal": bool(d.tour_proven_optimal),
+        "angles_deg": [float(np.degrees(a)) for a in d.angles],
+        "bandwidth": float(d.bandwidth),
+        "smoothing": float(d.smoothing),
+        "placed_fraction": float(d.placed_fraction),
+        "notes": list(d.notes),
+        "timings_s": {k: float(v) for k, v in d.timings.items()},
+    }
+
+
+def _model_summary(m, *, k) -> dict:
+    """The appearance model's figures in :meth:`Bundle.summary` (``k``: the disk's hull dimensions)."""
+    vr = np.asarray(getattr(m, "variance_ratio", []), dtype=float)
+    return {
+        "n_params": int(getattr(m, "n_params", len(vr))),
+        "variance_ratio": [float(v) for v in vr],
+        "variance_explained": float(vr.sum()) if vr.size else None,
+        "variance_first_k": float(vr[:k].sum()) if vr.size else None,
+    }
 
 
 def _jsonable(o):
