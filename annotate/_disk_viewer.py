@@ -62,38 +62,64 @@ def open_disk(bundle_path, *, viewer=None, show: bool = True):
     """
     import napari
 
-    from facedisk.model import load_bundle
-
     from . import _disk_widget as dw
 
     path = Path(bundle_path)
-    if not path.is_file():
-        raise OSError(f"{path}: no such bundle file")
-    bundle = load_bundle(path)  # bad files fail here, before any window opens
-    if bundle.model is None:
-        raise ValueError(f"{path}: holds no appearance model, cannot synthesize faces")
+    bundle = _load_model_bundle(path)  # bad files fail here, before any window opens
     geometry, image = disk_layers(bundle)
     own = viewer is None
     if own:
         viewer = napari.Viewer(title=f"facedisk disk - {path.name}", show=show)
     try:
-        S = geometry.size
-        viewer.add_image(image, name=dw.DISK_LAYER, rgb=True, metadata={"facedisk_bundle": str(path)})
-        viewer.add_shapes(name=dw.PATH_LAYER, ndim=2, edge_color="#ffcc66", face_color="transparent")
-        viewer.add_points(np.zeros((0, 2)), name=dw.WAYPOINTS_LAYER, size=10, face_color="#ffcc66",
-                          border_color="black", border_width=0.1)
-        viewer.add_points(geometry.to_canvas(np.zeros(2))[None], name=dw.POINT_LAYER, size=18,
-                          face_color="#ff4060", border_color="white", border_width=0.15)
-        scale = 2 * geometry.radius / FACE_SIZE[0]  # the face as tall as the disk, beside it
-        n = len(bundle.faces("both"))  # the actor and every avatar, side by side (figure 6)
-        viewer.add_image(np.zeros((FACE_SIZE[0], n * FACE_SIZE[1] + 4 * (n - 1), 3), np.uint8), name=dw.FACE_LAYER,
-                         rgb=True,
-                         scale=(scale, scale), translate=(geometry.margin, S))
+        _add_disk_layers(viewer, geometry, image, path)
+        _add_face_layer(viewer, geometry, len(bundle.faces("both")))
         widget = dw.DiskWidget(viewer, bundle, geometry, face_size=FACE_SIZE)
     except BaseException:
         if own:
             viewer.close()
         raise
+    _dock_and_bind(viewer, widget)
+    return viewer, widget
+
+
+def _load_model_bundle(path: Path):
+    """The bundle at ``path``; ``OSError`` when there is no such file, ``ValueError`` when it has no model."""
+    from facedisk.model import load_bundle
+
+    if not path.is_file():
+        raise OSError(f"{path}: no such bundle file")
+    bundle = load_bundle(path)
+    if bundle.model is None:
+        raise ValueError(f"{path}: holds no appearance model, cannot synthesize faces")
+    return bundle
+
+
+def _add_disk_layers(viewer, geometry, image, path: Path) -> None:
+    """The disk image and, over it, the path, the waypoints and the current point (at the centre)."""
+    from . import _disk_widget as dw
+
+    viewer.add_image(image, name=dw.DISK_LAYER, rgb=True, metadata={"facedisk_bundle": str(path)})
+    viewer.add_shapes(name=dw.PATH_LAYER, ndim=2, edge_color="#ffcc66", face_color="transparent")
+    viewer.add_points(np.zeros((0, 2)), name=dw.WAYPOINTS_LAYER, size=10, face_color="#ffcc66",
+                      border_color="black", border_width=0.1)
+    viewer.add_points(geometry.to_canvas(np.zeros(2))[None], name=dw.POINT_LAYER, size=18,
+                      face_color="#ff4060", border_color="white", border_width=0.15)
+
+
+def _add_face_layer(viewer, geometry, n: int) -> None:
+    """The (blank) face layer right of the disk, as tall as it: ``n`` faces side by side (figure 6)."""
+    from . import _disk_widget as dw
+
+    scale = 2 * geometry.radius / FACE_SIZE[0]
+    blank = np.zeros((FACE_SIZE[0], n * FACE_SIZE[1] + 4 * (n - 1), 3), np.uint8)
+    viewer.add_image(blank, name=dw.FACE_LAYER, rgb=True, scale=(scale, scale),
+                     translate=(geometry.margin, geometry.size))
+
+
+def _dock_and_bind(viewer, widget) -> None:
+    """Dock the panel and hand the viewer's drag and the ``w`` and ``p`` keys to it."""
+    from . import _disk_widget as dw
+
     viewer.window.add_dock_widget(widget, name="control disk", area="right")
     for name in (dw.POINT_LAYER, dw.WAYPOINTS_LAYER, dw.PATH_LAYER):
         viewer.layers[name].mode = "pan_zoom"  # the viewer's drag callback moves the point
@@ -103,7 +129,6 @@ def open_disk(bundle_path, *, viewer=None, show: bool = True):
     viewer.bind_key("w", lambda v: widget.add_waypoint(), overwrite=True)
     viewer.bind_key("p", lambda v: widget.toggle_play(), overwrite=True)
     viewer.reset_view()
-    return viewer, widget
 
 
 def open_disk_in_viewer(bundle: "pathlib.Path", viewer: "napari.viewer.Viewer") -> None:  # noqa: F821

@@ -56,6 +56,15 @@ class DiskWidget(QWidget):
 
     def __init__(self, viewer, bundle, geometry, *, face_size=(256, 256), parent=None):
         super().__init__(parent)
+        self._init_state(viewer, bundle, geometry, face_size)
+        self._make_controls()
+        self._connect_controls()
+        self._lay_out()
+        self.set_point((0.0, 0.0))
+
+    # ------------------------------------------------------------------ construction
+    def _init_state(self, viewer, bundle, geometry, face_size) -> None:
+        """The model side: bundle, faces and their cache, the point, the path and the play timer."""
         self.viewer = viewer
         self.bundle = bundle
         self.geometry = geometry
@@ -71,6 +80,8 @@ class DiskWidget(QWidget):
         self.timer.setInterval(int(round(1000 / FPS)))
         self.timer.timeout.connect(self._step)
 
+    def _make_controls(self) -> None:
+        """The readout and status labels, the speed spin box and the buttons (not yet connected)."""
         self.readout = QLabel()
         self.readout.setWordWrap(True)
         self.status = QLabel()
@@ -81,7 +92,6 @@ class DiskWidget(QWidget):
         self.speed.setValue(0.5)
         self.speed.setSuffix(" radii/s")
         self.speed.setToolTip("speed of the face along the path when playing and exporting")
-        self.speed.valueChanged.connect(lambda _v: self._draw_path())
         self.add_btn = QPushButton("add waypoint (w)")
         self.add_btn.setToolTip("append the current point to the path")
         self.clear_btn = QPushButton("clear path")
@@ -89,12 +99,18 @@ class DiskWidget(QWidget):
         self.export_btn = QPushButton("export...")
         self.export_btn.setToolTip("write the path as an animation (.mp4 or .gif)")
         self.centre_btn = QPushButton("neutral (centre)")
+
+    def _connect_controls(self) -> None:
+        """Wire the spin box and the buttons to the path and point methods."""
+        self.speed.valueChanged.connect(lambda _v: self._draw_path())
         self.add_btn.clicked.connect(lambda: self.add_waypoint())
         self.clear_btn.clicked.connect(lambda: self.clear_path())
         self.play_btn.clicked.connect(lambda: self.toggle_play())
         self.export_btn.clicked.connect(lambda: self._export_dialog())
         self.centre_btn.clicked.connect(lambda: self.set_point((0.0, 0.0)))
 
+    def _control_grid(self) -> QGridLayout:
+        """The buttons and the speed box, two columns."""
         grid = QGridLayout()
         grid.addWidget(self.add_btn, 0, 0)
         grid.addWidget(self.clear_btn, 0, 1)
@@ -103,6 +119,11 @@ class DiskWidget(QWidget):
         grid.addWidget(QLabel("speed"), 2, 0)
         grid.addWidget(self.speed, 2, 1)
         grid.addWidget(self.centre_btn, 3, 0, 1, 2)
+        return grid
+
+    def _lay_out(self) -> None:
+        """The panel, top to bottom: title, face names, readout, controls, status."""
+        grid = self._control_grid()
         lay = QVBoxLayout(self)
         lay.addWidget(QLabel("<b>control disk</b>: click or drag in the disk"))
         lay.addWidget(QLabel("faces, left to right: " + " | ".join(f.name for f in self.faces)))
@@ -110,7 +131,6 @@ class DiskWidget(QWidget):
         lay.addLayout(grid)
         lay.addWidget(self.status)
         lay.addStretch(1)
-        self.set_point((0.0, 0.0))
 
     # ------------------------------------------------------------------ faces
     def _render(self, xy) -> np.ndarray:
