@@ -600,37 +600,8 @@ def solve_tsp(distances, *, method="auto", time_limit=None):
     """
     t0 = time.perf_counter()
     D = _validate_distances(distances)
-    if method not in _METHODS:
-        raise ValueError(f"method: expected one of {_METHODS}, got {method!r}")
-    if time_limit is not None and not (np.isfinite(time_limit) and time_limit > 0):
-        raise ValueError(f"time_limit: expected a positive number of seconds or None, got {time_limit!r}")
-    n = D.shape[0]
-    n_cuts = n_solves = 0
-    if n <= 3 and method != "heuristic":
-        tour, used = np.arange(n, dtype=np.intp), "trivial"
-        cost = tour_cost(D, tour)
-        lb, proven = cost, True
-    elif method == "brute-force":
-        if n > _BRUTE_FORCE_MAX:
-            raise ValueError(f"method: 'brute-force' is limited to n <= {_BRUTE_FORCE_MAX}, got n = {n}")
-        tour, used = _brute_force(D), "brute-force"
-        cost = tour_cost(D, tour)
-        lb, proven = cost, True
-    elif method == "held-karp" or (method == "auto" and n <= _HELD_KARP_MAX):
-        if n > 20:
-            raise ValueError(f"method: 'held-karp' needs 2^n memory, limited to n <= 20, got n = {n}")
-        tour, used = _held_karp(D), "held-karp"
-        cost = tour_cost(D, tour)
-        lb, proven = cost, True
-    elif method == "heuristic":
-        tour, used = _heuristic(D) if n > 3 else np.arange(n), "heuristic"
-        cost = tour_cost(D, tour)
-        # every tour uses two edges at each city: half the sum of each city's two cheapest
-        two = np.sort(D + np.diag(np.full(n, np.inf)), axis=1)[:, :2] if n > 2 else D
-        lb, proven = min(cost, 0.5 * float(two.sum())), False
-    else:
-        tour, cost, lb, proven, n_cuts, n_solves = _milp(D, time_limit, t0)
-        used = "milp"
+    _check_solve_options(method, time_limit)
+    tour, used, lb, proven, n_cuts, n_solves = _solved(D, method, time_limit, t0)
     tour = _canonical(tour)
     cost = tour_cost(D, tour)
     if proven:
@@ -639,6 +610,43 @@ def solve_tsp(distances, *, method="auto", time_limit=None):
     return TSPResult(tour=tour, cost=cost, lower_bound=float(lb), gap=float(gap), method=used,
                      proven_optimal=bool(proven), time_s=time.perf_counter() - t0,
                      n_cuts=n_cuts, n_solves=n_solves)
+
+
+def _check_solve_options(method, time_limit) -> None:
+    """``ValueError`` naming ``method`` or ``time_limit`` where :func:`solve_tsp` cannot take it."""
+    if method not in _METHODS:
+        raise ValueError(f"method: expected one of {_METHODS}, got {method!r}")
+    if time_limit is not None and not (np.isfinite(time_limit) and time_limit > 0):
+        raise ValueError(f"time_limit: expected a positive number of seconds or None, got {time_limit!r}")
+
+
+def _solved(D: np.ndarray, method: str, time_limit, t0: float) -> tuple:
+    """``(tour, method used, lower bound, proven, n_cuts, n_solves)`` of :func:`solve_tsp`'s ``method`` on
+    ``D``: the exact methods prove their tour (their bound is its cost), the heuristic gives the degree-2
+    bound."""
+    n = D.shape[0]
+    if n <= 3 and method != "heuristic":
+        return _proven(D, np.arange(n, dtype=np.intp), "trivial")
+    if method == "brute-force":
+        if n > _BRUTE_FORCE_MAX:
+            raise ValueError(f"method: 'brute-force' is limited to n <= {_BRUTE_FORCE_MAX}, got n = {n}")
+        return _proven(D, _brute_force(D), "brute-force")
+    if method == "held-karp" or (method == "auto" and n <= _HELD_KARP_MAX):
+        if n > 20:
+            raise ValueError(f"method: 'held-karp' needs 2^n memory, limited to n <= 20, got n = {n}")
+        return _proven(D, _held_karp(D), "held-karp")
+    if method == "heuristic":
+        tour = _heuristic(D) if n > 3 else np.arange(n)
+        # every tour uses two edges at each city: half the sum of each city's two cheapest
+        two = np.sort(D + np.diag(np.full(n, np.inf)), axis=1)[:, :2] if n > 2 else D
+        return tour, "heuristic", min(tour_cost(D, tour), 0.5 * float(two.sum())), False, 0, 0
+    tour, _, lb, proven, n_cuts, n_solves = _milp(D, time_limit, t0)
+    return tour, "milp", lb, proven, n_cuts, n_solves
+
+
+def _proven(D: np.ndarray, tour: np.ndarray, method: str) -> tuple:
+    """An exact method's answer in :func:`_solved`'s form."""
+    return tour, method, tour_cost(D, tour), True, 0, 0
 
 
 def angle_matrix(directions) -> np.ndarray:
