@@ -530,6 +530,25 @@ def extreme_points(points, *, tol=1e-9, method="clarkson", degenerate="subspace"
         Bad input, or a degenerate cloud with ``degenerate="raise"``.
     """
     X = _validate(points)
+    _check_hull_options(method=method, degenerate=degenerate, lp_backend=lp_backend, tol=tol)
+    D = X.shape[1]
+    _, first = np.unique(X, axis=0, return_index=True)
+    distinct = np.sort(first)  # the first occurrence of each distinct point
+    Y, rank = _whiten(X[distinct], rank_tol)
+    if rank < D and degenerate == "raise":
+        raise ValueError(
+            f"points: expected points spanning {D} dimensions, got a cloud of affine rank {rank} "
+            f"(degenerate; pass degenerate='subspace' to compute the hull in that subspace)")
+    local, info = _whitened_hull(Y, rank, method=method, tol=tol, n_directions=n_directions,
+                                 lp_backend=lp_backend, max_iter=max_iter, seed=seed)
+    if local.size > 1 and rank >= 1:
+        local = _merge_near_duplicates(Y, local, 10.0 * max(tol, 1e-12))
+    indices = np.sort(distinct[local]).astype(np.intp)
+    return (indices, info) if return_info else indices
+
+
+def _check_hull_options(*, method, degenerate, lp_backend, tol) -> None:
+    """``ValueError`` naming the first of :func:`extreme_points`' options it cannot take."""
     if method not in _METHODS:
         raise ValueError(f"method: expected one of {_METHODS}, got {method!r}")
     if degenerate not in _DEGENERATE:
@@ -538,38 +557,26 @@ def extreme_points(points, *, tol=1e-9, method="clarkson", degenerate="subspace"
         raise ValueError(f"lp_backend: expected one of {_BACKENDS}, got {lp_backend!r}")
     if not (np.isfinite(tol) and tol >= 0):
         raise ValueError(f"tol: expected a finite number >= 0, got {tol!r}")
-    N, D = X.shape
-    _, first = np.unique(X, axis=0, return_index=True)
-    distinct = np.sort(first)  # the first occurrence of each distinct point
-    Xd = X[distinct]
-    Y, rank = _whiten(Xd, rank_tol)
-    if rank < D and degenerate == "raise":
-        raise ValueError(
-            f"points: expected points spanning {D} dimensions, got a cloud of affine rank {rank} "
-            f"(degenerate; pass degenerate='subspace' to compute the hull in that subspace)")
-    n = Xd.shape[0]
+
+
+def _whitened_hull(Y, rank, *, method, tol, n_directions, lp_backend, max_iter, seed) -> tuple:
+    """``(local, info)``: the hull vertices of the distinct whitened points ``Y`` ((n, rank); their rows) and
+    the :class:`HullInfo`; the low ranks and a simplex need no test."""
+    n = Y.shape[0]
     info_kw = dict(rank=rank, n_distinct=n)
     if rank == 0:
-        local, info = np.array([0]), HullInfo(**info_kw)
-    elif rank == 1:
-        local, info = np.unique([Y[:, 0].argmin(), Y[:, 0].argmax()]), HullInfo(**info_kw)
-    elif n <= rank + 1:
-        # rank + 1 affinely independent points: a simplex, all vertices
-        local, info = np.arange(n), HullInfo(**info_kw)
-    elif method == "qhull":
-        local, info = _qhull(Y), HullInfo(**info_kw, lp_backend="qhull")
-    else:
-        if n_directions is None:
-            n_directions = max(64, 16 * rank)
-        rng = np.random.default_rng(seed)
-        local, n_pre, n_lp, backend, extra = _clarkson(
-            Y, tol=tol, rng=rng, n_directions=int(n_directions), backend=lp_backend,
-            max_iter=int(max_iter) if max_iter is not None else 50 * (rank + 1))
-        info = HullInfo(**info_kw, n_prefilter=n_pre, n_lp=n_lp, lp_backend=backend, extra=extra)
-    if local.size > 1 and rank >= 1:
-        local = _merge_near_duplicates(Y, local, 10.0 * max(tol, 1e-12))
-    indices = np.sort(distinct[local]).astype(np.intp)
-    return (indices, info) if return_info else indices
+        return np.array([0]), HullInfo(**info_kw)
+    if rank == 1:
+        return np.unique([Y[:, 0].argmin(), Y[:, 0].argmax()]), HullInfo(**info_kw)
+    if n <= rank + 1:  # rank + 1 affinely independent points: a simplex, all vertices
+        return np.arange(n), HullInfo(**info_kw)
+    if method == "qhull":
+        return _qhull(Y), HullInfo(**info_kw, lp_backend="qhull")
+    local, n_pre, n_lp, backend, extra = _clarkson(
+        Y, tol=tol, rng=np.random.default_rng(seed),
+        n_directions=int(max(64, 16 * rank) if n_directions is None else n_directions), backend=lp_backend,
+        max_iter=int(max_iter) if max_iter is not None else 50 * (rank + 1))
+    return local, HullInfo(**info_kw, n_prefilter=n_pre, n_lp=n_lp, lp_backend=backend, extra=extra)
 
 
 def _merge_near_duplicates(Y: np.ndarray, local: np.ndarray, radius: float) -> np.ndarray:
