@@ -101,6 +101,52 @@ def _atomic_write_text(path, text: str) -> None:
 # --------------------------------------------------------------------------- .pts
 
 
+def _pts_header(path, lines):
+    """The point count a ``.pts`` file's header declares, and the index of the ``{`` line after it."""
+    header = {}
+    i = 0
+    while i < len(lines) and lines[i] != "{":
+        ln = lines[i]
+        if ln and not ln.startswith("//"):
+            if ":" not in ln:
+                raise ValueError(f"{path}: not a .pts file: line {i + 1} {ln[:40]!r} is "
+                                 "neither a 'key: value' header nor '{'")
+            k, v = ln.split(":", 1)
+            header[k.strip().lower()] = v.strip()
+        i += 1
+    if i == len(lines):
+        raise ValueError(f"{path}: not a .pts file: no '{{' opening the points")
+    if "n_points" not in header:
+        raise ValueError(f"{path}: not a .pts file: no 'n_points:' header")
+    try:
+        declared = int(header["n_points"])
+    except ValueError:
+        raise ValueError(f"{path}: bad n_points header {header['n_points']!r}") from None
+    if "version" in header and header["version"] not in ("1", "1.0"):
+        raise ValueError(f"{path}: unsupported .pts version {header['version']!r} (expected 1)")
+    return declared, i
+
+
+def _pts_points(path, lines, start):
+    """The ``(x, y)`` rows of a ``.pts`` file's points block, from the line after ``start`` (its ``{``)."""
+    rows = []
+    j = start + 1
+    while j < len(lines) and lines[j] != "}":
+        ln = lines[j]
+        if ln:
+            parts = ln.replace(",", " ").split()
+            if len(parts) != 2:
+                raise ValueError(f"{path}: line {j + 1}: expected 'x y', got {ln[:40]!r}")
+            try:
+                rows.append((float(parts[0]), float(parts[1])))
+            except ValueError:
+                raise ValueError(f"{path}: line {j + 1}: not numbers: {ln[:40]!r}") from None
+        j += 1
+    if j == len(lines):
+        raise ValueError(f"{path}: truncated .pts file: no closing '}}'")
+    return rows
+
+
 def read_pts(path, *, n_points=None, origin=0.0, allow_missing=False) -> np.ndarray:
     """Read an iBUG ``.pts`` file (version 1).
 
@@ -123,44 +169,9 @@ def read_pts(path, *, n_points=None, origin=0.0, allow_missing=False) -> np.ndar
         (x, y), 0-based pixel centres.
     """
     path = Path(path)
-    text = _read_text(path)
-    lines = [ln.strip() for ln in text.splitlines()]
-    header = {}
-    i = 0
-    while i < len(lines) and lines[i] != "{":
-        ln = lines[i]
-        if ln and not ln.startswith("//"):
-            if ":" not in ln:
-                raise ValueError(f"{path}: not a .pts file: line {i + 1} {ln[:40]!r} is "
-                                 "neither a 'key: value' header nor '{'")
-            k, v = ln.split(":", 1)
-            header[k.strip().lower()] = v.strip()
-        i += 1
-    if i == len(lines):
-        raise ValueError(f"{path}: not a .pts file: no '{{' opening the points")
-    if "n_points" not in header:
-        raise ValueError(f"{path}: not a .pts file: no 'n_points:' header")
-    try:
-        declared = int(header["n_points"])
-    except ValueError:
-        raise ValueError(f"{path}: bad n_points header {header['n_points']!r}") from None
-    if "version" in header and header["version"] not in ("1", "1.0"):
-        raise ValueError(f"{path}: unsupported .pts version {header['version']!r} (expected 1)")
-    rows = []
-    j = i + 1
-    while j < len(lines) and lines[j] != "}":
-        ln = lines[j]
-        if ln:
-            parts = ln.replace(",", " ").split()
-            if len(parts) != 2:
-                raise ValueError(f"{path}: line {j + 1}: expected 'x y', got {ln[:40]!r}")
-            try:
-                rows.append((float(parts[0]), float(parts[1])))
-            except ValueError:
-                raise ValueError(f"{path}: line {j + 1}: not numbers: {ln[:40]!r}") from None
-        j += 1
-    if j == len(lines):
-        raise ValueError(f"{path}: truncated .pts file: no closing '}}'")
+    lines = [ln.strip() for ln in _read_text(path).splitlines()]
+    declared, start = _pts_header(path, lines)
+    rows = _pts_points(path, lines, start)
     if len(rows) != declared:
         raise ValueError(f"{path}: header says {declared} points, the file has {len(rows)}")
     if not rows:
@@ -202,6 +213,63 @@ def _ljson_points(path, pts):
     return a[:, ::-1].copy()  # menpo (y, x) -> (x, y)
 
 
+def _ljson_v1(d):
+    """Points, labels and connectivity of a version 1 file: one entry per group, the points numbered in order."""
+    pts, labels, conn, off = [], {}, [], 0
+    for grp in d["groups"]:
+        lm = grp["landmarks"]
+        labels[grp["label"]] = list(range(off, off + len(lm)))
+        pts += [p["point"] for p in lm]
+        conn += [[off + a, off + b] for a, b in grp.get("connectivity", [])]
+        off += len(lm)
+    return pts, labels, conn
+
+
+def _ljson_group(grp, pts):
+    """``pts`` with the labels and connectivity of ``grp`` (a version 2 file, or a version 3 group)."""
+    conn = grp["landmarks"].get("connectivity", [])
+    labels = {lb["label"]: list(lb["mask"]) for lb in grp.get("labels", [])}
+    return pts, labels, conn
+
+
+def _ljson_v2(d):
+    """Points, labels and connectivity of a version 2 file."""
+    return _ljson_group(d, [p["point"] for p in d["landmarks"]["points"]])
+
+
+def _ljson_v3(d):
+    """Points, labels and connectivity of a version 3 file's first group."""
+    groups = d["groups"]
+    if not isinstance(groups, dict) or not groups:
+        raise KeyError("groups: an object of named groups")
+    grp = groups[next(iter(groups))]
+    return _ljson_group(grp, grp["landmarks"]["points"])
+
+
+_LJSON_VERSIONS = {1: _ljson_v1, 2: _ljson_v2, 3: _ljson_v3}
+
+
+def _ljson_version(path, version) -> int:
+    """An LJSON file's ``version`` entry as an int."""
+    try:
+        return int(version)
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: not a menpo LJSON landmark file (version {version!r} is not a number)") from None
+
+
+def _ljson_shape(path, d):
+    """Points (menpo's (y, x), ``None`` missing), labels and connectivity of the parsed LJSON ``d``."""
+    try:
+        v = _ljson_version(path, d.get("version", 1)) if isinstance(d, dict) else None
+        if v is None:
+            raise KeyError("top level is not an object")
+        if v not in _LJSON_VERSIONS:
+            raise ValueError(f"{path}: unsupported LJSON version {v}")
+        return _LJSON_VERSIONS[v](d)
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise ValueError(f"{path}: not a menpo LJSON landmark file (missing {exc})") from None
+
+
 def read_ljson(path, *, n_points=None, allow_missing=False, return_labels=False):
     """Read a menpo ``.ljson`` landmark file (versions 1, 2, 3).
 
@@ -230,35 +298,7 @@ def read_ljson(path, *, n_points=None, allow_missing=False, return_labels=False)
         d = json.loads(text)
     except ValueError as exc:
         raise ValueError(f"{path}: not JSON: {exc}") from None
-    try:
-        v = int(d.get("version", 1)) if isinstance(d, dict) else None
-        if v is None:
-            raise KeyError("top level is not an object")
-        labels, conn = {}, []
-        if v == 1:
-            pts, off = [], 0
-            for grp in d["groups"]:
-                lm = grp["landmarks"]
-                labels[grp["label"]] = list(range(off, off + len(lm)))
-                pts += [p["point"] for p in lm]
-                conn += [[off + a, off + b] for a, b in grp.get("connectivity", [])]
-                off += len(lm)
-        elif v == 2:
-            pts = [p["point"] for p in d["landmarks"]["points"]]
-            conn = d["landmarks"].get("connectivity", [])
-            labels = {lb["label"]: list(lb["mask"]) for lb in d.get("labels", [])}
-        elif v == 3:
-            groups = d["groups"]
-            if not groups:
-                raise KeyError("no groups")
-            grp = groups[next(iter(groups))]
-            pts = grp["landmarks"]["points"]
-            conn = grp["landmarks"].get("connectivity", [])
-            labels = {lb["label"]: list(lb["mask"]) for lb in grp.get("labels", [])}
-        else:
-            raise ValueError(f"{path}: unsupported LJSON version {v}")
-    except (KeyError, TypeError, AttributeError) as exc:
-        raise ValueError(f"{path}: not a menpo LJSON landmark file (missing {exc})") from None
+    pts, labels, conn = _ljson_shape(path, d)
     p = _finish(path, _ljson_points(path, pts), allow_missing=allow_missing, n_points=n_points)
     if return_labels:
         return p, labels, np.asarray(conn, dtype=np.int64).reshape(-1, 2)
@@ -306,6 +346,50 @@ def _image_size_beside(path, host):
                      "image_size=(width, height) (no host image found beside the file)")
 
 
+def _image_size(image_size):
+    """``(width, height)`` as floats, checked positive."""
+    w, h = (float(v) for v in image_size)
+    if not (w > 0 and h > 0):
+        raise ValueError(f"image_size: expected positive (width, height), got {image_size}")
+    return w, h
+
+
+def _asf_lines(path, text):
+    """An ``.asf`` file's data lines (comments and blank lines dropped) and the point count the first declares."""
+    data = [ln.split("#", 1)[0].strip() for ln in text.splitlines()]
+    data = [ln for ln in data if ln]
+    if not data:
+        raise ValueError(f"{path}: not an .asf file: no data lines")
+    try:
+        declared = int(data[0])
+    except ValueError:
+        raise ValueError(f"{path}: not an .asf file: first data line {data[0][:40]!r} is not "
+                         "the number of points") from None
+    if declared < 1:
+        raise ValueError(f"{path}: not an .asf file: it declares {declared} points")
+    if len(data) < 1 + declared:
+        raise ValueError(f"{path}: header says {declared} points, the file has {len(data) - 1} lines")
+    return data, declared
+
+
+def _asf_fields(path, lines):
+    """The ``(n_points, k)`` float array of an ``.asf`` file's point lines (7 fields or more, as many on each)."""
+    rows = []
+    for k, ln in enumerate(lines):
+        parts = ln.split()
+        if len(parts) < 7 or (rows and len(parts) != len(rows[0])):
+            raise ValueError(f"{path}: point {k}: expected 7 fields "
+                             f"'<path> <type> <x> <y> <point> <from> <to>', got {ln[:60]!r}")
+        try:
+            rows.append([float(v) for v in parts])
+        except ValueError:
+            raise ValueError(f"{path}: point {k}: not numbers: {ln[:60]!r}") from None
+    r = np.asarray(rows, dtype=np.float64)
+    if np.isnan(r).any() or np.isinf(r).any():
+        raise ValueError(f"{path}: NaN or infinite values")
+    return r
+
+
 def read_asf(path, *, image_size=None, n_points=None, return_info=False):
     """Read an IMM ``.asf`` shape file.
 
@@ -331,37 +415,12 @@ def read_asf(path, *, image_size=None, n_points=None, return_info=False):
         Only with ``return_info``.
     """
     path = Path(path)
-    text = _read_text(path)
-    data = [ln.split("#", 1)[0].strip() for ln in text.splitlines()]
-    data = [ln for ln in data if ln]
-    if not data:
-        raise ValueError(f"{path}: not an .asf file: no data lines")
-    try:
-        declared = int(data[0])
-    except ValueError:
-        raise ValueError(f"{path}: not an .asf file: first data line {data[0][:40]!r} is not "
-                         "the number of points") from None
-    if len(data) < 1 + declared:
-        raise ValueError(f"{path}: header says {declared} points, the file has {len(data) - 1} lines")
-    rows = []
-    for k, ln in enumerate(data[1:1 + declared]):
-        parts = ln.split()
-        if len(parts) < 7 or (rows and len(parts) != len(rows[0])):
-            raise ValueError(f"{path}: point {k}: expected 7 fields "
-                             f"'<path> <type> <x> <y> <point> <from> <to>', got {ln[:60]!r}")
-        try:
-            rows.append([float(v) for v in parts])
-        except ValueError:
-            raise ValueError(f"{path}: point {k}: not numbers: {ln[:60]!r}") from None
+    data, declared = _asf_lines(path, _read_text(path))
+    r = _asf_fields(path, data[1:1 + declared])
     host = data[1 + declared] if len(data) > 1 + declared else None
-    r = np.asarray(rows, dtype=np.float64)
-    if np.isnan(r).any() or np.isinf(r).any():
-        raise ValueError(f"{path}: NaN or infinite values")
     if image_size is None:
         image_size = _image_size_beside(path, host)
-    w, h = (float(v) for v in image_size)
-    if not (w > 0 and h > 0):
-        raise ValueError(f"image_size: expected positive (width, height), got {image_size}")
+    w, h = _image_size(image_size)
     p = _finish(path, r[:, 2:4] * [w, h], allow_missing=False, n_points=n_points)
     if return_info:
         info = {"paths": r[:, 0].astype(np.int64), "types": r[:, 1].astype(np.int64),
@@ -392,9 +451,7 @@ def write_asf(path, points, *, image_size, paths=None, types=None, connects_from
     """
     p = _check_points(points)
     n = len(p)
-    w, h = (float(v) for v in image_size)
-    if not (w > 0 and h > 0):
-        raise ValueError(f"image_size: expected positive (width, height), got {image_size}")
+    w, h = _image_size(image_size)
     idx = np.arange(n)
 
     def field(v, default, name):

@@ -212,10 +212,18 @@ def test_bad_ljson_asf_csv(tmp_path, shared_data):
     j.write_text(json.dumps({"version": 3, "groups": {}}))
     with pytest.raises(ValueError, match="bad.ljson: not a menpo LJSON"):
         read_ljson(j)
+    for bad, why in (({"version": "abc", "groups": []}, r"version 'abc' is not a number"),
+                     ({"version": 3, "groups": [{"landmarks": {"points": [[1, 2]]}}]}, "an object of named groups")):
+        j.write_text(json.dumps(bad))  # one line naming the file, not a bare int() or an IndexError
+        with pytest.raises(ValueError, match=f"bad.ljson: not a menpo LJSON landmark file.*{why}"):
+            read_ljson(j)
     a = tmp_path / "bad.asf"
     txt = (shared_data / "imm-face-db" / "01-1m.asf").read_text()
     a.write_text(txt.replace("\n58\n", "\n59\n"))
     with pytest.raises(ValueError, match="bad.asf: point 58: expected 7 fields"):
+        read_asf(a, image_size=(640, 480))
+    a.write_text(txt.replace("\n58\n", "\n0\n"))
+    with pytest.raises(ValueError, match="bad.asf: not an .asf file: it declares 0 points"):
         read_asf(a, image_size=(640, 480))
     c = tmp_path / "bad.csv"
     c.write_text("a,b,c\n1,2,3\n")
