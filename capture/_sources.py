@@ -118,6 +118,31 @@ class FrameSource:
 # --------------------------------------------------------------------------- video files
 
 
+def _check_video_file(path: Path) -> None:
+    """Raise unless ``path`` is a file with something in it."""
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such video file")
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder, not a video file (use ImageFolderSource)")
+    if path.stat().st_size == 0:
+        raise ValueError(f"{path}: the file is empty (0 bytes), not a video")
+
+
+def _frame_rate(fps: float, timestamps, n: int) -> float:
+    """The rate of ``n`` frames: the container's ``fps``, unless the frames' own ``timestamps`` (increasing) give
+    one more than 5 % away; 25 when neither gives one."""
+    est = None
+    if timestamps is not None and n > 2:
+        d = np.diff(timestamps)
+        if np.all(d > 0):
+            est = 1.0 / float(np.median(d))
+    if est is not None and (not fps > 0 or abs(est - fps) > 0.05 * est):
+        return est  # the container's rate disagrees with the frames' own times
+    if not fps > 0 or not np.isfinite(fps):
+        return 25.0
+    return fps
+
+
 class VideoFileSource(FrameSource):
     """A video file read through OpenCV's FFMPEG backend.
 
@@ -159,22 +184,9 @@ class VideoFileSource(FrameSource):
         cv2 = _cv2()
         self.path = Path(path)
         self.name = str(self.path)
-        if not self.path.exists():
-            raise FileNotFoundError(f"{self.path}: no such video file")
-        if self.path.is_dir():
-            raise ValueError(f"{self.path}: is a folder, not a video file (use ImageFolderSource)")
-        nbytes = self.path.stat().st_size
-        if nbytes == 0:
-            raise ValueError(f"{self.path}: the file is empty (0 bytes), not a video")
+        _check_video_file(self.path)
         self._cap = None
-        cap = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG)
-        if not cap.isOpened():
-            cap.release()
-            raise ValueError(
-                f"{self.path}: cannot be opened as a video (not a video file, an unsupported "
-                "format, or a truncated/corrupt container)"
-            )
-        self._cap = cap
+        self._cap = cap = self._open()
         self._fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
         w = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
         h = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
@@ -188,20 +200,23 @@ class VideoFileSource(FrameSource):
             self.close()
             raise
         self._n = n
-        ts = self._timestamps
-        est = None
-        if ts is not None and n > 2:
-            d = np.diff(ts)
-            if np.all(d > 0):
-                est = 1.0 / float(np.median(d))
-        if est is not None and (not self._fps > 0 or abs(est - self._fps) > 0.05 * est):
-            self._fps = est  # the container's rate disagrees with the frames' own times
-        elif not self._fps > 0 or not np.isfinite(self._fps):
-            self._fps = 25.0
+        self._fps = _frame_rate(self._fps, self._timestamps, n)
         if w <= 0 or h <= 0:
             img = self.read(0)
             h, w = img.shape[:2]
         self._size = (w, h)
+
+    def _open(self):
+        """The file opened by OpenCV's FFMPEG backend."""
+        cv2 = _cv2()
+        cap = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG)
+        if not cap.isOpened():
+            cap.release()
+            raise ValueError(
+                f"{self.path}: cannot be opened as a video (not a video file, an unsupported "
+                "format, or a truncated/corrupt container)"
+            )
+        return cap
 
     def _init_count(self, n_frames, timestamps, progress, allow_truncated) -> int:
         if n_frames is None:
@@ -592,6 +607,31 @@ def _fourcc_str(code: float) -> str:
     return s if s.isprintable() and c else ""
 
 
+def _device_path(device):
+    """``(index, path)`` of a V4L2 ``device`` given as ``N`` or a path; the index is None for a path not
+    ``/dev/videoN``."""
+    if isinstance(device, (int, np.integer)):
+        index = int(device)
+        return index, f"/dev/video{index}"
+    path = str(device)
+    m = re.fullmatch(r"/dev/video(\d+)", path)
+    return (int(m.group(1)) if m else None), path
+
+
+def _open_v4l2(device):
+    """The V4L2 ``device`` opened by OpenCV (by its number where it has one)."""
+    cv2 = _cv2()
+    index, path = _device_path(device)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path}: no such V4L2 device (see `facedisk devices`)")
+    cap = cv2.VideoCapture(path if index is None else index, cv2.CAP_V4L2)
+    if not cap.isOpened():
+        cap.release()
+        raise OSError(f"{path}: cannot open the V4L2 device (busy, no permission, "
+                      "or not a capture device)")
+    return cap
+
+
 class V4L2Source(FrameSource):
     """A live V4L2 capture device through ``cv2.CAP_V4L2``.
 
@@ -623,29 +663,24 @@ class V4L2Source(FrameSource):
     """
 
     def __init__(self, device, *, fourcc=None, size=None, fps=None):
-        cv2 = _cv2()
         self.device = device
         self.name = str(device)
         self._cap = None
-        if isinstance(device, (int, np.integer)):
-            index = int(device)
-            path = f"/dev/video{index}"
-        else:
-            path = str(device)
-            m = re.fullmatch(r"/dev/video(\d+)", path)
-            index = int(m.group(1)) if m else None
-        if not os.path.exists(path):
-            raise FileNotFoundError(f"{path}: no such V4L2 device (see `facedisk devices`)")
-        cap = cv2.VideoCapture(path if index is None else index, cv2.CAP_V4L2)
-        if not cap.isOpened():
-            cap.release()
-            raise OSError(f"{path}: cannot open the V4L2 device (busy, no permission, "
-                          "or not a capture device)")
-        self._cap = cap
+        if fourcc is not None and len(fourcc) != 4:  # before the device is opened
+            raise ValueError(f"fourcc: expected 4 characters such as 'MJPG', got {fourcc!r}")
+        self._cap = _open_v4l2(device)
+        self._ask(fourcc, size, fps)
+        self.granted = self._granted()
+        self.monotonic: list[float] = []
+        self.buffer_times: list[float] = []
+        self.n_read = 0
+
+    def _ask(self, fourcc, size, fps) -> None:
+        """Ask the driver for the pixel format, size and rate given, and note them in :attr:`asked`."""
+        cv2 = _cv2()
+        cap = self._cap
         self.asked = {"fourcc": fourcc, "width": None, "height": None, "fps": fps}
         if fourcc is not None:
-            if len(fourcc) != 4:
-                raise ValueError(f"fourcc: expected 4 characters such as 'MJPG', got {fourcc!r}")
             cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*fourcc))
         if size is not None:
             w, h = (int(v) for v in size)
@@ -654,15 +689,17 @@ class V4L2Source(FrameSource):
             cap.set(cv2.CAP_PROP_FRAME_HEIGHT, h)
         if fps is not None:
             cap.set(cv2.CAP_PROP_FPS, float(fps))
-        self.granted = {
+
+    def _granted(self) -> dict:
+        """What the driver reports (``fourcc``, ``width``, ``height``, ``fps``)."""
+        cv2 = _cv2()
+        cap = self._cap
+        return {
             "fourcc": _fourcc_str(cap.get(cv2.CAP_PROP_FOURCC)),
             "width": int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)),
             "height": int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)),
             "fps": float(cap.get(cv2.CAP_PROP_FPS)),
         }
-        self.monotonic: list[float] = []
-        self.buffer_times: list[float] = []
-        self.n_read = 0
 
     def __len__(self) -> int:
         raise TypeError(f"{self.name}: a live device has no length")

@@ -200,6 +200,14 @@ def test_list_devices_matches_dev():
                                               key=lambda p: int(p[10:] or 0))
 
 
+def test_v4l2_refuses_a_bad_fourcc_before_opening_the_device():
+    """The request is checked first: a device that does not exist is not even looked for."""
+    with pytest.raises(ValueError, match="fourcc: expected 4 characters such as 'MJPG', got 'MJPEG'"):
+        V4L2Source("/dev/video-no-such-device", fourcc="MJPEG")
+    with pytest.raises(FileNotFoundError, match="/dev/video-no-such-device: no such V4L2 device"):
+        V4L2Source("/dev/video-no-such-device", fourcc="MJPG")
+
+
 @pytest.mark.skipif(not HAVE_DEVICE, reason="no /dev/video* on this machine")
 def test_v4l2_capture_reads_back_granted():  # pragma: no cover - needs a camera
     dev = sorted(glob.glob("/dev/video*"))[0]
