@@ -133,11 +133,15 @@ def _jaw_drop(chin, lower_lip):
     return t
 
 
-def _expression_tables():
-    """The rig: per-expression displacement fields (68, 2) in face-frame IOD units."""
-    e = {}
-    # joy: AU6 cheek raiser + AU12 lip corner puller (+ AU25 lips part).
-    e["joy"] = {
+def _add_jaw_drop(table, chin, lower_lip):
+    """Add the displacements of an opening jaw (:func:`_jaw_drop`) to ``table``, in place."""
+    for k, (dx, dy) in _jaw_drop(chin, lower_lip).items():
+        table[k] = (table.get(k, (0, 0))[0] + dx, table.get(k, (0, 0))[1] + dy)
+
+
+def _joy():
+    """Joy: AU6 cheek raiser + AU12 lip corner puller (+ AU25 lips part)."""
+    return {
         48: (-0.10, -0.10), 60: (-0.09, -0.085),
         49: (-0.06, -0.07), 50: (-0.025, -0.045), 51: (0.0, -0.04),
         61: (-0.035, -0.075), 62: (0.0, -0.075),
@@ -150,45 +154,41 @@ def _expression_tables():
         1: (-0.012, 0.0), 2: (-0.02, -0.01), 3: (-0.025, -0.02), 4: (-0.02, -0.015),
         5: (-0.01, 0.01), 6: (0.0, 0.02), 7: (0.0, 0.03), 8: (0.0, 0.035),
     }
-    # surprise: AU1+2 brows raised and arched, AU5 upper lids up, AU26 jaw drop.
+
+
+def _surprise():
+    """Surprise: AU1+2 brows raised and arched, AU5 upper lids up, AU26 jaw drop."""
     s = {
         17: (0.0, -0.15), 18: (0.0, -0.20), 19: (0.0, -0.23), 20: (0.0, -0.225),
         21: (0.0, -0.19),
         37: (0.0, -0.07), 38: (0.0, -0.07), 36: (0.0, -0.01), 39: (0.0, 0.0),
         40: (0.0, 0.018), 41: (0.0, 0.018),
     }
-    for k, (dx, dy) in _jaw_drop(0.28, 0.34).items():
-        s[k] = (s.get(k, (0, 0))[0] + dx, s.get(k, (0, 0))[1] + dy)
-    s[48] = (0.07, 0.07)
-    s[60] = (0.07, 0.08)
-    s[49] = (0.03, 0.0)
-    s[59] = (0.05, 0.20)
-    e["surprise"] = s
-    # fear: AU1+2+4 brows raised and drawn together (flat), AU5 lids, AU20 lip stretch, AU25/26.
+    _add_jaw_drop(s, 0.28, 0.34)
+    s.update({48: (0.07, 0.07), 60: (0.07, 0.08), 49: (0.03, 0.0), 59: (0.05, 0.20)})
+    return s
+
+
+def _fear():
+    """Fear: AU1+2+4 brows raised and drawn together (flat), AU5 lids, AU20 lip stretch, AU25/26."""
     f = {
         17: (0.0, -0.06), 18: (0.0, -0.09), 19: (0.01, -0.12), 20: (0.03, -0.15),
         21: (0.055, -0.165),
         37: (0.0, -0.085), 38: (0.0, -0.085), 36: (0.0, -0.01), 39: (0.0, -0.005),
         40: (0.0, -0.012), 41: (0.0, -0.012),
     }
-    for k, (dx, dy) in _jaw_drop(0.18, 0.30).items():
-        f[k] = (f.get(k, (0, 0))[0] + dx, f.get(k, (0, 0))[1] + dy)
-    f[48] = (-0.11, 0.075)
-    f[60] = (-0.10, 0.08)
-    f[49] = (-0.07, 0.035)
-    f[50] = (-0.03, 0.015)
-    f[51] = (0.0, 0.01)
-    f[61] = (-0.04, -0.02)
-    f[62] = (0.0, -0.025)
-    f[59] = (-0.09, 0.20)
-    f[58] = (-0.04, 0.28)
-    f[67] = (-0.06, 0.24)
+    _add_jaw_drop(f, 0.18, 0.30)
+    f.update({48: (-0.11, 0.075), 60: (-0.10, 0.08), 49: (-0.07, 0.035), 50: (-0.03, 0.015), 51: (0.0, 0.01),
+              61: (-0.04, -0.02), 62: (0.0, -0.025), 59: (-0.09, 0.20), 58: (-0.04, 0.28), 67: (-0.06, 0.24)})
     for k in (4, 5, 6):
         f[k] = (f[k][0] - 0.02, f[k][1])
     f[31] = (-0.01, 0.0)
-    e["fear"] = f
-    # anger: AU4 brows lowered and drawn together, AU5+7 glare, AU23/24 lips pressed, nostrils.
-    e["anger"] = {
+    return f
+
+
+def _anger():
+    """Anger: AU4 brows lowered and drawn together, AU5+7 glare, AU23/24 lips pressed, nostrils."""
+    return {
         17: (0.0, 0.02), 18: (0.01, 0.05), 19: (0.03, 0.085), 20: (0.055, 0.115),
         21: (0.08, 0.12),
         37: (0.0, 0.02), 38: (0.01, 0.035), 39: (0.0, 0.0),
@@ -202,8 +202,11 @@ def _expression_tables():
         67: (0.0, -0.003), 66: (0.0, -0.003),
         7: (0.0, -0.02), 8: (0.0, -0.025),
     }
-    # disgust: AU9 nose wrinkler + AU10 upper lip raiser + AU17, brows lowered.
-    e["disgust"] = {
+
+
+def _disgust():
+    """Disgust: AU9 nose wrinkler + AU10 upper lip raiser + AU17, brows lowered."""
+    return {
         17: (0.0, 0.02), 18: (0.0, 0.04), 19: (0.02, 0.06), 20: (0.04, 0.075),
         21: (0.055, 0.08),
         40: (0.0, -0.04), 41: (0.0, -0.04), 36: (0.0, -0.01), 37: (0.0, 0.02),
@@ -217,8 +220,11 @@ def _expression_tables():
         67: (0.0, -0.02), 66: (0.0, -0.015),
         7: (0.0, -0.02), 8: (0.0, -0.025), 3: (-0.01, -0.02), 4: (-0.01, -0.02),
     }
-    # sadness: AU1+4 inner brows raised and drawn together, AU15 corners down, AU17 chin up.
-    e["sadness"] = {
+
+
+def _sadness():
+    """Sadness: AU1+4 inner brows raised and drawn together, AU15 corners down, AU17 chin up."""
+    return {
         17: (0.0, 0.045), 18: (0.0, 0.02), 19: (0.01, -0.025), 20: (0.03, -0.075),
         21: (0.05, -0.12),
         37: (0.0, 0.035), 38: (0.0, 0.03), 39: (0.0, -0.01), 36: (0.0, 0.01),
@@ -228,7 +234,12 @@ def _expression_tables():
         61: (0.0, 0.012), 67: (0.0, -0.01), 66: (0.0, -0.025),
         7: (0.0, -0.02), 8: (0.0, -0.025), 6: (0.0, -0.01),
     }
-    e["jaw_open"] = _jaw_drop(0.34, 0.42)
+
+
+def _expression_tables():
+    """The rig: per-expression displacement fields (68, 2) in face-frame IOD units."""
+    e = {"joy": _joy(), "surprise": _surprise(), "fear": _fear(), "anger": _anger(), "disgust": _disgust(),
+         "sadness": _sadness(), "jaw_open": _jaw_drop(0.34, 0.42)}
     return {k: _mirror_table(v) for k, v in e.items()}
 
 
@@ -390,6 +401,24 @@ class _Lighting:
     warmth: float = 0.0
 
 
+def _check_pose(pose):
+    """``pose`` as a (4,) float array, checked (rotation within 30 degrees, scale in [0.5, 2])."""
+    pose = np.asarray(pose, dtype=float)
+    if pose.shape != (4,) or not np.all(np.isfinite(pose)):
+        raise ValueError(f"pose: expected 4 finite values, got {pose}")
+    if not (-30 <= pose[0] <= 30 and 0.5 <= pose[1] <= 2.0):
+        raise ValueError(f"pose: expected |rotation| <= 30 deg and scale in [0.5, 2], got {pose}")
+    return pose
+
+
+def _check_lighting(lighting):
+    """``lighting`` (None for the neutral light) as a :class:`_Lighting`, checked."""
+    lv = np.asarray(lighting if lighting is not None else (1, 0, 0, 0), dtype=float)
+    if lv.shape != (4,) or not np.all(np.isfinite(lv)) or not 0.2 <= lv[0] <= 5:
+        raise ValueError(f"lighting: expected (gain in [0.2, 5], grad_x, grad_y, warmth), got {lv}")
+    return _Lighting(*lv)
+
+
 class SampleActor:
     """Renders frames of the sample actor.
 
@@ -511,17 +540,9 @@ class SampleActor:
             return self._render(activations, pose, lighting=lighting, noise_seed=noise_seed)
 
     def _render(self, activations, pose, *, lighting, noise_seed):
-        cv2 = self._cv2
         a = self.rig._check(activations)
-        pose = np.asarray(pose, dtype=float)
-        if pose.shape != (4,) or not np.all(np.isfinite(pose)):
-            raise ValueError(f"pose: expected 4 finite values, got {pose}")
-        if not (-30 <= pose[0] <= 30 and 0.5 <= pose[1] <= 2.0):
-            raise ValueError(f"pose: expected |rotation| <= 30 deg and scale in [0.5, 2], got {pose}")
-        lv = np.asarray(lighting if lighting is not None else (1, 0, 0, 0), dtype=float)
-        if lv.shape != (4,) or not np.all(np.isfinite(lv)) or not 0.2 <= lv[0] <= 5:
-            raise ValueError(f"lighting: expected (gain in [0.2, 5], grad_x, grad_y, warmth), got {lv}")
-        light = _Lighting(*lv)
+        pose = _check_pose(pose)
+        light = _check_lighting(lighting)
         m = self.pose_matrix(pose)
 
         def posed(p):
@@ -530,9 +551,19 @@ class SampleActor:
         shape_open = self.rig.open_eyed(a)
         final_open = posed(shape_open)
         final = posed(_apply_blink(shape_open, a[-1]))
-        ring = posed(self.head_ring)
-        # backward map: output -> neutral canvas
-        src = np.vstack([final_open, ring, self.anchors])
+        img = self._warp(final_open, posed(self.head_ring))
+        iod, ex, ey = _face_frame(final_open)
+        img = self._wrinkles(img, a, final, iod, ex, ey)
+        img = self._mouth(img, final, posed(self.rig.neutral), iod, ex, ey)
+        img = self._eyelids(img, final_open, final, a[-1], iod, ex, ey)
+        img = self._light(img, light)
+        return self._camera(img, noise_seed), final
+
+    def _warp(self, shape, ring):
+        """The neutral canvas warped so that its face lies on ``shape`` (open-eyed) and its head outline on ``ring``:
+        a thin-plate spline maps each output pixel back into the canvas (the anchors stay put)."""
+        cv2 = self._cv2
+        src = np.vstack([shape, ring, self.anchors])
         dst = np.vstack([self.rig.neutral, self.head_ring, self.anchors])
         model = _tps_fit(src, dst)
         s = self.size
@@ -541,22 +572,20 @@ class SampleActor:
         mp = cv2.resize(mp, (s, s), interpolation=cv2.INTER_CUBIC)
         mx = (mp[..., 0] + 0.5) * _HI - 0.5
         my = (mp[..., 1] + 0.5) * _HI - 0.5
-        img = cv2.remap(
+        return cv2.remap(
             self.neutral_canvas, mx, my, interpolation=cv2.INTER_CUBIC,
             borderMode=cv2.BORDER_REFLECT_101,
         )
-        iod, ex, ey = _face_frame(final_open)
-        img = self._wrinkles(img, a, final, iod, ex, ey)
-        img = self._mouth(img, final, posed(self.rig.neutral), iod, ex, ey)
-        img = self._eyelids(img, final_open, final, a[-1], iod, ex, ey)
-        img = self._light(img, light)
-        # camera optics: a slight blur (it also keeps the mp4 small)
-        img = cv2.GaussianBlur(img, (0, 0), 0.5)
+
+    def _camera(self, img, noise_seed):
+        """The camera: a slight optical blur (it also keeps the mp4 small), sensor noise (none when ``noise_seed``
+        is None) and 8-bit quantisation."""
+        img = self._cv2.GaussianBlur(img, (0, 0), 0.5)
         if noise_seed is not None:
             rng = np.random.default_rng(noise_seed)
             sigma = 0.9 + 0.06 * np.sqrt(np.clip(img, 0, 255))
             img = img + sigma * rng.standard_normal(img.shape, dtype=np.float32)
-        return np.clip(img + 0.5, 0, 255).astype(np.uint8), final
+        return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
     # ---- texture layers ---------------------------------------------------------------------
     def _light(self, img, light):

@@ -183,6 +183,59 @@ def _affine(image, landmarks, m):
     return out, landmarks @ m[:, :2].T + m[:, 2]
 
 
+#: The stretches that put an occluder over the face (their frames are flagged ``occlusion``).
+_OCCLUDERS = ("hand", "object")
+
+
+def _plant_frame(name, shape_hw, img, lm, t, variant, rng):
+    """One frame of a ``name`` stretch, ``t`` in [0, 1] through it: the frame, its landmarks, its flag and
+    the occluders' share of the inner face (0 for the other faults)."""
+    h, w = shape_hw
+    if name in _OCCLUDERS:
+        img, cover = _occlude(name, shape_hw, img, lm, t, variant, rng)
+        return img, lm, np.float32(cover) >= OCCLUDED_COVER, cover
+    if name == "blur":
+        return _motion_blur(img, 9 + 3 * variant, 25.0 + 60 * variant), lm, True, 0.0
+    if name == "outside":
+        return (*_shift_out(img, lm, t, w), 0.0)
+    if name == "clamped":
+        lm[8, 1] = h - 0.5 + rng.uniform(0.1, 0.8)  # the chin 0.1-0.8 px below the image
+        return img, lm, True, 0.0
+    if name == "lighting":
+        return img * 0.3 + 4, lm, True, 0.0
+    if name == "pose":
+        return (*_roll(img, lm, variant), True, 0.0)
+    return img, lm, True, 0.0  # status, confidence: the pixels stay
+
+
+def _occlude(name, shape_hw, img, lm, t, variant, rng):
+    """The frame with a hand or an object over the face, and the share of the inner face it covers."""
+    if name == "hand":
+        mask = _hand_mask(shape_hw, lm, t, variant)
+        img = _paint_hand(img, lm, mask, rng)
+    else:
+        mask = _object_mask(shape_hw, lm, t, variant)
+        img = _paint_object(img, mask, variant)
+    return img, _cover(mask, lm)
+
+
+def _shift_out(img, lm, t, w):
+    """The frame and landmarks shifted right until part of the face leaves the image (of width ``w``), and
+    whether it does (by more than a twentieth of the eye distance)."""
+    _le, _re, _m, iod = _face_frame(lm)
+    dx = 1.9 * iod * min(1.0, 3 * min(t, 1 - t) + 0.2)
+    img, lm = _affine(img, lm, np.array([[1, 0, dx], [0, 1, 0]], float))
+    return img, lm, bool((lm[:, 0] > w - 1 + 0.05 * iod).any())
+
+
+def _roll(img, lm, variant):
+    """The frame and landmarks rolled by 35 degrees about the face's centre (the other way for ``variant`` > 0)."""
+    import cv2
+
+    m = cv2.getRotationMatrix2D(tuple(lm.mean(0)), 35.0 * (1 if variant == 0 else -1), 1.0)
+    return _affine(img, lm, m)
+
+
 def plant_faults(frames, landmarks, *, seed: int = 0):
     """Plant the faults of the dev case into ``frames`` (changed in place) and return the truth.
 
@@ -211,37 +264,11 @@ def plant_faults(frames, landmarks, *, seed: int = 0):
     cover = np.zeros(n, np.float32)
     plan = _schedule(n, rng)
     for name, a, b, variant in plan:
+        flag = flags["occlusion" if name in _OCCLUDERS else name]
         for i in range(a, b):
             t = (i - a + 0.5) / (b - a)
             img = frames[i].astype(np.float32)
-            if name in ("hand", "object"):
-                maskf = _hand_mask if name == "hand" else _object_mask
-                mask = maskf((h, w), L[i], t, variant)
-                img = _paint_hand(img, L[i], mask, rng) if name == "hand" else _paint_object(img, mask, variant)
-                cover[i] = _cover(mask, L[i])
-                flags["occlusion"][i] = cover[i] >= OCCLUDED_COVER
-            elif name == "blur":
-                img = _motion_blur(img, 9 + 3 * variant, 25.0 + 60 * variant)
-                flags["blur"][i] = True
-            elif name == "outside":
-                _le, _re, _m, iod = _face_frame(L[i])
-                dx = 1.9 * iod * min(1.0, 3 * min(t, 1 - t) + 0.2)
-                img, L[i] = _affine(img, L[i], np.array([[1, 0, dx], [0, 1, 0]], float))
-                flags["outside"][i] = bool((L[i][:, 0] > w - 1 + 0.05 * iod).any())
-            elif name == "clamped":
-                L[i, 8, 1] = h - 0.5 + rng.uniform(0.1, 0.8)  # the chin 0.1-0.8 px below the image
-                flags["clamped"][i] = True
-            elif name == "lighting":
-                img = img * 0.3 + 4
-                flags["lighting"][i] = True
-            elif name == "pose":
-                import cv2
-
-                m = cv2.getRotationMatrix2D(tuple(L[i].mean(0)), 35.0 * (1 if variant == 0 else -1), 1.0)
-                img, L[i] = _affine(img, L[i], m)
-                flags["pose"][i] = True
-            elif name in ("status", "confidence"):
-                flags[name][i] = True
+            img, L[i], flag[i], cover[i] = _plant_frame(name, (h, w), img, L[i], t, variant, rng)
             frames[i] = np.clip(img + 0.5, 0, 255).astype(np.uint8)
     status, conf = _statuses(n, flags, rng)
     names = np.array([p[0] for p in plan], "<U16")
