@@ -523,6 +523,8 @@ def read_csv(path, *, n_points=None, allow_missing=False):
             vals.append([float(c) if c.strip() else math.nan for c in r[1:]])
         except ValueError:
             raise ValueError(f"{path}: line {k}: not numbers: {','.join(r)[:60]!r}") from None
+        if abs(frames[-1]) >= 2**63:
+            raise ValueError(f"{path}: line {k}: the frame number is too large ({len(r[0].strip())} digits)")
     if not frames:
         raise ValueError(f"{path}: no rows after the header")
     f = np.asarray(frames, dtype=np.int64)

@@ -446,6 +446,8 @@ def numbered_files(folder, suffixes, *, what: str = "") -> dict[int, Path]:
         n = trailing_number(p.name)
         if n is None:
             raise ValueError(f"{p}: the file name has no trailing frame number")
+        if n >= 2**63:
+            raise ValueError(f"{p}: the file name's frame number is too large ({len(str(n))} digits)")
         if n in out:
             raise ValueError(f"{p}: frame number {n} also used by {out[n].name}")
         out[n] = p

@@ -232,3 +232,6 @@ def test_bad_ljson_asf_csv(tmp_path, shared_data):
     c.write_text("frame,x0,y0\n1,2\n")
     with pytest.raises(ValueError, match="bad.csv: line 2: expected 3 fields"):
         read_csv(c)
+    c.write_text("frame,x0,y0\n" + "9" * 30 + ",1,2\n")  # beyond int64: one line, not an OverflowError
+    with pytest.raises(ValueError, match=r"bad.csv: line 2: the frame number is too large \(30 digits\)"):
+        read_csv(c)

@@ -126,6 +126,9 @@ def test_image_folder_errors(tmp_path):
     cv2.imwrite(str(tmp_path / "a.png"), np.zeros((4, 4, 3), np.uint8))
     with pytest.raises(ValueError, match="no trailing frame number"):
         open_source(tmp_path)
+    (tmp_path / "a.png").rename(tmp_path / f"a{'9' * 23}.png")  # beyond int64: one line, not an OverflowError
+    with pytest.raises(ValueError, match=r"a9+\.png: the file name's frame number is too large \(23 digits\)"):
+        open_source(tmp_path)
 
 
 def test_talking_face_folder(shared_data):
