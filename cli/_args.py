@@ -173,6 +173,29 @@ def default_of(function, name: str):
     return param.default
 
 
+def truth_arrays(path, keys, *, option: str) -> dict:
+    """The arrays ``keys`` of a ground-truth ``.npz`` (such as ``sample_videos/sample_actor_truth.npz``), read
+    without pickles; ``option`` (``"--truth"``) names the argument in the one-line errors."""
+    import numpy as np
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such truth file ({option})")
+    want = " and ".join(repr(k) for k in keys)
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (ValueError, OSError) as exc:
+        raise ValueError(f"{path}: not a truth file with {want} ({exc})") from None
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise ValueError(f"{path}: is one array (.npy); {option} expects an .npz with {want}, "
+                         f"such as sample_videos/sample_actor_truth.npz")
+    with z:
+        try:
+            return {k: np.asarray(z[k]) for k in keys}
+        except (KeyError, ValueError, OSError) as exc:
+            raise ValueError(f"{path}: not a truth file with {want} ({exc})") from None
+
+
 def disk_point(text: str):
     """``type=`` for one disk point ``X,Y`` of finite numbers (negative coordinates too: ``-0.5,0.5``)."""
     try:

@@ -292,17 +292,21 @@ def _sample(args) -> int:
 
     from facedisk.capture import write_a_database
 
+    from ._args import truth_arrays
+
     manifest = args.keysheet / "manifest.json"
     try:
         entries = json.loads(manifest.read_text())["entries"]
         ids, frames = [e["id"] for e in entries], [int(e["frame"]) for e in entries]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ValueError(f"{manifest}: not a key sheet's manifest ({exc})") from None
+    act = truth_arrays(args.truth, ("activations",), option="--truth")["activations"]
     try:
-        with np.load(args.truth, allow_pickle=False) as z:
-            act = np.asarray(z["activations"], np.float64)
-    except (OSError, ValueError, KeyError) as exc:
+        act = np.asarray(act, np.float64)
+    except (TypeError, ValueError) as exc:
         raise ValueError(f"{args.truth}: not a truth file with 'activations' ({exc})") from None
+    if act.ndim != 2:
+        raise ValueError(f"{args.truth}: activations of shape {act.shape}; expected (n_frames, n_expressions)")
     if max(frames) >= len(act):
         raise ValueError(f"{args.truth}: has {len(act)} frames, the key sheet names frame {max(frames)}")
     write_a_database(args.out, ids, act[frames])

@@ -19,7 +19,7 @@ import argparse
 import json
 from pathlib import Path
 
-from ._args import nonnegative_int
+from ._args import nonnegative_int, truth_arrays
 
 EMOTION_HELP = ("EMOTION:INTENSITY with the intensity in [0, 1] (joy:0.7), or a mixture of two at the angle "
                 "between them (joy:0.5+surprise:0.3); names as labelled with 'facedisk label'")
@@ -153,12 +153,10 @@ def _from_truth(labels, bundle, npz: Path, *, by):
 def _read_truth(npz: Path):
     import numpy as np
 
-    if not npz.is_file():
-        raise FileNotFoundError(f"{npz}: no such truth file (--from-truth)")
+    z = truth_arrays(npz, ("activations", "expressions"), option="--from-truth")
     try:
-        with np.load(npz, allow_pickle=False) as z:
-            act, names = np.asarray(z["activations"], dtype=np.float64), [str(s) for s in z["expressions"]]
-    except (KeyError, ValueError, OSError) as exc:
+        act, names = np.asarray(z["activations"], dtype=np.float64), [str(s) for s in z["expressions"]]
+    except (TypeError, ValueError) as exc:
         raise ValueError(f"{npz}: not a truth file with 'activations' and 'expressions' ({exc})") from None
     if act.ndim != 2 or act.shape[1] != len(names):
         raise ValueError(f"{npz}: activations of shape {act.shape} do not match its {len(names)} expressions")

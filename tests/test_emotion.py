@@ -298,6 +298,10 @@ def test_label_from_truth_names_each_extreme_by_its_frame(bundle_copy, tmp_path,
         assert lab.directions[j].free == (channels[planted[j]] in ("jaw_open", "blink"))
     assert main(["label", str(bundle_copy), "--from-truth", str(tmp_path / "none.npz")]) == 2
     assert "no such truth file" in capsys.readouterr().err
+    np.save(tmp_path / "act.npy", act)  # the activations alone, as an .npy: one line, not a traceback
+    assert main(["label", str(bundle_copy), "--from-truth", str(tmp_path / "act.npy")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "act.npy: is one array (.npy); --from-truth expects an .npz" in err
 
 
 def test_emotion_report(bundle_copy, tmp_path):
