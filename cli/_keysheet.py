@@ -107,10 +107,10 @@ def write_key_sheet(directory, bundle, entries, sessions) -> dict:
     from facedisk.capture import write_pts
     from facedisk.model import contact_sheet
 
+    frames = _actor_frames(entries, sessions)  # a wrong session fails here, before any folder is made
     out = Path(directory)
     (out / "actor").mkdir(parents=True, exist_ok=True)
     (out / "synth").mkdir(exist_ok=True)
-    frames = _actor_frames(entries, sessions)
     rows, crops = [], []
     actor = bundle.face("actor")
     for e in entries:
@@ -157,6 +157,9 @@ def _actor_frames(entries, sessions) -> dict:
             continue
         with Session.open(path, "r") as s:
             L = np.asarray(s.landmarks, np.float64)
+            if want[-1] >= len(L):
+                raise ValueError(f"{path}: has {len(L)} frames, but the bundle's key expressions of session {i} "
+                                 f"include frame {want[-1]}: not the session it was built from (--session)")
             src = s.source()
             try:
                 for f in want:

@@ -275,6 +275,26 @@ def test_a_bad_a_database_is_refused_whole(built, tmp_path, capsys):
     cv2.imwrite(str(art / "x.png"), np.zeros((4, 4, 3), np.uint8))
 
 
+def test_key_sheet_and_sample_refuse_the_wrong_inputs_in_one_line(built, sample_dir, tmp_path, capsys):
+    """A session that is not the bundle's (too few frames) and an .npy where the truth .npz goes: one line each,
+    and no key-sheet folder is made."""
+    from _video_helpers import make_video
+
+    make_video(tmp_path / "short.mp4", n=100)
+    assert main(["import", str(tmp_path / "short.mp4"), str(tmp_path / "short.h5")]) == 0
+    capsys.readouterr()
+    assert main(["keysheet", str(built["bundle"]), "--out", str(tmp_path / "ks"), "--session",
+                 str(tmp_path / "short.h5")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "short.h5: has 100 frames, but the bundle's key expressions of session 0 include frame" in err[-1]
+    assert not (tmp_path / "ks").exists()
+    np.save(tmp_path / "act.npy", np.zeros((3000, 8)))
+    assert main(["avatar", "sample", str(built["keys"]), "--truth", str(tmp_path / "act.npy"),
+                 "--out", str(tmp_path / "art")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "act.npy: is one array (.npy); --truth expects an .npz" in err
+
+
 # --------------------------------------------------------------------------- a stand-in avatar of known effect
 def _known_warp(img, pts):
     """A fixed non-similarity transform of a key-sheet image and its points: stretch x, squash y, shear."""
