@@ -21,7 +21,7 @@ from ._track import (
     process_pool,
 )
 from ._dask import ClusterMap, open_cluster, track_sessions
-from ._report_track import write_track_report
+from ._report_track import TRACK_REPORT_MAX_THUMBNAILS, write_track_report
 from ._detect import (
     FaceBox,
     detect_faces,
@@ -76,6 +76,7 @@ __all__ = [
     "open_cluster",
     "track_sessions",
     "write_track_report",
+    "TRACK_REPORT_MAX_THUMBNAILS",
     "FaceBox",
     "detect_faces",
     "Proposal",

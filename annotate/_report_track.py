@@ -222,6 +222,10 @@ def _draw(ax, img, pts, scheme, *, truth=None):
 
 
 # --------------------------------------------------------------------------- the report
+#: The most frames :func:`write_track_report` draws (20 rows of 6: a figure a page can hold).
+TRACK_REPORT_MAX_THUMBNAILS = 120
+
+
 def write_track_report(session_path, directory, *, truth=None, n_thumbnails: int = 12, n_jumps: int = 10,
                        title: str | None = None) -> Path:
     """Write the tracking report of a session (PNG figures, report.json, index.html).
@@ -238,7 +242,8 @@ def write_track_report(session_path, directory, *, truth=None, n_thumbnails: int
         per frame (NME in % of the inter-ocular distance, :func:`nme`) and the Spearman
         correlation of the confidence with it.
     n_thumbnails : int
-        Lowest-confidence and to-review frames drawn with their landmarks (only those decoded).
+        Lowest-confidence and to-review frames drawn with their landmarks (only those decoded), at most
+        :data:`TRACK_REPORT_MAX_THUMBNAILS`.
     n_jumps : int
         Largest frame-to-frame motions listed.
     title : str, optional
@@ -263,6 +268,8 @@ def _write(s, directory, *, truth, n_thumbnails, n_jumps, title):
 
     if int(n_thumbnails) < 0 or int(n_jumps) < 0:
         raise ValueError(f"n_thumbnails, n_jumps: expected non-negative counts, got {n_thumbnails}, {n_jumps}")
+    if int(n_thumbnails) > TRACK_REPORT_MAX_THUMBNAILS:
+        raise ValueError(f"n_thumbnails: expected at most {TRACK_REPORT_MAX_THUMBNAILS} frames, got {n_thumbnails}")
     d = _Track.read(s, truth)
     rep = Report(directory, title or f"Tracking: {s.path.name}")
     _add_overview(rep, s, d)

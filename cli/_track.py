@@ -11,11 +11,11 @@ from ._args import default_of, nonnegative_int, positive_int
 
 def _defaults():
     """The library's defaults of the options below (their one home is each function's signature)."""
-    from facedisk.annotate import suggest_frames, track_session, write_track_report
+    from facedisk.annotate import TRACK_REPORT_MAX_THUMBNAILS, suggest_frames, track_session, write_track_report
 
     return {"n": default_of(suggest_frames, "n"), "seed": default_of(suggest_frames, "seed"),
             "workers": default_of(track_session, "workers"), "review": default_of(track_session, "n_review"),
-            "thumbnails": default_of(write_track_report, "n_thumbnails"),
+            "thumbnails": default_of(write_track_report, "n_thumbnails"), "max_thumbnails": TRACK_REPORT_MAX_THUMBNAILS,
             "grow": default_of(track_session, "grow_rounds")}
 
 
@@ -86,7 +86,7 @@ def register(subparsers):
                    help="ground-truth landmarks: an .npz with a 'landmarks' array (n_frames, n_points, 2), "
                         "e.g. sample_videos/sample_actor_truth.npz, or an .npy")
     p.add_argument("--thumbnails", type=nonnegative_int, default=d["thumbnails"],
-                   help="frames drawn with their landmarks (default %(default)s)")
+                   help=f"frames drawn with their landmarks (default %(default)s, at most {d['max_thumbnails']})")
     p.set_defaults(func=_report_track)
 
 
@@ -224,10 +224,10 @@ def _track_cluster(sessions, reports, args):
 
 
 def _report_track(args):
-    from facedisk.annotate import write_track_report
+    from facedisk.annotate import TRACK_REPORT_MAX_THUMBNAILS, write_track_report
 
-    if args.thumbnails < 0:
-        raise ValueError(f"--thumbnails: expected a non-negative number of frames, got {args.thumbnails}")
+    if args.thumbnails > TRACK_REPORT_MAX_THUMBNAILS:  # (nonnegative_int refused the negative)
+        raise ValueError(f"--thumbnails: expected at most {TRACK_REPORT_MAX_THUMBNAILS} frames, got {args.thumbnails}")
     index = write_track_report(args.session, args.out, truth=args.truth, n_thumbnails=args.thumbnails)
     print(f"wrote {index}")
     return 0

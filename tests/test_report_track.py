@@ -154,6 +154,10 @@ def test_report_of_an_untracked_session_and_bad_truth(sample_dir, tmp_path, caps
     assert "short.npy: expected landmarks of the session's shape (430, 68, 2)" in err
     assert main(["report-track", str(s), "--out", str(out), "--truth", str(tmp_path / "none.npz")]) == 2
     assert "none.npz: no such ground-truth file" in capsys.readouterr().err
+    # a page of thumbnails at most (100000 used to draw a figure hundreds of metres tall, for minutes)
+    assert main(["report-track", str(s), "--out", str(tmp_path / "big"), "--thumbnails", "121"]) == 2
+    assert "--thumbnails: expected at most 120 frames, got 121" in capsys.readouterr().err
+    assert not (tmp_path / "big").exists()
     # tracked frames but the video gone: the report is written, without thumbnails, and says why
     with Session.open(s, mode="r+") as ses:
         ses.set_landmarks([5, 50], ses.landmarks[[0, 0]], status=Status.TRACKED, source="test",
