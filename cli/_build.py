@@ -96,23 +96,19 @@ def _build(args) -> int:
 
 
 def _check_inputs(sessions, truth) -> None:
-    """Every input file exists (and --truth is an .npz with activations) before anything is read or written."""
-    import numpy as np
+    """Every input file exists, once (and --truth is an .npz with activations), before anything is read or
+    written."""
+    from ._args import truth_arrays
 
+    seen = {}
     for path in sessions:
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such session or database file")
-    if truth is None:
-        return
-    if not truth.is_file():
-        raise FileNotFoundError(f"{truth}: no such truth file (--truth)")
-    try:
-        with np.load(truth, allow_pickle=False) as z:
-            ok = "activations" in z.files
-    except (OSError, ValueError):
-        raise ValueError(f"{truth}: not a readable .npz truth file (--truth)") from None
-    if not ok:
-        raise ValueError(f"{truth}: holds no 'activations' array (--truth)")
+        if path.resolve() in seen:
+            raise ValueError(f"{path}: given twice (as {seen[path.resolve()]} too): its frames would count twice")
+        seen[path.resolve()] = path
+    if truth is not None:
+        truth_arrays(truth, ("activations",), option="--truth")
 
 
 def _samples(sessions, neutral_frame):

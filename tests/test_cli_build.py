@@ -168,6 +168,9 @@ def test_errors_are_clear(built, tmp_path, capsys):
     assert "at least two points" in capsys.readouterr().err
     assert main(["animate", str(bundle), "--path", "0,0:1,0", "--out", str(tmp_path / "x.avi2")]) == 2
     assert "expected a file ending in .mp4, .avi, .mov, .gif" in capsys.readouterr().err
+    (tmp_path / "note.txt").write_text("a file, not a folder")  # refused while parsing, before the face is made
+    assert main(["synth", str(bundle), "--at", "0.2,0.1", "--out", str(tmp_path / "note.txt" / "x.png")]) == 2
+    assert f"{tmp_path / 'note.txt'} is not a folder this user can write in" in capsys.readouterr().err
     assert main(["inspect", str(tmp_path / "none.h5")]) == 2
     assert "no such bundle" in capsys.readouterr().err
     # --out must never clobber a session
@@ -175,6 +178,16 @@ def test_errors_are_clear(built, tmp_path, capsys):
     assert "not a facedisk bundle" in capsys.readouterr().err
     assert main(["inspect", str(session)]) == 2
     assert "not a facedisk bundle" in capsys.readouterr().err
+    # one session twice (by another spelling of its path) would count its frames twice; an .npy is no truth .npz
+    twice = session.parent / ".." / session.parent.name / session.name
+    out = tmp_path / "b.h5"
+    assert main(["build", str(session), str(twice), "--out", str(out), "--no-claim"]) == 2
+    assert f"{twice}: given twice (as {session} too)" in capsys.readouterr().err
+    np.save(tmp_path / "act.npy", act)
+    assert main(["build", str(session), "--truth", str(tmp_path / "act.npy"), "--out", str(out), "--no-claim"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "act.npy: is one array (.npy); --truth expects an .npz" in err
+    assert not out.exists()
 
 
 def test_too_few_frames_and_bad_neutral(tmp_path, capsys):
