@@ -107,9 +107,13 @@ def _edited(args, bundle, labels):
         _check_index(kind, index, counts[kind], args.bundle)
         labels = labels.unlabelled(kind, index)
     for kind, pairs in (("direction", args.direction), ("key", args.key)):
+        named = {}
         for index, name in pairs:
             index = _index(kind, index, counts[kind], args.bundle)
             labels = labels.labelled(kind, index, name, by=args.by, free=args.free)
+            got = labels.of(kind)[index].name  # (the vocabulary's spelling)
+            if named.setdefault(index, got) != got:
+                raise ValueError(f"--{kind} {index}: named twice, {named[index]!r} and {got!r}")
     if args.from_truth is not None:
         labels = _from_truth(labels, bundle, args.from_truth, by=args.by)
     return labels

@@ -238,9 +238,14 @@ def test_label_command_writes_the_labels_group_only(bundle_copy, capsys):
     s = json.loads(capsys.readouterr().out)["emotion_sectors"]
     assert {r["emotion"] for r in s["sectors"]} == {"joy", "surprise"}
     assert_allclose(sum(r["width_deg"] for r in s["sectors"]), 360, atol=1e-9)
-    # free text needs --free; removing a label
+    # free text needs --free; one direction named two ways is refused (not the last one kept); removing a label
     assert main(["label", str(bundle_copy), "--direction", "2", "smirk"]) == 2
     assert "free text" in capsys.readouterr().err
+    assert main(["label", str(bundle_copy), "--direction", "1", "surprise", "--direction", "1", "Surprised"]) == 0
+    capsys.readouterr()
+    assert main(["label", str(bundle_copy), "--direction", "1", "joy", "--direction", "1", "fear"]) == 2
+    assert "--direction 1: named twice, 'joy' and 'fear'" in capsys.readouterr().err
+    assert load_bundle(bundle_copy).labels.directions[1].name == "surprise"
     assert main(["label", str(bundle_copy), "--direction", "2", "smirk", "--free", "--unlabel-direction", "1"]) == 0
     b = load_bundle(bundle_copy)
     assert b.labels.directions[2].free and 1 not in b.labels.directions
