@@ -16,6 +16,7 @@ import argparse
 import inspect
 import logging
 import math
+import os
 import re
 import sys
 from pathlib import Path
@@ -150,8 +151,8 @@ def even_video_size(size: int, out) -> int:
 
 
 def output_file(*suffixes: str):
-    """``type=`` for a file to write whose name ends in one of ``suffixes`` (``".png"``...) and that is
-    not a folder (checked while parsing, before any work)."""
+    """``type=`` for a file to write whose name ends in one of ``suffixes`` (``".png"``...), that is not a
+    folder, and whose nearest existing folder can be written (checked while parsing, before any work)."""
 
     def check(text: str) -> Path:
         path = Path(text)
@@ -159,10 +160,23 @@ def output_file(*suffixes: str):
             raise argparse.ArgumentTypeError(f"expected a file ending in {', '.join(suffixes)}, got {text!r}")
         if path.is_dir():
             raise argparse.ArgumentTypeError(f"expected a file name, got the folder {text!r}")
+        why = _unwritable(path)
+        if why:
+            raise argparse.ArgumentTypeError(f"cannot write {text!r}: {why}")
         return path
 
     check.__name__ = "output_file"
     return check
+
+
+def _unwritable(path: Path) -> str | None:
+    """Why this user cannot write the file ``path`` (its folders made where missing), or None."""
+    if path.exists():
+        return None if os.access(path, os.W_OK) else "the file is read-only"
+    folder = next(p for p in (path.parent, *path.parent.parents) if p.exists())
+    if not folder.is_dir() or not os.access(folder, os.W_OK | os.X_OK):
+        return f"{folder} is not a folder this user can write in"
+    return None
 
 
 def default_of(function, name: str):

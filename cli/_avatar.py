@@ -348,7 +348,7 @@ def write_faces(faces, xy, out: Path, *, size: int, pts: Path | None = None) -> 
     imgs = [f.synthesize(xy, size=(size, size))[0] for f in faces]
     out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out), imgs[0] if len(imgs) == 1 else side_by_side(imgs)):
-        raise OSError(f"{out}: could not write the image (unknown extension?)")
+        raise OSError(f"{out}: could not write the image (is the disk full?)")
     written = [out]
     if pts is not None:
         pts.parent.mkdir(parents=True, exist_ok=True)
