@@ -16,7 +16,9 @@ from ._record import (
 )
 from ._session import (
     Session,
+    SessionExistsError,
     Status,
+    check_replaceable,
     remove_stale_temp,
     temp_path,
 )
@@ -83,6 +85,8 @@ __all__ = [
     "record_session",
     "record_device",
     "Session",
+    "SessionExistsError",
+    "check_replaceable",
     "Status",
     "remove_stale_temp",
     "temp_path",

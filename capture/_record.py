@@ -162,11 +162,12 @@ def _name(source) -> str:
 
 def _checked_out(out, *, overwrite, max_frames) -> Path:
     """The session path ``out``, refused before anything is written when it cannot be used."""
+    from ._session import check_replaceable
+
     out = Path(out)
     if out.suffix.lower() not in (".h5", ".hdf5"):
         raise ValueError(f"out: expected a session file name ending in .h5, got {out}")
-    if out.exists() and not overwrite:
-        raise FileExistsError(f"{out}: the session file exists (use --force)")
+    check_replaceable(out, overwrite=overwrite)  # a bundle or a database is never recorded over
     if max_frames is not None and int(max_frames) <= 0:
         raise ValueError(f"max_frames: expected a positive count, got {max_frames}")
     return out
@@ -273,9 +274,7 @@ def record_device(device, out, *, size=None, fps=None, fourcc=None, codec="auto"
     """Record a V4L2 device into a new session (see :func:`record_session`)."""
     from ._sources import V4L2Source
 
-    out = Path(out)
-    if out.exists() and not overwrite:
-        raise FileExistsError(f"{out}: the session file exists (use --force)")
+    out = _checked_out(out, overwrite=overwrite, max_frames=max_frames)  # before the device is opened
     if isinstance(device, str) and device.isdigit():
         device = int(device)
     with V4L2Source(device, fourcc=fourcc, size=size, fps=fps) as src:

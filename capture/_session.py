@@ -44,7 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Session", "Status", "SCHEMA_VERSION", "sha256_of", "remove_stale_temp", "temp_path"]
+__all__ = ["Session", "Status", "SCHEMA_VERSION", "SessionExistsError", "check_replaceable", "sha256_of",
+           "remove_stale_temp", "temp_path"]
 
 SCHEMA_VERSION = 1
 _JOURNAL_MAGIC = b"FDJ1"
@@ -424,7 +425,7 @@ class _State:
 
     def _write_into(self, f) -> None:
         f.attrs["schema_version"] = SCHEMA_VERSION
-        f.attrs["format"] = "facedisk-session"
+        f.attrs["format"] = SESSION_FORMAT
         f.attrs["uuid"] = self.uuid.hex()
         f.attrs["generation"] = self.generation
         f.attrs["created"] = self.created
@@ -466,7 +467,8 @@ class _State:
 
     @classmethod
     def read_h5(cls, path: Path) -> "_State":
-        """The state saved in ``path``; a damaged or foreign file is a ``ValueError`` naming it."""
+        """The state saved in ``path``; a damaged or foreign file is a ``ValueError`` naming it (and,
+        for a damaged one, the dataset or attribute that is wrong)."""
         import h5py
 
         s = cls()
@@ -478,6 +480,8 @@ class _State:
             _check_header(f, path)
             try:
                 s._read_from(f)
+            except _Bad as exc:
+                raise ValueError(f"{path}: {exc}") from None
             except Exception as exc:  # noqa: BLE001 - whatever a damaged file makes h5py or numpy raise
                 raise ValueError(f"{path}: damaged or incomplete session file ({exc})") from None
         n = len(s.status)
@@ -488,39 +492,216 @@ class _State:
         return s
 
     def _read_from(self, f) -> None:
+        """Read every dataset and attribute a session relies on, each checked (kind, dtype, shape):
+        a wrong one is a :class:`_Bad` naming it, before anything is done with the session."""
         s = self
-        s.uuid = bytes.fromhex(str(f.attrs["uuid"]))
-        s.generation = int(f.attrs["generation"])
-        s.created = float(f.attrs["created"])
-        v = f["video"]
-        s.video = {k: (val.item() if hasattr(val, "item") else val)
-                   for k, val in v.attrs.items() if k != "schema_version"}
-        s.video = {k: (val.decode() if isinstance(val, bytes) else val) for k, val in s.video.items()}
-        for key, kind in (("n_frames", int), ("fps", float), ("width", int), ("height", int),
-                          ("path", str), ("relpath", str), ("sha256", str), ("kind", str)):
-            kind(s.video[key])  # present and of the right kind
-        s.timestamps = v["timestamps"][()]
-        s.frame_numbers = v["frame_numbers"][()] if "frame_numbers" in v else None
-        s.pts = v["pts"][()] if "pts" in v else None
-        s.monotonic = v["monotonic"][()] if "monotonic" in v else None
-        g = f["frames"]
-        s.scheme_json = (g["scheme"].asstr()[()] if "scheme" in g
-                         else str(g.attrs["scheme"]))  # files of the first hour
-        json.loads(s.scheme_json)["point_names"]
-        s.landmarks = g["landmarks"][()].astype(np.float32)
-        s.status = g["status"][()].astype(np.uint8)
-        s.confidence = g["confidence"][()].astype(np.float32)
-        s.point_confidence = (g["point_confidence"][()].astype(np.float32) if "point_confidence" in g
-                              else None)  # sessions before per-point confidences
-        s.set_by = [b.decode() if isinstance(b, bytes) else str(b) for b in g["set_by"][()]]
-        s.set_at = g["set_at"][()].astype(np.float64)
-        s.history = [json.loads(e) for e in f["history/entries"].asstr()[()]]
-        keys = f["review/frames"][()].tolist()
-        reasons = f["review/reasons"].asstr()[()].tolist()
-        s.review = dict(zip(keys, reasons))
-        m = f["metadata"]
-        s.metadata = json.loads(m["json"].asstr()[()] if "json" in m else m.attrs["json"])
-        s.iterations = [json.loads(e) for e in f["iterations/entries"].asstr()[()]]
+        uid = _attr(f, "uuid", str)
+        try:
+            s.uuid = bytes.fromhex(uid)
+            if len(s.uuid) != 16:
+                raise ValueError
+        except ValueError:
+            raise _Bad(f"/: attribute 'uuid': expected 32 hex digits, got {uid!r:.60}") from None
+        s.generation = _attr(f, "generation", int)
+        s.created = _attr(f, "created", float)
+        dims = s._read_video(f)
+        s._read_frames(f, dims)
+        s._read_notes(f, dims)
+
+    def _read_video(self, f) -> dict:
+        """``/video``: its attributes and per-frame times; returns the sizes ``{"n_frames": n}``."""
+        s = self
+        v = _node(f, "video", group=True)
+        s.video = {k: _attr_value(val) for k, val in v.attrs.items() if k != "schema_version"}
+        for key, kind in _VIDEO_ATTRS:
+            _attr(v, key, kind, optional=key == "metadata_frame_count")
+        if s.video["kind"] not in ("file", "folder"):
+            raise _Bad(f"/video: attribute 'kind': expected 'file' or 'folder', got {s.video['kind']!r:.60}")
+        for key in ("n_frames", "size_bytes", "width", "height"):
+            if s.video[key] < 0:
+                raise _Bad(f"/video: attribute {key!r}: expected a count >= 0, got {s.video[key]}")
+        if not (np.isfinite(s.video["fps"]) and s.video["fps"] > 0):
+            raise _Bad(f"/video: attribute 'fps': expected a positive rate, got {s.video['fps']}")
+        dims = {"n_frames": s.video["n_frames"]}
+        s.timestamps = _numbers(f, "video/timestamps", "float64", "n_frames", dims)
+        s.frame_numbers = _numbers(f, "video/frame_numbers", "int64", "n_frames", dims, optional=True)
+        s.pts = _numbers(f, "video/pts", "float64", "n_frames", dims, optional=True)
+        s.monotonic = _numbers(f, "video/monotonic", "float64", "n_frames", dims, optional=True)
+        return dims
+
+    def _read_frames(self, f, dims) -> None:
+        """``/frames``: the scheme and the per-frame arrays (``dims`` gains ``n_points``)."""
+        s = self
+        g = _node(f, "frames", group=True)
+        if "scheme" in g:
+            s.scheme_json = _text(f, "frames/scheme")
+        else:  # files of the first hour
+            s.scheme_json = _attr(g, "scheme", str)
+        dims["n_points"] = _scheme_points(s.scheme_json)
+        s.landmarks = _numbers(f, "frames/landmarks", "float32", "n_frames,n_points,2", dims)
+        s.status = _numbers(f, "frames/status", "uint8", "n_frames", dims)
+        bad = s.status[~np.isin(s.status, [int(x) for x in Status])]
+        if bad.size:
+            raise _Bad(f"/frames/status: expected Status codes 0..{int(max(Status))}, got {bad[0]}")
+        s.confidence = _numbers(f, "frames/confidence", "float32", "n_frames", dims)
+        s.point_confidence = _numbers(f, "frames/point_confidence", "float32", "n_frames,n_points", dims,
+                                      optional=True)  # sessions before per-point confidences
+        s.set_by = _texts(f, "frames/set_by", "n_frames", dims)
+        s.set_at = _numbers(f, "frames/set_at", "float64", "n_frames", dims)
+
+    def _read_notes(self, f, dims) -> None:
+        """The history, the frames to review, the metadata and the tracker's iterations."""
+        s = self
+        s.history = _json_objects(f, "history/entries")
+        keys = _numbers(f, "review/frames", "int64", "n_review", {})
+        dims["n_review"] = len(keys)
+        outside = keys[(keys < 0) | (keys >= dims["n_frames"])]
+        if outside.size:
+            raise _Bad(f"/review/frames: expected frames 0 <= k < {dims['n_frames']}, got {outside[0]}")
+        reasons = _texts(f, "review/reasons", "n_review", dims)
+        s.review = dict(zip(keys.tolist(), reasons))
+        m = _node(f, "metadata", group=True)
+        meta = _text(f, "metadata/json") if "json" in m else _attr(m, "json", str)
+        try:
+            s.metadata = json.loads(meta)
+        except ValueError:
+            s.metadata = None
+        if not isinstance(s.metadata, dict):
+            raise _Bad("/metadata/json: expected a JSON object")
+        s.iterations = _json_objects(f, "iterations/entries")
+
+
+class _Bad(ValueError):
+    """One dataset or attribute of a session file is missing or wrong (:meth:`_State.read_h5` adds the
+    file's name)."""
+
+
+#: The attributes of ``/video`` and their kinds (``metadata_frame_count`` may be absent).
+_VIDEO_ATTRS = (("path", str), ("relpath", str), ("sha256", str), ("kind", str), ("size_bytes", int),
+                ("n_frames", int), ("fps", float), ("width", int), ("height", int),
+                ("metadata_frame_count", int))
+
+
+def _attr_value(val):
+    """An HDF5 attribute as a Python value (numpy scalars unwrapped, bytes decoded)."""
+    if isinstance(val, np.ndarray) and val.ndim == 0 or isinstance(val, np.generic):
+        val = val.item()
+    return val.decode("utf-8", "replace") if isinstance(val, bytes) else val
+
+
+def _attr(node, key, kind, *, optional=False):
+    """Attribute ``key`` of ``node`` (a group or the file), checked to be of ``kind`` (str, int or float)."""
+    where = node.name
+    if key not in node.attrs:
+        if optional:
+            return None
+        raise _Bad(f"{where}: attribute {key!r} missing")
+    val = _attr_value(node.attrs[key])
+    ok = (isinstance(val, str) if kind is str else
+          isinstance(val, int) and not isinstance(val, bool) if kind is int else
+          isinstance(val, (int, float)) and not isinstance(val, bool))
+    if not ok:
+        name = {str: "a string", int: "an integer", float: "a number"}[kind]
+        raise _Bad(f"{where}: attribute {key!r}: expected {name}, got {val!r:.60}")
+    return kind(val)
+
+
+def _node(f, name, *, group=False, optional=False):
+    """The group or dataset ``/name``; missing (or a dataset where a group belongs) is a :class:`_Bad`."""
+    import h5py
+
+    if name not in f:
+        if optional:
+            return None
+        raise _Bad(f"/{name}: missing")
+    node = f[name]
+    if isinstance(node, h5py.Group) != group:
+        raise _Bad(f"/{name}: expected {'a group' if group else 'a dataset'}, got "
+                   f"{'a group' if isinstance(node, h5py.Group) else 'a dataset'}")
+    return node
+
+
+def _got(ds) -> str:
+    kind = "strings" if _is_text(ds) else str(ds.dtype)
+    return f"{kind} {ds.shape}"
+
+
+def _shape_of(ds, name, expected: str, spec: str, dims: dict):
+    """Check that dataset ``/name`` has the shape ``spec`` ("n_frames,n_points,2"; names from ``dims``,
+    one not in ``dims`` any length); the message says ``expected`` (its dtype) and the shape."""
+    want = [int(d) if d.isdigit() else dims.get(d) for d in spec.split(",")]
+    if len(ds.shape) != len(want) or any(w is not None and w != g for w, g in zip(want, ds.shape)):
+        sizes = ", ".join(f"{d} = {dims[d]}" for d in spec.split(",") if d in dims)
+        raise _Bad(f"/{name}: expected {expected} ({spec}{',' if len(want) == 1 else ''})"
+                   f"{f' ({sizes})' if sizes else ''}, got {_got(ds)}")
+
+
+def _numbers(f, name, dtype: str, spec: str, dims: dict, *, optional=False):
+    """Dataset ``/name`` as a ``dtype`` array, checked to hold numbers (an integer ``dtype``: integers)
+    of the shape ``spec`` (see :func:`_shape_of`); None when ``optional`` and absent."""
+    ds = _node(f, name, optional=optional)
+    if ds is None:
+        return None
+    kinds = "iu" if np.dtype(dtype).kind in "iu" else "fiu"
+    if _is_text(ds) or ds.dtype.kind not in kinds:
+        raise _Bad(f"/{name}: expected {dtype} ({spec}{',' if ',' not in spec else ''}), got {_got(ds)}")
+    _shape_of(ds, name, dtype, spec, dims)
+    a = ds[()]
+    if np.dtype(dtype).kind in "iu" and a.size and (a.min() < np.iinfo(dtype).min or a.max() > np.iinfo(dtype).max):
+        raise _Bad(f"/{name}: values outside the range of {dtype} ({a.min()}..{a.max()})")
+    return a.astype(dtype)
+
+
+def _is_text(ds) -> bool:
+    import h5py
+
+    return h5py.check_string_dtype(ds.dtype) is not None
+
+
+def _text(f, name) -> str:
+    """Scalar string dataset ``/name``."""
+    ds = _node(f, name)
+    if not _is_text(ds) or ds.shape != ():
+        raise _Bad(f"/{name}: expected a string (scalar), got {_got(ds)}")
+    return ds.asstr()[()]
+
+
+def _texts(f, name, spec: str, dims: dict) -> list:
+    """1-D string dataset ``/name`` of the length ``spec`` names (see :func:`_shape_of`)."""
+    ds = _node(f, name)
+    if not _is_text(ds):
+        raise _Bad(f"/{name}: expected strings ({spec},), got {_got(ds)}")
+    _shape_of(ds, name, "strings", spec, dims)
+    return ds.asstr()[()].tolist()
+
+
+def _json_objects(f, name) -> list:
+    """1-D string dataset ``/name`` of JSON objects, one each."""
+    out = []
+    for i, text in enumerate(_texts(f, name, "n", {})):
+        try:
+            obj = json.loads(text)
+        except ValueError:
+            obj = None
+        if not isinstance(obj, dict):
+            raise _Bad(f"/{name}: entry {i} is not a JSON object ({text!r:.40})")
+        out.append(obj)
+    return out
+
+
+def _scheme_points(scheme_json: str) -> int:
+    """The number of points of a session's stored scheme (checked to be a valid scheme)."""
+    from ._schemes import LandmarkScheme
+
+    try:
+        d = json.loads(scheme_json)
+    except ValueError as exc:
+        raise _Bad(f"/frames/scheme: not a JSON scheme ({exc})") from None
+    try:
+        return LandmarkScheme.from_dict(d, source="/frames/scheme").n_points
+    except ValueError as exc:
+        msg = str(exc)
+        raise _Bad(msg if msg.startswith("/frames/scheme") else f"/frames/scheme: {msg}") from None
 
 
 def _checked_bytes(path: Path) -> bytes:
@@ -534,13 +715,43 @@ def _checked_bytes(path: Path) -> bytes:
     return data
 
 
+#: The ``format`` attribute of each kind of facedisk file, and what it is called.
+SESSION_FORMAT = "facedisk-session"
+_KINDS = {"facedisk-bundle": "a facedisk bundle", "facedisk-database": "a facedisk database"}
+
+
+def _format_of(f):
+    """The ``format`` attribute of an open HDF5 file as a string (None when it has none)."""
+    fmt = f.attrs.get("format")
+    return _attr_value(fmt) if fmt is not None else None
+
+
+def _not_a_session(path, fmt) -> str:
+    """Why a file whose ``format`` attribute is ``fmt`` is not a session (a one-line message naming it)."""
+    if fmt is None:
+        return f"{path}: not a facedisk session (no 'format' attribute)"
+    if isinstance(fmt, str) and fmt.startswith("facedisk-"):
+        kind = _KINDS.get(fmt, f"a facedisk file of another kind ({fmt!r})")
+        return f"{path}: is {kind}, not a session"
+    return f"{path}: not a facedisk session (its 'format' attribute is {fmt!r:.60})"
+
+
+def _file_format(path):
+    """``(True, format)`` of an HDF5 file (format None when it has none), ``(False, why)`` of another file."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return True, _format_of(f)
+    except OSError as exc:
+        return False, str(exc)
+
+
 def _check_header(f, path) -> None:
     """Refuse a file that is not a facedisk session, or one of a newer schema."""
-    fmt = f.attrs.get("format")
-    if isinstance(fmt, bytes):
-        fmt = fmt.decode("utf-8", "replace")
-    if fmt != "facedisk-session":
-        raise ValueError(f"{path}: not a facedisk session (no 'format' attribute)")
+    fmt = _format_of(f)
+    if fmt != SESSION_FORMAT:
+        raise ValueError(_not_a_session(path, fmt))
     raw = f.attrs.get("schema_version")
     ver = np.asarray(raw).item() if np.ndim(raw) == 0 and raw is not None else None
     if not isinstance(ver, int) or isinstance(ver, bool):
@@ -653,10 +864,14 @@ class Session:
     ...     s.set_landmarks([10], pts[None], status=Status.MANUAL, source="user:anna")
     """
 
-    def __init__(self, path, state: _State, mode: str, lock_fd=None):
+    def __init__(self, path, state: _State, mode: str, lock_fd=None, *, unsaved=False):
         self.path = Path(path)
         self.mode = mode
         self._s = state
+        #: Whether the state holds edits the .h5 file does not (replayed from the journal, or made
+        #: since opening): only then does close() compact. A session opened and closed without a
+        #: change leaves its file as it was, byte for byte.
+        self._unsaved = unsaved
         self._lock_fd = lock_fd
         self._journal_fd = None
         self._batch = None
@@ -792,11 +1007,14 @@ class Session:
         if mode not in ("r", "r+"):
             raise ValueError(f"mode: expected 'r' or 'r+', got {mode!r}")
         path = Path(path)
+        if path.is_dir():
+            raise IsADirectoryError(f"{path}: is a folder, not a session file")
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such session file")
         real = cls._real(path)
         if mode == "r+":
             cls._refuse_hard_links(path, real)
+            _refuse_other_files(path)  # before the lock: no SESSION.lock beside a file that is no session
         lock = cls._lock(real) if mode == "r+" else None
         try:
             state, journal = cls._load(real)
@@ -809,7 +1027,7 @@ class Session:
                 except OSError as exc:
                     raise _disk_full(exc, f"{path}: no space left on the device to open the session "
                                           "for writing (nothing was changed)") from None
-            return cls(path, state, mode, lock)
+            return cls(path, state, mode, lock, unsaved=journal is not None and bool(journal.records))
         except BaseException:
             if lock is not None:
                 cls._unlock(lock)
@@ -884,7 +1102,8 @@ class Session:
         metadata : dict, optional
             Free-form JSON metadata.
         overwrite : bool, optional
-            Replace an existing session file (its journal is discarded).
+            Replace an existing session file (its journal is discarded), or a file that is no
+            facedisk file; a bundle or a database is never replaced.
         progress : bool or None, optional
             tqdm bar while counting frames.
         allow_truncated : bool, optional
@@ -893,7 +1112,8 @@ class Session:
         Raises
         ------
         FileExistsError
-            When ``path`` exists and ``overwrite`` is false.
+            When ``path`` exists and ``overwrite`` is false (a :class:`SessionExistsError`), or
+            when it is a facedisk bundle or database. A folder is an ``IsADirectoryError``.
         ValueError
             When the video cannot be read (the message names it). Nothing is
             written in that case.
@@ -938,7 +1158,7 @@ class Session:
         """Open ``path`` for writing with the lock ``lock`` already taken (see :meth:`create`)."""
         state, journal = cls._load(cls._real(path))
         cls._renew_journal(cls._real(path), state, journal)
-        return cls(path, state, "r+", lock)
+        return cls(path, state, "r+", lock, unsaved=journal is not None and bool(journal.records))
 
     # ------------------------------------------------------------ file plumbing
     @classmethod
@@ -967,10 +1187,12 @@ class Session:
         blob = _RECORD.pack(len(payload), zlib.crc32(payload)) + payload
         if self._batch is not None:
             self._s.apply(rec)
+            self._unsaved = True
             self._batch.append(blob)
             return
         self._write_blobs([blob])  # raises: nothing applied, nothing acknowledged
         self._s.apply(rec)
+        self._unsaved = True
         self._maybe_compact()
 
     def _write_blobs(self, blobs):
@@ -1067,6 +1289,7 @@ class Session:
                                       f"{self._journal_path(self.path)}, and the session opens as "
                                       "before once there is room") from None
             raise
+        self._unsaved = False
         # Crash here: the new .h5 has generation g+1, the old journal g: it is ignored.
         try:
             self._write_journal_header(self._journal_path(self._file), s.uuid, s.generation)
@@ -1078,11 +1301,14 @@ class Session:
             raise
 
     def close(self) -> None:
-        """Compact (when writable) and release the session."""
+        """Compact (when writable and changed) and release the session.
+
+        A session opened for writing that holds no edit the file lacks is not rewritten: its file
+        stays byte-identical (a failed or empty operation changes nothing)."""
         if self._closed:
             return
         try:
-            if self.mode == "r+" and not self._broken:
+            if self.mode == "r+" and not self._broken and self._unsaved:
                 self.compact()
         finally:
             self._closed = True
@@ -1508,12 +1734,46 @@ class Session:
                                progress=progress)
 
 
+class SessionExistsError(FileExistsError):
+    """:meth:`Session.create`'s refusal to replace an existing session without ``overwrite`` (the
+    command line words it with its ``--force``). ``path`` is the session file."""
+
+    def __init__(self, path):
+        super().__init__(f"{path}: the session file exists (pass overwrite=True to replace it)")
+        self.path = Path(path)
+
+
+def _refuse_other_files(path: Path) -> None:
+    """Refuse ``path`` when it is an HDF5 file that is no session (a bundle, a database, another HDF5
+    file), or no HDF5 file at all, in one line naming it; before any lock or write."""
+    hdf5, fmt = _file_format(path)
+    if not hdf5:
+        raise ValueError(f"{path}: not a readable HDF5 session file ({fmt})")
+    if fmt != SESSION_FORMAT:
+        raise ValueError(_not_a_session(path, fmt))
+
+
+def check_replaceable(path, *, overwrite) -> None:
+    """Whether a new session may be written at ``path``: refuse a folder, a facedisk file of another kind
+    (a bundle, a database: ``overwrite`` never replaces those) and, without ``overwrite``, an existing
+    file (:class:`SessionExistsError`). Nothing is locked or written."""
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path}: is a folder, not a session file")
+    if not path.exists():
+        return
+    hdf5, fmt = _file_format(path)
+    if hdf5 and fmt != SESSION_FORMAT and isinstance(fmt, str) and fmt.startswith("facedisk-"):
+        raise FileExistsError(f"{_not_a_session(path, fmt)}: refusing to replace it with a new session")
+    if not overwrite:
+        raise SessionExistsError(path)
+
+
 def _check_new_session(path: Path, video: Path, *, overwrite) -> None:
     """The checks of :meth:`Session.create`'s paths before anything is read or written."""
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path}: the session file exists (use overwrite=True / --force)")
     if path.suffix.lower() not in (".h5", ".hdf5"):
         raise ValueError(f"path: expected a session file name ending in .h5, got {path}")
+    check_replaceable(path, overwrite=overwrite)
     if not video.exists():
         raise FileNotFoundError(f"{video}: no such video file or image folder")
     if str(video).startswith("/dev/"):

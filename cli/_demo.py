@@ -95,6 +95,8 @@ def _avatar_steps(out: Path, bundle: Path, truth: Path) -> None:
 
 
 def _run(args) -> int:
+    from facedisk.capture import check_replaceable
+
     sample: Path = args.sample if args.sample is not None else shipped_sample()
     video = sample / "sample_actor.mp4"
     truth = sample / "sample_actor_truth.npz"
@@ -108,6 +110,7 @@ def _run(args) -> int:
     if session.exists():
         if not args.force:
             raise FileExistsError(f"{session} exists: pass --force to replace it, or choose another --out")
+        check_replaceable(session, overwrite=True)  # a session, never a bundle or a database of that name
         session.unlink()
     t0 = time.perf_counter()
     _step("import the video", ["import", str(video), str(session)])

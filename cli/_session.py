@@ -143,22 +143,33 @@ def _parse_size(text):
     return w, h
 
 
-def _record(args):
-    from facedisk.capture import record_device
+def _exists(exc):
+    """The library's "session file exists" refusal, in the command line's words."""
+    return FileExistsError(f"{exc.path}: the session file exists (pass --force to replace it)")
 
-    info = record_device(args.device, args.out, size=_parse_size(args.size), fps=args.fps,
-                         fourcc=args.fourcc, codec=args.codec, max_frames=args.frames,
-                         duration=args.duration, scheme=args.scheme, overwrite=args.force)
+
+def _record(args):
+    from facedisk.capture import SessionExistsError, record_device
+
+    try:  # (the output is checked before the camera is opened)
+        info = record_device(args.device, args.out, size=_parse_size(args.size), fps=args.fps,
+                             fourcc=args.fourcc, codec=args.codec, max_frames=args.frames,
+                             duration=args.duration, scheme=args.scheme, overwrite=args.force)
+    except SessionExistsError as exc:
+        raise _exists(exc) from None
     print(f"recorded {info['n_frames']} frames to {info['video']} "
           f"({info['dropped']} dropped), session {args.out}")
     return 0
 
 
 def _import(args):
-    from facedisk.capture import Session
+    from facedisk.capture import Session, SessionExistsError
 
-    s = Session.create(args.session, video=args.video, scheme=args.scheme, fps=args.fps,
-                       overwrite=args.force, progress=None, allow_truncated=args.allow_truncated)
+    try:
+        s = Session.create(args.session, video=args.video, scheme=args.scheme, fps=args.fps,
+                           overwrite=args.force, progress=None, allow_truncated=args.allow_truncated)
+    except SessionExistsError as exc:
+        raise _exists(exc) from None
     with s:
         print(f"{args.session}: {s.n_frames} frames, {s.frame_size[0]}x{s.frame_size[1]}, "
               f"{s.fps:g} fps, scheme {s.scheme.name}, video sha256 {s.video_sha256[:12]}...")
@@ -172,18 +183,21 @@ def _import(args):
 def _landmarks_import(args):
     from facedisk.capture import Session, get_scheme, import_landmarks, read_landmark_files
 
-    with Session.open(args.session, mode="r+") as s:
-        scheme = get_scheme(args.scheme) if args.scheme else s.scheme
+    # The files are read and checked against a reader's view first: bad input never opens the
+    # session for writing (no lock taken, the file left as it was).
+    with Session.open(args.session) as r:
+        scheme = get_scheme(args.scheme) if args.scheme else r.scheme
         fmt, where = ("csv", args.csv) if args.csv else ("pts", args.pts) if args.pts else ("ljson", args.ljson)
         if args.npy:
             where = args.npy
-            numbers, points, names = _npy_landmarks(s, where, scheme)
+            numbers, points, names = _npy_landmarks(r, where, scheme)
         else:
             numbers, points, names = read_landmark_files(where, n_points=scheme.n_points, format=fmt,
                                                          pts_origin=args.pts_origin)
+    with Session.open(args.session, mode="r+") as s:
         frames = import_landmarks(s, numbers, points, names=names, scheme=scheme,
                                   source=args.source or f"import:{where}", force=args.force)
-        print(f"{args.session}: imported {len(frames)} frames of landmarks ({scheme.name}) from {where}")
+    print(f"{args.session}: imported {len(frames)} frames of landmarks ({scheme.name}) from {where}")
     return 0
 
 

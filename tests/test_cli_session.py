@@ -68,13 +68,19 @@ def test_import_video_then_landmarks_round_trip(tmp_path, capsys):
         assert_allclose(s.landmarks[7], truth[7] + 1, atol=1e-4)
 
 
-def test_landmarks_import_errors(tmp_path, capsys):
+def _new_session(tmp_path, n=10):
+    """A session of a new ``n``-frame clip, made by ``facedisk import``, and an empty folder for .pts files."""
     video = tmp_path / "clip.mp4"
-    make_video(video, n=10)
+    make_video(video, n=n)
     sess = tmp_path / "s.h5"
     assert main(["import", str(video), str(sess)]) == 0
     d = tmp_path / "pts"
     d.mkdir()
+    return sess, d
+
+
+def test_landmarks_import_errors(tmp_path, capsys):
+    sess, d = _new_session(tmp_path)
     write_pts(d / "frame_00012.pts", np.ones((68, 2)))
     assert main(["landmarks", "import", str(sess), "--pts", str(d)]) == 2
     assert "frame_00012.pts: frame 12 is outside the session's frames (0..9)" in capsys.readouterr().err
@@ -219,7 +225,12 @@ def test_import_refuses_to_overwrite(tmp_path, capsys):
     with Session.open(sess, mode="r+") as s:
         s.set_landmarks(1, np.ones((68, 2)), status=Status.MANUAL, source="u")
     assert main(["import", str(video), str(sess)]) == 2
-    assert "s.h5: the session file exists" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "s.h5: the session file exists (pass --force to replace it)" in err and "overwrite=True" not in err
+    from facedisk.capture._session import SessionExistsError
+
+    with pytest.raises(SessionExistsError, match="s.h5: the session file exists .pass overwrite=True"):
+        Session.create(sess, video=video)  # the API's own words
     with Session.open(sess) as s:
         assert s.status[1] == Status.MANUAL
     assert main(["import", str(video), str(sess), "--force"]) == 0
@@ -373,3 +384,57 @@ def test_folder_numbered_otherwise_names_each_frames_file(tmp_path, capsys):
     make_video(video, n=5)
     with Session.create(tmp_path / "v.h5", video=video) as s:
         assert s.file_numbers is None and EditController(s).frame_info(0).startswith("status:")
+
+
+def test_import_force_replaces_sessions_only(tmp_path, capsys):
+    import h5py
+
+    video = tmp_path / "clip.mp4"
+    make_video(video, n=5)
+    for name, fmt, kind in [("B.h5", "facedisk-bundle", "bundle"), ("D.h5", "facedisk-database", "database")]:
+        with h5py.File(tmp_path / name, "w") as f:
+            f.attrs["format"] = fmt
+            f["keep"] = np.arange(3)
+        before = (tmp_path / name).read_bytes()
+        for force in ([], ["--force"]):
+            assert main(["import", str(video), str(tmp_path / name), *force]) == 2
+            err = capsys.readouterr().err
+            assert f"{name}: is a facedisk {kind}, not a session" in err and len(err.strip().splitlines()) == 1
+            assert (tmp_path / name).read_bytes() == before
+        # record checks its --out before it opens the camera
+        assert main(["record", "--device", "/dev/video97", "--out", str(tmp_path / name), "--force"]) == 2
+        assert f"{name}: is a facedisk {kind}, not a session" in capsys.readouterr().err
+    (tmp_path / "dir.h5").mkdir()
+    assert main(["import", str(video), str(tmp_path / "dir.h5"), "--force"]) == 2
+    assert "dir.h5: is a folder, not a session file" in capsys.readouterr().err
+    (tmp_path / "junk.h5").write_text("not a facedisk file\n")  # no facedisk file: --force may replace it
+    assert main(["import", str(video), str(tmp_path / "junk.h5"), "--force"]) == 0
+    with Session.open(tmp_path / "junk.h5") as s:
+        assert s.n_frames == 5
+    assert not list(tmp_path.glob("[BD].h5.*"))  # no lock or journal beside the refused files
+
+
+def test_failed_or_empty_landmark_commands_leave_the_session_as_it_was(tmp_path, capsys):
+    sess, d = _new_session(tmp_path)
+    write_pts(d / "frame_00002.pts", np.full((68, 2), 20.0))
+    assert main(["landmarks", "import", str(sess), "--pts", str(d)]) == 0
+    saved = sess.read_bytes()
+    (tmp_path / "empty.csv").write_text("")
+    np.save(tmp_path / "bad.npy", np.zeros((3, 68, 2)))
+    for argv in (["landmarks", "import", str(sess), "--csv", str(tmp_path / "empty.csv")],
+                 ["landmarks", "import", str(sess), "--npy", str(tmp_path / "bad.npy")],
+                 ["landmarks", "import", str(sess), "--pts", str(tmp_path / "none")]):
+        assert main(argv) == 2
+        capsys.readouterr()
+        assert sess.read_bytes() == saved, argv
+    with Session.open(sess, mode="r+"):  # a writer elsewhere: the input is refused first, without the lock
+        assert main(["landmarks", "import", str(sess), "--csv", str(tmp_path / "empty.csv")]) == 2
+        assert "empty.csv: the landmark file is empty" in capsys.readouterr().err
+    assert sess.read_bytes() == saved
+    assert main(["landmarks", "accept", str(sess), "--frames", "all"]) == 0  # no proposal to accept
+    assert "accepted 0 proposals" in capsys.readouterr().out
+    assert sess.read_bytes() == saved
+    assert main(["landmarks", "import", str(sess), "--pts", str(d)]) == 0  # the same landmarks again
+    capsys.readouterr()
+    with Session.open(sess) as s:
+        assert s.status[2] == Status.MANUAL

@@ -37,3 +37,9 @@ def test_demo_runs_the_whole_pipeline(short_sample, tmp_path, capsys):
     # a second run refuses to replace the session unless forced
     assert main(["demo", "--out", str(out), "--sample", str(short_sample)]) == 2
     assert "exists: pass --force" in capsys.readouterr().err
+    # --force replaces a session, never a bundle that has the session's name
+    (out / "session.h5").unlink()
+    (out / "bundle.h5").rename(out / "session.h5")
+    assert main(["demo", "--out", str(out), "--sample", str(short_sample), "--force"]) == 2
+    assert "session.h5: is a facedisk bundle, not a session" in capsys.readouterr().err
+    assert load_bundle(out / "session.h5").avatars["toon"].ids == toon.ids

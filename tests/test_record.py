@@ -14,7 +14,7 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
 from facedisk.capture import Session
-from facedisk.capture._record import open_writer, record_session
+from facedisk.capture._record import open_writer, record_device, record_session
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -94,6 +94,16 @@ def test_record_errors(tmp_path):
     (tmp_path / "x.h5").write_bytes(b"")
     with pytest.raises(FileExistsError, match="x.h5: the session file exists"):
         record_session(FakeCamera([0.0]), tmp_path / "x.h5")
+    import h5py
+
+    with h5py.File(tmp_path / "b.h5", "w") as f:  # a bundle is never recorded over, --force or not
+        f.attrs["format"] = "facedisk-bundle"
+    before = (tmp_path / "b.h5").read_bytes()
+    for rec in (lambda: record_session(FakeCamera([0.0]), tmp_path / "b.h5", overwrite=True),
+                lambda: record_device("/dev/video-no-such-device", tmp_path / "b.h5", overwrite=True)):
+        with pytest.raises(FileExistsError, match="b.h5: is a facedisk bundle, not a session"):
+            rec()  # (record_device: before it looks for the device)
+    assert (tmp_path / "b.h5").read_bytes() == before and not (tmp_path / "b.mkv").exists()
     (tmp_path / "mine.mkv").write_bytes(b"precious")
     with pytest.raises(FileExistsError, match="mine.mkv: a file of that name exists"):
         record_session(FakeCamera([0.0]), tmp_path / "mine.h5")

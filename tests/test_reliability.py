@@ -844,3 +844,76 @@ def test_12_points_far_outside_the_frame_are_refused_at_import(tmp_path, session
     assert main(["landmarks", "import", str(session), "--pts", str(pts)]) == 0
     with Session.open(session) as r:
         assert r.frames_with(Status.MANUAL).tolist() == [8]
+
+
+# --------------------------------------------------------------------------- 13 damaged datasets and attributes
+def _as_strings(name):
+    """Replace dataset ``name`` by empty strings of its shape (what a tool writing the wrong type leaves)."""
+    import h5py
+
+    def edit(f):
+        shape = f[name].shape
+        del f[name]
+        f.create_dataset(name, shape=shape, dtype=h5py.string_dtype())
+    return edit
+
+
+def _replaced(name, data):
+    def edit(f):
+        del f[name]
+        f[name] = data
+    return edit
+
+
+def _set_attr(group, key, value):
+    return lambda f: f[group].attrs.__setitem__(key, value)
+
+
+_DAMAGE = [  # (what, edit, the dataset or attribute the message names)
+    ("pts as strings", _as_strings("video/pts"), "/video/pts: expected float64 (n_frames,)"),
+    ("timestamps as strings", _as_strings("video/timestamps"), "/video/timestamps"),
+    ("timestamps of the wrong shape", _replaced("video/timestamps", np.zeros((29, 2))), "/video/timestamps"),
+    ("review frames as strings", _as_strings("review/frames"), "/review/frames: expected int64"),
+    ("review frame out of range", lambda f: (_replaced("review/frames", np.array([99]))(f),
+                                            _replaced("review/reasons", np.array([b"x"]))(f)), "/review/frames"),
+    ("point_confidence of the wrong shape", lambda f: f["frames"].create_dataset("point_confidence",
+                                                                                 data=np.zeros(30)),
+     "/frames/point_confidence"),
+    ("landmarks of another point count", _replaced("frames/landmarks", np.zeros((30, 5, 2), np.float32)),
+     "/frames/landmarks"),
+    ("status as floats", _replaced("frames/status", np.zeros(30)), "/frames/status"),
+    ("an unknown status", _replaced("frames/status", np.full(30, 9, np.uint8)), "/frames/status"),
+    ("set_by as numbers", _replaced("frames/set_by", np.zeros(30)), "/frames/set_by"),
+    ("history not JSON", _replaced("history/entries", np.array([b"{oops"])), "/history/entries"),
+    ("metadata a list", _replaced("metadata/json", "[1, 2]"), "/metadata/json"),
+    ("frames group gone", lambda f: f.__delitem__("frames"), "/frames: missing"),
+    ("size_bytes missing", lambda f: f["video"].attrs.__delitem__("size_bytes"), "'size_bytes' missing"),
+    ("path a number", _set_attr("video", "path", -5), "/video: attribute 'path'"),
+    ("relpath a number", _set_attr("video", "relpath", -5), "/video: attribute 'relpath'"),
+    ("kind unknown", _set_attr("video", "kind", "tape"), "/video: attribute 'kind'"),
+    ("uuid not hex", _set_attr("/", "uuid", "zz"), "attribute 'uuid'"),
+]
+
+
+@pytest.mark.parametrize("what,edit,needle", _DAMAGE, ids=[d[0] for d in _DAMAGE])
+def test_13_a_damaged_dataset_or_attribute_is_named_before_any_work(tmp_path, session, capsys, what, edit, needle):
+    bad = _corrupt(session, tmp_path / "bad.h5", edit)
+    before = bad.read_bytes()
+    with pytest.raises(ValueError, match="bad.h5: ") as err:
+        Session.open(bad)
+    assert needle in str(err.value), str(err.value)
+    npy = tmp_path / "one.npy"
+    np.save(npy, np.where(np.arange(30)[:, None, None] == 5, 20.0, np.nan) * np.ones((30, 68, 2)))
+    assert main(["landmarks", "import", str(bad), "--npy", str(npy)]) == 2
+    out, err = capsys.readouterr()
+    _one_line(err, bad, needle)
+    assert "imported" not in out
+    assert bad.read_bytes() == before and not bad.with_name("bad.h5.journal").exists()
+
+
+@pytest.mark.parametrize("argv", [["suggest", "{S}", "--n", "3"], ["track", "{S}"], ["report-track", "{S}", "--out",
+                                                                                       "{D}/rt"]])
+def test_13_the_commands_that_read_the_video_reference_refuse_it_in_one_line(tmp_path, session, capsys, argv):
+    bad = _corrupt(session, tmp_path / "bad.h5", _set_attr("video", "relpath", -5))
+    assert main([a.format(S=bad, D=tmp_path) for a in argv]) == 2
+    _one_line(capsys.readouterr().err, bad, "relpath")

@@ -245,6 +245,56 @@ def test_not_a_session(tmp_path):
         Session.open(tmp_path / "z.h5")
 
 
+@pytest.mark.parametrize("mode", ["r", "r+"])
+def test_other_files_say_what_they_are_and_leave_no_lock(tmp_path, mode):
+    import h5py
+
+    for name, fmt, needle in [("b.h5", "facedisk-bundle", "b.h5: is a facedisk bundle, not a session"),
+                              ("d.h5", "facedisk-database", "d.h5: is a facedisk database, not a session"),
+                              ("o.h5", "other-tool", "o.h5: not a facedisk session (its 'format' attribute is "
+                                                     "'other-tool')"),
+                              ("n.h5", None, "n.h5: not a facedisk session (no 'format' attribute)")]:
+        with h5py.File(tmp_path / name, "w") as f:
+            if fmt is not None:
+                f.attrs["format"] = fmt
+        with pytest.raises(ValueError) as err:
+            Session.open(tmp_path / name, mode=mode)
+        assert needle in str(err.value)
+    (tmp_path / "t.h5").write_text("some text\n")
+    (tmp_path / "e.h5").write_bytes(b"")
+    for name in ("t.h5", "e.h5"):
+        with pytest.raises(ValueError, match=f"{name}: not a readable HDF5 session file"):
+            Session.open(tmp_path / name, mode=mode)
+    (tmp_path / "dir.h5").mkdir()
+    with pytest.raises(IsADirectoryError, match="dir.h5: is a folder, not a session file"):
+        Session.open(tmp_path / "dir.h5", mode=mode)
+    assert not list(tmp_path.glob("*.lock")) and not list(tmp_path.glob("*.journal"))
+
+
+def test_a_session_without_changes_is_not_rewritten(tmp_path, session):
+    import h5py
+
+    s = session
+    s.set_landmarks(3, _pts(3), status=Status.MANUAL, source="u")
+    s.close()
+    path = tmp_path / "s.h5"
+    saved = path.read_bytes()
+    with Session.open(path, mode="r+"):  # opened, nothing done
+        pass
+    with Session.open(path, mode="r+") as w:  # refused and empty edits change nothing
+        with pytest.raises(ValueError, match="refusing"):
+            w.set_landmarks(3, _pts(4), status=Status.TRACKED, source="tracker")
+        w.set_status([], Status.MANUAL, source="u")
+        w.clear_review()
+        with w.batch():
+            pass
+    assert path.read_bytes() == saved
+    with Session.open(path, mode="r+") as w:
+        w.set_review([1], "look")
+    with h5py.File(path, "r") as f:  # a change is saved whole on close, as before
+        assert f.attrs["generation"] == 2 and path.read_bytes() != saved
+
+
 def test_failed_journal_write_is_rolled_back(tmp_path, session, monkeypatch):
     import facedisk.capture._session as cs
 
