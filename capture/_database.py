@@ -40,8 +40,19 @@ _MAX_PROCESSES = 4
 #: The occlusion thresholds' defaults while the measurements had 12 regions (another score scale): a database
 #: measured then that kept them gets today's defaults when it is re-measured.
 _OCCLUSION_DEFAULTS_12_REGIONS = (4.0, 3.0)
-_ARRAYS = ("session", "frame", "landmarks", "status", "confidence", "set_at", "occluded_mark", "features", "override",
-           "override_at", "clamped", "included")
+#: What ``/frames`` holds, one row per frame: each dataset's kind and its shape after the row axis (a name: any
+#: length, the same for every dataset naming it). Opening checks every one of them (:func:`_read`).
+_ROWS = {"session": ("integer", ()), "frame": ("integer", ()), "landmarks": ("float", ("points", 2)),
+         "status": ("integer", ()), "confidence": ("float", ()), "set_at": ("float", ()),
+         "occluded_mark": ("bool", ()), "features": ("float", ("features",)), "override": ("integer", ()),
+         "override_at": ("float", ()), "clamped": ("bool", ()), "included": ("bool", ()),
+         "set_by": ("string", ()), "override_by": ("string", ())}
+#: The numeric ones (the strings are lists in memory).
+_ARRAYS = tuple(k for k, (kind, _) in _ROWS.items() if kind != "string")
+_STRINGS = tuple(k for k in _ROWS if k not in _ARRAYS)
+#: Each session's entry of ``/sessions/json``: key and type.
+_SESSION_KEYS = {"path": str, "sha256": str, "state_sha256": str, "video_sha256": str, "scheme": str,
+                 "n_frames": int, "width": int, "height": int, "scheme_groups": dict}
 
 
 class DatabaseChanged(ValueError):
@@ -167,7 +178,10 @@ class Database:
 
     @classmethod
     def open(cls, path, *, check: bool = True) -> "Database":
-        """Read a database; with ``check``, refuse one whose sessions changed (:class:`DatabaseChanged`)."""
+        """Read a database; with ``check``, refuse one whose sessions changed (:class:`DatabaseChanged`).
+
+        Every dataset and attribute the database relies on is checked first (present, its dtype, a row per frame
+        of its sessions): a damaged or foreign file is one ``ValueError`` naming the file and what is wrong."""
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such database file")
@@ -616,7 +630,7 @@ def _write(f, db: Database) -> None:
         v = db.arrays[k]
         fr.create_dataset(k, data=v, compression="gzip", compression_opts=1) if v.ndim > 1 else \
             fr.create_dataset(k, data=v)
-    for k in ("set_by", "override_by"):
+    for k in _STRINGS:
         fr.create_dataset(k, data=np.array(db.arrays[k], dtype=object), dtype=str_t)
     gates = f.create_group("gates")
     gates.attrs["schema_version"] = SCHEMA_VERSION
@@ -627,34 +641,193 @@ def _write(f, db: Database) -> None:
 
 
 def _read(path: Path) -> Database:
+    """The database saved in ``path``, every dataset and attribute it relies on checked before it is used: a
+    damaged or foreign file is one ``ValueError`` naming the file and what in it is wrong."""
     import h5py
 
-    from facedisk.model import GATES, GateOptions
+    from facedisk.model import GATES
 
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
         raise ValueError(f"{path}: not an HDF5 file ({exc})") from None
     with f:
-        if f.attrs.get("format") != DB_FORMAT:
-            raise ValueError(f"{path}: not a facedisk database (format={f.attrs.get('format')!r})")
-        v = int(f.attrs.get("schema_version", -1))
+        r = _Reader(f, path)
+        fmt = r.value("/", "format")
+        if fmt != DB_FORMAT:
+            raise ValueError(f"{path}: not a facedisk database (format={fmt!r})")
+        v = r.attr("/", "schema_version", int)
         if v != SCHEMA_VERSION:
             raise ValueError(f"{path}: database schema_version {v} is not supported (expected {SCHEMA_VERSION})")
+        for g in ("/sessions", "/frames", "/gates"):
+            r.group(g)
+        sessions = r.sessions()
+        n = sum(s["n_frames"] for s in sessions)
+        sizes = {}
+        arrays = {k: r.dataset(f"/frames/{k}", kind, (n, *tail), sizes) for k, (kind, tail) in _ROWS.items()}
+        names = r.attr("/gates", "names", list)
+        missing = [g for g in GATES if g not in names]
+        if missing:
+            raise ValueError(f"{path}: the database lacks the gates {', '.join(missing)}")
+        values = {g: r.dataset(f"/gates/value_{g}", "float", (n,), sizes).astype(np.float64) for g in names}
+        failed = {g: r.dataset(f"/gates/failed_{g}", "bool", (n,), sizes) for g in names}
+        options = r.options()
+        created = r.attr("/", "created", float, default=0.0)
+    _check_rows(path, sessions, arrays)
+    db = Database(path=path, sessions=sessions, arrays=arrays, values=values, failed=failed, options=options,
+                  created=created)
+    try:
+        db.layout()
+    except ValueError as exc:
+        raise ValueError(f"{path}: damaged database file: /sessions/json: the landmark scheme of session 0 does "
+                         f"not fit {arrays['landmarks'].shape[1]} points ({exc})") from None
+    return db
+
+
+class _Reader:
+    """Reads one database file's attributes and datasets, each checked; whatever fails (a missing object, another
+    type or shape, a read that h5py refuses on a damaged file) is one ``ValueError`` naming the file and it."""
+
+    def __init__(self, f, path: Path):
+        self.f, self.path = f, path
+
+    def fail(self, what: str, problem: str):
+        raise ValueError(f"{self.path}: damaged database file: {what}: {problem}")
+
+    def _get(self, what: str, fn):
+        """``fn()``, a damaged file's failure in it told as ``what`` that cannot be read."""
         try:
-            sessions = json.loads(f["sessions/json"].asstr()[()])
-            arrays = {k: f["frames"][k][()] for k in _ARRAYS}
-            for k in ("set_by", "override_by"):
-                arrays[k] = list(f["frames"][k].asstr()[()])
-            names = json.loads(f["gates"].attrs["names"])
-            values = {g: f["gates"][f"value_{g}"][()].astype(np.float64) for g in names}
-            failed = {g: f["gates"][f"failed_{g}"][()] for g in names}
-            options = GateOptions(**json.loads(f.attrs["options"]))
-            created = float(f.attrs.get("created", 0.0))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"{path}: a damaged or incomplete database ({exc})") from None
-    missing = [g for g in GATES if g not in values]
-    if missing:
-        raise ValueError(f"{path}: the database lacks the gates {', '.join(missing)}")
-    return Database(path=path, sessions=sessions, arrays=arrays, values=values, failed=failed, options=options,
-                    created=created)
+            return fn()
+        except Exception as exc:  # noqa: BLE001 - whatever a damaged file makes h5py raise
+            missing = isinstance(exc, KeyError) and any(w in str(exc) for w in ("doesn't exist", "can't locate",
+                                                                                  "not found"))
+            why = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc  # a KeyError's str() is quoted
+            self.fail(what, "missing" if missing else f"cannot be read ({why})")
+
+    def group(self, name: str) -> None:
+        import h5py
+
+        if not isinstance(self._get(name, lambda: self.f[name]), h5py.Group):
+            self.fail(name, "expected a group, got a dataset")
+
+    def value(self, where: str, key: str):
+        """Attribute ``key`` of ``where`` as a Python value (text decoded), or None when it is absent."""
+        what = _attr_name(where, key)
+        attrs = self._get(where, lambda: self.f[where].attrs)
+        if not self._get(what, lambda: key in attrs):
+            return None
+        raw = self._get(what, lambda: attrs[key])
+        if isinstance(raw, (np.generic, np.ndarray)) and np.ndim(raw) == 0:
+            raw = raw.item()
+        return raw.decode("utf-8", "replace") if isinstance(raw, bytes) else raw
+
+    def attr(self, where: str, key: str, kind, *, default=...):
+        """Attribute ``key`` of ``where``: ``int``, ``float``, ``str``, or ``list`` (of names, stored as JSON);
+        ``default`` when it is absent, given one."""
+        what = _attr_name(where, key)
+        value = self.value(where, key)
+        if value is None:
+            if default is ...:
+                self.fail(what, "missing")
+            return default
+        if kind is list:
+            try:
+                names = json.loads(value)
+            except (TypeError, ValueError):
+                names = None
+            if not isinstance(names, list) or not all(isinstance(x, str) for x in names):
+                self.fail(what, f"expected a JSON list of names, got {value!r}")
+            return names
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if not (isinstance(value, str) if kind is str else number and (kind is float or isinstance(value, int))):
+            words = {int: "an integer", float: "a number", str: "text"}[kind]
+            self.fail(what, f"expected {words}, got {value!r}")
+        return kind(value)
+
+    def dataset(self, name: str, kind: str, shape: tuple, sizes: dict) -> np.ndarray:
+        """Dataset ``name`` of ``kind`` (bool, integer, float, string) and ``shape`` (a name: any length, the
+        same in every dataset of ``sizes``, which collects them), read whole (strings as a list)."""
+        import h5py
+
+        d = self._get(name, lambda: self.f[name])
+        if not isinstance(d, h5py.Dataset):
+            self.fail(name, "expected a dataset, got a group")
+        got = (_kind_of(d.dtype), tuple(d.shape or ()))
+        want = tuple(sizes.get(x, x) for x in shape)
+        fits = (got[0] == kind and len(got[1]) == len(want)
+                and all(w == g if isinstance(w, int) else g > 0 for w, g in zip(want, got[1])))
+        if not fits:
+            self.fail(name, f"expected {kind} {_shape_text(want)}, got {got[0]} {_shape_text(got[1])}")
+        sizes.update({w: g for w, g in zip(want, got[1]) if not isinstance(w, int)})
+        if kind == "string":
+            text = self._get(name, lambda: d.asstr()[()])
+            return text if isinstance(text, str) else list(text)
+        return self._get(name, lambda: d[()])
+
+    def sessions(self) -> list:
+        what = "/sessions/json"
+        text = self.dataset(what, "string", (), {})
+        try:
+            sessions = json.loads(text)
+        except (TypeError, ValueError):
+            sessions = None
+        if not isinstance(sessions, list) or not sessions:
+            self.fail(what, "expected the JSON list of the database's sessions (at least one)")
+        for i, s in enumerate(sessions):
+            if not isinstance(s, dict):
+                self.fail(what, f"session {i}: expected a JSON object, got {s!r}")
+            for key, kind in _SESSION_KEYS.items():
+                v, low = s.get(key), 0 if key == "n_frames" else 1
+                if not isinstance(v, kind) or isinstance(v, bool) or kind is int and v < low:
+                    words = {str: "text", dict: "an object", int: f"an integer of at least {low}"}[kind]
+                    self.fail(what, f"session {i}: expected {key!r} {words}, got {v!r}")
+            groups = s["scheme_groups"]
+            if not all(isinstance(ix, list) and all(isinstance(x, int) and x >= 0 for x in ix)
+                       for ix in groups.values()):
+                self.fail(what, f"session {i}: expected 'scheme_groups' to name lists of point numbers")
+        return sessions
+
+    def options(self):
+        from facedisk.model import GateOptions
+
+        text = self.attr("/", "options", str)
+        try:
+            return GateOptions(**json.loads(text))
+        except (TypeError, ValueError) as exc:
+            self.fail(_attr_name("/", "options"), f"expected the gate options as JSON ({exc})")
+
+
+def _attr_name(where: str, key: str) -> str:
+    return f"attribute {key!r}" + (f" of {where}" if where != "/" else "")
+
+
+def _kind_of(dtype) -> str:
+    """``bool``, ``integer``, ``float``, ``string`` or the dtype itself, of an HDF5 dataset."""
+    import h5py
+
+    if h5py.check_string_dtype(dtype) is not None:
+        return "string"
+    return {"b": "bool", "i": "integer", "u": "integer", "f": "float"}.get(dtype.kind, str(dtype))
+
+
+def _shape_text(shape) -> str:
+    return "(" + ", ".join(map(str, shape)) + ("," if len(shape) == 1 else "") + ")"
+
+
+def _check_rows(path: Path, sessions: list, a: dict) -> None:
+    """The rows are every frame of each session once, the overrides are codes, the scheme fits the points."""
+    def fail(what, problem):
+        raise ValueError(f"{path}: damaged database file: {what}: {problem}")
+
+    s, f = a["session"], a["frame"]
+    if len(s) and not (s.min() >= 0 and s.max() < len(sessions)):
+        fail("/frames/session", f"expected session numbers 0..{len(sessions) - 1}, got {int(s.min())}..{int(s.max())}")
+    for i, info in enumerate(sessions):
+        if not np.array_equal(np.sort(f[s == i]), np.arange(info["n_frames"])):
+            fail("/frames/frame", f"expected each of the {info['n_frames']} frames of session {i} once")
+    if not np.isin(a["override"], (_INCLUDE, _NONE, _EXCLUDE)).all():
+        fail("/frames/override", f"expected {_EXCLUDE}, {_NONE} or {_INCLUDE} (exclude, none, include)")
+    points = a["landmarks"].shape[1]
+    for i, info in enumerate(sessions):
+        if any(x >= points for ix in info["scheme_groups"].values() for x in ix):
+            fail("/sessions/json", f"session {i}: its scheme names points past the {points} of /frames/landmarks")

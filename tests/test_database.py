@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 from numpy.testing import assert_array_equal
 
 from _database_data import make_dev_case
+from _gui import GUI_MARKS
 
 from facedisk.cli import main
 
@@ -203,3 +205,151 @@ def test_report_counts_match_the_database_and_show_what_was_dropped(db_path, tmp
     assert len(occl["dropped"]) == 4 and all(db.failed["occlusion"][db.rows_of([d["frame"]])[0]]
                                              for d in occl["dropped"])
     assert (index.parent / "sheet_occlusion.png").is_file() and "timeline.png" in index.read_text()
+
+
+# --------------------------------------------------------------------------- damaged database files
+@pytest.fixture(scope="module")
+def made_db(case, tmp_path_factory):
+    """A database over the dev session, made once: the damage tests damage copies of it."""
+    from facedisk.capture import Database
+
+    return Database.create(tmp_path_factory.mktemp("made") / "db.h5", [case["paths"]["session"]], progress=False).path
+
+
+def _replaced(name, make):
+    """A damage that replaces dataset ``name`` by ``make(shape)`` (keyword arguments of ``create_dataset``)."""
+    def damage(h, path):
+        shape = h[name].shape
+        del h[name]
+        h.create_dataset(name, **make(shape))
+    return damage
+
+
+def _strings(shape):
+    import h5py
+
+    return {"shape": shape, "dtype": h5py.string_dtype()}
+
+
+def _one_row_short(shape):
+    return {"data": np.zeros((shape[0] - 1, 2))}
+
+
+def _edited(name, edit):
+    """A damage that rewrites dataset ``name`` with ``edit(values)`` (same dtype and shape)."""
+    def damage(h, path):
+        h[name][...] = edit(h[name][()])
+    return damage
+
+
+def _zeroed_header(h, path):
+    """Bytes 512-1024 zeroed (the object headers), written after h5py closed the file."""
+    h.close()
+    with open(path, "r+b") as f:
+        f.seek(512)
+        f.write(bytes(512))
+
+
+def _garbled_chunk(h, path):
+    """4 KiB of noise over the compressed landmarks (their first chunk)."""
+    info = h["frames/landmarks"].id.get_chunk_info(0)
+    h.close()
+    with open(path, "r+b") as f:
+        f.seek(info.byte_offset)
+        f.write(np.random.default_rng(0).integers(0, 256, min(info.size, 4096), np.uint8).tobytes())
+
+
+def _duplicate_frame(frames):
+    frames[1] = frames[0]
+    return frames
+
+
+#: damage id: (damage, what the one-line error says after the file's name).
+DAMAGES = {
+    "clamped_strings": (_replaced("frames/clamped", _strings),
+                        r"/frames/clamped: expected bool \(900,\), got string \(900,\)"),
+    "included_strings": (_replaced("frames/included", _strings), r"/frames/included: expected bool \(900,\)"),
+    "override_strings": (_replaced("frames/override", _strings), r"/frames/override: expected integer \(900,\)"),
+    "override_at_strings": (_replaced("frames/override_at", _strings),
+                            r"/frames/override_at: expected float \(900,\)"),
+    "failed_blur_strings": (_replaced("gates/failed_blur", _strings), r"/gates/failed_blur: expected bool \(900,\)"),
+    "failed_pose_short": (_replaced("gates/failed_pose", _one_row_short),
+                          r"/gates/failed_pose: expected bool \(900,\), got float \(899, 2\)"),
+    "frame_short": (_replaced("frames/frame", _one_row_short),
+                    r"/frames/frame: expected integer \(900,\), got float \(899, 2\)"),
+    "session_short": (_replaced("frames/session", _one_row_short), r"/frames/session: expected integer \(900,\)"),
+    "landmarks_short": (_replaced("frames/landmarks", _one_row_short),
+                        r"/frames/landmarks: expected float \(900, points, 2\), got float \(899, 2\)"),
+    "session_out_of_range": (_edited("frames/session", lambda s: s + 1),
+                             r"/frames/session: expected session numbers 0\.\.0, got 1\.\.1"),
+    "frame_twice": (_edited("frames/frame", _duplicate_frame),
+                    r"/frames/frame: expected each of the 900 frames of session 0 once"),
+    "override_code": (_edited("frames/override", lambda o: o + 3), r"/frames/override: expected -1, 0 or 1"),
+    "zeroed_header": (_zeroed_header, r"damaged database file: /: cannot be read \(Unable to .*open object"),
+    "garbled_chunk": (_garbled_chunk, r"/frames/landmarks: cannot be read \(.*read data"),
+}
+
+
+@pytest.fixture(params=sorted(DAMAGES))
+def damaged(request, made_db, tmp_path):
+    """``(path, message)``: a copy of the made database with one damage, and the pattern its error says."""
+    import h5py
+
+    damage, message = DAMAGES[request.param]
+    path = tmp_path / "D.h5"
+    shutil.copy(made_db, path)
+    h = h5py.File(path, "r+")
+    try:
+        damage(h, path)
+    finally:
+        h.close()
+    return path, message
+
+
+def test_a_damaged_database_is_refused_on_open_naming_the_file_and_the_dataset(damaged):
+    from facedisk.capture import Database
+
+    path, message = damaged
+    with pytest.raises(ValueError, match=f"^{re.escape(str(path))}: .*{message}") as err:
+        Database.open(path)
+    assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("command", [["show"], ["include", "--frames", "3-5"], ["exclude", "--frames", "3-5"],
+                                     ["reset", "--frames", "3-5"], pytest.param(["review"], marks=GUI_MARKS)],
+                         ids=lambda command: command[0])
+def test_a_command_on_a_damaged_database_fails_in_one_line_and_leaves_it_as_it_was(damaged, command, capsys):
+    """Refused before any work (``db review``: before its window opens), the file byte for byte as it was."""
+    path, message = damaged
+    if command[0] == "review":
+        pytest.importorskip("napari", reason="napari is not installed (pip install 'facedisk[gui]')")
+        command = [*command, "--screenshot", str(path.with_suffix(".png"))]  # no event loop if it opened
+    before = path.read_bytes()
+    assert main(["db", command[0], str(path), *command[1:]]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and re.search(f"{re.escape(str(path))}: .*{message}", err), err
+    assert path.read_bytes() == before
+
+
+def test_every_gate_decision_of_another_dtype_is_refused_on_open(made_db, tmp_path):
+    import h5py
+
+    from facedisk.capture import Database
+    from facedisk.model import GATES
+
+    for g in GATES:
+        path = tmp_path / f"{g}.h5"
+        shutil.copy(made_db, path)
+        with h5py.File(path, "r+") as h:
+            _replaced(f"gates/failed_{g}", lambda shape: {"data": np.zeros(shape, np.float32)})(h, path)
+        with pytest.raises(ValueError, match=rf"{g}\.h5: damaged database file: /gates/failed_{g}: expected bool "
+                                             r"\(900,\), got float \(900,\)"):
+            Database.open(path)
+
+
+def test_an_intact_database_opens_and_keeps_its_dtypes(made_db):
+    from facedisk.capture import Database
+
+    db = Database.open(made_db)
+    assert db.arrays["included"].dtype == bool and db.arrays["override"].dtype == np.int8
+    assert isinstance(db.arrays["set_by"], list) and len(db.arrays["set_by"]) == 900
