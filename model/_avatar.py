@@ -600,8 +600,8 @@ def add_avatar(path, avatar: Avatar, *, replace: bool = False) -> Path:
     """Add ``avatar`` to the bundle file at ``path``, every other group's data left as it is.
 
     The file is copied beside itself, the avatar written into the copy (its root ``schema_version``
-    raised to the current one), and the copy renamed into place: an interruption leaves the old bundle
-    whole, and a failure writes nothing.
+    raised to the current one, its content checksum stamped anew), and the copy renamed into place: an
+    interruption leaves the old bundle whole, and a failure writes nothing.
 
     Parameters
     ----------
@@ -616,12 +616,7 @@ def add_avatar(path, avatar: Avatar, *, replace: bool = False) -> Path:
     -------
     path : Path
     """
-    import os
-    import shutil
-
-    import h5py
-
-    from ._bundle import SCHEMA_VERSION, load_bundle
+    from ._bundle import SCHEMA_VERSION, _rewrite_bundle, load_bundle
 
     path = Path(path)
     bundle = load_bundle(path)
@@ -629,18 +624,13 @@ def add_avatar(path, avatar: Avatar, *, replace: bool = False) -> Path:
         raise ValueError(f"avatar: built on other key expressions than {path}'s disk")
     if avatar.name in bundle.avatars and not replace:
         raise FileExistsError(f"{path}: already has an avatar {avatar.name!r} (pass --force to replace it)")
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        shutil.copy2(path, tmp)
-        with h5py.File(tmp, "r+") as f:
-            g = f.require_group("avatars")
-            g.attrs["schema_version"] = AVATAR_SCHEMA_VERSION
-            if avatar.name in g:
-                del g[avatar.name]
-            avatar.save(g.create_group(avatar.name))
-            f.attrs["schema_version"] = max(int(f.attrs.get("schema_version", 1)), SCHEMA_VERSION)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+
+    def edit(f):
+        g = f.require_group("avatars")
+        g.attrs["schema_version"] = AVATAR_SCHEMA_VERSION
+        if avatar.name in g:
+            del g[avatar.name]
+        avatar.save(g.create_group(avatar.name))
+        f.attrs["schema_version"] = max(int(f.attrs.get("schema_version", 1)), SCHEMA_VERSION)
+
+    return _rewrite_bundle(path, edit)

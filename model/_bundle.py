@@ -2,7 +2,8 @@
 
 Layout (``schema_version`` 1)::
 
-    /                      attrs: format="facedisk-bundle", schema_version, created_utc
+    /                      attrs: format="facedisk-bundle", schema_version, created_utc,
+                           content_sha256 (the checksum: see below; absent in older bundles)
     /appearance_model      the AppearanceModel (its own ``save``), optional
     /disk                  attrs: schema_version, attributes (JSON: scalars, notes, timings)
         params, neutral, hull_indices, hull_labels, modes, extreme_indices, directions,
@@ -18,28 +19,44 @@ Layout (``schema_version`` 1)::
 
 Files are written to a temporary name beside the target and renamed into place,
 so an interrupted save never leaves a half-written bundle under the target name.
+
+Every writer (:meth:`Bundle.save`, :func:`save_labels`, :func:`model._avatar.add_avatar`) stamps
+``content_sha256``: the SHA-256 of every group's and dataset's name and attributes and every
+dataset's dtype, shape and stored bytes (the root's ``schema_version`` and the checksum itself
+left out), and :func:`load_bundle` recomputes it: a mismatch means the file was damaged or edited
+after it was written. Bundles written before the checksum (none stored) load as they are; the
+attribute is optional, so the schema is unchanged and older facedisk versions still read new files.
 """
 
 from __future__ import annotations
 
 import errno
+import hashlib
 import json
+import math
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ._avatar import Face, load_avatars, save_avatars
+from ._avatar import AVATAR_SCHEMA_VERSION, Face, load_avatars, save_avatars
 from ._disk import ControlDisk
-from ._emotion import EmotionLabels
+from ._emotion import LABELS_SCHEMA_VERSION, EmotionLabels
 
 __all__ = ["Bundle", "save_bundle", "load_bundle", "prepare_bundle_path", "save_labels", "SCHEMA_VERSION",
            "package_versions"]
 
 SCHEMA_VERSION = 2  # 2: optional /avatars (schema 1 bundles, without them, still load)
 FORMAT = "facedisk-bundle"
+#: The root attribute holding the content checksum (a SHA-256 hex digest; optional: older bundles lack it).
+CHECKSUM_ATTR = "content_sha256"
+#: Root attributes the checksum leaves out: itself, and the schema version writers raise (``add_avatar``).
+_UNHASHED_ROOT_ATTRS = frozenset({CHECKSUM_ATTR, "schema_version"})
+#: Bytes read from the file at a time while hashing.
+_HASH_BLOCK = 1 << 20
 
 
 def package_versions() -> dict:
@@ -357,6 +374,7 @@ def _write(path: Path, disk: ControlDisk, model, metadata: dict, *, labels=None,
             if labels:
                 labels.write(f.create_group("labels"))
             save_avatars(f, avatars)
+        _stamp_checksum(tmp)
         os.replace(tmp, path)
     except OSError as exc:
         if exc.errno not in (errno.ENOSPC, errno.EDQUOT):
@@ -383,7 +401,10 @@ def load_bundle(path) -> Bundle:
 
     Every array's presence, dtype, shape and finiteness is checked, and every
     attribute's type and every group's ``schema_version``; problems raise
-    ``ValueError`` naming the file and what is wrong. Nothing is unpickled.
+    ``ValueError`` naming the file and what is wrong. Last, the content checksum
+    the writer stored (``content_sha256``) is recomputed, in a thread while the
+    rest loads; a bundle written before checksums (none stored) is taken as it is.
+    Nothing is unpickled.
 
     Parameters
     ----------
@@ -401,9 +422,10 @@ def load_bundle(path) -> Bundle:
         raise ValueError(f"{path}: damaged bundle file ({type(exc).__name__}: {exc})") from None
 
 
-#: The newest ``schema_version`` this facedisk reads of the groups the bundle itself writes (the
-#: appearance model, labels and avatars check their own).
-GROUP_VERSIONS = {"disk": SCHEMA_VERSION, "metadata": SCHEMA_VERSION}
+#: The newest ``schema_version`` this facedisk reads of the bundle's groups (the appearance model checks its
+#: own): checked before any of their arrays.
+GROUP_VERSIONS = {"disk": SCHEMA_VERSION, "metadata": SCHEMA_VERSION, "labels": LABELS_SCHEMA_VERSION,
+                  "avatars": AVATAR_SCHEMA_VERSION}
 
 
 def _attr_int(obj, name: str, where: str) -> int:
@@ -435,10 +457,15 @@ def _check_groups(f, path: Path) -> None:
     """Refuse a group of ours whose ``schema_version`` is missing, not an integer or not understood."""
     for name, newest in GROUP_VERSIONS.items():
         if name in f:
-            version = _attr_int(f[name], "schema_version", f"{path}: /{name}")
-            if not 1 <= version <= newest:
-                raise ValueError(f"{path}: /{name} schema_version {version} is not supported (this facedisk "
-                                 f"reads 1..{newest}); rebuild the bundle with 'facedisk build'")
+            _check_version(f[name], f"{path}: /{name}", newest=newest)
+
+
+def _check_version(obj, where: str, *, newest: int) -> None:
+    """Refuse ``obj`` (a group) unless its ``schema_version`` is an integer in ``1..newest``."""
+    version = _attr_int(obj, "schema_version", where)
+    if not 1 <= version <= newest:
+        raise ValueError(f"{where} schema_version {version} is not supported (this facedisk reads 1..{newest}); "
+                         "rebuild the bundle with 'facedisk build'")
 
 
 def _load_bundle(path) -> Bundle:
@@ -451,13 +478,25 @@ def _load_bundle(path) -> Bundle:
         f = h5py.File(path, "r")
     except OSError as exc:
         raise ValueError(f"{path}: not an HDF5 file ({exc})") from None
-    with f:
+    with f, ThreadPoolExecutor(max_workers=1) as pool:
         _check_bundle_header(f, path)
-        disk = _read_disk(f, path)
-        metadata = _attr_json(f["metadata"], "json", f"{path}: /metadata") if "metadata" in f else {}
-        model = _read_model(f, path, disk)
-        labels = _read_labels(f, path, disk)
-        avatars = load_avatars(f, disk, source=str(path))
+        stored = _stored_checksum(f, path)
+        digest = pool.submit(_hash_pieces, path, _content_pieces(f)) if stored else None
+        bundle = _read_parts(f, path)
+        if digest is not None and digest.result() != stored:
+            raise ValueError(f"{path}: checksum does not match: the file was damaged or edited after it was "
+                             "written")
+    return bundle
+
+
+def _read_parts(f, path: Path) -> Bundle:
+    """The bundle's parts, each checked, from the open file ``f``."""
+    disk = _read_disk(f, path)
+    metadata = _attr_json(f["metadata"], "json", f"{path}: /metadata") if "metadata" in f else {}
+    model = _read_model(f, path, disk)
+    labels = _read_labels(f, path, disk)
+    _check_avatar_arrays(f, path, disk)
+    avatars = load_avatars(f, disk, source=str(path))
     try:  # the TPS is rebuilt here, so that a broken mapping fails at load, not at first use
         disk.cm2
     except (ValueError, np.linalg.LinAlgError) as exc:
@@ -503,6 +542,7 @@ def _read_model(f, path: Path, disk: ControlDisk):
         return None
     from ._aam import AppearanceModel
 
+    _check_model_arrays(f, "appearance_model", path, dims={"n": disk.n_params})
     try:
         model = AppearanceModel.load(f["appearance_model"])
     except (KeyError, ValueError, TypeError) as exc:
@@ -517,6 +557,7 @@ def _read_labels(f, path: Path, disk: ControlDisk):
     """The ``/labels`` group (absent in older bundles: ``None``), checked against the disk."""
     if "labels" not in f:
         return None
+    _check_arrays(f["labels"], _LABEL_ARRAYS, path, dims={})
     labels = EmotionLabels.read(f["labels"], source=f"{path}: /labels")
     return labels.check(n_directions=disk.n_directions, n_keys=len(disk.key_indices), source=f"{path}: /labels")
 
@@ -524,8 +565,8 @@ def _read_labels(f, path: Path, disk: ControlDisk):
 def save_labels(path, labels: EmotionLabels) -> Path:
     """Replace the ``/labels`` group of the bundle at ``path``, leaving every other group's data as it is.
 
-    The file is copied beside itself, the copy's ``/labels`` rewritten, and the copy renamed
-    into place: an interruption leaves the old bundle whole.
+    The file is copied beside itself, the copy's ``/labels`` rewritten and its content checksum
+    stamped anew, and the copy renamed into place: an interruption leaves the old bundle whole.
 
     Parameters
     ----------
@@ -538,23 +579,318 @@ def save_labels(path, labels: EmotionLabels) -> Path:
     -------
     path : Path
     """
+    bundle = load_bundle(path)
+    labels.check(n_directions=bundle.disk.n_directions, n_keys=len(bundle.disk.key_indices), source="labels")
+
+    def edit(f):
+        if "labels" in f:
+            del f["labels"]
+        if labels:
+            labels.write(f.create_group("labels"))
+
+    return _rewrite_bundle(path, edit)
+
+
+def _rewrite_bundle(path, edit) -> Path:
+    """Apply ``edit(f)`` to a copy of the bundle at ``path`` (``f``: the copy, open for writing), stamp the
+    copy's checksum and rename it into place: an interruption or a failure leaves the old bundle whole.
+
+    Parameters
+    ----------
+    path : str or Path
+        An existing bundle (the caller has loaded it: a damaged one is not rewritten).
+    edit : callable
+        Takes the open ``h5py.File``; what it returns is ignored.
+
+    Returns
+    -------
+    path : Path
+    """
     import shutil
 
     import h5py
 
-    bundle = load_bundle(path)
-    labels.check(n_directions=bundle.disk.n_directions, n_keys=len(bundle.disk.key_indices), source="labels")
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
         shutil.copy2(path, tmp)
         with h5py.File(tmp, "r+") as f:
-            if "labels" in f:
-                del f["labels"]
-            if labels:
-                labels.write(f.create_group("labels"))
+            edit(f)
+        _stamp_checksum(tmp)
         os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
     return path
+
+
+# --------------------------------------------------------------------------- the arrays each part needs
+#: The datasets of an appearance model group (``model._aam.AppearanceModel.save``), each
+#: ``(path in the group, shape, dtype kinds[, "optional"])``. A shape's entries are numbers, names bound
+#: by the first dataset that has them (``P`` landmarks, ``T`` triangles, ``ks``/``kt`` shape/texture modes,
+#: ``N`` training samples; ``n`` appearance parameters, ``M``/``C`` texture pixels/channels: known
+#: beforehand), or ``a*b`` / ``a+b`` of numbers and bound names. Float arrays must be finite.
+_MODEL_ARRAYS = (
+    ("frame/shape", ("P", 2), "f"),
+    ("frame/triangles", ("T", 3), "iu"),
+    ("frame/transform", (2, 3), "f"),
+    ("shape/mean", ("P", 2), "f"),
+    ("shape/eigenvalues", ("ks",), "f"),
+    ("shape/components", ("ks", "2*P"), "f"),
+    ("shape/params", ("N", "ks"), "f", "optional"),
+    ("texture/eigenvalues", ("kt",), "f"),
+    ("texture/mean", ("M*C",), "f"),
+    ("texture/components", ("kt", "M*C"), "f"),
+    ("texture/params", ("N", "kt"), "f", "optional"),
+    ("texture/offsets", ("N", "C"), "f"),  # synthesis needs the training photometry
+    ("texture/scales", ("N", "C"), "f"),
+    ("eigenvalues", ("n",), "f"),
+    ("components", ("n", "ks+kt"), "f"),
+    ("b_mean", ("ks+kt",), "f"),
+    ("params", ("N", "n"), "f", "optional"),
+)
+#: The model's scalar attributes that must be positive finite numbers (the others its loader checks).
+_MODEL_NUMBERS = ("shape_weight", "total_variance", "shape/total_variance", "texture/total_variance")
+#: The datasets of an avatar group (``model._avatar.Avatar.save``) besides its appearance model: ``K`` key
+#: expressions, ``P`` and ``n`` its model's, ``G`` cross-validation grid, ``Q`` CM1 training points.
+_AVATAR_ARRAYS = (
+    ("ids", ("K",), "T"),
+    ("key_indices", ("K",), "iu"),
+    ("landmarks", ("K", "P", 2), "f"),
+    ("cv_smoothing", ("G",), "f"),
+    ("cv_error", ("G",), "f"),
+    ("cm1_points", ("Q", 2), "f"),
+    ("cm1_values", ("Q", "n"), "f"),
+    ("cm1_smoothing", ("Q",), "f"),
+)
+#: The datasets of ``/labels`` (``model._emotion.EmotionLabels.write``): one table per kind, ``L<kind>`` rows.
+_LABEL_ARRAYS = tuple((f"{kind}_{column}", (f"L{kind}",), kinds) for kind in ("direction", "key")
+                      for column, kinds in (("index", "iu"), ("name", "T"), ("by", "T"), ("when", "T"),
+                                            ("free", "iub")))
+_KIND_NAMES = {"f": "floating-point numbers", "iu": "integers", "iub": "integers or booleans", "T": "text"}
+
+
+def _check_model_arrays(parent, name: str, path: Path, *, dims: dict) -> dict:
+    """Check the appearance model group ``parent[name]`` (arrays and numbers) before it is loaded.
+
+    Parameters
+    ----------
+    parent : h5py.Group
+    name : str
+    path : Path
+        The bundle file (for the messages).
+    dims : dict
+        Dimension names known beforehand (``n``: the disk's parameters); the group's are added.
+
+    Returns
+    -------
+    dims : dict
+        Every dimension name bound (``P``, ``n``, ...).
+    """
+    import h5py
+
+    g = parent.get(name)
+    where = f"{path}: {parent.name.rstrip('/')}/{name}"
+    if not isinstance(g, h5py.Group):
+        raise ValueError(f"{where}: expected an appearance model group, got {type(g).__name__}")
+    for number in _MODEL_NUMBERS:
+        sub, _, attr = number.rpartition("/")
+        owner = g.get(sub) if sub else g
+        if isinstance(owner, h5py.Group):  # a missing group: its arrays are named below
+            _attr_positive(owner, attr, f"{path}: {owner.name}")
+    if isinstance(g.get("texture"), h5py.Group):
+        for key, attr in (("M", "n_pixels"), ("C", "n_channels")):
+            dims[key] = _attr_positive(g["texture"], attr, f"{where}/texture", integer=True)
+    return _check_arrays(g, _MODEL_ARRAYS, path, dims=dims)
+
+
+def _check_avatar_arrays(f, path: Path, disk: ControlDisk) -> None:
+    """Check each avatar group's arrays (and its appearance model's) before the avatars are loaded."""
+    import h5py
+
+    for name, g in (f["avatars"].items() if isinstance(f.get("avatars"), h5py.Group) else ()):
+        if not isinstance(g, h5py.Group):
+            raise ValueError(f"{path}: /avatars/{name}: expected an avatar group, got a dataset")
+        _check_version(g, f"{path}: /avatars/{name}", newest=AVATAR_SCHEMA_VERSION)
+        model = _check_model_arrays(g, "appearance_model", path, dims={})
+        _check_arrays(g, _AVATAR_ARRAYS, path, dims={"K": len(disk.key_indices), "P": model["P"], "n": model["n"]})
+
+
+def _check_arrays(group, specs, path: Path, *, dims: dict) -> dict:
+    """Check the datasets ``specs`` names in ``group`` (see :data:`_MODEL_ARRAYS`); ``dims`` grows as names bind.
+
+    Raises ``ValueError("{path}: /group/dataset: expected ..., got ...")`` at the first problem.
+    """
+    import h5py
+
+    for rel, shape, kinds, *flags in specs:
+        where = f"{path}: {group.name.rstrip('/')}/{rel}"
+        ds = group.get(rel)
+        if ds is None and "optional" in flags:
+            continue
+        if not isinstance(ds, h5py.Dataset):
+            raise ValueError(f"{where}: expected an array of shape {_shape_text(shape, dims)}, got "
+                             f"{'none (missing)' if ds is None else 'a group'}")
+        _check_kind(ds, kinds, where)
+        _check_shape(ds.shape, shape, dims, where)
+        if kinds == "f":
+            _check_finite(ds[()], where)
+    return dims
+
+
+def _check_kind(ds, kinds: str, where: str) -> None:
+    import h5py
+
+    text = h5py.check_string_dtype(ds.dtype) is not None
+    if text != (kinds == "T") or not (text or ds.dtype.kind in kinds):
+        raise ValueError(f"{where}: expected {_KIND_NAMES[kinds]}, got dtype {ds.dtype}")
+
+
+def _check_shape(got: tuple, want: tuple, dims: dict, where: str) -> None:
+    if len(got) == len(want):
+        dims.update({w: g for g, w in zip(got, want) if isinstance(w, str) and w.isidentifier() and w not in dims})
+    if tuple(got) != tuple(_dim(w, dims) for w in want):
+        raise ValueError(f"{where}: expected shape {_shape_text(want, dims)}, got {tuple(got)}")
+
+
+def _check_finite(a: np.ndarray, where: str) -> None:
+    bad = a.size - int(np.count_nonzero(np.isfinite(a)))
+    if bad:
+        raise ValueError(f"{where}: expected finite numbers, got {bad} NaN or infinite of {a.size}")
+
+
+def _dim(term, dims: dict):
+    """The size ``term`` (a number, a name, ``a*b`` or ``a+b``) stands for; ``None`` while a name is unbound."""
+    if isinstance(term, int):
+        return term
+    for op, fold in (("+", sum), ("*", math.prod)):
+        if op in term:
+            parts = [_dim(int(t) if t.isdigit() else t, dims) for t in term.split(op)]
+            return None if None in parts else fold(parts)
+    return dims.get(term)
+
+
+def _shape_text(want: tuple, dims: dict) -> str:
+    """``(n, ks+kt) = (70, 486)``: the shape by its names and, where they are bound, its sizes."""
+    def tup(items):
+        return "(" + ", ".join(map(str, items)) + ("," if len(items) == 1 else "") + ")"
+
+    if all(isinstance(w, int) for w in want):
+        return tup(want)
+    sizes = [_dim(w, dims) for w in want]
+    return f"{tup(want)} = {tup(['?' if s is None else s for s in sizes])}"
+
+
+def _attr_positive(obj, name: str, where: str, *, integer: bool = False):
+    """A positive finite number attribute (an integer with ``integer``), or a ``ValueError`` naming it."""
+    raw = obj.attrs.get(name)
+    value = np.asarray(raw).item() if raw is not None and np.ndim(raw) == 0 else None
+    number = isinstance(value, int) if integer else isinstance(value, (int, float))
+    if not number or isinstance(value, bool) or not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{where}: attribute {name!r} is {raw!r:.40}; expected a positive "
+                         f"{'integer' if integer else 'finite number'}")
+    return value
+
+
+# --------------------------------------------------------------------------- the content checksum
+def _stamp_checksum(path: Path) -> None:
+    """Store the content checksum of the (closed) bundle file at ``path`` in its root attributes."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        pieces = _content_pieces(f)
+    digest = _hash_pieces(path, pieces)
+    with h5py.File(path, "r+") as f:
+        f.attrs[CHECKSUM_ATTR] = digest
+
+
+def _stored_checksum(f, path: Path) -> str | None:
+    """The checksum the writer stored (``None``: a bundle written before checksums)."""
+    raw = f.attrs.get(CHECKSUM_ATTR)
+    if raw is None:
+        return None
+    value = raw.decode("ascii", "replace") if isinstance(raw, bytes) else raw
+    if not isinstance(value, str) or len(value) != 64 or value.strip("0123456789abcdef"):
+        raise ValueError(f"{path}: attribute {CHECKSUM_ATTR!r} is {raw!r:.40}; expected a SHA-256 hex digest")
+    return value
+
+
+def _content_pieces(f) -> list:
+    """What the checksum covers, in order: ``bytes``, or ``(offset, size)`` extents of the file that
+    hold a dataset's stored data (read and hashed by :func:`_hash_pieces`, so that the big arrays are
+    hashed as they lie in the file, compressed or not, without h5py).
+
+    Every object in name order: its kind and name, its attributes (sorted), and a dataset's dtype,
+    shape and data.
+    """
+    import h5py
+
+    pieces = [_attrs_bytes(f, skip=_UNHASHED_ROOT_ATTRS)]
+    names = []
+    f.visit(names.append)
+    for name in sorted(names):
+        obj = f[name]
+        dataset = isinstance(obj, h5py.Dataset)
+        pieces += [_framed(b"D" if dataset else b"G", name.encode()), _attrs_bytes(obj)]
+        if dataset:
+            pieces += _dataset_pieces(obj)
+    return pieces
+
+
+def _dataset_pieces(ds) -> list:
+    """A dataset's dtype and shape, then its stored bytes: file extents where it has them, else its values."""
+    import h5py
+
+    head = _framed(ds.dtype.str.encode(), repr(ds.shape).encode())
+    plist = ds.id.get_create_plist()
+    layout = plist.get_layout()
+    if ds.dtype.kind == "O" or plist.get_external_count() or layout not in (h5py.h5d.CONTIGUOUS,
+                                                                                h5py.h5d.CHUNKED):
+        return [head, _value_bytes(ds[()])]  # variable-length text (its bytes live in a heap), compact data
+    if layout == h5py.h5d.CHUNKED:
+        chunks = [ds.id.get_chunk_info(i) for i in range(ds.id.get_num_chunks())]
+        return [head] + [p for c in chunks for p in (_framed(repr((c.chunk_offset, c.filter_mask, c.size))
+                                                             .encode()), (c.byte_offset, c.size))]
+    offset, size = ds.id.get_offset(), ds.id.get_storage_size()
+    return [head, _framed(repr(size).encode())] + ([(offset, size)] if offset is not None else [])
+
+
+def _attrs_bytes(obj, *, skip=frozenset()) -> bytes:
+    return b"".join(_framed(k.encode(), _value_bytes(obj.attrs[k])) for k in sorted(obj.attrs) if k not in skip)
+
+
+def _value_bytes(v) -> bytes:
+    """An attribute's or a small dataset's value as bytes, type and shape included."""
+    if isinstance(v, str):
+        return _framed(b"s", v.encode("utf-8"))
+    if isinstance(v, bytes):
+        return _framed(b"b", v)
+    a = np.asarray(v)
+    if a.dtype.kind == "O":
+        return _framed(b"o", repr(a.shape).encode(), *(_value_bytes(x) for x in a.ravel()))
+    return _framed(a.dtype.str.encode(), repr(a.shape).encode(), np.ascontiguousarray(a).tobytes())
+
+
+def _framed(*parts: bytes) -> bytes:
+    """``parts``, each after its length: no two sequences of parts give the same bytes."""
+    return b"".join(len(p).to_bytes(8, "little") + p for p in parts)
+
+
+def _hash_pieces(path: Path, pieces: list) -> str:
+    """The SHA-256 hex digest of ``pieces`` (:func:`_content_pieces`), the extents read from ``path``."""
+    h = hashlib.sha256()
+    block = memoryview(bytearray(_HASH_BLOCK))  # one buffer, filled again and again: no fresh pages to fault in
+    with open(path, "rb", buffering=0) as fh:
+        for piece in pieces:
+            if isinstance(piece, bytes):
+                h.update(piece)
+                continue
+            offset, size = piece
+            fh.seek(offset)
+            while size > 0:
+                n = fh.readinto(block[:min(size, _HASH_BLOCK)])
+                if not n:
+                    break  # past the end of a truncated file: the digest differs
+                h.update(block[:n])
+                size -= n
+    return h.hexdigest()
