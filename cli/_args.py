@@ -210,6 +210,10 @@ def truth_arrays(path, keys, *, option: str) -> dict:
             raise ValueError(f"{path}: not a truth file with {want} ({exc})") from None
 
 
+#: The largest disk coordinate a command takes.
+DISK_POINT_LIMIT = 1e3
+
+
 def disk_point(text: str):
     """``type=`` for one disk point ``X,Y`` of finite numbers (negative coordinates too: ``-0.5,0.5``)."""
     try:
@@ -218,6 +222,9 @@ def disk_point(text: str):
         raise argparse.ArgumentTypeError(f"expected a disk point X,Y (e.g. 0.6,0.2 or -0.5,0.5), got {text!r}") from None
     if not (math.isfinite(x) and math.isfinite(y)):
         raise argparse.ArgumentTypeError(f"expected finite coordinates X,Y, got {text!r}")
+    if max(abs(x), abs(y)) > DISK_POINT_LIMIT:  # (further out, the rim's projection overflows)
+        raise argparse.ArgumentTypeError(f"expected |X|, |Y| <= {DISK_POINT_LIMIT:g} (a point outside the unit disk "
+                                         f"is projected onto its rim), got {text!r}")
     return x, y
 
 

@@ -183,11 +183,13 @@ def _import(args):
 def _landmarks_import(args):
     from facedisk.capture import Session, get_scheme, import_landmarks, read_landmark_files
 
+    fmt, where = ("csv", args.csv) if args.csv else ("pts", args.pts) if args.pts else ("ljson", args.ljson)
+    if args.pts_origin != 0 and (args.npy or fmt != "pts"):
+        raise ValueError(f"--pts-origin: applies to --pts files only, not to {'--npy' if args.npy else '--' + fmt}")
     # The files are read and checked against a reader's view first: bad input never opens the
     # session for writing (no lock taken, the file left as it was).
     with Session.open(args.session) as r:
         scheme = get_scheme(args.scheme) if args.scheme else r.scheme
-        fmt, where = ("csv", args.csv) if args.csv else ("pts", args.pts) if args.pts else ("ljson", args.ljson)
         if args.npy:
             where = args.npy
             numbers, points, names = _npy_landmarks(r, where, scheme)

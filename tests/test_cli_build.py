@@ -164,6 +164,8 @@ def test_errors_are_clear(built, tmp_path, capsys):
     capsys.readouterr()
     assert main(["synth", str(bundle), "--at", "0.6", "--out", str(tmp_path / "x.png")]) == 2
     assert "X,Y" in capsys.readouterr().err
+    assert main(["synth", str(bundle), "--at", "1e308,1e308", "--out", str(tmp_path / "x.png")]) == 2
+    assert "expected |X|, |Y| <= 1000" in capsys.readouterr().err  # (its projection on the rim overflowed)
     assert main(["animate", str(bundle), "--path", "0,0", "--out", str(tmp_path / "x.mp4")]) == 2
     assert "at least two points" in capsys.readouterr().err
     assert main(["animate", str(bundle), "--path", "0,0:1,0", "--out", str(tmp_path / "x.avi2")]) == 2

@@ -88,6 +88,9 @@ def test_landmarks_import_errors(tmp_path, capsys):
     write_pts(d / "frame_00003.pts", np.ones((58, 2)))
     assert main(["landmarks", "import", str(sess), "--pts", str(d)]) == 2
     assert "frame_00003.pts: expected 68 points, the file has 58" in capsys.readouterr().err
+    np.save(tmp_path / "all.npy", np.full((10, 68, 2), np.nan))  # an origin for .pts files means nothing here
+    assert main(["landmarks", "import", str(sess), "--npy", str(tmp_path / "all.npy"), "--pts-origin", "1"]) == 2
+    assert "--pts-origin: applies to --pts files only, not to --npy" in capsys.readouterr().err
     write_pts(d / "noframe.pts", np.ones((58, 2)))
     assert main(["landmarks", "import", str(sess), "--pts", str(d)]) == 2
     assert "noframe.pts: the file name has no trailing frame number" in capsys.readouterr().err
