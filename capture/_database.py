@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._session import Session, sha256_of, temp_path
+from ._session import Session, _attr_value, sha256_of, temp_path
 
 __all__ = ["Database", "DatabaseChanged", "is_database", "parse_frames", "DB_FORMAT"]
 
@@ -716,10 +716,7 @@ class _Reader:
         attrs = self._get(where, lambda: self.f[where].attrs)
         if not self._get(what, lambda: key in attrs):
             return None
-        raw = self._get(what, lambda: attrs[key])
-        if isinstance(raw, (np.generic, np.ndarray)) and np.ndim(raw) == 0:
-            raw = raw.item()
-        return raw.decode("utf-8", "replace") if isinstance(raw, bytes) else raw
+        return _attr_value(self._get(what, lambda: attrs[key]))
 
     def attr(self, where: str, key: str, kind, *, default=...):
         """Attribute ``key`` of ``where``: ``int``, ``float``, ``str``, or ``list`` (of names, stored as JSON);
