@@ -1167,7 +1167,24 @@ def _session_anchors(session, *, from_proposals=False):
         raise ValueError(f"{session.path}: tracking needs at least 3 frames with all their landmarks "
                          f"manual or corrected, found {len(keys)} (import some with "
                          "'facedisk landmarks import SESSION.h5 --pts DIR')")
-    return {int(k): lm[k].astype(np.float64) for k in keys}, protected
+    anchors = {int(k): lm[k].astype(np.float64) for k in keys}
+    _refuse_unusable_anchors(session, anchors)
+    return anchors, protected
+
+
+def _refuse_unusable_anchors(session, anchors: dict) -> None:
+    """Refuse to train on a frame whose landmarks cannot be a face (``facedisk.capture.face_problems``)."""
+    from facedisk.capture import face_problems
+
+    problems = face_problems(np.stack(list(anchors.values())), session.frame_size)
+    bad = [(k, p) for k, p in zip(anchors, problems) if p]
+    if bad:
+        k, problem = bad[0]
+        files = session.file_numbers
+        frame = f"frame {k}" + ("" if files is None else f" (image file {int(files[k])})")
+        raise ValueError(f"{session.path}: {frame}'s landmarks cannot be trained on: {problem} ({len(bad)} "
+                         "such frame(s); correct them in 'facedisk annotate' or import them again with "
+                         "'facedisk landmarks import ... --force')")
 
 
 def _save_tracking(session, result, anchors, protected, *, workers, fitter_options, n_review, source):

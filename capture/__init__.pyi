@@ -44,6 +44,7 @@ from ._landmark_import import (
     read_landmark_array,
     import_landmarks,
     manual_clashes,
+    face_problems,
 )
 from ._schemes import (
     LandmarkScheme,
@@ -107,6 +108,7 @@ __all__ = [
     "read_landmark_array",
     "import_landmarks",
     "manual_clashes",
+    "face_problems",
     "LandmarkScheme",
     "get_scheme",
     "available_schemes",

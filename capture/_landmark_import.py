@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_landmark_files", "read_landmark_array", "import_landmarks", "manual_clashes"]
+__all__ = ["read_landmark_files", "read_landmark_array", "import_landmarks", "manual_clashes", "face_problems"]
 
 #: File formats :func:`read_landmark_files` reads: a folder of .pts, a folder of .ljson, one CSV.
 FORMATS = ("pts", "ljson", "csv")
@@ -166,8 +166,9 @@ def import_landmarks(session, numbers, points, *, names=None, scheme=None, sourc
     Raises
     ------
     ValueError
-        A frame number the session does not have, or (without ``force``) frames whose
-        manual or corrected landmarks differ from the imported ones; nothing is written then.
+        A frame number the session does not have, a face that cannot be one in the session's
+        frames (:func:`face_problems`), or (without ``force``) frames whose manual or corrected
+        landmarks differ from the imported ones; nothing is written then.
     """
     from ._session import Status
 
@@ -178,7 +179,7 @@ def import_landmarks(session, numbers, points, *, names=None, scheme=None, sourc
     new_scheme = scheme is not None and scheme != session.scheme
     if new_scheme:
         _refuse_relabel(session, scheme)
-    _refuse_far_outside(session, points, names, numbers)
+    _refuse_unusable(session, points, names, numbers)
     clash = np.zeros(0, np.int64) if new_scheme else manual_clashes(session, frames, points)
     if clash.size and not force:
         raise ValueError(f"{session.path}: frames {clash[:20].tolist()} already hold different "
@@ -195,6 +196,8 @@ def import_landmarks(session, numbers, points, *, names=None, scheme=None, sourc
 
 #: Points farther than this many image sizes outside the image are refused at import.
 FAR_OUTSIDE = 1.0
+#: A face whose points lie within this RMS distance (pixels) of their centre is refused: no face at all.
+MIN_FACE_RADIUS = 1.0
 
 
 def _refuse_relabel(session, scheme) -> None:
@@ -207,17 +210,61 @@ def _refuse_relabel(session, scheme) -> None:
             "import these files into a new session, or leave --scheme out")
 
 
-def _refuse_far_outside(session, points, names, numbers) -> None:
-    """Refuse points far outside the frame (a wrong origin, scale or file), naming the first file."""
-    w, h = session.frame_size
-    lo = -FAR_OUTSIDE * np.array([w, h], float)
-    hi = np.array([w, h], float) * (1 + FAR_OUTSIDE)
+def face_problems(points, frame_size) -> list:
+    """Why each face's landmarks cannot be a face in a frame of ``frame_size`` ("" where they can).
+
+    A face may leave the frame in part: a point is refused only farther than :data:`FAR_OUTSIDE`
+    image sizes outside it (a wrong origin, scale or file). A face is refused whole when every point
+    lies outside the frame or within :data:`MIN_FACE_RADIUS` (RMS, pixels) of one place. Missing
+    (NaN) points are left out of all three.
+
+    Parameters
+    ----------
+    points : (N, P, 2) array_like
+        Faces' landmarks, ``(x, y)`` pixels.
+    frame_size : (width, height)
+
+    Returns
+    -------
+    problems : list of str
+        One per face: ``""``, or what is wrong ("point 12 at (40, 5000) lies far outside the 96x64
+        frame", "all 68 points lie outside the 96x64 frame", "all 68 points lie within a pixel of one
+        place").
+    """
+    pts = np.asarray(points, np.float64)
+    if pts.ndim != 3 or pts.shape[2:] != (2,):
+        raise ValueError(f"points: expected (N, P, 2), got shape {pts.shape}")
+    w, h = (int(v) for v in frame_size)
+    size = np.array([w, h], float)
+    known = np.isfinite(pts).all(axis=2)
     with np.errstate(invalid="ignore"):
-        bad = ((points < lo) | (points > hi)).any(axis=2)
-    if bad.any():
-        i, j = np.argwhere(bad)[0]
-        x, y = points[i, j]
+        far = ((pts < -FAR_OUTSIDE * size) | (pts > (1 + FAR_OUTSIDE) * size)).any(axis=2)
+        inside = ((pts >= -0.5) & (pts <= size - 0.5)).all(axis=2)
+    filled = np.where(known[..., None], pts, 0.0)
+    count = np.maximum(known.sum(axis=1), 1)
+    centre = filled.sum(axis=1, keepdims=True) / count[:, None, None]
+    radius = np.sqrt(np.where(known, ((filled - centre) ** 2).sum(axis=2), 0.0).sum(axis=1) / count)
+    problems = []
+    for i in range(len(pts)):
+        n = int(known[i].sum())
+        if far[i].any():
+            j = int(np.argmax(far[i]))
+            problems.append(f"point {j} at ({pts[i, j, 0]:g}, {pts[i, j, 1]:g}) lies far outside the {w}x{h} frame")
+        elif n and not inside[i].any():
+            problems.append(f"all {n} points lie outside the {w}x{h} frame")
+        elif n > 1 and radius[i] < MIN_FACE_RADIUS:
+            problems.append(f"all {n} points lie within a pixel of one place")
+        else:
+            problems.append("")
+    return problems
+
+
+def _refuse_unusable(session, points, names, numbers) -> None:
+    """Refuse faces :func:`face_problems` finds wrong, naming the first file and how many there are."""
+    problems = face_problems(points, session.frame_size)
+    bad = [i for i, p in enumerate(problems) if p]
+    if bad:
+        i = bad[0]
         where = names[i] if names[i].endswith(")") else f"{names[i]} (frame {numbers[i]})"
-        raise ValueError(f"{where}: point {j} at ({x:g}, {y:g}) lies far outside the {w}x{h} frame "
-                         f"({int(bad.any(axis=1).sum())} file(s) have such points; check the file, its "
+        raise ValueError(f"{where}: {problems[i]} ({len(bad)} file(s) have such faces; check the file, its "
                          "scheme or --pts-origin); nothing was imported")

@@ -14,6 +14,9 @@ from facedisk.capture import Session, Status, read_pts, write_pts
 from _video_helpers import make_video
 
 
+#: A face's 68 points, spread over 17 x 12 pixels (within the 96x64 test videos).
+_FACE = np.column_stack([20 + np.arange(68) % 17, 20 + 3 * (np.arange(68) // 17)]).astype(float)
+
 def test_devices_without_cameras(capsys):
     if glob.glob("/dev/video*"):
         pytest.skip("this machine has V4L2 devices")
@@ -342,7 +345,7 @@ def test_imported_landmarks_answer_the_frames_to_review(tmp_path, capsys):
     d.mkdir()
     answered = picked[:2] + [picked[0] + 1]
     for k in answered:
-        write_pts(d / f"frame_{k:05d}.pts", np.full((68, 2), 20.0 + k))
+        write_pts(d / f"frame_{k:05d}.pts", _FACE + k)
     assert main(["landmarks", "import", str(sess), "--pts", str(d)]) == 0
     with Session.open(sess) as s:
         assert_array_equal(s.review_frames, picked[2:])
@@ -419,7 +422,7 @@ def test_import_force_replaces_sessions_only(tmp_path, capsys):
 
 def test_failed_or_empty_landmark_commands_leave_the_session_as_it_was(tmp_path, capsys):
     sess, d = _new_session(tmp_path)
-    write_pts(d / "frame_00002.pts", np.full((68, 2), 20.0))
+    write_pts(d / "frame_00002.pts", _FACE)
     assert main(["landmarks", "import", str(sess), "--pts", str(d)]) == 0
     saved = sess.read_bytes()
     (tmp_path / "empty.csv").write_text("")

@@ -235,3 +235,23 @@ def test_bad_ljson_asf_csv(tmp_path, shared_data):
     c.write_text("frame,x0,y0\n" + "9" * 30 + ",1,2\n")  # beyond int64: one line, not an OverflowError
     with pytest.raises(ValueError, match=r"bad.csv: line 2: the frame number is too large \(30 digits\)"):
         read_csv(c)
+
+
+def test_face_problems_names_each_face_that_cannot_be_one():
+    from facedisk.capture import face_problems
+
+    face = np.column_stack([20 + 2 * (np.arange(68) % 17), 10 + np.arange(68) % 40]).astype(float)
+    missing = face.copy()
+    missing[:60] = np.nan  # the 8 points left all outside: judged on those
+    missing[60:, 0] += 70
+    far = face.copy()
+    far[12] = (40, 5000)
+    faces = np.stack([face, face - [30, 0],  # its left part leaves the frame: a face
+                      face + [100, 0], np.full((68, 2), 50.0), face[::-1] * 0.01 + 50, missing, far,
+                      np.full((68, 2), np.nan)])
+    assert face_problems(faces, (96, 64)) == [
+        "", "", "all 68 points lie outside the 96x64 frame", "all 68 points lie within a pixel of one place",
+        "all 68 points lie within a pixel of one place", "all 8 points lie outside the 96x64 frame",
+        "point 12 at (40, 5000) lies far outside the 96x64 frame", ""]
+    with pytest.raises(ValueError, match=r"points: expected \(N, P, 2\), got shape \(68, 2\)"):
+        face_problems(face, (96, 64))

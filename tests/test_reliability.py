@@ -44,6 +44,12 @@ def _one_line(err: str, *needles) -> str:
     return lines[0]
 
 
+def _face_pts(x0: float, y0: float) -> str:
+    """A .pts file of 68 points spread over 17 x 12 pixels from ``(x0, y0)`` (within the 96x64 test video)."""
+    return "version: 1\nn_points: 68\n{\n" + "".join(f"{x0 + i % 17} {y0 + 3 * (i // 17)}\n"
+                                                        for i in range(68)) + "}\n"
+
+
 def _abandon(s: Session) -> None:
     """Drop a writable session as a SIGKILL would: no compaction, descriptors closed, lock file left."""
     for name in ("_journal_fd", "_lock_fd"):
@@ -113,7 +119,7 @@ def test_1_the_cli_refuses_a_second_writer_through_the_other_name(tmp_path, sess
     link.symlink_to(session)
     pts = tmp_path / "pts"
     pts.mkdir()
-    (pts / "frame_00002.pts").write_text("version: 1\nn_points: 68\n{\n" + "10 10\n" * 68 + "}\n")
+    (pts / "frame_00002.pts").write_text(_face_pts(10, 10))
     with Session.open(link, mode="r+"):
         capsys.readouterr()
         assert main(["landmarks", "import", str(session), "--pts", str(pts), "--force"]) == 2
@@ -398,7 +404,7 @@ def test_4_import_with_another_scheme_never_relabels_a_tracked_session(tmp_path,
         s.set_landmarks(np.arange(30), np.full((30, 68, 2), 20.0), status=Status.TRACKED, source="tracker")
     pts = tmp_path / "pts"
     pts.mkdir()
-    (pts / "frame_00004.pts").write_text("version: 1\nn_points: 68\n{\n" + "30 30\n" * 68 + "}\n")
+    (pts / "frame_00004.pts").write_text(_face_pts(30, 30))
     capsys.readouterr()
     for extra in ([], ["--force"]):
         assert main(["landmarks", "import", str(session), "--pts", str(pts), "--scheme", "fgnet68", *extra]) == 2
@@ -415,7 +421,7 @@ def test_4_import_with_another_scheme_never_relabels_a_tracked_session(tmp_path,
 def test_4_an_empty_session_takes_the_scheme_of_the_files(tmp_path, session):
     pts = tmp_path / "pts"
     pts.mkdir()
-    (pts / "frame_00004.pts").write_text("version: 1\nn_points: 68\n{\n" + "30 30\n" * 68 + "}\n")
+    (pts / "frame_00004.pts").write_text(_face_pts(30, 30))
     assert main(["landmarks", "import", str(session), "--pts", str(pts), "--scheme", "fgnet68"]) == 0
     with Session.open(session) as r:
         assert r.scheme.name == "fgnet68" and r.frames_with(Status.MANUAL).tolist() == [4]
@@ -480,7 +486,7 @@ def test_5_a_really_full_disk_through_the_command_line(tmp_path, video):
         pts = tmp_path / "pts"
         pts.mkdir()
         for k in range(0, 30, 3):
-            (pts / f"frame_{k:05d}.pts").write_text("version: 1\nn_points: 68\n{\n" + f"{k} 9\n" * 68 + "}\n")
+            (pts / f"frame_{k:05d}.pts").write_text(_face_pts(k, 9))
         filler = disk / "filler"
         with open(filler, "wb") as f:  # leave room for the journal record, not for a whole new file
             free = os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize
@@ -835,15 +841,44 @@ def test_12_points_far_outside_the_frame_are_refused_at_import(tmp_path, session
     pts.mkdir()
     body = "".join("40 30\n" if i != 12 else "40 5000\n" for i in range(68))
     (pts / "frame_00007.pts").write_text("version: 1\nn_points: 68\n{\n" + body + "}\n")
-    (pts / "frame_00008.pts").write_text("version: 1\nn_points: 68\n{\n" + "-20 70\n" * 68 + "}\n")
+    leaving = "".join(f"{-20 + 2 * (i % 17)} {10 + i % 40}\n" for i in range(68))  # its left part outside
+    (pts / "frame_00008.pts").write_text("version: 1\nn_points: 68\n{\n" + leaving + "}\n")
     assert main(["landmarks", "import", str(session), "--pts", str(pts)]) == 2
     _one_line(capsys.readouterr().err, "frame_00007.pts", "frame 7", "point 12", "5000", "96x64")
     with Session.open(session) as r:
         assert not r.frames_with(Status.MANUAL).size  # nothing imported
-    (pts / "frame_00007.pts").unlink()  # slightly outside (a face leaving the frame) is taken
+    (pts / "frame_00007.pts").unlink()  # partly outside (a face leaving the frame) is taken
     assert main(["landmarks", "import", str(session), "--pts", str(pts)]) == 0
     with Session.open(session) as r:
         assert r.frames_with(Status.MANUAL).tolist() == [8]
+
+
+@pytest.mark.parametrize("body, needle", [
+    ("".join(f"{-40 + i % 17} {10 + i % 40}\n" for i in range(68)), "all 68 points lie outside the 96x64 frame"),
+    ("40 30\n" * 68, "all 68 points lie within a pixel of one place"),
+])
+def test_12_a_face_wholly_outside_the_frame_or_at_one_place_is_refused(tmp_path, session, capsys, body, needle):
+    pts = tmp_path / "pts"
+    pts.mkdir()
+    (pts / "frame_00003.pts").write_text("version: 1\nn_points: 68\n{\n" + body + "}\n")
+    assert main(["landmarks", "import", str(session), "--pts", str(pts)]) == 2
+    _one_line(capsys.readouterr().err, "frame_00003.pts", "frame 3", needle, "nothing was imported")
+    with Session.open(session) as r:
+        assert not r.frames_with(Status.MANUAL).size
+
+
+def test_12_tracking_refuses_an_annotated_frame_that_is_no_face(session, capsys):
+    face = np.column_stack([20 + 2 * (np.arange(68) % 17), 10 + np.arange(68) % 40]).astype(float)
+    with Session.open(session, mode="r+") as s:  # written through the API, as an older import could have
+        s.set_landmarks([0, 3, 6], np.stack([face, face + 1, face + 2]), status=Status.MANUAL, source="test")
+        s.set_landmarks([8], np.full((1, 68, 2), 50.0), status=Status.MANUAL, source="test")
+        before = (s.landmarks.copy(), s.status.copy())
+    assert main(["track", str(session)]) == 2
+    _one_line(capsys.readouterr().err, "real.h5", "frame 8's landmarks cannot be trained on",
+              "within a pixel of one place", "1 such frame")
+    with Session.open(session) as s:  # nothing tracked, nothing written
+        assert_array_equal(s.landmarks, before[0])
+        assert_array_equal(s.status, before[1])
 
 
 # --------------------------------------------------------------------------- 13 damaged datasets and attributes
