@@ -602,8 +602,10 @@ def _report(argv, dec, rows, res, rho, rho_res, peer_note, case_lines, sample_li
     lines += ["", "Goal (issue 6): mean NME <= 1.0%, failures <= 0.3%, >= 300 frames/s on one core. Goal (issue 14), "
               "on held-out real video: one pass from 20 annotated frames <= 1.0% and <= 0.3% failures; after one "
               "round correcting the (<= 20) frames `facedisk review` lists and retracking <= 0.70% and <= 0.10%; "
-              ">= 300 frames per CPU second in the fitting loop at 360x288 (the session-protocol row, beside its "
-              "baseline path in the same run)."]
+              ">= 300 frames per CPU second in the fitting loop at 360x288 (the forward-only row: each frame "
+              "fitted from the previous; the session-protocol row is the whole pass, its backward runs, refits and "
+              "coverage growth's retraining included, beside its baseline path in the same run; the video-file "
+              "row adds decoding)."]
     return lines + ["", NOTES]
 
 
