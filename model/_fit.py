@@ -157,22 +157,15 @@ class FitterOptions:
         caps = (int(caps),) * len(levels) if np.isscalar(caps) else tuple(int(m) for m in caps)
         if len(caps) != len(levels) or min(caps) < 1:
             raise ValueError(f"max_iter: expected {len(levels)} positive caps (one per level), got {list(caps)}")
-        if int(self.n_shape) < 1:
-            raise ValueError(f"n_shape: expected at least 1 shape mode, got {self.n_shape}")
-        if int(self.n_appearance) < 0:
-            raise ValueError(f"n_appearance: expected 0 or more appearance modes, got {self.n_appearance}")
-        if not float(self.min_mode_std) >= 0:
-            raise ValueError(f"min_mode_std: expected a fraction >= 0 of the face's radius, got {self.min_mode_std}")
+        for name, (integer, low, inclusive) in _OPTION_RANGES.items():
+            _check_option(name, getattr(self, name), integer=integer, low=low, inclusive=inclusive)
+        if not isinstance(self.robust, (bool, np.bool_)):
+            raise ValueError(f"robust: expected True or False, got {self.robust!r}")
         if self.features not in FEATURES:
             raise ValueError(f"features: expected one of {', '.join(map(repr, FEATURES))}, got {self.features!r}")
         if self.gradient_axes not in GRADIENT_AXES:
             raise ValueError(f"gradient_axes: expected one of {', '.join(map(repr, GRADIENT_AXES))}, got "
                              f"{self.gradient_axes!r}")
-        if not float(self.scale_band) >= 0:
-            raise ValueError(f"scale_band: expected a log2 factor >= 0 (inf: never resize), got {self.scale_band}")
-        if not float(self.feature_sigma) > 0 or not float(self.feature_weight) > 0:
-            raise ValueError(f"feature_sigma, feature_weight: expected positive numbers, got {self.feature_sigma}, "
-                             f"{self.feature_weight}")
         object.__setattr__(self, "levels", levels)
         object.__setattr__(self, "max_iter", caps)
 
@@ -183,6 +176,26 @@ class FitterOptions:
     def as_dict(self) -> dict:
         """``{option: value}`` of every option."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+#: The numeric options of :class:`FitterOptions`: ``(integer, lower bound, bound allowed)``. Only
+#: ``scale_band`` may be infinite (never resize).
+_OPTION_RANGES = {
+    "n_shape": (True, 1, True), "n_appearance": (True, 0, True), "ring": (True, 0, True),
+    "blur": (False, 0.0, True), "gradient_sigma": (False, 0.0, True), "tol": (False, 0.0, False),
+    "clamp": (False, 0.0, False), "min_mode_std": (False, 0.0, True), "feature_sigma": (False, 0.0, False),
+    "feature_weight": (False, 0.0, False), "scale_band": (False, 0.0, True),
+}
+
+
+def _check_option(name: str, value, *, integer: bool, low: float, inclusive: bool) -> None:
+    """Refuse a :class:`FitterOptions` number of the wrong type or below its range, naming it."""
+    number = isinstance(value, (int, np.integer)) if integer else isinstance(value, (int, float, np.number))
+    finite = name == "scale_band" or (number and np.isfinite(value))
+    if not number or isinstance(value, (bool, np.bool_)) or not finite or value < low or (value == low and not
+                                                                                             inclusive):
+        kind = "an integer" if integer else "a number" if name != "scale_band" else "a log2 factor (inf: never resize)"
+        raise ValueError(f"{name}: expected {kind} {'>=' if inclusive else '>'} {low:g}, got {value!r}")
 
 
 @dataclass(frozen=True)

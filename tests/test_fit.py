@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import cv2
 import numpy as np
 import pytest
@@ -135,10 +137,18 @@ def test_fitter_options_defaults_and_checks():
         o.replace(features="hog")
     with pytest.raises(ValueError, match=r"gradient_axes: expected one of 'frame', 'image', got 'world'"):
         o.replace(gradient_axes="world")
-    with pytest.raises(ValueError, match="scale_band: expected a log2 factor >= 0"):
+    with pytest.raises(ValueError, match=r"scale_band: expected a log2 factor \(inf: never resize\) >= 0, got -0.5"):
         o.replace(scale_band=-0.5)
-    with pytest.raises(ValueError, match="feature_sigma, feature_weight"):
-        o.replace(feature_sigma=0.0)
+    assert o.replace(scale_band=np.inf).scale_band == np.inf
+    for name, value, words in [("feature_sigma", 0.0, "a number > 0, got 0.0"), ("feature_weight", -1, "> 0"),
+                               ("ring", 1.5, "an integer >= 0, got 1.5"), ("ring", -1, ">= 0, got -1"),
+                               ("blur", "x", "a number >= 0, got 'x'"), ("blur", np.nan, "got nan"),
+                               ("gradient_sigma", -0.1, ">= 0"), ("tol", 0, "a number > 0, got 0"),
+                               ("clamp", np.inf, "got inf"), ("n_shape", "3", "an integer >= 1, got '3'"),
+                               ("n_appearance", True, "an integer >= 0, got True"), ("robust", "yes", "True or False")]:
+        with pytest.raises(ValueError, match=f"^{name}: expected .*{re.escape(words)}"):
+            o.replace(**{name: value})
+    assert o.replace(ring=np.int64(3), blur=1, tol=np.float32(0.1), robust=np.True_).ring == 3
     with pytest.raises(TypeError):
         o.replace(shape_modes=3)
 
