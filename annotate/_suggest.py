@@ -32,7 +32,11 @@ def frame_features(frames, *, size=(24, 18)):
     (n, width * height) float32
     """
     rows = []
-    for img in frames:
+    for i, img in enumerate(frames):
+        img = np.asarray(img)
+        if img.ndim not in (2, 3) or img.shape[2:] not in ((), (3,)) or img.size == 0 or img.dtype.kind not in "uif":
+            raise ValueError(f"frames: frame {i} should be an (H, W) or (H, W, 3) image, got "
+                             f"{img.dtype} shape {img.shape}")
         g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
         small = cv2.resize(g, tuple(size), interpolation=cv2.INTER_AREA).astype(np.float32).ravel()
         small -= small.mean()

@@ -844,7 +844,8 @@ class AppearanceModel:
         n = L.shape[0]
         _check_samples(images, n, max_components=(max_shape_components, max_texture_components,
                                                    max_appearance_components))
-        shape_model = ShapeModel.from_estimate(L, variance=shape_variance, max_components=max_shape_components)
+        with _errors_renamed(shapes="landmarks"):
+            shape_model = ShapeModel.from_estimate(L, variance=shape_variance, max_components=max_shape_components)
         frame = ReferenceFrame.from_shape(shape_model.mean, size=size, triangles=triangles, margin=margin)
         C = 1 if color == "grey" else 3
         with _texture_store(n, frame.n_pixels, C, memory_limit=memory_limit, chunk_size=chunk_size) as store:

@@ -864,7 +864,8 @@ class AAMFitter:
         if like is not None:
             s0_unit, tris = like.mean_shape, like.triangles
         else:
-            s0_unit = generalized_procrustes(L).mean
+            with _errors_renamed(shapes="landmarks"):
+                s0_unit = generalized_procrustes(L).mean
             tris = triangulate(s0_unit) if triangles is None else np.asarray(triangles, np.int32)
         n_oct = max(o for o, _ in opts.levels) + 1
         pyrs = [_pyramid(_to_grey_float(im, "images"), n_oct, opts) for im in imgs]

@@ -298,3 +298,15 @@ def test_levels_hold_shape_and_texture_models(features, channels):
     other = AAMFitter.from_estimate(imgs[:5], shapes[:5], options=fit.options, like=fit)
     assert all(a.frame is b.frame for a, b in zip(other.levels, fit.levels))
     assert not np.allclose(other.levels[-1].texture_model.mean, fit.levels[-1].texture_model.mean)
+
+
+def test_a_training_face_at_one_place_is_named_as_the_landmarks_argument():
+    from facedisk.model import AppearanceModel
+
+    rng = np.random.default_rng(0)
+    L = rng.uniform(10, 50, (3, 68, 2))
+    L[1] = 30.0
+    images = [np.full((64, 64), 100, np.uint8)] * 3
+    for build in (AAMFitter.from_estimate, AppearanceModel.from_estimate):
+        with pytest.raises(ValueError, match="^landmarks: shape 1 has all its points at one place"):
+            build(images, L)

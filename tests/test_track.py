@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import cv2
 import numpy as np
 import pytest
@@ -189,6 +191,23 @@ def test_suggestions_skip_the_annotated_stretches():
     assert any(262 <= k < 274 for k in picks)  # the frown, which no annotated frame shows
     assert not any(362 <= k < 374 for k in picks)  # the laugh is annotated already
 
+
+
+def test_frame_features_of_planted_frames_and_bad_ones():
+    from facedisk.annotate import frame_features
+
+    flat = np.full((36, 48), 7, np.uint8)
+    ramp = np.tile(np.arange(48, dtype=np.uint8) * 5, (36, 1))
+    X = frame_features([flat, cv2.cvtColor(ramp, cv2.COLOR_GRAY2BGR)], size=(4, 3))
+    assert X.shape == (2, 12) and X.dtype == np.float32
+    assert_allclose(X[0], 0.0, atol=1e-6)  # no contrast: all zeros, no division by zero
+    assert_allclose(X[1].reshape(3, 4).mean(axis=0), X[1].reshape(3, 4)[0], atol=1e-6)  # the ramp along x only
+    assert_allclose((X[1].mean(), X[1].std()), (0.0, 1.0), atol=1e-5)
+    for bad, words in [(np.zeros((0, 0), np.uint8), "uint8 shape (0, 0)"), ("abc", "<U3 shape ()"),
+                       (np.zeros((8, 8, 4), np.uint8), "uint8 shape (8, 8, 4)")]:
+        with pytest.raises(ValueError, match=re.escape(f"frames: frame 1 should be an (H, W) or (H, W, 3) image, "
+                                                       f"got {words}")):
+            frame_features([flat, bad])
 
 def _session_video(tmp_path, frames):
     path = tmp_path / "clip.avi"
