@@ -190,10 +190,10 @@ _OPTION_RANGES = {
 
 def _check_option(name: str, value, *, integer: bool, low: float, inclusive: bool) -> None:
     """Refuse a :class:`FitterOptions` number of the wrong type or below its range, naming it."""
-    number = isinstance(value, (int, np.integer)) if integer else isinstance(value, (int, float, np.number))
-    finite = name == "scale_band" or (number and np.isfinite(value))
-    if not number or isinstance(value, (bool, np.bool_)) or not finite or value < low or (value == low and not
-                                                                                             inclusive):
+    kinds = (int, np.integer) if integer else (int, float, np.number)
+    number = isinstance(value, kinds) and not isinstance(value, (bool, np.bool_))
+    allowed = number and (np.isfinite(value) or (name == "scale_band" and value == np.inf))
+    if not allowed or value < low or (value == low and not inclusive):
         kind = "an integer" if integer else "a number" if name != "scale_band" else "a log2 factor (inf: never resize)"
         raise ValueError(f"{name}: expected {kind} {'>=' if inclusive else '>'} {low:g}, got {value!r}")
 

@@ -145,7 +145,8 @@ def test_fitter_options_defaults_and_checks():
                                ("blur", "x", "a number >= 0, got 'x'"), ("blur", np.nan, "got nan"),
                                ("gradient_sigma", -0.1, ">= 0"), ("tol", 0, "a number > 0, got 0"),
                                ("clamp", np.inf, "got inf"), ("n_shape", "3", "an integer >= 1, got '3'"),
-                               ("n_appearance", True, "an integer >= 0, got True"), ("robust", "yes", "True or False")]:
+                               ("n_appearance", True, "an integer >= 0, got True"), ("robust", "yes", "True or False"),
+                               ("scale_band", np.nan, "got nan"), ("scale_band", -np.inf, "got -inf")]:
         with pytest.raises(ValueError, match=f"^{name}: expected .*{re.escape(words)}"):
             o.replace(**{name: value})
     assert o.replace(ring=np.int64(3), blur=1, tol=np.float32(0.1), robust=np.True_).ring == 3
