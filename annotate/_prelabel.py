@@ -169,8 +169,9 @@ def fit_scheme(generic, scheme, *, smoothing: float = 0.05) -> np.ndarray:
     ----------
     generic : (68, 2) array_like
         iBUG-68 points.
-    scheme : capture.LandmarkScheme
-        With at least 3 anchors in common with iBUG-68 (``left_eye`` and ``right_eye`` among them).
+    scheme : capture.LandmarkScheme or str
+        Or its name (``capture.get_scheme``). With at least 3 anchors in common with iBUG-68
+        (``left_eye`` and ``right_eye`` among them).
     smoothing : float
 
     Returns
@@ -185,6 +186,7 @@ def fit_scheme(generic, scheme, *, smoothing: float = 0.05) -> np.ndarray:
     g = np.asarray(generic, dtype=np.float64)
     if g.shape != (68, 2):
         raise ValueError(f"generic: expected (68, 2) iBUG-68 points, got {g.shape}")
+    scheme = get_scheme(scheme)
     if _is_ibug68(scheme):
         return g.copy()
     ibug = get_scheme("ibug68")
@@ -490,11 +492,21 @@ def accept_proposals(session, frames=None, *, source) -> np.ndarray:
     Returns
     -------
     accepted : (A,) ndarray of int64
+
+    Raises
+    ------
+    ValueError
+        A frame outside the session's frames (nothing is accepted then).
     """
     from facedisk.capture import Status
 
     proposed = session.frames_with(Status.PROPOSED)
-    f = proposed if frames is None else np.intersect1d(np.asarray(frames, dtype=np.int64), proposed)
+    if frames is not None:
+        frames = np.asarray(frames, dtype=np.int64).ravel()
+        off = frames[(frames < 0) | (frames >= session.n_frames)]
+        if off.size:
+            raise ValueError(f"frames: expected 0 <= frame < {session.n_frames}, got {int(off[0])}")
+    f = proposed if frames is None else np.intersect1d(frames, proposed)
     if f.size:
         session.set_status(f, Status.MANUAL, source=source)
     return f

@@ -11,6 +11,7 @@ Spearman correlation of the confidence with it. Every figure's numbers are in ``
 
 from __future__ import annotations
 
+import logging
 import textwrap
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +19,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["write_track_report", "ocular_points", "interocular_distance", "nme"]
+
+_log = logging.getLogger("facedisk.annotate")
 
 #: Characters a line of a thumbnail's title holds (2.1 inches at 7.5 points).
 _TITLE_WIDTH = 34
@@ -758,11 +761,13 @@ def _add_thumbnails(rep, s, d: _Track, err, *, n_thumbnails: int) -> None:
 
 
 def _decode(s, frames, rep):
-    """The images of ``frames`` from the session's video; None (and a note in ``rep``) when it cannot be read."""
+    """The images of ``frames`` from the session's video; None (and a note in ``rep`` and to the person, on
+    logger ``facedisk``) when it cannot be read."""
     try:
         src = s.source()
     except (OSError, ValueError) as exc:
         rep.add_text(f"No thumbnails: {exc}")
+        _log.warning("the report has no thumbnails: %s", exc)
         return None
     try:
         return [src.read(k) for k in frames]

@@ -50,6 +50,26 @@ def _runs(mask, *, merge_gap=0):
     return out
 
 
+def _flags(c, tracked, failed):
+    """``tracked`` (where ``c`` is finite) and ``failed`` (of those) as bool arrays of ``c``'s length."""
+    n = len(c)
+    t = np.asarray(tracked, bool)
+    f = np.zeros(n, bool) if failed is None else np.asarray(failed, bool)
+    if c.shape != (n,) or t.shape != (n,) or f.shape != (n,):
+        raise ValueError(f"confidence, tracked, failed: expected ({n},) arrays each, got {c.shape}, {t.shape}, "
+                         f"{f.shape}")
+    t = t & np.isfinite(c)
+    return t, f & t
+
+
+def _check_thresholds(floor, ratio) -> None:
+    """Refuse a ``floor`` outside [0, 1] (a confidence) or a ``ratio`` that is not a positive number."""
+    if not isinstance(floor, (int, float, np.number)) or not 0 <= floor <= 1:
+        raise ValueError(f"floor: expected a confidence in [0, 1], got {floor!r}")
+    if not isinstance(ratio, (int, float, np.number)) or not 0 < ratio < np.inf:
+        raise ValueError(f"ratio: expected a positive number (times the median predicted error), got {ratio!r}")
+
+
 def review_runs(confidence, *, tracked, failed=None, floor=0.5, ratio=3.0, merge_gap=3, min_length=3):
     """The failed or low-confidence runs of tracked frames.
 
@@ -77,11 +97,8 @@ def review_runs(confidence, *, tracked, failed=None, floor=0.5, ratio=3.0, merge
         in radius units), "peak"}`` per run, failed runs first, then by excess error.
     """
     c = np.asarray(confidence, np.float64)
-    tracked = np.asarray(tracked, bool) & np.isfinite(c)
-    n = len(c)
-    failed = np.zeros(n, bool) if failed is None else np.asarray(failed, bool) & tracked
-    if c.shape != (n,) or tracked.shape != (n,) or failed.shape != (n,):
-        raise ValueError(f"confidence, tracked, failed: expected ({n},) arrays each")
+    tracked, failed = _flags(c, tracked, failed)
+    _check_thresholds(floor, ratio)
     err = np.where(tracked, _predicted_error(c), 0.0)
     ok = tracked & ~failed
     med = float(np.median(err[ok])) if ok.any() else 0.0
@@ -191,8 +208,7 @@ def review_frames(landmarks, confidence, *, tracked, failed=None, n=20, floor=0.
         raise ValueError(f"landmarks: expected ({nf}, P, 2) (one shape per confidence), got {L.shape}")
     if int(n) < 0:
         raise ValueError(f"n: expected 0 or more frames, got {n}")
-    tracked = np.asarray(tracked, bool) & np.isfinite(c)
-    failed = np.zeros(nf, bool) if failed is None else np.asarray(failed, bool) & tracked
+    tracked, failed = _flags(c, tracked, failed)
     runs = review_runs(c, tracked=tracked, failed=failed, floor=floor, ratio=ratio)
     items = []
     for r in runs[:int(n)]:

@@ -90,13 +90,12 @@ def parse_frames(spec: str, n_frames: int | None = None) -> np.ndarray:
             raise ValueError(f"frames: expected numbers and ranges like 3,10-20, got {spec!r}") from None
         if lo < 0 or hi < lo:
             raise ValueError(f"frames: expected increasing non-negative ranges, got {part!r}")
+        if n_frames is not None and hi >= n_frames:  # (before the range is made: 0-999999999 is 8 GB)
+            raise ValueError(f"frames: expected frames below {n_frames}, got {hi}")
         out.append(np.arange(lo, hi + 1))
     if not out:
         raise ValueError(f"frames: expected at least one frame, got {spec!r}")
-    f = np.unique(np.concatenate(out))
-    if n_frames is not None and f[-1] >= n_frames:
-        raise ValueError(f"frames: expected frames below {n_frames}, got {int(f[-1])}")
-    return f
+    return np.unique(np.concatenate(out))
 
 
 def _state_digest(s: Session) -> str:

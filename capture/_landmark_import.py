@@ -77,12 +77,22 @@ def read_landmark_array(path, *, n_frames, n_points):
     frames : (K,) int64 ndarray
         The frame indices with at least one point, ascending.
     points : (K, n_points, 2) float64 ndarray
+
+    Raises
+    ------
+    ValueError
+        Not one ``.npy`` array (an ``.npz`` archive, another file), another shape, infinite
+        coordinates, or a frame with some of its points missing (a frame is imported whole, as
+        from the other formats).
     """
     path = Path(path)
     try:
         arr = np.load(path, mmap_mode="r", allow_pickle=False)
     except (OSError, ValueError) as exc:
         raise ValueError(f"{path}: not a .npy array ({exc})") from None
+    if not isinstance(arr, np.ndarray):  # an .npz archive
+        arr.close()
+        raise ValueError(f"{path}: an .npz archive, not one .npy array (n_frames, n_points, 2)")
     want = (int(n_frames), int(n_points), 2)
     if arr.shape != want or arr.dtype.kind != "f":
         raise ValueError(f"{path}: expected a float array of shape {want} (frames, points, x/y), got "
@@ -91,7 +101,13 @@ def read_landmark_array(path, *, n_frames, n_points):
     if np.isinf(arr).any():
         raise ValueError(f"{path}: frames {np.flatnonzero(np.isinf(arr).any(axis=(1, 2)))[:20].tolist()} have "
                          "infinite coordinates (NaN marks a missing point)")
-    frames = np.flatnonzero(~np.isnan(arr).all(axis=(1, 2)))
+    missing = np.isnan(arr).any(axis=2)
+    frames = np.flatnonzero(~missing.all(axis=1))
+    partial = frames[missing[frames].any(axis=1)]
+    if partial.size:
+        k = int(partial[0])
+        raise ValueError(f"{path}: rows {partial[:20].tolist()} have some points missing (NaN), row {k} at points "
+                         f"{np.flatnonzero(missing[k])[:10].tolist()}; a frame is imported with all its points")
     return frames.astype(np.int64), arr[frames]
 
 

@@ -64,6 +64,8 @@ def _read_text(path) -> str:
         raise FileNotFoundError(f"{path}: no such landmark file") from None
     if not raw.strip():
         raise ValueError(f"{path}: the landmark file is empty")
+    if b"\0" in raw[:65536]:  # (a video, an image, an archive: latin-1 would decode it)
+        raise ValueError(f"{path}: not a UTF-8 or Latin-1 text file (it holds NUL bytes)")
     try:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError:
@@ -505,7 +507,10 @@ def read_csv(path, *, n_points=None, allow_missing=False):
     """
     path = Path(path)
     text = _read_text(path)
-    rows = list(csv.reader(io.StringIO(text)))
+    try:
+        rows = list(csv.reader(io.StringIO(text)))
+    except csv.Error as exc:
+        raise ValueError(f"{path}: not a landmark CSV ({exc})") from None
     rows = [r for r in rows if any(c.strip() for c in r)]
     head = [c.strip().lower() for c in rows[0]]
     if len(head) < 3 or head[0] != "frame" or (len(head) - 1) % 2:

@@ -226,6 +226,23 @@ def _unranges(r) -> np.ndarray:
     return np.concatenate([np.arange(a, b, dtype=np.int64) for a, b in r])
 
 
+def _confidences(values, shape, name: str, *, broadcast: bool = True) -> np.ndarray:
+    """``values`` as float32 of ``shape`` (broadcast from a scalar where ``broadcast``), each in [0, 1] or NaN
+    (none); a ValueError naming ``name`` otherwise."""
+    try:
+        c = np.asarray(values, dtype=np.float32)
+        c = np.broadcast_to(c, shape) if broadcast else c
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected numbers in [0, 1] of shape {shape}, got "
+                         f"{np.shape(values)} {type(values).__name__}") from None
+    if c.shape != tuple(shape):
+        raise ValueError(f"{name}: expected shape {tuple(shape)}, got {c.shape}")
+    bad = ~np.isnan(c) & ~((c >= 0) & (c <= 1))
+    if bad.any():
+        raise ValueError(f"{name}: expected values in [0, 1] (NaN: none), got {float(c[bad][0]):g}")
+    return c
+
+
 def _frames_list(frames, limit=20) -> str:
     f = [int(v) for v in frames]
     s = ", ".join(map(str, f[:limit]))
@@ -1583,11 +1600,9 @@ class Session:
         if np.isinf(p).any():
             raise ValueError("points: infinite coordinates")
         if confidence is not None:
-            c = np.broadcast_to(np.asarray(confidence, dtype=np.float32), (len(f),))
+            c = _confidences(confidence, (len(f),), "confidence")
         if point_confidence is not None:
-            pc = np.asarray(point_confidence, dtype=np.float32)
-            if pc.shape != want[:2]:
-                raise ValueError(f"point_confidence: expected shape {want[:2]}, got {pc.shape}")
+            pc = _confidences(point_confidence, want[:2], "point_confidence", broadcast=False)
         self._check_protected(f, st, force, "overwrite")
         if not f.size:
             return
@@ -1610,6 +1625,11 @@ class Session:
         f = self._frames(frames)
         st = self._status(status)
         src = self._source(source)
+        if st in PROTECTED:
+            empty = f[np.isnan(self._s.landmarks[f]).all(axis=(1, 2))]
+            if empty.size:
+                raise ValueError(f"{self.path}: frames {_frames_list(np.sort(empty))} have no landmarks to mark "
+                                 f"{st.name.lower()} (set them with set_landmarks)")
         if not force:
             cur = self._s.status[f]
             hit = f[np.isin(cur, [int(s) for s in PROTECTED]) & (cur != int(st))]
@@ -1667,6 +1687,9 @@ class Session:
 
         The marks are the truth the database's occlusion gate reads (:attr:`occluded`).
         """
+        if not isinstance(occluded, (bool, np.bool_)):
+            raise ValueError(f"occluded: expected True or False (one mark for all the frames), got "
+                             f"{type(occluded).__name__} {np.shape(occluded)}")
         f = self._frames(frames)
         marks = self.occluded
         marks[f] = bool(occluded)
@@ -1773,6 +1796,9 @@ def _check_new_session(path: Path, video: Path, *, overwrite) -> None:
     """The checks of :meth:`Session.create`'s paths before anything is read or written."""
     if path.suffix.lower() not in (".h5", ".hdf5"):
         raise ValueError(f"path: expected a session file name ending in .h5, got {path}")
+    folder = next(p for p in path.absolute().parents if p.exists())
+    if not folder.is_dir():
+        raise NotADirectoryError(f"{path}: cannot be made: {folder} is a file, not a folder")
     check_replaceable(path, overwrite=overwrite)
     if not video.exists():
         raise FileNotFoundError(f"{video}: no such video file or image folder")

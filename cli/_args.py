@@ -169,6 +169,21 @@ def output_file(*suffixes: str):
     return check
 
 
+def output_folder(text: str) -> Path:
+    """``type=`` for a folder to write into (made where missing): not an existing file, and it or its
+    nearest existing folder can be written (checked while parsing, before any work)."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"expected a folder, got the file {text!r}")
+    if path.is_dir():
+        why = None if os.access(path, os.W_OK | os.X_OK) else "the folder is read-only"
+    else:
+        why = _unwritable(path)
+    if why:
+        raise argparse.ArgumentTypeError(f"cannot write into {text!r}: {why}")
+    return path
+
+
 def _unwritable(path: Path) -> str | None:
     """Why this user cannot write the file ``path`` (its folders made where missing), or None."""
     if path.exists():

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ._args import output_folder
+
 #: The session ``facedisk annotate DIR`` keeps beside an image folder's images.
 FOLDER_SESSION = "session.h5"
 #: Image suffixes an A-database may use (OpenCV reads them).
@@ -46,7 +48,7 @@ def register(subparsers):
                         "the A-database, or the A-database's own key expressions (default %(default)s)")
     a.add_argument("--smoothing", type=_smoothing, default=AvatarOptions.smoothing,
                    help="CM1's TPS smoothing: a number, or 'cv' (default: CM2's)")
-    a.add_argument("--report", type=Path, default=None, metavar="DIR", help="write the avatar's report page here")
+    a.add_argument("--report", type=output_folder, default=None, metavar="DIR", help="write the avatar's report page here")
     a.add_argument("--force", action="store_true", help="replace an avatar of the same name")
     a.set_defaults(func=_add)
     s = sub.add_parser("list", help="list a bundle's avatars", description="Print each avatar's figures.")
@@ -57,7 +59,7 @@ def register(subparsers):
                                    "writes): its A-database, CM1's smoothing, the reconstruction, figure 6.")
     s.add_argument("bundle", type=Path, metavar="BUNDLE.h5")
     s.add_argument("--name", required=True, help="the avatar")
-    s.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder to write (created)")
+    s.add_argument("--out", type=output_folder, required=True, metavar="DIR", help="folder to write (created)")
     s.set_defaults(func=_report)
     s = sub.add_parser("sample", help="draw the demo avatar's A-database from a key sheet (standing in for the artist)",
                        description="Draw the demo cartoon (scheme toon43) making each key sheet entry's expression, "
@@ -65,7 +67,7 @@ def register(subparsers):
     s.add_argument("keysheet", type=Path, metavar="KEYSHEET_DIR", help="a folder written by 'facedisk keysheet'")
     s.add_argument("--truth", type=Path, required=True, metavar="NPZ",
                    help="the sample actor's truth (activations of every frame)")
-    s.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder to write (created)")
+    s.add_argument("--out", type=output_folder, required=True, metavar="DIR", help="folder to write (created)")
     s.set_defaults(func=_sample)
 
 
@@ -101,8 +103,6 @@ def _add(args) -> int:
     name = _check_name(args.name)
     if name in bundle.avatars and not args.force:
         raise FileExistsError(f"{args.bundle}: already has an avatar {name!r} (pass --force to replace it)")
-    if args.report is not None and args.report.exists() and not args.report.is_dir():
-        raise FileExistsError(f"{args.report}: exists and is not a folder (--report)")
     entries = a_database_entries(bundle.disk, bundle.metadata)
     scheme = _scheme(args.scheme, args.folder, bundle)
     images, landmarks, sources = read_a_database(args.folder, [e["id"] for e in entries], scheme)
@@ -259,8 +259,6 @@ def _entry(image_path: Path, annotated, n_points: int, problems: dict):
 def _report(args) -> int:
     from facedisk.model import load_bundle, write_avatar_report
 
-    if args.out.exists() and not args.out.is_dir():
-        raise FileExistsError(f"{args.out}: exists and is not a folder (--out)")
     bundle = load_bundle(args.bundle)
     if args.name not in bundle.avatars:
         raise ValueError(f"{args.bundle}: has no avatar {args.name!r} (it has: {', '.join(bundle.avatars) or 'none'})")

@@ -14,7 +14,7 @@ import json
 import time
 from pathlib import Path
 
-from ._args import nonnegative_int, positive_float, positive_int
+from ._args import nonnegative_int, output_folder, positive_float, positive_int
 from ._cluster import add_cluster_options, cluster_map
 
 
@@ -35,7 +35,7 @@ def register(subparsers):
                    help="session files, or one curated database (facedisk db create): its included frames")
     p.add_argument("--out", type=Path, required=True, metavar="BUNDLE.h5",
                    help="bundle to write (an existing bundle is replaced; any other file is never overwritten)")
-    p.add_argument("--report", type=Path, default=None, metavar="DIR", help="write the report into this folder")
+    p.add_argument("--report", type=output_folder, default=None, metavar="DIR", help="write the report into this folder")
     p.add_argument("--neutral-frame", type=nonnegative_int, default=None, metavar="N",
                    help="frame of the first session showing the neutral face (default: the densest sample)")
     p.add_argument("--k", type=positive_int, default=BuildOptions.k,
@@ -72,8 +72,6 @@ def _build(args) -> int:
     _check_inputs(args.sessions, args.truth)
     out = prepare_bundle_path(args.out)  # before the work, not after it
     remove_stale_temp(out.parent)
-    if args.report is not None and args.report.exists() and not args.report.is_dir():
-        raise FileExistsError(f"{args.report}: exists and is not a folder (--report)")
     t0 = time.perf_counter()
     samples, neutral = _samples(args.sessions, args.neutral_frame)
     truth = samples.truth(args.truth) if args.report is not None or args.truth is not None else None

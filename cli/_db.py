@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ._args import nonnegative_int, positive_float, positive_int
+from ._args import nonnegative_int, output_folder, positive_float, positive_int
 from ._cluster import add_cluster_options, cluster_map
 from ._gui import add_screenshot_option
 
@@ -82,13 +82,13 @@ def register(subparsers):
     v.set_defaults(func=_review)
     w = sub.add_parser("report", help="write the database's report (HTML + JSON)")
     w.add_argument("db", type=Path, metavar="DB.h5")
-    w.add_argument("--out", type=Path, required=True, metavar="DIR")
+    w.add_argument("--out", type=output_folder, required=True, metavar="DIR")
     w.add_argument("--thumbnails", type=nonnegative_int, default=8, help="thumbnails per gate (default %(default)s)")
     w.set_defaults(func=_report)
 
 
 def _add_report(p) -> None:
-    p.add_argument("--report", type=Path, default=None, metavar="DIR", help="also write the report into this folder")
+    p.add_argument("--report", type=output_folder, default=None, metavar="DIR", help="also write the report into this folder")
 
 
 def _add_gate_options(p, *, defaults: bool = True) -> None:
@@ -116,15 +116,9 @@ def _options(args, base=None):
     return replace(base or GateOptions(), **given)
 
 
-def _check_report_dir(path) -> None:
-    if path is not None and path.exists() and not path.is_dir():
-        raise FileExistsError(f"{path}: exists and is not a folder (--report)")
-
-
 def _create(args) -> int:
     from facedisk.capture import Database
 
-    _check_report_dir(args.report)
     with cluster_map(args) as map_chunks:
         db = Database.create(args.db, args.sessions, options=_options(args), overwrite=args.force,
                              map_chunks=map_chunks)
@@ -134,7 +128,6 @@ def _create(args) -> int:
 def _add(args) -> int:
     from facedisk.capture import Database
 
-    _check_report_dir(args.report)
     db = Database.open(args.db)
     with cluster_map(args) as map_chunks:
         db.add(args.session, map_chunks=map_chunks)
@@ -145,7 +138,6 @@ def _add(args) -> int:
 def _refresh(args) -> int:
     from facedisk.capture import Database
 
-    _check_report_dir(args.report)
     db = Database.open(args.db, check=False)
     with cluster_map(args) as map_chunks:
         changed = db.refresh(map_chunks=map_chunks)
@@ -206,7 +198,6 @@ def _review(args) -> int:
 def _report(args) -> int:
     from facedisk.capture import Database
 
-    _check_report_dir(args.out)
     print(f"report: {_write_report(Database.open(args.db), args.out, n_thumbs=args.thumbnails)}")
     return 0
 

@@ -119,7 +119,8 @@ def _run(args) -> int:
     if args.workers:
         track += ["--workers", str(args.workers)]
     _step("track the video from the annotated frames", track)
-    _step("export the tracked landmarks", ["landmarks", "export", str(session), "--npy", str(out / "tracked.npy")])
+    _step("export the tracked landmarks", ["landmarks", "export", str(session), "--npy", str(out / "tracked.npy"),
+                                           "--force"])  # (the demo's own file, replaced with the session)
     tracking_report = out / "report" / "tracking"
     _step("report on the tracking, against the exact ground truth",
           ["report-track", str(session), "--out", str(tracking_report), "--truth", str(truth)])

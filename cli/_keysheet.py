@@ -20,6 +20,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ._args import output_folder
+
 #: Margin round the face's landmarks in the actor's crops, as a share of the face's larger side.
 CROP_MARGIN = 0.35
 #: Side of the synthesized faces (pixels).
@@ -34,7 +36,7 @@ def register(subparsers):
                     "others), the actor's frame (PNG), its landmarks (.pts, in the PNG's pixels), the "
                     "synthesized face, a printable contact sheet and manifest.json, in the order to work.")
     p.add_argument("bundle", type=Path, metavar="BUNDLE.h5")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder to write (created)")
+    p.add_argument("--out", type=output_folder, required=True, metavar="DIR", help="folder to write (created)")
     p.add_argument("--session", type=Path, action="append", default=None, metavar="SESSION.h5",
                    help="the session file(s) the bundle was built from, in build order, when they have moved "
                         "since (default: the paths its provenance records)")
@@ -47,8 +49,6 @@ def _run(args) -> int:
     bundle = load_bundle(args.bundle)
     if bundle.model is None:
         raise ValueError(f"{args.bundle}: holds no appearance model, cannot synthesize the key expressions")
-    if args.out.exists() and not args.out.is_dir():
-        raise FileExistsError(f"{args.out}: exists and is not a folder (--out)")
     entries = a_database_entries(bundle.disk, bundle.metadata)
     sessions = _sessions(args.bundle, bundle.metadata, args.session, entries)
     manifest = write_key_sheet(args.out, bundle, entries, sessions)

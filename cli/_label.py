@@ -19,7 +19,7 @@ import argparse
 import json
 from pathlib import Path
 
-from ._args import nonnegative_int, truth_arrays
+from ._args import nonnegative_int, output_folder, truth_arrays
 
 EMOTION_HELP = ("EMOTION:INTENSITY with the intensity in [0, 1] (joy:0.7), or a mixture of two at the angle "
                 "between them (joy:0.5+surprise:0.3); names as labelled with 'facedisk label'")
@@ -71,7 +71,7 @@ def register(subparsers):
                    help="name the unlabelled directions and key expressions from known activations (the sample "
                         "actor's truth .npz): the dominant channel of each extreme's frame")
     p.add_argument("--clear", action="store_true", help="remove every label first")
-    p.add_argument("--report", type=Path, default=None, metavar="DIR",
+    p.add_argument("--report", type=output_folder, default=None, metavar="DIR",
                    help="write the emotion map's report (figure 8) into this folder")
     p.add_argument("--json", action="store_true", help="print the sector table as JSON")
     p.set_defaults(func=_label)
@@ -80,8 +80,6 @@ def register(subparsers):
 def _label(args) -> int:
     from facedisk.model import EmotionLabels, load_bundle, save_labels
 
-    if args.report is not None and args.report.exists() and not args.report.is_dir():
-        raise FileExistsError(f"{args.report}: exists and is not a folder (--report)")
     bundle = load_bundle(args.bundle)
     old = bundle.labels or EmotionLabels()
     labels = _edited(args, bundle, EmotionLabels() if args.clear else old)

@@ -40,10 +40,10 @@ def frame_spec(text: str):
         raise argparse.ArgumentTypeError("expected at least one frame")
 
     def frames(n):
-        f = np.unique(np.concatenate([np.arange(lo, hi + 1, step) for lo, hi, step in runs]))
-        if f[-1] >= n:
-            raise ValueError(f"--frames: frame {int(f[-1])} is past the video's last frame ({n - 1})")
-        return f.astype(np.int64)
+        last = max(lo + (hi - lo) // step * step for lo, hi, step in runs)  # (checked before any range is made)
+        if last >= n:
+            raise ValueError(f"--frames: frame {last} is past the video's last frame ({n - 1})")
+        return np.unique(np.concatenate([np.arange(lo, hi + 1, step) for lo, hi, step in runs])).astype(np.int64)
 
     return frames
 

@@ -34,18 +34,29 @@ def _review(args):
 
     from facedisk.annotate import review_session
 
-    path = Path(args.session)
-    if not path.is_file():
-        raise ValueError(f"{path}: no such session file")
+    path = Path(args.session)  # (a missing file, a folder, another file: Session.open's one line)
     items = review_session(path, n=args.n)
     if args.json:
         print(json.dumps({"session": str(path), "frames": items}, indent=1))
         return 0
     if not items:
-        print(f"{path}: nothing to review (no tracked frame is failed or uncertain)")
+        print(f"{path}: {_why_empty(path, args.n)}")
         return 0
     for it in items:
         conf = "-" if it["confidence"] is None else f"{it['confidence']:.2f}"
         file = f"  file {it['file_number']:>7}" if "file_number" in it else ""
         print(f"{it['frame']:>7}{file}  confidence {conf:>4}  {it['reason']}")
     return 0
+
+
+def _why_empty(path, n: int) -> str:
+    """Why the review list of the session ``path`` is empty, in words."""
+    from facedisk.capture import Session, Status
+
+    if n == 0:
+        return "nothing listed (--n 0)"
+    with Session.open(path, mode="r") as s:
+        tracked = int(((s.status == Status.TRACKED) | (s.status == Status.REJECTED)).sum())
+    if not tracked:
+        return "nothing to review: no frame is tracked yet (run 'facedisk track' first)"
+    return f"nothing to review (none of the {tracked} tracked frames is failed or uncertain)"

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import sys
 
-from ._args import default_of, finite_float, positive_float, positive_int
+from ._args import default_of, finite_float, output_file, output_folder, positive_float, positive_int
 from ._prelabel import frame_spec
 
 _PTS_ORIGIN_HELP = ("coordinate of the top-left pixel centre in the .pts files: 0 (default) takes the numbers as "
@@ -86,12 +86,14 @@ def register(subparsers):
                     "landmarks; --npy writes a float32 [n_frames, n_points, 2] array, NaN where none.")
     pe.add_argument("session", help="the session file (.h5)")
     dst = pe.add_mutually_exclusive_group(required=True)
-    dst.add_argument("--pts", metavar="DIR", help="folder to write .pts files into")
-    dst.add_argument("--npy", metavar="FILE", help=".npy file to write")
-    dst.add_argument("--csv", metavar="FILE", help="CSV file to write")
+    dst.add_argument("--pts", type=output_folder, metavar="DIR", help="folder to write .pts files into")
+    dst.add_argument("--npy", type=output_file(".npy"), metavar="FILE", help=".npy file to write")
+    dst.add_argument("--csv", type=output_file(".csv"), metavar="FILE", help="CSV file to write")
     pe.add_argument("--status", default=None,
                     help="only frames with these statuses, comma separated (e.g. manual,corrected)")
     pe.add_argument("--pts-origin", type=finite_float, default=0.0, help=_PTS_ORIGIN_HELP)
+    pe.add_argument("--force", action="store_true",
+                    help="replace an existing .npy or .csv file, or the .pts files already in the folder")
     pe.set_defaults(func=_landmarks_export)
     pa = lsub.add_parser(
         "accept", help="accept proposed landmarks (status proposed -> manual)",
@@ -232,6 +234,7 @@ def _landmarks_export(args):
 
     from facedisk.capture import Session, write_csv
 
+    _refuse_replacing(args)
     with Session.open(args.session, mode="r") as s:
         lm = np.array(s.landmarks, dtype=np.float32)
         st = np.array(s.status)
@@ -242,11 +245,27 @@ def _landmarks_export(args):
         return 0
     frames = np.flatnonzero(keep)
     if args.csv:
+        args.csv.parent.mkdir(parents=True, exist_ok=True)
         write_csv(args.csv, lm[frames], frames=numbers[frames])
         print(f"{args.csv}: {len(frames)} frames")
         return 0
     _export_pts(args.pts, lm, frames, numbers, origin=args.pts_origin, session=args.session)
     return 0
+
+
+def _refuse_replacing(args) -> None:
+    """Without ``--force``, refuse an export that would replace files (a person's own landmarks, say)."""
+    if args.force:
+        return
+    if args.pts is not None:
+        old = sorted(args.pts.glob("*.pts")) if args.pts.is_dir() else []
+        if old:
+            raise FileExistsError(f"{args.pts}: already holds {len(old)} .pts file(s), such as {old[0].name} "
+                                  "(pass --force to write over the ones exported again)")
+        return
+    path = args.npy or args.csv
+    if path.exists():
+        raise FileExistsError(f"{path}: exists (pass --force to replace it)")
 
 
 def _exported(lm, status, wanted):
@@ -279,6 +298,7 @@ def _export_npy(path, lm, keep):
     out = np.full_like(lm, np.nan)
     out[keep] = lm[keep]
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_temp(path.parent)
     tmp = temp_path(path, ".npy")
     try:

@@ -6,7 +6,7 @@ Heavy imports happen inside the handlers.
 
 from __future__ import annotations
 
-from ._args import default_of, nonnegative_int, positive_int
+from ._args import default_of, nonnegative_int, output_folder, positive_int
 
 
 def _defaults():
@@ -60,7 +60,7 @@ def register(subparsers):
                         "is then not used)")
     p.add_argument("--review", type=nonnegative_int, default=d["review"],
                    help="frames to mark 'to review' (default %(default)s)")
-    p.add_argument("--report", default=None, metavar="DIR",
+    p.add_argument("--report", type=output_folder, default=None, metavar="DIR",
                    help="write the tracking report (index.html, PNG figures, report.json) into this folder "
                         "after tracking; with several sessions, one sub-folder per session")
     p.add_argument("--grow-rounds", type=nonnegative_int, default=d["grow"], metavar="N",
@@ -81,7 +81,7 @@ def register(subparsers):
                     "% of the inter-ocular distance) and its Spearman correlation with the confidence. The "
                     "session is only read.")
     p.add_argument("session", help="the session file (.h5)")
-    p.add_argument("--out", required=True, metavar="DIR", help="the report folder (created)")
+    p.add_argument("--out", type=output_folder, required=True, metavar="DIR", help="the report folder (created)")
     p.add_argument("--truth", default=None, metavar="FILE.npz",
                    help="ground-truth landmarks: an .npz with a 'landmarks' array (n_frames, n_points, 2), "
                         "e.g. sample_videos/sample_actor_truth.npz, or an .npy")
@@ -108,6 +108,9 @@ def _suggest(args):
         files = s.file_numbers
         numbers = None if files is None else files[np.asarray(frames, np.int64)]
     print(" ".join(str(int(f)) for f in frames))
+    if len(frames) < args.n:
+        print(f"{args.session}: note: {len(frames)} frames suggested of the {args.n} asked (one a stretch of "
+              "the video, none in a stretch that holds an annotated frame)", file=sys.stderr)
     if numbers is not None:
         print(f"{args.session}: these are frame indices; their image files are numbered "
               f"{' '.join(str(int(k)) for k in numbers)} ('landmarks import' matches .pts files by these)",
@@ -183,6 +186,19 @@ def _one_session(job):
         return path, None, str(exc)
 
 
+def _check_sessions(paths) -> None:
+    """Open each session once for reading, so that a missing or damaged one is named before any is tracked."""
+    from facedisk.capture import Session
+
+    for p in paths:
+        Session.open(p, mode="r").close()
+
+
+def _named(path, message: str) -> str:
+    """``message`` about the session ``path``, starting with its name once."""
+    return message if message.startswith(str(path)) else f"{path}: {message}"
+
+
 def _distinct_files(paths):
     """``paths`` without repeats of one file (``M1.h5``, ``./M1.h5``, a link to it), in order."""
     import os
@@ -210,7 +226,7 @@ def _track_cluster(sessions, reports, args):
     for path in sessions:
         res = results[Path(path)]
         if isinstance(res, Exception):
-            errors.append(f"{path}: {str(res).splitlines()[0] if str(res) else type(res).__name__}")
+            errors.append(_named(path, str(res).splitlines()[0] if str(res) else type(res).__name__))
             continue
         print(_report(path, res, res.info["workers"]), flush=True)
         if reports[path] is not None:
@@ -243,6 +259,7 @@ def _track(args):
     if args.review < 0:
         raise ValueError(f"--review: expected a non-negative number of frames, got {args.review}")
     sessions = _distinct_files(args.session)
+    _check_sessions(sessions)
     reports = _report_dirs(sessions, args.report)
     if args.scheduler is not None or (len(sessions) > 1 and args.workers > 1):
         return _track_cluster(sessions, reports, args)
@@ -258,7 +275,7 @@ def _track(args):
     errors = []
     for path, line, err in map(_one_session, jobs):
         if err:
-            errors.append(f"{path}: {err}")
+            errors.append(_named(path, err))
         else:
             print(line, flush=True)
     print(f"{len(sessions) - len(errors)} of {len(sessions)} sessions tracked in {time.perf_counter() - t0:.1f} s")

@@ -413,6 +413,9 @@ def test_import_force_replaces_sessions_only(tmp_path, capsys):
     (tmp_path / "dir.h5").mkdir()
     assert main(["import", str(video), str(tmp_path / "dir.h5"), "--force"]) == 2
     assert "dir.h5: is a folder, not a session file" in capsys.readouterr().err
+    (tmp_path / "notes.h5").write_text("a file where a folder is meant")
+    assert main(["import", str(video), str(tmp_path / "notes.h5" / "s.h5")]) == 2
+    assert f"notes.h5/s.h5: cannot be made: {tmp_path / 'notes.h5'} is a file, not a folder" in capsys.readouterr().err
     (tmp_path / "junk.h5").write_text("not a facedisk file\n")  # no facedisk file: --force may replace it
     assert main(["import", str(video), str(tmp_path / "junk.h5"), "--force"]) == 0
     with Session.open(tmp_path / "junk.h5") as s:
@@ -444,3 +447,66 @@ def test_failed_or_empty_landmark_commands_leave_the_session_as_it_was(tmp_path,
     capsys.readouterr()
     with Session.open(sess) as s:
         assert s.status[2] == Status.MANUAL
+
+
+def test_export_replaces_no_file_unasked(tmp_path, capsys):
+    sess, d = _new_session(tmp_path)
+    write_pts(d / "frame_00002.pts", _FACE)
+    assert main(["landmarks", "import", str(sess), "--pts", str(d)]) == 0
+    saved, video = sess.read_bytes(), (tmp_path / "clip.mp4").read_bytes()
+    for option, target, words in [("--npy", sess, "expected a file ending in .npy"),
+                                  ("--csv", tmp_path / "clip.mp4", "expected a file ending in .csv"),
+                                  ("--npy", tmp_path, "expected a file ending in .npy")]:
+        assert main(["landmarks", "export", str(sess), option, str(target)]) == 2
+        assert words in capsys.readouterr().err
+    assert sess.read_bytes() == saved and (tmp_path / "clip.mp4").read_bytes() == video
+    mine = read_pts(d / "frame_00002.pts")
+    write_pts(d / "frame_00002.pts", mine + 0.5)  # a person's own file in the folder exported into
+    assert main(["landmarks", "export", str(sess), "--pts", str(d)]) == 2
+    assert f"{d}: already holds 1 .pts file(s), such as frame_00002.pts (pass --force" in capsys.readouterr().err
+    assert_allclose(read_pts(d / "frame_00002.pts"), mine + 0.5, atol=1e-4)
+    assert main(["landmarks", "export", str(sess), "--pts", str(d), "--force"]) == 0
+    assert_allclose(read_pts(d / "frame_00002.pts"), mine, atol=1e-4)
+    out = tmp_path / "new" / "deeper" / "lm.npy"  # folders made, the user's name in every message
+    assert main(["landmarks", "export", str(sess), "--npy", str(out)]) == 0
+    assert main(["landmarks", "export", str(sess), "--npy", str(out)]) == 2
+    assert f"{out}: exists (pass --force to replace it)" in capsys.readouterr().err
+    csv = tmp_path / "new" / "lm.csv"
+    assert main(["landmarks", "export", str(sess), "--csv", str(csv)]) == 0 and csv.is_file()
+
+
+def test_npy_and_csv_imports_refuse_what_they_cannot_read_in_one_line(tmp_path, capsys):
+    sess, d = _new_session(tmp_path)
+    np.savez(tmp_path / "truth.npz", landmarks=np.zeros((10, 68, 2)))
+    partial = np.full((10, 68, 2), np.nan)
+    partial[3], partial[6] = _FACE, _FACE
+    partial[6, 5] = np.nan
+    np.save(tmp_path / "partial.npy", partial)
+    for option, path, words in [("--npy", tmp_path / "truth.npz", "truth.npz: an .npz archive, not one .npy array"),
+                                ("--csv", tmp_path / "clip.mp4", "clip.mp4: not a UTF-8 or Latin-1 text file"),
+                                ("--npy", tmp_path / "partial.npy",
+                                 "partial.npy: rows [6] have some points missing (NaN), row 6 at points [5]")]:
+        assert main(["landmarks", "import", str(sess), option, str(path)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert words in err and len(err.splitlines()) == 1, err
+    with Session.open(sess) as s:
+        assert (s.status == Status.NONE).all()
+
+
+def test_a_frame_range_past_the_video_is_refused_before_it_is_made(tmp_path, capsys):
+    sess, _ = _new_session(tmp_path)
+    for spec, last in [("0-199999999999", 199999999999), ("2,0-99999999999999999999999:7", 99999999999999999999995)]:
+        assert main(["landmarks", "accept", str(sess), "--frames", spec]) == 2
+        assert f"--frames: frame {last} is past the video's last frame (9)" in capsys.readouterr().err
+    from facedisk.capture import parse_frames
+
+    with pytest.raises(ValueError, match="frames: expected frames below 10, got 99999999999"):
+        parse_frames("1,3-99999999999", 10)
+
+
+def test_suggest_says_when_it_lists_fewer_frames_than_asked(tmp_path, capsys):
+    sess, _ = _new_session(tmp_path)
+    capsys.readouterr()
+    assert main(["suggest", str(sess), "--n", "50", "--no-mark"]) == 0
+    out, err = capsys.readouterr()
+    assert len(out.split()) == 10 and "note: 10 frames suggested of the 50 asked" in err

@@ -49,7 +49,9 @@ def test_cli_chain(tmp_path, shared_data, capsys):
     assert e.mean() < 2.0 and e.max() < 5.0, e
     # a second iteration, with two worker processes
     assert main(["track", s, "--workers", "2"]) == 0
-    assert main(["landmarks", "export", s, "--npy", str(npy)]) == 0
+    assert main(["landmarks", "export", s, "--npy", str(npy)]) == 2  # a file of the first: not replaced unasked
+    assert "out.npy: exists (pass --force to replace it)" in capsys.readouterr().err
+    assert main(["landmarks", "export", s, "--npy", str(npy), "--force"]) == 0
     got2 = np.load(npy, allow_pickle=False)
     assert_allclose(got2[manual], truth[manual], atol=1e-3)
     assert nme(got2[others], truth[others]).mean() < 2.0

@@ -106,6 +106,9 @@ def test_proposed_never_overwrites_a_person_and_never_trains(tmp_path):
     with pytest.raises(ValueError, match="at least 3 frames"):
         track_session(path)
     with Session.open(path, "r+") as s:
+        with pytest.raises(ValueError, match=f"frames: expected 0 <= frame < {s.n_frames}, got {s.n_frames}"):
+            accept_proposals(s, [2, s.n_frames], source="user:bob")  # (was taken as 'not a proposal')
+        assert list(s.frames_with(Status.MANUAL)) == [0, 4]
         done = accept_proposals(s, [2, 3, 5], source="user:bob")
         assert list(done) == [2, 3]
         assert list(s.frames_with(Status.MANUAL)) == [0, 2, 3, 4]
@@ -140,6 +143,7 @@ def test_anchor_fit_passes_through_the_anchors_and_follows_a_similarity(name):
     R = 0.5 * np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
     moved = fit_scheme(g @ R.T + [40, -30], scheme)
     np.testing.assert_allclose(moved, out @ R.T + [40, -30], atol=1e-6)
+    np.testing.assert_allclose(fit_scheme(g, name), out, atol=1e-12)  # the scheme by its name, as elsewhere
 
 
 def test_anchor_fit_needs_the_eyes():

@@ -167,6 +167,21 @@ def test_report_of_an_untracked_session_and_bad_truth(sample_dir, tmp_path, caps
     rep, fig = _figures(out)
     assert rep["thumbnails"] == [5, 50] and "thumbnails" not in fig
     assert "No thumbnails" in (out / "index.html").read_text() and "video is missing" in (out / "index.html").read_text()
+    err = capsys.readouterr().err  # and the person is told, not only the page
+    assert "facedisk report-track: note: the report has no thumbnails:" in err and "clip.avi" in err
+
+
+def test_track_checks_every_session_and_the_report_folder_first(sample_dir, tmp_path, capsys):
+    s = _short_session(sample_dir, tmp_path, n_frames=200)
+    saved = s.read_bytes()
+    (tmp_path / "notes.txt").write_text("a file")
+    for argv, words in [(["track", str(s), "--report", str(tmp_path / "notes.txt")], "expected a folder, got the file"),
+                        (["report-track", str(s), "--out", str(s)], "expected a folder, got the file"),
+                        (["track", str(s), str(tmp_path / "missing.h5")], "missing.h5: no such session file")]:
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert words in err and len(err.splitlines()) == 1 and err.count("missing.h5") <= 1, err
+        assert s.read_bytes() == saved  # nothing tracked before the refusal
 
 
 def test_track_several_sessions_one_report_folder_each(sample_dir, tmp_path, capsys):

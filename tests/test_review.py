@@ -83,6 +83,14 @@ def test_review_list_fills_short_lists_and_checks_arguments():
         review_frames(L[:10], conf, tracked=tracked)
     with pytest.raises(ValueError, match="n: expected"):
         review_frames(L, conf, tracked=tracked, n=-1)
+    with pytest.raises(ValueError, match=rf"confidence, tracked, failed: expected \({N},\) arrays each, got \({N},\), "
+                                         rf"\({N - 1},\), \({N},\)"):
+        review_frames(L, conf, tracked=tracked[1:])
+    for option, value, words in [("floor", 2, r"floor: expected a confidence in \[0, 1\], got 2"),
+                                 ("floor", np.nan, "floor: .*got nan"), ("ratio", -1, "ratio: expected a positive"),
+                                 ("ratio", "3", "ratio: .*got '3'")]:
+        with pytest.raises(ValueError, match=words):
+            review_frames(L, conf, tracked=tracked, **{option: value})
 
 
 def _tracked_session(path, tmp_path):
@@ -117,7 +125,16 @@ def test_session_list_and_cli(tmp_path, capsys):
     text = capsys.readouterr().out.splitlines()
     assert len(text) == 3 and text[0].split()[0] == str(want[0]["frame"]) and "failed run" in text[0]
     assert main(["review", str(tmp_path / "nope.h5")]) == 2
-    assert "nope.h5" in capsys.readouterr().err
+    assert "nope.h5: no such session file" in capsys.readouterr().err
+    (tmp_path / "d.h5").mkdir()
+    assert main(["review", str(tmp_path / "d.h5")]) == 2
+    assert "d.h5: is a folder, not a session file" in capsys.readouterr().err
+    assert main(["review", str(path), "--n", "0"]) == 0
+    assert capsys.readouterr().out.strip() == f"{path}: nothing listed (--n 0)"
+    with Session.open(path, mode="r+") as s:  # untracked again: the list is empty for that reason
+        s.clear(np.flatnonzero(tracked), source="user:test", force=True)
+    assert main(["review", str(path)]) == 0
+    assert "no frame is tracked yet (run 'facedisk track' first)" in capsys.readouterr().out
 
 
 def test_point_confidence_kept_by_the_session(tmp_path):

@@ -129,6 +129,18 @@ def test_argument_validation(session):
         s.update_metadata({"x": object()})
     with pytest.raises(ValueError, match="mode"):
         Session.open(s.path, mode="w")
+    for bad, words in [(2.0, r"confidence: expected values in \[0, 1\] \(NaN: none\), got 2"),
+                       (-1, "got -1"), ([0.5, 0.5, 0.5], r"confidence: expected numbers in \[0, 1\] of shape \(2,\)"),
+                       ("high", r"confidence: expected numbers in \[0, 1\] of shape \(2,\), got \(\) str")]:
+        with pytest.raises(ValueError, match=words):
+            s.set_landmarks([1, 2], _pts(1)[None].repeat(2, 0), status=Status.TRACKED, source="t", confidence=bad)
+    with pytest.raises(ValueError, match=r"point_confidence: expected values in \[0, 1\] \(NaN: none\), got 1.5"):
+        s.set_landmarks(1, _pts(1), status=Status.TRACKED, source="t", point_confidence=np.full((1, 68), 1.5))
+    with pytest.raises(ValueError, match="frames 3, 4 have no landmarks to mark manual"):
+        s.set_status([3, 4], Status.MANUAL, source="u")
+    with pytest.raises(ValueError, match=r"occluded: expected True or False .*, got ndarray \(5,\)"):
+        s.set_occluded([0], np.zeros(5, bool))
+    assert (s.status == Status.NONE).all() and not s.occluded.any()  # nothing stored by the refusals
 
 
 def test_batch_and_compaction(tmp_path, session):

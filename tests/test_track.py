@@ -254,6 +254,10 @@ def test_track_session_keeps_manual_and_records(tmp_path, shared_data):
     assert_array_equal(s.landmarks[manual], before[manual])
     got = suggest_frames(s, n=3)
     assert len(got) == 3 and not set(got) & set(manual)
+    for kwargs, words in [({"n": 1.5}, "n: expected a positive number of frames, got 1.5"),
+                          ({"n": 3, "seed": -1}, "seed: expected an integer >= 0, got -1")]:
+        with pytest.raises(ValueError, match=re.escape(words)):  # (1.5 was taken as 1)
+            suggest_frames(s, **kwargs)
     s.close()
 
 
