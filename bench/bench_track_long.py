@@ -98,7 +98,7 @@ def _annotate(session, frames, order, folder) -> None:
 
 def _errors(session, truth, tmp) -> np.ndarray:
     out = tmp / f"{Path(session).stem}.npy"
-    _facedisk("landmarks", "export", session, "--npy", out)
+    _facedisk("landmarks", "export", session, "--npy", out, "--force")  # (after the pass, then after the review)
     return tfd.nme(np.load(out), truth)
 
 
