@@ -102,6 +102,8 @@ def check_annotations(frames, errors, *, factor=4.0, floor=0.05) -> AnnotationCh
 def check_iteration(iteration: dict) -> AnnotationCheck | None:
     """:func:`check_annotations` of a recorded tracker iteration (``Session.iterations``), None where it
     holds no held-out errors (a tracker not trained on its annotated frames, or recorded before them)."""
+    if not isinstance(iteration, dict):
+        raise ValueError(f"iteration: expected a dict of Session.iterations, got {type(iteration).__name__}")
     errors = iteration.get("held_out_error")
     if not errors:
         return None

@@ -132,8 +132,9 @@ def open_cluster(scheduler=None, *, workers: int = 1):
     if scheduler is not None and not isinstance(scheduler, str):
         yield ClusterMap(scheduler)
         return
-    if int(workers) < 1:
-        raise ValueError(f"workers: expected a positive number of processes, got {workers}")
+    from ._track import _check_count
+
+    _check_count("workers", workers, 1)
     with contextlib.ExitStack() as stack:
         if scheduler:
             client = _connect(dist, scheduler)

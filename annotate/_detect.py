@@ -113,11 +113,9 @@ def dlib_available() -> bool:
 
 def _grey(image) -> np.ndarray:
     img = np.asarray(image)
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    if img.dtype != np.uint8 or img.ndim != 2:
+    if img.size == 0 or img.ndim not in (2, 3) or img.shape[2:] not in ((), (3,)) or img.dtype != np.uint8:
         raise ValueError(f"image: expected a (H, W) or (H, W, 3) uint8 image, got {img.dtype} {img.shape}")
-    return img
+    return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
 
 
 def as_detector_box(box, detector) -> np.ndarray:

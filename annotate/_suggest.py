@@ -31,6 +31,9 @@ def frame_features(frames, *, size=(24, 18)):
     -------
     (n, width * height) float32
     """
+    if not (isinstance(size, (tuple, list)) and len(size) == 2
+            and all(isinstance(v, (int, np.integer)) and v >= 1 for v in size)):
+        raise ValueError(f"size: expected (width, height) in pixels >= 1, got {size!r}")
     rows = []
     for i, img in enumerate(frames):
         img = np.asarray(img)

@@ -32,6 +32,7 @@ The tracker's orchestration (the fitting math is :class:`model.AAMFitter`):
 
 from __future__ import annotations
 
+import logging
 import os
 import time
 from collections import deque
@@ -41,6 +42,8 @@ import cv2
 import numpy as np
 
 __all__ = ["Tracker", "TrackResult", "track_frames", "track_session"]
+
+_log = logging.getLogger("facedisk.annotate")
 
 #: Rounds of coverage growth after a tracking pass, where it lost runs (see :func:`track_frames`).
 GROW_ROUNDS = 2
@@ -727,8 +730,7 @@ def process_pool(workers: int):
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
-    if int(workers) < 1:
-        raise ValueError(f"workers: expected a positive number of processes, got {workers}")
+    _check_count("workers", workers, 1)
     if "fork" not in mp.get_all_start_methods():
         return None
     return ProcessPoolExecutor(int(workers), mp_context=mp.get_context("fork"), initializer=_die_with_parent,
@@ -896,6 +898,22 @@ def _run_units(tracker, src, anchors, units, store, *, workers, open_frames):
         _WORKER.clear()
 
 
+def _check_count(name: str, value, low: int) -> int:
+    """``value`` as an int, or a ValueError naming ``name`` where it is no integer >= ``low``."""
+    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
+        raise ValueError(f"{name}: expected an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def _check_run_options(*, workers, grow_rounds, fitter_options, n_review=0) -> None:
+    """Refuse a tracking run's options of the wrong type or range (before a frame is read or a file opened)."""
+    for name, value, low in (("workers", workers, 1), ("grow_rounds", grow_rounds, 0), ("n_review", n_review, 0)):
+        _check_count(name, value, low)
+    if fitter_options is not None and not isinstance(fitter_options, dict):
+        raise ValueError(f"fitter_options: expected a dict of model.FitterOptions changes, got "
+                         f"{type(fitter_options).__name__}")
+
+
 def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fitter_options=None,
                  open_frames=None, progress_callback=None, grow_rounds=GROW_ROUNDS) -> TrackResult:
     """Track a sequence from its annotated frames.
@@ -933,10 +951,9 @@ def track_frames(frames, anchors, *, tracker=None, workers=1, progress=None, fit
     -------
     TrackResult
     """
+    _check_run_options(workers=workers, grow_rounds=grow_rounds, fitter_options=fitter_options)
     n = len(frames)
     anchors = _check_anchors(anchors, n, tracker)
-    if int(workers) < 1:
-        raise ValueError(f"workers: expected a positive number of processes, got {workers}")
     src = _Frames(frames)
     t0 = time.perf_counter()
     trained_here = tracker is None
@@ -1127,6 +1144,7 @@ def track_session(session, *, workers=1, progress=None, fitter_options=None, n_r
     """
     from facedisk.capture import Session
 
+    _check_run_options(workers=workers, grow_rounds=grow_rounds, fitter_options=fitter_options, n_review=n_review)
     if not isinstance(session, Session):
         with Session.open(session, mode="r+") as s:
             return track_session(s, workers=workers, progress=progress, fitter_options=fitter_options,
@@ -1162,7 +1180,13 @@ def _session_anchors(session, *, from_proposals=False):
     lm = session.landmarks
     protected = np.isin(session.status, [int(Status.MANUAL), int(Status.CORRECTED)])
     train = protected | (from_proposals & (session.status == int(Status.PROPOSED)))
-    keys = np.flatnonzero(train & np.isfinite(lm).all(axis=(1, 2)))
+    complete = np.isfinite(lm).all(axis=(1, 2))
+    keys = np.flatnonzero(train & complete)
+    partial = np.flatnonzero(train & ~complete & np.isfinite(lm).any(axis=(2, 1)))
+    if partial.size:
+        _log.warning("%s: %d annotated frame(s) with some points missing are not trained on (frames %s); "
+                     "place their missing points in 'facedisk annotate'", session.path, partial.size,
+                     ", ".join(map(str, partial[:10].tolist())) + (", ..." if partial.size > 10 else ""))
     if len(keys) < 3:
         raise ValueError(f"{session.path}: tracking needs at least 3 frames with all their landmarks "
                          f"manual or corrected, found {len(keys)} (import some with "

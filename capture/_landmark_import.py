@@ -81,9 +81,9 @@ def read_landmark_array(path, *, n_frames, n_points):
     Raises
     ------
     ValueError
-        Not one ``.npy`` array (an ``.npz`` archive, another file), another shape, infinite
-        coordinates, or a frame with some of its points missing (a frame is imported whole, as
-        from the other formats).
+        Not one ``.npy`` array (an ``.npz`` archive, another file), another shape, or infinite
+        coordinates. A row with some points missing is taken as it is (the tracker trains on
+        complete frames only, and says which it leaves out).
     """
     path = Path(path)
     try:
@@ -101,13 +101,7 @@ def read_landmark_array(path, *, n_frames, n_points):
     if np.isinf(arr).any():
         raise ValueError(f"{path}: frames {np.flatnonzero(np.isinf(arr).any(axis=(1, 2)))[:20].tolist()} have "
                          "infinite coordinates (NaN marks a missing point)")
-    missing = np.isnan(arr).any(axis=2)
-    frames = np.flatnonzero(~missing.all(axis=1))
-    partial = frames[missing[frames].any(axis=1)]
-    if partial.size:
-        k = int(partial[0])
-        raise ValueError(f"{path}: rows {partial[:20].tolist()} have some points missing (NaN), row {k} at points "
-                         f"{np.flatnonzero(missing[k])[:10].tolist()}; a frame is imported with all its points")
+    frames = np.flatnonzero(~np.isnan(arr).all(axis=(1, 2)))
     return frames.astype(np.int64), arr[frames]
 
 
@@ -250,7 +244,12 @@ def face_problems(points, frame_size) -> list:
     pts = np.asarray(points, np.float64)
     if pts.ndim != 3 or pts.shape[2:] != (2,):
         raise ValueError(f"points: expected (N, P, 2), got shape {pts.shape}")
-    w, h = (int(v) for v in frame_size)
+    try:
+        w, h = (int(v) for v in frame_size)
+    except (TypeError, ValueError):
+        raise ValueError(f"frame_size: expected (width, height), got {frame_size!r}") from None
+    if w < 1 or h < 1:
+        raise ValueError(f"frame_size: expected a positive (width, height), got {frame_size!r}")
     size = np.array([w, h], float)
     known = np.isfinite(pts).all(axis=2)
     with np.errstate(invalid="ignore"):

@@ -88,6 +88,8 @@ def _finish(path, p, *, allow_missing, n_points):
 
 def _atomic_write_text(path, text: str) -> None:
     path = Path(path)
+    if path.is_dir() or not path.name or path.name == "..":
+        raise ValueError(f"path: expected a file name, got the folder {path}")
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     try:
         with open(tmp, "w", encoding="utf-8", newline="\n") as f:
@@ -149,6 +151,13 @@ def _pts_points(path, lines, start):
     return rows
 
 
+def _origin(origin) -> float:
+    """A ``.pts`` origin (:func:`read_pts`) as a float; a ValueError naming it where it is no finite number."""
+    if not isinstance(origin, (int, float, np.number)) or isinstance(origin, bool) or not np.isfinite(origin):
+        raise ValueError(f"origin: expected a finite number (0, or 1 for 1-based files), got {origin!r}")
+    return float(origin)
+
+
 def read_pts(path, *, n_points=None, origin=0.0, allow_missing=False) -> np.ndarray:
     """Read an iBUG ``.pts`` file (version 1).
 
@@ -178,7 +187,7 @@ def read_pts(path, *, n_points=None, origin=0.0, allow_missing=False) -> np.ndar
         raise ValueError(f"{path}: header says {declared} points, the file has {len(rows)}")
     if not rows:
         raise ValueError(f"{path}: no points")
-    p = np.asarray(rows, dtype=np.float64) - float(origin)
+    p = np.asarray(rows, dtype=np.float64) - _origin(origin)
     return _finish(path, p, allow_missing=allow_missing, n_points=n_points)
 
 
@@ -194,7 +203,7 @@ def write_pts(path, points, *, origin=0.0) -> None:
         Added to every coordinate: 0 (default) writes them as they are, 1 writes
         1-based iBUG/menpo-style files; see :func:`read_pts`.
     """
-    p = _check_points(points) + float(origin)
+    p = _check_points(points) + _origin(origin)
     body = "\n".join(f"{x:.6f} {y:.6f}" for x, y in p)
     _atomic_write_text(path, f"version: 1\nn_points: {len(p)}\n{{\n{body}\n}}\n")
 
@@ -350,8 +359,11 @@ def _image_size_beside(path, host):
 
 def _image_size(image_size):
     """``(width, height)`` as floats, checked positive."""
-    w, h = (float(v) for v in image_size)
-    if not (w > 0 and h > 0):
+    try:
+        w, h = (float(v) for v in image_size)
+    except (TypeError, ValueError):
+        raise ValueError(f"image_size: expected (width, height), got {image_size!r}") from None
+    if not (0 < w < np.inf and 0 < h < np.inf):
         raise ValueError(f"image_size: expected positive (width, height), got {image_size}")
     return w, h
 

@@ -41,6 +41,8 @@ def test_check_annotations_finds_the_planted_outliers():
                        [30, 60])
     with pytest.raises(ValueError, match="errors: expected one per frame"):
         check_annotations(frames, err[:3])
+    with pytest.raises(ValueError, match="iteration: expected a dict of Session.iterations, got str"):
+        check_iteration("junk")
 
 
 @pytest.fixture(scope="module")

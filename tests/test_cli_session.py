@@ -478,14 +478,8 @@ def test_export_replaces_no_file_unasked(tmp_path, capsys):
 def test_npy_and_csv_imports_refuse_what_they_cannot_read_in_one_line(tmp_path, capsys):
     sess, d = _new_session(tmp_path)
     np.savez(tmp_path / "truth.npz", landmarks=np.zeros((10, 68, 2)))
-    partial = np.full((10, 68, 2), np.nan)
-    partial[3], partial[6] = _FACE, _FACE
-    partial[6, 5] = np.nan
-    np.save(tmp_path / "partial.npy", partial)
     for option, path, words in [("--npy", tmp_path / "truth.npz", "truth.npz: an .npz archive, not one .npy array"),
-                                ("--csv", tmp_path / "clip.mp4", "clip.mp4: not a UTF-8 or Latin-1 text file"),
-                                ("--npy", tmp_path / "partial.npy",
-                                 "partial.npy: rows [6] have some points missing (NaN), row 6 at points [5]")]:
+                                ("--csv", tmp_path / "clip.mp4", "clip.mp4: not a UTF-8 or Latin-1 text file")]:
         assert main(["landmarks", "import", str(sess), option, str(path)]) == 2
         err = capsys.readouterr().err.strip()
         assert words in err and len(err.splitlines()) == 1, err

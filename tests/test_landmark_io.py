@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -255,3 +256,25 @@ def test_face_problems_names_each_face_that_cannot_be_one():
         "point 12 at (40, 5000) lies far outside the 96x64 frame", ""]
     with pytest.raises(ValueError, match=r"points: expected \(N, P, 2\), got shape \(68, 2\)"):
         face_problems(face, (96, 64))
+    for size, words in [(None, "frame_size: expected (width, height), got None"),
+                        ((0, 64), "frame_size: expected a positive (width, height), got (0, 64)")]:
+        with pytest.raises(ValueError, match=re.escape(words)):
+            face_problems(faces, size)
+
+
+def test_writers_and_readers_name_a_bad_path_or_option(tmp_path):
+    p = np.column_stack([np.arange(5.0), np.arange(5.0) * 2])
+    with pytest.raises(ValueError, match=re.escape(f"path: expected a file name, got the folder {tmp_path}")):
+        write_pts(tmp_path, p)  # (was "PosixPath(...) has an empty name")
+    write_pts(tmp_path / "a.pts", p)
+    for origin in ("a", np.nan, True):
+        with pytest.raises(ValueError, match=re.escape(f"origin: expected a finite number (0, or 1 for 1-based files), "
+                                                       f"got {origin!r}")):
+            read_pts(tmp_path / "a.pts", origin=origin)
+    assert_allclose(read_pts(tmp_path / "a.pts", origin=1), p - 1, atol=1e-6)
+    for size in (None, (0, 10), (np.inf, 10)):
+        with pytest.raises(ValueError, match="image_size: expected"):
+            write_asf(tmp_path / "a.asf", p, image_size=size)
+    (tmp_path / "v.csv").write_bytes(b"frame,x0,y0\n\x00\x01binary")
+    with pytest.raises(ValueError, match="v.csv: not a UTF-8 or Latin-1 text file"):
+        read_csv(tmp_path / "v.csv")

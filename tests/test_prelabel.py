@@ -4,6 +4,7 @@ the workstation's proposal tools and the command line."""
 from __future__ import annotations
 
 import importlib.util
+import re
 import shutil
 
 import cv2
@@ -63,6 +64,10 @@ def test_no_face_gets_no_proposal_and_says_so(tmp_path):
     rng = np.random.default_rng(0)
     blank = rng.integers(0, 40, (240, 320, 3), dtype=np.uint8)
     assert detect_faces(blank) == []
+    for bad in (np.zeros((0, 0, 3), np.uint8), np.zeros((8, 8, 4), np.uint8)):
+        with pytest.raises(ValueError, match=re.escape(f"image: expected a (H, W) or (H, W, 3) uint8 image, got uint8 "
+                                                       f"{bad.shape}")):
+            detect_faces(bad)  # (OpenCV's assertions)
     p = propose(blank, "ibug68")
     assert p.points is None and p.reason == "no face found"
     # in a session: listed, left as it was

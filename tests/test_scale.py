@@ -156,8 +156,8 @@ def test_cluster_commands_name_distributed_when_missing(tmp_path, monkeypatch, c
     import sys
 
     paths = [_session(tmp_path, name) for name in ("a", "b")]
-    L, _ = _planted(40)
-    L[:, 5] = 10.0  # every frame with landmarks complete: anchors enough to start
+    L, rows = _planted(40)
+    L[rows, 5] = 10.0  # every frame with landmarks complete: anchors enough to start
     np.save(tmp_path / "l.npy", L)
     for p in paths:
         assert main(["landmarks", "import", str(p), "--npy", str(tmp_path / "l.npy")]) == 0

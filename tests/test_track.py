@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from facedisk.annotate import suggest_frames, track_session
+from facedisk.annotate import process_pool, suggest_frames, track_session
 from facedisk.capture import Session, Status
 from facedisk.annotate._suggest import _pick_spread, _stretches, review_candidates
 from facedisk.annotate._track import Tracker, track_frames
@@ -208,6 +208,9 @@ def test_frame_features_of_planted_frames_and_bad_ones():
         with pytest.raises(ValueError, match=re.escape(f"frames: frame 1 should be an (H, W) or (H, W, 3) image, "
                                                        f"got {words}")):
             frame_features([flat, bad])
+    for size in [(0, 0), (4,), (4.5, 3), "4x3"]:
+        with pytest.raises(ValueError, match=re.escape(f"size: expected (width, height) in pixels >= 1, got {size!r}")):
+            frame_features([flat], size=size)  # (OpenCV's assertion, or a string taken apart)
 
 def _session_video(tmp_path, frames):
     path = tmp_path / "clip.avi"
@@ -261,12 +264,27 @@ def test_track_session_keeps_manual_and_records(tmp_path, shared_data):
     s.close()
 
 
-def test_track_session_needs_annotations(tmp_path, shared_data):
+def test_track_session_needs_annotations(tmp_path, shared_data, caplog):
     frames, truth = half_res(shared_data, range(10))
     s = Session.create(tmp_path / "s.h5", video=_session_video(tmp_path, frames), scheme="fgnet68")
     s.set_landmarks([0, 5], truth[[0, 5]], status=Status.MANUAL, source="user:test")
+    partial = truth[7].copy()
+    partial[30] = np.nan  # a person's frame with a point missing (from an .npy, say): not trained on, and said
+    s.set_landmarks(7, partial, status=Status.MANUAL, source="user:test")
     with pytest.raises(ValueError, match="at least 3"):
         track_session(s)
+    assert "1 annotated frame(s) with some points missing are not trained on (frames 7)" in caplog.text
+    for kwargs, words in [({"grow_rounds": "a"}, "grow_rounds: expected an integer >= 0, got 'a'"),
+                          ({"workers": 0}, "workers: expected an integer >= 1, got 0"),
+                          ({"n_review": -1}, "n_review: expected an integer >= 0, got -1"),
+                          ({"fitter_options": "x"}, "fitter_options: expected a dict of model.FitterOptions changes")]:
+        with pytest.raises(ValueError, match=re.escape(words)):  # (before the anchors are looked at)
+            track_session(s, **kwargs)
+        if "n_review" not in kwargs:
+            with pytest.raises(ValueError, match=re.escape(words)):
+                track_frames(frames, {0: truth[0], 5: truth[5], 9: truth[9]}, **kwargs)
+    with pytest.raises(ValueError, match=re.escape("workers: expected an integer >= 1, got 'a'")):
+        process_pool("a")
     s.close()
 
 
