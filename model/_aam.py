@@ -27,9 +27,10 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from ._checks import check_number
 from ._pca import _basis, _remove, n_components_for, pca_exact, pca_streaming, thin_pca
 from ._procrustes import _similarity_batch, apply_similarity, compose_similarity, generalized_procrustes, invert_similarity
-from ._warp import ReferenceFrame, warp_from_reference, warp_to_reference
+from ._warp import ReferenceFrame, _check_image, warp_from_reference, warp_to_reference
 
 __all__ = ["ShapeModel", "TextureModel", "AppearanceModel", "SCHEMA_VERSION"]
 
@@ -538,10 +539,11 @@ class TextureModel(_LinearModel):
             Precision of the model's arrays and of the in-memory exact decomposition (float64 for
             small models that are differentiated, as the fitter's).
         chunk_size : int
+            Rows read at a time (>= 1).
         memory_limit : float
-            Bytes the textures may take in memory.
+            Bytes the textures may take in memory (>= 0; inf: no limit).
         n_iter : int
-            Power iterations of the randomized SVD.
+            Power iterations of the randomized SVD (>= 0).
         random_state : int or numpy Generator
         progress : bool
             tqdm progress bar.
@@ -550,6 +552,7 @@ class TextureModel(_LinearModel):
             raise ValueError(f"normalise: expected one of {_NORMALISE}, got {normalise!r}")
         if svd not in _SVD:
             raise ValueError(f"svd: expected one of {_SVD}, got {svd!r}")
+        dtype = _check_pca_options(dtype=dtype, chunk_size=chunk_size, memory_limit=memory_limit, n_iter=n_iter)
         shape = tuple(getattr(textures, "shape", np.shape(textures)))
         if len(shape) not in (2, 3):
             raise ValueError(f"textures: expected (N, M) or (N, M, C) textures, got shape {shape}")
@@ -638,6 +641,7 @@ def _checked_image(img, shape: np.ndarray, i: int, *, inside: bool = True) -> np
     img = np.asarray(img)
     if img.ndim not in (2, 3) or img.size == 0:
         raise ValueError(f"images: image {i} should be (H, W) or (H, W, 3), got shape {img.shape}")
+    _check_image(img, f"images: image {i}")
     if inside:
         _check_inside(shape, img, i)
     return img
@@ -922,8 +926,9 @@ class AppearanceModel:
         L = np.asarray(landmarks, np.float64)
         if L.ndim != 2:
             raise ValueError(f"landmarks: expected ({self.n_points}, 2) points for one image, got shape {L.shape}")
-        out = self.project_batch([np.asarray(image)], L[None], backend=backend, device=device,
-                                 return_details=return_details, allow_outside=allow_outside)
+        with _errors_renamed(images="image"):
+            out = self.project_batch([np.asarray(image)], L[None], backend=backend, device=device,
+                                     return_details=return_details, allow_outside=allow_outside)
         if return_details:
             c, det = out
             return c[0], {k: v[0] for k, v in det.items()}
@@ -1142,6 +1147,21 @@ def _check_model_options(*, color, backend, normalise, svd, variances) -> None:
     for name, v in zip(_MODEL_VARIANCES, variances):
         if not 0 < v <= 1:
             raise ValueError(f"{name}: expected a share in (0, 1], got {v}")
+
+
+def _check_pca_options(*, dtype, chunk_size, memory_limit, n_iter) -> np.dtype:
+    """:meth:`TextureModel.from_estimate`'s precision and streaming options, each refused naming it; the
+    precision as a dtype."""
+    try:
+        dt = np.dtype(dtype)
+    except TypeError:
+        dt = None
+    if dt not in (np.float32, np.float64):
+        raise ValueError(f"dtype: expected numpy.float32 or numpy.float64, got {dtype!r}")
+    check_number("chunk_size", chunk_size, integer=True, low=1)
+    check_number("memory_limit", memory_limit, low=0, infinite=True)
+    check_number("n_iter", n_iter, integer=True, low=0)
+    return dt
 
 
 def _check_samples(images, n, *, max_components) -> None:

@@ -32,14 +32,13 @@ Stored in a bundle (``model/_bundle.py``) as ``/avatars/<name>``, the group
 from __future__ import annotations
 
 import json
-import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ._disk import AvatarMapping, ControlDisk, _cm2_smoothing, disk_path, write_animation
+from ._disk import AvatarMapping, ControlDisk, _checked_smoothing, _cm2_smoothing, disk_path, write_animation
 
 __all__ = ["Face", "Avatar", "AvatarOptions", "AVATAR_SCHEMA_VERSION", "a_database_entries", "add_avatar",
            "animate_faces", "check_avatar_name", "fit_cm1", "key_expression_xy", "side_by_side"]
@@ -92,9 +91,8 @@ class AvatarOptions:
             raise ValueError(f"color: expected 'rgb' or 'grey', got {self.color!r}")
         if self.cm1 not in CM1_METHODS:
             raise ValueError(f"cm1: expected one of {CM1_METHODS}, got {self.cm1!r}")
-        sm = self.smoothing
-        if sm is not None and sm != "cv" and (isinstance(sm, str) or not (math.isfinite(float(sm)) and sm >= 0)):
-            raise ValueError(f"smoothing: expected a non-negative number, 'cv' or None, got {sm!r}")
+        if not (self.smoothing is None or (isinstance(self.smoothing, str) and self.smoothing == "cv")):
+            _checked_smoothing(self.smoothing, kind="'cv', None or a number")
         if isinstance(self.cv_folds, bool) or not isinstance(self.cv_folds, (int, np.integer)) or self.cv_folds < 2:
             raise ValueError(f"cv_folds: expected an integer >= 2, got {self.cv_folds!r}")
 
@@ -335,7 +333,7 @@ def fit_cm1(disk: ControlDisk, avatar_key_params, *, method: str = "transfer", s
             raise ValueError(f"smoothing: expected a number, 'cv' or None, got {smoothing!r}")
         s = s_cv if len(grid) else float(disk.smoothing)
     else:
-        s = float(disk.smoothing) if smoothing is None else float(smoothing)
+        s = float(disk.smoothing) if smoothing is None else _checked_smoothing(smoothing)
     if method == "transfer":
         n_anchors = int(disk.cm2_n_anchors)
         pts, vals = disk.cm2_points, _transferred(disk, A, disk.cm2_values)

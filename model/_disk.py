@@ -59,6 +59,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._checks import check_number
+
 __all__ = [
     "ControlDisk",
     "AvatarMapping",
@@ -626,6 +628,12 @@ def _embed_directions(dirs_d, *, tsp_method):
     return A, tsp, tour, _normalise_angles(angles, tour)
 
 
+def _checked_smoothing(smoothing, *, kind: str | None = None) -> float:
+    """A TPS smoothing the caller gave (of CM2 or of CM1): a finite number >= 0, refused naming ``smoothing``
+    (``kind``: what else the caller takes, for the message)."""
+    return check_number("smoothing", smoothing, low=0.0, kind=kind)
+
+
 def _cm2_smoothing(anchor_xy, anchor_c, data_xy, data_c, *, smoothing, place_samples, anchor_smoothing, cv_folds,
                    seed, notes) -> tuple[np.ndarray, np.ndarray, float]:
     """The TPS smoothing of the placed cells: given, cross-validated, or 1e-3 with too few cells.
@@ -640,10 +648,7 @@ def _cm2_smoothing(anchor_xy, anchor_c, data_xy, data_c, *, smoothing, place_sam
         The smoothest candidate within 10% of the best held-out error (navigation wants smoothness).
     """
     if smoothing is not None:
-        s = float(smoothing)
-        if not s >= 0:
-            raise ValueError(f"smoothing: expected a non-negative number, got {smoothing}")
-        return np.zeros(0), np.zeros(0), s
+        return np.zeros(0), np.zeros(0), _checked_smoothing(smoothing)
     if len(data_xy) < 2 * cv_folds:
         s = 1e-3
         if place_samples:
@@ -1148,8 +1153,8 @@ class ControlDisk:
             order of :attr:`key_indices` (neutral first, then the directions'
             extremes, then the other key expressions).
         smoothing : float, optional
-            TPS smoothing of the key expressions placed in the disk; by default
-            the CM2 smoothing.
+            TPS smoothing of the key expressions placed in the disk (>= 0, as
+            :meth:`from_estimate` takes it); by default the CM2 smoothing.
 
         Returns
         -------
@@ -1177,7 +1182,7 @@ class ControlDisk:
             data_xy, data_a = xy, A[others]
         else:
             data_xy, data_a = np.zeros((0, 2)), np.zeros((0, A.shape[1]))
-        s = float(self.smoothing) if smoothing is None else float(smoothing)
+        s = float(self.smoothing) if smoothing is None else _checked_smoothing(smoothing)
         tps = _fit_tps(anchor_xy, anchor_a, data_xy, data_a, s, self.anchor_smoothing)
         return AvatarMapping(tps.points, tps.values, tps.smoothing)
 

@@ -93,8 +93,7 @@ def emotion_name(name, *, free: bool = False) -> str:
     -------
     name : str
     """
-    text = str(name).strip().lower()
-    text = ALIASES.get(text, text)
+    text = _as_label(name)
     if text in VOCABULARY:
         return text
     if not free:
@@ -102,6 +101,12 @@ def emotion_name(name, *, free: bool = False) -> str:
     if not _FREE.match(text):
         raise ValueError(f"name: expected up to 32 letters, digits, '_', '-' or spaces, got {name!r}")
     return text
+
+
+def _as_label(name) -> str:
+    """``name`` as labels spell it: lower case, without the spaces around it, an alias read as its word (unchecked)."""
+    text = str(name).strip().lower()
+    return ALIASES.get(text, text)
 
 
 # --------------------------------------------------------------------------- labels
@@ -256,6 +261,14 @@ def _wrap(a):
     return np.mod(a, _TWO_PI)
 
 
+def _finite_angles(values, name: str) -> np.ndarray:
+    """``values`` as angles (radians, float64) in ``[0, 2 pi)``, refused naming ``name`` where one is not finite."""
+    a = np.asarray(values, dtype=np.float64)
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name}: expected finite angles (radians), got {float(a[~np.isfinite(a)].flat[0])}")
+    return _wrap(a)
+
+
 def _signed(a):
     """Angles to ``(-pi, pi]``."""
     return np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), _TWO_PI)
@@ -267,7 +280,7 @@ def emotion_sectors(angles, names) -> list[Sector]:
     Parameters
     ----------
     angles : (K,) array_like
-        Directions' angles, radians.
+        Directions' angles, radians (finite).
     names : sequence of K str or None
         Each direction's label, ``None`` where it has none (such a direction takes the
         sector of its nearest labelled neighbour).
@@ -278,10 +291,10 @@ def emotion_sectors(angles, names) -> list[Sector]:
         Counter-clockwise; they tile the circle (widths sum to ``2 pi``). Empty when no
         direction is labelled.
     """
-    ang = _wrap(np.asarray(angles, dtype=np.float64).ravel())
+    ang = _finite_angles(np.ravel(angles), "angles")
     names = list(names)
-    if len(names) != len(ang) or not np.isfinite(ang).all():
-        raise ValueError(f"names: expected one per direction ({len(ang)} finite angles), got {len(names)}")
+    if len(names) != len(ang):
+        raise ValueError(f"names: expected one per direction ({len(ang)} angles), got {len(names)}")
     idx = np.array([i for i, n in enumerate(names) if n is not None], dtype=np.int64)
     if idx.size == 0:
         return []
@@ -324,7 +337,7 @@ def sector_index(sectors, phi) -> np.ndarray:
     sectors : sequence of Sector
         As :func:`emotion_sectors` returns them (a tiling of the circle).
     phi : (M,) array_like
-        Angles, radians.
+        Angles, radians (finite).
 
     Returns
     -------
@@ -332,7 +345,7 @@ def sector_index(sectors, phi) -> np.ndarray:
     """
     if not sectors:
         raise ValueError("sectors: expected at least one sector (label a direction first)")
-    p = _wrap(np.atleast_1d(np.asarray(phi, dtype=np.float64)))
+    p = _finite_angles(np.atleast_1d(phi), "phi")
     start = np.array([s.start for s in sectors])
     width = np.array([s.width for s in sectors])
     rel = _wrap(p[:, None] - start[None])
@@ -375,8 +388,7 @@ def emotion_point(sectors, emotion: str, intensity: float) -> np.ndarray:
     xy : (2,) ndarray
     """
     r = _intensity(intensity)
-    name = str(emotion).strip().lower()
-    name = ALIASES.get(name, name)
+    name = _as_label(emotion)
     if name == NEUTRAL:
         return np.zeros(2)
     c = _main_sector(sectors, name).centre
@@ -390,7 +402,8 @@ def mixture_point(sectors, parts) -> np.ndarray:
     ----------
     sectors : sequence of Sector
     parts : sequence of (str, float)
-        ``[(a, wa)]`` or ``[(a, wa), (b, wb)]``, each weight in ``[0, 1]``.
+        ``[(a, wa)]`` or ``[(a, wa), (b, wb)]``, each weight in ``[0, 1]``; the names read as
+        :func:`emotion_point` reads them (any case, aliases as their words).
 
     Returns
     -------
@@ -399,7 +412,7 @@ def mixture_point(sectors, parts) -> np.ndarray:
         centre to ``b``'s along the shorter arc (the inverse of ``ControlDisk.locate``); the
         centre when both weights are 0.
     """
-    parts = [(str(n), _intensity(w, f"intensity of {n}")) for n, w in parts]
+    parts = [(_as_label(n), _intensity(w, f"intensity of {n}")) for n, w in parts]
     if len(parts) == 1:
         return emotion_point(sectors, *parts[0])
     if len(parts) != 2:

@@ -56,9 +56,10 @@ import numpy as np
 import scipy.sparse
 
 from ._aam import ShapeModel, TextureModel, _errors_renamed
+from ._checks import check_number
 from ._pca import orthonormal_columns
 from ._procrustes import generalized_procrustes
-from ._warp import ReferenceFrame, triangulate
+from ._warp import ReferenceFrame, _check_image, triangulate
 
 __all__ = ["AAMFitter", "FitResult", "FitterOptions"]
 
@@ -70,6 +71,9 @@ GRADIENT_AXES = ("frame", "image")
 #: Floor (grey levels per pixel) of the gradient's local RMS that normalises it: flat skin's noise
 #: stays small instead of being blown up to unit orientation vectors.
 GRADIENT_FLOOR = 4.0
+#: ``cv2.remap`` samples at most SHRT_MAX pixels along a map's side: a level's pixels (sampled as one column,
+#: those fitted and those read around them) stay under it.
+_MAX_FRAME_PIXELS = 32767
 
 
 @dataclass(frozen=True)
@@ -82,17 +86,18 @@ class FitterOptions:
     ----------
     levels : tuple of (int, float)
         Pyramid levels ``(octave, detail)``, coarse to fine: the image is downsampled by
-        ``2**octave`` and the reference frame is ``detail`` times the face's size at that octave.
+        ``2**octave`` and the reference frame is ``detail`` times the face's size at that octave (an integer
+        octave >= 0, a detail in (0, 1]: a frame larger than the face holds no more of it).
     n_shape : int
         Maximum number of shape PCA modes (at least 1; at most ``N - 1`` are found).
     n_appearance : int
         Maximum number of appearance PCA modes (0: the mean texture alone).
     ring : int
-        Width in reference pixels of the band outside the face outline that is fitted too.
+        Width in reference pixels of the band outside the face outline that is fitted too (at most 32).
     blur : float
-        Gaussian sigma (pixels) applied to each image before its pyramid is built.
+        Gaussian sigma (pixels, at most 64) applied to each image before its pyramid is built.
     gradient_sigma : float
-        Gaussian sigma smoothing the template before its gradient (0: none).
+        Gaussian sigma (pixels, at most 64) smoothing the template before its gradient (0: none).
     max_iter : tuple of int
         Iteration caps, one per level (an int is repeated for every level).
     tol : float
@@ -115,7 +120,7 @@ class FitterOptions:
         model explains the right shape better on such frames. The coarser levels fit the grey levels
         alone (with the gradients there too, fits are no better: docs/tracking.md).
     feature_sigma : float
-        Gaussian sigma (pixels of each octave) of the gradients.
+        Gaussian sigma (pixels of each octave, at most 64) of the gradients.
     feature_weight : float
         Scale of the normalised gradient channels against the grey levels (their RMS is about 1).
     gradient_axes : {"frame", "image"}
@@ -150,15 +155,10 @@ class FitterOptions:
     scale_band: float = 0.1
 
     def __post_init__(self):
-        levels = tuple((int(o), float(d)) for o, d in self.levels)
-        if not levels or any(o < 0 or d <= 0 for o, d in levels):
-            raise ValueError(f"levels: expected (octave >= 0, detail > 0) pairs, got {list(levels)}")
-        caps = self.max_iter
-        caps = (int(caps),) * len(levels) if np.isscalar(caps) else tuple(int(m) for m in caps)
-        if len(caps) != len(levels) or min(caps) < 1:
-            raise ValueError(f"max_iter: expected {len(levels)} positive caps (one per level), got {list(caps)}")
-        for name, (integer, low, inclusive) in _OPTION_RANGES.items():
-            _check_option(name, getattr(self, name), integer=integer, low=low, inclusive=inclusive)
+        levels = _checked_levels(self.levels)
+        caps = _iteration_caps(self.max_iter, len(levels))
+        for name in _OPTION_RANGES:
+            _check_option(name, getattr(self, name))
         if not isinstance(self.robust, (bool, np.bool_)):
             raise ValueError(f"robust: expected True or False, got {self.robust!r}")
         if self.features not in FEATURES:
@@ -178,24 +178,46 @@ class FitterOptions:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
 
-#: The numeric options of :class:`FitterOptions`: ``(integer, lower bound, bound allowed)``. Only
-#: ``scale_band`` may be infinite (never resize).
+#: The numeric options of :class:`FitterOptions`: ``(integer, lower bound, bound allowed, upper bound)``. The
+#: smoothing sigmas are in pixels (a wider Gaussian only blurs the face away, and slowly); the ring's band and the
+#: frame it widens stay within OpenCV's remap limits. Only ``scale_band`` may be infinite (never resize).
 _OPTION_RANGES = {
-    "n_shape": (True, 1, True), "n_appearance": (True, 0, True), "ring": (True, 0, True),
-    "blur": (False, 0.0, True), "gradient_sigma": (False, 0.0, True), "tol": (False, 0.0, False),
-    "clamp": (False, 0.0, False), "min_mode_std": (False, 0.0, True), "feature_sigma": (False, 0.0, False),
-    "feature_weight": (False, 0.0, False), "scale_band": (False, 0.0, True),
+    "n_shape": (True, 1, True, np.inf), "n_appearance": (True, 0, True, np.inf), "ring": (True, 0, True, 32),
+    "blur": (False, 0.0, True, 64.0), "gradient_sigma": (False, 0.0, True, 64.0), "tol": (False, 0.0, False, np.inf),
+    "clamp": (False, 0.0, False, np.inf), "min_mode_std": (False, 0.0, True, np.inf),
+    "feature_sigma": (False, 0.0, False, 64.0), "feature_weight": (False, 0.0, False, np.inf),
+    "scale_band": (False, 0.0, True, np.inf),
 }
 
 
-def _check_option(name: str, value, *, integer: bool, low: float, inclusive: bool) -> None:
-    """Refuse a :class:`FitterOptions` number of the wrong type or below its range, naming it."""
-    kinds = (int, np.integer) if integer else (int, float, np.number)
-    number = isinstance(value, kinds) and not isinstance(value, (bool, np.bool_))
-    allowed = number and (np.isfinite(value) or (name == "scale_band" and value == np.inf))
-    if not allowed or value < low or (value == low and not inclusive):
-        kind = "an integer" if integer else "a number" if name != "scale_band" else "a log2 factor (inf: never resize)"
-        raise ValueError(f"{name}: expected {kind} {'>=' if inclusive else '>'} {low:g}, got {value!r}")
+def _check_option(name: str, value):
+    """``value`` of the numeric option ``name`` of :class:`FitterOptions` (or of a call's own ``clamp``), refused
+    naming it where it is of the wrong type or out of the option's range (:data:`_OPTION_RANGES`)."""
+    integer, low, inclusive, high = _OPTION_RANGES[name]
+    band = name == "scale_band"
+    return check_number(name, value, integer=integer, low=low, high=high, inclusive=(inclusive, True), infinite=band,
+                        kind="a log2 factor (inf: never resize)" if band else None)
+
+
+def _checked_levels(levels) -> tuple:
+    """``levels`` as ``((octave, detail), ...)``: a non-empty sequence of pairs, each octave an integer >= 0 and
+    each detail in (0, 1] (a reference frame larger than the face holds no more of it); refused naming it."""
+    pairs = list(levels) if np.iterable(levels) and not isinstance(levels, str) else []
+    if not pairs or any(isinstance(p, str) or not np.iterable(p) or len(p) != 2 for p in pairs):
+        raise ValueError(f"levels: expected a non-empty sequence of (octave, detail) pairs, got {levels!r}")
+    return tuple((check_number("levels", o, integer=True, low=0, kind="(octave, detail) pairs with an octave"),
+                  check_number("levels", d, low=0.0, high=1.0, inclusive=(False, True),
+                               kind="(octave, detail) pairs with a detail")) for o, d in pairs)
+
+
+def _iteration_caps(max_iter, n_levels: int) -> tuple:
+    """``max_iter`` as one positive integer cap per level (an integer: the same at every level), refused
+    naming it."""
+    caps = max_iter if np.iterable(max_iter) else [max_iter] * n_levels
+    if isinstance(caps, str) or len(caps) != n_levels:
+        raise ValueError(f"max_iter: expected {n_levels} positive caps (one per level) or one for every level, "
+                         f"got {max_iter!r}")
+    return tuple(check_number("max_iter", c, integer=True, low=1) for c in caps)
 
 
 @dataclass(frozen=True)
@@ -249,6 +271,7 @@ def _to_grey_float(image, name="image") -> np.ndarray:
         img = img[..., 0]
     elif img.ndim != 2:
         raise ValueError(f"{name}: expected a (H, W) grey or (H, W, 3) BGR image, got shape {img.shape}")
+    _check_image(img, name)
     return img.astype(np.float32, copy=False)
 
 
@@ -441,6 +464,10 @@ class _Level:
         self.n_points = self.s0.shape[0]
         fit_mask, ext_mask = _pixel_masks(frame, ring=ring)
         ys, xs = np.nonzero(ext_mask)
+        if len(ys) >= _MAX_FRAME_PIXELS:
+            raise ValueError(f"levels: expected reference frames of under {_MAX_FRAME_PIXELS} pixels (OpenCV's remap "
+                             f"limit), got {len(ys)} at octave {self.octave} (detail {detail}): lower the detail or "
+                             "the ring, or fit the face an octave up")
         grid = np.stack([xs, ys], axis=1).astype(np.float64)
         B_ext = _barycentric_basis(frame, grid)
         is_fit = fit_mask[ys, xs]
@@ -783,6 +810,18 @@ class _Level:
         return self.shape_ref(p) @ A.T + t, A, t, p, n, converged, tex, (w if robust == "all" else None)
 
 
+def _check_like(like, options: FitterOptions, n_points: int) -> None:
+    """Refuse a ``like`` fitter (:meth:`AAMFitter.from_estimate`) whose reference frames and warp tables are not
+    those of ``options``' levels and ring, for landmarks of ``n_points`` points."""
+    if not isinstance(like, AAMFitter):
+        raise ValueError(f"like: expected an AAMFitter, got {type(like).__name__}")
+    if (like.options.levels, like.options.ring) != (options.levels, options.ring):
+        raise ValueError(f"like: expected a fitter of these levels {options.levels} and ring {options.ring}, got "
+                         f"levels {like.options.levels} and ring {like.options.ring}")
+    if like.n_points != n_points:
+        raise ValueError(f"like: expected a fitter of {n_points} points (the landmarks'), got {like.n_points}")
+
+
 class AAMFitter:
     """Person-specific AAM fitter (inverse compositional, project-out, multi-resolution).
 
@@ -831,8 +870,8 @@ class AAMFitter:
             Triangulation of the mean shape (default: Delaunay without slivers).
         like : AAMFitter, optional
             Reuse this fitter's mean shape, triangulation and per-level reference frames and warp
-            tables (same levels): models of the same face from other frames, e.g. the held-out folds
-            of a calibration.
+            tables (the same levels, ring and number of points, else ``ValueError``): models of the
+            same face from other frames, e.g. the held-out folds of a calibration.
         weights : (N,) array_like, optional
             Positive weight of each training image in the shape and appearance models (default: all
             alike), e.g. frames a tracker added below a person's.
@@ -862,6 +901,7 @@ class AAMFitter:
                 raise ValueError(f"weights: expected {L.shape[0]} positive weights (one per image), got "
                                  f"shape {weights.shape}")
         if like is not None:
+            _check_like(like, opts, L.shape[1])
             s0_unit, tris = like.mean_shape, like.triangles
         else:
             with _errors_renamed(shapes="landmarks"):
@@ -931,6 +971,18 @@ class AAMFitter:
             return grey, (1.0, 1.0)
         return _to_size(grey, size, float(np.clip(size, *self.face_sizes)), self.options.scale_band)
 
+    def _call_options(self, max_iter, start_level, robust, clean_residual, clamp) -> tuple:
+        """:meth:`__call__`'s own options, each refused naming it where it is wrong; ``(iteration caps, start
+        level, clamp)``, the trained ones for None."""
+        o = self.options
+        if not (robust is None or isinstance(robust, (bool, np.bool_)) or (isinstance(robust, str) and robust == "all")):
+            raise ValueError(f"robust: expected True, False, 'all' or None, got {robust!r}")
+        if clean_residual is not None:
+            check_number("clean_residual", clean_residual, low=0.0)
+        return (o.max_iter if max_iter is None else _iteration_caps(max_iter, len(self.levels)),
+                check_number("start_level", start_level, integer=True, low=0, high=len(self.levels) - 1),
+                o.clamp if clamp is None else _check_option("clamp", clamp))
+
     def inlier_residual(self, shape, *, pyramid, clean_residual=None) -> float:
         """The residual over the inlier pixels (as a ``robust="all"`` fit measures it) of ``shape`` as it
         is, at the finest level: to compare a plain fit with a robust one on the same terms.
@@ -960,10 +1012,11 @@ class AAMFitter:
             Grey or BGR image (ignored when ``pyramid`` is given).
         initial_shape : (P, 2) array_like
             Starting landmarks, image pixels.
-        max_iter : sequence of int, optional
-            Iteration caps per level (default: the trained ones).
+        max_iter : int or sequence of int, optional
+            Iteration caps per level, each >= 1 (an int: the same at every level; default: the trained ones).
         start_level : int
-            Skip the first (coarsest) levels, e.g. when tracking from a close start.
+            Skip the first (coarsest) levels, e.g. when tracking from a close start (0 to the number of
+            levels less one).
         pyramid : list of arrays, optional
             The result of :meth:`prepare` for this image.
         robust : bool or "all", optional
@@ -973,38 +1026,43 @@ class AAMFitter:
             of the levels).
         clean_residual : float, optional
             With ``robust="all"``: the residual of a clean fit of this face (a tracker's recent median),
-            the scale that tells an occluder's errors from the inliers' (default: from each texture).
+            the scale that tells an occluder's errors from the inliers' (default: from each texture; >= 0).
         clamp : float, optional
-            Shape parameters clipped to ``+- clamp`` standard deviations (default: the trained option),
+            Shape parameters clipped to ``+- clamp`` standard deviations (default: the trained option; > 0),
             e.g. wider for a shape the few training frames do not span.
 
         Returns
         -------
         FitResult
+
+        Raises
+        ------
+        ValueError
+            An ``initial_shape`` of the wrong shape or not finite; an empty image, or a float one with NaN or
+            infinite values; an option above of the wrong type or out of its range.
         """
         s = np.asarray(initial_shape, dtype=np.float64)
         if s.shape != (self.n_points, 2):
             raise ValueError(f"initial_shape: expected ({self.n_points}, 2), got shape {s.shape}")
         if not np.all(np.isfinite(s)):
             raise ValueError("initial_shape: contains NaN or infinite coordinates")
+        caps, start, clamp = self._call_options(max_iter, start_level, robust, clean_residual, clamp)
         pyr = self.prepare(image) if pyramid is None else pyramid
         if not isinstance(pyr, _Pyramid):
             pyr = _Pyramid(pyr)
         s = pyr.from_image(s)
         o = self.options
-        robust_all = isinstance(robust, str) and robust == "all"
+        robust_all = isinstance(robust, str)  # "all"
         robust_fine = o.robust if robust is None else bool(robust)
-        caps = o.max_iter if max_iter is None else list(max_iter)
         n_total = 0
         converged = False
         last = len(self.levels) - 1
         A = t = p = None
-        for li in range(int(start_level), len(self.levels)):
+        for li in range(start, len(self.levels)):
             lv = self.levels[li]
             f = 2.0 ** lv.octave
             shape_l, A, t, p, n, converged, tex, w = lv.fit(pyr[lv.octave], s / f, max_iter=caps[li], tol=o.tol,
-                                                         clamp=o.clamp if clamp is None else float(clamp),
-                                                         clean=clean_residual,
+                                                         clamp=clamp, clean=clean_residual,
                                                          robust="all" if robust_all else robust_fine and li == last)
             s = shape_l * f
             n_total += n

@@ -412,14 +412,31 @@ def robust_z(values, *, floor=1e-6, inliers=None) -> np.ndarray:
         Smallest scale (keeps a still session from calling every wiggle an outlier).
     inliers : (N,) bool array_like, optional
         Rows the median and MAD are taken over (default: all).
+
+    Returns
+    -------
+    z : ndarray
+        Of the shape of ``values``: NaN where a value is NaN, and throughout a column that has no value
+        (in the ``inliers`` rows: e.g. a measure no frame gave), without a warning; all 0 when no value at
+        all is finite.
     """
     x = np.asarray(values, np.float64)
     ref = x if inliers is None else x[np.asarray(inliers, bool)]
     if not np.isfinite(ref).any():
         return np.zeros_like(x)
-    med = np.nanmedian(ref, axis=0)
-    mad = np.nanmedian(np.abs(ref - med), axis=0)
-    return np.abs(x - med) / np.maximum(_MAD * mad, floor)
+    columns = ref.reshape(len(ref), -1)
+    med = _column_medians(columns)
+    mad = _column_medians(np.abs(columns - med))
+    return np.abs(x - med.reshape(ref.shape[1:])) / np.maximum(_MAD * mad.reshape(ref.shape[1:]), floor)
+
+
+def _column_medians(a: np.ndarray) -> np.ndarray:
+    """``(D,)``: the median of each column of ``a`` ``(N, D)`` over its non-NaN values; NaN (and no warning)
+    for a column with none."""
+    out = np.full(a.shape[1], np.nan)
+    seen = ~np.isnan(a).all(axis=0)
+    out[seen] = np.nanmedian(a[:, seen], axis=0)
+    return out
 
 
 def _shape_descriptor(landmarks, rows, n_modes: int = 10) -> np.ndarray:

@@ -44,6 +44,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._checks import check_number
+
 __all__ = ["extreme_points", "HullInfo"]
 
 _METHODS = ("clarkson", "qhull")
@@ -497,7 +499,7 @@ def extreme_points(points, *, tol=1e-9, method="clarkson", degenerate="subspace"
         ``"subspace"`` (default) computes the hull inside that subspace -- an affine map,
         so the vertices are the same -- and ``"raise"`` raises a ``ValueError``.
     rank_tol : float, optional
-        Relative singular-value threshold of the rank test.
+        Relative singular-value threshold of the rank test, in [0, 1).
     n_directions : int, optional
         Random directions of the prefilter (the maximiser along a direction is a vertex).
         Default ``max(64, 16 * D)``.
@@ -527,10 +529,10 @@ def extreme_points(points, *, tol=1e-9, method="clarkson", degenerate="subspace"
     Raises
     ------
     ValueError
-        Bad input, or a degenerate cloud with ``degenerate="raise"``.
+        Bad input (e.g. a ``rank_tol`` outside [0, 1)), or a degenerate cloud with ``degenerate="raise"``.
     """
     X = _validate(points)
-    _check_hull_options(method=method, degenerate=degenerate, lp_backend=lp_backend, tol=tol)
+    _check_hull_options(method=method, degenerate=degenerate, lp_backend=lp_backend, tol=tol, rank_tol=rank_tol)
     D = X.shape[1]
     _, first = np.unique(X, axis=0, return_index=True)
     distinct = np.sort(first)  # the first occurrence of each distinct point
@@ -547,7 +549,7 @@ def extreme_points(points, *, tol=1e-9, method="clarkson", degenerate="subspace"
     return (indices, info) if return_info else indices
 
 
-def _check_hull_options(*, method, degenerate, lp_backend, tol) -> None:
+def _check_hull_options(*, method, degenerate, lp_backend, tol, rank_tol) -> None:
     """``ValueError`` naming the first of :func:`extreme_points`' options it cannot take."""
     if method not in _METHODS:
         raise ValueError(f"method: expected one of {_METHODS}, got {method!r}")
@@ -557,6 +559,7 @@ def _check_hull_options(*, method, degenerate, lp_backend, tol) -> None:
         raise ValueError(f"lp_backend: expected one of {_BACKENDS}, got {lp_backend!r}")
     if not (np.isfinite(tol) and tol >= 0):
         raise ValueError(f"tol: expected a finite number >= 0, got {tol!r}")
+    check_number("rank_tol", rank_tol, low=0.0, high=1.0, inclusive=(True, False))
 
 
 def _whitened_hull(Y, rank, *, method, tol, n_directions, lp_backend, max_iter, seed) -> tuple:

@@ -28,6 +28,9 @@ import numpy as np
 __all__ = ["MeanShiftResult", "spherical_mean_shift", "default_bandwidth"]
 
 _MAX_DEFAULT = math.pi / 8
+#: The narrowest bandwidth (radians): the cosine of smaller angles is 1 in double precision, so a narrower kernel
+#: tells no more directions apart (and its inverse square overflows).
+_MIN_BANDWIDTH = 1e-6
 
 
 @dataclass(frozen=True)
@@ -120,7 +123,7 @@ def default_bandwidth(directions, *, k=None) -> float:
     A = _angles(X, X)
     np.fill_diagonal(A, np.inf)
     kth = np.partition(A, k - 1, axis=1)[:, k - 1]
-    return float(min(max(np.median(kth), 1e-6), _MAX_DEFAULT))
+    return float(min(max(np.median(kth), _MIN_BANDWIDTH), _MAX_DEFAULT))
 
 
 def _fuse_trajectories(M, owner, alive, active, radius) -> None:
@@ -150,21 +153,23 @@ def _fuse_trajectories(M, owner, alive, active, radius) -> None:
 
 
 def _check_options(X, bandwidth, weights, max_iter, tol, merge):
-    """Validate the options; return the weights and the bandwidth."""
+    """Validate the options; return the weights (summing to 1: only their ratios count) and the bandwidth."""
     N = X.shape[0]
     if weights is None:
         w = np.ones(N)
     else:
         w = np.asarray(weights, dtype=np.float64)
-        if w.shape != (N,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+        if w.shape != (N,) or not np.all(np.isfinite(w)) or np.any(w < 0) or not w.max(initial=0.0) > 0:
             raise ValueError(f"weights: expected ({N},) finite non-negative values with a positive sum, "
                              f"got shape {w.shape}")
+        w = w / w.max()  # at most 1 first: the sum of huge weights overflows
+    w = w / w.sum()
     if bandwidth is None:
         h = default_bandwidth(X)
     else:
         h = float(bandwidth)
-        if not (np.isfinite(h) and h > 0):
-            raise ValueError(f"bandwidth: expected a positive number of radians, got {bandwidth!r}")
+        if not (np.isfinite(h) and h >= _MIN_BANDWIDTH):
+            raise ValueError(f"bandwidth: expected a number of radians >= {_MIN_BANDWIDTH:g}, got {bandwidth!r}")
     if tol is not None and not (np.isfinite(tol) and tol > 0):
         raise ValueError(f"tol: expected a positive fraction of the bandwidth, got {tol!r}")
     if not (int(max_iter) >= 1):
@@ -278,11 +283,12 @@ def spherical_mean_shift(directions, *, bandwidth=None, weights=None, max_iter=5
     directions : (N, D) array_like
         Non-zero vectors (normalised here), e.g. hull samples minus the neutral face.
     bandwidth : float, optional
-        Kernel standard deviation in radians. Default: :func:`default_bandwidth`, the
+        Kernel standard deviation in radians, at least ``1e-6``. Default: :func:`default_bandwidth`, the
         median angle from each direction to its ``ceil(sqrt(N))``-th nearest neighbour,
         at most ``pi / 8``.
     weights : (N,) array_like, optional
-        Non-negative weights of the directions (default all 1).
+        Non-negative weights of the directions, not all 0 (default all 1); only their ratios count
+        (they are divided by their sum).
     max_iter : int, optional
         Iterations of the mean-shift update.
     tol : float, optional
@@ -301,7 +307,8 @@ def spherical_mean_shift(directions, *, bandwidth=None, weights=None, max_iter=5
     Raises
     ------
     ValueError
-        On bad input (zero vectors, NaN, negative weights, non-positive bandwidth).
+        On bad input (zero vectors, NaN, negative, non-finite or all-zero weights, a bandwidth below
+        ``1e-6`` radians).
     """
     X = _validate_directions(directions)
     w, h = _check_options(X, bandwidth, weights, max_iter, tol, merge)

@@ -42,6 +42,13 @@ def _angles(pts: np.ndarray, tris: np.ndarray) -> np.ndarray:
     return out
 
 
+def _check_planar(pts: np.ndarray, name: str) -> None:
+    """Refuse points ``(P, 2)`` that all lie on one line (or at one place): no triangle spans them."""
+    centred = pts - pts.mean(axis=0)
+    if np.linalg.matrix_rank(centred, tol=1e-9 * max(float(np.abs(centred).max()), 1e-300)) < 2:
+        raise ValueError(f"{name}: expected points spanning a plane, got all {len(pts)} on one line")
+
+
 def _boundary_mask(tris: np.ndarray) -> np.ndarray:
     """Triangles with at least one edge used by no other triangle."""
     edges = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
@@ -74,6 +81,7 @@ def triangulate(points, *, min_angle: float = 8.0, outline=None) -> np.ndarray:
         raise ValueError(f"points: expected a (P, 2) array with P >= 3, got shape {pts.shape}")
     if not np.all(np.isfinite(pts)):
         raise ValueError("points: contains NaN or infinite coordinates")
+    _check_planar(pts, "points")
     tris = Delaunay(pts).simplices.astype(np.int32)
     if outline is not None:
         from matplotlib.path import Path
@@ -236,6 +244,7 @@ class ReferenceFrame:
         extent = float((hi - lo).max())
         if extent <= 0:
             raise ValueError("shape: all its points are at one place")
+        _check_planar(s, "shape")
         scale = (int(size) - 2 * int(margin) - 1) / extent
         transform = np.array([[scale, 0.0, margin - scale * lo[0]], [0.0, scale, margin - scale * lo[1]]])
         fs = s * scale + transform[:, 2]
@@ -369,6 +378,15 @@ def _check_backend(backend: str) -> None:
         raise ValueError(f"backend: expected one of {_BACKENDS}, got {backend!r}")
 
 
+def _check_image(img: np.ndarray, name: str, *, finite: bool = True) -> None:
+    """Refuse an empty image, or (``finite``) a float one with NaN or infinite values, as argument ``name``
+    (integer images are finite: their values are not read)."""
+    if img.size == 0:
+        raise ValueError(f"{name}: expected a non-empty image, got shape {img.shape}")
+    if finite and img.dtype.kind in "fc" and not np.isfinite(img).all():
+        raise ValueError(f"{name}: expected finite values, got NaN or infinite ones")
+
+
 def _batch_args(images, shapes, frame: ReferenceFrame):
     """Normalise to (list of images, (N, P, 2) float64, single?)."""
     s = np.asarray(shapes, dtype=np.float64)
@@ -390,6 +408,7 @@ def _batch_args(images, shapes, frame: ReferenceFrame):
     for i, im in enumerate(imgs):
         if im.ndim not in (2, 3) or (im.ndim == 3 and im.shape[2] not in (1, 3, 4)):
             raise ValueError(f"images: image {i} should be (H, W) or (H, W, C), got shape {im.shape}")
+        _check_image(im, "images" if single else f"images: image {i}", finite=False)  # NaN in, NaN out
     return imgs, s, single
 
 

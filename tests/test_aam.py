@@ -423,3 +423,16 @@ def test_texture_model_orthogonal_float64_and_exact_count(tmp_path):
     assert_allclose(back.components, m.components, rtol=0, atol=0)
     with pytest.raises(ValueError, match="n_components: expected at least 0"):
         TextureModel.from_estimate(tex, n_components=-1)
+
+
+def test_texture_model_precision_and_streaming_options_are_checked():
+    T = np.random.default_rng(0).normal(100, 20, size=(8, 50)).astype(np.float32)
+    for kwargs, words in [({"dtype": np.int32}, "dtype: expected numpy.float32 or numpy.float64, got"),
+                          ({"dtype": "foo"}, "dtype: expected numpy.float32 or numpy.float64, got 'foo'"),
+                          ({"chunk_size": 0}, "chunk_size: expected an integer >= 1, got 0"),
+                          ({"chunk_size": -1}, "chunk_size: expected an integer >= 1, got -1"),
+                          ({"n_iter": -1, "svd": "randomized"}, "n_iter: expected an integer >= 0, got -1"),
+                          ({"memory_limit": -1}, "memory_limit: expected a number >= 0, got -1")]:
+        with pytest.raises(ValueError, match=f"^{words}"):
+            TextureModel.from_estimate(T, **kwargs)
+    assert TextureModel.from_estimate(T, dtype="float64", memory_limit=np.inf).components.dtype == np.float64

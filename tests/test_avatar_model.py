@@ -49,6 +49,14 @@ def test_keys_reproduce_the_anchors(disk, linear_avatar):
         fit_cm1(disk, A[:-1])
     with pytest.raises(ValueError, match="method: expected one of"):
         fit_cm1(disk, A, method="linear")
+    # CM1's smoothing is checked as CM2's is (ControlDisk.from_estimate, ControlDisk.avatar_mapping)
+    from facedisk.model._avatar import AvatarOptions
+
+    for bad in (-1.0, np.nan):
+        with pytest.raises(ValueError, match=rf"^smoothing: expected a number >= 0, got {bad!r}"):
+            fit_cm1(disk, A, smoothing=bad)
+        with pytest.raises(ValueError, match=rf"^smoothing: expected 'cv', None or a number >= 0, got {bad!r}"):
+            AvatarOptions(smoothing=bad)
 
 
 def test_working_order_of_the_a_database(disk):

@@ -185,6 +185,12 @@ def test_cm1_with_a_second_appearance_model(disk, space):
     assert np.linalg.norm(cm1(xy) - disk.disk(xy) @ M - off, axis=1).max() < 0.25 * scale
     with pytest.raises(ValueError, match="one row per key expression"):
         disk.avatar_mapping(avatar[:-1])
+    # the smoothing is checked as ControlDisk.from_estimate checks it
+    for bad in (np.nan, -1, np.inf):
+        with pytest.raises(ValueError, match=rf"^smoothing: expected a number >= 0, got {bad!r}"):
+            disk.avatar_mapping(avatar, smoothing=bad)
+        with pytest.raises(ValueError, match=rf"^smoothing: expected a number >= 0, got {bad!r}"):
+            ControlDisk.from_estimate(space.params, k=6, mixture_tol=0.25, smoothing=bad)
 
 
 def test_roundtrip_arrays(disk):

@@ -84,6 +84,22 @@ def test_point_and_mixture_planted():
         emotion_point(sec, "anger", 0.5)
     with pytest.raises(ValueError, match="neutral"):
         mixture_point(sec, [("joy", 0.5), ("neutral", 0.5)])
+    # the names of a mixture read as emotion_point reads them
+    assert_allclose(mixture_point(sec, [("Happy", 0.5)]), emotion_point(sec, "happy", 0.5))
+    assert_allclose(mixture_point(sec, [("happy", 0.2), ("Surprised ", 0.4)]), [0, 0.6], atol=1e-12)
+    with pytest.raises(ValueError, match="neutral"):
+        mixture_point(sec, [("Neutral", 0.5), ("joy", 0.5)])
+
+
+def test_non_finite_angles_are_refused_naming_them():
+    sec = emotion_sectors(np.array([30, 120, 250]) * DEG, ["joy", "surprise", "sadness"])
+    for phi in (np.nan, np.inf):
+        with pytest.raises(ValueError, match=rf"^phi: expected finite angles \(radians\), got {phi}"):
+            sector_index(sec, [0.0, phi])
+    with pytest.raises(ValueError, match=r"^angles: expected finite angles \(radians\), got nan"):
+        emotion_sectors([np.nan, 1, 2], ["joy", "surprise", "sadness"])
+    with pytest.raises(ValueError, match=r"^names: expected one per direction \(3 angles\), got 2"):
+        emotion_sectors([0, 1, 2], ["joy", "surprise"])
 
 
 def test_arc_path_follows_the_circle():

@@ -140,10 +140,10 @@ def test_fitter_options_defaults_and_checks():
     with pytest.raises(ValueError, match=r"scale_band: expected a log2 factor \(inf: never resize\) >= 0, got -0.5"):
         o.replace(scale_band=-0.5)
     assert o.replace(scale_band=np.inf).scale_band == np.inf
-    for name, value, words in [("feature_sigma", 0.0, "a number > 0, got 0.0"), ("feature_weight", -1, "> 0"),
-                               ("ring", 1.5, "an integer >= 0, got 1.5"), ("ring", -1, ">= 0, got -1"),
-                               ("blur", "x", "a number >= 0, got 'x'"), ("blur", np.nan, "got nan"),
-                               ("gradient_sigma", -0.1, ">= 0"), ("tol", 0, "a number > 0, got 0"),
+    for name, value, words in [("feature_sigma", 0.0, "a number in (0, 64], got 0.0"), ("feature_weight", -1, "> 0"),
+                               ("ring", 1.5, "an integer in [0, 32], got 1.5"), ("ring", -1, "in [0, 32], got -1"),
+                               ("blur", "x", "a number in [0, 64], got 'x'"), ("blur", np.nan, "got nan"),
+                               ("gradient_sigma", -0.1, "in [0, 64]"), ("tol", 0, "a number > 0, got 0"),
                                ("clamp", np.inf, "got inf"), ("n_shape", "3", "an integer >= 1, got '3'"),
                                ("n_appearance", True, "an integer >= 0, got True"), ("robust", "yes", "True or False"),
                                ("scale_band", np.nan, "got nan"), ("scale_band", -np.inf, "got -inf")]:
@@ -152,6 +152,90 @@ def test_fitter_options_defaults_and_checks():
     assert o.replace(ring=np.int64(3), blur=1, tol=np.float32(0.1), robust=np.True_).ring == 3
     with pytest.raises(TypeError):
         o.replace(shape_modes=3)
+
+
+def test_fitter_options_refuse_bad_levels_caps_and_huge_sigmas():
+    """Levels, caps and sigmas that used to pass (NaN detail), fail in Python (a string, None) or hang in OpenCV
+    (a sigma of 1e5 pixels, a ring of 1000, a detail of 1e4) are refused naming the option."""
+    o = FitterOptions()
+    for levels, words in [("ab", "a non-empty sequence of (octave, detail) pairs, got 'ab'"),
+                          (((0, np.nan),), "a detail in (0, 1], got nan"),
+                          (((0, 1e4),), "a detail in (0, 1], got 10000.0"),
+                          (((1.7, 1.0),), "an octave >= 0, got 1.7"), ((0, 1.0), "pairs, got (0, 1.0)")]:
+        with pytest.raises(ValueError, match=f"^levels: expected .*{re.escape(words)}"):
+            o.replace(levels=levels, max_iter=3)
+    for caps, words in [(None, "an integer >= 1, got None"), (np.nan, "an integer >= 1, got nan"),
+                        ([1.5, 2, 3], "an integer >= 1, got 1.5"), ("abc", "3 positive caps")]:
+        with pytest.raises(ValueError, match=f"^max_iter: expected .*{re.escape(words)}"):
+            o.replace(max_iter=caps)
+    for name, value, words in [("blur", 1e5, "a number in [0, 64], got 100000.0"), ("ring", 1000, "in [0, 32]"),
+                               ("feature_sigma", 1e5, "in (0, 64]"), ("gradient_sigma", 65, "in [0, 64]")]:
+        with pytest.raises(ValueError, match=f"^{name}: expected .*{re.escape(words)}"):
+            o.replace(**{name: value})
+    assert o.replace(blur=64, ring=32, levels=((1, 1), (0, 1.0)), max_iter=np.int64(2)).max_iter == (2, 2)
+
+
+def test_a_reference_frame_past_opencvs_remap_limit_is_refused_naming_the_levels():
+    imgs, shapes, *_ = _planted(n=3)
+    big = [cv2.resize(im, (960, 720)) for im in imgs]  # a face 3 times as large: 170 000 pixels at detail 1
+    with pytest.raises(ValueError, match=r"^levels: expected reference frames of under 32767 pixels .* at octave 0 "
+                                         r"\(detail 1.0\)"):
+        AAMFitter.from_estimate(big, shapes * 3, levels=((0, 1.0),), max_iter=3, n_shape=2, n_appearance=2)
+
+
+def _small_fitter(levels=((1, 1.0), (0, 1.0))):
+    imgs, shapes, *_ = _planted(n=5)
+    return AAMFitter.from_estimate(imgs, shapes, levels=levels, max_iter=3, n_shape=2, n_appearance=2), imgs, shapes
+
+
+def test_like_must_share_the_levels_ring_and_points():
+    fit, imgs, shapes = _small_fitter()
+    with pytest.raises(ValueError, match=re.escape("like: expected a fitter of these levels ((0, 1.0),) and ring 2, "
+                                                   "got levels ((1, 1.0), (0, 1.0)) and ring 2")):
+        AAMFitter.from_estimate(imgs, shapes, levels=((0, 1.0),), max_iter=3, like=fit)
+    with pytest.raises(ValueError, match="^like: expected a fitter of these levels .* and ring 3, got .* ring 2$"):
+        AAMFitter.from_estimate(imgs, shapes, options=fit.options, ring=3, like=fit)
+    with pytest.raises(ValueError, match=re.escape("like: expected a fitter of 10 points (the landmarks'), got 15")):
+        AAMFitter.from_estimate(imgs, shapes[:, :10], options=fit.options, like=fit)
+    with pytest.raises(ValueError, match="^like: expected an AAMFitter, got str"):
+        AAMFitter.from_estimate(imgs, shapes, options=fit.options, like="fit")
+
+
+def test_call_options_are_checked():
+    fit, imgs, shapes = _small_fitter()
+    img, start = imgs[0], shapes[0]
+    for kwargs, words in [({"start_level": 5}, r"start_level: expected an integer in \[0, 1\], got 5"),
+                          ({"start_level": -1}, "start_level: expected .*got -1"),
+                          ({"max_iter": [-1, -1]}, "max_iter: expected an integer >= 1, got -1"),
+                          ({"max_iter": [2]}, "max_iter: expected 2 positive caps"),
+                          ({"robust": "yes"}, "robust: expected True, False, 'all' or None, got 'yes'"),
+                          ({"clamp": -1}, "clamp: expected a number > 0, got -1"),
+                          ({"clamp": np.nan}, "clamp: .*got nan"),
+                          ({"robust": "all", "clean_residual": -1}, "clean_residual: expected a number >= 0, got -1"),
+                          ({"robust": "all", "clean_residual": np.nan}, "clean_residual: .*got nan")]:
+        with pytest.raises(ValueError, match=f"^{words}"):
+            fit(img, start, **kwargs)
+    # an int cap is every level's, as FitterOptions takes it
+    assert_allclose(fit(img, start, max_iter=3).shape, fit(img, start, max_iter=(3, 3)).shape)
+    assert fit(img, start, max_iter=1, start_level=1).n_iter == 1
+
+
+def test_empty_and_non_finite_images_are_refused():
+    from facedisk.model import AppearanceModel, ReferenceFrame, warp_to_reference
+
+    fit, imgs, shapes = _small_fitter(levels=((0, 1.0),))
+    for bad in (np.full((240, 320), np.nan, np.float32), np.full((240, 320), np.inf), np.zeros((0, 0), np.uint8)):
+        with pytest.raises(ValueError, match="^image: expected (finite values|a non-empty image)"):
+            fit(bad, shapes[0])
+        with pytest.raises(ValueError, match="^images: expected (finite values|a non-empty image)"):
+            AAMFitter.from_estimate([bad] * 5, shapes, options=fit.options)
+    with pytest.raises(ValueError, match=re.escape("images: expected a non-empty image, got shape (0, 0)")):
+        warp_to_reference(np.zeros((0, 0), np.uint8), shapes[0], ReferenceFrame.from_shape(shapes[0], size=32))
+    am = AppearanceModel.from_estimate(imgs, shapes, size=32)
+    nan_edge = np.where(np.arange(320) < 5, np.nan, imgs[0]).astype(np.float32)  # NaN columns outside the face
+    with pytest.raises(ValueError, match="^image: image 0: expected finite values"):
+        am.project(nan_edge, shapes[0])
+    assert np.isfinite(fit(imgs[0].astype(np.float32), shapes[0]).residual)
 
 
 def test_gradient_channels_of_a_planted_ramp():

@@ -65,6 +65,19 @@ def test_robust_z_finds_planted_outliers_despite_a_third_of_them():
     assert (z[1000:] > 6).mean() < 0.05
 
 
+def test_robust_z_of_a_column_without_values_is_nan_without_a_warning():
+    rng = np.random.default_rng(1)
+    v = rng.normal(size=20)
+    z = robust_z(np.c_[v, np.full(20, np.nan)])  # warnings are errors here: "All-NaN slice" would fail
+    assert_allclose(z[:, 0], robust_z(v))
+    assert np.isnan(z[:, 1]).all()
+    # the column without a value among the inlier rows alone
+    x = np.c_[v, np.r_[np.full(10, np.nan), v[10:]]]
+    z = robust_z(x, inliers=np.arange(20) < 10)
+    assert_allclose(z[:, 0], robust_z(v, inliers=np.arange(20) < 10))
+    assert np.isnan(z[:, 1]).all()
+
+
 def test_layout_from_groups_of_two_schemes_and_a_refusal():
     from facedisk.capture import get_scheme
 

@@ -160,3 +160,7 @@ def test_option_validation():
         extreme_points(X, lp_backend="glpk")
     with pytest.raises(ValueError, match="tol"):
         extreme_points(X, tol=-1.0)
+    for rank_tol in (np.nan, 2, -1, 1.0):
+        with pytest.raises(ValueError, match=rf"^rank_tol: expected a number in \[0, 1\), got {rank_tol!r}"):
+            extreme_points(X, rank_tol=rank_tol)
+    assert_array_equal(extreme_points(X, rank_tol=0), [0, 1, 2])

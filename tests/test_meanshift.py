@@ -81,6 +81,23 @@ def test_weights_pull_the_mode():
     assert r.representatives[0] == 0
 
 
+def test_weights_are_scale_free():
+    rng = np.random.default_rng(1)
+    X, truth, _ = _planted(rng, 3, [5, 5, 5, 5], 0.03, 0)
+    plain = spherical_mean_shift(X)
+    w = rng.uniform(0.5, 2.0, len(X))
+    scaled = [spherical_mean_shift(X, weights=w * f) for f in (1.0, 1e-300 / 2, 1e300)]
+    assert_array_equal(spherical_mean_shift(X, weights=np.full(len(X), 1e-320)).labels, plain.labels)
+    for r in scaled[1:]:
+        assert_array_equal(r.labels, scaled[0].labels)
+        assert_allclose(r.modes, scaled[0].modes, atol=1e-12)
+    for bad in (np.zeros(len(X)), np.r_[-1.0, np.ones(len(X) - 1)], np.r_[np.inf, np.ones(len(X) - 1)]):
+        with pytest.raises(ValueError, match="^weights: expected"):
+            spherical_mean_shift(X, weights=bad)
+    with pytest.raises(ValueError, match=r"^bandwidth: expected a number of radians >= 1e-06, got 1e-200"):
+        spherical_mean_shift(X, bandwidth=1e-200)
+
+
 def test_single_and_duplicate_directions():
     r = spherical_mean_shift([[0.0, 2.0, 0.0]])
     assert_allclose(r.modes, [[0.0, 1.0, 0.0]])

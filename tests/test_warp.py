@@ -200,6 +200,14 @@ def test_bad_input(frame):
         ReferenceFrame.from_shape(np.zeros((2, 2)))
     with pytest.raises(ValueError, match="triangles"):
         ReferenceFrame.from_shape(frame.shape, triangles=np.array([[0, 1, 99]]))
+    # points on one line (some at one place) span no triangle: named, not a QhullError
+    for line in (np.c_[np.arange(5.0), np.arange(5.0)], np.array([[0, 0], [0, 0], [0, 0], [1, 1.0]])):
+        with pytest.raises(ValueError, match=f"^shape: expected points spanning a plane, got all {len(line)} on one line"):
+            ReferenceFrame.from_shape(line)
+        with pytest.raises(ValueError, match="^points: expected points spanning a plane"):
+            triangulate(line)
+    with pytest.raises(ValueError, match=r"^images: image 1: expected a non-empty image, got shape \(0, 4\)"):
+        warp_to_reference([img, np.zeros((0, 4), np.uint8)], np.stack([frame.shape, frame.shape]), frame)
 
 
 def test_render_many_triangles():

@@ -1,0 +1,41 @@
+"""Checks of numeric arguments shared by the model's modules: each refuses a value of the wrong type or outside
+its range with a ``ValueError`` naming the argument, ``"NAME: expected ..., got ..."``."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def check_number(name: str, value, *, integer: bool = False, low: float = -np.inf, high: float = np.inf,
+                 inclusive: tuple = (True, True), infinite: bool = False, kind: str | None = None):
+    """``value`` as an ``int`` (``integer``) or a ``float``, refused unless it is a number (not a bool) from
+    ``low`` to ``high`` (``inclusive``: whether each bound is allowed), finite unless ``infinite``.
+
+    ``kind`` is what the message says is expected (default: "an integer" or "a number").
+    """
+    kinds = (int, np.integer) if integer else (int, float, np.integer, np.floating)
+    v = _as_float(value) if isinstance(value, kinds) and not isinstance(value, (bool, np.bool_)) else np.nan
+    ok = not math.isnan(v) and (infinite or math.isfinite(v))
+    if not (ok and (v > low or (inclusive[0] and v == low)) and (v < high or (inclusive[1] and v == high))):
+        what = kind or ("an integer" if integer else "a number")
+        raise ValueError(f"{name}: expected {_within(what, low, high, inclusive)}, got {value!r}")
+    return int(value) if integer else float(value)
+
+
+def _as_float(value) -> float:
+    """A number as a float (inf for an integer too large for one)."""
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf
+
+
+def _within(what: str, low: float, high: float, inclusive: tuple) -> str:
+    """``what`` with its range: "a number >= 0", "a number in [0, 1)"..."""
+    if high == np.inf:
+        return what if low == -np.inf else f"{what} {'>=' if inclusive[0] else '>'} {low:g}"
+    if low == -np.inf:
+        return f"{what} {'<=' if inclusive[1] else '<'} {high:g}"
+    return f"{what} in {'[' if inclusive[0] else '('}{low:g}, {high:g}{']' if inclusive[1] else ')'}"
