@@ -71,6 +71,12 @@ class VideoFrames:
     """
 
     def __init__(self, source, *, cache: int = 32, max_frames: int = 256):
+        if not all(hasattr(source, a) for a in ("read", "size", "__len__")):
+            raise ValueError(f"source: expected a capture.FrameSource (capture.open_source(path) opens one), got "
+                             f"{type(source).__name__}")
+        for name, value in (("cache", cache), ("max_frames", max_frames)):
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name}: expected a number of frames >= 1, got {value!r}")
         self.source = source
         n = len(source)
         if n <= 0:
@@ -80,7 +86,7 @@ class VideoFrames:
         self.dtype = np.dtype(np.uint8)
         self.ndim = 4
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
-        self._cache_size = max(1, int(cache))
+        self._cache_size = int(cache)
         self.max_frames = int(max_frames)
         self._lock = threading.Lock()
         self.decoded = 0  # frames decoded so far (tests check the laziness)

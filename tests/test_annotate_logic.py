@@ -429,6 +429,11 @@ def test_video_frames_decode_on_demand_exactly(tmp_path):
     with Session.open(path, "r") as s:
         src = s.source()
     v = VideoFrames(src, cache=4)
+    with pytest.raises(ValueError, match=r"source: expected a capture.FrameSource \(capture.open_source\(path\) opens "
+                                         r"one\), got str"):
+        VideoFrames("clip.mp4")  # (was an AttributeError on 'size')
+    with pytest.raises(ValueError, match="cache: expected a number of frames >= 1, got -1"):
+        VideoFrames(src, cache=-1)
     w, h = SIZE
     assert v.shape == (N_FRAMES, h, w, 3) and v.dtype == np.uint8 and v.ndim == 4
     assert v.decoded == 0
