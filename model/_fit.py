@@ -762,10 +762,12 @@ class _Level:
         if not hasattr(self, "_Bt"):
             self._Bt = self.B.T.tocsr()
             self._Bt_sum = np.maximum(np.asarray(self._Bt.sum(axis=1)).ravel(), 1e-12)
+        # (clipped: the ring's pixels, extrapolated from their nearest triangle, weigh in with negative
+        # barycentric weights, which can take a mean a little outside [0, 1])
         if weights is not None:
-            return (self._Bt @ self._per_pixel(weights)) / self._Bt_sum
+            return np.clip((self._Bt @ self._per_pixel(weights)) / self._Bt_sum, 0.0, 1.0)
         e2 = self._per_pixel((self.errors(tex) if errors is None else errors) ** 2)
-        local = (self._Bt @ e2) / self._Bt_sum  # mean squared error around each vertex
+        local = np.maximum((self._Bt @ e2) / self._Bt_sum, 0.0)  # mean squared error around each vertex
         k2 = 2.385 ** 2 * float(e2.mean()) + 1e-12
         return np.minimum(1.0, (1.0 + float(e2.mean()) / k2) / (1.0 + local / k2))  # 1 at the mean error
 

@@ -81,6 +81,7 @@ def test_occluder_does_not_drag_the_visible_points(occluded):
     pc = res.point_confidence
     assert np.nanmean(pc[h][~vis[h]]) < 0.5 * np.nanmean(pc[h][vis[h]])  # the hidden points say so
     assert np.nanmean(pc[~h & _tracked(res)]) > 0.8
+    assert np.nanmin(pc) >= 0 and np.nanmax(pc) <= 1  # as documented, and as a session stores them
 
 
 def test_fast_head_shake(sample):
