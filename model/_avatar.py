@@ -38,7 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ._disk import AvatarMapping, ControlDisk, _checked_smoothing, _cm2_smoothing, disk_path, write_animation
+from ._checks import check_number
+from ._disk import (AvatarMapping, ControlDisk, _checked_folds, _checked_smoothing, _cm2_smoothing, animation_output,
+                    disk_path, write_animation)
 
 __all__ = ["Face", "Avatar", "AvatarOptions", "AVATAR_SCHEMA_VERSION", "a_database_entries", "add_avatar",
            "animate_faces", "check_avatar_name", "fit_cm1", "key_expression_xy", "side_by_side"]
@@ -65,7 +67,7 @@ class AvatarOptions:
     Attributes
     ----------
     size : int
-        Reference-frame size (pixels) of the avatar's appearance model (a drawn character's sharp edges want
+        Reference-frame size (pixels, 16 to 4096) of the avatar's appearance model (a drawn character's sharp edges want
         more pixels than the actor's photograph).
     color : {"rgb", "grey"}
         Texture channels.
@@ -75,7 +77,7 @@ class AvatarOptions:
     smoothing : float, "cv" or None
         CM1's TPS smoothing; ``None``: CM2's; ``"cv"``: the A-database's cross-validation (see :func:`fit_cm1`).
     cv_folds : int
-        Folds of that cross-validation.
+        Folds of that cross-validation (at least 2).
     """
 
     size: int = 128
@@ -85,16 +87,14 @@ class AvatarOptions:
     cv_folds: int = 5
 
     def __post_init__(self):
-        if isinstance(self.size, bool) or not isinstance(self.size, (int, np.integer)) or self.size < 16:
-            raise ValueError(f"size: expected an integer >= 16, got {self.size!r}")
+        check_number("size", self.size, integer=True, low=16, high=4096, kind="a side in pixels")
         if self.color not in ("rgb", "grey"):
             raise ValueError(f"color: expected 'rgb' or 'grey', got {self.color!r}")
         if self.cm1 not in CM1_METHODS:
             raise ValueError(f"cm1: expected one of {CM1_METHODS}, got {self.cm1!r}")
         if not (self.smoothing is None or (isinstance(self.smoothing, str) and self.smoothing == "cv")):
             _checked_smoothing(self.smoothing, kind="'cv', None or a number")
-        if isinstance(self.cv_folds, bool) or not isinstance(self.cv_folds, (int, np.integer)) or self.cv_folds < 2:
-            raise ValueError(f"cv_folds: expected an integer >= 2, got {self.cv_folds!r}")
+        _checked_folds(self.cv_folds)
 
 
 # --------------------------------------------------------------------------- one face
@@ -160,7 +160,10 @@ class Face:
 
 
 def animate_faces(faces, waypoints, path, *, fps: float = 25.0, frames_per_segment: int = 25, size=None) -> Path:
-    """Render ``faces`` side by side along the path through ``waypoints`` ((P, 2)); write ``path`` (mp4 or gif)."""
+    """Render ``faces`` side by side along the path through ``waypoints`` ((P, 2)); write ``path`` (mp4 or gif).
+
+    ``path``, ``fps`` and ``frames_per_segment`` are checked before any face is made."""
+    animation_output(path, fps)
     xy = disk_path(waypoints, frames_per_segment=frames_per_segment)
     per_face = [f.synthesize(xy, size=size) for f in faces]
     return write_animation([side_by_side(list(fr)) for fr in zip(*per_face)], path, fps=fps)
@@ -188,8 +191,18 @@ def side_by_side(images, *, gap: int = 4, background: int = 255) -> np.ndarray:
     Returns
     -------
     image : (H, sum(W) + gap * (n - 1), 3) uint8 ndarray
+
+    Raises
+    ------
+    ValueError
+        No image, an image that is not (H, W) or (H, W, 3) uint8, a ``gap`` that is not an integer from 0 to
+        4096 or a ``background`` not one from 0 to 255.
     """
-    ims = [im if im.ndim == 3 else np.repeat(im[..., None], 3, axis=2) for im in images]
+    gap = check_number("gap", gap, integer=True, low=0, high=4096)
+    background = check_number("background", background, integer=True, low=0, high=255)
+    ims = [_bgr_tile(im, i) for i, im in enumerate(images)]
+    if not ims:
+        raise ValueError("images: expected at least one image, got none")
     h = max(im.shape[0] for im in ims)
     out = np.full((h, sum(im.shape[1] for im in ims) + gap * (len(ims) - 1), 3), background, np.uint8)
     x = 0
@@ -197,6 +210,14 @@ def side_by_side(images, *, gap: int = 4, background: int = 255) -> np.ndarray:
         out[: im.shape[0], x: x + im.shape[1]] = im
         x += im.shape[1] + gap
     return out
+
+
+def _bgr_tile(image, i: int) -> np.ndarray:
+    """``images[i]`` of :func:`side_by_side` as (H, W, 3) uint8 (a grey one repeated), or a ``ValueError``."""
+    im = np.asarray(image)
+    if im.dtype != np.uint8 or not (im.ndim == 2 or (im.ndim == 3 and im.shape[2] == 3)):
+        raise ValueError(f"images[{i}]: expected an (H, W) or (H, W, 3) uint8 image, got {im.dtype} {im.shape}")
+    return im if im.ndim == 3 else np.repeat(im[..., None], 3, axis=2)
 
 
 # --------------------------------------------------------------------------- where the key expressions lie

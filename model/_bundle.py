@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from ._avatar import AVATAR_SCHEMA_VERSION, Face, load_avatars, save_avatars
+from ._checks import check_output_file
 from ._disk import ControlDisk
 from ._emotion import LABELS_SCHEMA_VERSION, EmotionLabels
 
@@ -124,13 +125,14 @@ class Bundle:
         ----------
         path : str or Path
             The ``.h5`` file. An existing file that is not a facedisk bundle is
-            never overwritten (``FileExistsError``).
+            never overwritten (``FileExistsError``); a folder, or a missing folder
+            to write it in, is named before anything is written.
 
         Returns
         -------
         path : Path
         """
-        path = Path(path)
+        path = check_output_file(path)
         _refuse_other_file(path)
         self.metadata.setdefault("versions", package_versions())
         _write(path, self.disk, self.model, _jsonable(self.metadata), labels=self.labels, avatars=self.avatars)

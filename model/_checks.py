@@ -1,9 +1,11 @@
-"""Checks of numeric arguments shared by the model's modules: each refuses a value of the wrong type or outside
-its range with a ``ValueError`` naming the argument, ``"NAME: expected ..., got ..."``."""
+"""Checks of arguments shared by the model's modules: a numeric one of the wrong type or outside its range is
+refused with a ``ValueError`` naming the argument, ``"NAME: expected ..., got ..."``; an output file whose
+folder is missing, or that is a folder, with ``FileNotFoundError`` / ``IsADirectoryError`` naming it."""
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -39,3 +41,22 @@ def _within(what: str, low: float, high: float, inclusive: tuple) -> str:
     if low == -np.inf:
         return f"{what} {'<=' if inclusive[1] else '<'} {high:g}"
     return f"{what} in {'[' if inclusive[0] else '('}{low:g}, {high:g}{']' if inclusive[1] else ')'}"
+
+
+#: The most frames an animation's segment may have (400 s at 25 fps): a larger count is a mistake, not a film.
+MAX_FRAMES_PER_SEGMENT = 10_000
+
+
+def check_frames_per_segment(value) -> int:
+    """The frames of each segment of an animation's path, an integer from 1 to :data:`MAX_FRAMES_PER_SEGMENT`."""
+    return check_number("frames_per_segment", value, integer=True, low=1, high=MAX_FRAMES_PER_SEGMENT)
+
+
+def check_output_file(path) -> Path:
+    """``path`` as a ``Path``, refused before any work when it is a folder or its folder does not exist."""
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path}: is a folder; expected a file name in it")
+    if not path.parent.is_dir():
+        raise FileNotFoundError(f"{path.parent}: no such folder (for {path.name})")
+    return path

@@ -59,7 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._checks import check_number
+from ._checks import check_frames_per_segment, check_number, check_output_file
 
 __all__ = [
     "ControlDisk",
@@ -306,13 +306,24 @@ def disk_path(waypoints, *, frames_per_segment: int = 25) -> np.ndarray:
     wp, _ = _as_xy(waypoints, "waypoints")
     if len(wp) < 2:
         raise ValueError(f"waypoints: expected at least 2 points, got {len(wp)}")
-    if int(frames_per_segment) < 1:
-        raise ValueError(f"frames_per_segment: expected a positive integer, got {frames_per_segment}")
-    n = int(frames_per_segment)
+    n = check_frames_per_segment(frames_per_segment)
     t = np.arange(n) / n
     pts = [a + t[:, None] * (b - a) for a, b in zip(wp[:-1], wp[1:])]
     pts.append(wp[-1:])
     return _clip_to_disk(np.concatenate(pts))
+
+
+#: The file types :func:`write_animation` writes.
+ANIMATION_SUFFIXES = (".mp4", ".avi", ".mov", ".gif")
+
+
+def animation_output(path, fps) -> tuple[Path, float]:
+    """The file and frame rate of an animation, checked before any frame is made: a ``.mp4``, ``.avi``, ``.mov``
+    or ``.gif`` name in an existing folder, a frame rate in (0, 1000]; refused naming ``path`` or ``fps``."""
+    path = check_output_file(path)
+    if path.suffix.lower() not in ANIMATION_SUFFIXES:
+        raise ValueError(f"{path}: expected a .mp4, .avi, .mov or .gif file name, got suffix {path.suffix!r}")
+    return path, check_number("fps", fps, low=0.0, high=1000.0, inclusive=(False, True), kind="a frame rate")
 
 
 def write_animation(frames, path, *, fps: float = 25.0) -> Path:
@@ -327,7 +338,7 @@ def write_animation(frames, path, *, fps: float = 25.0) -> Path:
     fps : float, optional
         Frames per second.
     """
-    path = Path(path)
+    path, fps = animation_output(path, fps)
     frames = [np.asarray(f) for f in frames]
     if not frames:
         raise ValueError("frames: expected at least one frame")
@@ -335,8 +346,6 @@ def write_animation(frames, path, *, fps: float = 25.0) -> Path:
     for f in frames:
         if f.dtype != np.uint8 or f.shape != shape:
             raise ValueError(f"frames: expected uint8 images all of shape {shape}, got {f.dtype} {f.shape}")
-    if not fps > 0:
-        raise ValueError(f"fps: expected a positive frame rate, got {fps}")
     suffix = path.suffix.lower()
     if suffix in (".mp4", ".avi", ".mov"):
         import cv2
@@ -355,8 +364,6 @@ def write_animation(frames, path, *, fps: float = 25.0) -> Path:
 
         imgs = [Image.fromarray(f[..., ::-1].copy() if f.ndim == 3 else f) for f in frames]
         imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=max(int(round(1000 / fps)), 10), loop=0)
-    else:
-        raise ValueError(f"{path}: expected a .mp4, .avi, .mov or .gif file name, got suffix {path.suffix!r}")
     if not path.is_file() or path.stat().st_size == 0:
         raise OSError(f"{path}: nothing was written")
     return path
@@ -634,6 +641,11 @@ def _checked_smoothing(smoothing, *, kind: str | None = None) -> float:
     return check_number("smoothing", smoothing, low=0.0, kind=kind)
 
 
+def _checked_folds(cv_folds) -> int:
+    """The folds of a smoothing cross-validation (CM2's or CM1's): an integer >= 2, refused naming ``cv_folds``."""
+    return check_number("cv_folds", cv_folds, integer=True, low=2)
+
+
 def _cm2_smoothing(anchor_xy, anchor_c, data_xy, data_c, *, smoothing, place_samples, anchor_smoothing, cv_folds,
                    seed, notes) -> tuple[np.ndarray, np.ndarray, float]:
     """The TPS smoothing of the placed cells: given, cross-validated, or 1e-3 with too few cells.
@@ -647,6 +659,7 @@ def _cm2_smoothing(anchor_xy, anchor_c, data_xy, data_c, *, smoothing, place_sam
     smoothing : float
         The smoothest candidate within 10% of the best held-out error (navigation wants smoothness).
     """
+    cv_folds = _checked_folds(cv_folds)
     if smoothing is not None:
         return np.zeros(0), np.zeros(0), _checked_smoothing(smoothing)
     if len(data_xy) < 2 * cv_folds:
@@ -1224,6 +1237,7 @@ class ControlDisk:
         -------
         path : Path
         """
+        animation_output(path, fps)
         xy = disk_path(waypoints, frames_per_segment=frames_per_segment)
         return write_animation(self.synthesize(model, xy, size=size), path, fps=fps)
 

@@ -447,9 +447,9 @@ def arc_path(waypoints, *, frames_per_segment: int = 25) -> np.ndarray:
     wp = np.asarray(waypoints, dtype=np.float64)
     if wp.ndim != 2 or wp.shape[1] != 2 or len(wp) < 2 or not np.isfinite(wp).all():
         raise ValueError(f"waypoints: expected (P, 2) finite points with P >= 2, got shape {wp.shape}")
-    n = int(frames_per_segment)
-    if n < 1:
-        raise ValueError(f"frames_per_segment: expected a positive integer, got {frames_per_segment}")
+    from ._checks import check_frames_per_segment
+
+    n = check_frames_per_segment(frames_per_segment)
     r = np.linalg.norm(wp, axis=1)
     phi = np.arctan2(wp[:, 1], wp[:, 0])
     t = np.arange(n) / n

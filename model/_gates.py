@@ -39,6 +39,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ._checks import check_number
+
 __all__ = ["GATES", "REASONS", "GateOptions", "FaceLayout", "GateResult", "frame_features", "feature_size",
            "run_gates", "clamp_outside", "robust_z", "occlusion_scores", "appearance_vectors",
            "appearance_cells"]
@@ -225,7 +227,7 @@ def frame_features(image, landmarks, layout: FaceLayout, *, res: int = 32) -> np
     layout : FaceLayout
         The scheme's eyes, nose and mouth.
     res : int, optional
-        Pixels per inter-ocular distance of the canonical face the regions are measured on.
+        Pixels per inter-ocular distance of the canonical face the regions are measured on (8 to 256).
 
     Returns
     -------
@@ -234,7 +236,9 @@ def frame_features(image, landmarks, layout: FaceLayout, *, res: int = 32) -> np
     """
     import cv2
 
+    res = check_number("res", res, integer=True, low=8, high=256, kind="a number of pixels")
     L = np.asarray(landmarks, np.float64)
+    _check_points(L[None], layout)
     fp = {k: v[0] for k, v in layout.frame_points(L[None]).items()}
     out = np.full(feature_size(layout), np.nan, np.float32)
     if not fp["iod"] > 1.0:
@@ -586,7 +590,9 @@ def run_gates(features, landmarks, status, confidence, frame_size, *, layout: Fa
 
 def _run_gates(features, landmarks, status, confidence, frame_size, *, layout, session, frame, marked_occluded,
                options) -> GateResult:
-    opts = options or GateOptions()
+    opts = GateOptions() if options is None else options
+    if not isinstance(opts, GateOptions):
+        raise ValueError(f"options: expected GateOptions or None, got {type(opts).__name__}")
     F = np.asarray(features, np.float64)
     L = np.asarray(landmarks, np.float64)
     n = len(F)
@@ -594,12 +600,14 @@ def _run_gates(features, landmarks, status, confidence, frame_size, *, layout, s
         raise ValueError(f"features: expected an (N, {feature_size(layout)}) array, got shape {F.shape}")
     if L.shape[:1] != (n,) or L.ndim != 3:
         raise ValueError(f"landmarks: expected ({n}, P, 2), got shape {L.shape}")
-    st = np.asarray(status).astype(int)
-    conf = np.asarray(confidence, np.float64)
-    sess = np.zeros(n, int) if session is None else np.asarray(session).astype(int)
-    frames = np.arange(n) if frame is None else np.asarray(frame).astype(np.int64)
-    marked = np.zeros(n, bool) if marked_occluded is None else np.asarray(marked_occluded, bool)
-    size = np.broadcast_to(np.asarray(frame_size, np.float64), (n, 2))
+    _check_points(L, layout)
+    st = _per_frame("status", status, n, integer=True)
+    conf = _per_frame("confidence", confidence, n)
+    sess = np.zeros(n, int) if session is None else _per_frame("session", session, n, integer=True)
+    frames = np.arange(n) if frame is None else _per_frame("frame", frame, n, integer=True)
+    marked = np.zeros(n, bool) if marked_occluded is None else _per_frame("marked_occluded", marked_occluded, n,
+                                                                          integer=True) != 0
+    size = np.broadcast_to(_frame_sizes(frame_size, n), (n, 2))
     values = {g: np.full(n, np.nan) for g in GATES}
     failed = {g: np.zeros(n, bool) for g in GATES}
     has = np.isfinite(L).all(axis=(1, 2))
@@ -623,6 +631,38 @@ def _run_gates(features, landmarks, status, confidence, frame_size, *, layout, s
     ok = base & ~failed["occlusion"] & ~failed["blur"] & ~failed["pose"] & ~failed["confidence"]
     _duplicates(F, L, ok, sess, values, failed, opts)
     return GateResult(values=values, failed=failed, clamped=clamped, landmarks=clampedL, options=opts)
+
+
+def _check_points(L: np.ndarray, layout: FaceLayout) -> None:
+    """Landmarks ``(..., P, 2)`` of the layout's ``P`` points, or a ``ValueError`` naming ``landmarks``."""
+    if L.shape[-2:] != (layout.n_points, 2):
+        raise ValueError(f"landmarks: expected {layout.n_points} (x, y) points a frame (the layout's), got shape "
+                         f"{L.shape}")
+
+
+def _per_frame(name: str, value, n: int, *, integer: bool = False) -> np.ndarray:
+    """``value`` as one number per frame ``(n,)`` (whole numbers as int64 with ``integer``), or a ``ValueError``."""
+    try:
+        a = np.asarray(value, np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected {n} numbers (one per frame), got {type(value).__name__}") from None
+    if a.shape != (n,):
+        raise ValueError(f"{name}: expected shape ({n},) (one per frame), got {a.shape}")
+    whole = np.isfinite(a) & (a == np.round(a))
+    if integer and not whole.all():
+        raise ValueError(f"{name}: expected whole numbers, got {a[~whole][0]!r}")
+    return a.astype(np.int64) if integer else a
+
+
+def _frame_sizes(frame_size, n: int) -> np.ndarray:
+    """``frame_size`` as ``(2,)`` or ``(n, 2)`` positive finite ``(W, H)``, or a ``ValueError`` naming it."""
+    try:
+        size = np.asarray(frame_size, np.float64)
+    except (TypeError, ValueError):
+        size = np.full(1, np.nan)
+    if size.shape not in ((2,), (n, 2)) or not (np.isfinite(size) & (size > 0)).all():
+        raise ValueError(f"frame_size: expected a positive (W, H) or ({n}, 2) of them, got {frame_size!r:.80}")
+    return size
 
 
 def _session_gates(F, L, rows, times, marked, values, failed, opts: GateOptions) -> None:
@@ -690,7 +730,7 @@ def occlusion_scores(region_features, landmarks, *, times=None, pose=None, exclu
     Parameters
     ----------
     region_features : (N, R * D) array_like
-        The region part of :func:`frame_features`.
+        The region part of :func:`frame_features` (finite: leave frames without it out).
     landmarks : (N, P, 2) array_like
         The frames' landmarks.
     times : (N,) array_like of int, optional
@@ -702,22 +742,23 @@ def occlusion_scores(region_features, landmarks, *, times=None, pose=None, exclu
     exclude : (N,) bool array_like, optional
         Frames never in the pool (marked occluded, blurred...).
     k, gap, window, n_iter, trim : optional
-        Neighbours, their least distance in frames, the frames of a window giving one neighbour at
-        most (0: no limit), pool rounds, the share of the pool kept each round.
+        Neighbours (at least 1), their least distance in frames, the frames of a window giving one neighbour
+        at most (0: no limit), pool rounds (0 to 100), the share of the pool kept each round (in (0, 1]).
 
     Returns
     -------
     score : (N,) float64 ndarray
     """
-    X = np.asarray(region_features, np.float64)
+    k, gap, window, n_iter, trim = _occlusion_options(k, gap, window, n_iter, trim)
+    X = _finite_rows("region_features", region_features, landmarks)
     n = len(X)
-    t = np.arange(n) if times is None else np.asarray(times, np.int64)
+    t = np.arange(n) if times is None else _per_frame("times", times, n, integer=True)
     S = _shape_descriptor(landmarks, np.arange(n))
     if pose is not None:
         P = np.asarray(pose, np.float64)
         S = np.hstack([S, (P - np.median(P, 0)) / np.maximum(_MAD * np.median(np.abs(P - np.median(P, 0)), 0),
                                                               _POSE_TOLERANCE / 4)])
-    pool = np.ones(n, bool) if exclude is None else ~np.asarray(exclude, bool)
+    pool = np.ones(n, bool) if exclude is None else _per_frame("exclude", exclude, n, integer=True) == 0
     R = len(REGIONS)
     score, dist = np.zeros(n), np.ones(n)
     for _ in range(n_iter + 1):
@@ -729,6 +770,27 @@ def occlusion_scores(region_features, landmarks, *, times=None, pose=None, exclu
         pool = pool & (score <= np.quantile(score[pool], trim))
     rarity = dist / max(float(np.median(dist)), 1e-12)  # a shape the session rarely shows is predicted less well
     return score / np.sqrt(np.maximum(rarity, 1.0))
+
+
+def _finite_rows(name: str, features, landmarks) -> np.ndarray:
+    """``features`` as a finite (N, D) float64 array, one row per frame of ``landmarks``, or a ``ValueError``
+    (one NaN row would make every frame's score NaN)."""
+    X = np.asarray(features, np.float64)
+    if X.ndim != 2 or np.shape(landmarks)[:1] != X.shape[:1]:
+        raise ValueError(f"{name}: expected (N, D), one row per frame of landmarks {np.shape(landmarks)}, got "
+                         f"shape {X.shape}")
+    if not np.isfinite(X).all():
+        raise ValueError(f"{name}: expected finite values, got NaN or infinite in "
+                         f"{int((~np.isfinite(X).all(1)).sum())} rows (leave those frames out)")
+    return X
+
+
+def _occlusion_options(k, gap, window, n_iter, trim) -> tuple:
+    """The options of :func:`occlusion_scores`, each checked (a ``ValueError`` naming it)."""
+    return (check_number("k", k, integer=True, low=1), check_number("gap", gap, integer=True, low=0),
+            check_number("window", window, integer=True, low=0),
+            check_number("n_iter", n_iter, integer=True, low=0, high=100),
+            check_number("trim", trim, low=0.0, high=1.0, inclusive=(False, True)))
 
 
 def _neighbour_median(S, X, t, pool, *, k: int, gap: int, window: int = 0, block: int = 512) -> np.ndarray:
@@ -795,16 +857,20 @@ def appearance_vectors(features, landmarks, *, dims: int = GateOptions.duplicate
     Parameters
     ----------
     features : (N, F) array_like
-        :func:`frame_features` of the frames (finite).
+        :func:`frame_features` of the frames (finite; N >= 2).
     landmarks : (N, P, 2) array_like
         Their landmarks (finite).
     dims : int, optional
+        1 to 64.
 
     Returns
     -------
     vectors : (N, <= 2 * dims) float64 ndarray
     """
-    F = np.asarray(features, np.float64)
+    dims = check_number("dims", dims, integer=True, low=1, high=64)
+    F = _finite_rows("features", features, landmarks)
+    if len(F) < 2:
+        raise ValueError(f"features: expected at least 2 frames, got {len(F)}")
     S = _shape_descriptor(landmarks, np.arange(len(F)), n_modes=dims)
     return np.hstack([S, _whitened_pca(F[:, _slices()["thumb"]], dims)])
 

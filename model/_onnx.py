@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._checks import check_number, check_output_file
 from ._disk import ControlDisk
 
 __all__ = ["OPSET", "SAMPLINGS", "OnnxFace", "OnnxSynthesizer", "bundle_metadata", "export_onnx", "onnx_graph",
@@ -72,6 +73,14 @@ BLACK_COLUMNS = 2
 #: fillConvexPoly, which decides it in the numpy path, also fills the pixels its edges pass through (the
 #: value that matches its pixels best; it cannot match them all: see docs/onnx.md).
 MASK_OUTSET = 0.5
+#: The sides (pixels) a graph's images may have, and the most onnxruntime threads a synthesizer asks for.
+MIN_SIZE, MAX_SIZE = 8, 4096
+MAX_THREADS = 1024
+
+
+def _check_side(size) -> int:
+    """The image side ``size`` as an int, or a ``ValueError`` naming ``size``."""
+    return check_number("size", size, integer=True, low=MIN_SIZE, high=MAX_SIZE, kind="a side in pixels")
 
 
 # --------------------------------------------------------------------------- what a face needs
@@ -660,12 +669,15 @@ def onnx_graph(face, *, size: int = 256, image: bool = True, sampling: str = SAM
     Returns
     -------
     model : onnx.ModelProto
+
+    Raises
+    ------
+    ValueError
+        ``size`` is not an integer from 8 to 4096, ``sampling`` not one of :data:`SAMPLINGS`.
     """
-    if int(size) < 8:
-        raise ValueError(f"size: expected at least 8 pixels, got {size}")
+    size = _check_side(size)
     if sampling not in SAMPLINGS:
         raise ValueError(f"sampling: expected one of {', '.join(SAMPLINGS)}, got {sampling!r}")
-    size = int(size)
     f = _face_arrays(face, size)
     g = _Graph()
     xy, bad = _stage_input(g, "disk_xy")
@@ -733,7 +745,8 @@ def export_onnx(bundle, path, *, face: str = "actor", size: int = 256, image: bo
     ----------
     bundle : Bundle
     path : str or Path
-        The ``.onnx`` file (replaced atomically when it exists).
+        The ``.onnx`` file (an ONNX model there is replaced atomically; any other file is never
+        overwritten: ``FileExistsError``).
     face : str
         ``"actor"`` or the name of one of the bundle's avatars.
     size : int
@@ -746,10 +759,19 @@ def export_onnx(bundle, path, *, face: str = "actor", size: int = 256, image: bo
     Returns
     -------
     path : Path
+
+    Raises
+    ------
+    FileExistsError
+        ``path`` is a file that is not an ONNX model (a bundle given as the output, say).
+    IsADirectoryError, FileNotFoundError
+        ``path`` is a folder, or its folder does not exist.
     """
     import os
 
-    path = Path(path)
+    path = check_output_file(path)
+    if path.is_file() and path.stat().st_size and not _is_onnx(path):  # an empty file holds nothing to lose
+        raise FileExistsError(f"{path}: exists and is not an ONNX model; refusing to overwrite it")
     model = onnx_graph(bundle.face(face), size=size, image=image, sampling=sampling, metadata=bundle_metadata(bundle))
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
@@ -761,6 +783,19 @@ def export_onnx(bundle, path, *, face: str = "actor", size: int = 256, image: bo
     return path
 
 
+def _is_onnx(path: Path) -> bool:
+    """Whether the file at ``path`` parses as an ONNX model with a graph."""
+    from google.protobuf.message import DecodeError
+    from onnx import ModelProto
+
+    model = ModelProto()
+    try:
+        model.ParseFromString(path.read_bytes())
+    except (DecodeError, RuntimeWarning):
+        return False
+    return model.HasField("graph")
+
+
 # --------------------------------------------------------------------------- running it
 class OnnxSynthesizer:
     """An exported synthesizer run by onnxruntime.
@@ -770,7 +805,7 @@ class OnnxSynthesizer:
     model : str, Path, bytes or onnx.ModelProto
         The ``.onnx`` file (or its bytes) :func:`export_onnx` wrote.
     threads : int, optional
-        onnxruntime's intra-op threads (``None`` or 0: all cores).
+        onnxruntime's intra-op threads, 0 to 1024 (``None`` or 0: all cores).
 
     Attributes
     ----------
@@ -790,7 +825,8 @@ class OnnxSynthesizer:
                 raise FileNotFoundError(f"{p}: no such ONNX file")
             model = p.read_bytes()
         so = ort.SessionOptions()
-        so.intra_op_num_threads = int(threads or 0)
+        so.intra_op_num_threads = 0 if threads is None else check_number("threads", threads, integer=True, low=0,
+                                                                          high=MAX_THREADS)
         so.inter_op_num_threads = 1
         try:
             self.session = ort.InferenceSession(model, so, providers=["CPUExecutionProvider"])
@@ -808,13 +844,15 @@ class OnnxSynthesizer:
             ``image`` (N, S, S, 3) uint8 RGB, ``landmarks`` (N, P, 2), ``c`` (N, n_c), ``texture``
             (N, Hf, Wf, 3) uint8 RGB.
         """
-        pts = np.asarray(xy, np.float32)
+        pts = np.asarray(xy, np.float64)
         if pts.ndim == 1:
             pts = pts[None]
         if pts.ndim != 2 or pts.shape[1] != 2:
             raise ValueError(f"xy: expected (N, 2) disk points, got shape {np.shape(xy)}")
         if not np.isfinite(pts).all():
             raise ValueError("xy: expected finite disk coordinates")
+        r = np.hypot(pts[:, 0], pts[:, 1])[:, None]  # onto the disk as the graph does, before float32 overflows
+        pts = (pts / np.maximum(r, 1.0)).astype(np.float32)
         names = [o.name for o in self.session.get_outputs()]
         return dict(zip(names, self.session.run(names, {"disk_xy": pts})))
 
@@ -857,7 +895,7 @@ class OnnxFace:
 
     def synthesizer(self, size: int = 256) -> OnnxSynthesizer:
         """The onnxruntime session of the graph at ``size`` x ``size`` (built on first use)."""
-        size = int(size)
+        size = _check_side(size)
         if size not in self._runs:
             graph = onnx_graph(self.face, size=size, sampling=self.sampling, metadata=self._metadata)
             self._runs[size] = OnnxSynthesizer(graph, threads=self._threads)
@@ -865,7 +903,10 @@ class OnnxFace:
 
     @staticmethod
     def _side(size) -> int:
-        h, w = (256, 256) if size is None else (int(v) for v in size)
+        try:
+            h, w = (256, 256) if size is None else size
+        except (TypeError, ValueError):
+            raise ValueError(f"size: expected (height, width), got {size!r}") from None
         if h != w:
             raise ValueError(f"size: the ONNX synthesizer makes square images, got {h}x{w}")
         return h
@@ -907,8 +948,16 @@ def write_mesh(face, path, *, size: int = 256) -> Path:
     Returns
     -------
     path : Path
+
+    Raises
+    ------
+    ValueError
+        ``size`` is not an integer from 8 to 4096, ``path`` has another suffix.
+    IsADirectoryError, FileNotFoundError
+        ``path`` is a folder, or its folder does not exist.
     """
-    path = Path(path)
+    path = check_output_file(path)
+    size = _check_side(size)
     m = _mesh_arrays(face, size)
     if path.suffix.lower() == ".json":
         doc = {"face": face.name, "image_size": [size, size], "landmarks_output": "landmarks",

@@ -63,6 +63,21 @@ def to_jsonable(value):
     raise TypeError(f"value: cannot write {type(value).__name__} to JSON")
 
 
+def _image_bgr(image, bgr: bool) -> np.ndarray:
+    """:meth:`Report.add_image`'s ``image`` as a non-empty uint8 BGR[A] array, or a ``ValueError`` naming it."""
+    img = np.asarray(image)
+    if img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (3, 4)) or not img.size:
+        raise ValueError(f"image: expected a non-empty (H, W), (H, W, 3) or (H, W, 4), got shape {img.shape}")
+    if img.dtype.kind not in "biuf" or (img.dtype.kind == "f" and not np.isfinite(img).all()):
+        raise ValueError(f"image: expected finite grey levels, got dtype {img.dtype}"
+                         + (" with NaN or infinite values" if img.dtype.kind == "f" else ""))
+    if img.dtype != np.uint8:
+        img = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    if img.ndim == 3 and not bgr:
+        img = img[..., [2, 1, 0, 3][:img.shape[2]]]  # the colours swap, alpha stays last
+    return img
+
+
 class Report:
     """A folder with PNG figures, ``report.json`` and an ``index.html`` page.
 
@@ -114,17 +129,12 @@ class Report:
         return path
 
     def add_image(self, name: str, image, caption: str = "", *, bgr: bool = True, data=None) -> Path:
-        """Save an image array ``(H, W)`` or ``(H, W, 3)`` (uint8; BGR by default) as ``<name>.png``."""
+        """Save an image array ``(H, W)``, ``(H, W, 3)`` or ``(H, W, 4)`` (grey levels; BGR[A] by default, RGB[A]
+        with ``bgr=False``) as ``<name>.png``; an empty image or one with NaN is refused (``ValueError``)."""
         import cv2
 
+        img = _image_bgr(image, bgr)
         self._claim(name)
-        img = np.asarray(image)
-        if img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (3, 4)):
-            raise ValueError(f"image: expected (H, W) or (H, W, 3), got shape {img.shape}")
-        if img.dtype != np.uint8:
-            img = np.clip(np.rint(img), 0, 255).astype(np.uint8)
-        if img.ndim == 3 and not bgr:
-            img = img[..., ::-1]
         path = self.directory / f"{name}.png"
         if not cv2.imwrite(str(path), img):
             raise OSError(f"{path}: could not write the image")

@@ -80,3 +80,43 @@ def test_avatar_names():
     for bad in ("actor", "both", "2toon", "a b", "", "x" * 70):
         with pytest.raises(ValueError, match="name: expected a letter"):
             Avatar.check_name(bad)
+
+
+def test_bad_options_images_and_outputs_are_refused_by_name(disk, linear_avatar, tmp_path):
+    """cv_folds 0 warned (divide by zero) and 1 or -2 passed; side_by_side wrapped 300.0 to 44 and overlapped
+    images at a negative gap; animate_faces made every frame (10**9 a segment: a hang) before it read the path."""
+    from facedisk.model import AvatarOptions, Face, animate_faces, side_by_side
+
+    _, _, A = linear_avatar
+    for bad in (0, 1, -2, 2.5):
+        with pytest.raises(ValueError, match=rf"^cv_folds: expected an integer >= 2, got {bad!r}"):
+            fit_cm1(disk, A, cv_folds=bad)
+    with pytest.raises(ValueError, match=r"^size: expected a side in pixels in \[16, 4096\], got 1000000000"):
+        AvatarOptions(size=10**9)
+    grey = np.zeros((4, 4), np.uint8)
+    assert side_by_side([grey, grey[:3]]).shape == (4, 12, 3)
+    for images, kw, match in (([], {}, r"^images: expected at least one image, got none"),
+                              ([np.full((4, 4), 300.0)], {}, r"^images\[0\]: expected an \(H, W\) or \(H, W, 3\) uint8"),
+                              ([grey, grey], {"gap": -3}, r"^gap: expected an integer in \[0, 4096\], got -3"),
+                              ([grey], {"background": 300}, r"^background: expected an integer in \[0, 255\]")):
+        with pytest.raises(ValueError, match=match):
+            side_by_side(images, **kw)
+
+    made = []
+
+    class Counting:
+        n_points = 1
+
+        def render(self, c, size):
+            made.append(1)
+            return np.zeros(size, np.uint8)
+
+    face = Face("f", Counting(), lambda xy: np.zeros((len(xy), 1)))
+    wp = [[0, 0], [0.5, 0]]
+    for path, kw, err in ((tmp_path, {}, IsADirectoryError), (tmp_path / "no" / "a.gif", {}, FileNotFoundError),
+                          (tmp_path / "a.txt", {}, ValueError), (tmp_path / "a.gif", {"fps": "25"}, ValueError),
+                          (tmp_path / "a.gif", {"frames_per_segment": 10**9}, ValueError)):
+        with pytest.raises(err):
+            animate_faces([face], wp, path, size=(8, 8), **kw)
+    assert made == []
+    assert animate_faces([face], wp, tmp_path / "a.gif", frames_per_segment=2, size=(8, 8)).is_file()

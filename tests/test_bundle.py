@@ -179,3 +179,9 @@ def test_build_bundle_refuses_bad_inputs_before_reading_images(args, kw, match):
 def test_build_bundle_counts_a_sequence_of_images():
     with pytest.raises(ValueError, match="images: expected 20 images .* got 3"):
         build_bundle([np.zeros((8, 8, 3), np.uint8)] * 3, np.zeros((20, 3, 2)))
+
+
+def test_save_names_a_missing_folder_not_its_temporary_file(disk, tmp_path):
+    """h5py's error named the hidden temporary file ('.b.h5.tmp-PID'), not the folder that is missing."""
+    with pytest.raises(FileNotFoundError, match=r"missing: no such folder \(for b\.h5\)"):
+        save_bundle(tmp_path / "missing" / "b.h5", disk)

@@ -213,3 +213,51 @@ def test_dev_case_clear_frames_are_mostly_kept(dev):
     left = db.arrays["included"] & truth["flags_occlusion"]
     assert left.sum() <= 0.02 * truth["flags_occlusion"].sum()
     assert not (left & (truth["occlusion_cover"] >= 0.2)).any()
+
+
+def test_bad_per_frame_arrays_and_options_are_refused_by_name():
+    """A NaN status warned (a cast), 2.7 was taken as 2, frame_size (320,) or NaN passed (the outside gate never
+    fired), a short marked_occluded or exclude broadcast, one NaN feature row made every occlusion score NaN, and
+    n_iter=10**9 or res=0 hung or warned: each is named."""
+    from facedisk.model import appearance_vectors, occlusion_scores
+    from facedisk.model._gates import _slices
+
+    lay = _layout()
+    rng = np.random.default_rng(0)
+    n = 12
+    L = _face()[None] + rng.normal(0, 1.0, (n, 68, 2))
+    F = rng.normal(size=(n, feature_size(lay)))
+    st, conf = np.full(n, 2), np.full(n, 0.9)
+
+    def gates(**kw):
+        args = {"status": st, "confidence": conf, "frame_size": (320, 320), **kw}
+        return run_gates(F, L, args.pop("status"), args.pop("confidence"), args.pop("frame_size"), layout=lay, **args)
+
+    assert gates().excluded().shape == (n,)
+    for kw, match in (({"status": np.full(n, np.nan)}, r"^status: expected whole numbers, got"),
+                      ({"status": np.full(n, 2.7)}, r"^status: expected whole numbers"),
+                      ({"confidence": conf[:5]}, rf"^confidence: expected shape \({n},\) \(one per frame\), got \(5,\)"),
+                      ({"marked_occluded": [True]}, r"^marked_occluded: expected shape"),
+                      ({"frame_size": (320,)}, r"^frame_size: expected a positive \(W, H\)"),
+                      ({"frame_size": (np.nan, 320)}, r"^frame_size: expected a positive \(W, H\)"),
+                      ({"options": {"blur": 3}}, r"^options: expected GateOptions or None, got dict")):
+        with pytest.raises(ValueError, match=match):
+            gates(**kw)
+    with pytest.raises(ValueError, match=r"^landmarks: expected 68 \(x, y\) points a frame"):
+        run_gates(F, L[:, :10], st, conf, (320, 320), layout=lay)
+    with pytest.raises(ValueError, match=r"^res: expected a number of pixels in \[8, 256\], got 0"):
+        frame_features(np.zeros((320, 320, 3), np.uint8), L[0], lay, res=0)
+    R = F[:, _slices()["regions"]]
+    for kw, match in (({"n_iter": 10**9}, r"^n_iter: expected an integer in \[0, 100\]"),
+                      ({"k": 0}, r"^k: expected an integer >= 1, got 0"),
+                      ({"trim": 2}, r"^trim: expected a number in \(0, 1\], got 2"),
+                      ({"exclude": [True]}, r"^exclude: expected shape")):
+        with pytest.raises(ValueError, match=match):
+            occlusion_scores(R, L, **kw)
+    R[0, 0] = np.nan
+    with pytest.raises(ValueError, match=r"^region_features: expected finite values"):
+        occlusion_scores(R, L)
+    with pytest.raises(ValueError, match=r"^dims: expected an integer in \[1, 64\], got 0"):
+        appearance_vectors(F, L, dims=0)
+    with pytest.raises(ValueError, match=r"^features: expected \(N, D\), one row per frame"):
+        appearance_vectors(F, L[:5])

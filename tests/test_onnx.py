@@ -413,3 +413,33 @@ def test_web_page_drag_shows_the_face(drawn_bundle, actor, tmp_path, served, cap
     native = actor(np.array([res["rendered"]], np.float32))["image"][0]
     assert np.abs(web.astype(int) - native.astype(int)).mean() <= 0.05
     assert (web > 0).mean() > 0.2
+
+
+def test_bad_sizes_threads_paths_and_far_points_are_refused_by_name(bundle, drawn_bundle, tmp_path):
+    """A bundle given as the ONNX output is kept (it was replaced); a size of 8.5, 0 or 10**6 and 10**6 threads
+    (a hang) are named; a point far outside the disk is projected onto it, not overflowed to float32 inf."""
+    from facedisk.model import OnnxFace, OnnxSynthesizer, export_onnx, onnx_graph, write_mesh
+
+    other = tmp_path / "copy.h5"
+    shutil.copy(drawn_bundle, other)
+    before = other.read_bytes()
+    with pytest.raises(FileExistsError, match="is not an ONNX model; refusing to overwrite it"):
+        export_onnx(bundle, other, size=16, image=False)
+    assert other.read_bytes() == before
+    with pytest.raises(FileNotFoundError, match="no such folder"):
+        export_onnx(bundle, tmp_path / "missing" / "f.onnx", size=16, image=False)
+    out = export_onnx(bundle, tmp_path / "f.onnx", size=16, image=False)
+    assert export_onnx(bundle, out, size=16, image=False) == out  # an ONNX model is replaced
+    face = bundle.face("actor")
+    for bad in (8.5, 0, 10**6, np.nan, "64"):
+        with pytest.raises(ValueError, match=r"^size: expected a side in pixels in \[8, 4096\], got"):
+            onnx_graph(face, size=bad, image=False)
+    with pytest.raises(ValueError, match=r"^size: expected a side in pixels in \[8, 4096\], got 0"):
+        write_mesh(face, tmp_path / "m.json", size=0)
+    with pytest.raises(ValueError, match=r"^size: expected \(height, width\), got 16"):
+        OnnxFace(face).synthesize([0, 0], size=16)
+    for bad in (10**6, -1, 1.5):
+        with pytest.raises(ValueError, match=r"^threads: expected an integer in \[0, 1024\]"):
+            OnnxSynthesizer(out, threads=bad)
+    run = OnnxSynthesizer(out, threads=1)
+    np.testing.assert_array_equal(run([[1e40, 0.0]])["c"], run([[1.0, 0.0]])["c"])

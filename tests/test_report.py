@@ -57,3 +57,22 @@ def test_report_bad_input(tmp_path):
         to_jsonable(object())
     with pytest.raises(ValueError, match="reserved"):
         rep.add_json("figures", 1)
+
+
+def test_add_image_refuses_nan_and_empty_and_keeps_alpha_last(tmp_path):
+    """A float image with NaN warned (a cast), an empty one was an OpenCV assertion, and an RGBA image
+    (bgr=False) was reversed whole: alpha became blue."""
+    import cv2
+
+    from facedisk.model import Report
+
+    rep = Report(tmp_path, "t")
+    with pytest.raises(ValueError, match=r"^image: expected finite grey levels"):
+        rep.add_image("nan", np.full((4, 4), np.nan))
+    with pytest.raises(ValueError, match=r"^image: expected a non-empty"):
+        rep.add_image("empty", np.zeros((0, 4), np.uint8))
+    rgba = np.zeros((4, 4, 4), np.uint8)
+    rgba[..., 0], rgba[..., 3] = 200, 255  # opaque red
+    bgra = cv2.imread(str(rep.add_image("rgba", rgba, bgr=False)), cv2.IMREAD_UNCHANGED)
+    assert bgra[0, 0].tolist() == [0, 0, 200, 255]
+    rep.add_image("nan", np.zeros((4, 4)))  # a refused image leaves its name free
