@@ -1573,11 +1573,11 @@ class Session:
         source : str
             Who or what sets them (``"user:anna"``, ``"tracker:aam"``, ``"import:DIR"``).
         confidence : float or (K,) array_like, optional
-            NaN (none) by default.
+            In [0, 1]; NaN (none) by default.
         force : bool, optional
             Allow ``TRACKED``/``REJECTED`` landmarks to replace ``MANUAL``/``CORRECTED`` ones.
         point_confidence : (K, n_points) array_like, optional
-            The tracker's confidence in each point (NaN, none, by default).
+            The tracker's confidence in each point, in [0, 1] (NaN, none, by default).
 
         Raises
         ------
