@@ -215,7 +215,11 @@ class Bundle:
         from ._emotion import sector_index
 
         sectors = self.sectors()
-        x, y = (float(v) for v in np.asarray(xy, dtype=np.float64).reshape(2))
+        p = np.asarray(xy, dtype=np.float64)
+        if p.shape != (2,) or not np.isfinite(p).all():
+            raise ValueError(f"xy: expected one finite disk point (x, y), got {np.array2string(p, threshold=4)} "
+                             f"of shape {p.shape}")
+        x, y = float(p[0]), float(p[1])
         if not sectors:
             return None
         r = min(float(np.hypot(x, y)), 1.0)

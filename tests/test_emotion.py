@@ -209,6 +209,9 @@ def test_sector_table_is_json_and_a_bundle_without_labels_says_how(actor_disk):
     joy = table["emotions"]["joy"]
     assert_allclose(bundle.point_for("joy", 0.5), 0.5 * np.array([math.cos(joy * DEG), math.sin(joy * DEG)]))
     assert bundle.emotion_at([0.0, 0.0]) == ("neutral", 0.0)
+    for bad in ([np.nan, 0.0], [1.0, 2.0, 3.0]):  # (NaN read as neutral; three numbers a reshape error)
+        with pytest.raises(ValueError, match=r"^xy: expected one finite disk point \(x, y\)"):
+            bundle.emotion_at(bad)
     bare = Bundle(disk=bundle.disk)
     assert bare.sector_table() is None and bare.emotion_at([0.5, 0]) is None
     with pytest.raises(ValueError, match=r"no direction has an emotion label; add them with 'facedisk label"):
