@@ -70,6 +70,8 @@ _RADIUS_PER_IOD = 0.8
 _REGION_QUANTILE = 0.9
 #: Most reference frames the occlusion gate's shape neighbours are drawn from (per session).
 _MAX_POOL = 1500
+#: The most appearance dimensions duplicate cells are drawn in (cells in more are each frame's own).
+_MAX_DUPLICATE_DIMS = 64
 #: Pose away from the session's median that the pose gate's value 1 stands for: roll (degrees), log
 #: scale, nose offset between the eyes (iod; ~0.25 is a ~25 degree turn), nose height between eyes and mouth.
 _POSE_TOLERANCE = np.array([20.0, math.log(1.5), 0.25, 0.25])
@@ -126,15 +128,12 @@ class GateOptions:
     duplicate_dims: int = 4
 
     def __post_init__(self):
-        for name in ("min_confidence", "outside_margin", "occlusion", "occlusion_low", "blur", "pose", "lighting",
-                     "duplicate_cell"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ValueError(f"{name}: expected a non-negative number, got {v!r}")
-        for name in ("duplicate_max", "duplicate_dims"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"{name}: expected a positive integer, got {v!r}")
+        for name in ("outside_margin", "occlusion", "occlusion_low", "blur", "pose", "lighting", "duplicate_cell"):
+            check_number(name, getattr(self, name), low=0.0)
+        check_number("min_confidence", self.min_confidence, low=0.0, high=1.0, kind="a confidence")
+        check_number("duplicate_max", self.duplicate_max, integer=True, low=1, kind="a positive integer")
+        check_number("duplicate_dims", self.duplicate_dims, integer=True, low=1, high=_MAX_DUPLICATE_DIMS,
+                     kind="a number of dimensions")
 
     def thresholds(self) -> dict:
         """The threshold of each gate (JSON-able)."""
@@ -867,7 +866,7 @@ def appearance_vectors(features, landmarks, *, dims: int = GateOptions.duplicate
     -------
     vectors : (N, <= 2 * dims) float64 ndarray
     """
-    dims = check_number("dims", dims, integer=True, low=1, high=64)
+    dims = check_number("dims", dims, integer=True, low=1, high=_MAX_DUPLICATE_DIMS)
     F = _finite_rows("features", features, landmarks)
     if len(F) < 2:
         raise ValueError(f"features: expected at least 2 frames, got {len(F)}")

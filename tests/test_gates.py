@@ -90,10 +90,15 @@ def test_layout_from_groups_of_two_schemes_and_a_refusal():
 
 
 def test_options_refuse_bad_values():
-    with pytest.raises(ValueError, match="occlusion: expected a non-negative number"):
+    with pytest.raises(ValueError, match="occlusion: expected a number >= 0, got -1"):
         GateOptions(occlusion=-1)
     with pytest.raises(ValueError, match="duplicate_max: expected a positive integer"):
         GateOptions(duplicate_max=0)
+    for name, value, words in [("min_confidence", 5, r"a confidence in \[0, 1\], got 5"),  # (every tracked frame out)
+                               ("duplicate_dims", 10**6, r"a number of dimensions in \[1, 64\], got 1000000"),
+                               ("blur", np.nan, "a number >= 0, got nan")]:
+        with pytest.raises(ValueError, match=f"^{name}: expected {words}"):
+            GateOptions(**{name: value})
 
 
 def test_appearance_cells_keep_a_tight_cluster_whole_wherever_it_lies():
