@@ -132,9 +132,9 @@ def open_cluster(scheduler=None, *, workers: int = 1):
     if scheduler is not None and not isinstance(scheduler, str):
         yield ClusterMap(scheduler)
         return
-    from ._track import _check_count
+    from ._checks import check_count
 
-    _check_count("workers", workers, 1)
+    check_count("workers", workers, 1)
     with contextlib.ExitStack() as stack:
         if scheduler:
             client = _connect(dist, scheduler)

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._checks import check_count
+
 __all__ = [
     "EDGES_LAYER",
     "IMAGE_LAYER",
@@ -75,8 +77,7 @@ class VideoFrames:
             raise ValueError(f"source: expected a capture.FrameSource (capture.open_source(path) opens one), got "
                              f"{type(source).__name__}")
         for name, value in (("cache", cache), ("max_frames", max_frames)):
-            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name}: expected a number of frames >= 1, got {value!r}")
+            check_count(name, value, 1, expected="a number of frames >= 1")
         self.source = source
         n = len(source)
         if n <= 0:

@@ -16,6 +16,8 @@ from itertools import pairwise
 import cv2
 import numpy as np
 
+from ._checks import check_count
+
 __all__ = ["suggest_frames", "review_candidates", "frame_features"]
 
 
@@ -87,10 +89,8 @@ def suggest_frames(session, *, n=20, seed=0, progress=None, features=None):
 
     from facedisk.capture import Session, Status
 
-    if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
-        raise ValueError(f"n: expected a positive number of frames, got {n!r}")
-    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
-        raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
+    check_count("n", n, 1, expected="a positive number of frames")
+    check_count("seed", seed, 0)
     if not isinstance(session, Session):
         with Session.open(session, mode="r") as s:
             return suggest_frames(s, n=n, seed=seed, progress=progress, features=features)

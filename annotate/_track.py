@@ -41,6 +41,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from ._checks import check_count
+
 __all__ = ["Tracker", "TrackResult", "track_frames", "track_session"]
 
 _log = logging.getLogger("facedisk.annotate")
@@ -730,7 +732,7 @@ def process_pool(workers: int):
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
-    _check_count("workers", workers, 1)
+    check_count("workers", workers, 1)
     if "fork" not in mp.get_all_start_methods():
         return None
     return ProcessPoolExecutor(int(workers), mp_context=mp.get_context("fork"), initializer=_die_with_parent,
@@ -898,17 +900,10 @@ def _run_units(tracker, src, anchors, units, store, *, workers, open_frames):
         _WORKER.clear()
 
 
-def _check_count(name: str, value, low: int) -> int:
-    """``value`` as an int, or a ValueError naming ``name`` where it is no integer >= ``low``."""
-    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
-        raise ValueError(f"{name}: expected an integer >= {low}, got {value!r}")
-    return int(value)
-
-
 def _check_run_options(*, workers, grow_rounds, fitter_options, n_review=0) -> None:
     """Refuse a tracking run's options of the wrong type or range (before a frame is read or a file opened)."""
     for name, value, low in (("workers", workers, 1), ("grow_rounds", grow_rounds, 0), ("n_review", n_review, 0)):
-        _check_count(name, value, low)
+        check_count(name, value, low)
     if fitter_options is not None and not isinstance(fitter_options, dict):
         raise ValueError(f"fitter_options: expected a dict of model.FitterOptions changes, got "
                          f"{type(fitter_options).__name__}")
