@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._checks import check_rate
+
 __all__ = ["record_session", "record_device", "open_writer"]
 
 _CODECS = {"ffv1": ("FFV1", ".mkv"), "mjpg": ("MJPG", ".avi")}
@@ -53,9 +55,7 @@ def open_writer(base, size, fps, *, codec="auto", overwrite=False):
     w, h = (int(v) for v in size)
     if w <= 0 or h <= 0:
         raise ValueError(f"size: expected a positive (width, height), got {size}")
-    fps = float(fps)
-    if not fps > 0:
-        raise ValueError(f"fps: expected a positive rate, got {fps}")
+    fps = check_rate(fps)
     tried = []
     for name in (("ffv1", "mjpg") if codec == "auto" else (codec,)):
         fourcc, suffix = _CODECS[name]

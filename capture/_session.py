@@ -44,6 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._checks import check_rate
+
 __all__ = ["Session", "Status", "SCHEMA_VERSION", "SessionExistsError", "check_replaceable", "sha256_of",
            "remove_stale_temp", "temp_path"]
 
@@ -1139,6 +1141,7 @@ class Session:
 
         path, video = Path(path), Path(video)
         _check_new_session(path, video, overwrite=overwrite)
+        fps = None if fps is None else check_rate(fps)
         sch = get_scheme(scheme)
         meta = {} if metadata is None else _json_ok(dict(metadata), "metadata")
         probe = _probe_video(video, fps=fps, progress=progress, allow_truncated=allow_truncated)

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._checks import check_rate
+
 __all__ = [
     "FrameSource",
     "VideoFileSource",
@@ -488,10 +490,7 @@ class ImageFolderSource(FrameSource):
     def __init__(self, path, *, fps=25.0):
         self.path = Path(path)
         self.name = str(self.path)
-        fps = float(fps)
-        if not fps > 0:
-            raise ValueError(f"fps: expected a positive rate, got {fps}")
-        self._fps = fps
+        self._fps = check_rate(fps)
         self.files = list_image_files(self.path)
         self.numbers = np.array([trailing_number(p.name) for p in self.files], dtype=np.int64)
         first = self.read(0)
@@ -778,7 +777,8 @@ def open_source(path, *, fps=None, n_frames=None, timestamps=None, progress=None
     path : str, Path or int
         A video file, a folder of numbered images, ``/dev/videoN`` or a device number.
     fps : float, optional
-        Image folders: the nominal rate (default 25). Devices: the rate to ask for.
+        Image folders: the nominal rate (default 25). Devices: the rate to ask for. Video files:
+        checked, but the file's own rate stands (:meth:`Session.create` re-times a session at it).
     n_frames : int, optional
         Video files: the known frame count (skips counting by decoding).
     timestamps : (n_frames,) array_like, optional
@@ -797,6 +797,8 @@ def open_source(path, *, fps=None, n_frames=None, timestamps=None, progress=None
     ValueError
         When the file cannot be read as video or images (the message names it).
     """
+    if fps is not None:
+        fps = check_rate(fps)
     if isinstance(path, (int, np.integer)) and not isinstance(path, bool):
         return V4L2Source(int(path), fourcc=fourcc, size=size, fps=fps)
     if not isinstance(path, (str, os.PathLike)):

@@ -201,6 +201,18 @@ def test_source_detects_changed_video(tmp_path, video, session):
             r.source()
 
 
+@pytest.mark.parametrize("fps", [float("nan"), -1, "30"])
+def test_a_bad_rate_is_refused_before_the_video_is_decoded(tmp_path, monkeypatch, fps):
+    import facedisk.capture._sources as sources
+
+    video = tmp_path / "v.mp4"
+    make_video(video, n=5)
+    monkeypatch.setattr(sources, "open_source", lambda *a, **k: pytest.fail("the video was opened"))
+    with pytest.raises(ValueError, match=f"^fps: expected a positive rate, got {fps!r}$"):
+        Session.create(tmp_path / "s.h5", video=video, fps=fps)  # NaN: a RuntimeWarning, then this after decoding
+    assert not (tmp_path / "s.h5").exists()
+
+
 def test_image_folder_session_and_scheme(tmp_path):
     import cv2
 

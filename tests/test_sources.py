@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import glob
 import os
+import re
 
 import numpy as np
 import pytest
@@ -129,6 +130,23 @@ def test_image_folder_errors(tmp_path):
     (tmp_path / "a.png").rename(tmp_path / f"a{'9' * 23}.png")  # beyond int64: one line, not an OverflowError
     with pytest.raises(ValueError, match=r"a9+\.png: the file name's frame number is too large \(23 digits\)"):
         open_source(tmp_path)
+
+
+@pytest.mark.parametrize("fps", [-1, 0, float("nan"), float("inf"), "25", True])
+def test_a_rate_that_is_no_positive_number_is_refused_for_every_source(tmp_path, fps):
+    """A video file's own rate stands, but a meaningless one given for it is refused too (-1 was taken)."""
+    import cv2
+
+    video = tmp_path / "c.mp4"
+    make_video(video, n=5)
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "f_1.png"), np.zeros((4, 4, 3), np.uint8))
+    for path in (video, folder):
+        with pytest.raises(ValueError, match=re.escape(f"fps: expected a positive rate, got {fps!r}")):
+            open_source(path, fps=fps)
+    with open_source(video, fps=30) as src:
+        assert src.fps == 25.0
 
 
 def test_talking_face_folder(shared_data):
