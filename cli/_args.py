@@ -132,6 +132,20 @@ def positive_float(text: str) -> float:
     return value
 
 
+def checked_by(options, name: str):
+    """An argparse type: an integer that the options class ``options`` (e.g. ``BuildOptions``) takes for its
+    field ``name``, refused in its words (its bounds' one home) at parsing."""
+    def parse(text: str) -> int:
+        value = _number(text, int, "an integer")
+        try:
+            return getattr(options(**{name: value}), name)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc).removeprefix(f"{name}: ")) from None
+
+    parse.__name__ = name  # argparse names a type by it in its messages
+    return parse
+
+
 def image_size(text: str) -> int:
     """A side in pixels, 16 to 4096."""
     value = _number(text, int, "a size in pixels (16 to 4096)")

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._args import output_folder
+from ._args import checked_by, output_folder
 
 #: The session ``facedisk annotate DIR`` keeps beside an image folder's images.
 FOLDER_SESSION = "session.h5"
@@ -41,7 +41,7 @@ def register(subparsers):
     a.add_argument("--scheme", default=None, metavar="S",
                    help="the avatar's landmark scheme: a name (e.g. toon43) or a .toml/.json file (default: the "
                         "folder session's, else the actor's)")
-    a.add_argument("--size", type=_size, default=AvatarOptions.size,
+    a.add_argument("--size", type=checked_by(AvatarOptions, "size"), default=AvatarOptions.size,
                    help="reference-frame size of the avatar's appearance model (default %(default)s)")
     a.add_argument("--cm1", choices=("transfer", "keys"), default=AvatarOptions.cm1,
                    help="CM1 between the anchors: the actor's placed samples carried into the avatar's space through "
@@ -69,17 +69,6 @@ def register(subparsers):
                    help="the sample actor's truth (activations of every frame)")
     s.add_argument("--out", type=output_folder, required=True, metavar="DIR", help="folder to write (created)")
     s.set_defaults(func=_sample)
-
-
-def _size(text: str) -> int:
-    from ._args import positive_int
-
-    v = positive_int(text)
-    if v < 16:
-        import argparse
-
-        raise argparse.ArgumentTypeError(f"expected at least 16 pixels, got {v}")
-    return v
 
 
 def _smoothing(text: str):

@@ -14,7 +14,7 @@ import json
 import time
 from pathlib import Path
 
-from ._args import nonnegative_int, output_folder, positive_float, positive_int
+from ._args import checked_by, nonnegative_int, output_folder, positive_float, positive_int
 from ._cluster import add_cluster_options, cluster_map
 
 
@@ -40,7 +40,7 @@ def register(subparsers):
                    help="frame of the first session showing the neutral face (default: the densest sample)")
     p.add_argument("--k", type=positive_int, default=BuildOptions.k,
                    help="appearance dimensions of the hull (default %(default)s)")
-    p.add_argument("--size", type=positive_int, default=BuildOptions.size,
+    p.add_argument("--size", type=checked_by(BuildOptions, "size"), default=BuildOptions.size,
                    help="reference frame size of the appearance model (default %(default)s)")
     p.add_argument("--grey", dest="color", action="store_const", const="grey", default=BuildOptions.color,
                    help="grey textures (default: %(default)s)")

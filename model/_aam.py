@@ -27,7 +27,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from ._checks import check_number
+from ._checks import check_image_size, check_number
 from ._pca import _basis, _remove, n_components_for, pca_exact, pca_streaming, thin_pca
 from ._procrustes import _similarity_batch, apply_similarity, compose_similarity, generalized_procrustes, invert_similarity
 from ._warp import ReferenceFrame, _check_image, warp_from_reference, warp_to_reference
@@ -821,7 +821,8 @@ class AppearanceModel:
         margin : int
             Frame margin in pixels.
         chunk_size : int
-            Images warped together / texture rows per PCA chunk.
+            Images warped together / texture rows per PCA chunk (fewer for a large frame: a chunk's
+            textures stay within an eighth of ``memory_limit``).
         memory_limit : float
             Bytes the sampled textures may take in memory; beyond, they go to a temporary HDF5 file
             (float16) that is streamed (1 GiB: about 14 000 RGB samples of a 96-pixel frame; the
@@ -852,17 +853,19 @@ class AppearanceModel:
             shape_model = ShapeModel.from_estimate(L, variance=shape_variance, max_components=max_shape_components)
         frame = ReferenceFrame.from_shape(shape_model.mean, size=size, triangles=triangles, margin=margin)
         C = 1 if color == "grey" else 3
-        with _texture_store(n, frame.n_pixels, C, memory_limit=memory_limit, chunk_size=chunk_size) as store:
+        rows = _rows_within(chunk_size, frame.n_pixels * (C + 2) * 4, memory_limit)  # textures and their coordinates
+        with _texture_store(n, frame.n_pixels, C, memory_limit=memory_limit, chunk_size=rows) as store:
             if map_chunks is None:
                 cls._sample_textures(images, L, frame, store, color=color, backend=backend, device=device,
-                                     chunk_size=chunk_size, progress=progress)
+                                     chunk_size=rows, progress=progress)
             else:
                 _sample_textures_mapped(images, L, frame, store, map_chunks, color=color, backend=backend,
-                                        chunk_size=chunk_size, progress=progress)
+                                        chunk_size=rows, progress=progress)
             with _errors_renamed(textures="images"):
                 texture_model = TextureModel.from_estimate(
                     store, variance=texture_variance, normalise=normalise, svd=svd,
-                    max_components=max_texture_components, chunk_size=max(chunk_size, 512),
+                    max_components=max_texture_components,
+                    chunk_size=_rows_within(max(chunk_size, 512), frame.n_pixels * C * 4, memory_limit),
                     memory_limit=memory_limit, random_state=random_state, progress=progress)
         return cls(frame, shape_model, texture_model, color=color,
                    **_combined_pca(shape_model, texture_model, variance=appearance_variance,
@@ -1058,7 +1061,8 @@ class AppearanceModel:
         canvas : (H, W[, 3]) uint8 array_like, optional
             Background (not modified); a grey model draws grey on a colour canvas.
         size : (height, width), optional
-            Image size when there is no canvas (default: the frame's size); black background.
+            Image size when there is no canvas (default: the frame's size), whole pixels up to
+            :data:`model._checks.MAX_SIDE` (4096); black background.
         offsets, scales : (C,) array_like, optional
             Photometry (default: the training average).
         backend : {"opencv", "kornia"}
@@ -1076,12 +1080,7 @@ class AppearanceModel:
             canvas = np.asarray(canvas)
             hw = canvas.shape[:2]
         elif size is not None:
-            try:
-                hw = tuple(int(v) for v in size)
-            except (TypeError, ValueError):
-                raise ValueError(f"size: expected (height, width), got {size!r}") from None
-            if len(hw) != 2 or min(hw) < 1:
-                raise ValueError(f"size: expected (height, width) > 0, got {size!r}")
+            hw = check_image_size(size)
         else:
             hw = (self.frame.height, self.frame.width)
         P = self.default_pose(hw) if pose is None else np.asarray(pose, np.float64)
@@ -1175,6 +1174,14 @@ def _check_samples(images, n, *, max_components) -> None:
         if v is not None and (int(v) < 1 or int(v) > n - 1):
             raise ValueError(f"{name}: {v} modes need at least {int(v) + 1} samples (and at least 1 mode), "
                              f"got {n} samples")
+
+
+def _rows_within(chunk_size: int, row_bytes: int, memory_limit: float) -> int:
+    """Rows to process at a time: ``chunk_size``, fewer where as many rows of ``row_bytes`` each would take
+    more than an eighth of ``memory_limit`` (a large reference frame), at least one."""
+    if not np.isfinite(memory_limit):
+        return chunk_size
+    return int(max(1, min(chunk_size, memory_limit // 8 // max(row_bytes, 1))))
 
 
 @contextmanager

@@ -38,9 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ._checks import check_number
+from ._checks import MAX_SIDE, check_image_size, check_number
 from ._disk import (AvatarMapping, ControlDisk, _checked_folds, _checked_smoothing, _cm2_smoothing, animation_output,
                     disk_path, write_animation)
+from ._report import to_jsonable
 
 __all__ = ["Face", "Avatar", "AvatarOptions", "AVATAR_SCHEMA_VERSION", "a_database_entries", "add_avatar",
            "animate_faces", "check_avatar_name", "fit_cm1", "key_expression_xy", "side_by_side"]
@@ -87,7 +88,7 @@ class AvatarOptions:
     cv_folds: int = 5
 
     def __post_init__(self):
-        check_number("size", self.size, integer=True, low=16, high=4096, kind="a side in pixels")
+        check_number("size", self.size, integer=True, low=16, high=MAX_SIDE, kind="a side in pixels")
         if self.color not in ("rgb", "grey"):
             raise ValueError(f"color: expected 'rgb' or 'grey', got {self.color!r}")
         if self.cm1 not in CM1_METHODS:
@@ -135,7 +136,7 @@ class Face:
 
     def synthesize(self, xy, *, size=None) -> list[np.ndarray]:
         """The faces at disk points ``xy`` ((M, 2) or (2,)), each ``model.render``-ed at ``size`` (h, w)."""
-        kw = {} if size is None else {"size": tuple(size)}
+        kw = {} if size is None else {"size": check_image_size(size)}
         return [np.asarray(self.model.render(c, **kw)) for c in self.params(xy)]
 
     def landmarks(self, xy, *, size) -> np.ndarray:
@@ -151,7 +152,7 @@ class Face:
         points : (M, P, 2) ndarray
             ``(x, y)`` pixels of each synthesized image.
         """
-        pose = self.model.default_pose(tuple(size))
+        pose = self.model.default_pose(check_image_size(size))
         return np.asarray(self.model.shape_instance(self.params(xy), pose=pose)).reshape(-1, self.model.n_points, 2)
 
     def animate(self, waypoints, path, *, fps: float = 25.0, frames_per_segment: int = 25, size=None) -> Path:
@@ -522,7 +523,7 @@ class Avatar(Face):
         group.attrs["name"] = self.name
         group.attrs["scheme"] = json.dumps(self.scheme)
         group.attrs["smoothing"] = self.smoothing
-        group.attrs["metadata"] = json.dumps(_jsonable(self.metadata))
+        group.attrs["metadata"] = json.dumps(to_jsonable(self.metadata))
         group.create_dataset("ids", data=np.array([i.encode() for i in self.ids], dtype="S"))
         for key, value in (("key_indices", self.key_indices), ("landmarks", self.sample_landmarks),
                            ("cv_smoothing", self.cv_smoothing), ("cv_error", self.cv_error)):
@@ -579,12 +580,6 @@ def _check_loaded(where: str, disk: ControlDisk, arrays: dict, model) -> None:
                          f"{arrays['cm1_smoothing'].shape} do not fit a {model.n_params}-parameter model")
     if arrays["landmarks"].shape[1:] != (model.n_points, 2):
         raise ValueError(f"{where}: landmarks {arrays['landmarks'].shape} do not fit a {model.n_points}-point model")
-
-
-def _jsonable(o):
-    from ._report import to_jsonable
-
-    return to_jsonable(o)
 
 
 def save_avatars(f, avatars: dict) -> None:

@@ -31,10 +31,15 @@ from pathlib import Path
 import numpy as np
 
 from ._bundle import Bundle, package_versions
+from ._checks import check_number
 from ._disk import MIN_SAMPLES
 
 __all__ = ["BuildOptions", "build_bundle", "write_build_report", "sample_sources", "MIN_SAMPLES"]
 
+#: The sides (pixels) a built appearance model's reference frame may have. The texture PCA's memory grows with the
+#: frame's pixels: 240 RGB frames take 0.4 GB at the peak at 96, 3 GB at 512 (1200 frames: 8 GB, 10 minutes), and
+#: more than 24 GB at 1024 (killed after 6 minutes); a larger side is refused before the images are read.
+MIN_SIZE, MAX_SIZE = 16, 512
 #: Frames the key-expression claim projects with each of its three models.
 CLAIM_N_EVAL = 300
 #: Training frames, evenly spread, whose reconstruction errors the appearance report shows.
@@ -57,7 +62,7 @@ class BuildOptions:
     k : int
         Appearance dimensions of the convex hull.
     size : int
-        Reference-frame size (pixels) of the appearance model.
+        Reference-frame size (pixels, :data:`MIN_SIZE` to :data:`MAX_SIZE`) of the appearance model.
     color : {"rgb", "grey"}
         Texture channels of the appearance model.
     n_key : int
@@ -76,8 +81,10 @@ class BuildOptions:
     claim: bool = True
 
     def __post_init__(self):
-        for name in ("k", "size", "n_key"):
+        for name in ("k", "n_key"):
             object.__setattr__(self, name, _positive_int(getattr(self, name), name))
+        object.__setattr__(self, "size", check_number("size", self.size, integer=True, low=MIN_SIZE, high=MAX_SIZE,
+                                                      kind="a side in pixels"))
         if self.color not in ("rgb", "grey"):
             raise ValueError(f"color: expected 'rgb' or 'grey', got {self.color!r}")
         if self.bandwidth is not None:

@@ -42,10 +42,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ._avatar import AVATAR_SCHEMA_VERSION, Face, load_avatars, save_avatars
+from ._avatar import AVATAR_SCHEMA_VERSION, Avatar, Face, load_avatars, save_avatars
 from ._checks import check_output_file
 from ._disk import ControlDisk
 from ._emotion import LABELS_SCHEMA_VERSION, EmotionLabels
+from ._report import to_jsonable
 
 __all__ = ["Bundle", "save_bundle", "load_bundle", "prepare_bundle_path", "save_labels", "SCHEMA_VERSION",
            "package_versions"]
@@ -114,6 +115,9 @@ class Bundle:
         m = self.model
         if m is not None and int(getattr(m, "n_params", self.disk.n_params)) != self.disk.n_params:
             raise ValueError(f"model: has {m.n_params} appearance parameters, the disk {self.disk.n_params}")
+        _check_labels(self.labels, optional=True)
+        if not (isinstance(self.avatars, dict) and all(isinstance(a, Avatar) for a in self.avatars.values())):
+            raise ValueError(f"avatars: expected a dict of names to Avatar, got {type(self.avatars).__name__}")
 
     def save(self, path) -> Path:
         """Write the bundle to ``path`` (an existing bundle there is replaced atomically).
@@ -135,7 +139,7 @@ class Bundle:
         path = check_output_file(path)
         _refuse_other_file(path)
         self.metadata.setdefault("versions", package_versions())
-        _write(path, self.disk, self.model, _jsonable(self.metadata), labels=self.labels, avatars=self.avatars)
+        _write(path, self.disk, self.model, to_jsonable(self.metadata), labels=self.labels, avatars=self.avatars)
         self.path = path
         return path
 
@@ -240,7 +244,7 @@ class Bundle:
         out |= _disk_summary(self.disk)
         if self.model is not None:
             out["appearance_model"] = _model_summary(self.model, k=self.disk.k)
-        md = _jsonable(self.metadata)  # as a saved and loaded bundle has it
+        md = to_jsonable(self.metadata)  # as a saved and loaded bundle has it
         if "timings" in md:
             out["build_timings_s"] = md["timings"]
         out |= {key: md[key] for key in ("inputs", "parameters", "versions", "key_expression_claim") if key in md}
@@ -285,22 +289,6 @@ def _model_summary(m, *, k) -> dict:
         "variance_explained": float(vr.sum()) if vr.size else None,
         "variance_first_k": float(vr[:k].sum()) if vr.size else None,
     }
-
-
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _jsonable(o.tolist())
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, Path):
-        return str(o)
-    if isinstance(o, float) and not np.isfinite(o):
-        return None
-    return o
 
 
 def save_bundle(path, disk: ControlDisk, *, model=None, metadata: dict | None = None) -> Path:
@@ -367,7 +355,7 @@ def _write(path: Path, disk: ControlDisk, model, metadata: dict, *, labels=None,
             f.attrs["created_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
             g = f.create_group("disk")
             g.attrs["schema_version"] = SCHEMA_VERSION
-            g.attrs["attributes"] = json.dumps(_jsonable(attrs))
+            g.attrs["attributes"] = json.dumps(to_jsonable(attrs))
             for name, a in arrays.items():
                 g.create_dataset(name, data=a)
             mg = f.create_group("metadata")
@@ -585,6 +573,7 @@ def save_labels(path, labels: EmotionLabels) -> Path:
     -------
     path : Path
     """
+    _check_labels(labels)
     bundle = load_bundle(path)
     labels.check(n_directions=bundle.disk.n_directions, n_keys=len(bundle.disk.key_indices), source="labels")
 
@@ -595,6 +584,14 @@ def save_labels(path, labels: EmotionLabels) -> Path:
             labels.write(f.create_group("labels"))
 
     return _rewrite_bundle(path, edit)
+
+
+def _check_labels(labels, *, optional: bool = False) -> None:
+    """``labels`` refused (a ``ValueError`` naming it) unless it is an :class:`EmotionLabels` (or None where
+    ``optional``)."""
+    if not (isinstance(labels, EmotionLabels) or (optional and labels is None)):
+        expected = "an EmotionLabels" + (" or None" if optional else "")
+        raise ValueError(f"labels: expected {expected}, got {type(labels).__name__}")
 
 
 def _rewrite_bundle(path, edit) -> Path:

@@ -52,6 +52,25 @@ def check_frames_per_segment(value) -> int:
     return check_number("frames_per_segment", value, integer=True, low=1, high=MAX_FRAMES_PER_SEGMENT)
 
 
+#: The largest side (pixels) of an image the model renders or of a reference frame it is trained in: 4K. OpenCV's
+#: remap takes sides under 32767, and a face drawn larger than a 4K frame is a typo, not a request.
+MAX_SIDE = 4096
+
+
+def check_image_size(size, name: str = "size") -> tuple[int, int]:
+    """``size`` as ``(height, width)``: two whole numbers of pixels from 1 to :data:`MAX_SIDE`, or a
+    ``ValueError`` naming ``name``."""
+    try:
+        hw = tuple(size)
+    except TypeError:
+        hw = ()
+    numbers = (int, float, np.integer, np.floating)
+    if not (len(hw) == 2 and all(isinstance(v, numbers) and not isinstance(v, (bool, np.bool_)) and math.isfinite(v)
+                                 and v == int(v) and 1 <= v <= MAX_SIDE for v in hw)):
+        raise ValueError(f"{name}: expected (height, width), whole pixels from 1 to {MAX_SIDE}, got {size!r}")
+    return int(hw[0]), int(hw[1])
+
+
 def check_output_file(path) -> Path:
     """``path`` as a ``Path``, refused before any work when it is a folder or its folder does not exist."""
     path = Path(path)

@@ -59,7 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._checks import check_frames_per_segment, check_number, check_output_file
+from ._checks import check_frames_per_segment, check_image_size, check_number, check_output_file
 
 __all__ = [
     "ControlDisk",
@@ -407,8 +407,8 @@ def _timed(timings: dict, key: str):
     timings[key] = time.perf_counter() - t0
 
 
-def _build_inputs(params, *, k, n_key, radii) -> tuple[np.ndarray, int, np.ndarray]:
-    """Validate :meth:`ControlDisk.from_estimate`'s data and sizes.
+def _build_inputs(params, *, k, n_key, radii, notes) -> tuple[np.ndarray, int, np.ndarray]:
+    """Validate :meth:`ControlDisk.from_estimate`'s data and sizes (a ``k`` past the dimensions noted in ``notes``).
 
     Returns
     -------
@@ -425,6 +425,8 @@ def _build_inputs(params, *, k, n_key, radii) -> tuple[np.ndarray, int, np.ndarr
         raise ValueError(f"params: expected at least {MIN_SAMPLES} samples to build a control disk, got {n}")
     if int(k) < 2:
         raise ValueError(f"k: expected at least 2 hull dimensions, got {k}")
+    if int(k) > n_c:
+        notes.append(f"k: {int(k)} hull dimensions asked for, the appearance space has {n_c}: all {n_c} used")
     k = min(int(k), n_c)
     if int(n_key) < 2:
         raise ValueError(f"n_key: expected at least 2 key expressions, got {n_key}")
@@ -605,8 +607,10 @@ def _modes_with_retries(U, Vd, norms, hull, *, bw, scales, scale, min_angle, min
             return modes, extreme_idx, bw
         bw = 0.5 * bw
         notes.append(f"mean-shift gave {len(modes)} usable directions; retried with bandwidth {bw:.4g}")
-    raise ValueError(f"params: found only {len(modes)} dominant direction(s); a control disk needs at least 3 "
-                     "(the expressions vary too little, or pass a smaller bandwidth)")
+    raise ValueError(f"params: found only {len(modes)} dominant direction(s) among the {len(U)} hull samples (of "
+                     f"{len(norms)}) in {U.shape[1]} dimensions; a control disk needs at least 3 (the expressions "
+                     "vary too little, or too many dimensions for the samples: pass a smaller k, or a smaller "
+                     "bandwidth)")
 
 
 def _embed_directions(dirs_d, *, tsp_method):
@@ -804,7 +808,7 @@ class ControlDisk:
         """
         timings: dict[str, float] = {}
         notes: list[str] = []
-        X, k, radii = _build_inputs(params, k=k, n_key=n_key, radii=radii)
+        X, k, radii = _build_inputs(params, k=k, n_key=n_key, radii=radii, notes=notes)
         with _timed(timings, "neutral_s"):
             neutral_index, c0 = _neutral_sample(X, neutral, k=k, seed=seed, notes=notes)
         with _timed(timings, "hull_s"):
@@ -1217,7 +1221,7 @@ class ControlDisk:
         """
         pts, _ = _as_xy(xy)
         C = self.disk(pts)
-        kw = {} if size is None else {"size": tuple(size)}
+        kw = {} if size is None else {"size": check_image_size(size)}
         return [np.asarray(model.render(c, **kw)) for c in C]
 
     def animate(self, model, waypoints, path, *, fps: float = 25.0, frames_per_segment: int = 25,

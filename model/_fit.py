@@ -951,6 +951,9 @@ class AAMFitter:
         ox = oy = 0
         if around is not None:
             s = np.asarray(around, dtype=np.float64)
+            if s.shape != (self.n_points, 2) or not np.isfinite(s).all():
+                raise ValueError(f"around: expected finite ({self.n_points}, 2) points, got shape {s.shape}"
+                                 + (" with NaN or infinite values" if s.shape == (self.n_points, 2) else ""))
             lo, hi = s.min(axis=0), s.max(axis=0)
             pad = margin * (hi - lo).max() + 8
             step = 2 ** (self.n_octaves - 1)

@@ -169,6 +169,13 @@ class FaceLayout:
     mouth: tuple
     jaw: tuple = ()
 
+    def __post_init__(self):
+        n = check_number("n_points", self.n_points, integer=True, low=1)
+        for name in ("left_eye", "right_eye", "nose", "mouth", "jaw"):
+            bad = [i for i in getattr(self, name) if not 0 <= i < n]
+            if bad:
+                raise ValueError(f"{name}: expected point indices in [0, {n}), got {bad}")
+
     @classmethod
     def from_groups(cls, groups: dict, n_points: int) -> "FaceLayout":
         """The layout of a scheme's ``groups`` (name to point indices: ``left_eye``, ``nose*``, ``*lip``...)."""

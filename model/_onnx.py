@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._checks import check_number, check_output_file
+from ._checks import MAX_SIDE, check_number, check_output_file
 from ._disk import ControlDisk
 
 __all__ = ["OPSET", "SAMPLINGS", "OnnxFace", "OnnxSynthesizer", "bundle_metadata", "export_onnx", "onnx_graph",
@@ -74,7 +74,7 @@ BLACK_COLUMNS = 2
 #: value that matches its pixels best; it cannot match them all: see docs/onnx.md).
 MASK_OUTSET = 0.5
 #: The sides (pixels) a graph's images may have, and the most onnxruntime threads a synthesizer asks for.
-MIN_SIZE, MAX_SIZE = 8, 4096
+MIN_SIZE, MAX_SIZE = 8, MAX_SIDE
 MAX_THREADS = 1024
 
 

@@ -22,6 +22,8 @@ import scipy.sparse
 from scipy import ndimage
 from scipy.spatial import Delaunay
 
+from ._checks import MAX_SIDE, check_number
+
 __all__ = ["ReferenceFrame", "warp_to_reference", "warp_from_reference", "triangulate"]
 
 SCHEMA_VERSION = 1
@@ -219,7 +221,8 @@ class ReferenceFrame:
         shape : (P, 2) array_like
             Usually the Procrustes mean shape (any scale, any position).
         size : int
-            Larger side of the frame in pixels; the shape spans ``size - 2 * margin - 1`` of it.
+            Larger side of the frame in pixels (at most :data:`model._checks.MAX_SIDE`); the shape spans
+            ``size - 2 * margin - 1`` of it.
         triangles : (T, 3) array_like of int, optional
             Triangulation to use (default: :func:`triangulate` of ``shape``).
         margin : int
@@ -240,6 +243,7 @@ class ReferenceFrame:
             raise ValueError(f"margin: expected a non-negative integer, got {margin}")
         if int(size) < 2 * int(margin) + 8:
             raise ValueError(f"size: expected at least {2 * int(margin) + 8} pixels for margin {margin}, got {size}")
+        check_number("size", size, integer=True, high=MAX_SIDE, kind="a side in pixels")
         lo, hi = s.min(axis=0), s.max(axis=0)
         extent = float((hi - lo).max())
         if extent <= 0:

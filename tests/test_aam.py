@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import h5py
 import numpy as np
 import pytest
@@ -220,6 +222,24 @@ def _tiny():
     return images, shapes
 
 
+def test_a_large_frame_is_sampled_in_fewer_images_at_a_time(monkeypatch):
+    """The warp's batch shrinks to keep a chunk's textures within an eighth of ``memory_limit`` (a 5000-pixel
+    frame asked for 52 GiB at its first chunk); the model is the same."""
+    import facedisk.model._aam as aam
+
+    images, shapes = _tiny()
+    whole = AppearanceModel.from_estimate(images, shapes, size=64, progress=False, memory_limit=np.inf)
+    batches = []
+    warp = aam.warp_to_reference
+    monkeypatch.setattr(aam, "warp_to_reference",
+                        lambda imgs, L, *a, **k: batches.append(len(L)) or warp(imgs, L, *a, **k))
+    limit = 8 * 2 * whole.frame.n_pixels * (1 + 2) * 4  # 2 rows of grey textures and their coordinates
+    small = AppearanceModel.from_estimate(images, shapes, size=64, progress=False, memory_limit=limit)
+    assert batches == [2] * (len(images) // 2)
+    assert_allclose(small.params, whole.params, atol=1e-6)
+    assert_allclose(small.texture_model.mean, whole.texture_model.mean, atol=1e-6)
+
+
 def test_bad_landmarks():
     images, shapes = _tiny()
     ragged = [s for s in shapes]
@@ -279,8 +299,11 @@ def test_bad_use_of_a_model():
         model.render(np.full(model.n_params, np.nan))
     with pytest.raises(ValueError, match="pose"):
         model.render(np.zeros(model.n_params), pose=np.eye(2))
-    with pytest.raises(ValueError, match="size"):
-        model.render(np.zeros(model.n_params), size=(0, 5))
+    for size in ((0, 5), (100_000, 100_000), (50.5, 40), 64, (True, 40)):  # (100 000)^2: 28 GiB, then MemoryError
+        with pytest.raises(ValueError, match=re.escape(f"size: expected (height, width), whole pixels from 1 to 4096, "
+                                                       f"got {size!r}")):
+            model.render(np.zeros(model.n_params), size=size)
+    assert model.render(np.zeros(model.n_params), size=(np.int64(30), 40.0)).shape[:2] == (30, 40)
     with pytest.raises(ValueError, match="shapes: need at least 3"):
         ShapeModel.from_estimate(shapes[:2])
 

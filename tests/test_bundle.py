@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import h5py
 import numpy as np
@@ -110,6 +111,20 @@ def test_in_memory_bundle_saves_once_and_summarises_as_loaded(disk, tmp_path):
     assert sorted(p.name for p in path.parent.iterdir()) == ["b.h5"]
 
 
+def _strict(constant):
+    raise ValueError(f"not strict JSON: {constant}")
+
+
+def test_metadata_is_written_as_strict_json(disk, tmp_path):
+    """A numpy infinity or NaN in the metadata is written as null, as a Python one is (it was ``Infinity``)."""
+    md = {"a": np.float64(np.inf), "b": [np.float32(np.nan), -np.inf], "c": np.int64(3)}
+    path = Bundle(disk, metadata=md).save(tmp_path / "b.h5")
+    with h5py.File(path) as f:
+        written = json.loads(f["metadata"].attrs["json"], parse_constant=_strict)
+    assert (written["a"], written["b"], written["c"]) == (None, [None, None], 3)
+    assert load_bundle(path).metadata["a"] is None
+
+
 def test_bundle_checks_its_parts(disk):
     with pytest.raises(ValueError, match="disk: expected a ControlDisk, got str"):
         Bundle("disk")
@@ -119,6 +134,20 @@ def test_bundle_checks_its_parts(disk):
 
     with pytest.raises(ValueError, match="model: has"):
         Bundle(disk, model=Model())
+    with pytest.raises(ValueError, match="labels: expected an EmotionLabels or None, got str"):
+        Bundle(disk, labels="anger")  # was an AttributeError on saving
+    with pytest.raises(ValueError, match="avatars: expected a dict of names to Avatar, got list"):
+        Bundle(disk, avatars=["cartoon"])
+
+
+def test_save_labels_refuses_what_is_not_labels(disk, tmp_path):
+    from facedisk.model import save_labels
+
+    path = Bundle(disk).save(tmp_path / "b.h5")
+    before = path.read_bytes()
+    with pytest.raises(ValueError, match="labels: expected an EmotionLabels, got dict"):
+        save_labels(path, {"direction": {0: "anger"}})
+    assert path.read_bytes() == before
 
 
 def test_prepare_bundle_path(disk, tmp_path):
@@ -135,7 +164,9 @@ def test_prepare_bundle_path(disk, tmp_path):
 
 @pytest.mark.parametrize("kw,match", [
     ({"k": 0}, "k: expected a positive integer, got 0"),
-    ({"size": -4}, "size: expected a positive integer, got -4"),
+    ({"size": -4}, re.escape("size: expected a side in pixels in [16, 512], got -4")),
+    ({"size": 5000}, re.escape("size: expected a side in pixels in [16, 512], got 5000")),  # 52 GiB at the first chunk
+    ({"size": 96.0}, re.escape("size: expected a side in pixels in [16, 512], got 96.0")),
     ({"n_key": 2.5}, "n_key: expected a positive integer, got 2.5"),
     ({"k": True}, "k: expected a positive integer, got True"),
     ({"color": "bgr"}, "color: expected 'rgb' or 'grey', got 'bgr'"),

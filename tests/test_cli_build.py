@@ -206,7 +206,9 @@ def test_too_few_frames_and_bad_neutral(tmp_path, capsys):
 
 @pytest.mark.parametrize("option,value,expected", [
     ("--k", "0", "a positive integer"),
-    ("--size", "-3", "a positive integer"),
+    ("--size", "-3", "a side in pixels in [16, 512]"),
+    ("--size", "5000", "a side in pixels in [16, 512]"),  # was a MemoryError after 22 s of sampling
+    ("--size", "9.5", "an integer"),
     ("--n-key", "0", "a positive integer"),
     ("--bandwidth", "nan", "a positive number"),
     ("--bandwidth", "0", "a positive number"),

@@ -285,3 +285,13 @@ def test_duplicate_directions_are_merged():
     A = d.angle_matrix + np.eye(d.n_directions) * 9
     assert A.min() > 0.05
     assert d.n_directions == 5
+
+
+def test_k_past_the_dimensions_is_noted_and_too_many_dimensions_are_named():
+    sp = planted_space(n_directions=5, dim=8, seed=3, n_per_direction=40, n_mixture=10)
+    disk = ControlDisk.from_estimate(sp.params, k=100)
+    assert disk.k == 8 and "k: 100 hull dimensions asked for, the appearance space has 8: all 8 used" in disk.notes
+    noise = np.random.default_rng(0).normal(size=(60, 40))  # every sample on the hull, no two directions alike
+    with pytest.raises(ValueError, match=r"found only 0 dominant direction\(s\) among the \d+ hull samples \(of 60\) "
+                                         r"in 40 dimensions; .*pass a smaller k"):
+        ControlDisk.from_estimate(noise, k=40)

@@ -220,6 +220,16 @@ def test_call_options_are_checked():
     assert fit(img, start, max_iter=1, start_level=1).n_iter == 1
 
 
+def test_prepare_refuses_a_region_that_is_no_shape():
+    fit, imgs, shapes = _small_fitter(levels=((0, 1.0),))
+    P = fit.n_points
+    for around, words in [(shapes[0][:5], "got shape (5, 2)"), (shapes[0].ravel(), f"got shape ({2 * P},)"),
+                          (np.full((P, 2), np.nan), f"got shape ({P}, 2) with NaN or infinite values")]:
+        with pytest.raises(ValueError, match=re.escape(f"around: expected finite ({P}, 2) points, {words}") + "$"):
+            fit.prepare(imgs[0], around=around)
+    assert fit.prepare(imgs[0], around=shapes[0]) is not None
+
+
 def test_empty_and_non_finite_images_are_refused():
     from facedisk.model import AppearanceModel, ReferenceFrame, warp_to_reference
 

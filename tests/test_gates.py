@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
@@ -87,6 +89,11 @@ def test_layout_from_groups_of_two_schemes_and_a_refusal():
         assert lay.left_eye and lay.right_eye and lay.nose and lay.mouth
     with pytest.raises(ValueError, match="groups: expected groups naming"):
         FaceLayout.from_groups({"jaw": (0, 1, 2)}, 3)
+    groups = {"left_eye": (0, 1), "right_eye": (2, 3), "nose": (4,), "mouth": (5, 99)}
+    with pytest.raises(ValueError, match=re.escape("mouth: expected point indices in [0, 10), got [99]")):
+        FaceLayout.from_groups(groups, 10)  # was taken, and the mouth's mean read past the landmarks
+    with pytest.raises(ValueError, match=re.escape("left_eye: expected point indices in [0, 10), got [-1]")):
+        FaceLayout.from_groups({**groups, "left_eye": (-1, 1), "mouth": (5,)}, 10)
 
 
 def test_options_refuse_bad_values():

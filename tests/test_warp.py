@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import cv2
 import h5py
 import numpy as np
@@ -196,6 +198,8 @@ def test_bad_input(frame):
         warp_from_reference(np.zeros((frame.n_pixels, 3)), frame.shape, frame, canvas=np.zeros((50, 50)))
     with pytest.raises(ValueError, match="size"):
         ReferenceFrame.from_shape(frame.shape, size=5)
+    with pytest.raises(ValueError, match=re.escape("size: expected a side in pixels <= 4096, got 5000")):
+        ReferenceFrame.from_shape(frame.shape, size=5000)
     with pytest.raises(ValueError, match="shape: expected"):
         ReferenceFrame.from_shape(np.zeros((2, 2)))
     with pytest.raises(ValueError, match="triangles"):
