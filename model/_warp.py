@@ -22,7 +22,7 @@ import scipy.sparse
 from scipy import ndimage
 from scipy.spatial import Delaunay
 
-from ._checks import MAX_SIDE, check_number
+from ._checks import MAX_SIDE
 
 __all__ = ["ReferenceFrame", "warp_to_reference", "warp_from_reference", "triangulate"]
 
@@ -243,7 +243,8 @@ class ReferenceFrame:
             raise ValueError(f"margin: expected a non-negative integer, got {margin}")
         if int(size) < 2 * int(margin) + 8:
             raise ValueError(f"size: expected at least {2 * int(margin) + 8} pixels for margin {margin}, got {size}")
-        check_number("size", size, integer=True, high=MAX_SIDE, kind="a side in pixels")
+        if int(size) > MAX_SIDE:
+            raise ValueError(f"size: expected at most {MAX_SIDE} pixels, got {size}")
         lo, hi = s.min(axis=0), s.max(axis=0)
         extent = float((hi - lo).max())
         if extent <= 0:

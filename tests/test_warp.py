@@ -198,8 +198,9 @@ def test_bad_input(frame):
         warp_from_reference(np.zeros((frame.n_pixels, 3)), frame.shape, frame, canvas=np.zeros((50, 50)))
     with pytest.raises(ValueError, match="size"):
         ReferenceFrame.from_shape(frame.shape, size=5)
-    with pytest.raises(ValueError, match=re.escape("size: expected a side in pixels <= 4096, got 5000")):
+    with pytest.raises(ValueError, match=re.escape("size: expected at most 4096 pixels, got 5000")):
         ReferenceFrame.from_shape(frame.shape, size=5000)
+    assert ReferenceFrame.from_shape(frame.shape, size=32.0).size == 32
     with pytest.raises(ValueError, match="shape: expected"):
         ReferenceFrame.from_shape(np.zeros((2, 2)))
     with pytest.raises(ValueError, match="triangles"):
