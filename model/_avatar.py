@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._checks import MAX_SIDE, check_image_size, check_number
+from ._checks import check_image_size, check_number
 from ._disk import (AvatarMapping, ControlDisk, _checked_folds, _checked_smoothing, _cm2_smoothing, animation_output,
                     disk_path, write_animation)
 from ._report import to_jsonable
@@ -61,6 +61,11 @@ def check_avatar_name(name) -> str:
     return name
 
 
+#: The largest side (pixels) of an avatar's reference frame. Measured on 27 RGB drawings (an A-database): 0.7 GB at
+#: the peak at 512, 1.9 GB at 1024, 6.7 GB at 2048 (27 s); at 4096, a MemoryError past 20 GB after 2 minutes.
+MAX_AVATAR_SIZE = 2048
+
+
 @dataclass(frozen=True)
 class AvatarOptions:
     """The options of :meth:`Avatar.from_estimate`; the fields are their defaults (their one home).
@@ -68,8 +73,8 @@ class AvatarOptions:
     Attributes
     ----------
     size : int
-        Reference-frame size (pixels, 16 to 4096) of the avatar's appearance model (a drawn character's sharp edges want
-        more pixels than the actor's photograph).
+        Reference-frame size (pixels, 16 to :data:`MAX_AVATAR_SIZE`) of the avatar's appearance model (a drawn
+        character's sharp edges want more pixels than the actor's photograph).
     color : {"rgb", "grey"}
         Texture channels.
     cm1 : {"transfer", "keys"}
@@ -88,7 +93,7 @@ class AvatarOptions:
     cv_folds: int = 5
 
     def __post_init__(self):
-        check_number("size", self.size, integer=True, low=16, high=MAX_SIDE, kind="a side in pixels")
+        check_number("size", self.size, integer=True, low=16, high=MAX_AVATAR_SIZE, kind="a side in pixels")
         if self.color not in ("rgb", "grey"):
             raise ValueError(f"color: expected 'rgb' or 'grey', got {self.color!r}")
         if self.cm1 not in CM1_METHODS:

@@ -91,8 +91,9 @@ def test_bad_options_images_and_outputs_are_refused_by_name(disk, linear_avatar,
     for bad in (0, 1, -2, 2.5):
         with pytest.raises(ValueError, match=rf"^cv_folds: expected an integer >= 2, got {bad!r}"):
             fit_cm1(disk, A, cv_folds=bad)
-    with pytest.raises(ValueError, match=r"^size: expected a side in pixels in \[16, 4096\], got 1000000000"):
-        AvatarOptions(size=10**9)
+    for size in (10**9, 4096):  # 4096: a MemoryError past 20 GB after 2 minutes, on 27 drawings
+        with pytest.raises(ValueError, match=rf"^size: expected a side in pixels in \[16, 2048\], got {size}"):
+            AvatarOptions(size=size)
     grey = np.zeros((4, 4), np.uint8)
     assert side_by_side([grey, grey[:3]]).shape == (4, 12, 3)
     for images, kw, match in (([], {}, r"^images: expected at least one image, got none"),
