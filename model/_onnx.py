@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._checks import MAX_SIDE, check_number, check_output_file
+from ._checks import check_number, check_output_file
 from ._disk import ControlDisk
 
 __all__ = ["OPSET", "SAMPLINGS", "OnnxFace", "OnnxSynthesizer", "bundle_metadata", "export_onnx", "onnx_graph",
@@ -73,8 +73,11 @@ BLACK_COLUMNS = 2
 #: fillConvexPoly, which decides it in the numpy path, also fills the pixels its edges pass through (the
 #: value that matches its pixels best; it cannot match them all: see docs/onnx.md).
 MASK_OUTSET = 0.5
-#: The sides (pixels) a graph's images may have, and the most onnxruntime threads a synthesizer asks for.
-MIN_SIZE, MAX_SIZE = 8, MAX_SIDE
+#: The sides (pixels) a graph's images may have, and the most onnxruntime threads a synthesizer asks for. The
+#: graph's table of each grid point's triangle per disk cell grows with the side's square: the export of the build
+#: tests' actor took 16 s at 512, 68 s at 1024 and 195 s at 2048 (77 MiB) on a shared 2-core host, so 4096
+#: (about 13 minutes) is refused.
+MIN_SIZE, MAX_SIZE = 8, 2048
 MAX_THREADS = 1024
 
 
@@ -401,19 +404,32 @@ def _disk_cells() -> np.ndarray:
 
 
 def _triangles_at(shape: np.ndarray, triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(G,) the triangle of ``shape`` each of ``points`` (G, 2) lies in: the last one drawn where they overlap
-    (as the numpy path draws them), the least outside one for points outside the face."""
-    from ._warp import _barycentric
-
-    low = _barycentric(points, shape, triangles).min(axis=-1)  # (G, T)
+    """(G,) the triangle of ``shape`` each of ``points`` (G, 3, homogeneous) lies in: the last one drawn where they
+    overlap (as the numpy path draws them), the least outside one for points outside the face."""
+    low = _lowest_barycentric(points, shape, triangles)  # (G, T)
     T = len(triangles)
     return np.argmax(np.where(low >= -1e-9, 2.0 + np.arange(T) / T, low), axis=1)
+
+
+def _lowest_barycentric(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(G, T) the least barycentric coordinate of each of ``points`` (G, 3, homogeneous) in each triangle of
+    ``vertices`` (>= 0 inside it): the second and third coordinates are affine in the point, two (G, 3) x (3, T)
+    products (a grid of 512 x 512 points took 4 s a disk cell through the broadcast (G, T, 3) array)."""
+    p = vertices[triangles]  # (T, 3, 2)
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    det = e1[:, 0] * e2[:, 1] - e2[:, 0] * e1[:, 1]
+    det = np.where(np.abs(det) < 1e-12, 1e-12, det)
+    x0, y0 = p[:, 0, 0], p[:, 0, 1]
+    second = np.stack([e2[:, 1], -e2[:, 0], y0 * e2[:, 0] - x0 * e2[:, 1]]) / det  # (3, T)
+    third = np.stack([-e1[:, 1], e1[:, 0], x0 * e1[:, 1] - y0 * e1[:, 0]]) / det
+    l1, l2 = points @ second, points @ third
+    return np.minimum(np.minimum(1.0 - l1 - l2, l1), l2)
 
 
 def _disk_table(face, f: _FaceArrays, size: int) -> np.ndarray:
     """(D * D, G) uint8 (int32 past 255 triangles): the triangle each grid point of ``face`` lies in, per disk cell."""
     lm = face.landmarks(_disk_cells(), size=(size, size))
-    nodes = _grid_nodes(size)[:, :2]
+    nodes = _grid_nodes(size)
     table = np.stack([_triangles_at(shape, f.frame.triangles, nodes) for shape in lm])
     return table.astype(np.uint8 if f.frame.n_triangles < 256 else np.int32)
 
@@ -673,7 +689,7 @@ def onnx_graph(face, *, size: int = 256, image: bool = True, sampling: str = SAM
     Raises
     ------
     ValueError
-        ``size`` is not an integer from 8 to 4096, ``sampling`` not one of :data:`SAMPLINGS`.
+        ``size`` is not an integer from 8 to 2048, ``sampling`` not one of :data:`SAMPLINGS`.
     """
     size = _check_side(size)
     if sampling not in SAMPLINGS:
@@ -952,7 +968,7 @@ def write_mesh(face, path, *, size: int = 256) -> Path:
     Raises
     ------
     ValueError
-        ``size`` is not an integer from 8 to 4096, ``path`` has another suffix.
+        ``size`` is not an integer from 8 to 2048, ``path`` has another suffix.
     IsADirectoryError, FileNotFoundError
         ``path`` is a folder, or its folder does not exist.
     """

@@ -431,10 +431,10 @@ def test_bad_sizes_threads_paths_and_far_points_are_refused_by_name(bundle, draw
     out = export_onnx(bundle, tmp_path / "f.onnx", size=16, image=False)
     assert export_onnx(bundle, out, size=16, image=False) == out  # an ONNX model is replaced
     face = bundle.face("actor")
-    for bad in (8.5, 0, 10**6, np.nan, "64"):
-        with pytest.raises(ValueError, match=r"^size: expected a side in pixels in \[8, 4096\], got"):
+    for bad in (8.5, 0, 10**6, 4096, np.nan, "64"):  # 4096: about 13 minutes
+        with pytest.raises(ValueError, match=r"^size: expected a side in pixels in \[8, 2048\], got"):
             onnx_graph(face, size=bad, image=False)
-    with pytest.raises(ValueError, match=r"^size: expected a side in pixels in \[8, 4096\], got 0"):
+    with pytest.raises(ValueError, match=r"^size: expected a side in pixels in \[8, 2048\], got 0"):
         write_mesh(face, tmp_path / "m.json", size=0)
     with pytest.raises(ValueError, match=r"^size: expected \(height, width\), got 16"):
         OnnxFace(face).synthesize([0, 0], size=16)
