@@ -669,6 +669,7 @@ class V4L2Source(FrameSource):
         self._cap = None
         if fourcc is not None and len(fourcc) != 4:  # before the device is opened
             raise ValueError(f"fourcc: expected 4 characters such as 'MJPG', got {fourcc!r}")
+        fps = None if fps is None else check_rate(fps)
         self._cap = _open_v4l2(device)
         self._ask(fourcc, size, fps)
         self.granted = self._granted()

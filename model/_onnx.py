@@ -404,26 +404,13 @@ def _disk_cells() -> np.ndarray:
 
 
 def _triangles_at(shape: np.ndarray, triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(G,) the triangle of ``shape`` each of ``points`` (G, 3, homogeneous) lies in: the last one drawn where they
+    """(G,) the triangle of ``shape`` each of ``points`` ((G, 3) homogeneous) lies in: the last one drawn where they
     overlap (as the numpy path draws them), the least outside one for points outside the face."""
+    from ._warp import _lowest_barycentric
+
     low = _lowest_barycentric(points, shape, triangles)  # (G, T)
     T = len(triangles)
     return np.argmax(np.where(low >= -1e-9, 2.0 + np.arange(T) / T, low), axis=1)
-
-
-def _lowest_barycentric(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """(G, T) the least barycentric coordinate of each of ``points`` (G, 3, homogeneous) in each triangle of
-    ``vertices`` (>= 0 inside it): the second and third coordinates are affine in the point, two (G, 3) x (3, T)
-    products (a grid of 512 x 512 points took 4 s a disk cell through the broadcast (G, T, 3) array)."""
-    p = vertices[triangles]  # (T, 3, 2)
-    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-    det = e1[:, 0] * e2[:, 1] - e2[:, 0] * e1[:, 1]
-    det = np.where(np.abs(det) < 1e-12, 1e-12, det)
-    x0, y0 = p[:, 0, 0], p[:, 0, 1]
-    second = np.stack([e2[:, 1], -e2[:, 0], y0 * e2[:, 0] - x0 * e2[:, 1]]) / det  # (3, T)
-    third = np.stack([-e1[:, 1], e1[:, 0], x0 * e1[:, 1] - y0 * e1[:, 0]]) / det
-    l1, l2 = points @ second, points @ third
-    return np.minimum(np.minimum(1.0 - l1 - l2, l1), l2)
 
 
 def _disk_table(face, f: _FaceArrays, size: int) -> np.ndarray:

@@ -225,6 +225,8 @@ def test_v4l2_refuses_a_bad_fourcc_before_opening_the_device():
     """The request is checked first: a device that does not exist is not even looked for."""
     with pytest.raises(ValueError, match="fourcc: expected 4 characters such as 'MJPG', got 'MJPEG'"):
         V4L2Source("/dev/video-no-such-device", fourcc="MJPEG")
+    with pytest.raises(ValueError, match="fps: expected a positive rate, got -30"):
+        V4L2Source("/dev/video-no-such-device", fps=-30)  # was asked of the driver
     with pytest.raises(FileNotFoundError, match="/dev/video-no-such-device: no such V4L2 device"):
         V4L2Source("/dev/video-no-such-device", fourcc="MJPG")
 
