@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._checks import check_image_size, check_number
+from ._checks import MAX_SIDE, check_image_size, check_number
 from ._disk import (AvatarMapping, ControlDisk, _checked_folds, _checked_smoothing, _cm2_smoothing, animation_output,
                     disk_path, write_animation)
 from ._report import to_jsonable
@@ -204,7 +204,7 @@ def side_by_side(images, *, gap: int = 4, background: int = 255) -> np.ndarray:
         No image, an image that is not (H, W) or (H, W, 3) uint8, a ``gap`` that is not an integer from 0 to
         4096 or a ``background`` not one from 0 to 255.
     """
-    gap = check_number("gap", gap, integer=True, low=0, high=4096)
+    gap = check_number("gap", gap, integer=True, low=0, high=MAX_SIDE)
     background = check_number("background", background, integer=True, low=0, high=255)
     ims = [_bgr_tile(im, i) for i, im in enumerate(images)]
     if not ims:
